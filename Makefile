@@ -1,0 +1,41 @@
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+HOST ?= 127.0.0.1
+PORT ?= 8000
+DB ?= sqlite:///var/phasedna.db
+
+.PHONY: run test lint bench clean openapi
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(VENV)/.installed $@
+
+run: $(VENV)/.installed
+	mkdir -p var
+	$(BIN)/phasedna serve --host $(HOST) --port $(PORT) --db $(DB)
+
+test: $(VENV)/.installed-dev
+	$(BIN)/python -m pytest
+
+lint: $(VENV)/.installed-dev
+	$(BIN)/ruff check solver service tests bench
+	$(BIN)/mypy solver
+
+openapi: $(VENV)/.installed
+	$(BIN)/python -m service.openapi_export openapi.yaml
+
+bench: $(VENV)/.installed-dev
+	$(BIN)/python bench/spectrum_vs_lapy.py
+	$(BIN)/python bench/phase_grid.py
+
+clean:
+	rm -rf $(VENV) var .pytest_cache

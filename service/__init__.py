@@ -1,0 +1,1 @@
+"""phasedna service."""
