@@ -1,0 +1,675 @@
+"""Synthetic triangle meshes built in code, and small mesh transformations for tests.
+
+Every shape function returns ``(vertices, faces)``:
+
+* ``vertices`` : (n, 3) float64 (``flat_torus_r4``: (n, 4)),
+* ``faces`` : (m, 3) int64, counter-clockwise seen from outside (outward normals for closed
+  surfaces in R^3, normals pointing to +z for planar shapes), consistently oriented, manifold,
+  every vertex referenced, no zero-area face.
+
+Resolution parameters count grid segments; doubling them halves the edge length.
+
+>>> v, f = torus(nu=16, nv=8)
+>>> v.shape, f.shape
+((128, 3), (256, 3))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+Array = np.ndarray
+Diagonal = Literal["same", "alternate"]
+
+__all__ = [
+    "cylinder",
+    "cylinder_projection",
+    "deform",
+    "disk",
+    "disk_with_holes",
+    "flat_torus_r4",
+    "flat_torus_r4_projection",
+    "pair_of_pants",
+    "permute",
+    "rigid_motion",
+    "sphere",
+    "sphere_projection",
+    "subdivide",
+    "torus",
+    "torus_projection",
+    "two_components",
+    "uv_sphere",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# structured grids
+# --------------------------------------------------------------------------------------------
+
+
+def _check_count(name: str, value: int, minimum: int) -> int:
+    if int(value) != value or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_positive(name: str, value: float) -> float:
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _grid_faces(nu: int, nv: int, periodic_v: bool, diagonal: Diagonal) -> Array:
+    """Triangles of a (u, v) grid that is periodic in u (and optionally in v).
+
+    Grid vertex (i, j) has index ``i * nvv + j`` with ``nvv = nv`` if periodic in v, else
+    ``nv + 1``. Triangles are counter-clockwise in the (u, v) parameter plane.
+    """
+    if diagonal not in ("same", "alternate"):
+        raise ValueError(f"diagonal must be 'same' or 'alternate', got {diagonal!r}")
+    nvv = nv if periodic_v else nv + 1
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    i1 = (i + 1) % nu
+    j1 = (j + 1) % nvv
+    a = i * nvv + j  # (i, j)
+    b = i1 * nvv + j  # (i+1, j)
+    c = i1 * nvv + j1  # (i+1, j+1)
+    d = i * nvv + j1  # (i, j+1)
+    # diagonal a-c ("same") or b-d, chosen per quad
+    flip = ((i + j) % 2 == 1) if diagonal == "alternate" else np.zeros(i.shape, dtype=bool)
+    t1 = np.where(flip[:, None], np.column_stack([a, b, d]), np.column_stack([a, b, c]))
+    t2 = np.where(flip[:, None], np.column_stack([b, c, d]), np.column_stack([a, c, d]))
+    return np.concatenate([t1, t2]).astype(np.int64)
+
+
+def torus(
+    R: float = 1.0,
+    r: float = 0.4,
+    nu: int = 64,
+    nv: int = 32,
+    diagonal: Diagonal = "same",
+) -> tuple[Array, Array]:
+    """Torus of revolution around the z axis.
+
+    ``x = ((R + r cos v) cos u, (R + r cos v) sin u, r sin v)``, ``u`` around the big circle
+    (``nu`` segments), ``v`` around the tube (``nv`` segments). Area ``4 pi^2 R r``, genus 1.
+
+    Parameters
+    ----------
+    R, r : float
+        Radius of the core circle and of the tube, ``R > r > 0``.
+    nu, nv : int
+        Segments along u (>= 3) and v (>= 3).
+    diagonal : {"same", "alternate"}
+        Split every grid quad along the same diagonal, or alternate in a checkerboard.
+
+    Returns
+    -------
+    vertices : (nu * nv, 3) float64
+    faces : (2 nu nv, 3) int64, outward normals.
+    """
+    R, r = _check_positive("R", R), _check_positive("r", r)
+    if r >= R:
+        raise ValueError(f"the tube radius r={r} must be smaller than R={R} for an embedded torus")
+    nu, nv = _check_count("nu", nu, 3), _check_count("nv", nv, 3)
+    u = 2 * np.pi * np.arange(nu) / nu
+    v = 2 * np.pi * np.arange(nv) / nv
+    U, V = np.meshgrid(u, v, indexing="ij")
+    rho = R + r * np.cos(V)
+    verts = np.column_stack([(rho * np.cos(U)).ravel(), (rho * np.sin(U)).ravel(),
+                             (r * np.sin(V)).ravel()])
+    return verts, _grid_faces(nu, nv, True, diagonal)
+
+
+def flat_torus_r4(
+    r1: float = 1.0,
+    r2: float = 2.0,
+    nu: int | None = None,
+    nv: int | None = None,
+    diagonal: Diagonal = "same",
+) -> tuple[Array, Array]:
+    """Flat (Clifford-type) torus in R^4: ``(r1 cos u, r1 sin u, r2 cos v, r2 sin v)``.
+
+    Intrinsically flat with periods ``2 pi r1`` and ``2 pi r2``; area ``4 pi^2 r1 r2``. Every
+    vertex lies exactly on both circles. The parameter grid is split into right triangles.
+
+    Parameters
+    ----------
+    r1, r2 : float
+        Radii of the two circles.
+    nu, nv : int, optional
+        Segments along u and v (>= 3). If only one is given the other is chosen so that grid
+        cells are near-square (``nu / nv ~ r1 / r2``); if neither, ``nu = 32`` and ``nv`` follows.
+    diagonal : {"same", "alternate"}
+        Triangulation variant (same intrinsic geometry, different connectivity).
+
+    Returns
+    -------
+    vertices : (nu * nv, 4) float64
+    faces : (2 nu nv, 3) int64
+    """
+    r1, r2 = _check_positive("r1", r1), _check_positive("r2", r2)
+    if nu is None and nv is None:
+        nu = 32
+    if nu is None:
+        nu = max(3, round(nv * r1 / r2))
+    if nv is None:
+        nv = max(3, round(nu * r2 / r1))
+    nu, nv = _check_count("nu", nu, 3), _check_count("nv", nv, 3)
+    u = 2 * np.pi * np.arange(nu) / nu
+    v = 2 * np.pi * np.arange(nv) / nv
+    U, V = np.meshgrid(u, v, indexing="ij")
+    U, V = U.ravel(), V.ravel()
+    verts = np.column_stack([r1 * np.cos(U), r1 * np.sin(U), r2 * np.cos(V), r2 * np.sin(V)])
+    return verts, _grid_faces(nu, nv, True, diagonal)
+
+
+def cylinder(
+    R: float = 1.0,
+    h: float = 3.0,
+    nu: int = 64,
+    nv: int | None = None,
+    diagonal: Diagonal = "same",
+) -> tuple[Array, Array]:
+    """Open cylinder ``(R cos u, R sin u, z)``, ``z`` in ``[0, h]``: two boundary loops.
+
+    Parameters
+    ----------
+    R, h : float
+        Radius and height. Area ``2 pi R h``.
+    nu : int
+        Segments around the axis (>= 3).
+    nv : int, optional
+        Segments along the axis (>= 1); default gives near-square cells,
+        ``round(nu h / (2 pi R))``.
+    diagonal : {"same", "alternate"}
+        Triangulation variant.
+
+    Returns
+    -------
+    vertices : (nu (nv + 1), 3) float64
+    faces : (2 nu nv, 3) int64, normals pointing away from the axis.
+    """
+    R, h = _check_positive("R", R), _check_positive("h", h)
+    nu = _check_count("nu", nu, 3)
+    if nv is None:
+        nv = max(1, round(nu * h / (2 * np.pi * R)))
+    nv = _check_count("nv", nv, 1)
+    u = 2 * np.pi * np.arange(nu) / nu
+    z = h * np.arange(nv + 1) / nv
+    U, Z = np.meshgrid(u, z, indexing="ij")
+    verts = np.column_stack([(R * np.cos(U)).ravel(), (R * np.sin(U)).ravel(), Z.ravel()])
+    return verts, _grid_faces(nu, nv, False, diagonal)
+
+
+def uv_sphere(
+    n_lat: int = 16, n_lon: int = 32, radius: float = 1.0
+) -> tuple[Array, Array]:
+    """Latitude-longitude sphere with a vertex at each pole.
+
+    Parameters
+    ----------
+    n_lat : int
+        Segments from pole to pole (>= 2); ``n_lat - 1`` rings of ``n_lon`` vertices.
+    n_lon : int
+        Segments around the z axis (>= 3).
+    radius : float
+        Sphere radius.
+
+    Returns
+    -------
+    vertices : (n_lon (n_lat - 1) + 2, 3) float64
+    faces : (2 n_lon (n_lat - 1), 3) int64, outward normals.
+    """
+    n_lat, n_lon = _check_count("n_lat", n_lat, 2), _check_count("n_lon", n_lon, 3)
+    radius = _check_positive("radius", radius)
+    theta = np.pi * np.arange(1, n_lat) / n_lat  # polar angle of the rings
+    phi = 2 * np.pi * np.arange(n_lon) / n_lon
+    T, P = np.meshgrid(theta, phi, indexing="ij")  # ring-major
+    ring = np.column_stack([(np.sin(T) * np.cos(P)).ravel(), (np.sin(T) * np.sin(P)).ravel(),
+                            np.cos(T).ravel()])
+    verts = radius * np.vstack([ring, [[0.0, 0.0, 1.0]], [[0.0, 0.0, -1.0]]])
+    north, south = n_lon * (n_lat - 1), n_lon * (n_lat - 1) + 1
+    k = np.arange(n_lon)
+    k1 = (k + 1) % n_lon
+    faces = [np.column_stack([np.full(n_lon, north), k, k1])]
+    if n_lat > 2:
+        i, kk = np.meshgrid(np.arange(n_lat - 2), k, indexing="ij")
+        i, kk = i.ravel(), kk.ravel()
+        a = i * n_lon + kk
+        b = i * n_lon + (kk + 1) % n_lon
+        c = (i + 1) * n_lon + (kk + 1) % n_lon
+        d = (i + 1) * n_lon + kk
+        faces += [np.column_stack([a, d, c]), np.column_stack([a, c, b])]
+    last = (n_lat - 2) * n_lon
+    faces.append(np.column_stack([np.full(n_lon, south), last + k1, last + k]))
+    return verts, np.concatenate(faces).astype(np.int64)
+
+
+def _icosahedron() -> tuple[Array, Array]:
+    t = (1.0 + np.sqrt(5.0)) / 2.0
+    v = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0],
+         [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
+         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
+        dtype=np.float64,
+    )
+    f = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
+         [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
+         [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
+         [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]],
+        dtype=np.int64,
+    )
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
+def sphere_projection(radius: float = 1.0, center: Array | None = None) -> Callable[[Array], Array]:
+    """Closest-point map onto the sphere ``|x - center| = radius`` (for :func:`subdivide`)."""
+    radius = _check_positive("radius", radius)
+    c = np.zeros(3) if center is None else np.asarray(center, dtype=np.float64)
+
+    def project(x: Array) -> Array:
+        d = x - c
+        return c + radius * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    return project
+
+
+def sphere(subdivisions: int = 3, radius: float = 1.0) -> tuple[Array, Array]:
+    """Icosphere: the icosahedron refined ``subdivisions`` times 1-to-4, projected to the sphere.
+
+    Parameters
+    ----------
+    subdivisions : int
+        Number of refinements (>= 0); ``10 * 4**s + 2`` vertices, ``20 * 4**s`` faces.
+    radius : float
+        Sphere radius.
+
+    Returns
+    -------
+    vertices : (10 * 4**s + 2, 3) float64, all at distance ``radius`` from the origin.
+    faces : (20 * 4**s, 3) int64, outward normals.
+    """
+    subdivisions = _check_count("subdivisions", subdivisions, 0)
+    radius = _check_positive("radius", radius)
+    v, f = _icosahedron()
+    proj = sphere_projection(1.0)
+    for _ in range(subdivisions):
+        v, f = subdivide(v, f, project=proj)
+    return radius * v, f
+
+
+def torus_projection(R: float = 1.0, r: float = 0.4) -> Callable[[Array], Array]:
+    """Closest-point map onto the torus of revolution of :func:`torus` (for :func:`subdivide`)."""
+    R, r = _check_positive("R", R), _check_positive("r", r)
+
+    def project(x: Array) -> Array:
+        rho = np.hypot(x[:, 0], x[:, 1])
+        core = np.column_stack([R * x[:, 0] / rho, R * x[:, 1] / rho, np.zeros(len(x))])
+        d = x - core
+        return core + r * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    return project
+
+
+def cylinder_projection(R: float = 1.0) -> Callable[[Array], Array]:
+    """Closest-point map onto the infinite cylinder of radius ``R`` around the z axis."""
+    R = _check_positive("R", R)
+
+    def project(x: Array) -> Array:
+        rho = np.hypot(x[:, 0], x[:, 1])
+        return np.column_stack([R * x[:, 0] / rho, R * x[:, 1] / rho, x[:, 2]])
+
+    return project
+
+
+def flat_torus_r4_projection(r1: float = 1.0, r2: float = 2.0) -> Callable[[Array], Array]:
+    """Closest-point map onto the flat torus of :func:`flat_torus_r4`.
+
+    A projected edge midpoint of a grid mesh is exactly the grid point at the mid parameter, so
+    :func:`subdivide` with this map reproduces the grid mesh at twice the resolution.
+    """
+    r1, r2 = _check_positive("r1", r1), _check_positive("r2", r2)
+
+    def project(x: Array) -> Array:
+        a, b = x[:, :2], x[:, 2:]
+        return np.column_stack([r1 * a / np.linalg.norm(a, axis=1, keepdims=True),
+                                r2 * b / np.linalg.norm(b, axis=1, keepdims=True)])
+
+    return project
+
+
+# --------------------------------------------------------------------------------------------
+# planar shapes
+# --------------------------------------------------------------------------------------------
+
+
+def _circle(center: Array, radius: float, h: float, minimum: int = 8) -> Array:
+    k = max(minimum, int(np.ceil(2 * np.pi * radius / h)))
+    a = 2 * np.pi * np.arange(k) / k
+    return center + radius * np.column_stack([np.cos(a), np.sin(a)])
+
+
+def _hex_lattice(radius: float, h: float) -> Array:
+    dy = h * np.sqrt(3.0) / 2.0
+    rows = np.arange(-np.ceil(radius / dy), np.ceil(radius / dy) + 1)
+    cols = np.arange(-np.ceil(radius / h) - 1, np.ceil(radius / h) + 2)
+    ri, cj = np.meshgrid(rows, cols, indexing="ij")
+    x = (cj + 0.5 * (ri % 2)) * h
+    y = ri * dy
+    return np.column_stack([x.ravel(), y.ravel()])
+
+
+def _planar_domain(
+    radius: float, holes: list[tuple[Array, float]], h: float
+) -> tuple[Array, Array]:
+    """Delaunay mesh of a disk minus round holes, from a hexagonal lattice and boundary circles."""
+    margin = 0.5 * h
+    inner = _hex_lattice(radius, h)
+    keep = np.linalg.norm(inner, axis=1) < radius - margin
+    for c, rh in holes:
+        keep &= np.linalg.norm(inner - c, axis=1) > rh + margin
+    pts = [_circle(np.zeros(2), radius, h), inner[keep]]
+    owner = [np.full(len(pts[0]), -1), np.full(len(pts[1]), -1)]
+    for k, (c, rh) in enumerate(holes):
+        ring = _circle(c, rh, h)
+        pts.append(ring)
+        owner.append(np.full(len(ring), k))
+    p = np.concatenate(pts)
+    hole_of = np.concatenate(owner)
+    tri = Delaunay(p).simplices.astype(np.int64)
+    # a triangle spanned by three vertices of one hole polygon lies inside that hole
+    ho = hole_of[tri]
+    inside = (ho[:, 0] >= 0) & (ho[:, 0] == ho[:, 1]) & (ho[:, 1] == ho[:, 2])
+    tri = tri[~inside]
+    e1 = p[tri[:, 1]] - p[tri[:, 0]]
+    e2 = p[tri[:, 2]] - p[tri[:, 0]]
+    cw = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] < 0
+    tri[cw] = tri[cw][:, [0, 2, 1]]
+    used = np.zeros(len(p), dtype=bool)
+    used[tri.ravel()] = True
+    if not used.all():  # pragma: no cover - would be a triangulation failure
+        raise RuntimeError(f"{int((~used).sum())} planar mesh points were left out of the triangulation")
+    return np.column_stack([p, np.zeros(len(p))]), tri
+
+
+def disk(radius: float = 1.0, n: int = 16) -> tuple[Array, Array]:
+    """Planar disk in z = 0 centred at the origin: one boundary loop.
+
+    Parameters
+    ----------
+    radius : float
+        Disk radius. Area ``pi radius^2`` (the mesh area is that of the inscribed polygon).
+    n : int
+        Target number of edge lengths per radius (>= 2): edge length ~ ``radius / n``.
+
+    Returns
+    -------
+    vertices : (n_v, 3) float64, z = 0
+    faces : (m, 3) int64, normals pointing to +z (boundary traversed counter-clockwise).
+    """
+    radius = _check_positive("radius", radius)
+    n = _check_count("n", n, 2)
+    return _planar_domain(radius, [], radius / n)
+
+
+def disk_with_holes(
+    n_holes: int = 3,
+    radius: float = 1.0,
+    hole_radius: float = 0.2,
+    n: int = 24,
+) -> tuple[Array, Array]:
+    """Planar disk with ``n_holes`` round holes: ``n_holes + 1`` boundary loops, genus 0.
+
+    Hole ``k`` is centred at ``radius / 2 * (cos a_k, sin a_k)``, ``a_k = 2 pi k / n_holes``
+    (a single hole sits at the centre).
+
+    Parameters
+    ----------
+    n_holes : int
+        Number of holes (>= 0).
+    radius, hole_radius : float
+        Radii of the disk and of every hole.
+    n : int
+        Edge lengths per disk radius (>= 2): edge length ~ ``radius / n``.
+
+    Returns
+    -------
+    vertices : (n_v, 3) float64, z = 0
+    faces : (m, 3) int64, normals pointing to +z.
+    """
+    n_holes = _check_count("n_holes", n_holes, 0)
+    radius, hole_radius = _check_positive("radius", radius), _check_positive("hole_radius", hole_radius)
+    n = _check_count("n", n, 2)
+    h = radius / n
+    if n_holes == 1:
+        centers = np.zeros((1, 2))
+    else:
+        a = 2 * np.pi * np.arange(n_holes) / max(n_holes, 1)
+        centers = 0.5 * radius * np.column_stack([np.cos(a), np.sin(a)])
+    gap = 2 * h
+    if n_holes and np.linalg.norm(centers, axis=1).max() + hole_radius > radius - gap:
+        raise ValueError(
+            f"hole_radius={hole_radius} leaves no room between the holes and the rim of the "
+            f"disk of radius {radius}; use hole_radius < {0.5 * radius - gap:.3g}"
+        )
+    if n_holes >= 2:
+        spacing = np.linalg.norm(centers[0] - centers[1])
+        if 2 * hole_radius > spacing - gap:
+            raise ValueError(
+                f"hole_radius={hole_radius} makes {n_holes} holes overlap (centre spacing "
+                f"{spacing:.3g}); use hole_radius < {(spacing - gap) / 2:.3g}"
+            )
+    return _planar_domain(radius, [(c, hole_radius) for c in centers], h)
+
+
+def pair_of_pants(radius: float = 1.0, hole_radius: float = 0.25, n: int = 24) -> tuple[Array, Array]:
+    """Pair of pants (sphere minus three disks), realised as a planar disk with two holes.
+
+    Same parameters as :func:`disk_with_holes` with ``n_holes=2``: three boundary loops,
+    Euler characteristic -1.
+    """
+    return disk_with_holes(2, radius=radius, hole_radius=hole_radius, n=n)
+
+
+def two_components(
+    torus_kwargs: dict | None = None, sphere_subdivisions: int = 3
+) -> tuple[Array, Array]:
+    """A torus (:func:`torus`) and a unit sphere (:func:`sphere`) side by side, disjoint.
+
+    The sphere is centred at ``(R + r + 2, 0, 0)``; torus vertices come first.
+
+    Returns
+    -------
+    vertices : (n_t + n_s, 3) float64
+    faces : (m_t + m_s, 3) int64, outward normals; two components, total genus 1.
+    """
+    kw = dict(torus_kwargs or {})
+    vt, ft = torus(**kw)
+    vs, fs = sphere(sphere_subdivisions)
+    shift = np.abs(vt[:, 0]).max() + 2.0
+    vs = vs + np.array([shift, 0.0, 0.0])
+    return np.vstack([vt, vs]), np.vstack([ft, fs + len(vt)])
+
+
+# --------------------------------------------------------------------------------------------
+# transformations
+# --------------------------------------------------------------------------------------------
+
+
+def _as_vertices(vertices: Array) -> Array:
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] < 1:
+        raise ValueError(f"vertices must be an (n, d) array, got shape {v.shape}")
+    return v
+
+
+def _as_faces(faces: Array, n_vertices: int) -> Array:
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be an (m, 3) integer array, got shape {f.shape} ({f.dtype})")
+    f = f.astype(np.int64)
+    if f.size and (f.min() < 0 or f.max() >= n_vertices):
+        raise ValueError(
+            f"faces reference vertex {int(f.max() if f.max() >= n_vertices else f.min())}, "
+            f"but there are {n_vertices} vertices"
+        )
+    return f
+
+
+def rigid_motion(vertices: Array, seed: int = 0, scale: float = 1.0) -> Array:
+    """Apply a random proper rotation, a random translation and optionally a uniform scale.
+
+    ``x -> scale * Q x + t`` with ``Q`` uniform (Haar) in SO(d), ``t ~ N(0, L^2 I)`` where ``L``
+    is the bounding-box diagonal. Works in any dimension d; orientation is preserved.
+
+    Parameters
+    ----------
+    vertices : (n, d) array
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    scale : float
+        Uniform scale factor (> 0).
+
+    Returns
+    -------
+    (n, d) float64
+    """
+    v = _as_vertices(vertices)
+    scale = _check_positive("scale", scale)
+    d = v.shape[1]
+    rng = np.random.default_rng(seed)
+    q, rr = np.linalg.qr(rng.standard_normal((d, d)))
+    q = q * np.sign(np.diag(rr))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    size = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0))) if len(v) else 1.0
+    t = rng.standard_normal(d) * size
+    return scale * (v @ q.T) + t
+
+
+def permute(vertices: Array, faces: Array, seed: int = 0) -> tuple[Array, Array, Array]:
+    """Randomly renumber vertices, reorder faces and rotate each face's corners cyclically.
+
+    The surface and its orientation are unchanged.
+
+    Parameters
+    ----------
+    vertices : (n, d) array
+    faces : (m, 3) int array
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+
+    Returns
+    -------
+    vertices : (n, d) float64
+        ``new_vertices[i] == vertices[vertex_perm[i]]``.
+    faces : (m, 3) int64
+        Every new face, mapped back through ``vertex_perm``, is an old face up to a cyclic
+        rotation of its corners.
+    vertex_perm : (n,) int64
+        New vertex ``i`` is old vertex ``vertex_perm[i]``; an old per-vertex array ``x`` becomes
+        ``x[vertex_perm]``.
+    """
+    v = _as_vertices(vertices)
+    f = _as_faces(faces, len(v))
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(len(v)).astype(np.int64)
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    nf = inverse[f][rng.permutation(len(f))]
+    shift = rng.integers(0, 3, size=len(nf))
+    nf = np.take_along_axis(nf, (np.arange(3)[None, :] + shift[:, None]) % 3, axis=1)
+    return v[perm], nf, perm
+
+
+def subdivide(
+    vertices: Array,
+    faces: Array,
+    project: Callable[[Array], Array] | None = None,
+) -> tuple[Array, Array]:
+    """1-to-4 midpoint subdivision.
+
+    Old vertices keep their indices; the midpoint of edge ``k`` of the sorted unique edge list
+    (pairs ``i < j``, lexicographic) becomes vertex ``n + k``. Face ``(a, b, c)`` is replaced by
+    ``(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)`` so orientation is kept.
+
+    Parameters
+    ----------
+    vertices : (n, d) array
+    faces : (m, 3) int array
+    project : callable, optional
+        Maps the (k, d) array of new midpoints to points on the exact surface, e.g.
+        :func:`sphere_projection`; old vertices are not moved.
+
+    Returns
+    -------
+    vertices : (n + E, d) float64
+    faces : (4 m, 3) int64
+    """
+    v = _as_vertices(vertices)
+    f = _as_faces(faces, len(v))
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    edges, inv = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True)
+    inv = inv.reshape(3, -1).T + len(v)  # (m, 3): midpoint of edges (01, 12, 20)
+    mid = 0.5 * (v[edges[:, 0]] + v[edges[:, 1]])
+    if project is not None:
+        mid = np.asarray(project(mid), dtype=np.float64)
+        if mid.shape != (len(edges), v.shape[1]):
+            raise ValueError(
+                f"project must return an array of shape {(len(edges), v.shape[1])}, got {mid.shape}"
+            )
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    ab, bc, ca = inv[:, 0], inv[:, 1], inv[:, 2]
+    nf = np.concatenate([
+        np.column_stack([a, ab, ca]),
+        np.column_stack([ab, b, bc]),
+        np.column_stack([ca, bc, c]),
+        np.column_stack([ab, bc, ca]),
+    ])
+    return np.vstack([v, mid]), nf.astype(np.int64)
+
+
+def deform(vertices: Array, amplitude: float = 0.02, seed: int = 0, modes: int = 3) -> Array:
+    """Mild smooth non-rigid deformation by a low-frequency displacement field.
+
+    ``x -> x + amplitude * L * sum_k c_k sin(2 pi w_k . (x - x0) / L + phi_k)`` with ``L`` the
+    bounding-box diagonal, ``x0`` the centroid, random unit directions ``w_k``, random phases and
+    coefficient vectors ``c_k`` normalised so that ``sum_k |c_k| = 1``. Displacements are at most
+    ``amplitude * L`` and the displacement gradient is below ``2 pi amplitude``, so for
+    ``amplitude < 0.1`` the map stays a smooth bijection close to the identity.
+
+    Parameters
+    ----------
+    vertices : (n, d) array
+    amplitude : float
+        Relative size of the displacement (>= 0; 0 returns a copy).
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    modes : int
+        Number of sinusoidal modes (>= 1).
+
+    Returns
+    -------
+    (n, d) float64
+    """
+    v = _as_vertices(vertices)
+    if not np.isfinite(amplitude) or amplitude < 0:
+        raise ValueError(f"amplitude must be a finite number >= 0, got {amplitude!r}")
+    modes = _check_count("modes", modes, 1)
+    d = v.shape[1]
+    rng = np.random.default_rng(seed)
+    size = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    w = rng.standard_normal((modes, d))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    phase = rng.uniform(0, 2 * np.pi, modes)
+    c = rng.standard_normal((modes, d))
+    c /= np.linalg.norm(c, axis=1).sum()
+    arg = 2 * np.pi * ((v - v.mean(axis=0)) @ w.T) / size + phase  # (n, modes)
+    return v + amplitude * size * (np.sin(arg) @ c)
