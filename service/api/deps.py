@@ -1,0 +1,305 @@
+"""Dependencies shared by the route modules: settings, storage, auth, uploads, parameters.
+
+Routes stay thin: they take what they need from here, call :class:`service.storage.Storage` and
+:func:`service.loader.parse_mesh`, and turn records into :mod:`service.schemas` models.
+"""
+
+from __future__ import annotations
+
+import hmac
+import re
+import threading
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from fastapi import Depends, Query, Request, UploadFile
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from service.errors import ApiError
+from service.schemas import (
+    DEFAULT_KIND,
+    DescriptorKind,
+    JobOut,
+    MeshOut,
+    NeighborOut,
+    Topology,
+)
+from service.settings import Settings, get_settings
+
+__all__ = [
+    "SearchLimits",
+    "StorageProvider",
+    "get_settings",
+    "get_storage",
+    "require_write_access",
+    "require_multipart",
+    "read_upload",
+    "mesh_or_404",
+    "KindQuery",
+    "SettingsDep",
+]
+
+_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+_READ_CHUNK = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class SearchLimits:
+    """Limits of ``POST /v1/search``, which computes a descriptor while the client waits.
+
+    Parameters
+    ----------
+    max_vertices, max_faces : int
+        Largest query mesh; smaller than the upload caps because the computation is synchronous.
+    timeout_seconds : float
+        Wall-clock limit of the computation; the computing process is killed past it.
+    slots : int
+        Number of query computations that may run at the same time.
+    queue_seconds : float
+        How long a query waits for a free slot before it is refused with 503 ``busy``.
+    """
+
+    max_vertices: int = 100_000
+    max_faces: int = 200_000
+    timeout_seconds: float = 120.0
+    slots: int = 2
+    queue_seconds: float = 30.0
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> SearchLimits:
+        """The default limits, never above the upload caps of ``settings``."""
+        base = cls()
+        return cls(
+            max_vertices=min(base.max_vertices, settings.max_vertices),
+            max_faces=min(base.max_faces, settings.max_faces),
+            timeout_seconds=base.timeout_seconds,
+            slots=base.slots,
+            queue_seconds=base.queue_seconds,
+        )
+
+
+class StorageProvider:
+    """Creates the app's :class:`~service.storage.Storage` on first use (thread-safe).
+
+    Creating the app therefore touches no database (``openapi_export`` needs none); the first
+    request opens it and runs the migrations.
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self._settings = settings
+        self._storage: Any = None
+        self._lock = threading.Lock()
+
+    def get(self) -> Any:
+        if self._storage is None:
+            with self._lock:
+                if self._storage is None:
+                    from service.storage import Storage
+
+                    self._storage = Storage(self._settings)
+        return self._storage
+
+    def close(self) -> None:
+        """Dispose of the storage's engine if it was created."""
+        with self._lock:
+            storage, self._storage = self._storage, None
+        if storage is not None:
+            dispose = getattr(storage, "close", None) or getattr(storage, "dispose", None)
+            if callable(dispose):
+                dispose()
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def get_storage(request: Request) -> Any:
+    """The app's :class:`~service.storage.Storage` (one per app, sessions per call)."""
+    provider: StorageProvider = request.app.state.storage_provider
+    return provider.get()
+
+
+def get_runner(request: Request) -> Any:
+    """The app's :class:`service.api.isolated.IsolatedRunner` for query computations."""
+    return request.app.state.search_runner
+
+
+def get_search_limits(request: Request) -> SearchLimits:
+    """The app's :class:`SearchLimits`."""
+    limits: SearchLimits = request.app.state.search_limits
+    return limits
+
+
+_bearer = HTTPBearer(
+    auto_error=False,
+    description="Required on POST and DELETE when the server sets PHASEDNA_API_KEY.",
+)
+
+
+def require_write_access(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """Refuse a write without the right ``Authorization: Bearer <key>`` when a key is set."""
+    expected = settings.api_key
+    if not expected:
+        return
+    challenge = {"WWW-Authenticate": 'Bearer realm="phasedna"'}
+    if credentials is None:
+        raise ApiError(401, "unauthorized",
+                       "this server requires an API key for writes; send the header "
+                       "'Authorization: Bearer <key>'", headers=challenge)
+    if not hmac.compare_digest(credentials.credentials.encode(), expected.encode()):
+        raise ApiError(401, "unauthorized",
+                       "the API key in 'Authorization: Bearer' is wrong; use the key the server "
+                       "was started with (PHASEDNA_API_KEY)", headers=challenge)
+
+
+def require_multipart(request: Request) -> None:
+    """Refuse a body that is not ``multipart/form-data`` with 415 ``unsupported_media_type``."""
+    content_type = request.headers.get("content-type", "")
+    if content_type.split(";", 1)[0].strip().lower() != "multipart/form-data":
+        shown = content_type or "none"
+        raise ApiError(415, "unsupported_media_type",
+                       f"the request body must be multipart/form-data with the mesh in the field "
+                       f"'file', got content type {shown!r}")
+
+
+def read_upload(file: UploadFile, limit: int) -> bytes:
+    """Read an uploaded file part, at most ``limit`` bytes (a second guard after the streaming
+    limit of :mod:`service.api.body_limit`). Empty files are returned as ``b""``; the loader
+    refuses them with ``empty_mesh``."""
+    chunks: list[bytes] = []
+    total = 0
+    file.file.seek(0)
+    while True:
+        chunk = file.file.read(_READ_CHUNK)
+        if not chunk:
+            break
+        total += len(chunk)
+        if total > limit:
+            raise ApiError(413, "too_large",
+                           f"the uploaded file has more than {limit} bytes, the upload limit; "
+                           "upload a smaller or decimated mesh")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def is_valid_id(value: str) -> bool:
+    """True for a well-formed id (32 lower-case hex digits, a uuid4 hex)."""
+    return bool(_ID_RE.fullmatch(value))
+
+
+def mesh_or_404(storage: Any, mesh_id: str) -> Any:
+    """The stored mesh record, or 404 ``not_found`` (also for a malformed id)."""
+    record = storage.get_mesh(mesh_id) if is_valid_id(mesh_id) else None
+    if record is None:
+        raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}; list meshes with "
+                       "GET /v1/meshes")
+    return record
+
+
+def require_done(record: Any) -> None:
+    """409 ``not_ready`` unless the mesh's descriptors are computed."""
+    if record.status == "done":
+        return
+    if record.status == "failed":
+        raise ApiError(409, "not_ready",
+                       f"the descriptor computation of mesh {record.id} failed; see "
+                       f"GET /v1/jobs/{record.job_id} for the error")
+    raise ApiError(409, "not_ready",
+                   f"the descriptors of mesh {record.id} are not computed yet (status "
+                   f"{record.status!r}); poll GET /v1/jobs/{record.job_id} until it is 'done'")
+
+
+KindQuery = Annotated[
+    DescriptorKind,
+    Query(description="Descriptor kind to compare."),
+]
+
+DEFAULT_KIND_VALUE = DEFAULT_KIND
+
+
+def topology_dict(mesh: Any) -> dict[str, Any]:
+    """Topology of a ``SurfaceMesh`` as stored with the record."""
+    return {
+        "n_vertices": int(mesh.n_vertices),
+        "n_faces": int(mesh.n_faces),
+        "genus": int(mesh.genus),
+        "n_boundaries": int(mesh.n_boundaries),
+        "n_components": int(mesh.n_components),
+        "euler_characteristic": int(mesh.euler_characteristic),
+        "area": float(mesh.area),
+    }
+
+
+def mesh_out(record: Any) -> MeshOut:
+    """Response model of a ``MeshRecord``."""
+    return MeshOut(
+        id=record.id,
+        name=record.name,
+        label=record.label,
+        collection=record.collection,
+        sha256=record.sha256,
+        format=record.format,
+        size_bytes=record.size_bytes,
+        created_at=record.created_at,
+        status=record.status,
+        topology=Topology.model_validate(_topology_fields(record.topology)),
+        job_id=record.job_id,
+    )
+
+
+def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
+    keys = Topology.model_fields.keys()
+    return {k: topology[k] for k in keys if k in topology}
+
+
+def job_out(record: Any) -> JobOut:
+    """Response model of a ``JobRecord``."""
+    return JobOut(
+        id=record.id,
+        mesh_id=record.mesh_id,
+        status=record.status,
+        attempts=record.attempts,
+        error_code=record.error_code,
+        error_message=record.error_message,
+        created_at=record.created_at,
+        updated_at=record.updated_at,
+    )
+
+
+def neighbor_out(neighbor: Any) -> NeighborOut:
+    """Response model of a storage ``Neighbor``."""
+    return NeighborOut(id=neighbor.id, name=neighbor.name, label=neighbor.label,
+                       distance=float(neighbor.distance))
+
+
+def current_config(settings: Settings) -> Any:
+    """The ``DescriptorConfig`` this server computes with (``PHASEDNA_DESCRIPTOR_CONFIG`` or the
+    documented default)."""
+    from service.compute import load_config
+
+    return load_config(settings.descriptor_config)
+
+
+def config_kinds(config: Any) -> list[DescriptorKind]:
+    """Descriptor kinds produced under ``config``, in :class:`DescriptorKind` order."""
+    kinds = getattr(config, "kinds", None)
+    if not isinstance(kinds, tuple | list):
+        from service.compute import Descriptor
+
+        kinds = getattr(Descriptor, "kinds", None)
+    if not isinstance(kinds, tuple | list):
+        return list(DescriptorKind)
+    produced = {str(k) for k in kinds}
+    return [k for k in DescriptorKind if k.value in produced]
+
+
+def check_kind(settings: Settings, kind: DescriptorKind) -> None:
+    """422 ``invalid_request`` when the current config does not produce ``kind``."""
+    available = config_kinds(current_config(settings))
+    if kind not in available:
+        names = ", ".join(k.value for k in available)
+        raise ApiError(422, "invalid_request",
+                       f"descriptor kind {kind.value!r} is not computed by this server's "
+                       f"descriptor config; use one of: {names}")

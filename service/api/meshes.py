@@ -1,0 +1,266 @@
+"""Routes under ``/v1/meshes``: upload, list, read, delete, descriptor, spectrum, neighbours.
+
+Routes are plain ``def`` functions, so FastAPI runs them in its thread pool: parsing a mesh,
+SQLite calls and plotting never block the event loop.
+"""
+
+from __future__ import annotations
+
+import posixpath
+import threading
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, UploadFile
+
+from service.api.deps import (
+    SettingsDep,
+    check_kind,
+    get_storage,
+    mesh_or_404,
+    mesh_out,
+    neighbor_out,
+    read_upload,
+    require_done,
+    require_multipart,
+    require_write_access,
+    topology_dict,
+)
+from service.api.responses import problems
+from service.errors import ApiError
+from service.schemas import (
+    COLLECTION_PATTERN,
+    DEFAULT_COLLECTION,
+    DEFAULT_KIND,
+    DescriptorKind,
+    DescriptorOut,
+    MeshListOut,
+    MeshOut,
+    NeighborsOut,
+    SpectrumOut,
+    UploadOut,
+)
+
+router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
+
+StorageDep = Annotated[Any, Depends(get_storage)]
+MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
+
+# matplotlib's state is not thread-safe; plots are rendered one at a time.
+_PLOT_LOCK = threading.Lock()
+
+
+class PNGResponse(Response):
+    media_type = "image/png"
+
+
+def _clean(text: str | None) -> str | None:
+    if text is None:
+        return None
+    text = text.strip()
+    return text or None
+
+
+@router.post(
+    "",
+    operation_id="uploadMesh",
+    summary="Upload a mesh and queue its descriptor computation",
+    status_code=202,
+    response_model=UploadOut,
+    responses={
+        200: {"model": UploadOut,
+              "description": "The same bytes are already stored in this collection; no new job."},
+        202: {"description": "Stored; the descriptor job is queued."},
+        **problems(401, 413, 415, 422),
+    },
+    dependencies=[Depends(require_write_access), Depends(require_multipart)],
+)
+def upload_mesh(
+    response: Response,
+    settings: SettingsDep,
+    storage: StorageDep,
+    file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
+                                                 "(format sniffed from the content).")],
+    name: Annotated[str | None, Form(max_length=200, description="Display name "
+                                     "(default: the file name).")] = None,
+    label: Annotated[str | None, Form(max_length=100,
+                                      description="Class label, for benchmarks.")] = None,
+    collection: Annotated[str, Form(pattern=COLLECTION_PATTERN,
+                                    description="Collection the mesh belongs to.")]
+    = DEFAULT_COLLECTION,
+) -> UploadOut:
+    """Parse and validate the mesh, store its bytes and a queued job in one transaction.
+
+    Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
+    in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
+    computation is deferred.
+    """
+    from service.loader import parse_mesh
+
+    data = read_upload(file, settings.max_upload_bytes)
+    loaded = parse_mesh(data, file.filename, max_vertices=settings.max_vertices,
+                        max_faces=settings.max_faces)
+    filename = posixpath.basename((file.filename or "").replace("\\", "/"))
+    record, job_id, created = storage.add_mesh(
+        data,
+        loaded.format,
+        name=_clean(name) or _clean(filename),
+        label=_clean(label),
+        collection=collection,
+        topology=topology_dict(loaded.mesh),
+    )
+    response.status_code = 202 if created else 200
+    response.headers["Location"] = f"/v1/meshes/{record.id}"
+    return UploadOut(mesh=mesh_out(record), job_id=job_id, created=created)
+
+
+@router.get(
+    "",
+    operation_id="listMeshes",
+    summary="List stored meshes",
+    response_model=MeshListOut,
+    responses=problems(422),
+)
+def list_meshes(
+    storage: StorageDep,
+    collection: Annotated[str | None, Query(pattern=COLLECTION_PATTERN,
+                                            description="Only this collection.")] = None,
+    label: Annotated[str | None, Query(max_length=100, description="Only this label.")] = None,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+) -> MeshListOut:
+    """One page of meshes matching the filters, with the total count."""
+    records, total = storage.list_meshes(collection=collection, label=label, offset=offset,
+                                         limit=limit)
+    return MeshListOut(items=[mesh_out(r) for r in records], total=total, offset=offset,
+                       limit=limit)
+
+
+@router.get(
+    "/{mesh_id}",
+    operation_id="getMesh",
+    summary="Read a mesh's metadata, topology and status",
+    response_model=MeshOut,
+    responses=problems(404),
+)
+def get_mesh(mesh_id: MeshId, storage: StorageDep) -> MeshOut:
+    """Metadata, topology and computation status of one mesh."""
+    return mesh_out(mesh_or_404(storage, mesh_id))
+
+
+@router.delete(
+    "/{mesh_id}",
+    operation_id="deleteMesh",
+    summary="Delete a mesh with its descriptors, spectrum and job",
+    status_code=204,
+    response_class=Response,
+    responses=problems(401, 404),
+    dependencies=[Depends(require_write_access)],
+)
+def delete_mesh(mesh_id: MeshId, storage: StorageDep) -> Response:
+    """Delete the mesh; its bytes go when no other mesh references them."""
+    mesh_or_404(storage, mesh_id)
+    if not storage.delete_mesh(mesh_id):
+        raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}")
+    return Response(status_code=204)
+
+
+@router.get(
+    "/{mesh_id}/descriptor",
+    operation_id="getDescriptor",
+    summary="Read a stored descriptor vector",
+    response_model=DescriptorOut,
+    responses=problems(404, 409, 422),
+)
+def get_descriptor(
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    kind: Annotated[DescriptorKind, Query(description="Descriptor kind.")] = DEFAULT_KIND,
+) -> DescriptorOut:
+    """The vector of ``kind`` under the current descriptor config, and that config's hash."""
+    check_kind(settings, kind)
+    record = mesh_or_404(storage, mesh_id)
+    require_done(record)
+    found = storage.get_descriptor(record.id, kind.value)
+    if found is None:
+        raise ApiError(409, "not_ready",
+                       f"mesh {record.id} has no {kind.value!r} descriptor for the current "
+                       "descriptor config; it is computed when the mesh is re-indexed")
+    vector, config_hash = found
+    values = [float(x) for x in vector]
+    return DescriptorOut(mesh_id=record.id, kind=kind, config_hash=config_hash,
+                         length=len(values), vector=values)
+
+
+def _spectrum_or_409(storage: Any, mesh_id: str) -> tuple[Any, dict[str, Any]]:
+    record = mesh_or_404(storage, mesh_id)
+    require_done(record)
+    spectrum = storage.get_spectrum(record.id)
+    if spectrum is None:
+        raise ApiError(409, "not_ready",
+                       f"mesh {record.id} has no spectrum for the current descriptor config")
+    return record, spectrum
+
+
+@router.get(
+    "/{mesh_id}/spectrum",
+    operation_id="getSpectrum",
+    summary="Eigenvalues over the phase grid",
+    response_model=SpectrumOut,
+    responses=problems(404, 409),
+)
+def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
+    """Phases (S, G) and eigenvalues (S, k) of the grid, and the families of the plan."""
+    record, spectrum = _spectrum_or_409(storage, mesh_id)
+    return SpectrumOut(mesh_id=record.id, phases=spectrum.get("phases", []),
+                       eigenvalues=spectrum.get("eigenvalues", []),
+                       families=spectrum.get("families", []))
+
+
+@router.get(
+    "/{mesh_id}/spectrum.png",
+    operation_id="getSpectrumPlot",
+    summary="Plot of the eigenvalues against the phase, one panel per family",
+    response_class=PNGResponse,
+    responses={200: {"content": {"image/png": {"schema": {"type": "string",
+                                                           "format": "binary"}}},
+                     "description": "PNG image."},
+               **problems(404, 409)},
+)
+def get_spectrum_png(mesh_id: MeshId, storage: StorageDep) -> PNGResponse:
+    """Eigenvalues against the phase of each swept generator (PNG)."""
+    from service.plots import spectrum_png
+
+    _, spectrum = _spectrum_or_409(storage, mesh_id)
+    with _PLOT_LOCK:
+        png = spectrum_png(spectrum)
+    return PNGResponse(content=png)
+
+
+@router.get(
+    "/{mesh_id}/neighbors",
+    operation_id="getNeighbors",
+    summary="Nearest meshes in the same collection",
+    response_model=NeighborsOut,
+    responses=problems(404, 409, 422),
+)
+def get_neighbors(
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    k: Annotated[int, Query(ge=1, le=100, description="Number of neighbours.")] = 10,
+    kind: Annotated[DescriptorKind, Query(description="Descriptor kind.")] = DEFAULT_KIND,
+) -> NeighborsOut:
+    """The ``k`` nearest meshes of the collection by descriptor distance, ascending; the mesh
+    itself is excluded."""
+    check_kind(settings, kind)
+    record = mesh_or_404(storage, mesh_id)
+    require_done(record)
+    if storage.get_descriptor(record.id, kind.value) is None:
+        raise ApiError(409, "not_ready",
+                       f"mesh {record.id} has no {kind.value!r} descriptor for the current "
+                       "descriptor config")
+    found = storage.neighbors(record.id, k, kind.value)
+    return NeighborsOut(mesh_id=record.id, kind=kind, k=k, collection=record.collection,
+                        neighbors=[neighbor_out(n) for n in found])
+

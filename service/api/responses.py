@@ -1,0 +1,29 @@
+"""Declarations of error responses for the ``responses=`` of the routes (so openapi.yaml lists
+every status a route can answer)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from service.schemas import Problem
+
+_DESCRIPTIONS = {
+    400: "The request body could not be parsed (code bad_request).",
+    401: "API key missing or wrong (code unauthorized).",
+    404: "No such mesh or job; also for a malformed id (code not_found).",
+    409: "The descriptors are not computed yet, or their computation failed (code not_ready).",
+    413: "Body or mesh above the limits (code too_large).",
+    415: "Not a supported mesh format (unsupported_format) or the body is not multipart/form-data "
+         "(unsupported_media_type).",
+    422: "Invalid parameters (invalid_request) or a mesh that is not a valid surface "
+         "(invalid_mesh, non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor "
+         "cannot be computed (compute_failed).",
+    503: "Every query computation slot is busy (busy) or the database is unreachable "
+         "(unavailable); retry later.",
+    504: "The query descriptor took longer than the search timeout (compute_timeout).",
+}
+
+
+def problems(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` entries declaring :class:`Problem` bodies for ``statuses``."""
+    return {s: {"model": Problem, "description": _DESCRIPTIONS[s]} for s in statuses}

@@ -1,0 +1,104 @@
+"""Route ``POST /v1/search``: nearest stored meshes of an uploaded query mesh.
+
+The query is parsed with tighter caps than an upload (:class:`service.api.deps.SearchLimits`)
+because its descriptor is computed while the client waits, in a killable child process
+(:class:`service.api.isolated.IsolatedRunner`) with a timeout. The query is never stored.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, File, Form, UploadFile
+
+from service.api.deps import (
+    SearchLimits,
+    SettingsDep,
+    check_kind,
+    current_config,
+    get_runner,
+    get_search_limits,
+    get_storage,
+    neighbor_out,
+    read_upload,
+    require_multipart,
+    require_write_access,
+    topology_dict,
+)
+from service.api.isolated import (
+    ChildCrashed,
+    ChildFailed,
+    ChildTimeout,
+    RunnerBusy,
+    describe_arrays,
+)
+from service.api.responses import problems
+from service.errors import ApiError
+from service.schemas import (
+    COLLECTION_PATTERN,
+    DEFAULT_COLLECTION,
+    DEFAULT_KIND,
+    DescriptorKind,
+    SearchOut,
+    Topology,
+)
+
+router = APIRouter(prefix="/v1", tags=["search"])
+
+
+@router.post(
+    "/search",
+    operation_id="searchByMesh",
+    summary="Nearest stored meshes of an uploaded query mesh (not stored)",
+    response_model=SearchOut,
+    responses=problems(401, 413, 415, 422, 503, 504),
+    dependencies=[Depends(require_write_access), Depends(require_multipart)],
+)
+def search_by_mesh(
+    settings: SettingsDep,
+    storage: Annotated[Any, Depends(get_storage)],
+    runner: Annotated[Any, Depends(get_runner)],
+    limits: Annotated[SearchLimits, Depends(get_search_limits)],
+    file: Annotated[UploadFile, File(description="The query mesh: OBJ, PLY, STL or OFF.")],
+    k: Annotated[int, Form(ge=1, le=100, description="Number of neighbours.")] = 10,
+    kind: Annotated[DescriptorKind, Form(description="Descriptor kind.")] = DEFAULT_KIND,
+    collection: Annotated[str, Form(pattern=COLLECTION_PATTERN,
+                                    description="Collection searched.")] = DEFAULT_COLLECTION,
+) -> SearchOut:
+    """Compute the query's descriptor (bounded in size and time) and rank the collection."""
+    from service.compute import Descriptor
+    from service.loader import parse_mesh
+
+    check_kind(settings, kind)
+    data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
+    loaded = parse_mesh(data, file.filename, max_vertices=limits.max_vertices,
+                        max_faces=limits.max_faces)
+    mesh = loaded.mesh
+    config = current_config(settings)
+    try:
+        blob = runner.run(describe_arrays, mesh.vertices.copy(), mesh.faces.copy(),
+                          config.to_json())
+    except RunnerBusy as exc:
+        raise ApiError(503, "busy", f"every query computation slot ({exc.slots}) stayed busy "
+                       f"for {exc.seconds:g} s; retry later", headers={"Retry-After": "10"}
+                       ) from exc
+    except ChildTimeout as exc:
+        raise ApiError(504, "compute_timeout",
+                       f"the query descriptor took longer than {exc.seconds:g} s and was "
+                       f"stopped; query with a coarser mesh (it has {mesh.n_vertices} vertices) "
+                       "or upload it with POST /v1/meshes, which computes in the background"
+                       ) from exc
+    except ChildFailed as exc:
+        raise ApiError(422, "compute_failed",
+                       f"the descriptor of the query mesh could not be computed: {exc.message} "
+                       f"({exc.kind})") from exc
+    except ChildCrashed as exc:
+        raise ApiError(422, "compute_failed",
+                       "the descriptor computation of the query mesh crashed (exit code "
+                       f"{exc.exitcode}); the mesh may be too large for the server's memory"
+                       ) from exc
+    descriptor = Descriptor.from_bytes(blob)
+    found = storage.search(descriptor.vector(kind.value), k, kind.value, collection)
+    return SearchOut(kind=kind, k=k, collection=collection, config_hash=str(config.config_hash),
+                     topology=Topology.model_validate(topology_dict(mesh)),
+                     neighbors=[neighbor_out(n) for n in found])

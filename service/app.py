@@ -1,0 +1,130 @@
+"""The FastAPI application factory.
+
+>>> from service.settings import Settings
+>>> app = create_app(Settings(database_url="sqlite:///:memory:", workers=0))
+>>> sorted(app.openapi()["paths"])[:2]
+['/healthz', '/v1/config']
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+
+from service.api import api_router
+from service.api.body_limit import BodySizeLimitMiddleware
+from service.api.deps import SearchLimits, StorageProvider
+from service.api.isolated import IsolatedRunner
+from service.api.system import package_version
+from service.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
+from service.settings import Settings, get_settings
+
+DESCRIPTION = """\
+Shape retrieval with spectra of complex line bundle Laplacians.
+
+Upload triangle meshes (OBJ, PLY, STL, OFF); each is validated on upload and its descriptors
+(Shape-DNA and heat-kernel signatures, ordinary and extended over a grid of phases) are computed
+by background workers. Query nearest neighbours of a stored mesh or of an uploaded query mesh.
+
+Errors are `application/problem+json` with a stable `code`. When the server sets
+`PHASEDNA_API_KEY`, POST and DELETE need `Authorization: Bearer <key>`.
+"""
+
+TAGS = [
+    {"name": "meshes", "description": "Upload, list, read and delete meshes; descriptors, "
+                                      "spectra and neighbours of a stored mesh."},
+    {"name": "jobs", "description": "Background descriptor computations."},
+    {"name": "search", "description": "Search by an uploaded query mesh."},
+    {"name": "system", "description": "Health and configuration."},
+]
+
+
+def create_app(settings: Settings | None = None, *,
+               search_limits: SearchLimits | None = None) -> FastAPI:
+    """Build the phasedna API.
+
+    Parameters
+    ----------
+    settings : Settings, optional
+        Service settings; default :func:`service.settings.get_settings` (the environment). The
+        app's routes see exactly these settings (``get_settings`` is overridden with them).
+    search_limits : SearchLimits, optional
+        Caps and timeout of ``POST /v1/search``; default derived from ``settings``.
+
+    Returns
+    -------
+    FastAPI
+        The app. No database is touched until the first request that needs one (then the
+        migrations run); ``app.state.storage_provider.get()`` gives the ``Storage``.
+    """
+    settings = settings if settings is not None else get_settings()
+    limits = search_limits if search_limits is not None else SearchLimits.from_settings(settings)
+    provider = StorageProvider(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        yield
+        provider.close()
+
+    app = FastAPI(
+        title="phasedna",
+        version=package_version(),
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.storage_provider = provider
+    app.state.search_limits = limits
+    app.state.search_runner = IsolatedRunner(timeout_seconds=limits.timeout_seconds,
+                                             slots=limits.slots,
+                                             queue_seconds=limits.queue_seconds)
+    app.dependency_overrides[get_settings] = lambda: settings
+    install_error_handlers(app)
+    app.include_router(api_router)
+    app.add_middleware(
+        BodySizeLimitMiddleware,
+        limits={"/v1/meshes": settings.max_upload_bytes,
+                "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes)},
+    )
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            from fastapi.openapi.utils import get_openapi
+
+            schema = get_openapi(title=app.title, version=app.version,
+                                 description=app.description, routes=app.routes,
+                                 tags=app.openapi_tags)
+            app.openapi_schema = _problem_media_types(schema)
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+def _problem_media_types(schema: dict[str, Any]) -> dict[str, Any]:
+    """Declare every error body as ``application/problem+json`` with the ``Problem`` schema (what
+    the handlers send), and drop the framework's default 422 where no parameter can fail
+    validation (a route with only a string path id)."""
+    problem = {"schema": {"$ref": "#/components/schemas/Problem"}}
+    default_422 = {"$ref": "#/components/schemas/HTTPValidationError"}
+    for path_item in schema.get("paths", {}).values():
+        for operation in path_item.values():
+            if not isinstance(operation, dict):
+                continue
+            responses = operation.get("responses", {})
+            for status in list(responses):
+                if str(status)[0] not in "45":
+                    continue
+                content = responses[status].get("content") or {}
+                if any(c.get("schema") == default_422 for c in content.values()):
+                    del responses[status]
+                else:
+                    responses[status]["content"] = {PROBLEM_MEDIA_TYPE: dict(problem)}
+    components = schema.get("components", {}).get("schemas", {})
+    for name in ("HTTPValidationError", "ValidationError"):
+        components.pop(name, None)
+    return schema

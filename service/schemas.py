@@ -1,0 +1,203 @@
+"""Pydantic models of every HTTP response body (the ``components.schemas`` of openapi.yaml).
+
+Models are plain data: routes build them from :mod:`service.storage` records. Field names follow the
+solver's vocabulary (``n_vertices``, ``genus``, ``n_boundaries`` ...) so that the HTTP answer, the
+CLI's ``--json`` output and ``Descriptor.topology`` read the same.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+#: A collection name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit.
+COLLECTION_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+DEFAULT_COLLECTION = "default"
+
+JobStatus = Literal["queued", "running", "done", "failed"]
+
+
+class DescriptorKind(StrEnum):
+    """Descriptor vectors stored per mesh.
+
+    ``shapedna``: first eigenvalues of the ordinary Laplace-Beltrami operator (phase 0), scale
+    normalised; ``ext_shapedna``: the same over the whole phase grid; ``hks`` / ``ext_hks``: global
+    heat-kernel-signature features at phase 0 / over the grid.
+    """
+
+    shapedna = "shapedna"
+    ext_shapedna = "ext_shapedna"
+    hks = "hks"
+    ext_hks = "ext_hks"
+
+
+DEFAULT_KIND = DescriptorKind.ext_shapedna
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ValidationIssue(_Model):
+    """One invalid field of a request."""
+
+    loc: list[str | int] = Field(description="Where: e.g. ['query', 'k'] or ['body', 'file'].")
+    msg: str = Field(description="What is wrong with it.")
+    type: str = Field(description="Machine-readable kind of the problem, e.g. 'greater_than'.")
+
+
+class Problem(_Model):
+    """An error (RFC 9457 problem details) with a stable machine-readable ``code``."""
+
+    type: str = Field("about:blank", description="Problem type URI; 'about:blank' for all.")
+    title: str = Field(description="HTTP status phrase.")
+    status: int = Field(description="HTTP status code, repeated.")
+    code: str = Field(
+        description="Stable code clients branch on: unsupported_format, too_large, invalid_mesh, "
+        "non_manifold, degenerate_faces, empty_mesh, not_found, not_ready, unauthorized, "
+        "invalid_request, unsupported_media_type, method_not_allowed, bad_request, "
+        "compute_failed, compute_timeout, busy, unavailable, internal_error (mesh loading may "
+        "add more specific invalid-mesh codes)."
+    )
+    detail: str = Field(description="Human-readable explanation with the offending value.")
+    instance: str | None = Field(None, description="Request path that produced the error.")
+    errors: list[ValidationIssue] = Field(
+        default_factory=list, description="Invalid fields (invalid_request only)."
+    )
+
+
+class Topology(_Model):
+    """Topology and size of a validated surface mesh."""
+
+    n_vertices: int = Field(ge=0)
+    n_faces: int = Field(ge=0)
+    genus: int = Field(ge=0, description="Sum of the genera of the connected components.")
+    n_boundaries: int = Field(ge=0, description="Number of boundary loops.")
+    n_components: int = Field(ge=0)
+    euler_characteristic: int
+    area: float = Field(ge=0, description="Surface area in squared mesh units.")
+
+
+class MeshOut(_Model):
+    """A stored mesh and the state of its descriptor computation."""
+
+    id: str = Field(description="Mesh id (32 hex digits).")
+    name: str | None
+    label: str | None
+    collection: str
+    sha256: str = Field(description="SHA-256 of the uploaded bytes (hex).")
+    format: str = Field(description="Sniffed file format: obj, ply, stl or off.")
+    size_bytes: int = Field(ge=0)
+    created_at: str = Field(description="ISO 8601 timestamp (UTC).")
+    status: JobStatus = Field(description="State of the descriptor computation.")
+    topology: Topology
+    job_id: str | None = Field(description="Id of the job computing the descriptors.")
+
+
+class UploadOut(_Model):
+    """Answer to an upload: the mesh record and the job computing its descriptors."""
+
+    mesh: MeshOut
+    job_id: str | None
+    created: bool = Field(
+        description="False when the same bytes were already stored in this collection."
+    )
+
+
+class MeshListOut(_Model):
+    """One page of meshes, newest first."""
+
+    items: list[MeshOut]
+    total: int = Field(ge=0, description="Number of meshes matching the filters.")
+    offset: int = Field(ge=0)
+    limit: int = Field(ge=1)
+
+
+class JobOut(_Model):
+    """A descriptor-computation job."""
+
+    id: str
+    mesh_id: str
+    status: JobStatus
+    attempts: int = Field(ge=0)
+    error_code: str | None = Field(description="Set when status is 'failed'.")
+    error_message: str | None = Field(description="Set when status is 'failed'.")
+    created_at: str
+    updated_at: str
+
+
+class DescriptorOut(_Model):
+    """A stored descriptor vector (already weighted: compare with Euclidean distance)."""
+
+    mesh_id: str
+    kind: DescriptorKind
+    config_hash: str = Field(description="Hash of the DescriptorConfig that produced it.")
+    length: int = Field(ge=0)
+    vector: list[float]
+
+
+class SpectrumFamily(BaseModel):
+    """The rows of the phase grid where generator ``generator`` is swept, the others at 0."""
+
+    model_config = ConfigDict(extra="allow")
+
+    generator: int = Field(ge=0)
+    rows: list[int] = Field(description="Row indices into 'phases' and 'eigenvalues'.")
+    betas: list[float] = Field(description="Phase of the swept generator at each row, radians.")
+
+
+class SpectrumOut(_Model):
+    """Eigenvalues over the phase grid of a stored mesh."""
+
+    mesh_id: str
+    phases: list[list[float]] = Field(description="(S, G) phases per grid row, radians.")
+    eigenvalues: list[list[float]] = Field(description="(S, k) eigenvalues per grid row.")
+    families: list[SpectrumFamily]
+
+
+class NeighborOut(_Model):
+    """A mesh found near a query."""
+
+    id: str
+    name: str | None
+    label: str | None
+    distance: float = Field(ge=0, description="Euclidean distance of the descriptor vectors.")
+
+
+class NeighborsOut(_Model):
+    """Nearest meshes of a stored mesh in its collection, ascending distance, itself excluded."""
+
+    mesh_id: str
+    kind: DescriptorKind
+    k: int
+    collection: str
+    neighbors: list[NeighborOut]
+
+
+class SearchOut(_Model):
+    """Nearest stored meshes of an uploaded query mesh (the query is not stored)."""
+
+    kind: DescriptorKind
+    k: int
+    collection: str
+    config_hash: str
+    topology: Topology
+    neighbors: list[NeighborOut]
+
+
+class ConfigOut(_Model):
+    """The descriptor configuration the service computes with."""
+
+    version: str = Field(description="Descriptor config version.")
+    config_hash: str
+    config: dict[str, Any] = Field(description="The DescriptorConfig as JSON.")
+    kinds: list[DescriptorKind]
+
+
+class HealthOut(_Model):
+    """Liveness and database reachability."""
+
+    status: Literal["ok"]
+    version: str = Field(description="phasedna package version.")
