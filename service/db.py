@@ -1,0 +1,169 @@
+"""Database engine, sessions and migrations.
+
+Any SQLAlchemy URL works. For SQLite the engine is tuned for several processes sharing one file:
+
+- WAL journal (readers never block the writer), ``busy_timeout`` so a writer waits for the lock
+  instead of failing, and ``foreign_keys=ON`` so deletes cascade;
+- the driver's own transaction handling is switched off and SQLAlchemy emits ``BEGIN`` itself, so a
+  read transaction sees one snapshot; a session from :func:`write_session` starts with
+  ``BEGIN IMMEDIATE``, taking the write lock up front. A deferred transaction that reads first
+  and writes later can fail with "database is locked" when another process committed in between
+  (SQLite cannot upgrade a stale snapshot, and ``busy_timeout`` does not help there); taking the
+  lock first makes concurrent writers queue instead.
+
+The schema is only ever changed by the Alembic migrations shipped in ``service/alembic/``; see
+:func:`upgrade_database`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import StaticPool
+
+#: Directory holding ``env.py`` and ``versions/``; found from this file, never from the CWD.
+ALEMBIC_DIR = Path(__file__).resolve().parent / "alembic"
+
+#: Milliseconds an SQLite connection waits for a lock before giving up.
+SQLITE_BUSY_TIMEOUT_MS = 60_000
+
+#: Execution option that makes SQLAlchemy open the transaction with ``BEGIN IMMEDIATE`` on SQLite.
+WRITE_OPTION = "phasedna_write"
+
+
+def is_sqlite(url: str | URL) -> bool:
+    """True when ``url`` names an SQLite database."""
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def _sqlite_is_memory(url: URL) -> bool:
+    db = url.database or ""
+    return db in ("", ":memory:") or "mode=memory" in str(url)
+
+
+def make_engine(url: str | URL, **kwargs: Any) -> Engine:
+    """Create an engine for ``url`` (any SQLAlchemy URL).
+
+    For a file SQLite URL the parent folder is created if missing. An in-memory SQLite database
+    uses a single shared connection (it cannot be shared with worker processes).
+
+    Parameters
+    ----------
+    url : str or sqlalchemy URL
+    **kwargs
+        Passed to :func:`sqlalchemy.create_engine`.
+    """
+    u = make_url(url)
+    if u.get_backend_name() != "sqlite":
+        kwargs.setdefault("pool_pre_ping", True)
+        return create_engine(u, **kwargs)
+
+    connect_args = dict(kwargs.pop("connect_args", {}))
+    connect_args.setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000)
+    connect_args.setdefault("check_same_thread", False)
+    memory = _sqlite_is_memory(u)
+    if memory:
+        kwargs.setdefault("poolclass", StaticPool)
+    else:
+        Path(u.database or "").expanduser().resolve().parent.mkdir(parents=True, exist_ok=True)
+    engine = create_engine(u, connect_args=connect_args, **kwargs)
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        # SQLAlchemy, not the driver, decides where transactions begin (see module docstring).
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        try:
+            cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
+            if not memory:
+                cur.execute("PRAGMA journal_mode = WAL")
+                cur.execute("PRAGMA synchronous = NORMAL")
+            cur.execute("PRAGMA foreign_keys = ON")
+        finally:
+            cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        if conn.get_execution_options().get(WRITE_OPTION):
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+        else:
+            conn.exec_driver_sql("BEGIN")
+
+    return engine
+
+
+def session_factory(engine: Engine) -> sessionmaker[Session]:
+    """Session factory for read transactions (objects stay usable after commit)."""
+    return sessionmaker(bind=engine, expire_on_commit=False)
+
+
+def write_engine(engine: Engine) -> Engine:
+    """A view of ``engine`` whose transactions take the SQLite write lock at ``BEGIN``.
+
+    On other databases the option is ignored.
+    """
+    return engine.execution_options(**{WRITE_OPTION: True})
+
+
+@contextlib.contextmanager
+def write_session(engine: Engine) -> Iterator[Session]:
+    """A session in one write transaction: committed on success, rolled back on error.
+
+    >>> eng = make_engine("sqlite://")
+    >>> with write_session(eng) as s:
+    ...     _ = s.execute(__import__("sqlalchemy").text("select 1"))
+    """
+    with Session(bind=write_engine(engine), expire_on_commit=False) as session:
+        with session.begin():
+            yield session
+
+
+@contextlib.contextmanager
+def read_session(engine: Engine) -> Iterator[Session]:
+    """A session in one read transaction (a consistent snapshot on SQLite)."""
+    with Session(bind=engine, expire_on_commit=False) as session:
+        with session.begin():
+            yield session
+
+
+def alembic_config(engine: Engine | None = None) -> Any:
+    """An Alembic ``Config`` for the migrations shipped with the package.
+
+    When ``engine`` is given, migrations run on it (``config.attributes["engine"]``) instead of
+    an engine built from the settings.
+    """
+    from alembic.config import Config
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(ALEMBIC_DIR))
+    if engine is not None:
+        cfg.attributes["engine"] = engine
+        cfg.set_main_option(
+            "sqlalchemy.url", engine.url.render_as_string(hide_password=False).replace("%", "%%")
+        )
+    return cfg
+
+
+def upgrade_database(engine: Engine, revision: str = "head") -> None:
+    """Bring the schema of ``engine``'s database to ``revision`` (default: the newest).
+
+    Safe to call from several processes at once on SQLite: the migration runs in one
+    ``BEGIN IMMEDIATE`` transaction, so a second process waits and then finds nothing to do.
+    """
+    from alembic import command
+
+    command.upgrade(alembic_config(engine), revision)
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The Alembic revision the database is at, or None for an empty database."""
+    from alembic.runtime.migration import MigrationContext
+
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()

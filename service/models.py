@@ -1,0 +1,218 @@
+"""SQLAlchemy 2.0 models of the phasedna database.
+
+Tables
+------
+blobs               uploaded mesh bytes, content-addressed by sha256 (shared by equal uploads)
+meshes              one row per mesh in a collection (metadata, topology, status)
+descriptor_configs  every ``DescriptorConfig`` that produced stored data, keyed by its hash
+descriptors         one float32 vector per (mesh, kind, config hash)
+spectra             the spectrum JSON per (mesh, config hash)
+jobs                the work queue: one computation of one mesh under one config
+collection_state    per collection change counters, read by the nearest-neighbour cache
+
+The schema is created and changed only by the migrations in ``service/alembic/versions``; a test
+checks that these models and the migrations agree.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    BigInteger,
+    CheckConstraint,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.engine import Dialect
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+#: Job and mesh states.
+QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
+STATUSES = (QUEUED, RUNNING, DONE, FAILED)
+_STATUS_SQL = "status IN ('queued', 'running', 'done', 'failed')"
+
+ID_LEN = 32  # uuid4 hex
+SHA_LEN = 64  # sha256 hex
+NAME_LEN = 255
+COLLECTION_LEN = 100
+
+
+def utcnow() -> datetime:
+    """Current time, timezone-aware UTC."""
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timestamp stored as naive UTC and returned as timezone-aware UTC.
+
+    Storing naive UTC keeps SQLite's textual timestamps comparable with ``<`` in SQL (lease
+    expiry) and behaves the same on PostgreSQL ``timestamp without time zone``.
+    """
+
+    impl = DateTime
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError(f"naive datetime {value!r}: pass a timezone-aware UTC datetime")
+        return value.astimezone(UTC).replace(tzinfo=None)
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if isinstance(value, str):
+            value = datetime.fromisoformat(value)
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Blob(Base):
+    __tablename__ = "blobs"
+
+    sha256: Mapped[str] = mapped_column(String(SHA_LEN), primary_key=True)
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class DescriptorConfigRow(Base):
+    __tablename__ = "descriptor_configs"
+
+    config_hash: Mapped[str] = mapped_column(String(SHA_LEN), primary_key=True)
+    version: Mapped[str] = mapped_column(String(32))
+    config_json: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class CollectionState(Base):
+    """Change counters of one collection.
+
+    ``seq`` grows by one with every descriptor write (the written rows carry the new value), and
+    ``generation`` with every delete, so a cache can fetch only rows newer than what it holds,
+    or rebuild after deletes.
+    """
+
+    __tablename__ = "collection_state"
+
+    collection: Mapped[str] = mapped_column(String(COLLECTION_LEN), primary_key=True)
+    seq: Mapped[int] = mapped_column(BigInteger, default=0)
+    generation: Mapped[int] = mapped_column(BigInteger, default=0)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class Mesh(Base):
+    __tablename__ = "meshes"
+    __table_args__ = (
+        UniqueConstraint("collection", "sha256"),
+        Index(None, "collection", "label"),
+        Index(None, "collection", "created_at"),
+        Index(None, "sha256"),
+        CheckConstraint(_STATUS_SQL, name="status"),
+    )
+
+    id: Mapped[str] = mapped_column(String(ID_LEN), primary_key=True)
+    name: Mapped[str] = mapped_column(String(NAME_LEN))
+    label: Mapped[str | None] = mapped_column(String(NAME_LEN))
+    collection: Mapped[str] = mapped_column(String(COLLECTION_LEN))
+    sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256", ondelete="RESTRICT"))
+    format: Mapped[str] = mapped_column(String(8))
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    n_vertices: Mapped[int] = mapped_column(Integer)
+    n_faces: Mapped[int] = mapped_column(Integer)
+    genus: Mapped[int] = mapped_column(Integer)
+    n_boundaries: Mapped[int] = mapped_column(Integer)
+    n_components: Mapped[int] = mapped_column(Integer)
+    euler_characteristic: Mapped[int] = mapped_column(Integer)
+    area: Mapped[float] = mapped_column(Float)
+    status: Mapped[str] = mapped_column(String(16), default=QUEUED)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class DescriptorRow(Base):
+    __tablename__ = "descriptors"
+    __table_args__ = (
+        UniqueConstraint("mesh_id", "kind", "config_hash"),
+        Index(None, "collection", "kind", "config_hash", "seq"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    mesh_id: Mapped[str] = mapped_column(ForeignKey("meshes.id", ondelete="CASCADE"))
+    #: Copy of the mesh's collection (immutable), so a collection's matrix is one indexed scan.
+    collection: Mapped[str] = mapped_column(String(COLLECTION_LEN))
+    kind: Mapped[str] = mapped_column(String(32))
+    config_hash: Mapped[str] = mapped_column(
+        ForeignKey("descriptor_configs.config_hash", ondelete="RESTRICT")
+    )
+    dim: Mapped[int] = mapped_column(Integer)
+    #: Little-endian float32 values, ``dim * 4`` bytes.
+    vector: Mapped[bytes] = mapped_column(LargeBinary)
+    seq: Mapped[int] = mapped_column(BigInteger)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class SpectrumRow(Base):
+    __tablename__ = "spectra"
+    __table_args__ = (UniqueConstraint("mesh_id", "config_hash"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    mesh_id: Mapped[str] = mapped_column(ForeignKey("meshes.id", ondelete="CASCADE"))
+    config_hash: Mapped[str] = mapped_column(
+        ForeignKey("descriptor_configs.config_hash", ondelete="RESTRICT")
+    )
+    #: ``Descriptor.spectrum_json()`` serialised as JSON text.
+    data: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+    __table_args__ = (
+        Index(None, "status", "lease_expires_at"),
+        Index(None, "mesh_id"),
+        CheckConstraint(_STATUS_SQL, name="status"),
+    )
+
+    id: Mapped[str] = mapped_column(String(ID_LEN), primary_key=True)
+    mesh_id: Mapped[str] = mapped_column(ForeignKey("meshes.id", ondelete="CASCADE"))
+    config_hash: Mapped[str] = mapped_column(
+        ForeignKey("descriptor_configs.config_hash", ondelete="RESTRICT")
+    )
+    status: Mapped[str] = mapped_column(String(16), default=QUEUED)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    #: Worker holding the job (``host:pid:n``) and the token of its current claim.
+    lease_owner: Mapped[str | None] = mapped_column(String(128))
+    lease_token: Mapped[str | None] = mapped_column(String(ID_LEN))
+    lease_expires_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    error_code: Mapped[str | None] = mapped_column(String(64))
+    error_message: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime())

@@ -1,0 +1,577 @@
+"""Storage: meshes, descriptors, spectra, jobs and nearest neighbours behind one object.
+
+>>> from service.settings import Settings
+>>> st = Storage(Settings(database_url="sqlite://", workers=0))
+>>> st.list_meshes()
+([], 0)
+
+:class:`Storage` opens (and migrates) the database named by the settings. Each public method is one
+short transaction, so a ``Storage`` can be shared by the threads of one process; every process
+(API server, each worker) makes its own.
+
+Errors the API maps to responses are :class:`StorageError` with a stable ``code`` and an HTTP
+``status``: ``not_found`` (404), ``not_ready`` (409: descriptors not computed yet or the job
+failed), ``unknown_kind`` (422), ``dimension_mismatch`` (422), ``invalid_request`` (422).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import delete, exists, func, select, update
+
+from service import compute
+from service.db import make_engine, read_session, upgrade_database, write_session
+from service.jobs import (
+    bump_collection,
+    count_by_status,
+    enqueue,
+    ensure_collection,
+    ensure_config,
+    new_id,
+    retry_conflicts,
+)
+from service.models import (
+    COLLECTION_LEN,
+    DONE,
+    FAILED,
+    NAME_LEN,
+    QUEUED,
+    Blob,
+    DescriptorRow,
+    Job,
+    Mesh,
+    SpectrumRow,
+    utcnow,
+)
+from service.neighbors import Neighbor, NeighborIndex
+from service.settings import Settings
+
+__all__ = [
+    "JobRecord",
+    "MeshRecord",
+    "Neighbor",
+    "Storage",
+    "StorageError",
+    "TOPOLOGY_KEYS",
+]
+
+_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+_COLLECTION_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+TOPOLOGY_KEYS = (
+    "n_vertices",
+    "n_faces",
+    "genus",
+    "n_boundaries",
+    "n_components",
+    "euler_characteristic",
+    "area",
+)
+FORMATS = ("obj", "ply", "stl", "off")
+MAX_K = 1000
+MAX_LIST = 1000
+
+
+class StorageError(Exception):
+    """A request the storage cannot serve.
+
+    Attributes
+    ----------
+    code : str
+        Stable machine-readable code (see the module docstring).
+    message : str
+        What went wrong and what to do.
+    status : int
+        Suggested HTTP status.
+    """
+
+    def __init__(self, code: str, message: str, status: int) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.status = status
+
+    def __repr__(self) -> str:
+        return f"StorageError({self.code!r}, {self.message!r}, {self.status})"
+
+
+@dataclass(frozen=True)
+class MeshRecord:
+    """A stored mesh (metadata only; the bytes are in :meth:`Storage.get_mesh_bytes`)."""
+
+    id: str
+    name: str
+    label: str | None
+    collection: str
+    sha256: str
+    format: str
+    size_bytes: int
+    created_at: str
+    status: str
+    topology: dict[str, Any]
+    job_id: str | None
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """A computation job."""
+
+    id: str
+    mesh_id: str
+    status: str
+    attempts: int
+    error_code: str | None
+    error_message: str | None
+    created_at: str
+    updated_at: str
+
+
+def _iso(t: datetime) -> str:
+    return t.isoformat()
+
+
+def is_valid_id(value: Any) -> bool:
+    """True for a uuid4-hex string as used for mesh and job ids."""
+    return isinstance(value, str) and bool(_ID_RE.match(value))
+
+
+def _latest_job_id() -> Any:
+    return (
+        select(Job.id)
+        .where(Job.mesh_id == Mesh.id)
+        .order_by(Job.created_at.desc(), Job.id.desc())
+        .limit(1)
+        .correlate(Mesh)
+        .scalar_subquery()
+    )
+
+
+def _mesh_record(m: Mesh, job_id: str | None) -> MeshRecord:
+    return MeshRecord(
+        id=m.id,
+        name=m.name,
+        label=m.label,
+        collection=m.collection,
+        sha256=m.sha256,
+        format=m.format,
+        size_bytes=int(m.size_bytes),
+        created_at=_iso(m.created_at),
+        status=m.status,
+        topology={
+            "n_vertices": int(m.n_vertices),
+            "n_faces": int(m.n_faces),
+            "genus": int(m.genus),
+            "n_boundaries": int(m.n_boundaries),
+            "n_components": int(m.n_components),
+            "euler_characteristic": int(m.euler_characteristic),
+            "area": float(m.area),
+        },
+        job_id=job_id,
+    )
+
+
+def _job_record(j: Job) -> JobRecord:
+    return JobRecord(
+        id=j.id,
+        mesh_id=j.mesh_id,
+        status=j.status,
+        attempts=int(j.attempts),
+        error_code=j.error_code,
+        error_message=j.error_message,
+        created_at=_iso(j.created_at),
+        updated_at=_iso(j.updated_at),
+    )
+
+
+def _check_text(field: str, value: Any, limit: int, optional: bool = False) -> str | None:
+    if value is None and optional:
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise StorageError("invalid_request", f"{field} must be a non-empty string", 422)
+    if len(value) > limit or not value.isprintable():
+        raise StorageError(
+            "invalid_request",
+            f"{field} must be at most {limit} printable characters (got {len(value)})",
+            422,
+        )
+    return value
+
+
+def check_collection(collection: Any) -> str:
+    """Validate a collection name: 1-100 characters of letters, digits, ``.``, ``_``, ``-``."""
+    if (
+        not isinstance(collection, str)
+        or len(collection) > COLLECTION_LEN
+        or not _COLLECTION_RE.match(collection)
+    ):
+        raise StorageError(
+            "invalid_request",
+            f"collection {collection!r} is not valid: use 1-{COLLECTION_LEN} letters, digits, "
+            "'.', '_' or '-', starting with a letter or digit",
+            422,
+        )
+    return collection
+
+
+def _check_topology(topology: Any) -> dict[str, Any]:
+    if not isinstance(topology, dict):
+        raise StorageError("invalid_request", "topology must be a dict", 422)
+    missing = [k for k in TOPOLOGY_KEYS if k not in topology]
+    if missing:
+        raise StorageError(
+            "invalid_request", f"topology lacks {missing}; give SurfaceMesh.topology()", 422
+        )
+    out: dict[str, Any] = {k: int(topology[k]) for k in TOPOLOGY_KEYS if k != "area"}
+    area = float(topology["area"])
+    if not np.isfinite(area) or area <= 0:
+        raise StorageError("invalid_request", f"topology area {area} must be positive", 422)
+    out["area"] = area
+    return out
+
+
+class Storage:
+    """Database access for the service.
+
+    Parameters
+    ----------
+    settings : Settings
+        ``database_url`` selects the database; ``descriptor_config`` the configuration whose
+        descriptors are served (default: ``DescriptorConfig()``); ``max_attempts`` bounds retries.
+
+    The schema is brought to the newest migration on construction.
+    """
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.engine = make_engine(settings.database_url)
+        upgrade_database(self.engine)
+        self.config = compute.load_config(settings.descriptor_config)
+        self.config_hash: str = self.config.config_hash
+        ensure_config(
+            self.engine, self.config_hash, str(self.config.version), self.config.to_json()
+        )
+        self.index = NeighborIndex(self.engine, self.config_hash)
+
+    def close(self) -> None:
+        """Release the database connections."""
+        self.engine.dispose()
+
+    def __enter__(self) -> Storage:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- meshes ------------------------------------------------------------------------------
+    def add_mesh(
+        self,
+        data: bytes,
+        fmt: str,
+        *,
+        name: str,
+        label: str | None = None,
+        collection: str = "default",
+        topology: dict[str, Any],
+    ) -> tuple[MeshRecord, str, bool]:
+        """Store an uploaded mesh and queue its computation, in one transaction.
+
+        Equal bytes in the same collection are stored once: the existing record and its job are
+        returned with ``created=False`` and no new job is queued. The bytes themselves are kept
+        once per sha256 across collections.
+
+        Parameters
+        ----------
+        data : bytes
+            The file as uploaded (already validated by the loader).
+        fmt : {"obj", "ply", "stl", "off"}
+            Sniffed format.
+        name, label, collection : str
+            Display name, optional class label, collection name.
+        topology : dict
+            ``SurfaceMesh.topology()`` of the parsed mesh.
+
+        Returns
+        -------
+        (MeshRecord, job_id, created)
+        """
+        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) == 0:
+            raise StorageError("invalid_request", "mesh data must be non-empty bytes", 422)
+        data = bytes(data)
+        if fmt not in FORMATS:
+            raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
+        name = _check_text("name", name, NAME_LEN)  # type: ignore[assignment]
+        label = _check_text("label", label, NAME_LEN, optional=True)
+        collection = check_collection(collection)
+        topo = _check_topology(topology)
+        sha = hashlib.sha256(data).hexdigest()
+
+        def tx() -> tuple[MeshRecord, str, bool]:
+            now = utcnow()
+            with write_session(self.engine) as s:
+                found = s.execute(
+                    select(Mesh, _latest_job_id()).where(
+                        Mesh.collection == collection, Mesh.sha256 == sha
+                    )
+                ).first()
+                if found is not None:
+                    mesh, job_id = found
+                    return _mesh_record(mesh, job_id), job_id, False
+                if s.get(Blob, sha) is None:
+                    s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
+                ensure_collection(s, collection)
+                mesh = Mesh(
+                    id=new_id(),
+                    name=name,
+                    label=label,
+                    collection=collection,
+                    sha256=sha,
+                    format=fmt,
+                    size_bytes=len(data),
+                    status=QUEUED,
+                    created_at=now,
+                    updated_at=now,
+                    **topo,
+                )
+                s.add(mesh)
+                s.flush()
+                job_id = enqueue(s, mesh.id, self.config_hash)
+                return _mesh_record(mesh, job_id), job_id, True
+
+        return retry_conflicts(tx)
+
+    def get_mesh(self, mesh_id: str) -> MeshRecord | None:
+        """The mesh with this id; None if absent or if ``mesh_id`` is not a valid id."""
+        if not is_valid_id(mesh_id):
+            return None
+        with read_session(self.engine) as s:
+            found = s.execute(select(Mesh, _latest_job_id()).where(Mesh.id == mesh_id)).first()
+            return None if found is None else _mesh_record(found[0], found[1])
+
+    def get_mesh_bytes(self, mesh_id: str) -> bytes | None:
+        """The uploaded bytes of a mesh, or None."""
+        if not is_valid_id(mesh_id):
+            return None
+        with read_session(self.engine) as s:
+            data = s.execute(
+                select(Blob.data).join(Mesh, Mesh.sha256 == Blob.sha256).where(Mesh.id == mesh_id)
+            ).scalar_one_or_none()
+            return None if data is None else bytes(data)
+
+    def list_meshes(
+        self,
+        collection: str | None = None,
+        label: str | None = None,
+        offset: int = 0,
+        limit: int = 50,
+    ) -> tuple[list[MeshRecord], int]:
+        """A page of meshes (oldest first) and the total count matching the filters."""
+        if not isinstance(offset, int) or offset < 0:
+            raise StorageError("invalid_request", f"offset {offset!r} must be >= 0", 422)
+        if not isinstance(limit, int) or not 1 <= limit <= MAX_LIST:
+            raise StorageError(
+                "invalid_request", f"limit {limit!r} must be between 1 and {MAX_LIST}", 422
+            )
+        conds = []
+        if collection is not None:
+            conds.append(Mesh.collection == collection)
+        if label is not None:
+            conds.append(Mesh.label == label)
+        with read_session(self.engine) as s:
+            total = int(
+                s.execute(select(func.count()).select_from(Mesh).where(*conds)).scalar_one()
+            )
+            rows = s.execute(
+                select(Mesh, _latest_job_id())
+                .where(*conds)
+                .order_by(Mesh.created_at, Mesh.id)
+                .offset(offset)
+                .limit(limit)
+            ).all()
+        return [_mesh_record(m, j) for m, j in rows], total
+
+    def delete_mesh(self, mesh_id: str) -> bool:
+        """Delete a mesh with its descriptors, spectra and jobs, and its bytes when no other
+        mesh uses them. False if there was no such mesh."""
+        if not is_valid_id(mesh_id):
+            return False
+
+        def tx() -> bool:
+            with write_session(self.engine) as s:
+                found = s.execute(
+                    select(Mesh.sha256, Mesh.collection).where(Mesh.id == mesh_id)
+                ).first()
+                if found is None:
+                    return False
+                sha, collection = found
+                # descriptors, spectra and jobs go by ON DELETE CASCADE
+                s.execute(delete(Mesh).where(Mesh.id == mesh_id))
+                s.execute(
+                    delete(Blob).where(Blob.sha256 == sha, ~exists().where(Mesh.sha256 == sha))
+                )
+                bump_collection(s, collection, deleted=True)
+                return True
+
+        return retry_conflicts(tx)
+
+    # -- jobs ----------------------------------------------------------------------------------
+    def get_job(self, job_id: str) -> JobRecord | None:
+        """The job with this id; None if absent or malformed."""
+        if not is_valid_id(job_id):
+            return None
+        with read_session(self.engine) as s:
+            job = s.get(Job, job_id)
+            return None if job is None else _job_record(job)
+
+    def job_counts(self) -> dict[str, int]:
+        """Number of jobs per status: ``{"queued": .., "running": .., "done": .., "failed": ..}``."""
+        return count_by_status(self.engine)
+
+    def requeue_missing(self, collection: str | None = None) -> int:
+        """Queue a job for every mesh that has no descriptors under the current configuration
+        and no queued or running job (e.g. after the configuration changed, or to retry failed
+        meshes). Returns the number of jobs queued."""
+        have = select(DescriptorRow.mesh_id).where(DescriptorRow.config_hash == self.config_hash)
+        pending = select(Job.mesh_id).where(
+            Job.config_hash == self.config_hash, Job.status.in_(("queued", "running"))
+        )
+
+        def tx() -> int:
+            with write_session(self.engine) as s:
+                q = select(Mesh.id).where(Mesh.id.not_in(have), Mesh.id.not_in(pending))
+                if collection is not None:
+                    q = q.where(Mesh.collection == collection)
+                ids = list(s.execute(q).scalars())
+                for mesh_id in ids:
+                    enqueue(s, mesh_id, self.config_hash)
+                    s.execute(
+                        update(Mesh)
+                        .where(Mesh.id == mesh_id)
+                        .values(status=QUEUED, updated_at=utcnow())
+                    )
+                return len(ids)
+
+        return retry_conflicts(tx)
+
+    # -- descriptors ---------------------------------------------------------------------------
+    def get_descriptor(self, mesh_id: str, kind: str) -> tuple[np.ndarray, str] | None:
+        """The float32 vector of ``kind`` for ``mesh_id`` under the current configuration, and
+        that configuration's hash; None if not (yet) computed."""
+        if not is_valid_id(mesh_id):
+            return None
+        with read_session(self.engine) as s:
+            row = s.execute(
+                select(DescriptorRow.vector, DescriptorRow.dim).where(
+                    DescriptorRow.mesh_id == mesh_id,
+                    DescriptorRow.kind == kind,
+                    DescriptorRow.config_hash == self.config_hash,
+                )
+            ).first()
+        if row is None:
+            return None
+        vec = np.frombuffer(bytes(row[0]), dtype="<f4").astype(np.float32)
+        if vec.size != int(row[1]):
+            raise RuntimeError(f"descriptor {kind!r} of {mesh_id} is corrupt")
+        return vec, self.config_hash
+
+    def descriptor_kinds(self, mesh_id: str) -> list[str]:
+        """Kinds stored for ``mesh_id`` under the current configuration (sorted)."""
+        if not is_valid_id(mesh_id):
+            return []
+        with read_session(self.engine) as s:
+            return sorted(
+                s.execute(
+                    select(DescriptorRow.kind).where(
+                        DescriptorRow.mesh_id == mesh_id,
+                        DescriptorRow.config_hash == self.config_hash,
+                    )
+                ).scalars()
+            )
+
+    def get_spectrum(self, mesh_id: str) -> dict[str, Any] | None:
+        """``Descriptor.spectrum_json()`` of ``mesh_id`` under the current configuration."""
+        if not is_valid_id(mesh_id):
+            return None
+        with read_session(self.engine) as s:
+            text = s.execute(
+                select(SpectrumRow.data).where(
+                    SpectrumRow.mesh_id == mesh_id, SpectrumRow.config_hash == self.config_hash
+                )
+            ).scalar_one_or_none()
+        return None if text is None else json.loads(text)
+
+    # -- nearest neighbours ------------------------------------------------------------------
+    def _check_k(self, k: Any) -> int:
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_K:
+            raise StorageError("invalid_request", f"k={k!r} must be between 1 and {MAX_K}", 422)
+        return int(k)
+
+    def neighbors(self, mesh_id: str, k: int, kind: str) -> list[Neighbor]:
+        """The ``k`` meshes of the same collection nearest to ``mesh_id`` by ``kind`` descriptor
+        (Euclidean), nearest first, the mesh itself excluded.
+
+        Raises
+        ------
+        StorageError
+            ``not_found`` (no such mesh), ``not_ready`` (its descriptors are not computed, or
+            its job failed), ``unknown_kind``, ``invalid_request`` (bad k).
+        """
+        k = self._check_k(k)
+        mesh = self.get_mesh(mesh_id)
+        if mesh is None:
+            raise StorageError("not_found", f"no mesh with id {mesh_id!r}", 404)
+        vec = self.index.vector_of(mesh.collection, kind, mesh.id)
+        if vec is None:
+            self._raise_missing(mesh, kind)
+        return self.index.query(mesh.collection, kind, vec, k, exclude=mesh.id)  # type: ignore[arg-type]
+
+    def _raise_missing(self, mesh: MeshRecord, kind: str) -> None:
+        kinds = self.descriptor_kinds(mesh.id)
+        if kinds:
+            raise StorageError(
+                "unknown_kind", f"unknown descriptor kind {kind!r}; available: {kinds}", 422
+            )
+        if mesh.status == FAILED:
+            job = self.get_job(mesh.job_id) if mesh.job_id else None
+            why = f" ({job.error_code}: {job.error_message})" if job else ""
+            raise StorageError(
+                "not_ready", f"mesh {mesh.id} has no descriptors: its job failed{why}", 409
+            )
+        if mesh.status == DONE:
+            raise StorageError(
+                "not_ready",
+                f"mesh {mesh.id} has no descriptors under the current configuration; "
+                "queue it again (requeue_missing)",
+                409,
+            )
+        raise StorageError(
+            "not_ready",
+            f"descriptors of mesh {mesh.id} are not computed yet (status {mesh.status}); "
+            "retry when its job is done",
+            409,
+        )
+
+    def search(self, vector: Any, k: int, kind: str, collection: str = "default") -> list[Neighbor]:
+        """The ``k`` meshes of ``collection`` nearest to a query ``vector`` of ``kind``.
+
+        Raises
+        ------
+        StorageError
+            ``invalid_request`` (bad k, vector not 1-D finite), ``dimension_mismatch``.
+        """
+        k = self._check_k(k)
+        check_collection(collection)
+        q = np.asarray(vector, dtype=np.float64)
+        if q.ndim != 1 or q.size == 0 or not np.all(np.isfinite(q)):
+            raise StorageError(
+                "invalid_request", "the query vector must be a non-empty 1-D finite array", 422
+            )
+        try:
+            return self.index.query(collection, kind, q.astype(np.float32), k)
+        except ValueError as exc:
+            raise StorageError("dimension_mismatch", str(exc), 422) from exc
