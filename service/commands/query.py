@@ -1,0 +1,86 @@
+"""``phasedna query MESH --db URL [-k N] [--kind KIND]``: nearest neighbours straight from a
+database (no server)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from service.commands import CliError, load_mesh_file
+from service.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "query", help="nearest stored meshes of a mesh file, read from a database",
+        description="Compute the descriptor of MESH and rank the meshes of a collection in the "
+                    "database by descriptor distance.")
+    parser.add_argument("mesh", metavar="MESH", help="query mesh file (OBJ, PLY, STL or OFF)")
+    parser.add_argument("--db", required=True, metavar="URL",
+                        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db")
+    parser.add_argument("-k", type=int, default=10, help="number of neighbours (default 10)")
+    parser.add_argument("--kind", default=DEFAULT_KIND.value,
+                        choices=[k.value for k in DescriptorKind],
+                        help=f"descriptor kind (default {DEFAULT_KIND.value})")
+    parser.add_argument("--collection", default=DEFAULT_COLLECTION,
+                        help=f"collection searched (default {DEFAULT_COLLECTION!r})")
+    parser.add_argument("--json", action="store_true", help="print the neighbours as JSON")
+    parser.set_defaults(run=run)
+
+
+def _require_existing_sqlite(url: str) -> None:
+    from sqlalchemy.engine import make_url
+
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
+        if not Path(parsed.database).exists():
+            raise CliError(f"no database at {parsed.database}; index meshes first or pass the "
+                           "right --db URL")
+
+
+def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
+    """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``."""
+    from service.api.deps import config_kinds
+    from service.compute import describe_mesh, load_config
+    from service.settings import Settings
+    from service.storage import Storage
+
+    if k < 1:
+        raise CliError(f"-k {k} must be at least 1", status=2)
+    try:
+        settings = Settings(database_url=db, workers=0)
+    except ValueError as exc:
+        raise CliError(str(exc), status=2) from exc
+    _require_existing_sqlite(db)
+    config = load_config(settings.descriptor_config)
+    available = [x.value for x in config_kinds(config)]
+    if kind not in available:
+        raise CliError(f"kind {kind!r} is not computed by the configured descriptor config; "
+                       f"use one of: {', '.join(available)}", status=2)
+    loaded = load_mesh_file(path, max_vertices=settings.max_vertices,
+                            max_faces=settings.max_faces)
+    vector = describe_mesh(loaded.mesh, config).vector(kind)
+    storage = Storage(settings)
+    found = storage.search(vector, k, kind, collection)
+    return [{"rank": i + 1, "id": n.id, "name": n.name, "label": n.label,
+             "distance": float(n.distance)} for i, n in enumerate(found)]
+
+
+def run(args: argparse.Namespace) -> int:
+    rows = query_file(args.mesh, args.db, args.k, args.kind, args.collection)
+    if args.json:
+        json.dump(rows, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    if not rows:
+        print(f"no meshes with a {args.kind} descriptor in collection {args.collection!r}")
+        return 0
+    print(f"{'rank':>4}  {'distance':>12}  {'id':<32}  name  [label]")
+    for row in rows:
+        label = f"  [{row['label']}]" if row["label"] else ""
+        print(f"{row['rank']:>4}  {row['distance']:12.6g}  {row['id']:<32}  "
+              f"{row['name'] or '-'}{label}")
+    return 0

@@ -1,0 +1,91 @@
+"""``phasedna serve``: the HTTP API (uvicorn) plus N job-worker processes.
+
+Start-up order: settings -> database migrations (once, here, so that workers never race on them)
+-> worker processes -> HTTP server. SIGINT or SIGTERM stops the server gracefully (in-flight
+requests finish), then the workers are stopped; queued jobs stay in the database and are resumed
+at the next start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from types import FrameType
+from typing import Any
+
+from service.commands import CliError
+
+
+class _Terminated(Exception):
+    """Raised by the SIGTERM handler once uvicorn has shut down."""
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "serve", help="run the HTTP API and the descriptor workers",
+        description="Serve the phasedna HTTP API with N worker processes computing descriptors. "
+                    "Options override the PHASEDNA_* environment.")
+    parser.add_argument("--host", help="bind address (default PHASEDNA_HOST or 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="port (default PHASEDNA_PORT or 8000)")
+    parser.add_argument("--db", metavar="URL",
+                        help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="descriptor worker processes (default PHASEDNA_WORKERS or 2)")
+    parser.add_argument("--log-level", default="info",
+                        choices=["critical", "error", "warning", "info", "debug"],
+                        help="uvicorn log level (default info)")
+    parser.set_defaults(run=run)
+
+
+def settings_from_args(args: argparse.Namespace) -> Any:
+    """``Settings`` from the environment with the command-line options on top."""
+    from service.settings import Settings
+
+    overrides = {"host": args.host, "port": args.port, "database_url": args.db,
+                 "workers": args.workers}
+    try:
+        return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValueError as exc:
+        raise CliError(str(exc), status=2) from exc
+
+
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    raise _Terminated
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import create_app
+    from service.storage import Storage
+    from service.worker import start_workers
+
+    settings = settings_from_args(args)
+    migrated = Storage(settings)  # runs the migrations once before any worker starts
+    close = getattr(migrated, "close", None) or getattr(migrated, "dispose", None)
+    if callable(close):
+        close()
+    del migrated
+
+    # uvicorn handles SIGINT/SIGTERM while serving and re-raises them afterwards with the
+    # previous handlers: SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated, both caught below.
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    pool = None
+    try:
+        if settings.workers > 0:
+            pool = start_workers(settings, settings.workers)
+        config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
+                                log_level=args.log_level, lifespan="on")
+        server = uvicorn.Server(config)
+        server.run()
+        if not server.started:
+            raise CliError(f"the server could not start on {settings.host}:{settings.port}")
+    except (KeyboardInterrupt, _Terminated):
+        pass
+    finally:
+        if pool is not None:
+            pool.stop()
+        signal.signal(signal.SIGTERM, previous)
+        sys.stderr.flush()
+    return 0
