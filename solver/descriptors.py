@@ -1,0 +1,430 @@
+"""Extended Shape-DNA and Heat Kernel Signatures over a phase grid (paper §4.3).
+
+:func:`describe` turns a mesh into a :class:`Descriptor`: named fixed-length float32 vectors, one
+per kind, the same length for every mesh under one :class:`DescriptorConfig` whatever its topology.
+
+Kinds
+-----
+``shapedna``
+    Phase-0 eigenvalues, scale-normalised and Weyl-weighted: ``lambda_i * area / (4 pi i)``,
+    i = 1 .. k, which is ~1 for every i by Weyl's law, so all entries weigh alike in the Euclidean
+    distance. The zero eigenvalues of the flat sections (one per connected component whose
+    holonomy is trivial: every component at phase 0 under Neumann conditions) carry no shape
+    information and are dropped: the vector holds the first k *positive* eigenvalues.
+``ext_shapedna``
+    The same normalised spectrum at every grid point of the plan, concatenated. Families plan:
+    the phase-0 block, then one block of (steps - 1) spectra per family; the G families are ordered
+    by their own spectrum (ascending normalised eigenvalue sum at beta = pi), not by cut length, so
+    two cuts of nearly equal length cannot swap blocks between near-identical shapes. Missing
+    generators (fewer than G cuts) are padded with the phase-0 spectrum, which is what a phase
+    across a cut that does not exist gives. Lattice plan: per-eigenvalue order statistics
+    (min, quartiles, max) over all characters, a basis-independent summary.
+``hks``
+    Global heat kernel features at phase 0 at dimensionless times ``t = tau * area``: the
+    normalised heat trace ``sum_i exp(-lambda_i t)`` and area-weighted quantiles of the
+    normalised HKS ``h(x, t) = area * sum_i exp(-lambda_i t) |phi_i(x)|^2 / sum_i exp(-lambda_i t)``
+    (area-mean 1). Uses |phi|, so it is gauge and cut invariant.
+``ext_hks``
+    The same features at every grid point (families ordered and padded as in ext_shapedna;
+    lattice: order statistics over characters).
+``si_hks`` (optional, ``config.si_hks``)
+    Scale-invariant HKS (Bronstein & Kokkinos 2010) at phase 0: per vertex, log HKS sampled at
+    t = 2^(tau), differentiated in tau, modulus of the DFT (first ``si_frequencies`` bins),
+    aggregated by area-weighted mean and quantiles.
+
+Distances: :func:`descriptor_distance` is the Euclidean distance of two vectors of one kind; the
+weighting is built into the vectors.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .cuts import Cut
+from .discretize import BundleOperator
+from .homology import homology_basis
+from .mesh import SurfaceMesh
+from .phase_grid import PhasePlan, phase_grid
+
+DESCRIPTOR_VERSION = "1"
+BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+@dataclass(frozen=True)
+class DescriptorConfig:
+    """Everything that determines a descriptor. Immutable, JSON round-trippable, hashed.
+
+    Parameters
+    ----------
+    k : int
+        Eigenvalues per spectrum (positive ones for Shape-DNA).
+    plan : {"families", "lattice"}
+    steps : int
+        Phases per family in [0, pi] including 0 (families plan).
+    generators : int
+        G: number of phase families (families plan).
+    roots : int
+        m of the lattice plan.
+    order : {1, 2}
+        Finite element order.
+    boundary : {"neumann", "dirichlet"}
+    normalisation : {"area", "none"}
+        "area" scales eigenvalues by the surface area (scale invariant); "none" keeps 1/length^2.
+    hks_times : tuple of float
+        Dimensionless times tau; the heat kernel is evaluated at t = tau * area.
+    hks_quantiles : tuple of float
+        Area-weighted quantile levels of the normalised HKS.
+    si_hks : bool
+        Also compute the scale-invariant HKS part.
+    homology : {"shortest", "tree-cotree"}
+        Generator method.
+    seed : int
+    """
+
+    k: int = 30
+    plan: str = "families"
+    steps: int = 5
+    generators: int = 2
+    roots: int = 2
+    order: int = 1
+    boundary: str = "neumann"
+    normalisation: str = "area"
+    hks_times: tuple[float, ...] = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
+    hks_quantiles: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
+    si_hks: bool = False
+    si_frequencies: int = 8
+    homology: str = "shortest"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hks_times", tuple(float(t) for t in self.hks_times))
+        object.__setattr__(self, "hks_quantiles", tuple(float(q) for q in self.hks_quantiles))
+        if self.k < 1:
+            raise ValueError(f"k must be >= 1, got {self.k}")
+        if self.plan not in ("families", "lattice"):
+            raise ValueError(f"plan must be 'families' or 'lattice', got {self.plan!r}")
+        if self.normalisation not in ("area", "none"):
+            raise ValueError(f"normalisation must be 'area' or 'none', got {self.normalisation!r}")
+        if self.homology not in ("shortest", "tree-cotree"):
+            raise ValueError(f"homology must be 'shortest' or 'tree-cotree', got {self.homology!r}")
+        if not self.hks_times or min(self.hks_times) <= 0:
+            raise ValueError("hks_times must be a non-empty tuple of positive dimensionless times")
+        if any(not 0.0 <= q <= 1.0 for q in self.hks_quantiles):
+            raise ValueError("hks_quantiles must lie in [0, 1]")
+        PhasePlan(self.plan, steps=self.steps, generators=self.generators, roots=self.roots)
+
+    @property
+    def version(self) -> str:
+        return DESCRIPTOR_VERSION
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return BASE_KINDS + (("si_hks",) if self.si_hks else ())
+
+    @property
+    def phase_plan(self) -> PhasePlan:
+        return PhasePlan(self.plan, steps=self.steps, generators=self.generators, roots=self.roots)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["hks_times"] = list(self.hks_times)
+        d["hks_quantiles"] = list(self.hks_quantiles)
+        return d
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys) including the version."""
+        return json.dumps({"version": self.version, **self.to_dict()}, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str | dict[str, Any]) -> DescriptorConfig:
+        d = dict(json.loads(text) if isinstance(text, str) else text)
+        version = d.pop("version", DESCRIPTOR_VERSION)
+        if str(version) != DESCRIPTOR_VERSION:
+            raise ValueError(
+                f"descriptor config version {version} is not supported (this is version "
+                f"{DESCRIPTOR_VERSION})"
+            )
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown descriptor config fields: {sorted(unknown)}")
+        return cls(**d)
+
+    @property
+    def config_hash(self) -> str:
+        """Stable 16-hex-digit hash of the canonical JSON."""
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    def lengths(self) -> dict[str, int]:
+        """Vector length per kind."""
+        k, nt, nq = self.k, len(self.hks_times), len(self.hks_quantiles)
+        hks = nt * (1 + nq)
+        if self.plan == "families":
+            rows = 1 + self.generators * (self.steps - 1)
+            ext, ext_h = rows * k, rows * hks
+        else:
+            ext, ext_h = len(LATTICE_STATS) * k, len(LATTICE_STATS) * hks
+        out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
+        if self.si_hks:
+            out["si_hks"] = self.si_frequencies * (1 + nq)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Descriptor:
+    """Descriptor vectors of one mesh, with the grid spectra they came from.
+
+    Attributes
+    ----------
+    config : DescriptorConfig
+    vectors : dict kind -> (length,) float32
+    topology : dict (n_vertices, n_faces, genus, n_boundaries, n_components,
+        euler_characteristic, area)
+    phases : (S, n_cuts) grid phases in radians (n_cuts = generators actually used)
+    eigenvalues : (S, k_raw) raw eigenvalues (1 / length^2, zeros included)
+    error_bounds : (S, k_raw) certified relative error bounds
+    families : list of dicts {"generator", "rows", "betas"}
+    cut_lengths : lengths of the generators used
+    """
+
+    config: DescriptorConfig
+    vectors: dict[str, np.ndarray]
+    topology: dict[str, Any]
+    phases: np.ndarray
+    eigenvalues: np.ndarray
+    error_bounds: np.ndarray
+    families: list[dict[str, Any]] = field(default_factory=list)
+    cut_lengths: list[float] = field(default_factory=list)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return tuple(self.vectors)
+
+    def vector(self, kind: str) -> np.ndarray:
+        """The float32 vector of ``kind``; KeyError names the available kinds."""
+        try:
+            return self.vectors[kind]
+        except KeyError:
+            raise KeyError(
+                f"unknown descriptor kind {kind!r}; available: {', '.join(self.kinds)}"
+            ) from None
+
+    def spectrum_json(self) -> dict[str, Any]:
+        return {
+            "phases": self.phases.tolist(),
+            "eigenvalues": self.eigenvalues.tolist(),
+            "error_bounds": self.error_bounds.tolist(),
+            "families": self.families,
+            "cut_lengths": self.cut_lengths,
+            "topology": self.topology,
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "config": json.loads(self.config.to_json()),
+            "config_hash": self.config.config_hash,
+            "vectors": {k: v.tolist() for k, v in self.vectors.items()},
+            **self.spectrum_json(),
+        }
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        meta = {
+            "config": self.config.to_json(),
+            "topology": self.topology,
+            "families": self.families,
+            "cut_lengths": self.cut_lengths,
+            "kinds": list(self.kinds),
+        }
+        arrays = {f"v_{k}": v for k, v in self.vectors.items()}
+        np.savez_compressed(
+            buf,
+            meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+            phases=self.phases,
+            eigenvalues=self.eigenvalues,
+            error_bounds=self.error_bounds,
+            **arrays,
+        )
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Descriptor:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            meta = json.loads(z["meta"].tobytes().decode())
+            return cls(
+                config=DescriptorConfig.from_json(meta["config"]),
+                vectors={k: z[f"v_{k}"].astype(np.float32) for k in meta["kinds"]},
+                topology=meta["topology"],
+                phases=z["phases"],
+                eigenvalues=z["eigenvalues"],
+                error_bounds=z["error_bounds"],
+                families=meta["families"],
+                cut_lengths=meta["cut_lengths"],
+            )
+
+
+def descriptor_distance(a: Any, b: Any, kind: str | None = None) -> float:
+    """Retrieval distance of two descriptors (or two vectors) of one kind: Euclidean.
+
+    ``a`` and ``b`` are :class:`Descriptor` (then ``kind`` is required) or 1-D arrays.
+    """
+    if isinstance(a, Descriptor) or isinstance(b, Descriptor):
+        if kind is None:
+            raise ValueError("pass kind= when comparing Descriptor objects")
+        a = a.vector(kind) if isinstance(a, Descriptor) else a
+        b = b.vector(kind) if isinstance(b, Descriptor) else b
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if x.shape != y.shape:
+        raise ValueError(
+            f"descriptor vectors have different lengths {x.shape} and {y.shape}; "
+            "they come from different configs or kinds"
+        )
+    return float(np.linalg.norm(x - y))
+
+
+# --------------------------------------------------------------------------------------------------
+# features
+
+
+def _n_flat_sections(mesh: SurfaceMesh, cuts: Sequence[Cut], phases: np.ndarray, boundary: str):
+    """Number of zero eigenvalues: components where every cut phase is trivial (Neumann)."""
+    if boundary == "dirichlet":
+        return np.zeros(phases.shape[0], dtype=np.int64)
+    comp_of_cut = np.array([mesh.vertex_component[c.vertices[0]] for c in cuts], dtype=np.int64)
+    trivial = np.isclose(np.cos(phases), 1.0, atol=1e-12)  # (S, n_cuts)
+    out = np.zeros(phases.shape[0], dtype=np.int64)
+    for c in range(mesh.n_components):  # loops over connected components
+        sel = comp_of_cut == c
+        out += np.all(trivial[:, sel], axis=1) if sel.any() else 1
+    return out
+
+
+def _normalised(vals: np.ndarray, zeros: int, k: int, scale: float) -> np.ndarray:
+    lam = vals[zeros : zeros + k] * scale
+    i = np.arange(1, k + 1)
+    return lam / (4.0 * np.pi * i)
+
+
+def _weighted_quantiles(x: np.ndarray, w: np.ndarray, qs: Sequence[float]) -> np.ndarray:
+    """Quantiles of the columns of x (n, t) with weights w (n,) -> (len(qs), t)."""
+    order = np.argsort(x, axis=0)
+    xs = np.take_along_axis(x, order, axis=0)
+    cw = np.cumsum(w[order], axis=0)
+    cw = (cw - 0.5 * w[order]) / w.sum()
+    out = np.empty((len(qs), x.shape[1]))
+    for j in range(x.shape[1]):  # loops over the handful of times
+        out[:, j] = np.interp(qs, cw[:, j], xs[:, j])
+    return out
+
+
+def _hks_features(vals, vecs, node_w, area, cfg: DescriptorConfig, scale_t: float) -> np.ndarray:
+    t = np.asarray(cfg.hks_times) * scale_t
+    e = np.exp(-np.outer(vals, t))  # (k, T)
+    trace = e.sum(axis=0)
+    h = (np.abs(vecs) ** 2) @ e  # (n, T)
+    h = h * area / trace[None, :]
+    q = _weighted_quantiles(h, node_w, cfg.hks_quantiles)
+    return np.concatenate([trace, q.ravel()])
+
+
+def _si_hks(vals, vecs, node_w, cfg: DescriptorConfig) -> np.ndarray:
+    tau = np.arange(1.0, 25.0, 0.25)
+    t = 2.0 ** (tau - 10.0)
+    e = np.exp(-np.outer(vals, t))
+    h = (np.abs(vecs) ** 2) @ e
+    h = np.log(np.maximum(h, 1e-300))
+    d = np.diff(h, axis=1)
+    f = np.abs(np.fft.fft(d, axis=1))[:, : cfg.si_frequencies]
+    mean = (node_w[:, None] * f).sum(axis=0) / node_w.sum()
+    q = _weighted_quantiles(f, node_w, cfg.hks_quantiles)
+    return np.concatenate([mean, q.ravel()])
+
+
+def describe(
+    mesh: SurfaceMesh, config: DescriptorConfig | None = None, cuts: Sequence[Cut] | None = None
+) -> Descriptor:
+    """Compute every descriptor kind of ``mesh`` under ``config``.
+
+    Parameters
+    ----------
+    mesh : SurfaceMesh
+    config : DescriptorConfig, optional (default: ``DescriptorConfig()``)
+    cuts : sequence of Cut, optional
+        Homology generators to use (default: ``homology_basis(mesh, config.homology)``). They are
+        put in canonical shortest-first order, so passing the same cuts in another order changes
+        nothing.
+    """
+    cfg = config or DescriptorConfig()
+    if cuts is None:
+        cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
+    cuts = sorted(cuts, key=lambda c: (c.length(mesh), c.vertices))
+    if cfg.plan == "families":
+        cuts = cuts[: cfg.generators]
+    area = mesh.area
+    scale = area if cfg.normalisation == "area" else 1.0
+    # Extra eigenpairs cover the dropped zero modes.
+    k_raw = cfg.k + mesh.n_components
+    op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
+    grid = phase_grid(
+        mesh, k_raw, cuts, cfg.phase_plan, order=cfg.order, boundary=cfg.boundary,
+        vectors=True, seed=cfg.seed, operator=op,
+    )
+    zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
+    nv = mesh.n_vertices
+    vecs = grid.eigenvectors[:, :nv, :]  # vertex values (P2 edge nodes are not needed here)
+    node_w = np.bincount(mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3),
+                         minlength=nv)
+    spectra, hks = [], []
+    for s in range(grid.n_points):  # loops over grid points
+        z = int(zeros[s])
+        spectra.append(_normalised(grid.eigenvalues[s], z, cfg.k, scale))
+        sel = slice(z, z + cfg.k)
+        hks.append(
+            _hks_features(grid.eigenvalues[s, sel], vecs[s][:, sel], node_w, area, cfg, area)
+        )
+    spectra_a, hks_a = np.array(spectra), np.array(hks)
+    vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
+    if cfg.plan == "families":
+        blocks_s, blocks_h = [], []
+        per = cfg.steps - 1
+        for fam in grid.families:
+            rows = fam.rows[1:]
+            blocks_s.append(spectra_a[rows])
+            blocks_h.append(hks_a[rows])
+        for _ in range(cfg.generators - len(grid.families)):
+            blocks_s.append(np.repeat(spectra_a[:1], per, axis=0))
+            blocks_h.append(np.repeat(hks_a[:1], per, axis=0))
+        order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
+        vectors["ext_shapedna"] = np.concatenate(
+            [spectra_a[0]] + [blocks_s[j].ravel() for j in order]
+        )
+        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in order])
+    else:
+        vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
+        vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    if cfg.si_hks:
+        z = int(zeros[0])
+        sel = slice(z, z + cfg.k)
+        vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)
+    vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
+    families = [
+        {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
+        for f in grid.families
+    ]
+    return Descriptor(
+        config=cfg,
+        vectors=vectors,
+        topology=mesh.topology(),
+        phases=grid.phases,
+        eigenvalues=grid.eigenvalues,
+        error_bounds=grid.error_bounds,
+        families=families,
+        cut_lengths=[c.length(mesh) for c in cuts],
+    )

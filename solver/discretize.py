@@ -1,0 +1,154 @@
+"""The discrete bundle Laplacian of a mesh with cuts: A(beta) x = lambda B(beta) x.
+
+:class:`BundleOperator` does everything that does not depend on the phases once (element
+matrices, sparsity pattern, cut sides, the Fourier split of the matrices into a constant part and
+a few cut terms), so that the matrices for a new phase vector cost O(nnz) copying plus
+O(#cut entries) arithmetic. It is shared by :func:`solver.spectrum` and the phase-grid solver.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import connection, fem
+from .cuts import Cut
+from .mesh import SurfaceMesh
+
+BOUNDARY_CONDITIONS = ("neumann", "dirichlet")
+
+
+def check_order(order: Any) -> int:
+    if order not in (1, 2):
+        raise ValueError(f"element order must be 1 (linear) or 2 (quadratic), got {order!r}")
+    return int(order)
+
+
+def check_boundary(boundary: Any) -> str:
+    if boundary not in BOUNDARY_CONDITIONS:
+        raise ValueError(
+            f"boundary must be 'neumann' or 'dirichlet', got {boundary!r}"
+        )
+    return str(boundary)
+
+
+def check_cuts(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> tuple[Cut, ...]:
+    out = []
+    for i, c in enumerate(cuts):
+        if not isinstance(c, Cut):
+            raise ValueError(f"cut {i} is a {type(c).__name__}, expected solver.Cut")
+        try:
+            c.validate(mesh)
+        except ValueError as exc:
+            raise ValueError(f"cut {i}: {exc}") from None
+        out.append(c)
+    return tuple(out)
+
+
+def check_phases(phases: Any, n_cuts: int) -> np.ndarray:
+    b = np.asarray(phases, dtype=np.float64).ravel()
+    if b.size != n_cuts:
+        raise ValueError(
+            f"got {b.size} phase(s) for {n_cuts} cut(s); pass exactly one phase (radians) per cut"
+        )
+    if not np.all(np.isfinite(b)):
+        raise ValueError(f"phases must be finite numbers (radians), got {b.tolist()}")
+    return b
+
+
+class BundleOperator:
+    """Stiffness and mass matrices of the flat line bundle defined by ``cuts``.
+
+    Parameters
+    ----------
+    mesh : SurfaceMesh
+    cuts : sequence of Cut
+        Generators carrying the phase jumps (see :func:`solver.homology_basis`).
+    order : {1, 2}
+        Linear (nodes = vertices) or quadratic Lagrange elements (nodes = vertices, then one node
+        per edge in ``mesh.edges`` order).
+    boundary : {"neumann", "dirichlet"}
+        Neumann is natural; Dirichlet removes the boundary nodes.
+
+    Notes
+    -----
+    ``matrices(phases)`` returns A, B on the *free* nodes (all nodes for Neumann). Both are real
+    (float64) when every phase is a multiple of pi, complex Hermitian otherwise.
+    """
+
+    def __init__(
+        self,
+        mesh: SurfaceMesh,
+        cuts: Sequence[Cut] = (),
+        order: int = 1,
+        boundary: str = "neumann",
+    ) -> None:
+        self.mesh = mesh
+        self.order = check_order(order)
+        self.boundary = check_boundary(boundary)
+        self.cuts = check_cuts(mesh, cuts)
+        if self.order == 1:
+            K, M = fem.p1_element_matrices(mesh.vertices, mesh.faces)
+            self.n_nodes = mesh.n_vertices
+        else:
+            K, M = fem.p2_element_matrices(mesh.vertices, mesh.faces)
+            self.n_nodes = mesh.n_vertices + mesh.n_edges
+        elements = fem.element_nodes(mesh.faces, mesh.face_edges, mesh.n_vertices, self.order)
+        asm = fem.Assembler(elements, self.n_nodes)
+        self.pattern = asm.pattern
+        n_cuts = len(self.cuts)
+        if n_cuts:
+            sides = connection.cut_sides(mesh, self.cuts, order=self.order)
+            windings = connection.corner_windings(sides)
+            touched = connection.cut_faces(sides)
+        else:
+            touched = np.zeros(mesh.n_faces, dtype=bool)
+            windings = np.zeros((0, elements.shape[1], 0), dtype=np.int64)
+        self.cut_elements = np.flatnonzero(touched)
+        self.stiffness = asm.split(K, touched).fourier(windings)
+        self.mass = asm.split(M, touched).fourier(windings)
+        if self.boundary == "dirichlet":
+            fixed = fem.boundary_nodes(mesh, self.order)
+            if fixed.size == 0:
+                raise ValueError(
+                    "boundary='dirichlet' needs a surface with boundary; this mesh is closed "
+                    "(use boundary='neumann')"
+                )
+            self.free = fem.dirichlet_keep(self.n_nodes, fixed)
+        else:
+            self.free = np.arange(self.n_nodes)
+        # Per-node lower bound of B from the element mass matrices (B >= diag(d)): gives
+        # rigorous ||r||_{B^-1} bounds without a factorisation of B.
+        lam_min = np.linalg.eigvalsh(M).min(axis=1).clip(min=0.0)
+        d = np.bincount(elements.ravel(), weights=np.repeat(lam_min, elements.shape[1]),
+                        minlength=self.n_nodes)
+        self.mass_lower_bound = d[self.free]
+
+    @property
+    def n_cuts(self) -> int:
+        return len(self.cuts)
+
+    @property
+    def n_free(self) -> int:
+        return int(self.free.size)
+
+    def _restrict(self, m: sp.csr_matrix) -> sp.csr_matrix:
+        if self.free.size == self.n_nodes:
+            return m
+        return m[self.free][:, self.free].tocsr()
+
+    def matrices(self, phases: Any = ()) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """A(beta), B(beta) on the free nodes for phases (n_cuts,) in radians."""
+        b = check_phases(phases, self.n_cuts)
+        return self._restrict(self.stiffness.matrix(b)), self._restrict(self.mass.matrix(b))
+
+    def lift(self, x: np.ndarray) -> np.ndarray:
+        """Values on free nodes (n_free, ...) -> all nodes (n_nodes, ...), zero on fixed ones."""
+        if self.free.size == self.n_nodes:
+            return x
+        out = np.zeros((self.n_nodes,) + x.shape[1:], dtype=x.dtype)
+        out[self.free] = x
+        return out

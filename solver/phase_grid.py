@@ -1,0 +1,398 @@
+"""Spectra over a grid of phases, with work shared across grid points.
+
+A grid of phase vectors (a :class:`PhasePlan`) is solved either point by point (``method="full"``:
+one shift-invert solve per point, each started from the previous point's eigenvectors) or by a
+certified reduced basis (``method="reduced"``, the default):
+
+1. full solves at a few *anchor* points give eigenvectors ``X_a`` (k + buffer columns each);
+2. ``V = orth([X_a ...])``; for every grid point the small dense pencil
+   ``V^H A(beta) V y = theta V^H B(beta) V y`` is solved. Only the few cut terms of A(beta), B(beta)
+   change with beta (:class:`solver.fem.FourierExpansion`), so each point costs O(#cut entries)
+   plus a dense eigensolve;
+3. every Ritz pair is checked by its full-space residual ``r = A x - theta B x``; points whose
+   error bound exceeds ``tol`` become new anchors, until all points are certified.
+
+Error bounds (:attr:`PhaseGrid.error_bounds`, relative to the eigenvalue):
+``eps_j = ||r_j||_{B^-1}`` for a B-normalised Ritz vector, bounded above without a factorisation of
+B by ``B >= diag(d)`` (d from the element mass matrices). There is an eigenvalue within ``eps_j`` of
+``theta_j`` (Bauer–Fike for Hermitian definite pencils); the reported bound is the quadratic
+(Kato–Temple / Davis–Kahan) refinement ``eps_cluster^2 / gap`` applied to clusters of nearly equal
+Ritz values, with the gap to the neighbouring Ritz values, capped by the linear bound.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+from . import eigen
+from .cuts import Cut
+from .discretize import BundleOperator
+from .mesh import SurfaceMesh
+from .spectrum import check_k, rotate_to_reference
+
+PLAN_KINDS = ("families", "lattice", "explicit")
+#: Most characters a "lattice" plan may hold (m ** n_cuts).
+LATTICE_CAP = 256
+#: Default relative eigenvalue tolerance that every reduced-basis point is certified to.
+GRID_TOL = 1e-8
+
+
+@dataclass(frozen=True)
+class PhasePlan:
+    """Which phase vectors to solve.
+
+    Parameters
+    ----------
+    kind : {"families", "lattice", "explicit"}
+        ``families`` (default): all phases 0, then for each of the first ``generators`` cuts
+        (canonical shortest-first order) the phases ``s * pi / (steps - 1)``, s = 1 .. steps - 1,
+        on that cut with the others 0. ``lattice``: every character with values in the ``roots``-th
+        roots of unity, i.e. all phase vectors with entries in ``2 pi a / roots``; refused when
+        ``roots ** n_cuts > cap``. ``explicit``: the rows of ``phases``.
+    steps : int
+        Phases per family including 0 (>= 2).
+    generators : int
+        G, number of families.
+    roots : int
+        m of the lattice plan (2 gives the real {0, pi}^n bundles).
+    cap : int
+        Largest lattice allowed.
+    phases : tuple of tuples, optional
+        The explicit (S, n_cuts) grid in radians.
+    """
+
+    kind: str = "families"
+    steps: int = 9
+    generators: int = 2
+    roots: int = 2
+    cap: int = LATTICE_CAP
+    phases: tuple[tuple[float, ...], ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in PLAN_KINDS:
+            raise ValueError(f"plan kind must be one of {PLAN_KINDS}, got {self.kind!r}")
+        if self.kind == "families" and self.steps < 2:
+            raise ValueError(f"a families plan needs steps >= 2 (0 and pi), got {self.steps}")
+        if self.generators < 0:
+            raise ValueError(f"generators must be >= 0, got {self.generators}")
+        if self.kind == "lattice" and self.roots < 1:
+            raise ValueError(f"lattice roots must be >= 1, got {self.roots}")
+        if self.kind == "explicit":
+            if self.phases is None:
+                raise ValueError("an explicit plan needs phases: an (S, n_cuts) array in radians")
+            object.__setattr__(
+                self, "phases", tuple(tuple(float(x) for x in row) for row in self.phases)
+            )
+
+    def grid(self, n_cuts: int) -> tuple[np.ndarray, list[Family]]:
+        """Phase vectors (S, n_cuts) and the families (rows of each one-parameter sweep)."""
+        if self.kind == "families":
+            g = min(self.generators, n_cuts)
+            betas = np.arange(1, self.steps) * np.pi / (self.steps - 1)
+            rows = [np.zeros(n_cuts)]
+            fams = []
+            for j in range(g):
+                block = np.zeros((betas.size, n_cuts))
+                block[:, j] = betas
+                start = len(rows)
+                rows.extend(block)
+                fams.append(
+                    Family(j, [0, *range(start, start + betas.size)], [0.0, *betas.tolist()])
+                )
+            return np.array(rows).reshape(-1, n_cuts), fams
+        if self.kind == "lattice":
+            size = self.roots**n_cuts
+            if size > self.cap:
+                raise ValueError(
+                    f"a lattice plan with {self.roots} roots over {n_cuts} generators has "
+                    f"{size} characters, more than the cap of {self.cap}; use the 'families' plan, "
+                    "fewer roots, or raise the cap"
+                )
+            axes = np.arange(self.roots) * 2 * np.pi / self.roots
+            mesh = np.meshgrid(*([axes] * n_cuts), indexing="ij")
+            grid = np.stack([m.ravel() for m in mesh], axis=1) if n_cuts else np.zeros((1, 0))
+            return grid.reshape(-1, n_cuts), []
+        arr = np.asarray(self.phases, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != n_cuts:
+            raise ValueError(
+                f"explicit phases have shape {arr.shape}; expected (S, {n_cuts}), one column per cut"
+            )
+        return arr, []
+
+
+@dataclass(frozen=True)
+class Family:
+    """One phase sweep of a families plan: generator index, grid rows and their phases."""
+
+    generator: int
+    rows: list[int]
+    betas: list[float]
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseGrid:
+    """Spectra of a phase grid.
+
+    Attributes
+    ----------
+    phases : (S, n_cuts) float64, radians.
+    eigenvalues : (S, k) float64, ascending per row.
+    eigenvectors : (S, n_nodes, k) complex128 or None (rotated, see :func:`solver.spectrum`).
+    error_bounds : (S, k) float64
+        Certified relative error bound of every eigenvalue (see module docs).
+    residuals : (S, k) float64
+        Relative residuals ||A x - lambda B x|| / (||A x|| + |lambda| ||B x||).
+    full_solve : (S,) bool
+        True where the point was solved in the full space (an anchor or ``method="full"``).
+    families : list of Family
+    order, boundary : as in :class:`solver.Spectrum`.
+    """
+
+    phases: np.ndarray
+    eigenvalues: np.ndarray
+    eigenvectors: np.ndarray | None
+    error_bounds: np.ndarray
+    residuals: np.ndarray
+    full_solve: np.ndarray
+    families: list[Family] = field(default_factory=list)
+    order: int = 1
+    boundary: str = "neumann"
+
+    @property
+    def n_points(self) -> int:
+        return int(self.phases.shape[0])
+
+
+# --------------------------------------------------------------------------------------------------
+# certification
+
+
+def _residual_norms(A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray):
+    """Relative residuals and ||r||_{B^-1} upper bounds for B-normalised columns x."""
+    ax = A @ x
+    bx = B @ x
+    r = ax - bx * theta[None, :]
+    rel = np.linalg.norm(r, axis=0) / (
+        np.linalg.norm(ax, axis=0) + np.abs(theta) * np.linalg.norm(bx, axis=0)
+    )
+    eps = np.sqrt(np.einsum("ij,ij->j", np.abs(r) ** 2, 1.0 / dlow[:, None]))
+    return rel, eps, r
+
+
+def _error_bounds(theta: np.ndarray, eps: np.ndarray, theta_next: float) -> np.ndarray:
+    """Relative bounds from linear residual bounds, refined quadratically per Ritz cluster."""
+    k = theta.size
+    vals = np.append(theta, theta_next)
+    e = np.append(eps, eps[-1] if k else 0.0)
+    scale = np.maximum(np.abs(theta), 1e-300)
+    # Clusters: consecutive Ritz values whose linear intervals overlap, or that are nearly equal.
+    close = np.diff(vals) <= 2 * (e[:-1] + e[1:]) + 1e-6 * np.abs(vals[1:])
+    starts = np.flatnonzero(np.r_[True, ~close])
+    labels = np.cumsum(np.r_[True, ~close]) - 1
+    out = np.empty(k)
+    for c in range(starts.size):  # loops over clusters of the k Ritz values
+        members = np.flatnonzero(labels == c)
+        members = members[members < k]
+        if members.size == 0:
+            continue
+        lo, hi = members[0], members[-1]
+        left = vals[lo] - (vals[lo - 1] + e[lo - 1]) if lo > 0 else np.inf
+        right = (vals[hi + 1] - e[hi + 1]) - vals[hi] if hi + 1 < vals.size else np.inf
+        gap = min(left, right)
+        eps_c = np.sqrt(np.sum(e[members] ** 2))
+        lin = e[members]
+        quad = eps_c**2 / gap if gap > 0 else np.inf
+        out[members] = np.minimum(lin, quad)
+    return out / scale
+
+
+# --------------------------------------------------------------------------------------------------
+# solver
+
+
+def _orthonormal_columns(X: np.ndarray, drop: float = 1e-10) -> np.ndarray:
+    q, r, _ = sla.qr(X, mode="economic", pivoting=True)
+    d = np.abs(np.diag(r))
+    keep = d > drop * (d[0] if d.size else 1.0)
+    return q[:, keep]
+
+
+class _Projector:
+    """Projections V^H A(beta) V of the Fourier expansion of A onto a fixed basis V."""
+
+    def __init__(self, expansion, free: np.ndarray, n_nodes: int, V: np.ndarray) -> None:
+        full = free.size == n_nodes
+        c0 = expansion.constant
+        if not full:
+            c0 = c0[free][:, free]
+        self.const = V.conj().T @ (c0 @ V)
+        self.terms = []
+        for t in expansion.terms:
+            if not full:
+                t = t[free][:, free]
+            t = t.tocoo()
+            if t.nnz == 0:
+                self.terms.append(np.zeros_like(self.const))
+                continue
+            rows, cols = np.unique(t.row), np.unique(t.col)
+            sub = t.tocsr()[rows][:, cols]
+            self.terms.append(V[rows].conj().T @ (sub @ V[cols]))
+        self.expansion = expansion
+
+    def project(self, phases: np.ndarray) -> np.ndarray:
+        coef = self.expansion.coefficients(phases) if self.terms else np.zeros(0)
+        out = self.const.astype(np.complex128, copy=True)
+        for a, t in zip(coef, self.terms, strict=True):
+            out += a * t
+        return 0.5 * (out + out.conj().T)
+
+
+def _nearest_rows(grid: np.ndarray, targets: np.ndarray) -> list[int]:
+    """Grid rows nearest (on the phase torus) to each target phase vector."""
+    out = []
+    for t in targets:
+        d = np.angle(np.exp(1j * (grid - t[None, :])))
+        out.append(int(np.argmin(np.sum(d * d, axis=1))))
+    return out
+
+
+def phase_grid(
+    mesh: SurfaceMesh,
+    k: int,
+    cuts: Sequence[Cut],
+    plan: PhasePlan | None = None,
+    order: int = 1,
+    boundary: str = "neumann",
+    vectors: bool = False,
+    *,
+    method: str = "reduced",
+    tol: float = GRID_TOL,
+    seed: int = 0,
+    buffer: int | None = None,
+    operator: BundleOperator | None = None,
+) -> PhaseGrid:
+    """Eigenvalues (and optionally eigenvectors) at every phase vector of ``plan``.
+
+    Parameters
+    ----------
+    mesh, k, cuts, order, boundary, vectors, seed
+        As in :func:`solver.spectrum`.
+    plan : PhasePlan
+        The grid (default: families over the first 2 cuts, 9 phases in [0, pi] each).
+    method : {"reduced", "full"}
+        Certified reduced basis (default) or one full solve per point.
+    tol : float
+        Relative eigenvalue error every point is certified to (reduced method).
+    buffer : int, optional
+        Extra eigenvectors per anchor solve (default max(10, k // 2)); more buffer, fewer anchors.
+    operator : BundleOperator, optional
+        A prepared operator for (mesh, cuts, order, boundary), to share across calls.
+    """
+    plan = plan or PhasePlan()
+    op = operator or BundleOperator(mesh, cuts, order=order, boundary=boundary)
+    k = check_k(k, op.n_free)
+    grid, fams = plan.grid(op.n_cuts)
+    if method not in ("reduced", "full"):
+        raise ValueError(f"method must be 'reduced' or 'full', got {method!r}")
+    S = grid.shape[0]
+    vals = np.zeros((S, k))
+    bounds = np.zeros((S, k))
+    resid = np.zeros((S, k))
+    full = np.zeros(S, dtype=bool)
+    vecs = np.zeros((S, op.n_free, k), dtype=np.complex128) if vectors else None
+
+    def full_solve(row: int, kk: int, v0=None):
+        A, B = op.matrices(grid[row])
+        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0)
+        rel, eps, _ = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        return res, rel, eps
+
+    def store_full(row: int, res, rel, eps) -> None:
+        vals[row] = res.values[:k]
+        resid[row] = rel[:k]
+        nxt = res.values[k] if res.values.size > k else np.inf
+        bounds[row] = _error_bounds(res.values[:k], eps[:k], nxt)
+        full[row] = True
+        if vecs is not None:
+            vecs[row] = res.vectors[:, :k]
+
+    if method == "full" or S <= 2:
+        prev = None
+        for row in range(S):
+            res, rel, eps = full_solve(row, k, v0=prev)
+            store_full(row, res, rel, eps)
+            prev = res.vectors[:, 0]
+        return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
+
+    kk = min(k + (buffer if buffer is not None else max(10, k // 2)), op.n_free - 1)
+    groups = [f.rows for f in fams] if fams else [list(range(S))]
+    basis_cache: dict[int, np.ndarray] = {}
+
+    for rows in groups:
+        rows_arr = np.asarray(rows)
+        sub = grid[rows_arr]
+        # Initial anchors: the ends and the middle of the sweep (on the phase torus).
+        if fams:
+            targets = [sub[0], sub[len(rows) // 2], sub[-1]]
+        else:
+            targets = [sub[0]]
+            far = np.argmax(np.sum(np.angle(np.exp(1j * (sub - sub[0]))) ** 2, axis=1))
+            targets.append(sub[far])
+        anchors = sorted({rows[i] for i in _nearest_rows(sub, np.array(targets))})
+        blocks = []
+        for a in anchors:
+            if a not in basis_cache:
+                res, rel, eps = full_solve(a, kk)
+                store_full(a, res, rel, eps)
+                basis_cache[a] = res.vectors
+            blocks.append(basis_cache[a])
+        while True:
+            V = _orthonormal_columns(np.concatenate(blocks, axis=1).astype(np.complex128))
+            pa = _Projector(op.stiffness, op.free, op.n_nodes, V)
+            pb = _Projector(op.mass, op.free, op.n_nodes, V)
+            worst, worst_row = 0.0, -1
+            for row in rows:  # loops over grid points only
+                if full[row]:
+                    continue
+                a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
+                kr = min(k + 1, V.shape[1])
+                theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
+                x = V @ y[:, :k]
+                A, B = op.matrices(grid[row])
+                rel, eps, _ = _residual_norms(A, B, x, theta[:k], op.mass_lower_bound)
+                nxt = theta[k] if theta.size > k else np.inf
+                bnd = _error_bounds(theta[:k], eps, nxt)
+                vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
+                if vecs is not None:
+                    vecs[row] = x
+                if bnd.max() > worst:
+                    worst, worst_row = float(bnd.max()), row
+            if worst <= tol or worst_row < 0:
+                break
+            res, rel, eps = full_solve(worst_row, kk)
+            store_full(worst_row, res, rel, eps)
+            basis_cache[worst_row] = res.vectors
+            blocks.append(res.vectors)
+    return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
+
+
+def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator) -> PhaseGrid:
+    out_vecs = None
+    if vecs is not None:
+        lifted = np.stack([rotate_to_reference(op.lift(v)) for v in vecs])
+        out_vecs = lifted
+    return PhaseGrid(
+        phases=grid,
+        eigenvalues=vals,
+        eigenvectors=out_vecs,
+        error_bounds=bounds,
+        residuals=resid,
+        full_solve=full,
+        families=fams,
+        order=op.order,
+        boundary=op.boundary,
+    )
