@@ -284,8 +284,16 @@ class SparsityPattern:
         if data.shape != (self.nnz,):
             raise ValueError(f"data has shape {data.shape}; the pattern has {self.nnz} entries")
         A = sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
+        # scipy stores views; put the very arrays back so that sharing is checkable with `is`
+        A.indices, A.indptr = self.indices, self.indptr
         A.has_sorted_indices = True
+        A.has_canonical_format = True
         return A
+
+    def __post_init__(self) -> None:
+        # shared by many matrices: an in-place change to one would silently corrupt all
+        self.indptr.setflags(write=False)
+        self.indices.setflags(write=False)
 
 
 def _csr_from_triplets(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
@@ -533,6 +541,12 @@ class SplitMatrix:
                 )
             w = w[self.cut_elements]
         k = w.shape[2]
+        if k == 0 or c == 0:  # nothing can carry a phase
+            const = self.constant_data.copy()
+            const[self.positions] += np.bincount(
+                self.inverse, weights=self.cut_values.ravel(), minlength=self.positions.size
+            )
+            return FourierExpansion(self.pattern, const, np.zeros((0, k), dtype=np.int64), (), ())
         diff = (w[:, :, None, :] - w[:, None, :, :]).reshape(-1, k).astype(np.int64)
         expo, group = np.unique(diff, axis=0, return_inverse=True)
         group = group.ravel()
