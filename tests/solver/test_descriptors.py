@@ -1,0 +1,142 @@
+"""Descriptors: invariances, fixed lengths, remeshing stability, plan properties."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import solver
+from solver import DescriptorConfig, SurfaceMesh, shapes
+
+CFG = DescriptorConfig(k=12, steps=4, generators=2)
+
+
+def tor(R=1.0, r=0.4, nu=48, nv=18, diagonal="same"):
+    return SurfaceMesh(*shapes.torus(R=R, r=r, nu=nu, nv=nv, diagonal=diagonal))
+
+
+@pytest.fixture(scope="module")
+def base():
+    mesh = tor()
+    return mesh, solver.describe(mesh, CFG)
+
+
+def close(a, b, rtol=1e-6):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return np.max(np.abs(a - b)) <= rtol * np.max(np.abs(b))
+
+
+@pytest.mark.parametrize("scale", [0.1, 7.0])
+def test_scale_and_rigid_motion_invariance(base, scale):
+    mesh, d = base
+    moved = SurfaceMesh(shapes.rigid_motion(mesh.vertices, seed=2, scale=scale), mesh.faces)
+    e = solver.describe(moved, CFG)
+    for kind in d.kinds:
+        assert close(e.vector(kind), d.vector(kind)), kind
+
+
+def test_permutation_invariance(base):
+    mesh, d = base
+    pv, pf, _ = shapes.permute(mesh.vertices, mesh.faces, seed=4)
+    e = solver.describe(SurfaceMesh(pv, pf), CFG)
+    for kind in d.kinds:
+        assert close(e.vector(kind), d.vector(kind)), kind
+
+
+def test_same_lengths_for_every_topology(base):
+    meshes = {
+        "sphere": SurfaceMesh(*shapes.sphere(subdivisions=3)),
+        "cylinder": SurfaceMesh(*shapes.cylinder(nu=32, nv=16)),
+        "torus": base[0],
+        "genus3": SurfaceMesh(*shapes.genus_surface(3, resolution=26)),
+    }
+    lengths = CFG.lengths()
+    for name, mesh in meshes.items():
+        d = base[1] if name == "torus" else solver.describe(mesh, CFG)
+        for kind in CFG.kinds:
+            assert d.vector(kind).shape == (lengths[kind],), (name, kind)
+            assert d.vector(kind).dtype == np.float32
+        if name == "sphere":
+            blocks = d.vector("ext_shapedna").reshape(-1, CFG.k)
+            assert np.all(blocks == blocks[0])
+
+
+def test_remeshing_is_far_closer_than_other_aspect_ratio(base):
+    mesh, d = base
+    remeshed = solver.describe(tor(nu=64, nv=24, diagonal="alternate"), CFG)
+    other = solver.describe(tor(r=0.25, nu=64, nv=14), CFG)
+    for kind in d.kinds:
+        same = solver.descriptor_distance(d, remeshed, kind)
+        diff = solver.descriptor_distance(d, other, kind)
+        assert same < diff / 5, (kind, same, diff)
+
+
+def test_lattice_plan_independent_of_basis():
+    mesh = tor()
+    cfg = DescriptorConfig(k=10, plan="lattice", roots=2)
+    a = solver.describe(mesh, cfg, cuts=solver.homology_basis(mesh, method="tree-cotree"))
+    b = solver.describe(mesh, cfg, cuts=solver.homology_basis(mesh, method="shortest"))
+    for kind in ("ext_shapedna", "ext_hks"):
+        assert close(a.vector(kind), b.vector(kind), rtol=1e-6), kind
+
+
+def test_families_plan_independent_of_cut_order(base):
+    mesh, d = base
+    cuts = solver.homology_basis(mesh)
+    e = solver.describe(mesh, CFG, cuts=cuts[::-1])
+    assert close(e.vector("ext_shapedna"), d.vector("ext_shapedna"))
+
+
+def test_hks_unchanged_by_homologous_cut():
+    nu, nv = 48, 18
+    mesh = tor(nu=nu, nv=nv)
+    cuts = solver.homology_basis(mesh)
+    # replace the meridian (tube loop) by another one at a different column
+    lengths = [c.length(mesh) for c in cuts]
+    i = int(np.argmin(lengths))
+    moved = solver.Cut(tuple(23 * nv + j for j in range(nv)), closed=True)
+    original = solver.Cut(tuple(0 * nv + j for j in range(nv)), closed=True)
+    a = solver.describe(mesh, CFG, cuts=[original if j == i else c for j, c in enumerate(cuts)])
+    b = solver.describe(mesh, CFG, cuts=[moved if j == i else c for j, c in enumerate(cuts)])
+    for kind in ("hks", "ext_hks", "ext_shapedna"):
+        assert close(a.vector(kind), b.vector(kind), rtol=1e-6), kind
+
+
+def test_config_round_trip_and_hash():
+    cfg = DescriptorConfig(k=20, steps=7, hks_times=(0.01, 0.1))
+    again = DescriptorConfig.from_json(cfg.to_json())
+    assert again == cfg and again.config_hash == cfg.config_hash
+    assert DescriptorConfig(k=21).config_hash != DescriptorConfig().config_hash
+    with pytest.raises(ValueError, match="unknown"):
+        DescriptorConfig.from_json('{"k": 3, "colour": 1}')
+    with pytest.raises(ValueError, match="plan"):
+        DescriptorConfig(plan="spiral")
+
+
+def test_descriptor_bytes_round_trip(base):
+    _, d = base
+    e = solver.Descriptor.from_bytes(d.to_bytes())
+    assert e.kinds == d.kinds and e.config == d.config
+    for kind in d.kinds:
+        np.testing.assert_array_equal(e.vector(kind), d.vector(kind))
+    np.testing.assert_array_equal(e.eigenvalues, d.eigenvalues)
+    assert e.topology == d.topology
+    assert set(d.to_json()) >= {"config", "config_hash", "vectors", "phases", "eigenvalues"}
+
+
+def test_shapedna_drops_flat_sections_and_is_weyl_normalised(base):
+    mesh, d = base
+    raw = solver.spectrum(mesh, CFG.k + 1).eigenvalues
+    expected = raw[1:] * mesh.area / (4 * np.pi * np.arange(1, CFG.k + 1))
+    np.testing.assert_allclose(d.vector("shapedna"), expected, rtol=1e-5)
+
+
+def test_si_hks_scale_invariant():
+    cfg = DescriptorConfig(k=20, steps=3, generators=1, si_hks=True)
+    mesh = tor()
+    a = solver.describe(mesh, cfg)
+    b = solver.describe(SurfaceMesh(mesh.vertices * 3.0, mesh.faces), cfg)
+    other = solver.describe(tor(r=0.2, nu=64, nv=12), cfg)
+    same = solver.descriptor_distance(a, b, "si_hks")
+    diff = solver.descriptor_distance(a, other, "si_hks")
+    assert same < diff / 3
