@@ -20,6 +20,8 @@ from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
+from scipy.sparse import coo_matrix
 from scipy.spatial import Delaunay
 
 Array = np.ndarray
@@ -33,6 +35,9 @@ __all__ = [
     "disk_with_holes",
     "flat_torus_r4",
     "flat_torus_r4_projection",
+    "genus_surface",
+    "implicit_surface",
+    "marching_tetrahedra",
     "pair_of_pants",
     "permute",
     "rigid_motion",
@@ -72,8 +77,7 @@ def _grid_faces(nu: int, nv: int, periodic_v: bool, diagonal: Diagonal) -> Array
     if diagonal not in ("same", "alternate"):
         raise ValueError(f"diagonal must be 'same' or 'alternate', got {diagonal!r}")
     nvv = nv if periodic_v else nv + 1
-    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    i, j = i.ravel(), j.ravel()
+    i, j = (a.ravel() for a in np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij"))
     i1 = (i + 1) % nu
     j1 = (j + 1) % nvv
     a = i * nvv + j  # (i, j)
@@ -154,17 +158,14 @@ def flat_torus_r4(
     faces : (2 nu nv, 3) int64
     """
     r1, r2 = _check_positive("r1", r1), _check_positive("r2", r2)
-    if nu is None and nv is None:
-        nu = 32
     if nu is None:
-        nu = max(3, round(nv * r1 / r2))
+        nu = 32 if nv is None else max(3, round(nv * r1 / r2))
     if nv is None:
         nv = max(3, round(nu * r2 / r1))
     nu, nv = _check_count("nu", nu, 3), _check_count("nv", nv, 3)
     u = 2 * np.pi * np.arange(nu) / nu
     v = 2 * np.pi * np.arange(nv) / nv
-    U, V = np.meshgrid(u, v, indexing="ij")
-    U, V = U.ravel(), V.ravel()
+    U, V = (a.ravel() for a in np.meshgrid(u, v, indexing="ij"))
     verts = np.column_stack([r1 * np.cos(U), r1 * np.sin(U), r2 * np.cos(V), r2 * np.sin(V)])
     return verts, _grid_faces(nu, nv, True, diagonal)
 
@@ -239,8 +240,7 @@ def uv_sphere(
     k1 = (k + 1) % n_lon
     faces = [np.column_stack([np.full(n_lon, north), k, k1])]
     if n_lat > 2:
-        i, kk = np.meshgrid(np.arange(n_lat - 2), k, indexing="ij")
-        i, kk = i.ravel(), kk.ravel()
+        i, kk = (a.ravel() for a in np.meshgrid(np.arange(n_lat - 2), k, indexing="ij"))
         a = i * n_lon + kk
         b = i * n_lon + (kk + 1) % n_lon
         c = (i + 1) * n_lon + (kk + 1) % n_lon
@@ -269,7 +269,7 @@ def _icosahedron() -> tuple[Array, Array]:
     return v / np.linalg.norm(v, axis=1, keepdims=True), f
 
 
-def sphere_projection(radius: float = 1.0, center: Array | None = None) -> Callable[[Array], Array]:
+def sphere_projection(radius: float = 1.0, center: ArrayLike | None = None) -> Callable[[Array], Array]:
     """Closest-point map onto the sphere ``|x - center| = radius`` (for :func:`subdivide`)."""
     radius = _check_positive("radius", radius)
     c = np.zeros(3) if center is None else np.asarray(center, dtype=np.float64)
@@ -673,3 +673,418 @@ def deform(vertices: Array, amplitude: float = 0.02, seed: int = 0, modes: int =
     c /= np.linalg.norm(c, axis=1).sum()
     arg = 2 * np.pi * ((v - v.mean(axis=0)) @ w.T) / size + phase  # (n, modes)
     return v + amplitude * size * (np.sin(arg) @ c)
+
+
+# --------------------------------------------------------------------------------------------
+# implicit surfaces: marching tetrahedra
+# --------------------------------------------------------------------------------------------
+
+ScalarField = Callable[[Array, Array, Array], Array]
+
+#: Local edges of a tetrahedron (vertex pairs).
+_TET_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
+
+
+def _marching_table() -> tuple[Array, Array]:
+    """For each of the 16 inside/outside patterns of a positively oriented tetrahedron, the cycle
+    of crossed local edges (padded with -1) ordered so that its normal points from inside (f < 0)
+    to outside (f > 0), and the cycle length (0, 3 or 4)."""
+    ref = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
+    cycles = -np.ones((16, 4), dtype=np.int64)
+    sizes = np.zeros(16, dtype=np.int64)
+    for code in range(16):
+        inside = np.array([(code >> k) & 1 for k in range(4)], dtype=bool)
+        crossed = [e for e in range(6) if inside[_TET_EDGES[e, 0]] != inside[_TET_EDGES[e, 1]]]
+        if not crossed:
+            continue
+        order = [crossed.pop(0)]  # walk the polygon: consecutive crossed edges share a tet face
+        while crossed:
+            prev = set(_TET_EDGES[order[-1]].tolist())
+            nxt = next(e for e in crossed if len(prev & set(_TET_EDGES[e].tolist())) == 1)
+            crossed.remove(nxt)
+            order.append(nxt)
+        mid = ref[_TET_EDGES[order]].mean(axis=1)
+        normal = np.zeros(3)
+        for k in range(len(order)):  # Newell's polygon normal
+            normal += np.cross(mid[k], mid[(k + 1) % len(order)])
+        outward = ref[~inside].mean(axis=0) - ref[inside].mean(axis=0)
+        if normal @ outward < 0:
+            order = order[::-1]
+        cycles[code, : len(order)] = order
+        sizes[code] = len(order)
+    return cycles, sizes
+
+
+_CYCLES, _CYCLE_SIZES = _marching_table()
+
+
+def _kuhn_tets() -> Array:
+    """The 6 tetrahedra of the Kuhn (Freudenthal) split of the unit cube as corner offsets
+    (6, 4, 3), all positively oriented. The split is translation invariant, so neighbouring cubes
+    agree on their shared faces."""
+    tets = []
+    for perm in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]):
+        p = np.zeros((4, 3), dtype=np.int64)
+        for k, axis in enumerate(perm):
+            p[k + 1] = p[k]
+            p[k + 1, axis] += 1
+        if np.linalg.det((p[1:] - p[0]).astype(float)) < 0:
+            p = p[[0, 2, 1, 3]]
+        tets.append(p)
+    return np.array(tets)
+
+
+_KUHN = _kuhn_tets()
+
+
+def _grid_spec(bounds: ArrayLike, resolution: int | tuple[int, int, int]) -> tuple[Array, Array, Array]:
+    b = np.asarray(bounds, dtype=np.float64)
+    if b.shape != (2, 3) or not np.all(np.isfinite(b)) or np.any(b[1] <= b[0]):
+        raise ValueError(
+            f"bounds must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with max > min, got {b.tolist()}"
+        )
+    lo, ext = b[0], b[1] - b[0]
+    if np.ndim(resolution) == 0:
+        res = _check_count("resolution", resolution, 2)  # type: ignore[arg-type]
+        h = ext.max() / res
+        cells = np.maximum(np.ceil(ext / h - 1e-9).astype(np.int64), 2)
+        spacing = np.full(3, h)
+        lo = lo - 0.5 * (cells * h - ext)  # centre the grid on the box
+    else:
+        cells = np.array([_check_count("resolution", r, 2) for r in resolution], dtype=np.int64)  # type: ignore[union-attr]
+        if cells.shape != (3,):
+            raise ValueError(f"resolution must be an int or 3 ints, got {resolution!r}")
+        spacing = ext / cells
+    return lo, spacing, cells
+
+
+def _evaluate(f: ScalarField, x: Array) -> Array:
+    val = np.asarray(f(x[:, 0], x[:, 1], x[:, 2]), dtype=np.float64)
+    if val.shape != (len(x),):
+        raise ValueError(
+            f"the scalar field must return one value per point: called with {len(x)} points, "
+            f"returned shape {val.shape}"
+        )
+    return val
+
+
+def _gradient(f: ScalarField, x: Array, step: float) -> Array:
+    g = np.empty_like(x)
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = step
+        g[:, k] = (_evaluate(f, x + e) - _evaluate(f, x - e)) / (2 * step)
+    return g
+
+
+def marching_tetrahedra(
+    values: Array,
+    origin: ArrayLike = (0.0, 0.0, 0.0),
+    spacing: ArrayLike = 1.0,
+    clamp: float = 0.05,
+) -> tuple[Array, Array]:
+    """Zero level set of values sampled on a regular grid, by marching tetrahedra.
+
+    Every grid cube is split into the 6 Kuhn tetrahedra around its main diagonal (the same split
+    in every cube, so neighbouring pieces match), each tetrahedron crossed by the level set gives
+    a triangle or a quad (split along its shorter diagonal), and vertices on shared grid edges are
+    welded. Inside is ``values < 0`` (a value of exactly 0 counts as outside). If the values on the grid boundary are >= 0 the result is a closed,
+    consistently oriented 2-manifold (possibly with several components) whose normals point from
+    inside to outside.
+
+    Parameters
+    ----------
+    values : (nx + 1, ny + 1, nz + 1) array
+        Samples at nodes ``origin + (i, j, k) * spacing``.
+    origin : (3,) array_like
+        Position of node (0, 0, 0).
+    spacing : float or (3,) array_like
+        Grid step per axis (> 0).
+    clamp : float
+        Crossings are linearly interpolated along grid edges and then kept at least ``clamp``
+        edge lengths away from both nodes (0 <= clamp < 0.5). This never changes the
+        connectivity and bounds every triangle away from degeneracy, at a geometric cost of at
+        most ``clamp`` grid steps.
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+        One vertex per crossed grid edge.
+    faces : (m, 3) int64
+
+    A single inside node is wrapped by one vertex on each of its 14 Kuhn-grid edges:
+
+    >>> g = np.indices((3, 3, 3)).astype(float) - 1.0
+    >>> v, f = marching_tetrahedra((g**2).sum(axis=0) - 0.5, origin=(-1, -1, -1))
+    >>> v.shape, f.shape
+    ((14, 3), (24, 3))
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 3 or min(values.shape) < 2:
+        raise ValueError(f"values must be a 3-D grid with at least 2 nodes per axis, got shape "
+                         f"{values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"values contain {int((~np.isfinite(values)).sum())} NaN or inf entries")
+    if not 0 <= clamp < 0.5:
+        raise ValueError(f"clamp must be in [0, 0.5), got {clamp!r}")
+    lo = np.broadcast_to(np.asarray(origin, dtype=np.float64), (3,))
+    spacing = np.broadcast_to(np.asarray(spacing, dtype=np.float64), (3,))
+    if np.any(spacing <= 0) or not np.all(np.isfinite(spacing)):
+        raise ValueError(f"spacing must be positive, got {spacing.tolist()}")
+    shape = np.array(values.shape)
+    strides = np.array([shape[1] * shape[2], shape[2], 1], dtype=np.int64)
+    inside = values < 0
+    # cells whose 8 corners do not all agree
+    corners = [inside[i : i + shape[0] - 1, j : j + shape[1] - 1, k : k + shape[2] - 1]
+               for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    any_in = np.logical_or.reduce(corners)
+    all_in = np.logical_and.reduce(corners)
+    cell = np.argwhere(any_in & ~all_in)  # (c, 3)
+    if len(cell) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    # node ids of the corners of the 6 tets of each active cell: (c * 6, 4)
+    node = ((cell[:, None, None, :] + _KUHN[None]) @ strides).reshape(-1, 4)
+    flat_in = inside.ravel()
+    code = (flat_in[node] * np.array([1, 2, 4, 8])).sum(axis=1)
+    size = _CYCLE_SIZES[code]
+    active = size > 0
+    node, code, size = node[active], code[active], size[active]
+    cyc = _CYCLES[code]  # (t, 4) local edge ids
+    # global crossing-edge keys: (lower node id, higher node id) of each local edge
+    ea = np.take_along_axis(node, _TET_EDGES[np.maximum(cyc, 0), 0], axis=1)
+    eb = np.take_along_axis(node, _TET_EDGES[np.maximum(cyc, 0), 1], axis=1)
+    lo_id, hi_id = np.minimum(ea, eb), np.maximum(ea, eb)
+    n_nodes = int(np.prod(shape))
+    key = np.where(cyc >= 0, lo_id * n_nodes + hi_id, -1)
+    valid = cyc >= 0
+    ukey, vid = np.unique(key[valid], return_inverse=True)
+    corner = -np.ones(key.shape, dtype=np.int64)
+    corner[valid] = vid
+    # vertex positions on the crossing edges
+    a, b = ukey // n_nodes, ukey % n_nodes
+    flat = values.ravel()
+    t = np.clip(flat[a] / (flat[a] - flat[b]), clamp, 1 - clamp)
+    pa = lo + np.column_stack(np.unravel_index(a, values.shape)) * spacing
+    pb = lo + np.column_stack(np.unravel_index(b, values.shape)) * spacing
+    verts = pa + t[:, None] * (pb - pa)
+    tri = corner[size == 3, :3]
+    quad = corner[size == 4]
+    # split each quad along its shorter diagonal
+    d02 = np.linalg.norm(verts[quad[:, 0]] - verts[quad[:, 2]], axis=1)
+    d13 = np.linalg.norm(verts[quad[:, 1]] - verts[quad[:, 3]], axis=1)
+    use02 = (d02 <= d13)[:, None]
+    q1 = np.where(use02, quad[:, [0, 1, 2]], quad[:, [0, 1, 3]])
+    q2 = np.where(use02, quad[:, [0, 2, 3]], quad[:, [1, 2, 3]])
+    return verts, np.concatenate([tri, q1, q2]).astype(np.int64)
+
+
+def _check_closed_manifold(faces: Array) -> None:
+    he = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n = int(faces.max()) + 1
+    key = he[:, 0] * n + he[:, 1]
+    ukey, cnt = np.unique(key, return_counts=True)
+    twin = he[:, 1] * n + he[:, 0]
+    if cnt.max() > 1 or not np.all(np.isin(twin, ukey)):
+        raise RuntimeError(  # pragma: no cover - guards the marching table
+            "marching tetrahedra produced a surface that is not a closed oriented manifold"
+        )
+
+
+def _smooth_on_level_set(
+    f: ScalarField,
+    verts: Array,
+    faces: Array,
+    steps: int,
+    h: float,
+    newton_steps: int,
+) -> Array:
+    """Tangential Laplacian smoothing, each step followed by Newton projection onto f = 0."""
+    n = len(verts)
+    he = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adj = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
+    adj.data[:] = 1.0
+    adj = adj + adj.T
+    adj.data[:] = 1.0
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    step = 1e-4 * h
+    x = _project(f, verts, newton_steps, h, step)
+    for _ in range(steps):
+        g = _gradient(f, x, step)
+        nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
+        lap = adj @ x / deg[:, None] - x
+        lap -= (lap * nrm).sum(axis=1, keepdims=True) * nrm
+        x = _project(f, x + 0.5 * lap, newton_steps, h, step)
+    return x
+
+
+def _project(f: ScalarField, x: Array, steps: int, h: float, fd_step: float) -> Array:
+    """Newton steps ``x -= f grad f / |grad f|^2``, each step limited to length ``h / 2``."""
+    for _ in range(steps):
+        val = _evaluate(f, x)
+        g = _gradient(f, x, fd_step)
+        d = -(val / np.maximum((g * g).sum(axis=1), 1e-300))[:, None] * g
+        ln = np.linalg.norm(d, axis=1, keepdims=True)
+        x = x + d * np.minimum(1.0, 0.5 * h / np.maximum(ln, 1e-300))
+    return x
+
+
+def implicit_surface(
+    f: ScalarField,
+    bounds: ArrayLike,
+    resolution: int | tuple[int, int, int] = 64,
+    *,
+    smoothing_steps: int = 10,
+    newton_steps: int = 3,
+    clamp: float = 0.05,
+) -> tuple[Array, Array]:
+    """Triangulate the zero level set of a scalar field by marching tetrahedra.
+
+    The box is sampled on a regular grid, every cube split into the 6 Kuhn tetrahedra (the same
+    split in every cube, so the pieces match across faces), and each tetrahedron contributes a
+    triangle or a quad. Vertices on shared grid edges are welded, so the result is a closed,
+    consistently oriented 2-manifold. The vertices are then smoothed tangentially and projected
+    back onto ``f = 0`` by Newton steps (connectivity is never changed).
+
+    Parameters
+    ----------
+    f : callable
+        Vectorised ``f(x, y, z) -> values`` on 1-D arrays. Inside is ``f < 0``; face normals
+        point along the gradient (outward).
+    bounds : (2, 3) array_like
+        ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``; f must be > 0 on the box boundary.
+    resolution : int or (int, int, int)
+        Grid cells along the longest box side (cubic cells), or cells per axis.
+    smoothing_steps : int
+        Tangential Laplacian smoothing steps (0 keeps the raw marching-tetrahedra vertices).
+    newton_steps : int
+        Newton projection steps after extraction and after each smoothing step.
+    clamp : float
+        Crossings are kept at least ``clamp`` grid edges from the grid nodes (0 <= clamp < 0.5).
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64, outward normals.
+
+    >>> v, f = implicit_surface(lambda x, y, z: x**2 + y**2 + z**2 - 1, [[-1.5] * 3, [1.5] * 3], 12)
+    >>> bool(np.allclose(np.linalg.norm(v, axis=1), 1.0))
+    True
+    """
+    smoothing_steps = _check_count("smoothing_steps", smoothing_steps, 0)
+    newton_steps = _check_count("newton_steps", newton_steps, 0)
+    lo, spacing, cells = _grid_spec(bounds, resolution)
+    axes = [lo[k] + spacing[k] * np.arange(cells[k] + 1) for k in range(3)]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    values = _evaluate(f, np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])).reshape(X.shape)
+    if not np.all(np.isfinite(values)):
+        bad = np.argwhere(~np.isfinite(values))[0]
+        raise ValueError(
+            f"the scalar field is not finite at grid point {[float(a[i]) for a, i in zip(axes, bad, strict=True)]}"
+        )
+    faces_of_box = np.concatenate([values[[0, -1]].ravel(), values[:, [0, -1]].ravel(),
+                                   values[:, :, [0, -1]].ravel()])
+    if np.any(faces_of_box <= 0):
+        raise ValueError(
+            f"the surface is not enclosed by bounds: f <= 0 at {(faces_of_box <= 0).sum()} grid "
+            "points on the box boundary; enlarge the bounds"
+        )
+    verts, faces = marching_tetrahedra(values, lo, spacing, clamp)
+    if len(faces) == 0:
+        raise ValueError("f has no sign change on the grid: the zero level set is empty or "
+                         "thinner than a grid cell; refine the resolution or check f")
+    _check_closed_manifold(faces)
+    if smoothing_steps:
+        h = float(spacing.min())
+        verts = _smooth_on_level_set(f, verts, faces, smoothing_steps, h, newton_steps)
+        _check_normals_follow_gradient(f, verts, faces, h)
+    return verts, faces
+
+
+def _check_normals_follow_gradient(f: ScalarField, verts: Array, faces: Array, h: float) -> None:
+    p = verts[faces]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    grad = _gradient(f, p.mean(axis=1), 1e-4 * h)
+    bad = np.flatnonzero((normal * grad).sum(axis=1) <= 0)
+    if len(bad):
+        raise RuntimeError(
+            f"smoothing folded {len(bad)} faces (first: face {int(bad[0])}) against the gradient "
+            "of f; raise the resolution or lower smoothing_steps"
+        )
+
+
+def _torus_sdf(x: Array, y: Array, z: Array, cx: float, R: float, r: float) -> Array:
+    return np.sqrt((np.hypot(x - cx, y) - R) ** 2 + z**2) - r
+
+
+def genus_surface(
+    g: int = 2,
+    resolution: int = 8,
+    *,
+    R: float = 1.0,
+    r: float = 0.5,
+    blend: float | None = None,
+    smoothing_steps: int = 10,
+) -> tuple[Array, Array]:
+    """Closed surface of genus ``g``: ``g`` tori in a row along x, fused by a smooth union.
+
+    Torus ``k`` has core circle radius ``R`` and tube radius ``r`` in the plane z = 0, centred at
+    ``x_k = (k - (g - 1) / 2) (2 R + r)``, so neighbouring tubes overlap by ``r``. The field is
+    the smooth minimum ``-b log sum_k exp(-d_k / b)`` of the torus signed distances ``d_k``
+    (blend radius ``b``), triangulated by :func:`implicit_surface`. ``g = 0`` gives the sphere
+    of radius ``R``.
+
+    Parameters
+    ----------
+    g : int
+        Genus (>= 0).
+    resolution : int
+        Grid cells across the tube diameter ``2 r`` (>= 3). Edge lengths are ~0.6 of the grid
+        spacing; ``resolution=8`` gives ~5k vertices per handle.
+    R, r : float
+        Core and tube radii, ``R > r``. ``R - r`` is the radius of each hole.
+    blend : float, optional
+        Smooth-union radius; default ``0.2 r``.
+    smoothing_steps : int
+        Tangential smoothing steps (see :func:`implicit_surface`).
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64, outward normals, Euler characteristic ``2 - 2 g``.
+    """
+    g = _check_count("g", g, 0)
+    resolution = _check_count("resolution", resolution, 3)
+    R, r = _check_positive("R", R), _check_positive("r", r)
+    if r >= R:
+        raise ValueError(f"the tube radius r={r} must be smaller than R={R} to leave a hole")
+    b = 0.2 * r if blend is None else _check_positive("blend", blend)
+    h = 2 * r / resolution
+    if g == 0:
+        half = np.full(3, R + 2 * h)
+        field = _sphere_sdf(R)
+    else:
+        centers = (np.arange(g) - (g - 1) / 2) * (2 * R + r)
+        pad = b * np.log(g) + 2 * h
+        half = np.array([centers[-1] + R + r + pad, R + r + pad, r + pad])
+        field = _torus_union(centers, R, r, b)
+    nx, ny, nz = (int(c) for c in np.ceil(2 * half / h))
+    return implicit_surface(field, np.array([-half, half]), resolution=(nx, ny, nz),
+                            smoothing_steps=smoothing_steps)
+
+
+def _sphere_sdf(radius: float) -> ScalarField:
+    def field(x: Array, y: Array, z: Array) -> Array:
+        return np.sqrt(x * x + y * y + z * z) - radius
+
+    return field
+
+
+def _torus_union(centers: Array, R: float, r: float, blend: float) -> ScalarField:
+    """Smooth minimum ``-b log sum_k exp(-d_k / b)`` of torus signed distances (stable form)."""
+
+    def field(x: Array, y: Array, z: Array) -> Array:
+        d = np.stack([_torus_sdf(x, y, z, float(c), R, r) for c in centers])
+        m = d.min(axis=0)
+        return m - blend * np.log(np.exp(-(d - m) / blend).sum(axis=0))
+
+    return field

@@ -430,3 +430,225 @@ def test_deform_is_smooth_bounded_and_keeps_the_surface_valid() -> None:
     assert not np.allclose(w, shapes.deform(v, amplitude=amp, seed=3))
     x4, _ = shapes.flat_torus_r4(nu=8)
     assert shapes.deform(x4, 0.02, seed=1).shape == x4.shape
+
+
+# --------------------------------------------------------------------------------------------
+# implicit surfaces
+# --------------------------------------------------------------------------------------------
+
+
+def unit_sphere_field(x, y, z):
+    return np.sqrt(x * x + y * y + z * z) - 1.0
+
+
+def torus_field(R: float, r: float):
+    return lambda x, y, z: np.sqrt((np.hypot(x, y) - R) ** 2 + z * z) - r
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_marching_tetrahedra_is_a_closed_oriented_manifold_on_random_grids(seed: int) -> None:
+    # node values are independent random numbers: every one of the 16 sign patterns of a
+    # tetrahedron and every configuration of neighbouring cubes occurs many times
+    rng = np.random.default_rng(seed)
+    values = rng.standard_normal((9, 8, 7)) + 0.3
+    values[[0, -1]] = values[:, [0, -1]] = values[:, :, [0, -1]] = 1.0
+    if seed == 0:
+        values[3:5, 3:5, 3:5] = 0.0  # exact zeros count as outside
+    v, f = shapes.marching_tetrahedra(values, origin=(1.0, -2.0, 0.5), spacing=(0.5, 1.0, 2.0))
+    t = assert_valid_surface(v, f, closed=True)
+    assert t["chi"] % 2 == 0
+    mesh = try_surface_mesh(v, f)  # no bow-tie vertices, no zero-area faces
+    if mesh is not None:
+        assert mesh.n_boundaries == 0
+    assert signed_volume(v, f) > 0  # encloses the inside (f < 0)
+    # every vertex sits on a Kuhn-grid edge node + t * offset, offset in {0, 1}^3, whose end
+    # values change sign, at the linear interpolation clamped to [0.05, 0.95]
+    idx = (v - np.array([1.0, -2.0, 0.5])) / np.array([0.5, 1.0, 2.0])
+    node = np.floor(idx + 1e-9).astype(int)
+    frac = idx - node
+    offset = frac > 1e-9
+    assert np.all(offset.any(axis=1))
+    tt = frac.max(axis=1)
+    np.testing.assert_allclose(np.where(offset, frac, tt[:, None]), tt[:, None].repeat(3, 1),
+                               atol=1e-9)
+    fa = values[tuple(node.T)]
+    fb = values[tuple((node + offset).T)]
+    assert np.all((fa < 0) != (fb < 0))
+    np.testing.assert_allclose(tt, np.clip(fa / (fa - fb), 0.05, 0.95), atol=1e-9)
+
+
+def test_marching_tetrahedra_single_node_and_bubble() -> None:
+    # one inside node has 14 edges in the Kuhn grid; the wrapped surface is a sphere
+    values = np.ones((3, 3, 3))
+    values[1, 1, 1] = -1.0
+    v, f = shapes.marching_tetrahedra(values)
+    t = assert_valid_surface(v, f, closed=True)
+    assert (t["V"], t["F"], t["chi"]) == (14, 24, 2)
+    # crossings at the midpoints of the 14 Kuhn edges +-o, o in {0, 1}^3 \ {0}, of node (1, 1, 1)
+    o = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)][1:])
+    expected = {tuple(x) for x in np.vstack([o, -o]).tolist()}
+    assert {tuple(x) for x in np.rint(2 * (v - 1.0)).astype(int).tolist()} == expected
+    np.testing.assert_allclose(2 * (v - 1.0), np.rint(2 * (v - 1.0)), atol=1e-15)
+    assert signed_volume(v, f) > 0
+    # an outside bubble within the inside region: its normals point into the bubble
+    big = -np.ones((5, 5, 5))
+    big[[0, -1]] = big[:, [0, -1]] = big[:, :, [0, -1]] = 1.0
+    big[2, 2, 2] = 1.0  # an outside bubble inside the inside region
+    vb, fb = shapes.marching_tetrahedra(big)
+    tb = assert_valid_surface(vb, fb, closed=True)
+    assert tb["components"] == 2
+    comp_inner = np.linalg.norm(vb - 2.0, axis=1) < 1.0
+    inner = np.all(comp_inner[fb], axis=1)
+    assert inner.sum() == 24
+    assert signed_volume(vb, fb[inner]) < 0 < signed_volume(vb, fb[~inner])
+
+
+def test_marching_tetrahedra_clamp_prevents_degenerate_faces() -> None:
+    # grid nodes lie exactly on the sphere |x| = 1: without clamping, crossings coincide
+    g = np.indices((9, 9, 9)).astype(float) * 0.5 - 2.0
+    values = (g**2).sum(axis=0) - 1.0
+    assert np.sum(values == 0) == 6
+    v0, f0 = shapes.marching_tetrahedra(values, origin=(-2, -2, -2), spacing=0.5, clamp=0.0)
+    assert face_areas(v0, f0).min() == 0.0
+    v, f = shapes.marching_tetrahedra(values, origin=(-2, -2, -2), spacing=0.5)
+    np.testing.assert_array_equal(f, f0)  # clamping never changes connectivity
+    assert_not_degenerate(v, f, 1e-3)
+    assert_valid_surface(v, f, closed=True)
+
+
+def test_marching_tetrahedra_argument_errors() -> None:
+    with pytest.raises(ValueError, match=r"values must be a 3-D grid .* got shape \(4, 4\)"):
+        shapes.marching_tetrahedra(np.ones((4, 4)))
+    with pytest.raises(ValueError, match=r"values contain 1 NaN or inf entries"):
+        bad = np.ones((3, 3, 3))
+        bad[1, 1, 1] = np.nan
+        shapes.marching_tetrahedra(bad)
+    with pytest.raises(ValueError, match=r"clamp must be in \[0, 0.5\), got 0.5"):
+        shapes.marching_tetrahedra(np.ones((3, 3, 3)), clamp=0.5)
+
+
+def test_implicit_sphere_lies_on_the_surface_and_converges() -> None:
+    errs, hs = [], []
+    for res in (8, 16, 32):
+        v, f = shapes.implicit_surface(unit_sphere_field, [[-1.2] * 3, [1.2] * 3], res)
+        t = assert_valid_surface(v, f, closed=True)
+        assert (t["chi"], t["components"]) == (2, 1)
+        np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
+        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        assert np.all((n * v[f].mean(axis=1)).sum(axis=1) > 0)  # outward
+        assert min_angle_deg(v, f) > 15
+        errs.append(4 * np.pi - face_areas(v, f).sum())
+        hs.append(2.4 / res)
+    assert np.all(np.array(errs) > 0)  # inscribed polyhedron
+    assert slope(np.array(hs), np.array(errs)) == pytest.approx(2.0, abs=0.1)
+
+
+def test_implicit_torus_topology_and_area_convergence() -> None:
+    R, r = 1.0, 0.4
+    field = torus_field(R, r)
+    errs, hs = [], []
+    for res in (16, 32, 64):
+        v, f = shapes.implicit_surface(field, [[-1.5, -1.5, -0.5], [1.5, 1.5, 0.5]], res)
+        t = assert_valid_surface(v, f, closed=True)
+        assert (t["chi"], t["components"], t["genus"]) == (0, 1, 1)
+        np.testing.assert_allclose(field(*v.T), 0.0, atol=1e-12)
+        errs.append(4 * np.pi**2 * R * r - face_areas(v, f).sum())
+        hs.append(3.0 / res)
+    assert slope(np.array(hs), np.array(errs)) == pytest.approx(2.0, abs=0.2)
+    assert errs[-1] / (4 * np.pi**2 * R * r) < 2e-4
+
+
+def test_implicit_surface_raw_output_is_marching_tetrahedra() -> None:
+    v, f = shapes.implicit_surface(unit_sphere_field, [[-1.2] * 3, [1.2] * 3], 10,
+                                   smoothing_steps=0)
+    assert_valid_surface(v, f, closed=True)
+    r = np.linalg.norm(v, axis=1)
+    h = 0.24
+    assert np.abs(r - 1).max() < h  # interpolated, not projected
+    assert np.abs(r - 1).max() > 1e-6
+    v2, f2 = shapes.implicit_surface(unit_sphere_field, [[-1.2] * 3, [1.2] * 3], 10)
+    np.testing.assert_array_equal(f, f2)  # smoothing only moves vertices
+
+
+def test_classic_polynomial_double_torus() -> None:
+    # a non-distance field with strongly varying gradient: (x(x-1)^2(x-2) + y^2)^2 + z^2 = 0.01
+    def field(x, y, z):
+        return (x * (x - 1) ** 2 * (x - 2) + y * y) ** 2 + z * z - 0.01
+
+    v, f = shapes.implicit_surface(field, [[-0.4, -1.0, -0.2], [2.4, 1.0, 0.2]], 60)
+    t = assert_valid_surface(v, f, closed=True)
+    assert (t["chi"], t["components"], t["genus"]) == (-2, 1, 2)
+    assert signed_volume(v, f) > 0
+    assert np.abs(field(*v.T)).max() < 1e-12
+    assert min_angle_deg(v, f) > 15
+
+
+def test_implicit_surface_errors() -> None:
+    box = [[-1.2] * 3, [1.2] * 3]
+    with pytest.raises(ValueError, match=r"not enclosed by bounds: f <= 0 at \d+ grid points"):
+        shapes.implicit_surface(unit_sphere_field, [[-0.9] * 3, [0.9] * 3], 8)
+    with pytest.raises(ValueError, match=r"no sign change on the grid"):
+        shapes.implicit_surface(lambda x, y, z: x * x + y * y + z * z + 1.0, box, 8)
+    with pytest.raises(ValueError, match=r"one value per point: called with \d+ points, "
+                                         r"returned shape \(\)"):
+        shapes.implicit_surface(lambda x, y, z: 1.0, box, 8)
+    with pytest.raises(ValueError, match=r"not finite at grid point"):
+        shapes.implicit_surface(lambda x, y, z: np.where(x > 0.5, np.nan, 1.0), box, 8)
+    with pytest.raises(ValueError, match=r"bounds must be \[\[xmin, ymin, zmin\], \[xmax, ymax, "
+                                         r"zmax\]\] with max > min"):
+        shapes.implicit_surface(unit_sphere_field, [[1.0] * 3, [-1.0] * 3], 8)
+    with pytest.raises(ValueError, match=r"resolution must be an integer >= 2, got 1"):
+        shapes.implicit_surface(unit_sphere_field, box, 1)
+
+
+@pytest.mark.parametrize("g", [0, 1, 2, 3])
+def test_genus_surface_topology_quality_and_orientation(g: int) -> None:
+    v, f = shapes.genus_surface(g, resolution=6)
+    t = assert_valid_surface(v, f, closed=True)
+    assert (t["chi"], t["components"], t["genus"]) == (2 - 2 * g, 1, g)
+    assert signed_volume(v, f) > 0
+    assert min_angle_deg(v, f) > 15
+    assert_not_degenerate(v, f, 0.05)
+    mesh = try_surface_mesh(v, f)
+    if mesh is not None:
+        assert mesh.genus == g and mesh.n_components == 1
+    if g >= 1:
+        # vertices lie on the smooth union of the tori, rebuilt here independently
+        centers = (np.arange(g) - (g - 1) / 2) * 2.5
+        d = np.array([np.sqrt((np.hypot(v[:, 0] - c, v[:, 1]) - 1.0) ** 2 + v[:, 2] ** 2) - 0.5
+                      for c in centers])
+        b = 0.1
+        field = -b * np.log(np.exp(-d / b).sum(axis=0))
+        assert np.abs(field).max() < 1e-10
+        dmin = d.min(axis=0)
+        assert np.all(dmin >= -1e-9) and np.all(dmin <= b * np.log(g) + 1e-9)
+        # far from the other tubes the surface is the torus: the smooth minimum differs from the
+        # plain minimum by at most b * (g - 1) * exp(-gap / b)
+        gap = np.sort(d, axis=0)[1] - dmin if g > 1 else np.full(len(v), np.inf)
+        far = gap > 1.0
+        assert far.mean() > 0.5
+        assert np.all(dmin[far] <= b * (g - 1) * np.exp(-1.0 / b) + 1e-12)
+
+
+def test_genus_three_is_fast_and_moderately_sized() -> None:
+    import time
+
+    start = time.perf_counter()
+    v, f = shapes.genus_surface(3)
+    elapsed = time.perf_counter() - start
+    assert 5_000 <= len(v) <= 20_000
+    assert elapsed < 2.0, f"genus_surface(3) took {elapsed:.2f} s"
+    t = topology(v, f)
+    assert t["genus"] == 3 and t["components"] == 1
+
+
+def test_genus_surface_refines_with_resolution_and_validates_arguments() -> None:
+    a = face_areas(*shapes.genus_surface(1, resolution=4)).sum()
+    b = face_areas(*shapes.genus_surface(1, resolution=8)).sum()
+    c = face_areas(*shapes.genus_surface(1, resolution=16)).sum()
+    exact = 4 * np.pi**2 * 1.0 * 0.5  # g = 1 is the plain torus (nothing to blend)
+    assert exact - c < (exact - b) / 3 < (exact - a) / 9
+    with pytest.raises(ValueError, match=r"tube radius r=1\.5 must be smaller than R=1\.0"):
+        shapes.genus_surface(2, r=1.5)
+    with pytest.raises(ValueError, match=r"g must be an integer >= 0, got -1"):
+        shapes.genus_surface(-1)
