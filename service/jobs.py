@@ -59,6 +59,7 @@ PERMANENT_ERRORS = frozenset(
         "degenerate_faces",
         "empty_mesh",
         "too_large",
+        "decimation_changes_topology",
         "timeout",
     }
 )

@@ -1,0 +1,204 @@
+"""Nearest neighbours: exact ranking against brute force, self exclusion, deletes, other writers."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service import jobs
+from service.settings import Settings
+from service.storage import Storage, StorageError
+
+TOPO = {
+    "n_vertices": 4,
+    "n_faces": 4,
+    "genus": 0,
+    "n_boundaries": 0,
+    "n_components": 1,
+    "euler_characteristic": 2,
+    "area": 1.0,
+}
+
+
+def _settings(path: Path) -> Settings:
+    return Settings(database_url=f"sqlite:///{path}")
+
+
+def store_vectors(
+    st: Storage, vectors: dict[str, np.ndarray], collection: str = "c", kind: str = "v"
+) -> dict[str, str]:
+    """Add one mesh per entry and complete its job with the given vector; name -> mesh id."""
+    ids = {}
+    for name in vectors:
+        rec, _, _ = st.add_mesh(
+            f"{collection}/{name}".encode(),
+            "obj",
+            name=name,
+            label=name[:1],
+            collection=collection,
+            topology=TOPO,
+        )
+        ids[rec.id] = name
+    out = {}
+    while (job := jobs.claim_next(st.engine, "test", 60.0, 3)) is not None:
+        name = ids[job.mesh_id]
+        assert jobs.complete_job(st.engine, job, {kind: vectors[name]}, {"n": name})
+        out[name] = job.mesh_id
+    assert len(out) == len(vectors)
+    return out
+
+
+def brute_force(vectors: dict[str, np.ndarray], q: np.ndarray, exclude: str | None = None):
+    names = [n for n in vectors if n != exclude]
+    q64 = np.asarray(q, np.float32).astype(np.float64)
+    d = np.array([np.linalg.norm(vectors[n].astype(np.float64) - q64) for n in names])
+    return [(names[i], d[i]) for i in np.argsort(d, kind="stable")]
+
+
+@pytest.fixture
+def st(tmp_path: Path) -> Storage:
+    s = Storage(_settings(tmp_path / "nn.db"))
+    yield s
+    s.close()
+
+
+def test_ranking_matches_brute_force_and_excludes_self(st: Storage) -> None:
+    rng = np.random.default_rng(7)
+    vectors = {f"m{i:03d}": rng.normal(size=24).astype(np.float32) for i in range(120)}
+    ids = store_vectors(st, vectors)
+    name_of = {v: k for k, v in ids.items()}
+    for probe in ("m000", "m017", "m119"):
+        got = st.neighbors(ids[probe], 10, "v")
+        want = brute_force(vectors, vectors[probe], exclude=probe)[:10]
+        assert [name_of[n.id] for n in got] == [w[0] for w in want]
+        np.testing.assert_allclose([n.distance for n in got], [w[1] for w in want], rtol=1e-12)
+        assert ids[probe] not in {n.id for n in got}
+        assert got[0].name == want[0][0] and got[0].label == want[0][0][:1]
+    q = rng.normal(size=24)
+    got = st.search(q, 7, "v", "c")
+    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(vectors, q)[:7]]
+
+
+def test_exact_ranking_survives_float32_cancellation(st: Storage) -> None:
+    # Large common offset, tiny differences: |x|^2 - 2 x.q + |q|^2 in float32 loses every digit
+    # of the distances; the re-ranking must still order them exactly.
+    rng = np.random.default_rng(3)
+    base = np.full(64, 1000.0)
+    vectors = {
+        f"m{i:02d}": (base + rng.normal(scale=1e-3, size=64)).astype(np.float32) for i in range(60)
+    }
+    ids = store_vectors(st, vectors)
+    name_of = {v: k for k, v in ids.items()}
+    q = (base + rng.normal(scale=1e-3, size=64)).astype(np.float32)
+    got = st.search(q, 15, "v", "c")
+    want = brute_force(vectors, q)[:15]
+    assert [name_of[n.id] for n in got] == [w[0] for w in want]
+    # the naive float32 expansion does get this order wrong, so the check above has teeth
+    X = np.stack([vectors[n] for n in vectors])
+    naive = (X * X).sum(1) - 2 * (X @ q) + q @ q
+    naive_order = [list(vectors)[i] for i in np.argsort(naive, kind="stable")[:15]]
+    assert naive_order != [w[0] for w in want]
+
+
+def test_ties_are_broken_by_id_and_k_is_capped(st: Storage) -> None:
+    same = np.ones(4, np.float32)
+    ids = store_vectors(st, {f"t{i}": same for i in range(5)})
+    got = st.search(same, 10, "v", "c")
+    assert len(got) == 5
+    assert [n.id for n in got] == sorted(ids.values())
+    assert all(n.distance == 0.0 for n in got)
+
+
+def test_collections_are_separate(st: Storage) -> None:
+    a = store_vectors(st, {"x": np.zeros(3, np.float32)}, collection="A")
+    b = store_vectors(st, {"y": np.zeros(3, np.float32)}, collection="B")
+    assert [n.id for n in st.search(np.zeros(3), 5, "v", "A")] == [a["x"]]
+    assert [n.id for n in st.search(np.zeros(3), 5, "v", "B")] == [b["y"]]
+    assert st.neighbors(a["x"], 5, "v") == []  # alone in its collection
+    assert st.search(np.zeros(3), 5, "v", "empty") == []
+
+
+def test_correct_after_delete(st: Storage) -> None:
+    rng = np.random.default_rng(11)
+    vectors = {f"m{i}": rng.normal(size=8).astype(np.float32) for i in range(30)}
+    ids = store_vectors(st, vectors)
+    q = vectors["m0"]
+    before = st.search(q, 5, "v", "c")
+    assert before[0].id == ids["m0"]
+    rebuilds = st.index.rebuilds
+    assert st.delete_mesh(ids["m0"])
+    assert st.delete_mesh(before[1].id)
+    remaining = {n: v for n, v in vectors.items() if ids[n] not in (ids["m0"], before[1].id)}
+    got = st.search(q, 5, "v", "c")
+    name_of = {v: k for k, v in ids.items()}
+    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(remaining, q)[:5]]
+    assert st.index.rebuilds == rebuilds + 1
+    with pytest.raises(StorageError) as err:
+        st.neighbors(ids["m0"], 3, "v")
+    assert err.value.code == "not_found" and err.value.status == 404
+
+
+def _writer(db: str, vectors: dict[str, list[float]], update_id: str, update: list[float]) -> None:
+    from service.db import write_session
+
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as other:
+        with write_session(other.engine) as s:  # recompute an existing mesh ...
+            jobs.enqueue(s, update_id, other.config_hash)
+        job = jobs.claim_next(other.engine, "other", 60.0, 3)
+        assert job is not None and job.mesh_id == update_id
+        assert jobs.complete_job(other.engine, job, {"v": np.asarray(update, np.float32)}, {})
+        store_vectors(other, {k: np.asarray(v, np.float32) for k, v in vectors.items()})  # ... add
+
+
+def test_sees_descriptors_written_by_another_process(st: Storage, tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    vectors = {f"m{i}": rng.normal(size=6).astype(np.float32) for i in range(10)}
+    ids = store_vectors(st, vectors)
+    q = rng.normal(size=6).astype(np.float32)
+    assert len(st.search(q, 50, "v", "c")) == 10  # cache is warm now
+    rebuilds = st.index.rebuilds
+    newcomer = {"new": (q + 1e-3).tolist()}  # nearer to q than anything stored
+    moved = np.full(6, 50.0, np.float32)  # m3 recomputed far away from everything
+    p = mp.get_context("spawn").Process(
+        target=_writer, args=(str(tmp_path / "nn.db"), newcomer, ids["m3"], moved.tolist())
+    )
+    p.start()
+    p.join(120)
+    assert p.exitcode == 0
+    got = st.search(q, 3, "v", "c")
+    assert got[0].name == "new"
+    everything = st.search(q, 50, "v", "c")
+    assert len(everything) == 11 and everything[-1].id == ids["m3"]
+    np.testing.assert_array_equal(st.index.vector_of("c", "v", ids["m3"]), moved)
+    hit = st.search(moved, 1, "v", "c")[0]
+    assert (hit.id, hit.distance) == (ids["m3"], 0.0)
+    assert st.index.rebuilds == rebuilds  # incremental updates, not a rebuild
+    assert st.index.updates >= 1
+
+
+def test_errors_have_stable_codes(st: Storage) -> None:
+    ids = store_vectors(st, {"a": np.zeros(3, np.float32), "b": np.ones(3, np.float32)})
+    with pytest.raises(StorageError) as err:
+        st.search(np.zeros(4), 2, "v", "c")
+    assert (err.value.code, err.value.status) == ("dimension_mismatch", 422)
+    assert "4 values" in err.value.message and "have 3" in err.value.message
+    with pytest.raises(StorageError) as err:
+        st.neighbors(ids["a"], 2, "nope")
+    assert (err.value.code, err.value.status) == ("unknown_kind", 422)
+    for bad_k in (0, -1, 10_001, True, 2.5):
+        with pytest.raises(StorageError) as err:
+            st.neighbors(ids["a"], bad_k, "v")  # type: ignore[arg-type]
+        assert err.value.code == "invalid_request"
+    with pytest.raises(StorageError) as err:
+        st.search([np.nan, 0, 0], 2, "v", "c")
+    assert err.value.code == "invalid_request"
+    rec, _, _ = st.add_mesh(b"pending", "obj", name="p", collection="c", topology=TOPO)
+    with pytest.raises(StorageError) as err:
+        st.neighbors(rec.id, 2, "v")
+    assert (err.value.code, err.value.status) == ("not_ready", 409)
+    with pytest.raises(StorageError) as err:
+        st.neighbors("not-an-id", 2, "v")
+    assert err.value.code == "not_found"
