@@ -258,8 +258,9 @@ def dirichlet_keep(n_nodes: int, fixed: Any) -> np.ndarray:
 # sparsity pattern and assembly
 
 
-def _index_dtype(n: int) -> type:
-    return np.int32 if n < np.iinfo(np.int32).max else np.int64
+def _index_dtype(n: int) -> np.dtype[Any]:
+    # scipy keeps int32 index arrays as given when they fit, so the pattern can be shared
+    return np.dtype(np.int32) if n < np.iinfo(np.int32).max else np.dtype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -302,9 +303,9 @@ def _csr_from_triplets(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.n
     keys = rows.astype(np.int64) * n + cols.astype(np.int64)
     uniq, inverse = np.unique(keys, return_inverse=True)
     dt = _index_dtype(max(uniq.size, n))
-    indptr = np.zeros(n + 1, dtype=dt)
+    indptr: np.ndarray = np.zeros(n + 1, dtype=dt)
     np.cumsum(np.bincount(uniq // n, minlength=n), out=indptr[1:])
-    indices = (uniq % n).astype(dt)
+    indices: np.ndarray = (uniq % n).astype(dt)
     return indptr, indices, inverse.ravel().astype(np.int64)
 
 
