@@ -641,8 +641,9 @@ class FourierExpansion:
 def _unit_phase(theta: np.ndarray) -> np.ndarray:
     """``exp(i theta)`` with the imaginary part snapped to exactly 0 where it is below rounding,
     so that phases that are multiples of pi give exactly real ±1."""
-    z = np.exp(1j * np.asarray(theta, dtype=np.float64))
-    tiny = np.abs(z.imag) <= 4.0 * np.finfo(np.float64).eps
+    theta = np.asarray(theta, dtype=np.float64)
+    z = np.exp(1j * theta)
+    tiny = np.abs(z.imag) <= 4.0 * np.finfo(np.float64).eps * np.maximum(1.0, np.abs(theta))
     z[tiny] = np.sign(z[tiny].real)
     return z
 
@@ -719,7 +720,7 @@ class Restriction:
 
     def __call__(self, A: sp.spmatrix) -> sp.csr_matrix:
         """``A[keep][:, keep]`` for a matrix in the source pattern."""
-        A = sp.csr_matrix(A) if not sp.isspmatrix_csr(A) else A
+        A = A if sp.issparse(A) and A.format == "csr" else sp.csr_matrix(A)
         same = (
             A.indices is self.source.indices
             or (A.nnz == self.source.nnz and np.array_equal(A.indices, self.source.indices)

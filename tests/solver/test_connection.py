@@ -240,6 +240,23 @@ def test_arc_on_a_cylinder_reaches_the_boundary() -> None:
     assert abs(abs(np.angle(holonomy(tr, around))) - 1.1) < 1e-13
 
 
+@pytest.mark.parametrize("order", [1, 2])
+def test_arc_running_along_the_boundary_is_equivalent(order: int) -> None:
+    g = cylinder_grid(nu=8, nv=3)
+    straight = g.v_arc(0)
+    # start on the bottom boundary two edges away, walk along it, then straight up at i = 0
+    along = Cut((g.vid(6, 0), g.vid(7, 0)) + straight.vertices, closed=False)
+    w = corner_windings(cut_sides(g.mesh, [along], order))
+    bottom = np.flatnonzero(g.mesh.edge_faces[:, 1] < 0)
+    if order == 2:  # an edge node on the boundary has one face: it carries no jump
+        on_boundary = np.isin(element_nodes(g.mesh.faces, g.mesh.face_edges, g.mesh.n_vertices,
+                                            2)[:, 3:] - g.mesh.n_vertices, bottom)
+        assert np.all(w[:, 3:, 0][on_boundary] == 0)
+    b = [1.3]
+    np.testing.assert_allclose(dense_spectrum(g.mesh, [along], b, order),
+                               dense_spectrum(g.mesh, [straight], b, order), rtol=1e-9)
+
+
 def test_retraced_spur_cancels() -> None:
     g = flat_grid()
     plain = g.u_loop(0)

@@ -351,7 +351,8 @@ def test_fourier_expansion_reproduces_integer_phases() -> None:
         A = fx.matrix(beta)
         assert A.indices is asm.pattern.indices
         np.testing.assert_allclose(A.toarray(), ref, atol=1e-12)
-    assert fx.matrix([np.pi, 0.0]).dtype == np.float64
+    for beta in ([np.pi, 0.0], [7 * np.pi, -3 * np.pi], [0.0, 12 * np.pi]):
+        assert fx.matrix(beta).dtype == np.float64  # sign flips stay exactly real
     # the expansion pairs every exponent d with -d and A_{-d} = A_d^T
     ex = {tuple(d): T for d, T in zip(fx.exponents.tolist(), fx.terms, strict=True)}
     for d, T in ex.items():
