@@ -69,15 +69,22 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _triangle_areas(lengths: np.ndarray) -> np.ndarray:
-    """Areas from the three side lengths (m, 3), by Kahan's cancellation-free Heron formula.
+def _triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas in any ambient dimension from the bivector of two edge vectors.
 
-    Works in any ambient dimension and returns 0 (not NaN) for collinear triples.
+    ``|a ^ b|^2 = sum_{i<j} (a_i b_j - a_j b_i)^2`` keeps full accuracy for slivers, unlike
+    Heron-type formulas, which lose the area of a needle in the rounding of its side lengths.
     """
-    s = np.sort(lengths, axis=1)
-    c, b, a = s[:, 0], s[:, 1], s[:, 2]  # a >= b >= c
-    prod = (a + (b + c)) * (c - (a - b)) * (c + (a - b)) * (a + (b - c))
-    return 0.25 * np.sqrt(np.maximum(prod, 0.0))
+    p = vertices[faces[:, 0]]
+    a = vertices[faces[:, 1]] - p
+    b = vertices[faces[:, 2]] - p
+    d = vertices.shape[1]
+    s = np.zeros(faces.shape[0])
+    for i in range(d):
+        for j in range(i + 1, d):
+            w = a[:, i] * b[:, j] - a[:, j] * b[:, i]
+            s += w * w
+    return 0.5 * np.sqrt(s)
 
 
 class SurfaceMesh:
@@ -337,7 +344,7 @@ class SurfaceMesh:
             f"faces are not consistently oriented: faces {int(f0[k])} and {int(f1[k])} both "
             f"traverse edge {u} -> {w} (edge {int(e)}) in the same direction; re-orient the faces "
             f"so that every interior edge is traversed once in each direction (reversing "
-            f"{n_flip} faces, e.g. face {example}, fixes it)",
+            f"{n_flip} face{'s' if n_flip != 1 else ''}, e.g. face {example}, fixes it)",
             "invalid_mesh",
         )
 
@@ -444,7 +451,7 @@ class SurfaceMesh:
     @cached_property
     def face_areas(self) -> np.ndarray:
         """(m,) triangle areas (coordinate units squared), valid in any ambient dimension."""
-        return _readonly(_triangle_areas(self.edge_lengths[self._face_edges]))
+        return _readonly(_triangle_areas(self._vertices, self._faces))
 
     @cached_property
     def area(self) -> float:
