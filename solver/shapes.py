@@ -7,7 +7,12 @@ Every shape function returns ``(vertices, faces)``:
   surfaces in R^3, normals pointing to +z for planar shapes), consistently oriented, manifold,
   every vertex referenced, no zero-area face.
 
-Resolution parameters count grid segments; doubling them halves the edge length.
+Parametric shapes (:func:`torus`, :func:`flat_torus_r4`, :func:`cylinder`, :func:`uv_sphere`)
+count grid segments, :func:`sphere` counts refinements, the planar shapes count edge lengths per
+radius; doubling a count halves the edge length. Implicit surfaces (:func:`implicit_surface`,
+:func:`genus_surface`) come from marching tetrahedra on a grid followed by smoothing on the exact
+level set. :func:`subdivide` with a ``*_projection`` map refines a mesh onto the exact surface for
+convergence studies.
 
 >>> v, f = torus(nu=16, nv=8)
 >>> v.shape, f.shape
@@ -768,13 +773,12 @@ def _evaluate(f: ScalarField, x: Array) -> Array:
     return val
 
 
-def _gradient(f: ScalarField, x: Array, step: float) -> Array:
-    g = np.empty_like(x)
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = step
-        g[:, k] = (_evaluate(f, x + e) - _evaluate(f, x - e)) / (2 * step)
-    return g
+def _value_and_gradient(f: ScalarField, x: Array, step: float) -> tuple[Array, Array]:
+    """f and its forward-difference gradient at the (n, 3) points x, in one call of f."""
+    n = len(x)
+    probe = np.concatenate([x, x + [step, 0.0, 0.0], x + [0.0, step, 0.0], x + [0.0, 0.0, step]])
+    val = _evaluate(f, probe).reshape(4, n)
+    return val[0], ((val[1:] - val[0]) / step).T
 
 
 def marching_tetrahedra(
@@ -881,10 +885,11 @@ def marching_tetrahedra(
 def _check_closed_manifold(faces: Array) -> None:
     he = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     n = int(faces.max()) + 1
-    key = he[:, 0] * n + he[:, 1]
-    ukey, cnt = np.unique(key, return_counts=True)
-    twin = he[:, 1] * n + he[:, 0]
-    if cnt.max() > 1 or not np.all(np.isin(twin, ukey)):
+    key = np.sort(he[:, 0] * n + he[:, 1])
+    twin = np.sort(he[:, 1] * n + he[:, 0])
+    # every directed edge once and its reverse present: each edge lies in exactly two faces,
+    # which traverse it in opposite directions
+    if np.any(key[1:] == key[:-1]) or not np.array_equal(key, twin):
         raise RuntimeError(  # pragma: no cover - guards the marching table
             "marching tetrahedra produced a surface that is not a closed oriented manifold"
         )
@@ -898,34 +903,40 @@ def _smooth_on_level_set(
     h: float,
     newton_steps: int,
 ) -> Array:
-    """Tangential Laplacian smoothing, each step followed by Newton projection onto f = 0."""
+    """Tangential umbrella smoothing on ``f = 0``.
+
+    Vertices are first projected by ``newton_steps`` Newton steps. Each smoothing step moves
+    every vertex half-way to the mean of its neighbours within the tangent plane (normal
+    ``grad f``), then takes one Newton step (the tangential move leaves the surface only to
+    second order). ``newton_steps`` final steps bring every vertex back onto ``f = 0``.
+    """
     n = len(verts)
     he = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     adj = coo_matrix((np.ones(len(he)), (he[:, 0], he[:, 1])), shape=(n, n)).tocsr()
-    adj.data[:] = 1.0
     adj = adj + adj.T
     adj.data[:] = 1.0
     deg = np.asarray(adj.sum(axis=1)).ravel()
-    step = 1e-4 * h
-    x = _project(f, verts, newton_steps, h, step)
+    fd = 1e-6 * h
+    x = verts
+    for _ in range(newton_steps):
+        x = _newton_step(x, *_value_and_gradient(f, x, fd), h)
     for _ in range(steps):
-        g = _gradient(f, x, step)
+        val, g = _value_and_gradient(f, x, fd)
         nrm = g / np.linalg.norm(g, axis=1, keepdims=True)
         lap = adj @ x / deg[:, None] - x
-        lap -= (lap * nrm).sum(axis=1, keepdims=True) * nrm
-        x = _project(f, x + 0.5 * lap, newton_steps, h, step)
+        move = 0.5 * (lap - (lap * nrm).sum(axis=1, keepdims=True) * nrm)
+        # Newton step at the moved point with the linearisation taken at the old point
+        x = _newton_step(x + move, val + (g * move).sum(axis=1), g, h)
+    for _ in range(newton_steps):
+        x = _newton_step(x, *_value_and_gradient(f, x, fd), h)
     return x
 
 
-def _project(f: ScalarField, x: Array, steps: int, h: float, fd_step: float) -> Array:
-    """Newton steps ``x -= f grad f / |grad f|^2``, each step limited to length ``h / 2``."""
-    for _ in range(steps):
-        val = _evaluate(f, x)
-        g = _gradient(f, x, fd_step)
-        d = -(val / np.maximum((g * g).sum(axis=1), 1e-300))[:, None] * g
-        ln = np.linalg.norm(d, axis=1, keepdims=True)
-        x = x + d * np.minimum(1.0, 0.5 * h / np.maximum(ln, 1e-300))
-    return x
+def _newton_step(x: Array, val: Array, grad: Array, h: float) -> Array:
+    """``x -= f grad f / |grad f|^2``, each move limited to length ``h / 2``."""
+    d = -(val / np.maximum((grad * grad).sum(axis=1), 1e-300))[:, None] * grad
+    ln = np.linalg.norm(d, axis=1, keepdims=True)
+    return x + d * np.minimum(1.0, 0.5 * h / np.maximum(ln, 1e-300))
 
 
 def implicit_surface(
@@ -953,13 +964,25 @@ def implicit_surface(
     bounds : (2, 3) array_like
         ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]``; f must be > 0 on the box boundary.
     resolution : int or (int, int, int)
-        Grid cells along the longest box side (cubic cells), or cells per axis.
+        Grid cells along the longest box side (cubic cells; the grid is centred on the box and
+        may overhang it by less than a cell), or cells per axis (the grid spans the box exactly).
+        Mean edge length is about 0.5 to 0.6 grid steps.
     smoothing_steps : int
-        Tangential Laplacian smoothing steps (0 keeps the raw marching-tetrahedra vertices).
+        Tangential umbrella smoothing steps, each followed by projection onto ``f = 0``. With 0
+        the raw marching-tetrahedra vertices (linear interpolation on grid edges, within
+        ``clamp`` grid steps of it) are returned and ``newton_steps`` is ignored.
     newton_steps : int
-        Newton projection steps after extraction and after each smoothing step.
+        Newton steps ``x -= f grad f / |grad f|^2`` (gradient by central differences) after
+        extraction and after each smoothing step; 3 reach machine precision for smooth fields.
     clamp : float
-        Crossings are kept at least ``clamp`` grid edges from the grid nodes (0 <= clamp < 0.5).
+        See :func:`marching_tetrahedra`.
+
+    Raises
+    ------
+    ValueError
+        If f is not finite on the grid, is <= 0 on the box boundary, or has no sign change.
+    RuntimeError
+        If smoothing folded a face against the gradient of f (resolution too coarse for f).
 
     Returns
     -------
@@ -1002,13 +1025,16 @@ def implicit_surface(
 
 def _check_normals_follow_gradient(f: ScalarField, verts: Array, faces: Array, h: float) -> None:
     p = verts[faces]
+    centroid = p.mean(axis=1)
     normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    grad = _gradient(f, p.mean(axis=1), 1e-4 * h)
+    grad = _value_and_gradient(f, centroid, 1e-6 * h)[1]
     bad = np.flatnonzero((normal * grad).sum(axis=1) <= 0)
     if len(bad):
+        where = np.array2string(centroid[bad[0]], precision=4)
         raise RuntimeError(
-            f"smoothing folded {len(bad)} faces (first: face {int(bad[0])}) against the gradient "
-            "of f; raise the resolution or lower smoothing_steps"
+            f"{len(bad)} faces of the smoothed surface point against the gradient of f (first "
+            f"near {where}): the grid step {h:.4g} does not resolve f there (features, gaps or "
+            "necks thinner than a few grid cells); raise the resolution"
         )
 
 

@@ -601,6 +601,23 @@ def test_implicit_surface_errors() -> None:
         shapes.implicit_surface(unit_sphere_field, box, 1)
 
 
+def test_implicit_surface_refuses_a_fold_from_an_unresolved_gap() -> None:
+    # two unit spheres 0.05 apart, sampled with a grid step of 0.12: marching tetrahedra joins
+    # them through the gap and projecting onto the two spheres folds faces there
+    def field(x, y, z):
+        return np.minimum(np.sqrt((x - 1.025) ** 2 + y * y + z * z) - 1,
+                          np.sqrt((x + 1.025) ** 2 + y * y + z * z) - 1)
+
+    box = [[-2.5, -1.2, -1.2], [2.5, 1.2, 1.2]]
+    with pytest.raises(RuntimeError, match=r"faces of the smoothed surface point against the "
+                                           r"gradient of f \(first near \[.*\]\): the grid "
+                                           r"step 0\.122 does not resolve f"):
+        shapes.implicit_surface(field, box, 41)
+    v, f = shapes.implicit_surface(field, box, 40)  # this grid keeps the spheres apart
+    t = assert_valid_surface(v, f, closed=True)
+    assert (t["components"], t["chi"]) == (2, 4)
+
+
 @pytest.mark.parametrize("g", [0, 1, 2, 3])
 def test_genus_surface_topology_quality_and_orientation(g: int) -> None:
     v, f = shapes.genus_surface(g, resolution=6)
