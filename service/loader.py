@@ -191,14 +191,17 @@ def _is_binary_stl(data: bytes) -> bool:
 
 def _damaged_binary_stl(data: bytes) -> str | None:
     """A message if ``data`` is a binary STL whose length does not match its facet count."""
-    if len(data) < 134 or _is_binary_stl(data):
+    if len(data) < 134 or _is_binary_stl(data) or _archive_kind(data) is not None:
         return None
     (n,) = struct.unpack_from("<I", data, 80)
     first = np.frombuffer(data, dtype="<f4", count=12, offset=84).astype(np.float64)
-    if not (np.isfinite(first).all() and np.abs(first).max() < 1e12):
+    if n == 0 or not (np.isfinite(first).all() and np.abs(first).max() < 1e12):
         return None
+    # plausible first facet: unit (or zero) normal and a triangle of non-zero area
     normal = np.linalg.norm(first[:3])
-    if not (normal == 0 or abs(normal - 1) < 1e-3):
+    p = first[3:].reshape(3, 3)
+    area = np.linalg.norm(np.cross(p[1] - p[0], p[2] - p[0]))
+    if not ((normal == 0 or abs(normal - 1) < 1e-3) and area > 0):
         return None
     return (
         f"the file looks like a binary STL whose header declares {n} facets "
@@ -244,14 +247,14 @@ def sniff_format(data: bytes) -> str | None:
         return "ply"
     if _is_binary_stl(data):
         return "stl"
+    if _first_text_token(data).upper() in _OFF_KEYWORDS_B:
+        return "off"  # including "OFF BINARY", which the OFF reader refuses by name
     head = data[:4096]
     if b"\x00" in head:
         return None
     stripped = head.lstrip()
     if stripped[:5].lower() == b"solid" and b"facet" in data[: 1 << 20].lower():
         return "stl"
-    if _first_text_token(data).upper() in _OFF_KEYWORDS_B:
-        return "off"
     if _OBJ_VERTEX_LINE.search(data):
         return "obj"
     return None
@@ -749,6 +752,8 @@ def _parse_ply_binary(
     if f is None:
         raise _invalid("the binary PLY face records could not be read")
     f = np.asarray(f)
+    if f.ndim == 2 and f.shape[0] == face.count and f.shape[1] > 3:  # quads or larger polygons
+        f = _fan_triangulate(f.ravel(), np.full(f.shape[0], f.shape[1]))
     if v.shape != (vertex.count, 3) or f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < face.count:
         raise _invalid(
             f"the binary PLY data gives {v.shape[0]} vertices and {f.shape[0]} triangles, but "
@@ -769,6 +774,12 @@ def _parse_stl(data: bytes, max_vertices: int | None, max_faces: int | None) -> 
         n_facets = lower.count(b"endfacet")
         if b"endsolid" not in lower:
             raise _invalid("the ASCII STL file ends without 'endsolid': the file is truncated")
+        n_corners = len(re.findall(rb"(?m)^\s*vertex\s", lower))
+        if n_corners != 3 * n_facets:
+            raise _invalid(
+                f"the ASCII STL file has {n_facets} facets but {n_corners} 'vertex' lines; every "
+                "facet needs exactly 3 vertices"
+            )
     _check_caps(0, n_facets, None, max_faces, "the STL file")
     if n_facets == 0:
         raise MeshLoadError("empty_mesh", "the STL file has no facets")
