@@ -14,7 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from service.api import api_router
+from service.api import jobs, meshes, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.isolated import IsolatedRunner
@@ -84,7 +84,12 @@ def create_app(settings: Settings | None = None, *,
                                              queue_seconds=limits.queue_seconds)
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
-    app.include_router(api_router)
+    for module in (system, meshes, jobs, search):
+        app.include_router(module.router)
+    app.state.route_methods = [(route.path_regex, frozenset(route.methods or ()))
+                               for module in (system, meshes, jobs, search)
+                               for route in module.router.routes
+                               if hasattr(route, "path_regex")]
     app.add_middleware(
         BodySizeLimitMiddleware,
         limits={"/v1/meshes": settings.max_upload_bytes,

@@ -5,8 +5,10 @@ the code, never on the text), an HTTP status and a message a person understands.
 by :func:`install_error_handlers` map every other failure onto the same body, the
 :class:`service.schemas.Problem` model (RFC 9457 fields plus ``code`` and ``errors``):
 
-- :class:`ApiError` and ``service.loader.MeshLoadError`` -> their own status and code;
-- request validation (query, path, form fields) -> 422 ``invalid_request`` with the offending fields;
+- :class:`ApiError`, ``service.loader.MeshLoadError`` and ``service.storage.StorageError`` ->
+  their own status and code;
+- request validation (query, path, form fields) -> 422 ``invalid_request`` with the offending
+  fields;
 - routing errors (unknown path 404 ``not_found``, wrong method 405 ``method_not_allowed``, a body
   that cannot be parsed 400 ``bad_request``);
 - anything unexpected -> 500 ``internal_error`` (logged with its traceback, never echoed back).
@@ -45,6 +47,8 @@ ERROR_CODES: dict[str, int] = {
     "degenerate_faces": 422,
     "empty_mesh": 422,
     "compute_failed": 422,
+    "unknown_kind": 422,
+    "dimension_mismatch": 422,
     "internal_error": 500,
     "busy": 503,
     "unavailable": 503,
@@ -167,8 +171,9 @@ async def _api_error_handler(request: Request, exc: Exception) -> JSONResponse:
                             headers=exc.headers)
 
 
-async def _mesh_load_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    code = str(getattr(exc, "code", "invalid_mesh"))
+async def _coded_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    # MeshLoadError and StorageError both carry (code, message, status).
+    code = str(getattr(exc, "code", "invalid_request"))
     status = int(getattr(exc, "status", ERROR_CODES.get(code, 422)))
     message = str(getattr(exc, "message", None) or exc)
     return problem_response(status, code, message, instance=request.url.path)
@@ -192,15 +197,24 @@ async def _http_error_handler(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     status = exc.status_code
     code = _CODE_BY_HTTP_STATUS.get(status, "http_error")
+    headers = dict(exc.headers or {})
     if status == 404:
         detail = f"no resource at {request.url.path}; see /docs for the available routes"
     elif status == 405:
+        allowed = _allowed_methods(request) or headers.get("allow", "")
+        headers["allow"] = allowed
         detail = (f"method {request.method} is not allowed on {request.url.path}; "
-                  f"allowed: {(exc.headers or {}).get('allow', 'see /docs')}")
+                  f"allowed: {allowed}")
     else:
         detail = str(exc.detail)
-    return problem_response(status, code, detail, instance=request.url.path,
-                            headers=exc.headers)
+    return problem_response(status, code, detail, instance=request.url.path, headers=headers)
+
+
+def _allowed_methods(request: Request) -> str:
+    """Every method routed for this path (the router itself reports only its first match)."""
+    table = getattr(request.app.state, "route_methods", ())
+    methods = {m for regex, ms in table if regex.match(request.url.path) for m in ms}
+    return ", ".join(sorted(methods))
 
 
 async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -213,9 +227,11 @@ async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONRes
 def install_error_handlers(app: FastAPI) -> None:
     """Register the problem+json handlers on ``app`` (see the module docstring)."""
     from service.loader import MeshLoadError
+    from service.storage import StorageError
 
     app.add_exception_handler(ApiError, _api_error_handler)
-    app.add_exception_handler(MeshLoadError, _mesh_load_error_handler)
+    app.add_exception_handler(MeshLoadError, _coded_error_handler)
+    app.add_exception_handler(StorageError, _coded_error_handler)
     app.add_exception_handler(RequestValidationError, _validation_error_handler)
     app.add_exception_handler(StarletteHTTPException, _http_error_handler)
     app.add_exception_handler(Exception, _unexpected_error_handler)

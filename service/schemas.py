@@ -58,8 +58,8 @@ class Problem(_Model):
         description="Stable code clients branch on: unsupported_format, too_large, invalid_mesh, "
         "non_manifold, degenerate_faces, empty_mesh, not_found, not_ready, unauthorized, "
         "invalid_request, unsupported_media_type, method_not_allowed, bad_request, "
-        "compute_failed, compute_timeout, busy, unavailable, internal_error (mesh loading may "
-        "add more specific invalid-mesh codes)."
+        "compute_failed, unknown_kind, dimension_mismatch, compute_timeout, busy, unavailable, "
+        "internal_error (mesh loading may add more specific invalid-mesh codes)."
     )
     detail: str = Field(description="Human-readable explanation with the offending value.")
     instance: str | None = Field(None, description="Request path that produced the error.")
@@ -84,7 +84,7 @@ class MeshOut(_Model):
     """A stored mesh and the state of its descriptor computation."""
 
     id: str = Field(description="Mesh id (32 hex digits).")
-    name: str | None
+    name: str
     label: str | None
     collection: str
     sha256: str = Field(description="SHA-256 of the uploaded bytes (hex).")

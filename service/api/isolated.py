@@ -18,8 +18,11 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
-#: Modules the forkserver imports once, so that forked children start warm.
-PRELOAD_MODULES = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "solver", "service.compute")
+#: Modules the forkserver imports once, so that forked children start warm. (Each child also
+#: re-runs the program's main script under the name "__mp_main__", as multiprocessing does; the
+#: ``phasedna`` console script imports only the light :mod:`service.cli`.)
+PRELOAD_MODULES = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "solver",
+                   "solver.mesh", "service.compute", "service.api.isolated")
 
 
 class ChildFailed(Exception):

@@ -70,7 +70,7 @@ def _clean(text: str | None) -> str | None:
         200: {"model": UploadOut,
               "description": "The same bytes are already stored in this collection; no new job."},
         202: {"description": "Stored; the descriptor job is queued."},
-        **problems(401, 413, 415, 422),
+        **problems(400, 401, 413, 415, 422),
     },
     dependencies=[Depends(require_write_access), Depends(require_multipart)],
 )
@@ -103,7 +103,7 @@ def upload_mesh(
     record, job_id, created = storage.add_mesh(
         data,
         loaded.format,
-        name=_clean(name) or _clean(filename),
+        name=_clean(name) or _clean(filename) or f"unnamed.{loaded.format}",
         label=_clean(label),
         collection=collection,
         topology=topology_dict(loaded.mesh),
@@ -229,9 +229,9 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
 )
 def get_spectrum_png(mesh_id: MeshId, storage: StorageDep) -> PNGResponse:
     """Eigenvalues against the phase of each swept generator (PNG)."""
+    _, spectrum = _spectrum_or_409(storage, mesh_id)
     from service.plots import spectrum_png
 
-    _, spectrum = _spectrum_or_409(storage, mesh_id)
     with _PLOT_LOCK:
         png = spectrum_png(spectrum)
     return PNGResponse(content=png)
@@ -256,10 +256,6 @@ def get_neighbors(
     check_kind(settings, kind)
     record = mesh_or_404(storage, mesh_id)
     require_done(record)
-    if storage.get_descriptor(record.id, kind.value) is None:
-        raise ApiError(409, "not_ready",
-                       f"mesh {record.id} has no {kind.value!r} descriptor for the current "
-                       "descriptor config")
     found = storage.neighbors(record.id, k, kind.value)
     return NeighborsOut(mesh_id=record.id, kind=kind, k=k, collection=record.collection,
                         neighbors=[neighbor_out(n) for n in found])

@@ -51,7 +51,7 @@ router = APIRouter(prefix="/v1", tags=["search"])
     operation_id="searchByMesh",
     summary="Nearest stored meshes of an uploaded query mesh (not stored)",
     response_model=SearchOut,
-    responses=problems(401, 413, 415, 422, 503, 504),
+    responses=problems(400, 401, 413, 415, 422, 503, 504),
     dependencies=[Depends(require_write_access), Depends(require_multipart)],
 )
 def search_by_mesh(

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Request
 
 from service.api.deps import SettingsDep, config_kinds, get_storage
 from service.api.responses import problems
@@ -32,10 +31,10 @@ def package_version() -> str:
     response_model=HealthOut,
     responses=problems(503),
 )
-def healthz(storage: Annotated[Any, Depends(get_storage)]) -> HealthOut:
-    """``{"status": "ok"}`` when the database answers a trivial query; 503 otherwise."""
+def healthz(request: Request) -> HealthOut:
+    """``{"status": "ok"}`` when the database opens and answers a trivial query; 503 otherwise."""
     try:
-        storage.list_meshes(offset=0, limit=1)
+        get_storage(request).list_meshes(offset=0, limit=1)
     except Exception as exc:  # noqa: BLE001 - any database failure means unhealthy
         raise ApiError(503, "unavailable",
                        f"the database does not answer ({type(exc).__name__}); check "

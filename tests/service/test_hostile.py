@@ -1,0 +1,299 @@
+"""Hostile input to the HTTP API: every case answers its status and stable code as
+``application/problem+json`` (validated against the ``Problem`` model), never a 500."""
+
+from __future__ import annotations
+
+import asyncio
+import gzip
+import io
+import zipfile
+
+import httpx
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.loader import mesh_to_bytes
+from service.schemas import Problem
+from tests.service.api_support import (
+    API_KEY,
+    assert_problem,
+    make_settings,
+    sphere_obj,
+    upload,
+)
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+LIMIT = 64 * 1024  # upload limit of the test app, bytes
+MAX_VERTICES = 100  # vertex cap of the test app
+BOUNDARY = "hostileboundary"
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    settings = make_settings(tmp_path_factory.mktemp("hostile"), max_upload_bytes=LIMIT,
+                             max_vertices=MAX_VERTICES)
+    return create_app(settings)
+
+
+@pytest.fixture(scope="module")
+def client(app):
+    with TestClient(app, raise_server_exceptions=False) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def stored_id(client):
+    r = upload(client, sphere_obj(1))  # 42 vertices
+    assert r.status_code == 202
+    return r.json()["mesh"]["id"]
+
+
+def problem(response, status: int, code: str) -> dict:
+    body = assert_problem(response, status, code)
+    Problem.model_validate(body)
+    return body
+
+
+def _search(client, data: bytes, filename: str = "mesh.obj", **form):
+    return client.post("/v1/search", files={"file": (filename, data)},
+                       data={"kind": "shapedna", **form})
+
+
+def _tetra(fmt: str, binary: bool = False) -> bytes:
+    v = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    f = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
+    return mesh_to_bytes(v, f, fmt, binary=binary)
+
+
+def _zip_of(data: bytes) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("mesh.obj", data)
+    return buf.getvalue()
+
+
+OBJ_NAN = b"v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+OBJ_OUT_OF_RANGE = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"
+# three triangles on the edge (1, 2): not a 2-manifold
+OBJ_NON_MANIFOLD = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n"
+OBJ_DEGENERATE = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 4\n"
+
+BAD_FILES = [
+    ("empty file", b"", 422, "empty_mesh"),
+    ("random bytes", np.random.default_rng(7).bytes(4096), 415, "unsupported_format"),
+    ("zip renamed .obj", _zip_of(_tetra("obj")), 415, "unsupported_format"),
+    ("gzip renamed .obj", gzip.compress(_tetra("obj")), 415, "unsupported_format"),
+    ("truncated binary PLY", _tetra("ply", binary=True)[:-20], 422, "invalid_mesh"),
+    ("truncated ascii PLY", _tetra("ply")[:-12], 422, "invalid_mesh"),
+    ("OBJ with NaN", OBJ_NAN, 422, "invalid_mesh"),
+    ("face index out of range", OBJ_OUT_OF_RANGE, 422, "invalid_mesh"),
+    ("non-manifold edge", OBJ_NON_MANIFOLD, 422, "non_manifold"),
+    ("degenerate face", OBJ_DEGENERATE, 422, "degenerate_faces"),
+    ("above the vertex cap", sphere_obj(2), 413, "too_large"),  # 162 > 100 vertices
+]
+
+
+@pytest.mark.parametrize(("name", "data", "status", "code"), BAD_FILES,
+                         ids=[case[0] for case in BAD_FILES])
+def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, status, code):
+    before = client.get("/v1/meshes").json()["total"]
+    body = problem(upload(client, data, "mesh.obj"), status, code)
+    assert body["instance"] == "/v1/meshes"
+    problem(_search(client, data), status, code)
+    assert client.get("/v1/meshes").json()["total"] == before  # nothing stored
+
+
+def test_the_file_name_does_not_choose_the_format(client):
+    # a valid PLY called .obj is accepted as PLY; an OBJ called .stl as OBJ
+    r = upload(client, _tetra("ply"), "fake.obj")
+    assert r.status_code == 202 and r.json()["mesh"]["format"] == "ply"
+    r = upload(client, _tetra("obj"), "fake.stl", collection="names")
+    assert r.status_code == 202 and r.json()["mesh"]["format"] == "obj"
+
+
+# -- request shape -----------------------------------------------------------------------------
+@pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
+def test_wrong_content_types(client, route):
+    obj = _tetra("obj")
+    problem(client.post(route, content=obj, headers={"content-type": "application/json"}),
+            415, "unsupported_media_type")
+    problem(client.post(route, content=obj, headers={"content-type": "text/plain"}),
+            415, "unsupported_media_type")
+    problem(client.post(route, data={"file": obj.decode()}), 415, "unsupported_media_type")
+    problem(client.post(route), 415, "unsupported_media_type")
+
+
+@pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
+def test_malformed_multipart(client, route):
+    # empty multipart body, a form without the file field, no boundary, a broken boundary
+    multipart = {"content-type": f"multipart/form-data; boundary={BOUNDARY}"}
+    body = problem(client.post(route, content=b"", headers=multipart), 422, "invalid_request")
+    assert body["errors"][0]["loc"] == ["body", "file"]
+    problem(client.post(route, files={"other": ("a.obj", _tetra("obj"))}), 422,
+            "invalid_request")
+    problem(client.post(route, content=b"x", headers={"content-type": "multipart/form-data"}),
+            400, "bad_request")
+    problem(client.post(route, content=b"garbage", headers=multipart), 400, "bad_request")
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("collection", "has space"), ("collection", "../up"), ("collection", "x" * 65),
+     ("name", "n" * 201), ("label", "l" * 101)],
+)
+def test_invalid_form_fields(client, field, value):
+    body = problem(upload(client, _tetra("obj"), **{field: value}), 422, "invalid_request")
+    assert body["errors"][0]["loc"] == ["body", field]
+
+
+# -- size limit ----------------------------------------------------------------------------------
+def _oversized_obj() -> bytes:
+    data = b"# padding\n" * (LIMIT // 10 + 10) + _tetra("obj")
+    assert len(data) > LIMIT
+    return data
+
+
+@pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
+def test_body_over_the_limit_with_content_length(client, route):
+    r = client.post(route, files={"file": ("big.obj", _oversized_obj())},
+                    data={"kind": "shapedna"})
+    body = problem(r, 413, "too_large")
+    assert str(LIMIT) in body["detail"]
+
+
+@pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
+def test_chunked_body_over_the_limit_is_cut_off_while_streaming(app, route):
+    """No Content-Length: the server stops reading within one chunk past the limit."""
+    chunk = b"v 0 0 0\n" * 1024  # 8 KiB
+    sent = 0
+
+    async def body():
+        nonlocal sent
+        yield (f"--{BOUNDARY}\r\nContent-Disposition: form-data; name=\"file\"; "
+               f"filename=\"big.obj\"\r\n\r\n").encode()
+        for _ in range(10_000):  # 80 MiB if it were all read
+            sent += len(chunk)
+            yield chunk
+
+    async def post() -> httpx.Response:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+            return await c.post(route, content=body(), headers={
+                "content-type": f"multipart/form-data; boundary={BOUNDARY}"})
+
+    r = asyncio.run(post())
+    assert "content-length" not in r.request.headers
+    assert r.request.headers["transfer-encoding"] == "chunked"
+    problem(r, 413, "too_large")
+    assert sent <= LIMIT + 2 * len(chunk)
+
+
+def test_content_length_over_the_limit_is_refused_before_reading(app):
+    read = 0
+
+    async def body():
+        nonlocal read
+        read += 1
+        yield b"x" * (LIMIT + 1)
+
+    async def post() -> httpx.Response:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+            return await c.post("/v1/meshes", content=body(), headers={
+                "content-type": f"multipart/form-data; boundary={BOUNDARY}",
+                "content-length": str(10**12)})
+
+    r = asyncio.run(post())
+    body_json = problem(r, 413, "too_large")
+    assert "declares 1000000000000 bytes" in body_json["detail"]
+    assert read == 0
+
+
+# -- ids, parameters -----------------------------------------------------------------------------
+MESH_ROUTES = ["", "/descriptor", "/spectrum", "/spectrum.png", "/neighbors"]
+BAD_IDS = ["0123456789abcdef0123456789abcdef", "zzz", "1", "0123456789ABCDEF0123456789ABCDEF",
+           "..%2F..%2Fetc%2Fpasswd", "a" * 300, "%00", "' OR 1=1 --"]
+
+
+@pytest.mark.parametrize("bad_id", BAD_IDS)
+def test_unknown_and_malformed_ids_are_404(client, bad_id):
+    for suffix in MESH_ROUTES:
+        problem(client.get(f"/v1/meshes/{bad_id}{suffix}"), 404, "not_found")
+    problem(client.delete(f"/v1/meshes/{bad_id}"), 404, "not_found")
+    problem(client.get(f"/v1/jobs/{bad_id}"), 404, "not_found")
+
+
+# (an empty form field counts as absent, as HTML forms send them, so "" is only a query case)
+@pytest.mark.parametrize("k", ["0", "-1", "101", "1.5", "ten", ""])
+def test_bad_k(client, stored_id, k):
+    body = problem(client.get(f"/v1/meshes/{stored_id}/neighbors",
+                              params={"k": k, "kind": "shapedna"}), 422, "invalid_request")
+    assert body["errors"][0]["loc"] == ["query", "k"]
+    if k:
+        body = problem(_search(client, _tetra("obj"), k=k), 422, "invalid_request")
+        assert body["errors"][0]["loc"] == ["body", "k"]
+
+
+@pytest.mark.parametrize("kind", ["nope", "SHAPEDNA", "", "ext_shapedna; DROP TABLE meshes"])
+def test_unknown_kind(client, stored_id, kind):
+    for route in ("neighbors", "descriptor"):
+        body = problem(client.get(f"/v1/meshes/{stored_id}/{route}", params={"kind": kind}),
+                       422, "invalid_request")
+        assert body["errors"][0]["loc"] == ["query", "kind"]
+    if kind:
+        problem(_search(client, _tetra("obj"), kind=kind), 422, "invalid_request")
+
+
+@pytest.mark.parametrize("params", [{"limit": 0}, {"limit": 501}, {"offset": -1},
+                                    {"collection": "bad name"}, {"label": "l" * 101}])
+def test_bad_list_parameters(client, params):
+    problem(client.get("/v1/meshes", params=params), 422, "invalid_request")
+
+
+def test_unknown_route_and_wrong_method(client, stored_id):
+    problem(client.get("/v2/meshes"), 404, "not_found")
+    r = client.put(f"/v1/meshes/{stored_id}")
+    problem(r, 405, "method_not_allowed")
+    assert set(r.headers["allow"].replace(" ", "").split(",")) == {"GET", "DELETE"}
+    problem(client.get("/v1/search"), 405, "method_not_allowed")
+
+
+# -- API key ---------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def keyed_client(tmp_path_factory):
+    settings = make_settings(tmp_path_factory.mktemp("keyed"), api_key=API_KEY)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+@pytest.mark.parametrize("authorization", [None, "Bearer wrong-key-0123456789", f"Basic {API_KEY}",
+                                           "Bearer", f"Bearer {API_KEY}x", f"bearer{API_KEY}"])
+def test_writes_need_the_api_key(keyed_client, authorization):
+    headers = {} if authorization is None else {"Authorization": authorization}
+    for response in (
+        upload(keyed_client, _tetra("obj"), headers=headers),
+        keyed_client.post("/v1/search", files={"file": ("m.obj", _tetra("obj"))},
+                          data={"kind": "shapedna"}, headers=headers),
+        keyed_client.delete("/v1/meshes/0123456789abcdef0123456789abcdef", headers=headers),
+    ):
+        problem(response, 401, "unauthorized")
+        assert response.headers["www-authenticate"].startswith("Bearer")
+
+
+def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
+    good = {"Authorization": f"Bearer {API_KEY}"}
+    r = upload(keyed_client, _tetra("obj"), headers=good)
+    assert r.status_code == 202
+    mesh_id = r.json()["mesh"]["id"]
+    assert keyed_client.get(f"/v1/meshes/{mesh_id}").status_code == 200
+    assert keyed_client.get("/v1/meshes").status_code == 200
+    assert keyed_client.get(f"/v1/jobs/{r.json()['job_id']}").status_code == 200
+    # auth is checked before the body: a bad body with no key is 401, with the key 415
+    problem(keyed_client.post("/v1/meshes", content=b"{}",
+                              headers={"content-type": "application/json"}), 401, "unauthorized")
+    problem(keyed_client.post("/v1/meshes", content=b"{}",
+                              headers={"content-type": "application/json", **good}),
+            415, "unsupported_media_type")
