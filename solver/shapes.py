@@ -388,6 +388,7 @@ def _planar_domain(
         owner.append(np.full(len(ring), k))
     p = np.concatenate(pts)
     hole_of = np.concatenate(owner)
+    n_rim = len(p) - len(pts[1])  # points on the circles
     tri = Delaunay(p).simplices.astype(np.int64)
     # a triangle spanned by three vertices of one hole polygon lies inside that hole
     ho = hole_of[tri]
@@ -399,8 +400,14 @@ def _planar_domain(
     tri[cw] = tri[cw][:, [0, 2, 1]]
     used = np.zeros(len(p), dtype=bool)
     used[tri.ravel()] = True
-    if not used.all():  # pragma: no cover - would be a triangulation failure
-        raise RuntimeError(f"{int((~used).sum())} planar mesh points were left out of the triangulation")
+    und, count = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]),
+                                   axis=1), axis=0, return_counts=True)
+    # the boundary must be exactly the circle polygons: one boundary edge per circle point
+    if not used.all() or count.max() > 2 or int((count == 1).sum()) != n_rim:  # pragma: no cover
+        raise RuntimeError(
+            f"the Delaunay mesh of the planar domain (edge length {h:.3g}) does not follow its "
+            "boundary circles; use a finer n"
+        )
     return np.column_stack([p, np.zeros(len(p))]), tri
 
 
@@ -459,10 +466,11 @@ def disk_with_holes(
         a = 2 * np.pi * np.arange(n_holes) / max(n_holes, 1)
         centers = 0.5 * radius * np.column_stack([np.cos(a), np.sin(a)])
     gap = 2 * h
-    if n_holes and np.linalg.norm(centers, axis=1).max() + hole_radius > radius - gap:
+    room = radius - gap - float(np.linalg.norm(centers, axis=1).max()) if n_holes else radius
+    if hole_radius >= room:
         raise ValueError(
             f"hole_radius={hole_radius} leaves no room between the holes and the rim of the "
-            f"disk of radius {radius}; use hole_radius < {0.5 * radius - gap:.3g}"
+            f"disk of radius {radius} at n={n}; use hole_radius < {room:.3g}"
         )
     if n_holes >= 2:
         spacing = np.linalg.norm(centers[0] - centers[1])
