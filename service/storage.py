@@ -575,3 +575,171 @@ class Storage:
             return self.index.query(collection, kind, q.astype(np.float32), k)
         except ValueError as exc:
             raise StorageError("dimension_mismatch", str(exc), 422) from exc
+
+    # -- batch indexing: results computed outside the queue -----------------------------------
+    def indexed_sha256s(self, collection: str) -> set[str]:
+        """sha256 of the meshes of ``collection`` whose descriptors of every kind of the current
+        configuration are stored (what a batch re-run can skip)."""
+        check_collection(collection)
+        n_kinds = len(tuple(self.config.kinds))
+        with read_session(self.engine) as s:
+            rows = s.execute(
+                select(Mesh.sha256)
+                .join(DescriptorRow, DescriptorRow.mesh_id == Mesh.id)
+                .where(
+                    Mesh.collection == collection,
+                    DescriptorRow.config_hash == self.config_hash,
+                )
+                .group_by(Mesh.id, Mesh.sha256)
+                .having(func.count(func.distinct(DescriptorRow.kind)) >= n_kinds)
+            ).scalars()
+            return set(rows)
+
+    def store_computed(
+        self,
+        data: bytes,
+        fmt: str,
+        *,
+        name: str,
+        label: str | None = None,
+        collection: str = "default",
+        topology: dict[str, Any],
+        vectors: dict[str, Any],
+        spectrum: dict[str, Any],
+    ) -> tuple[MeshRecord, bool]:
+        """Store a mesh together with descriptors computed outside the job queue (batch
+        indexing), in one transaction.
+
+        The mesh row is created as in :meth:`add_mesh` (or the existing row with the same bytes in
+        ``collection`` is reused), its descriptors and spectrum under the current configuration
+        are written (upserts, so storing twice leaves one row per kind), a ``done`` job records
+        the computation, and queued jobs of the mesh under this configuration are closed as done
+        since their result is now stored. A job a worker is running is left alone.
+
+        Parameters
+        ----------
+        data, fmt, name, label, collection, topology
+            As :meth:`add_mesh`.
+        vectors : dict kind -> (dim,) float array
+            ``Descriptor.vector(kind)`` for every kind of the configuration.
+        spectrum : dict
+            ``Descriptor.spectrum_json()``.
+
+        Returns
+        -------
+        (MeshRecord, created)
+            ``created`` is False when the mesh row already existed.
+        """
+        from service import jobs as _jobs
+        from service.models import RUNNING
+
+        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) == 0:
+            raise StorageError("invalid_request", "mesh data must be non-empty bytes", 422)
+        data = bytes(data)
+        if fmt not in FORMATS:
+            raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
+        name = _check_text("name", name, NAME_LEN)  # type: ignore[assignment]
+        label = _check_text("label", label, NAME_LEN, optional=True)
+        collection = check_collection(collection)
+        topo = _check_topology(topology)
+        missing = sorted(set(self.config.kinds) - set(vectors))
+        if missing:
+            raise StorageError(
+                "invalid_request", f"vectors lack the kinds {missing} of the configuration", 422
+            )
+        prepared: dict[str, np.ndarray] = {}
+        for kind, vec in vectors.items():
+            v = np.ascontiguousarray(np.asarray(vec, dtype="<f4").ravel())
+            if v.size == 0 or not np.all(np.isfinite(v)):
+                raise StorageError(
+                    "invalid_request", f"descriptor {kind!r} of {name!r} is empty or not finite", 422
+                )
+            prepared[str(kind)] = v
+        spectrum_text = json.dumps(spectrum, separators=(",", ":"), allow_nan=False)
+        sha = hashlib.sha256(data).hexdigest()
+
+        def tx() -> tuple[MeshRecord, bool]:
+            now = utcnow()
+            with write_session(self.engine) as s:
+                mesh = s.execute(
+                    select(Mesh).where(Mesh.collection == collection, Mesh.sha256 == sha)
+                ).scalar_one_or_none()
+                created = mesh is None
+                if mesh is None:
+                    if s.get(Blob, sha) is None:
+                        s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
+                    ensure_collection(s, collection)
+                    mesh = Mesh(
+                        id=new_id(),
+                        name=name,
+                        label=label,
+                        collection=collection,
+                        sha256=sha,
+                        format=fmt,
+                        size_bytes=len(data),
+                        status=DONE,
+                        created_at=now,
+                        updated_at=now,
+                        **topo,
+                    )
+                    s.add(mesh)
+                    s.flush()
+                mesh_id = mesh.id
+                s.execute(
+                    update(Job)
+                    .where(
+                        Job.mesh_id == mesh_id,
+                        Job.config_hash == self.config_hash,
+                        Job.status == QUEUED,
+                    )
+                    .values(status=DONE, updated_at=now, finished_at=now)
+                )
+                running = s.execute(
+                    select(Job.id).where(
+                        Job.mesh_id == mesh_id,
+                        Job.config_hash == self.config_hash,
+                        Job.status == RUNNING,
+                    )
+                ).first()
+                job_id = new_id()
+                s.add(
+                    Job(
+                        id=job_id,
+                        mesh_id=mesh_id,
+                        config_hash=self.config_hash,
+                        status=DONE,
+                        attempts=1,
+                        created_at=now,
+                        updated_at=now,
+                        started_at=now,
+                        finished_at=now,
+                    )
+                )
+                seq = bump_collection(s, collection)
+                for kind, v in prepared.items():
+                    _jobs._upsert(
+                        s,
+                        DescriptorRow,
+                        {"mesh_id": mesh_id, "kind": kind, "config_hash": self.config_hash},
+                        {
+                            "collection": collection,
+                            "dim": int(v.size),
+                            "vector": v.tobytes(),
+                            "seq": seq,
+                            "created_at": now,
+                            "updated_at": now,
+                        },
+                    )
+                _jobs._upsert(
+                    s,
+                    SpectrumRow,
+                    {"mesh_id": mesh_id, "config_hash": self.config_hash},
+                    {"data": spectrum_text, "created_at": now, "updated_at": now},
+                )
+                if running is None:
+                    mesh.status = DONE
+                    mesh.updated_at = now
+                s.flush()
+                return _mesh_record(mesh, job_id), created
+
+        return retry_conflicts(tx)
