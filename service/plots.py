@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 import numpy as np
@@ -105,16 +105,16 @@ def spectrum_figure(
         )
     families = list(spectrum_json.get("families", []))
     for fam in families:
-        rows, betas = list(fam.get("rows", [])), list(fam.get("betas", []))
-        if len(rows) != len(betas) or not rows:
+        fam_rows, fam_betas = list(fam.get("rows", [])), list(fam.get("betas", []))
+        if len(fam_rows) != len(fam_betas) or not fam_rows:
             raise ValueError(
-                f"family of generator {fam.get('generator')} has {len(rows)} rows and "
-                f"{len(betas)} betas; they must match and be non-empty"
+                f"family of generator {fam.get('generator')} has {len(fam_rows)} rows and "
+                f"{len(fam_betas)} betas; they must match and be non-empty"
             )
-        if min(rows) < 0 or max(rows) >= eig.shape[0]:
+        if min(fam_rows) < 0 or max(fam_rows) >= eig.shape[0]:
             raise ValueError(
-                f"family of generator {fam.get('generator')} uses row {max(rows)}, but the grid "
-                f"has {eig.shape[0]} rows"
+                f"family of generator {fam.get('generator')} uses row {max(fam_rows)}, but the "
+                f"grid has {eig.shape[0]} rows"
             )
     n_panels = max(len(families), 1)
     ncols = min(n_panels, 3)
@@ -205,8 +205,7 @@ def iso_segments(
         d = v.shape[1]
         return np.zeros((0, 2, d)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     # the two cut edges of each cut triangle, in corner order: (K, 2) edge numbers 0..2
-    _, edge = np.nonzero(cut[lev, face])
-    edge = edge.reshape(-1, 2)
+    edge = np.nonzero(cut[lev, face])[1].reshape(-1, 2)
     corners = f[face]  # (K, 3)
     a = np.take_along_axis(corners, edge, axis=1)  # edge start vertex
     b = np.take_along_axis(corners, (edge + 1) % 3, axis=1)  # edge end vertex
@@ -321,7 +320,7 @@ def eigenfunction_figure(
     fig = Figure(figsize=figsize, dpi=dpi)
     ax = fig.add_subplot()
     coll = PolyCollection(
-        polys[order],
+        cast(Any, polys[order]),  # an (N, 3, 2) array of polygons
         facecolors=face_colors[order],
         edgecolors=edge_colors[order],
         linewidths=widths[order],
