@@ -31,9 +31,14 @@ Methods
     leftover edge; arcs are shortest paths from boundary loop 0 of each component to each other
     loop, avoiding the component's remaining loops where possible.
 
-Both return loops first in no particular topological order: all generators are sorted by length
-(the canonical order used by descriptors); arcs run from the lower-numbered boundary loop to the
-higher-numbered one.
+Both methods return all generators, loops and arcs together, sorted by length (the canonical
+order used by descriptors). Arcs run from the lower-numbered boundary loop to the higher-numbered
+one; a loop starts where its two tree paths part.
+
+Cost of ``"shortest"``: ``n_roots`` Dijkstra runs plus up to ``2 * 2g`` refinement runs (two
+rounds that re-root at the far side of each chosen loop), each O(E log V); the class bookkeeping
+is O(V log V) per run with bit-packed classes. Loops from ``"tree-cotree"`` may run along boundary
+edges when a face has two boundary edges on one loop; ``"shortest"`` avoids boundary edges.
 """
 
 from __future__ import annotations
