@@ -246,12 +246,18 @@ class SurfaceMesh:
         tail = f.ravel()
         head = f[:, [1, 2, 0]].ravel()
         lo, hi = np.minimum(tail, head), np.maximum(tail, head)
-        keys, inv = np.unique(lo * n + hi, return_inverse=True)
-        inv = inv.ravel()
+        # one stable sort of the undirected keys gives the edges, each half-edge's edge and the
+        # half-edges of each edge (in half-edge order)
+        allkeys = lo * n + hi
+        order = np.argsort(allkeys, kind="stable")
+        sk = allkeys[order]
+        new_edge = np.concatenate([[True], sk[1:] != sk[:-1]])
+        keys = sk[new_edge]
+        inv = np.empty_like(order)
+        inv[order] = np.cumsum(new_edge) - 1
         edges = np.column_stack([keys // n, keys % n]).astype(np.int64)
-        counts = np.bincount(inv, minlength=keys.size)
-        order = np.argsort(inv, kind="stable")
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        starts = np.flatnonzero(new_edge)
+        counts = np.diff(np.append(starts, sk.size))
         self._he_tail, self._he_head, self._he_edge = tail, head, inv
         self._he_order, self._edge_he_start = order, starts
         self._edge_keys = _readonly(keys)

@@ -222,7 +222,7 @@ TOPOLOGY = {
     "genus3": (lambda: shapes.genus_surface(3, 4), 3, 0, 1, -4),
     "cylinder": (lambda: shapes.cylinder(nu=12), 0, 2, 1, 0),
     "disk": (lambda: shapes.disk(n=4), 0, 1, 1, 1),
-    "pair_of_pants": (lambda: shapes.pair_of_pants(n=8), 0, 3, 1, -1),
+    "pair_of_pants": (lambda: shapes.pair_of_pants(n=12), 0, 3, 1, -1),
     "disk_3_holes": (lambda: shapes.disk_with_holes(3, n=10), 0, 4, 1, -2),
     "torus_and_sphere": (
         lambda: shapes.two_components({"nu": 12, "nv": 6}, sphere_subdivisions=1),
