@@ -30,6 +30,7 @@ Error codes and HTTP statuses
 
 from __future__ import annotations
 
+import codecs
 import io
 import re
 import struct
@@ -397,6 +398,8 @@ def _check_caps(
 
 # ------------------------------------------------------------------------------------------- OBJ
 def _parse_obj(data: bytes, max_vertices: int | None, max_faces: int | None) -> _Raw:
+    # cheap lower bounds first, so that a file of a million tiny face lines is refused early
+    _check_caps(data.count(b"\nv "), data.count(b"\nf "), max_vertices, max_faces, "the OBJ file")
     text = data.decode("utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")
     lines = _text_lines(text, comments=True)
     is_v = np.strings.startswith(lines, "v ")
@@ -1001,6 +1004,8 @@ def parse_mesh(
     if not isinstance(data, bytes | bytearray | memoryview):
         raise TypeError(f"parse_mesh takes the upload as bytes, got {type(data).__name__}")
     data = bytes(data)
+    if data.startswith(codecs.BOM_UTF8) and not _is_binary_stl(data):
+        data = data[len(codecs.BOM_UTF8) :]  # text saved "with BOM" by some editors
     tol = DEFAULT_MERGE_TOL if merge_tol is None else float(merge_tol)
     if not (tol >= 0 and np.isfinite(tol)):
         raise ValueError(f"merge_tol must be a finite number >= 0, got {merge_tol!r}")
