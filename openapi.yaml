@@ -1,0 +1,1126 @@
+components:
+  schemas:
+    Body_searchByMesh:
+      properties:
+        collection:
+          default: default
+          description: Collection searched.
+          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+          title: Collection
+          type: string
+        file:
+          contentMediaType: application/octet-stream
+          description: 'The query mesh: OBJ, PLY, STL or OFF.'
+          format: binary
+          title: File
+          type: string
+        k:
+          default: 10
+          description: Number of neighbours.
+          maximum: 100.0
+          minimum: 1.0
+          title: K
+          type: integer
+        kind:
+          $ref: '#/components/schemas/DescriptorKind'
+          default: ext_shapedna
+          description: Descriptor kind.
+      required:
+      - file
+      title: Body_searchByMesh
+      type: object
+    Body_uploadMesh:
+      properties:
+        collection:
+          default: default
+          description: Collection the mesh belongs to.
+          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+          title: Collection
+          type: string
+        file:
+          contentMediaType: application/octet-stream
+          description: 'The mesh file: OBJ, PLY, STL or OFF (format sniffed from the content).'
+          format: binary
+          title: File
+          type: string
+        label:
+          anyOf:
+          - maxLength: 100
+            type: string
+          - type: 'null'
+          description: Class label, for benchmarks.
+          title: Label
+        name:
+          anyOf:
+          - maxLength: 200
+            type: string
+          - type: 'null'
+          description: 'Display name (default: the file name).'
+          title: Name
+      required:
+      - file
+      title: Body_uploadMesh
+      type: object
+    ConfigOut:
+      additionalProperties: false
+      description: The descriptor configuration the service computes with.
+      properties:
+        config:
+          additionalProperties: true
+          description: The DescriptorConfig as JSON.
+          title: Config
+          type: object
+        config_hash:
+          title: Config Hash
+          type: string
+        kinds:
+          items:
+            $ref: '#/components/schemas/DescriptorKind'
+          title: Kinds
+          type: array
+        version:
+          description: Descriptor config version.
+          title: Version
+          type: string
+      required:
+      - version
+      - config_hash
+      - config
+      - kinds
+      title: ConfigOut
+      type: object
+    DescriptorKind:
+      description: 'Descriptor vectors stored per mesh.
+
+
+        ``shapedna``: first eigenvalues of the ordinary Laplace-Beltrami operator (phase 0), scale
+
+        normalised; ``ext_shapedna``: the same over the whole phase grid; ``hks`` / ``ext_hks``: global
+
+        heat-kernel-signature features at phase 0 / over the grid.'
+      enum:
+      - shapedna
+      - ext_shapedna
+      - hks
+      - ext_hks
+      title: DescriptorKind
+      type: string
+    DescriptorOut:
+      additionalProperties: false
+      description: 'A stored descriptor vector (already weighted: compare with Euclidean distance).'
+      properties:
+        config_hash:
+          description: Hash of the DescriptorConfig that produced it.
+          title: Config Hash
+          type: string
+        kind:
+          $ref: '#/components/schemas/DescriptorKind'
+        length:
+          minimum: 0.0
+          title: Length
+          type: integer
+        mesh_id:
+          title: Mesh Id
+          type: string
+        vector:
+          items:
+            type: number
+          title: Vector
+          type: array
+      required:
+      - mesh_id
+      - kind
+      - config_hash
+      - length
+      - vector
+      title: DescriptorOut
+      type: object
+    HealthOut:
+      additionalProperties: false
+      description: Liveness and database reachability.
+      properties:
+        status:
+          const: ok
+          title: Status
+          type: string
+        version:
+          description: phasedna package version.
+          title: Version
+          type: string
+      required:
+      - status
+      - version
+      title: HealthOut
+      type: object
+    JobOut:
+      additionalProperties: false
+      description: A descriptor-computation job.
+      properties:
+        attempts:
+          minimum: 0.0
+          title: Attempts
+          type: integer
+        created_at:
+          title: Created At
+          type: string
+        error_code:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Set when status is 'failed'.
+          title: Error Code
+        error_message:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Set when status is 'failed'.
+          title: Error Message
+        id:
+          title: Id
+          type: string
+        mesh_id:
+          title: Mesh Id
+          type: string
+        status:
+          enum:
+          - queued
+          - running
+          - done
+          - failed
+          title: Status
+          type: string
+        updated_at:
+          title: Updated At
+          type: string
+      required:
+      - id
+      - mesh_id
+      - status
+      - attempts
+      - error_code
+      - error_message
+      - created_at
+      - updated_at
+      title: JobOut
+      type: object
+    MeshListOut:
+      additionalProperties: false
+      description: One page of meshes, newest first.
+      properties:
+        items:
+          items:
+            $ref: '#/components/schemas/MeshOut'
+          title: Items
+          type: array
+        limit:
+          minimum: 1.0
+          title: Limit
+          type: integer
+        offset:
+          minimum: 0.0
+          title: Offset
+          type: integer
+        total:
+          description: Number of meshes matching the filters.
+          minimum: 0.0
+          title: Total
+          type: integer
+      required:
+      - items
+      - total
+      - offset
+      - limit
+      title: MeshListOut
+      type: object
+    MeshOut:
+      additionalProperties: false
+      description: A stored mesh and the state of its descriptor computation.
+      properties:
+        collection:
+          title: Collection
+          type: string
+        created_at:
+          description: ISO 8601 timestamp (UTC).
+          title: Created At
+          type: string
+        format:
+          description: 'Sniffed file format: obj, ply, stl or off.'
+          title: Format
+          type: string
+        id:
+          description: Mesh id (32 hex digits).
+          title: Id
+          type: string
+        job_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Id of the job computing the descriptors.
+          title: Job Id
+        label:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Label
+        name:
+          title: Name
+          type: string
+        sha256:
+          description: SHA-256 of the uploaded bytes (hex).
+          title: Sha256
+          type: string
+        size_bytes:
+          minimum: 0.0
+          title: Size Bytes
+          type: integer
+        status:
+          description: State of the descriptor computation.
+          enum:
+          - queued
+          - running
+          - done
+          - failed
+          title: Status
+          type: string
+        topology:
+          $ref: '#/components/schemas/Topology'
+      required:
+      - id
+      - name
+      - label
+      - collection
+      - sha256
+      - format
+      - size_bytes
+      - created_at
+      - status
+      - topology
+      - job_id
+      title: MeshOut
+      type: object
+    NeighborOut:
+      additionalProperties: false
+      description: A mesh found near a query.
+      properties:
+        distance:
+          description: Euclidean distance of the descriptor vectors.
+          minimum: 0.0
+          title: Distance
+          type: number
+        id:
+          title: Id
+          type: string
+        label:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Label
+        name:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Name
+      required:
+      - id
+      - name
+      - label
+      - distance
+      title: NeighborOut
+      type: object
+    NeighborsOut:
+      additionalProperties: false
+      description: Nearest meshes of a stored mesh in its collection, ascending distance, itself excluded.
+      properties:
+        collection:
+          title: Collection
+          type: string
+        k:
+          title: K
+          type: integer
+        kind:
+          $ref: '#/components/schemas/DescriptorKind'
+        mesh_id:
+          title: Mesh Id
+          type: string
+        neighbors:
+          items:
+            $ref: '#/components/schemas/NeighborOut'
+          title: Neighbors
+          type: array
+      required:
+      - mesh_id
+      - kind
+      - k
+      - collection
+      - neighbors
+      title: NeighborsOut
+      type: object
+    Problem:
+      additionalProperties: false
+      description: An error (RFC 9457 problem details) with a stable machine-readable ``code``.
+      properties:
+        code:
+          description: 'Stable code clients branch on: unsupported_format, too_large, invalid_mesh, non_manifold,
+            degenerate_faces, empty_mesh, not_found, not_ready, unauthorized, invalid_request, unsupported_media_type,
+            method_not_allowed, bad_request, compute_failed, unknown_kind, dimension_mismatch, compute_timeout,
+            busy, unavailable, internal_error (mesh loading may add more specific invalid-mesh codes).'
+          title: Code
+          type: string
+        detail:
+          description: Human-readable explanation with the offending value.
+          title: Detail
+          type: string
+        errors:
+          description: Invalid fields (invalid_request only).
+          items:
+            $ref: '#/components/schemas/ValidationIssue'
+          title: Errors
+          type: array
+        instance:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Request path that produced the error.
+          title: Instance
+        status:
+          description: HTTP status code, repeated.
+          title: Status
+          type: integer
+        title:
+          description: HTTP status phrase.
+          title: Title
+          type: string
+        type:
+          default: about:blank
+          description: Problem type URI; 'about:blank' for all.
+          title: Type
+          type: string
+      required:
+      - title
+      - status
+      - code
+      - detail
+      title: Problem
+      type: object
+    SearchOut:
+      additionalProperties: false
+      description: Nearest stored meshes of an uploaded query mesh (the query is not stored).
+      properties:
+        collection:
+          title: Collection
+          type: string
+        config_hash:
+          title: Config Hash
+          type: string
+        k:
+          title: K
+          type: integer
+        kind:
+          $ref: '#/components/schemas/DescriptorKind'
+        neighbors:
+          items:
+            $ref: '#/components/schemas/NeighborOut'
+          title: Neighbors
+          type: array
+        topology:
+          $ref: '#/components/schemas/Topology'
+      required:
+      - kind
+      - k
+      - collection
+      - config_hash
+      - topology
+      - neighbors
+      title: SearchOut
+      type: object
+    SpectrumFamily:
+      additionalProperties: true
+      description: The rows of the phase grid where generator ``generator`` is swept, the others at 0.
+      properties:
+        betas:
+          description: Phase of the swept generator at each row, radians.
+          items:
+            type: number
+          title: Betas
+          type: array
+        generator:
+          minimum: 0.0
+          title: Generator
+          type: integer
+        rows:
+          description: Row indices into 'phases' and 'eigenvalues'.
+          items:
+            type: integer
+          title: Rows
+          type: array
+      required:
+      - generator
+      - rows
+      - betas
+      title: SpectrumFamily
+      type: object
+    SpectrumOut:
+      additionalProperties: false
+      description: Eigenvalues over the phase grid of a stored mesh.
+      properties:
+        eigenvalues:
+          description: (S, k) eigenvalues per grid row.
+          items:
+            items:
+              type: number
+            type: array
+          title: Eigenvalues
+          type: array
+        families:
+          items:
+            $ref: '#/components/schemas/SpectrumFamily'
+          title: Families
+          type: array
+        mesh_id:
+          title: Mesh Id
+          type: string
+        phases:
+          description: (S, G) phases per grid row, radians.
+          items:
+            items:
+              type: number
+            type: array
+          title: Phases
+          type: array
+      required:
+      - mesh_id
+      - phases
+      - eigenvalues
+      - families
+      title: SpectrumOut
+      type: object
+    Topology:
+      additionalProperties: false
+      description: Topology and size of a validated surface mesh.
+      properties:
+        area:
+          description: Surface area in squared mesh units.
+          minimum: 0.0
+          title: Area
+          type: number
+        euler_characteristic:
+          title: Euler Characteristic
+          type: integer
+        genus:
+          description: Sum of the genera of the connected components.
+          minimum: 0.0
+          title: Genus
+          type: integer
+        n_boundaries:
+          description: Number of boundary loops.
+          minimum: 0.0
+          title: N Boundaries
+          type: integer
+        n_components:
+          minimum: 0.0
+          title: N Components
+          type: integer
+        n_faces:
+          minimum: 0.0
+          title: N Faces
+          type: integer
+        n_vertices:
+          minimum: 0.0
+          title: N Vertices
+          type: integer
+      required:
+      - n_vertices
+      - n_faces
+      - genus
+      - n_boundaries
+      - n_components
+      - euler_characteristic
+      - area
+      title: Topology
+      type: object
+    UploadOut:
+      additionalProperties: false
+      description: 'Answer to an upload: the mesh record and the job computing its descriptors.'
+      properties:
+        created:
+          description: False when the same bytes were already stored in this collection.
+          title: Created
+          type: boolean
+        job_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Job Id
+        mesh:
+          $ref: '#/components/schemas/MeshOut'
+      required:
+      - mesh
+      - job_id
+      - created
+      title: UploadOut
+      type: object
+    ValidationIssue:
+      additionalProperties: false
+      description: One invalid field of a request.
+      properties:
+        loc:
+          description: 'Where: e.g. [''query'', ''k''] or [''body'', ''file''].'
+          items:
+            anyOf:
+            - type: string
+            - type: integer
+          title: Loc
+          type: array
+        msg:
+          description: What is wrong with it.
+          title: Msg
+          type: string
+        type:
+          description: Machine-readable kind of the problem, e.g. 'greater_than'.
+          title: Type
+          type: string
+      required:
+      - loc
+      - msg
+      - type
+      title: ValidationIssue
+      type: object
+  securitySchemes:
+    HTTPBearer:
+      description: Required on POST and DELETE when the server sets PHASEDNA_API_KEY.
+      scheme: bearer
+      type: http
+info:
+  description: 'Shape retrieval with spectra of complex line bundle Laplacians.
+
+
+    Upload triangle meshes (OBJ, PLY, STL, OFF); each is validated on upload and its descriptors
+
+    (Shape-DNA and heat-kernel signatures, ordinary and extended over a grid of phases) are computed
+
+    by background workers. Query nearest neighbours of a stored mesh or of an uploaded query mesh.
+
+
+    Errors are `application/problem+json` with a stable `code`. When the server sets
+
+    `PHASEDNA_API_KEY`, POST and DELETE need `Authorization: Bearer <key>`.
+
+    '
+  title: phasedna
+  version: 0.1.0
+openapi: 3.1.0
+paths:
+  /healthz:
+    get:
+      description: '``{"status": "ok"}`` when the database opens and answers a trivial query; 503 otherwise.'
+      operationId: healthz
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthOut'
+          description: Successful Response
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+      summary: Liveness and database reachability
+      tags:
+      - system
+  /v1/config:
+    get:
+      description: Descriptor config (JSON), its version and hash, and the descriptor kinds it produces.
+      operationId: getConfig
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ConfigOut'
+          description: Successful Response
+      summary: The descriptor configuration in use
+      tags:
+      - system
+  /v1/jobs/{job_id}:
+    get:
+      description: queued | running | done | failed, with the error code and message when failed.
+      operationId: getJob
+      parameters:
+      - description: Job id (32 hex digits); anything else is 404.
+        in: path
+        name: job_id
+        required: true
+        schema:
+          description: Job id (32 hex digits); anything else is 404.
+          title: Job Id
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobOut'
+          description: Successful Response
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+      summary: State of a descriptor job
+      tags:
+      - jobs
+  /v1/meshes:
+    get:
+      description: One page of meshes matching the filters, with the total count.
+      operationId: listMeshes
+      parameters:
+      - description: Only this collection.
+        in: query
+        name: collection
+        required: false
+        schema:
+          anyOf:
+          - pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+            type: string
+          - type: 'null'
+          description: Only this collection.
+          title: Collection
+      - description: Only this label.
+        in: query
+        name: label
+        required: false
+        schema:
+          anyOf:
+          - maxLength: 100
+            type: string
+          - type: 'null'
+          description: Only this label.
+          title: Label
+      - in: query
+        name: offset
+        required: false
+        schema:
+          default: 0
+          maximum: 10000000
+          minimum: 0
+          title: Offset
+          type: integer
+      - in: query
+        name: limit
+        required: false
+        schema:
+          default: 50
+          maximum: 500
+          minimum: 1
+          title: Limit
+          type: integer
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MeshListOut'
+          description: Successful Response
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+      summary: List stored meshes
+      tags:
+      - meshes
+    post:
+      description: 'Parse and validate the mesh, store its bytes and a queued job in one transaction.
+
+
+        Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
+
+        in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
+
+        computation is deferred.'
+      operationId: uploadMesh
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/Body_uploadMesh'
+        required: true
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/UploadOut'
+          description: The same bytes are already stored in this collection; no new job.
+        '202':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/UploadOut'
+          description: Stored; the descriptor job is queued.
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The request body could not be parsed (code bad_request).
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
+        '413':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Body or mesh above the limits (code too_large).
+        '415':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not a supported mesh format (unsupported_format) or the body is not multipart/form-data
+            (unsupported_media_type).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+      security:
+      - HTTPBearer: []
+      summary: Upload a mesh and queue its descriptor computation
+      tags:
+      - meshes
+  /v1/meshes/{mesh_id}:
+    delete:
+      description: Delete the mesh; its bytes go when no other mesh references them.
+      operationId: deleteMesh
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '204':
+          description: Successful Response
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+      security:
+      - HTTPBearer: []
+      summary: Delete a mesh with its descriptors, spectrum and job
+      tags:
+      - meshes
+    get:
+      description: Metadata, topology and computation status of one mesh.
+      operationId: getMesh
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MeshOut'
+          description: Successful Response
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+      summary: Read a mesh's metadata, topology and status
+      tags:
+      - meshes
+  /v1/meshes/{mesh_id}/descriptor:
+    get:
+      description: The vector of ``kind`` under the current descriptor config, and that config's hash.
+      operationId: getDescriptor
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Descriptor kind.
+        in: query
+        name: kind
+        required: false
+        schema:
+          $ref: '#/components/schemas/DescriptorKind'
+          default: ext_shapedna
+          description: Descriptor kind.
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/DescriptorOut'
+          description: Successful Response
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The descriptors are not computed yet, or their computation failed (code not_ready).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+      summary: Read a stored descriptor vector
+      tags:
+      - meshes
+  /v1/meshes/{mesh_id}/neighbors:
+    get:
+      description: 'The ``k`` nearest meshes of the collection by descriptor distance, ascending; the
+        mesh
+
+        itself is excluded.'
+      operationId: getNeighbors
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Number of neighbours.
+        in: query
+        name: k
+        required: false
+        schema:
+          default: 10
+          description: Number of neighbours.
+          maximum: 100
+          minimum: 1
+          title: K
+          type: integer
+      - description: Descriptor kind.
+        in: query
+        name: kind
+        required: false
+        schema:
+          $ref: '#/components/schemas/DescriptorKind'
+          default: ext_shapedna
+          description: Descriptor kind.
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/NeighborsOut'
+          description: Successful Response
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The descriptors are not computed yet, or their computation failed (code not_ready).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+      summary: Nearest meshes in the same collection
+      tags:
+      - meshes
+  /v1/meshes/{mesh_id}/spectrum:
+    get:
+      description: Phases (S, G) and eigenvalues (S, k) of the grid, and the families of the plan.
+      operationId: getSpectrum
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SpectrumOut'
+          description: Successful Response
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The descriptors are not computed yet, or their computation failed (code not_ready).
+      summary: Eigenvalues over the phase grid
+      tags:
+      - meshes
+  /v1/meshes/{mesh_id}/spectrum.png:
+    get:
+      description: Eigenvalues against the phase of each swept generator (PNG).
+      operationId: getSpectrumPlot
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '200':
+          content:
+            image/png:
+              schema:
+                format: binary
+                type: string
+          description: PNG image.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '409':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The descriptors are not computed yet, or their computation failed (code not_ready).
+      summary: Plot of the eigenvalues against the phase, one panel per family
+      tags:
+      - meshes
+  /v1/search:
+    post:
+      description: Compute the query's descriptor (bounded in size and time) and rank the collection.
+      operationId: searchByMesh
+      requestBody:
+        content:
+          multipart/form-data:
+            schema:
+              $ref: '#/components/schemas/Body_searchByMesh'
+        required: true
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SearchOut'
+          description: Successful Response
+        '400':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The request body could not be parsed (code bad_request).
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
+        '413':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Body or mesh above the limits (code too_large).
+        '415':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not a supported mesh format (unsupported_format) or the body is not multipart/form-data
+            (unsupported_media_type).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      security:
+      - HTTPBearer: []
+      summary: Nearest stored meshes of an uploaded query mesh (not stored)
+      tags:
+      - search
+tags:
+- description: Upload, list, read and delete meshes; descriptors, spectra and neighbours of a stored mesh.
+  name: meshes
+- description: Background descriptor computations.
+  name: jobs
+- description: Search by an uploaded query mesh.
+  name: search
+- description: Health and configuration.
+  name: system
