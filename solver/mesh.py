@@ -141,6 +141,23 @@ class SurfaceMesh:
             raise AttributeError(f"SurfaceMesh is immutable; cannot set attribute {name!r}")
         object.__setattr__(self, name, value)
 
+    def __getstate__(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # unpickled arrays come back writeable: make them read-only again (already validated)
+        def freeze(x: Any) -> Any:
+            if isinstance(x, np.ndarray):
+                x.setflags(write=False)
+            elif isinstance(x, list | tuple):
+                for y in x:
+                    freeze(y)
+            return x
+
+        for value in state.values():
+            freeze(value)
+        self.__dict__.update(state)
+
     # ------------------------------------------------------------------ validation
     @staticmethod
     def _coerce(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import re
 
 import numpy as np
@@ -414,6 +415,20 @@ def test_immutable_and_copied():
             arr[0] = 1
     with pytest.raises(AttributeError, match="immutable"):
         m.foo = 1
+
+
+def test_pickle_round_trip_stays_immutable(pants):
+    assert len(pants.boundary_loops) == 3  # computed, cached values travel along
+    m = pickle.loads(pickle.dumps(pants))
+    assert m.topology() == pants.topology()
+    assert np.array_equal(m.faces, pants.faces) and np.array_equal(m.edge_faces, pants.edge_faces)
+    for a, b in zip(m.boundary_loops, pants.boundary_loops, strict=True):
+        assert np.array_equal(a, b)
+    for arr in (m.vertices, m.faces, m.edges, m.boundary_loops[0]):
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 1
+    with pytest.raises(AttributeError, match="immutable"):
+        m.faces = None
 
 
 @pytest.mark.parametrize("name", ["pair_of_pants", "genus2", "torus_and_sphere", "flat_torus_r4"])
