@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
@@ -16,7 +18,7 @@ from solver.homology import (
     z2_homology_classes,
     z2_rank,
 )
-from solver.mesh import SurfaceMesh
+from solver.mesh import MeshError, SurfaceMesh
 
 METHODS = list(HOMOLOGY_METHODS)
 
@@ -359,3 +361,63 @@ def test_candidate_loops_lose_their_tails():
     assert len(tailed) == 1
     assert 0 not in tailed[0].vertices
     assert len(set(np.array(tailed[0].vertices) // nv)) == nu  # it goes around the hole
+
+
+# ---------------------------------------------------------------------------- real meshes (optional)
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+REAL = [
+    "PatchEncoder/eight.off",
+    "libigl-tutorial-data/3holes.off",
+    "PatchEncoder/genus3.off",
+    "submesh/kitten_main_component.off",
+    "odedstein-meshes/plane_holes.obj",
+    "Hyperspectral-Inverse-Skinning/horse-poses/1.obj",
+]
+HOSTILE = {
+    "DiscreteGradientExplorer/knot.off": "invalid_mesh",  # unreferenced vertices come first
+    "libigl-tutorial-data/truck.obj": "non_manifold",
+    "common-3d-test-models/cow.obj": "non_manifold",
+}
+
+
+def _catalog() -> dict[str, dict[str, str]]:
+    lines = (DATA / "CATALOG.tsv").read_text().splitlines()
+    head = lines[0].split("\t")
+    return {
+        row[0]: dict(zip(head, row, strict=False)) for row in (ln.split("\t") for ln in lines[1:])
+    }
+
+
+def _load(rel: str) -> tuple[np.ndarray, np.ndarray]:
+    trimesh = pytest.importorskip("trimesh")
+    tm = trimesh.load(DATA / rel, process=False, force="mesh")
+    return np.asarray(tm.vertices), np.asarray(tm.faces)
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared data folder absent")
+@pytest.mark.parametrize("rel", REAL)
+def test_real_meshes_topology_and_basis(rel):
+    row = _catalog()[rel]
+    m = SurfaceMesh(*_load(rel))
+    assert m.euler_characteristic == int(row["euler_chi"])
+    assert m.n_boundaries == int(row["boundary_loops"])
+    assert m.n_components == int(row["components"])
+    assert m.genus == int(float(row["genus_estimate"]))
+    rank = homology_rank(m)
+    for method in METHODS:
+        cuts = homology_basis(m, method=method)
+        assert len(cuts) == rank
+        for c in cuts:
+            c.validate(m)
+            assert len(set(c.vertices)) == len(c.vertices)
+        assert z2_rank(z2_homology_classes(m, cuts)) == rank
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not DATA.is_dir(), reason="shared data folder absent")
+@pytest.mark.parametrize("rel", sorted(HOSTILE))
+def test_real_defective_meshes_are_rejected(rel):
+    with pytest.raises(MeshError) as info:
+        SurfaceMesh(*_load(rel))
+    assert info.value.code == HOSTILE[rel]
