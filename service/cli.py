@@ -23,6 +23,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "service.commands.serve",
     "service.commands.describe",
     "service.commands.query",
+    "service.commands.index",
+    "service.commands.bench",
 )
 
 

@@ -174,7 +174,7 @@ def discover(source: str | Path, labels: str | None = None) -> list[IndexItem]:
         to the manifest's folder; an empty label means unlabelled).
     labels : {"dirname", "none"} or path of a CSV, optional
         For a folder: ``"dirname"`` (default) labels each file with the name of the folder that
-        contains it; ``"none"`` leaves files unlabelled; a CSV file of ``path,label`` rows (paths
+        contains it (files directly in ``source`` stay unlabelled); ``"none"`` leaves files unlabelled; a CSV file of ``path,label`` rows (paths
         relative to the CSV's folder) labels the files it lists, the others stay unlabelled.
         For a manifest the labels come from the manifest and only ``None`` is accepted.
 
@@ -217,7 +217,7 @@ def discover(source: str | Path, labels: str | None = None) -> list[IndexItem]:
         if table is not None:
             label = table.get(p.resolve())
         elif mode == "dirname":
-            label = _clean_label(p.parent.name)
+            label = _clean_label(p.parent.name) if p.parent != src else None
         else:
             label = None
         items.append(IndexItem(p, _short_name(p.relative_to(src).as_posix()), label))
