@@ -1166,7 +1166,7 @@ def _collapse_round(
     s = _edge_structure(f, n)
     e, be, bv, deg = s["edges"], s["boundary_edge"], s["boundary_vertex"], s["degree"]
     a, b = e[:, 0], e[:, 1]
-    adj = sp.coo_matrix((np.ones(2 * len(e), np.int8), (e.ravel(), e[:, ::-1].ravel())), (n, n))
+    adj = sp.coo_matrix((np.ones(2 * len(e), np.int32), (e.ravel(), e[:, ::-1].ravel())), (n, n))
     adj = adj.tocsr()
     common = np.asarray(adj[a].multiply(adj[b]).sum(axis=1)).ravel()
     ok = np.where(be, common == 1, common == 2) & ~(~be & bv[a] & bv[b])
@@ -1179,55 +1179,64 @@ def _collapse_round(
     # chains would otherwise have a single local minimum
     length = np.linalg.norm(v[a] - v[b], axis=1) * (1.0 + 0.25 * rng.random(len(e)))
     big = np.iinfo(np.int64).max
-    prio = np.full(len(e), big, dtype=np.int64)
-    cand = np.flatnonzero(ok)
-    prio[cand[np.argsort(length[cand], kind="stable")]] = np.arange(cand.size)
-    m1 = np.full(n, big, dtype=np.int64)
-    np.minimum.at(m1, a, prio)
-    np.minimum.at(m1, b, prio)
-    m2 = m1.copy()
-    np.minimum.at(m2, a, m1[b])
-    np.minimum.at(m2, b, m1[a])
-    sel = np.flatnonzero(ok & (prio == np.minimum(m2[a], m2[b])))
-    # opposite vertices of two selected edges lose two neighbours
-    loss = np.zeros(n, dtype=np.int64)
-    he_sel = np.isin(s["he_edge"], sel)
-    np.add.at(loss, s["opp"][he_sel], 1)
-    keep = np.ones(len(e), dtype=bool)
-    np.logical_and.at(keep, s["he_edge"], deg[s["opp"]] - loss[s["opp"]] >= min_deg[s["opp"]] - 1)
-    sel = sel[keep[sel]]
-    if sel.size == 0:
-        return v, f
-    # new position: midpoint, or the boundary endpoint for an interior edge touching the boundary
-    sa, sb = a[sel], b[sel]
-    pos = 0.5 * (v[sa] + v[sb])
-    only_a = ~be[sel] & bv[sa]
-    only_b = ~be[sel] & bv[sb]
-    pos[only_a] = v[sa[only_a]]
-    pos[only_b] = v[sb[only_b]]
-    # refuse collapses that fold a surviving face over (normals turning by more than 60 degrees)
-    target = np.arange(n)
-    target[sb] = sa
-    new_v = v.copy()
-    new_v[sa] = pos
-    new_v[sb] = pos
-    nf = target[f]
-    alive = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 2] != nf[:, 0])
-    touched = np.zeros(n, dtype=bool)
-    touched[sa] = touched[sb] = True
-    moved = alive & touched[f].any(axis=1)
-    edge_of_vertex = np.full(n, -1, dtype=np.int64)
-    edge_of_vertex[sa] = edge_of_vertex[sb] = np.arange(sel.size)
-    fm = np.flatnonzero(moved)
-    bad_faces = fm[~_same_orientation(v, f[fm], new_v, f[fm])]
-    if bad_faces.size:
-        drop = np.zeros(sel.size, dtype=bool)
-        owners = edge_of_vertex[f[bad_faces]]
-        drop[owners[owners >= 0]] = True
-        sel, pos = sel[~drop], pos[~drop]
-        if sel.size == 0:
+    # a few passes: collapses refused for folding are excluded and the selection is redone, so
+    # that one bad local minimum does not block its whole neighbourhood
+    for _ in range(8):
+        prio = np.full(len(e), big, dtype=np.int64)
+        cand = np.flatnonzero(ok)
+        if cand.size == 0:
             return v, f
+        prio[cand[np.argsort(length[cand], kind="stable")]] = np.arange(cand.size)
+        m1 = np.full(n, big, dtype=np.int64)
+        np.minimum.at(m1, a, prio)
+        np.minimum.at(m1, b, prio)
+        m2 = m1.copy()
+        np.minimum.at(m2, a, m1[b])
+        np.minimum.at(m2, b, m1[a])
+        sel = np.flatnonzero(ok & (prio == np.minimum(m2[a], m2[b])))
+        # opposite vertices of two selected edges lose two neighbours
+        loss = np.zeros(n, dtype=np.int64)
+        np.add.at(loss, s["opp"][np.isin(s["he_edge"], sel)], 1)
+        keep = np.ones(len(e), dtype=bool)
+        np.logical_and.at(
+            keep, s["he_edge"], deg[s["opp"]] - loss[s["opp"]] >= min_deg[s["opp"]] - 1
+        )
+        ok[sel[~keep[sel]]] = False
+        sel = sel[keep[sel]]
+        if sel.size == 0:
+            continue
+        # new position: midpoint, or the boundary end of an interior edge touching the boundary
         sa, sb = a[sel], b[sel]
+        pos = 0.5 * (v[sa] + v[sb])
+        only_a = ~be[sel] & bv[sa]
+        only_b = ~be[sel] & bv[sb]
+        pos[only_a] = v[sa[only_a]]
+        pos[only_b] = v[sb[only_b]]
+        # refuse collapses that fold a surviving face (its normal turning by more than 60 deg)
+        target = np.arange(n)
+        target[sb] = sa
+        new_v = v.copy()
+        new_v[sa] = pos
+        new_v[sb] = pos
+        nf = target[f]
+        alive = (nf[:, 0] != nf[:, 1]) & (nf[:, 1] != nf[:, 2]) & (nf[:, 2] != nf[:, 0])
+        touched = np.zeros(n, dtype=bool)
+        touched[sa] = touched[sb] = True
+        fm = np.flatnonzero(alive & touched[f].any(axis=1))
+        bad_faces = fm[~_same_orientation(v, f[fm], new_v, f[fm])]
+        drop = np.zeros(sel.size, dtype=bool)
+        if bad_faces.size:
+            edge_of_vertex = np.full(n, -1, dtype=np.int64)
+            edge_of_vertex[sa] = edge_of_vertex[sb] = np.arange(sel.size)
+            owners = edge_of_vertex[f[bad_faces]]
+            drop[owners[owners >= 0]] = True
+            ok[sel[drop]] = False
+        if not drop.all():
+            sel, pos = sel[~drop], pos[~drop]
+            sa, sb = a[sel], b[sel]
+            break
+    else:
+        return v, f
     # keep the shortest collapses that are needed (2 faces per interior edge, 1 per boundary edge)
     order = np.argsort(prio[sel])
     removed = np.cumsum(np.where(be[sel[order]], 1, 2))

@@ -645,3 +645,20 @@ def test_real_meshes_match_the_catalog_topology():
         assert got == want, row["path"]
         checked += 1
     assert checked >= 15
+
+
+@pytest.mark.data
+@pytest.mark.parametrize(
+    "path", ["libigl-tutorial-data/fertility.off", "odedstein-meshes/plane_holes.obj"]
+)
+def test_decimate_real_meshes_keeps_topology(path):
+    if not (DATA / path).exists():
+        pytest.skip("shared data folder absent")
+    mesh = parse_mesh((DATA / path).read_bytes()).mesh
+    out = decimate(mesh, 1000)
+    assert out.n_faces <= 1000
+    assert (out.genus, out.n_boundaries, out.n_components) == (
+        mesh.genus,
+        mesh.n_boundaries,
+        mesh.n_components,
+    )
