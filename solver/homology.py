@@ -55,6 +55,7 @@ from .mesh import SurfaceMesh
 __all__ = [
     "HOMOLOGY_METHODS",
     "homology_basis",
+    "homology_classes",
     "homology_rank",
     "z2_homology_classes",
     "z2_rank",
@@ -293,6 +294,50 @@ class _Coordinates:
             words[leftover, kk // 64] ^= _U1 << (kk % 64).astype(np.uint64)
         self.edge_words = words
         self.leftover = leftover
+        self._edge_faces = ef
+        self._face_tree = (fpred, child, link_edge)
+        self._signed: np.ndarray | None = None
+
+    def signed_edges(self) -> np.ndarray:
+        """(E, 2g) int64: signed crossings of each edge, directed i -> j (i < j), with each dual
+        cycle; +1 when the dual cycle crosses from the left face of i -> j to the right face."""
+        if self._signed is None:
+            ef, (fpred, child, link_edge) = self._edge_faces, self._face_tree
+            nf = fpred.size - 1
+            g2 = self.n_loop_bits
+            out = np.zeros((ef.shape[0], g2), dtype=np.int64)
+            if g2:
+                # dual cycle k crosses leftover edge k from its left face f1 to its right face f2,
+                # then returns through the face tree: up from f2, down to f1
+                forest = _Forest(fpred)
+                marks = np.zeros((nf + 1, g2), dtype=np.int64)
+                for k, lft in enumerate(self.leftover):
+                    np.add.at(marks[:, k], forest.path_up(int(ef[lft, 1]), nf), 1)
+                    np.add.at(marks[:, k], forest.path_up(int(ef[lft, 0]), nf), -1)
+                # a link traversed child -> parent crosses its edge left-to-right iff the child
+                # is the edge's left face
+                side = np.where(ef[link_edge, 0] == child, 1, -1)
+                out[link_edge] = marks[child] * side[:, None]
+                out[self.leftover, np.arange(g2)] += 1
+            self._signed = out
+        return self._signed
+
+    def cut_integers(self, mesh: SurfaceMesh, cut: Cut) -> np.ndarray:
+        """(rank,) int64 signed intersection numbers of a cut (see :func:`homology_classes`)."""
+        ea = cut.edge_array
+        e = mesh.edge_index(ea)
+        if np.any(e < 0):
+            cut.validate(mesh)
+        direction = np.where(ea[:, 0] < ea[:, 1], 1, -1)
+        out = np.zeros(self.n_bits, dtype=np.int64)
+        out[: self.n_loop_bits] = direction @ self.signed_edges()[e]
+        if not cut.closed:
+            label = mesh.boundary_loop_of_vertex
+            for end, sign in ((cut.vertices[0], -1), (cut.vertices[-1], 1)):
+                lp = int(label[end])
+                if lp >= 0 and self.eps_bit[lp] >= 0:
+                    out[self.eps_bit[lp]] += sign
+        return out
 
     def chain_words(self, edge_ids: np.ndarray) -> np.ndarray:
         """Class words (W,) of the Z_2 chain with the given edges (an edge twice cancels)."""
@@ -325,6 +370,30 @@ def homology_rank(mesh: SurfaceMesh) -> int:
     g = mesh.component_genus
     b = mesh.component_n_boundaries
     return int((2 * g + np.maximum(b - 1, 0)).sum())
+
+
+def homology_classes(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:
+    """Integer homology classes of oriented cuts in H_1(M, dM; Z).
+
+    Parameters
+    ----------
+    mesh : SurfaceMesh
+    cuts : sequence of Cut
+        Closed loops or arcs with both ends on the boundary, oriented by their vertex order.
+
+    Returns
+    -------
+    ndarray, shape (len(cuts), homology_rank(mesh)), int64
+        Row i holds the signed intersection numbers of cut i with the same basis of H_1(M; Z) as
+        :func:`z2_homology_classes` (which is this matrix mod 2): first the 2g dual cycles, then
+        the boundary loops after the first of each component (+1 for an arc ending on the loop,
+        -1 for one starting there). Reversing a cut negates its row; homologous cuts have equal
+        rows; ``rank`` cuts form a basis over the integers iff the determinant is +-1.
+    """
+    coords = _Coordinates(mesh)
+    if len(cuts) == 0:
+        return np.zeros((0, coords.n_bits), dtype=np.int64)
+    return np.stack([coords.cut_integers(mesh, c) for c in cuts])
 
 
 def z2_homology_classes(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:

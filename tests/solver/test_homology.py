@@ -14,6 +14,7 @@ from solver.cuts import Cut
 from solver.homology import (
     HOMOLOGY_METHODS,
     homology_basis,
+    homology_classes,
     homology_rank,
     z2_homology_classes,
     z2_rank,
@@ -21,6 +22,24 @@ from solver.homology import (
 from solver.mesh import MeshError, SurfaceMesh
 
 METHODS = list(HOMOLOGY_METHODS)
+
+
+def int_det(a: np.ndarray) -> int:
+    """Exact determinant of a small integer matrix (fraction-free Bareiss elimination)."""
+    m = [[int(x) for x in row] for row in a]
+    n, sign, prev = len(m), 1, 1
+    for k in range(n - 1):
+        if m[k][k] == 0:
+            swap = next((i for i in range(k + 1, n) if m[i][k] != 0), None)
+            if swap is None:
+                return 0
+            m[k], m[swap] = m[swap], m[k]
+            sign = -sign
+        for i in range(k + 1, n):
+            for j in range(k + 1, n):
+                m[i][j] = (m[i][j] * m[k][k] - m[i][k] * m[k][j]) // prev
+        prev = m[k][k]
+    return sign * m[-1][-1] if n else 1
 
 
 def grid_index(nvv: int):
@@ -109,6 +128,10 @@ def test_basis_size_validity_and_independence(name, method, meshes):
     classes = z2_homology_classes(m, cuts)
     assert classes.shape == (rank, rank) and classes.dtype == np.uint8
     assert z2_rank(classes) == rank
+    # signed classes reduce to the Z_2 ones, and the basis is a basis over the integers
+    integer = homology_classes(m, cuts)
+    assert np.array_equal(integer % 2, classes)
+    assert abs(int_det(integer)) == 1
     lengths = [c.length(m) for c in cuts]
     assert lengths == sorted(lengths)
     # per component: 2g loops and b - 1 arcs
@@ -166,6 +189,15 @@ def test_classes_of_known_loops_on_the_torus():
     # reversing a loop does not change its Z_2 class
     rev = z2_homology_classes(m, [Cut(cuts[2].vertices[::-1], closed=True)])
     assert np.array_equal(rev[0], cls[2])
+    # with signs: the staircase is ring + meridian, reversal negates, homologous loops agree
+    cuts.append(Cut(cuts[2].vertices[::-1], closed=True))
+    h = homology_classes(m, cuts)
+    assert np.array_equal(h % 2, z2_homology_classes(m, cuts))
+    assert np.array_equal(h[0], h[1]) and np.array_equal(h[2], h[3])
+    assert not h[4].any()
+    assert np.array_equal(h[5], h[0] + h[2])
+    assert np.array_equal(h[6], -h[2])
+    assert abs(int_det(h[[0, 2]])) == 1
 
 
 def test_relative_classes_on_the_cylinder():
@@ -184,6 +216,8 @@ def test_relative_classes_on_the_cylinder():
     cls = z2_homology_classes(m, [straight, winding, core, rim])
     assert cls.shape == (4, 1)
     assert cls[0, 0] == 1 and cls[1, 0] == 1
+    h = homology_classes(m, [straight, winding, Cut(straight.vertices[::-1], closed=False)])
+    assert h.tolist() == [[1], [1], [-1]]
     # the core circle is parallel to the boundary: trivial relative to dM
     assert cls[2, 0] == 0 and cls[3, 0] == 0
 
@@ -331,6 +365,9 @@ def test_errors(meshes):
     with pytest.raises(ValueError, match="is not a mesh edge"):
         z2_homology_classes(m, [Cut([0, 2, 5], closed=True)])
     assert z2_homology_classes(m, []).shape == (0, 2)
+    assert homology_classes(m, []).shape == (0, 2)
+    with pytest.raises(ValueError, match="is not a mesh edge"):
+        homology_classes(m, [Cut([0, 2, 5], closed=True)])
     assert homology_basis(meshes["sphere"]) == []
 
 
@@ -412,6 +449,7 @@ def test_real_meshes_topology_and_basis(rel):
             c.validate(m)
             assert len(set(c.vertices)) == len(c.vertices)
         assert z2_rank(z2_homology_classes(m, cuts)) == rank
+        assert abs(int_det(homology_classes(m, cuts))) == 1
 
 
 @pytest.mark.data
