@@ -19,8 +19,10 @@ Parsers
 
 After parsing, every format goes through the same steps: non-finite coordinates and out-of-range
 indices are rejected, polygons are fan-triangulated, duplicate vertices are merged (see
-:data:`DEFAULT_MERGE_TOL`), unreferenced vertices are dropped and the mesh is validated by
-:class:`~solver.mesh.SurfaceMesh`, whose :class:`~solver.mesh.MeshError` code is passed on.
+:data:`DEFAULT_MERGE_TOL`; an OBJ/PLY/OFF file keeps its own connectivity when merging would make
+it invalid), unreferenced vertices are dropped, an inconsistent orientation is repaired by
+reversing faces (optional) and the mesh is validated by :class:`~solver.mesh.SurfaceMesh`, whose
+:class:`~solver.mesh.MeshError` code is passed on. Degenerate faces are refused, never patched.
 
 Error codes and HTTP statuses
 -----------------------------
