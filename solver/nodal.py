@@ -114,28 +114,38 @@ class ZeroSet:
     def curves(self) -> list[Curve]:
         """Connected polylines, longest first.
 
-        Segments are chained through their shared edges: the graph whose nodes are crossed edges
-        and whose links are segments has degree <= 2, so a depth-first order from an end node
-        (or any node of a cycle) lists each component along the curve. The loop runs over
-        components only; a zero set has O(sqrt(m)) segments.
+        Segments are chained through their shared edges: in the graph whose nodes are crossed
+        edges and whose links are segments every node has degree <= 2 (1 on the boundary), so a
+        depth-first order from an end node, or from any node of a cycle, runs along the curve.
+        One depth-first search from a virtual root joined to one start node per component orders
+        all curves at once.
         """
         if self.n_segments == 0:
             return []
         nodes, link = np.unique(self.segment_edges, return_inverse=True)
         link = link.reshape(-1, 2)
         n = nodes.size
-        graph = sp.csr_matrix((np.ones(link.shape[0]), (link[:, 0], link[:, 1])), shape=(n, n))
-        graph = (graph + graph.T).tocsr()
+        graph = sp.coo_matrix((np.ones(link.shape[0]), (link[:, 0], link[:, 1])), shape=(n, n))
         n_comp, label = connected_components(graph, directed=False)
         degree = np.bincount(link.ravel(), minlength=n)
+        # start of each component: its first end node if it has one (an open curve), else its
+        # first node (a cycle)
+        by_comp = np.lexsort((np.arange(n), degree != 1, label))
+        first = np.flatnonzero(np.diff(label[by_comp], prepend=-1))
+        starts = by_comp[first]
+        closed = degree[starts] != 1
+        root = n
+        rows = np.concatenate([link[:, 0], np.full(n_comp, root)])
+        cols = np.concatenate([link[:, 1], starts])
+        full = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n + 1, n + 1))
+        order = depth_first_order(full, root, directed=False, return_predecessors=False)[1:]
+        cut_at = np.flatnonzero(np.diff(label[order])) + 1
         out = []
-        for c in range(n_comp):
-            members = np.flatnonzero(label == c)
-            ends = members[degree[members] == 1]
-            start = int(ends[0]) if ends.size else int(members[0])
-            order = depth_first_order(graph, start, directed=False, return_predecessors=False)
-            e = nodes[order]
-            out.append(Curve(points=self.edge_points[e], edges=e, closed=ends.size == 0))
+        for chain in np.split(order, cut_at):
+            e = nodes[chain]
+            out.append(
+                Curve(points=self.edge_points[e], edges=e, closed=bool(closed[label[chain[0]]]))
+            )
         out.sort(key=lambda cv: -cv.length)
         return out
 

@@ -310,6 +310,31 @@ def test_characteristic_cycles_of_the_flat_torus() -> None:
         np.testing.assert_array_equal(cyc.parity, cyc.homology_class[::-1])
 
 
+def test_characteristic_cycle_of_a_cylinder_is_a_ruling() -> None:
+    """Phase pi across the arc: the first eigenfunction is cos(u/2 - theta)-like, constant along
+    the axis, so its zero set is one ruling from rim to rim, of length h. Rigorous checks: the
+    eigenvalue lies between the exact one of the (intrinsically flat) polygonal cylinder,
+    (pi / P)^2 with P its perimeter, and the Rayleigh quotient of the axis-constant trial
+    function (the 1-D P1 value); the curve is at least h long and its excess length vanishes
+    faster than h^2 under refinement."""
+    R, h = 1.0, 3.0
+    excess = []
+    for nu, nv in ((24, 10), (48, 20)):
+        mesh = SurfaceMesh(*shapes.cylinder(R, h, nu=nu, nv=nv))
+        arc = Cut(tuple(2 * (nv + 1) + j for j in range(nv + 1)), closed=False)
+        (cyc,) = characteristic_cycles(mesh, [arc])
+        perimeter = nu * 2 * R * np.sin(np.pi / nu)
+        assert (np.pi / perimeter) ** 2 <= cyc.eigenvalue
+        assert cyc.eigenvalue <= p1_antiperiodic_eigenvalue(R, nu) * (1 + 1e-12)
+        (curve,) = cyc.curves
+        assert not curve.closed
+        ends = mesh.edges[curve.edges[[0, -1]], 0]
+        assert sorted(mesh.boundary_loop_of_vertex[ends].tolist()) == [0, 1]
+        assert curve.length >= h - 1e-12
+        excess.append(curve.length - h)
+    assert excess[1] < excess[0] / 4
+
+
 def test_characteristic_cycles_of_a_genus_two_surface() -> None:
     """Two tori (R = 1, r = 0.4) fused side by side: two tube meridians (2 pi r, at the far ends
     x = ±(R + r/2 + R)) and the two hole circles (2 pi (R - r), centred at x = ±(R + r/2))."""
