@@ -260,9 +260,9 @@ def boundary_winding(
 
     Each loop is traversed in the direction of ``mesh.boundary_loops`` (that of its faces), and
     each edge's increment is measured in its face's trivialisation. When an arc cut ends on a loop
-    the bundle has holonomy there, and the winding of that loop is not an integer: it is
-    ``-(holonomy angle) / 2 pi`` modulo 1. The sum over all loops equals the index sum of the
-    section's isolated zeros (an integer).
+    the bundle has holonomy around the loop and its winding is not an integer (one arc with phase
+    beta: ``±beta / 2 pi`` modulo 1, opposite signs at the arc's two ends). The sum over all
+    loops equals the index sum of the section's isolated zeros, an integer.
 
     Returns
     -------
