@@ -1,0 +1,179 @@
+"""The ``phasedna`` command line: describe, query, serve (real processes for serve)."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from service.api.deps import topology_dict
+from service.cli import SUBCOMMANDS, build_parser, main
+from service.compute import describe_mesh, load_config
+from service.loader import mesh_to_bytes, parse_mesh
+from service.storage import Storage
+from service.worker import run_worker
+from solver import shapes
+from tests.service.api_support import (
+    Server,
+    make_settings,
+    moved,
+    obj_bytes,
+    sphere_obj,
+    torus_obj,
+    wait_for,
+)
+
+
+def _write(tmp_path: Path, name: str, data: bytes) -> str:
+    path = tmp_path / name
+    path.write_bytes(data)
+    return str(path)
+
+
+def _first_kind() -> str:
+    from service.api.deps import config_kinds
+
+    kinds = [k.value for k in config_kinds(load_config(None))]
+    return "ext_shapedna" if "ext_shapedna" in kinds else kinds[0]
+
+
+def test_every_subcommand_is_registered():
+    parser = build_parser()
+    help_text = parser.format_help()
+    for name in ("serve", "describe", "query"):
+        assert name in help_text
+    assert {f"service.commands.{n}" for n in ("serve", "describe", "query")} <= set(SUBCOMMANDS)
+    with pytest.raises(SystemExit) as missing:
+        parser.parse_args([])
+    assert missing.value.code == 2
+
+
+def test_describe_json_gives_topology_and_the_descriptor(tmp_path, capsys):
+    data = torus_obj(nu=20, nv=10)
+    path = _write(tmp_path, "ring.obj", data)
+    assert main(["describe", path, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    t = out["topology"]
+    assert (out["format"], t["n_vertices"], t["n_faces"], t["genus"], t["euler_characteristic"]) \
+        == ("obj", 200, 400, 1, 0)
+    config = load_config(None)
+    assert out["config"]["config_hash"] == config.config_hash
+    expected = describe_mesh(parse_mesh(data).mesh, config)
+    assert sorted(out["descriptors"]) == sorted(expected.kinds)
+    for kind in expected.kinds:
+        np.testing.assert_allclose(out["descriptors"][kind], expected.vector(kind), rtol=1e-6)
+
+
+def test_describe_text(tmp_path, capsys):
+    path = _write(tmp_path, "ball.off", mesh_to_bytes(*shapes.sphere(2), "off"))
+    assert main(["describe", path]) == 0
+    out = capsys.readouterr().out
+    assert "off, 162 vertices, 320 faces, genus 0, 0 boundaries, 1 components" in out
+    assert load_config(None).config_hash[:12] in out
+
+
+@pytest.mark.parametrize(("data", "code"), [(b"\x00\x01garbage" * 10, "unsupported_format"),
+                                            (b"", "empty_mesh")])
+def test_describe_refuses_bad_files_with_the_loader_code(tmp_path, capsys, data, code):
+    path = _write(tmp_path, "bad.obj", data)
+    assert main(["describe", path]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("phasedna describe: error:") and code in err
+
+
+def test_describe_missing_file(tmp_path, capsys):
+    assert main(["describe", str(tmp_path / "nope.obj")]) == 1
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_query_reads_neighbours_from_the_database(tmp_path, capsys):
+    settings = make_settings(tmp_path)
+    tv, tf = shapes.torus(R=1.0, r=0.4, nu=24, nv=12)
+    storage = Storage(settings)
+    ids = {}
+    for name, data in {"torus": obj_bytes(tv, tf), "sphere": sphere_obj(2)}.items():
+        loaded = parse_mesh(data)
+        record, _, _ = storage.add_mesh(data, loaded.format, name=name, label=name,
+                                        topology=topology_dict(loaded.mesh))
+        ids[name] = record.id
+    storage.close()
+    assert run_worker(settings, once=True) == 2
+    query = _write(tmp_path, "query.obj", moved(tv, tf, seed=3, scale=1.7))
+    kind = _first_kind()
+    assert main(["query", query, "--db", settings.database_url, "-k", "2", "--kind", kind,
+                 "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["id"] for r in rows] == [ids["torus"], ids["sphere"]]
+    assert [r["rank"] for r in rows] == [1, 2] and rows[0]["distance"] < rows[1]["distance"]
+    assert main(["query", query, "--db", settings.database_url, "-k", "1", "--kind", kind]) == 0
+    out = capsys.readouterr().out
+    assert ids["torus"] in out and ids["sphere"] not in out
+
+
+def test_query_errors(tmp_path, capsys):
+    query = _write(tmp_path, "q.obj", sphere_obj(1))
+    missing = f"sqlite:///{tmp_path / 'absent.db'}"
+    assert main(["query", query, "--db", missing]) == 1
+    assert "no database at" in capsys.readouterr().err
+    assert not (tmp_path / "absent.db").exists()  # a query never creates a database
+    assert main(["query", query, "--db", missing, "-k", "0"]) == 2
+    assert "-k 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["query", query, "--db", missing, "--kind", "nonsense"])
+
+
+# -- serve -----------------------------------------------------------------------------------
+def _children(pid: int) -> set[int]:
+    found: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        found.update(int(x) for x in text)
+    return found
+
+
+def _gone(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+    return "State:\tZ" in status
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_serve_starts_workers_and_shuts_down_cleanly(tmp_path, sig):
+    """Server and worker processes come up, and one signal stops all of them with status 0
+    (job processing through a served app is the end-to-end test's business)."""
+    db = f"sqlite:///{tmp_path / 'serve.db'}"
+    server = Server(db, workers=2, log_path=tmp_path / "serve.log", env={})
+    try:
+        server.wait_ready()
+        workers = wait_for(lambda: _children(server.process.pid)
+                           if len(_children(server.process.pid)) >= 2 else None, 60,
+                           what="two worker processes")
+        assert httpx.get(server.base_url + "/v1/meshes").json()["total"] == 0
+    finally:
+        status = server.stop(sig)
+    assert status == 0, server.log()
+    wait_for(lambda: all(_gone(p) for p in workers), 30, what="the workers to exit")
+    assert "Traceback" not in server.log()
+
+
+def test_serve_refuses_bad_options(tmp_path, capsys):
+    assert main(["serve", "--port", "0", "--db", f"sqlite:///{tmp_path / 'x.db'}"]) == 2
+    assert "PHASEDNA_PORT=0" in capsys.readouterr().err
+    assert main(["serve", "--workers", "-1", "--db", f"sqlite:///{tmp_path / 'x.db'}"]) == 2
+
+
+def test_serve_environment_and_options(tmp_path, monkeypatch):
+    from service.commands.serve import settings_from_args
+
+    monkeypatch.setenv("PHASEDNA_PORT", "9123")
+    monkeypatch.setenv("PHASEDNA_WORKERS", "3")
+    args = build_parser().parse_args(["serve", "--workers", "1", "--db", "sqlite:///x.db"])
+    s = settings_from_args(args)
+    assert (s.port, s.workers, s.database_url) == (9123, 1, "sqlite:///x.db")
