@@ -53,6 +53,7 @@ BLAS_ENV = {
 
 HOOK_MARK = b"# phasedna-test-hook:"
 _START_TIMEOUT = 300.0  # seconds for a computing process to import the solver
+_TICK_SECONDS = 0.25  # how often a waiting worker checks for a stop request
 
 
 class StopEvent(Protocol):
@@ -180,7 +181,11 @@ class ComputeProcess:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self._dump = settings.model_dump()
-        self._ctx = mp.get_context("spawn")
+        # A fork server started once per worker (with the solver preloaded and the BLAS
+        # environment below) makes restarting a crashed computing process cheap; each child is
+        # forked from that single-threaded server, never from the worker with its threads.
+        self._ctx = mp.get_context("forkserver")
+        self._ctx.set_forkserver_preload(["service.worker", "service.compute"])
         self._proc: Any = None
         self._conn: Any = None
         #: How many computing processes have been started (1 + restarts).
@@ -198,8 +203,8 @@ class ComputeProcess:
         """Start the computing process and wait until it has imported the solver."""
         self.kill()
         parent, child = self._ctx.Pipe(duplex=True)
-        # The spawned interpreter inherits os.environ: set the BLAS thread count before it
-        # starts, so numpy's BLAS is configured single-threaded at its first import.
+        # The fork server inherits os.environ when it starts: set the BLAS thread count first,
+        # so numpy's BLAS is configured single-threaded at its first import there.
         os.environ.update(BLAS_ENV)
         proc = self._ctx.Process(
             target=_compute_main,
@@ -340,19 +345,28 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
                 continue
             log.info("job %s (mesh %s) attempt %d", job.id, job.mesh_id, job.attempts)
             state = {"lost": False, "stopping": False}
+            beat = {"last": time.monotonic()}
 
-            def tick(job: jobs.ClaimedJob = job, state: dict[str, bool] = state) -> bool:
+            def tick(
+                job: jobs.ClaimedJob = job,
+                state: dict[str, bool] = state,
+                beat: dict[str, float] = beat,
+            ) -> bool:
                 if should_stop():
                     state["stopping"] = True
                     return False
-                if not jobs.extend_lease(engine, job, lease):
-                    state["lost"] = True
-                    return False
+                if time.monotonic() - beat["last"] >= heartbeat:
+                    beat["last"] = time.monotonic()
+                    if not jobs.extend_lease(engine, job, lease):
+                        state["lost"] = True
+                        return False
                 return True
 
             request = (job.id, job.data, job.name, job.config_json, job.attempts)
             try:
-                outcome = executor.run(request, tick, heartbeat, settings.job_timeout_seconds)
+                outcome = executor.run(
+                    request, tick, min(heartbeat, _TICK_SECONDS), settings.job_timeout_seconds
+                )
             except RuntimeError as exc:  # the computing process could not be restarted
                 log.error("job %s: %s; giving it back to the queue", job.id, exc)
                 jobs.release_job(engine, job)

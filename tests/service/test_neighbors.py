@@ -51,11 +51,13 @@ def store_vectors(
     return out
 
 
-def brute_force(vectors: dict[str, np.ndarray], q: np.ndarray, exclude: str | None = None):
-    names = [n for n in vectors if n != exclude]
+def brute_force(
+    vectors: dict[str, np.ndarray], q: np.ndarray, ids: dict[str, str], exclude: str | None = None
+) -> list[tuple[str, float]]:
+    """Names by float64 distance to ``q`` of the float32 vectors, ties broken by mesh id."""
     q64 = np.asarray(q, np.float32).astype(np.float64)
-    d = np.array([np.linalg.norm(vectors[n].astype(np.float64) - q64) for n in names])
-    return [(names[i], d[i]) for i in np.argsort(d, kind="stable")]
+    d = {n: float(np.linalg.norm(v.astype(np.float64) - q64)) for n, v in vectors.items()}
+    return sorted(((n, d[n]) for n in vectors if n != exclude), key=lambda t: (t[1], ids[t[0]]))
 
 
 @pytest.fixture
@@ -72,14 +74,14 @@ def test_ranking_matches_brute_force_and_excludes_self(st: Storage) -> None:
     name_of = {v: k for k, v in ids.items()}
     for probe in ("m000", "m017", "m119"):
         got = st.neighbors(ids[probe], 10, "v")
-        want = brute_force(vectors, vectors[probe], exclude=probe)[:10]
+        want = brute_force(vectors, vectors[probe], ids, exclude=probe)[:10]
         assert [name_of[n.id] for n in got] == [w[0] for w in want]
         np.testing.assert_allclose([n.distance for n in got], [w[1] for w in want], rtol=1e-12)
         assert ids[probe] not in {n.id for n in got}
         assert got[0].name == want[0][0] and got[0].label == want[0][0][:1]
     q = rng.normal(size=24)
     got = st.search(q, 7, "v", "c")
-    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(vectors, q)[:7]]
+    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(vectors, q, ids)[:7]]
 
 
 def test_exact_ranking_survives_float32_cancellation(st: Storage) -> None:
@@ -94,7 +96,7 @@ def test_exact_ranking_survives_float32_cancellation(st: Storage) -> None:
     name_of = {v: k for k, v in ids.items()}
     q = (base + rng.normal(scale=1e-3, size=64)).astype(np.float32)
     got = st.search(q, 15, "v", "c")
-    want = brute_force(vectors, q)[:15]
+    want = brute_force(vectors, q, ids)[:15]
     assert [name_of[n.id] for n in got] == [w[0] for w in want]
     # the naive float32 expansion does get this order wrong, so the check above has teeth
     X = np.stack([vectors[n] for n in vectors])
@@ -134,7 +136,7 @@ def test_correct_after_delete(st: Storage) -> None:
     remaining = {n: v for n, v in vectors.items() if ids[n] not in (ids["m0"], before[1].id)}
     got = st.search(q, 5, "v", "c")
     name_of = {v: k for k, v in ids.items()}
-    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(remaining, q)[:5]]
+    assert [name_of[n.id] for n in got] == [w[0] for w in brute_force(remaining, q, ids)[:5]]
     assert st.index.rebuilds == rebuilds + 1
     with pytest.raises(StorageError) as err:
         st.neighbors(ids["m0"], 3, "v")
