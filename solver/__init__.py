@@ -19,35 +19,29 @@ True
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
-
-# Public name -> submodule. Loaded on first use, so ``import solver.mesh`` stays light.
-_EXPORTS = {
-    "Cut": "cuts",
-    "DESCRIPTOR_VERSION": "descriptors",
-    "Descriptor": "descriptors",
-    "DescriptorConfig": "descriptors",
-    "describe": "descriptors",
-    "descriptor_distance": "descriptors",
-    "BundleOperator": "discretize",
-    "EigenNoConvergence": "eigen",
-    "homology_basis": "homology",
-    "MeshError": "mesh",
-    "SurfaceMesh": "mesh",
-    "Family": "phase_grid",
-    "PhaseGrid": "phase_grid",
-    "PhasePlan": "phase_grid",
-    "phase_grid": "phase_grid",
-    "Spectrum": "spectrum",
-    "spectrum": "spectrum",
-    "tol": "tolerances",
-}
+from .cuts import Cut
+from .descriptors import (
+    DESCRIPTOR_VERSION,
+    Descriptor,
+    DescriptorConfig,
+    describe,
+    descriptor_distance,
+)
+from .discretize import BundleOperator
+from .eigen import EigenNoConvergence
+from .homology import homology_basis, homology_classes, homology_rank, z2_homology_classes
+from .mesh import MeshError, SurfaceMesh
+from .nodal import CharacteristicCycle, ZeroSet, characteristic_cycles, zero_set
+from .phase_grid import Family, PhaseGrid, PhasePlan, phase_grid
+from .spectrum import Spectrum, spectrum
+from .tolerances import tol
+from .zeros import Zeros, isolated_zeros
 
 __all__ = [
-    "BundleOperator",
-    "Cut",
     "DESCRIPTOR_VERSION",
+    "BundleOperator",
+    "CharacteristicCycle",
+    "Cut",
     "Descriptor",
     "DescriptorConfig",
     "EigenNoConvergence",
@@ -57,41 +51,18 @@ __all__ = [
     "PhasePlan",
     "Spectrum",
     "SurfaceMesh",
+    "ZeroSet",
+    "Zeros",
+    "characteristic_cycles",
     "describe",
     "descriptor_distance",
     "homology_basis",
+    "homology_classes",
+    "homology_rank",
+    "isolated_zeros",
     "phase_grid",
     "spectrum",
     "tol",
+    "z2_homology_classes",
+    "zero_set",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    mod = _EXPORTS.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'solver' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{mod}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
-
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .cuts import Cut
-    from .descriptors import (
-        DESCRIPTOR_VERSION,
-        Descriptor,
-        DescriptorConfig,
-        describe,
-        descriptor_distance,
-    )
-    from .discretize import BundleOperator
-    from .eigen import EigenNoConvergence
-    from .homology import homology_basis
-    from .mesh import MeshError, SurfaceMesh
-    from .phase_grid import Family, PhaseGrid, PhasePlan, phase_grid
-    from .spectrum import Spectrum, spectrum
-    from .tolerances import tol

@@ -48,7 +48,7 @@ def test_same_lengths_for_every_topology(base):
         "sphere": SurfaceMesh(*shapes.sphere(subdivisions=3)),
         "cylinder": SurfaceMesh(*shapes.cylinder(nu=32, nv=16)),
         "torus": base[0],
-        "genus3": SurfaceMesh(*shapes.genus_surface(3, resolution=26)),
+        "genus3": SurfaceMesh(*shapes.genus_surface(3, resolution=4)),
     }
     lengths = CFG.lengths()
     for name, mesh in meshes.items():

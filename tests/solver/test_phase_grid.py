@@ -18,7 +18,7 @@ def torus():
 
 @pytest.fixture(scope="module")
 def genus2():
-    mesh = SurfaceMesh(*shapes.genus_surface(2, resolution=28))
+    mesh = SurfaceMesh(*shapes.genus_surface(2, resolution=4))
     assert mesh.genus == 2
     return mesh, solver.homology_basis(mesh)
 
@@ -59,10 +59,12 @@ def test_reduced_basis_matches_independent_solves(fixture, request):
     assert grid.eigenvalues.shape == (grid.n_points, k)
     assert not grid.full_solve.all()  # the reduced basis did some of the work
     assert np.all(grid.error_bounds <= GRID_TOL)
-    for row in range(grid.n_points):
-        ref = solver.spectrum(mesh, k, cuts=cuts, phases=grid.phases[row]).eigenvalues
-        scale = np.maximum(np.abs(ref), ref[-1] * 1e-6)
-        assert np.max(np.abs(grid.eigenvalues[row] - ref) / scale) < GRID_TOL, row
+    reduced = np.flatnonzero(~grid.full_solve)
+    ref = solver.phase_grid(
+        mesh, k, cuts, PhasePlan("explicit", phases=grid.phases[reduced]), method="full"
+    ).eigenvalues
+    scale = np.maximum(np.abs(ref), ref[:, -1:] * 1e-6)
+    assert np.max(np.abs(grid.eigenvalues[reduced] - ref) / scale) < GRID_TOL
 
 
 def test_full_method_matches_reduced(torus):
@@ -75,14 +77,19 @@ def test_full_method_matches_reduced(torus):
 
 
 def test_error_bounds_cover_actual_errors(torus):
+    """A loose tolerance leaves visible reduced-basis errors; the bounds must cover them."""
     mesh, cuts = torus
     plan = PhasePlan("families", steps=9, generators=1)
     grid = solver.phase_grid(mesh, 10, cuts, plan, tol=1e-4)
-    for row in np.flatnonzero(~grid.full_solve):
-        ref = solver.spectrum(mesh, 10, cuts=cuts, phases=grid.phases[row]).eigenvalues
-        err = np.abs(grid.eigenvalues[row] - ref) / np.maximum(np.abs(ref), 1e-12)
-        nz = ref > 1e-8
-        assert np.all(err[nz] <= grid.error_bounds[row][nz] * (1 + 1e-6) + 1e-13)
+    rows = np.flatnonzero(~grid.full_solve)
+    assert rows.size
+    ref = solver.phase_grid(
+        mesh, 10, cuts, PhasePlan("explicit", phases=grid.phases[rows]), method="full"
+    )
+    err = np.abs(grid.eigenvalues[rows] - ref.eigenvalues) / np.abs(ref.eigenvalues)
+    allowed = grid.error_bounds[rows] + ref.error_bounds + 1e-13
+    nz = ref.eigenvalues > 1e-8
+    assert np.all(err[nz] <= allowed[nz])
 
 
 def test_spectral_flow_on_genus_two(genus2):

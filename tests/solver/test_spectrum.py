@@ -22,7 +22,7 @@ def flat_torus_mesh(nu: int = 24, diagonal: str = "same") -> tuple[SurfaceMesh, 
 
 @pytest.fixture(scope="module")
 def flat_torus():
-    mesh, L1, L2 = flat_torus_mesh(24)
+    mesh, L1, L2 = flat_torus_mesh(64)
     cuts = solver.homology_basis(mesh)
     return mesh, cuts, L1, L2
 
