@@ -659,9 +659,12 @@ class Progress:
         Default ``sys.stderr``.
     tty : bool, optional
         Force the terminal (True) or line (False) style; default ``stream.isatty()``.
+    clock : callable, optional
+        Seconds, monotonic (default :func:`time.monotonic`).
     """
 
-    def __init__(self, total: int, stream: IO[str] | None = None, tty: bool | None = None) -> None:
+    def __init__(self, total: int, stream: IO[str] | None = None, tty: bool | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.total = int(total)
         self.stream = stream if stream is not None else sys.stderr
         if tty is None:
@@ -671,18 +674,19 @@ class Progress:
         self.done = 0
         self.computed = 0
         self.to_compute: int | None = None
-        self.start = time.monotonic()
+        self.clock = clock
+        self.start = clock()
         self._first_compute: float | None = None
 
     def begin_computing(self, to_compute: int) -> None:
         """Say how many of the items need computing (the rest are skipped quickly)."""
         self.to_compute = int(to_compute)
-        self._first_compute = time.monotonic()
+        self._first_compute = self.clock()
 
     def rate(self) -> float:
         """Computed meshes per second so far (skipped items excluded)."""
         t0 = self._first_compute if self._first_compute is not None else self.start
-        elapsed = time.monotonic() - t0
+        elapsed = self.clock() - t0
         return self.computed / elapsed if elapsed > 0 and self.computed else 0.0
 
     def eta(self) -> float:

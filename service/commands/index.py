@@ -53,7 +53,11 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(run=run)
 
 
+_received: list[int] = []
+
+
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    _received.append(signum)
     raise _Terminated
 
 
@@ -73,8 +77,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc), status=2) from exc
     print(f"indexing {total} mesh files from {args.path} into collection {args.collection!r}",
           file=sys.stderr)
+    _received.clear()
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    terminated = False
     try:
         summary = index_collection(
             args.path, settings, collection=args.collection, labels=args.labels,
@@ -83,19 +87,19 @@ def run(args: argparse.Namespace) -> int:
         )
     except IndexingError as exc:
         raise CliError(str(exc), status=2) from exc
-    except _Terminated:  # arrived outside the batch loop (start-up)
-        terminated = True
+    except KeyboardInterrupt:  # arrived outside the batch loop (start-up)
         summary = None
     finally:
         signal.signal(signal.SIGTERM, previous)
+    interrupted_status = EXIT_SIGTERM if _received else EXIT_SIGINT
     if summary is None:
         print("interrupted before indexing started", file=sys.stderr)
-        return EXIT_SIGTERM if terminated else EXIT_SIGINT
+        return interrupted_status
     if summary.backend:
         print(f"computed with {summary.backend}")
     for line in summary.lines():
         print(line)
     sys.stdout.flush()
     if summary.interrupted:
-        return EXIT_SIGINT
+        return interrupted_status
     return EXIT_FAILED if summary.failed else 0
