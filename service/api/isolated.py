@@ -11,6 +11,7 @@ request that cannot get a slot within ``queue_seconds`` is refused as busy inste
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,20 @@ from typing import Any
 #: ``phasedna`` console script imports only the light :mod:`service.cli`.)
 PRELOAD_MODULES = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "solver",
                    "solver.mesh", "service.compute", "service.api.isolated")
+
+
+#: Environment of the children: one BLAS/OpenMP thread each, like the job workers, so that a query
+#: computation does not oversubscribe the cores the workers are using.
+CHILD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+}
+
+# Process creation copies os.environ; it is set to CHILD_ENV only around starts, under this lock.
+_START_LOCK = threading.Lock()
 
 
 class ChildFailed(Exception):
@@ -120,7 +135,7 @@ class IsolatedRunner:
         process = self._context.Process(target=_child_main, args=(sender, fn, tuple(args)),
                                         daemon=True)
         deadline = time.monotonic() + self.timeout_seconds
-        process.start()
+        _start_with_env(process)
         sender.close()
         try:
             if not receiver.poll(max(0.0, deadline - time.monotonic())):
@@ -140,6 +155,21 @@ class IsolatedRunner:
         if message[0] == "ok":
             return message[1]
         raise ChildFailed(message[1], message[2])
+
+
+def _start_with_env(process: Any) -> None:
+    """Start ``process`` (and, the first time, the forkserver it forks from) with CHILD_ENV."""
+    with _START_LOCK:
+        saved = {k: os.environ.get(k) for k in CHILD_ENV}
+        os.environ.update(CHILD_ENV)
+        try:
+            process.start()
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
 
 
 def describe_arrays(vertices: Any, faces: Any, config_json: str) -> bytes:

@@ -28,6 +28,19 @@ REPO = Path(__file__).resolve().parents[2]
 API_KEY = "test-key-0123456789abcdef"
 
 
+def reference_descriptor(data: bytes) -> Any:
+    """The descriptor of an upload under the default config, computed independently of the
+    server (in a one-BLAS-thread child process, as the workers compute)."""
+    from service.api.isolated import IsolatedRunner, describe_arrays
+    from service.compute import Descriptor, load_config
+    from service.loader import parse_mesh
+
+    mesh = parse_mesh(data).mesh
+    blob = IsolatedRunner(timeout_seconds=300).run(describe_arrays, mesh.vertices.copy(),
+                                                   mesh.faces.copy(), load_config(None).to_json())
+    return Descriptor.from_bytes(blob)
+
+
 def make_settings(tmp_path: Path, **overrides: Any) -> Settings:
     """Settings on a fresh SQLite file in ``tmp_path`` (no worker processes)."""
     values: dict[str, Any] = {"database_url": f"sqlite:///{tmp_path / 'api.db'}", "workers": 0}

@@ -20,8 +20,7 @@ from service.api.isolated import (
     RunnerBusy,
 )
 from service.app import create_app
-from service.compute import describe_mesh, load_config
-from service.loader import parse_mesh
+from service.compute import load_config
 from service.worker import run_worker
 from solver import shapes
 from tests.service.api_support import (
@@ -29,6 +28,7 @@ from tests.service.api_support import (
     make_settings,
     moved,
     obj_bytes,
+    reference_descriptor,
     sphere_obj,
     torus_obj,
     upload,
@@ -137,7 +137,7 @@ def test_descriptor_spectrum_and_plot_after_the_job(client, settings):
     config = client.get("/v1/config").json()
     assert d["config_hash"] == config["config_hash"] == load_config(None).config_hash
     # the stored vector is the descriptor of the uploaded mesh under the served config
-    expected = describe_mesh(parse_mesh(data).mesh, load_config(None)).vector(kind)
+    expected = reference_descriptor(data).vector(kind)
     assert d["length"] == len(d["vector"]) == expected.size
     np.testing.assert_allclose(d["vector"], expected, rtol=1e-5, atol=1e-6)
 

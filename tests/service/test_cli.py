@@ -12,7 +12,7 @@ import pytest
 
 from service.api.deps import topology_dict
 from service.cli import SUBCOMMANDS, build_parser, main
-from service.compute import describe_mesh, load_config
+from service.compute import load_config
 from service.loader import mesh_to_bytes, parse_mesh
 from service.storage import Storage
 from service.worker import run_worker
@@ -22,6 +22,7 @@ from tests.service.api_support import (
     make_settings,
     moved,
     obj_bytes,
+    reference_descriptor,
     sphere_obj,
     torus_obj,
     wait_for,
@@ -53,16 +54,16 @@ def test_every_subcommand_is_registered():
 
 
 def test_describe_json_gives_topology_and_the_descriptor(tmp_path, capsys):
-    data = torus_obj(nu=20, nv=10)
+    data = torus_obj(nu=12, nv=6)
     path = _write(tmp_path, "ring.obj", data)
     assert main(["describe", path, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     t = out["topology"]
     assert (out["format"], t["n_vertices"], t["n_faces"], t["genus"], t["euler_characteristic"]) \
-        == ("obj", 200, 400, 1, 0)
+        == ("obj", 72, 144, 1, 0)
     config = load_config(None)
     assert out["config"]["config_hash"] == config.config_hash
-    expected = describe_mesh(parse_mesh(data).mesh, config)
+    expected = reference_descriptor(data)
     assert sorted(out["descriptors"]) == sorted(expected.kinds)
     for kind in expected.kinds:
         np.testing.assert_allclose(out["descriptors"][kind], expected.vector(kind), rtol=1e-6)
