@@ -66,6 +66,57 @@ def _decode(blob: bytes, dim: int) -> np.ndarray:
     return v
 
 
+def _merged(m: _Matrix, rows: list[tuple[str, str, str | None, bytes, int, int]]) -> _Matrix:
+    """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones)."""
+    out = _Matrix(
+        seq=m.seq,
+        generation=m.generation,
+        dim=m.dim,
+        ids=list(m.ids),
+        names=list(m.names),
+        labels=list(m.labels),
+        data=m.data,
+        sq_norms=m.sq_norms,
+        row_of=dict(m.row_of),
+    )
+    if not rows:
+        return out
+    dims = {int(r[4]) for r in rows} | ({m.dim} if m.dim is not None else set())
+    if len(dims) != 1:
+        raise RuntimeError(
+            f"descriptors of one kind and config have different lengths {sorted(dims)}; "
+            "the database is inconsistent"
+        )
+    dim = dims.pop()
+    replaced: dict[int, np.ndarray] = {}
+    new_vecs: list[np.ndarray] = []
+    for mesh_id, name, label, blob, d, _seq in rows:
+        vec = _decode(blob, int(d))
+        row = out.row_of.get(mesh_id)
+        if row is None:
+            out.row_of[mesh_id] = len(out.ids)
+            out.ids.append(mesh_id)
+            out.names.append(name)
+            out.labels.append(label)
+            new_vecs.append(vec)
+        elif row < len(m.ids):
+            replaced[row] = vec
+        else:  # the same new mesh twice in one batch: keep the later vector
+            new_vecs[row - len(m.ids)] = vec
+    data = np.zeros((0, dim), np.float32) if m.dim is None else m.data
+    if replaced:
+        data = data.copy()
+        rows_idx = np.fromiter(replaced, dtype=np.int64, count=len(replaced))
+        data[rows_idx] = np.vstack([replaced[int(r)] for r in rows_idx])
+    if new_vecs:
+        data = np.vstack([data, np.vstack(new_vecs).astype(np.float32)])
+    out.dim = dim
+    out.data = np.ascontiguousarray(data, dtype=np.float32)
+    d64 = out.data.astype(np.float64)
+    out.sq_norms = np.einsum("ij,ij->i", d64, d64)
+    return out
+
+
 class NeighborIndex:
     """Per-process cache of descriptor matrices with exact Euclidean k-NN queries.
 
@@ -103,19 +154,16 @@ class NeighborIndex:
                 if cached is not None and (cached.seq, cached.generation) == (seq, generation):
                     return cached
                 if cached is None or cached.generation != generation:
-                    fresh = _Matrix(generation=generation)
-                    self._apply(fresh, self._rows(s, collection, kind, None))
-                    fresh.seq = seq
+                    fresh = _merged(_Matrix(), self._rows(s, collection, kind, None))
                     self.rebuilds += 1
-                    self._cache[key] = fresh
-                    return fresh
-                rows = self._rows(s, collection, kind, cached.seq)
-                self._apply(cached, rows)
-                # Rows committed after the state was read may already be included; their seq
-                # is larger, and the next query re-fetches nothing older than ``seq``.
-                cached.seq = seq
-                self.updates += 1
-                return cached
+                else:
+                    fresh = _merged(cached, self._rows(s, collection, kind, cached.seq))
+                    self.updates += 1
+            # Rows committed after the state was read may already be included; their seq is
+            # larger than ``seq``, so the next refresh fetches them again (an idempotent replace).
+            fresh.seq, fresh.generation = seq, generation
+            self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
+            return fresh
 
     def _rows(
         self, s: Session, collection: str, kind: str, after_seq: int | None
@@ -140,41 +188,6 @@ class NeighborIndex:
         if after_seq is not None:
             q = q.where(DescriptorRow.seq > after_seq)
         return [tuple(r) for r in s.execute(q).all()]  # type: ignore[misc]
-
-    @staticmethod
-    def _apply(m: _Matrix, rows: list[tuple[str, str, str | None, bytes, int, int]]) -> None:
-        if not rows:
-            return
-        dims = {int(r[4]) for r in rows}
-        if m.dim is not None:
-            dims.add(m.dim)
-        if len(dims) != 1:
-            raise RuntimeError(
-                f"descriptors of one kind and config have different lengths {sorted(dims)}; "
-                "the database is inconsistent"
-            )
-        dim = dims.pop()
-        if m.dim is None:
-            m.dim = dim
-            m.data = np.zeros((0, dim), np.float32)
-        new_vecs: list[np.ndarray] = []
-        for mesh_id, name, label, blob, d, _seq in rows:
-            vec = _decode(blob, int(d))
-            row = m.row_of.get(mesh_id)
-            if row is None:
-                m.row_of[mesh_id] = len(m.ids)
-                m.ids.append(mesh_id)
-                m.names.append(name)
-                m.labels.append(label)
-                new_vecs.append(vec)
-            else:  # recomputed descriptor of a mesh already held
-                m.data[row] = vec
-                m.sq_norms[row] = float(np.dot(vec.astype(np.float64), vec.astype(np.float64)))
-        if new_vecs:
-            block = np.vstack(new_vecs).astype(np.float32)
-            block64 = block.astype(np.float64)
-            m.data = np.vstack([m.data, block]) if len(m.data) else block
-            m.sq_norms = np.concatenate([m.sq_norms, np.einsum("ij,ij->i", block64, block64)])
 
     def invalidate(self) -> None:
         """Drop every cached matrix (they are rebuilt on the next query)."""

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import multiprocessing.util as mp_util
 import os
 import signal
 import socket
@@ -54,6 +55,7 @@ BLAS_ENV = {
 HOOK_MARK = b"# phasedna-test-hook:"
 _START_TIMEOUT = 300.0  # seconds for a computing process to import the solver
 _TICK_SECONDS = 0.25  # how often a waiting worker checks for a stop request
+_QUICK_DEATH_SECONDS = 10.0  # a worker dying sooner than this after start is restarted later
 
 
 class StopEvent(Protocol):
@@ -477,12 +479,18 @@ class WorkerPool:
         self._ctx = mp.get_context("spawn")
         self._stop = self._ctx.Event()
         self._procs: list[Any] = [None] * n
+        self._started_at = [0.0] * n
+        self._restart_at: list[float | None] = [None] * n
+        self._backoff = [0.0] * n
         self._lock = threading.Lock()
         self._stopping = False
         self._monitor_seconds = monitor_seconds
         self._monitor: threading.Thread | None = None
         #: Number of workers restarted after they died.
         self.restarts = 0
+        # Workers are not daemonic (they start computing processes), and at interpreter exit
+        # multiprocessing joins such children: ask them to stop first, so exit cannot hang.
+        mp_util.Finalize(self, self._stop.set, exitpriority=100)
 
     def _spawn(self, i: int) -> None:
         p = self._ctx.Process(
@@ -492,6 +500,7 @@ class WorkerPool:
         )
         p.start()
         self._procs[i] = p
+        self._started_at[i] = time.monotonic()
 
     def start(self) -> WorkerPool:
         """Start the workers and the thread that restarts dead ones."""
@@ -503,22 +512,36 @@ class WorkerPool:
         return self
 
     def _watch(self) -> None:
-        while not self._stopping:
+        while not (self._stopping or self._stop.is_set()):
             time.sleep(self._monitor_seconds)
             with self._lock:
-                if self._stopping:
+                if self._stopping or self._stop.is_set():
                     return
                 for i, p in enumerate(self._procs):
                     if p is not None and not p.is_alive():
-                        log.error(
-                            "worker %s (pid %s) %s; restarting it",
-                            p.name,
-                            p.pid,
-                            _describe_exit(p.exitcode),
-                        )
-                        p.join(0)
-                        self.restarts += 1
-                        self._spawn(i)
+                        self._handle_dead(i, p, time.monotonic())
+
+    def _handle_dead(self, i: int, p: Any, now: float) -> None:
+        if self._restart_at[i] is None:
+            lived = now - self._started_at[i]
+            # a worker dying right after starting (e.g. database unreachable) is restarted
+            # with a growing delay instead of in a tight loop
+            quick = lived < _QUICK_DEATH_SECONDS
+            self._backoff[i] = min(max(2 * self._backoff[i], 1.0), 60.0) if quick else 0.0
+            self._restart_at[i] = now + self._backoff[i]
+            log.error(
+                "worker %s (pid %s) %s after %.1f s; restarting it in %.0f s",
+                p.name,
+                p.pid,
+                _describe_exit(p.exitcode),
+                lived,
+                self._backoff[i],
+            )
+        if now >= self._restart_at[i]:  # type: ignore[operator]
+            p.join(0)
+            self._restart_at[i] = None
+            self.restarts += 1
+            self._spawn(i)
 
     @property
     def pids(self) -> list[int]:

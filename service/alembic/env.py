@@ -56,6 +56,8 @@ def run_migrations_online() -> None:
             render_as_batch=is_sqlite(engine.url),
             compare_type=True,
             transaction_per_migration=False,
+            # SQLite does run DDL inside a transaction when the BEGIN is ours (see service.db)
+            transactional_ddl=True,
         )
         with context.begin_transaction():
             context.run_migrations()

@@ -204,3 +204,36 @@ def test_errors_have_stable_codes(st: Storage) -> None:
     with pytest.raises(StorageError) as err:
         st.neighbors("not-an-id", 2, "v")
     assert err.value.code == "not_found"
+
+
+def test_queries_from_threads_while_descriptors_are_written(st: Storage) -> None:
+    import threading
+
+    rng = np.random.default_rng(9)
+    first = {f"a{i}": rng.normal(size=16).astype(np.float32) for i in range(40)}
+    later = {f"b{i}": rng.normal(size=16).astype(np.float32) for i in range(40)}
+    every = first | later
+    store_vectors(st, first)
+    problems: list[str] = []
+    done = threading.Event()
+
+    def reader(seed: int) -> None:
+        r = np.random.default_rng(seed)
+        while not done.is_set():
+            q = r.normal(size=16).astype(np.float32)
+            for hit in st.search(q, 5, "v", "c"):
+                true = float(np.linalg.norm(every[hit.name].astype(np.float64) - q))
+                if abs(hit.distance - true) > 1e-9:
+                    problems.append(f"{hit.name}: {hit.distance} != {true}")
+
+    threads = [threading.Thread(target=reader, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    try:
+        store_vectors(st, later)
+    finally:
+        done.set()
+        for t in threads:
+            t.join()
+    assert problems == []
+    assert len(st.search(np.zeros(16), 100, "v", "c")) == 80

@@ -64,6 +64,32 @@ def test_upgrade_head_on_empty_db_creates_all_tables(tmp_path: Path) -> None:
     engine.dispose()
 
 
+def _upgrade_after(db: str, barrier: object) -> None:
+    engine = make_engine(f"sqlite:///{db}")
+    barrier.wait()  # type: ignore[attr-defined]
+    upgrade_database(engine)
+    engine.dispose()
+
+
+def test_concurrent_upgrades_of_an_empty_db(tmp_path: Path) -> None:
+    import multiprocessing as mp
+
+    db = tmp_path / "race.db"
+    ctx = mp.get_context("spawn")
+    barrier = ctx.Barrier(3)
+    procs = [ctx.Process(target=_upgrade_after, args=(str(db), barrier)) for _ in range(3)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0, 0]
+    engine = make_engine(f"sqlite:///{db}")
+    assert set(inspect(engine).get_table_names()) == TABLES
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("SELECT count(*) FROM alembic_version").scalar() == 1
+    engine.dispose()
+
+
 def test_models_match_the_migrations(tmp_path: Path) -> None:
     engine = make_engine(f"sqlite:///{tmp_path / 'cmp.db'}")
     upgrade_database(engine)
