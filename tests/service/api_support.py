@@ -155,13 +155,16 @@ class Server:
 @contextmanager
 def running_server(db_url: str, tmp_path: Path, *, workers: int = 2,
                    env: dict[str, str] | None = None, name: str = "server") -> Iterator[Server]:
-    """Start a server, wait for /healthz, stop it with SIGTERM afterwards."""
+    """Start a server, wait for /healthz, stop it with SIGTERM afterwards (status must be 0)."""
     server = Server(db_url, workers, tmp_path / f"{name}.log", env or {})
     try:
         server.wait_ready()
         yield server
-    finally:
+    except BaseException:
         server.stop()
+        raise
+    status = server.stop()
+    assert status == 0, f"server exited with {status} after SIGTERM:\n{server.log()}"
 
 
 def wait_jobs_done(client: httpx.Client, job_ids: list[str], timeout: float) -> dict[str, Any]:
