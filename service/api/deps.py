@@ -12,12 +12,11 @@ import threading
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-from fastapi import Depends, Query, Request, UploadFile
+from fastapi import Depends, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.errors import ApiError
 from service.schemas import (
-    DEFAULT_KIND,
     DescriptorKind,
     JobOut,
     MeshOut,
@@ -28,15 +27,25 @@ from service.settings import Settings, get_settings
 
 __all__ = [
     "SearchLimits",
+    "SettingsDep",
     "StorageProvider",
+    "check_kind",
+    "config_kinds",
+    "current_config",
+    "get_runner",
+    "get_search_limits",
     "get_settings",
     "get_storage",
-    "require_write_access",
-    "require_multipart",
-    "read_upload",
+    "is_valid_id",
+    "job_out",
     "mesh_or_404",
-    "KindQuery",
-    "SettingsDep",
+    "mesh_out",
+    "neighbor_out",
+    "read_upload",
+    "require_done",
+    "require_multipart",
+    "require_write_access",
+    "topology_dict",
 ]
 
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
@@ -50,7 +59,10 @@ class SearchLimits:
     Parameters
     ----------
     max_vertices, max_faces : int
-        Largest query mesh; smaller than the upload caps because the computation is synchronous.
+        Largest query mesh. Smaller than the upload caps (500k / 1M by default) because the
+        computation is synchronous: a 50k-vertex mesh takes on the order of a minute with one
+        BLAS thread, close to the timeout; larger queries should be uploaded and compared with
+        ``GET /v1/meshes/{id}/neighbors`` instead.
     timeout_seconds : float
         Wall-clock limit of the computation; the computing process is killed past it.
     slots : int
@@ -59,8 +71,8 @@ class SearchLimits:
         How long a query waits for a free slot before it is refused with 503 ``busy``.
     """
 
-    max_vertices: int = 100_000
-    max_faces: int = 200_000
+    max_vertices: int = 50_000
+    max_faces: int = 100_000
     timeout_seconds: float = 120.0
     slots: int = 2
     queue_seconds: float = 30.0
@@ -104,9 +116,7 @@ class StorageProvider:
         with self._lock:
             storage, self._storage = self._storage, None
         if storage is not None:
-            dispose = getattr(storage, "close", None) or getattr(storage, "dispose", None)
-            if callable(dispose):
-                dispose()
+            storage.close()
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -209,14 +219,6 @@ def require_done(record: Any) -> None:
     raise ApiError(409, "not_ready",
                    f"the descriptors of mesh {record.id} are not computed yet (status "
                    f"{record.status!r}); poll GET /v1/jobs/{record.job_id} until it is 'done'")
-
-
-KindQuery = Annotated[
-    DescriptorKind,
-    Query(description="Descriptor kind to compare."),
-]
-
-DEFAULT_KIND_VALUE = DEFAULT_KIND
 
 
 def topology_dict(mesh: Any) -> dict[str, Any]:

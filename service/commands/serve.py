@@ -62,11 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from service.worker import start_workers
 
     settings = settings_from_args(args)
-    migrated = Storage(settings)  # runs the migrations once before any worker starts
-    close = getattr(migrated, "close", None) or getattr(migrated, "dispose", None)
-    if callable(close):
-        close()
-    del migrated
+    Storage(settings).close()  # runs the migrations once, before any worker starts
 
     # uvicorn handles SIGINT/SIGTERM while serving and re-raises them afterwards with the
     # previous handlers: SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated, both caught below.
