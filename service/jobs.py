@@ -139,16 +139,16 @@ def _upsert(s: Session, model: type, key: dict[str, Any], values: dict[str, Any]
     table = model.__table__  # type: ignore[attr-defined]
     dialect = s.get_bind().dialect.name
     if dialect in ("sqlite", "postgresql"):
+        # both dialects spell the upsert alike: INSERT ... ON CONFLICT (key) DO UPDATE
         if dialect == "sqlite":
-            from sqlalchemy.dialects.sqlite import insert as dialect_insert
+            from sqlalchemy.dialects import sqlite as dialect_module
         else:
-            from sqlalchemy.dialects.postgresql import insert as dialect_insert
-        stmt = dialect_insert(table).values(**key, **values)
-        stmt = stmt.on_conflict_do_update(index_elements=list(key), set_=values)
-        s.execute(stmt)
+            from sqlalchemy.dialects import postgresql as dialect_module  # type: ignore[no-redef]
+        stmt = dialect_module.insert(table).values(**key, **values)
+        s.execute(stmt.on_conflict_do_update(index_elements=list(key), set_=values))
         return
     cond = and_(*(table.c[k] == v for k, v in key.items()))
-    if s.execute(update(table).where(cond).values(**values)).rowcount == 0:
+    if s.execute(update(table).where(cond).values(**values)).rowcount == 0:  # type: ignore[attr-defined]
         s.execute(insert(table).values(**key, **values))
 
 

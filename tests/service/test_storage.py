@@ -99,6 +99,27 @@ def test_models_match_the_migrations(tmp_path: Path) -> None:
     engine.dispose()
 
 
+def test_constraint_and_index_names_match_the_models(tmp_path: Path) -> None:
+    # compare_metadata ignores constraint names; batch migrations on SQLite need them right
+    engine = make_engine(f"sqlite:///{tmp_path / 'names.db'}")
+    upgrade_database(engine)
+    insp = inspect(engine)
+    for table in Base.metadata.sorted_tables:
+        t = table.name
+        assert {c["name"] for c in insp.get_unique_constraints(t)} == {
+            c.name for c in table.constraints if c.__class__.__name__ == "UniqueConstraint"
+        }
+        assert {c["name"] for c in insp.get_foreign_keys(t)} == {
+            c.name for c in table.foreign_key_constraints
+        }
+        assert {c["name"] for c in insp.get_check_constraints(t)} == {
+            c.name for c in table.constraints if c.__class__.__name__ == "CheckConstraint"
+        }
+        assert {i["name"] for i in insp.get_indexes(t)} == {i.name for i in table.indexes}
+        assert insp.get_pk_constraint(t)["name"] == table.primary_key.name
+    engine.dispose()
+
+
 def test_migrations_run_from_any_working_directory(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

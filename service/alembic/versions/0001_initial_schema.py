@@ -67,7 +67,7 @@ def upgrade() -> None:
         sa.ForeignKeyConstraint(
             ["sha256"], ["blobs.sha256"], name="fk_meshes_sha256_blobs", ondelete="RESTRICT"
         ),
-        sa.CheckConstraint(_STATUS, name="ck_meshes_status"),
+        sa.CheckConstraint(_STATUS, name=op.f("ck_meshes_status")),
     )
     op.create_index("ix_meshes_collection_label", "meshes", ["collection", "label"])
     op.create_index("ix_meshes_collection_created_at", "meshes", ["collection", "created_at"])
@@ -152,7 +152,7 @@ def upgrade() -> None:
             name="fk_jobs_config_hash_descriptor_configs",
             ondelete="RESTRICT",
         ),
-        sa.CheckConstraint(_STATUS, name="ck_jobs_status"),
+        sa.CheckConstraint(_STATUS, name=op.f("ck_jobs_status")),
     )
     op.create_index("ix_jobs_status_lease_expires_at", "jobs", ["status", "lease_expires_at"])
     op.create_index("ix_jobs_mesh_id", "jobs", ["mesh_id"])
