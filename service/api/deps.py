@@ -59,10 +59,11 @@ class SearchLimits:
     Parameters
     ----------
     max_vertices, max_faces : int
-        Largest query mesh. Smaller than the upload caps (500k / 1M by default) because the
-        computation is synchronous: a 50k-vertex mesh takes on the order of a minute with one
-        BLAS thread, close to the timeout; larger queries should be uploaded and compared with
-        ``GET /v1/meshes/{id}/neighbors`` instead.
+        Largest query mesh. Far below the upload caps (500k / 1M by default) because the
+        computation is synchronous: with the default descriptor config and one BLAS thread a
+        10k-vertex torus took 28 s and a 25.6k-vertex one 79 s on a busy 2-core machine, so 25k
+        vertices stays within the default timeout. Larger queries should be uploaded (computed
+        in the background) and compared with ``GET /v1/meshes/{id}/neighbors``.
     timeout_seconds : float
         Wall-clock limit of the computation; the computing process is killed past it.
     slots : int
@@ -71,8 +72,8 @@ class SearchLimits:
         How long a query waits for a free slot before it is refused with 503 ``busy``.
     """
 
-    max_vertices: int = 50_000
-    max_faces: int = 100_000
+    max_vertices: int = 25_000
+    max_faces: int = 50_000
     timeout_seconds: float = 120.0
     slots: int = 2
     queue_seconds: float = 30.0
