@@ -150,11 +150,9 @@ def p1_tet_element_matrices(vertices: Any, tets: Any) -> tuple[np.ndarray, np.nd
             f"tet {bad} references vertex {t[bad].tolist()}, but there are {x.shape[0]} vertices"
         )
     ev = _edge_vectors(x, t)
-    vol = _volumes(ev)
-    longest = np.sqrt(np.einsum("mjk,mjk->mj", _all_edges(x, t), _all_edges(x, t)).max(axis=1))
-    bad = np.flatnonzero(~(vol > VOLUME_REL * longest**3))
-    if bad.size:
-        k = int(bad[0])
+    vol, _, flat = _flat_tets(x, t, ev)
+    if flat.size:
+        k = int(flat[0])
         raise ValueError(
             f"tet {k} (vertices {t[k].tolist()}) is degenerate: volume {vol[k]:.3e}; remove or "
             "repair flat tetrahedra before assembly"
@@ -166,9 +164,14 @@ def p1_tet_element_matrices(vertices: Any, tets: Any) -> tuple[np.ndarray, np.nd
     return K, M
 
 
-def _all_edges(x: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(m, 6, d) vectors of the 6 edges of every tetrahedron."""
-    return x[t[:, LOCAL_EDGES[:, 1]]] - x[t[:, LOCAL_EDGES[:, 0]]]
+def _flat_tets(x: np.ndarray, t: np.ndarray, ev: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Volumes (m,), longest edge lengths (m,) and the ids of flat tetrahedra
+    (volume <= VOLUME_REL * longest^3, or not finite)."""
+    vol = _volumes(ev)
+    ae = x[t[:, LOCAL_EDGES[:, 1]]] - x[t[:, LOCAL_EDGES[:, 0]]]
+    longest = np.sqrt(np.einsum("mjk,mjk->mj", ae, ae).max(axis=1))
+    return vol, longest, np.flatnonzero(~(vol > VOLUME_REL * longest**3))
 
 
 def _unique_rows(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -350,11 +353,7 @@ class TetMesh:
 
     def _validate_geometry(self) -> None:
         x, t = self._vertices, self._tets
-        ev = _edge_vectors(x, t)
-        vol = _volumes(ev)
-        ae = _all_edges(x, t)
-        longest = np.sqrt(np.einsum("mjk,mjk->mj", ae, ae).max(axis=1))
-        bad = np.flatnonzero(~(vol > VOLUME_REL * longest**3))
+        vol, longest, bad = _flat_tets(x, t, _edge_vectors(x, t))
         if bad.size:
             i = int(bad[0])
             raise MeshError(
