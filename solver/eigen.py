@@ -1,0 +1,918 @@
+"""Smallest eigenpairs of a Hermitian pencil A x = lambda B x by shift-invert Lanczos.
+
+A is Hermitian positive semi-definite (a bundle Laplacian stiffness matrix), B Hermitian positive
+definite (its mass matrix). With a shift ``sigma`` below the spectrum, M = A - sigma B is positive
+definite and the operator C = M^{-1} B is self-adjoint in the B inner product <x, y>_B = x^H B y;
+its largest eigenvalues theta = 1 / (lambda - sigma) belong to the smallest lambda. A thick-restart
+Lanczos iteration on C in that inner product, with full re-orthogonalisation, gives the eigenpairs.
+Real pencils (phases 0 or pi) run in real arithmetic, complex ones in complex arithmetic.
+
+The solves with M come from :func:`factorize`:
+
+* real M: a sparse Cholesky factorisation (CHOLMOD through ``cholespy``), or SciPy's SuperLU when
+  ``cholespy`` is not importable.
+* complex Hermitian M: M = Re(M) + i Im(M) where Re(M) is real symmetric positive definite
+  (x^T Re(M) x = x^H M x for real x) and Im(M) only touches the few rows next to the cuts. Re(M) is
+  factored by CHOLMOD and the imaginary part, supported on s rows, is added exactly by the
+  Sherman-Morrison-Woodbury formula with an s x s dense capacitance matrix. One complex solve costs
+  two real solves with two right-hand sides each. When s is large (the imaginary part is spread over
+  the mesh) SuperLU factors the complex matrix directly.
+
+Neither backend exposes a reusable symbolic factorisation through SciPy or cholespy, so every
+:func:`factorize` call orders and factors from scratch; a phase sweep instead reuses a real base
+factorisation through ``factorize(M, base=...)``, which only needs the s x s capacitance matrix per
+phase (and one block of s solves per set of touched rows, cached on the base).
+
+>>> import numpy as np, scipy.sparse as sp
+>>> n = 200
+>>> A = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1], format="csr")
+>>> B = sp.identity(n, format="csr")
+>>> res = shift_invert_eigsh(A, B, 3)
+>>> bool(np.allclose(res.values, 2 - 2 * np.cos(np.pi * np.arange(1, 4) / (n + 1))))
+True
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from .tolerances import tol as _tol
+
+try:  # CHOLMOD through cholespy; SciPy's SuperLU is the fallback.
+    import cholespy as _cholespy
+except ImportError:  # pragma: no cover - exercised only where cholespy is missing
+    _cholespy = None
+
+
+Backend = Literal["auto", "cholmod", "superlu"]
+Method = Literal["auto", "lanczos", "dense"]
+
+#: Problems with at most this many unknowns are solved densely by ``method="auto"``.
+DENSE_MAX_AUTO = 1000
+#: Largest problem the dense path accepts at all (memory ~ 2 * 16 * n^2 bytes).
+DENSE_MAX = 6000
+#: The default shift is ``-SHIFT_FRACTION * trace(A) / (n * trace(B))``.
+SHIFT_FRACTION = 1e-2
+#: A complex matrix whose imaginary part touches more than
+#: ``min(LOWRANK_MAX_ROWS, LOWRANK_MAX_FRACTION * n)`` rows is factored directly, not by a
+#: low-rank update of its real part.
+LOWRANK_MAX_ROWS = 4000
+LOWRANK_MAX_FRACTION = 0.1
+#: Default convergence tolerance on the relative residual (see :func:`relative_residuals`).
+DEFAULT_TOL = _tol.eig_residual
+
+HAVE_CHOLMOD = _cholespy is not None
+
+
+class EigenNoConvergence(RuntimeError):
+    """The Lanczos iteration stopped before all requested eigenpairs converged.
+
+    Attributes
+    ----------
+    eigenvalues : (c,) float64
+        The eigenvalues that did converge, ascending.
+    eigenvectors : (n, c) float64 or complex128
+        Their B-orthonormal eigenvectors.
+    residuals : (c,) float64
+        Their relative residuals.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        eigenvalues: np.ndarray,
+        eigenvectors: np.ndarray,
+        residuals: np.ndarray,
+    ) -> None:
+        super().__init__(message)
+        self.eigenvalues = eigenvalues
+        self.eigenvectors = eigenvectors
+        self.residuals = residuals
+
+
+@dataclass(frozen=True)
+class EigenResult:
+    """Eigenpairs of A x = lambda B x.
+
+    Attributes
+    ----------
+    values : (k,) float64
+        Eigenvalues, ascending.
+    vectors : (n, k) float64 or complex128
+        Eigenvectors, B-orthonormal (``vectors^H B vectors = I``). Real for a real pencil.
+    residuals : (k,) float64
+        Relative residuals of the returned pairs, see :func:`relative_residuals`.
+    iterations : int
+        Lanczos restarts (0 for the dense path).
+    n_solves : int
+        Solves with A - sigma B (columns of right-hand sides).
+    sigma : float
+        The shift used.
+    method : str
+        ``"lanczos"`` or ``"dense"``.
+    """
+
+    values: np.ndarray
+    vectors: np.ndarray
+    residuals: np.ndarray
+    iterations: int
+    n_solves: int
+    sigma: float
+    method: str
+
+
+# --------------------------------------------------------------------------------------------
+# input checks and small helpers
+
+
+def _as_csr(M: object, name: str) -> sp.csr_matrix:
+    if not sp.issparse(M):
+        arr = np.asarray(M)
+        if arr.ndim != 2:
+            raise ValueError(f"{name} must be a square 2-D matrix, got an array of shape {arr.shape}")
+        M = sp.csr_matrix(arr)
+    out = sp.csr_matrix(M)
+    if out.shape[0] != out.shape[1]:
+        raise ValueError(f"{name} must be square, got shape {out.shape}")
+    if out.dtype.kind not in "fc":
+        out = out.astype(np.float64)
+    elif out.dtype not in (np.float64, np.complex128):
+        out = out.astype(np.complex128 if out.dtype.kind == "c" else np.float64)
+    return out
+
+
+def _real_if_possible(M: sp.csr_matrix) -> sp.csr_matrix:
+    """The real part of ``M`` when its imaginary part is exactly zero, else ``M``."""
+    if M.dtype.kind == "c" and not np.any(M.data.imag):
+        return sp.csr_matrix((M.data.real.copy(), M.indices, M.indptr), shape=M.shape)
+    return M
+
+
+def _part(M: sp.csr_matrix, imag: bool) -> sp.csr_matrix:
+    """Real or imaginary part as a new CSR matrix (no arrays shared with M), zeros dropped."""
+    data = M.data.imag if imag else M.data.real
+    out = sp.csr_matrix((data.copy(), M.indices.copy(), M.indptr.copy()), shape=M.shape)
+    out.eliminate_zeros()
+    return out
+
+
+def typical_eigenvalue(A: sp.spmatrix, B: sp.spmatrix) -> float:
+    """Scale of the low eigenvalues of the pencil: ``trace(A) / (n * trace(B))``.
+
+    For P1 elements on a surface of area ``S`` this is about ``7 / S``; it scales like the
+    eigenvalues under a change of units, so shifts and residual floors built on it do too.
+    Returns 1.0 for a zero ``A``.
+    """
+    n = A.shape[0]
+    ta = float(np.real(A.diagonal().sum()))
+    tb = float(np.real(B.diagonal().sum()))
+    if not (np.isfinite(ta) and np.isfinite(tb)) or ta <= 0.0 or tb <= 0.0:
+        return 1.0
+    return ta / (n * tb)
+
+
+def default_shift(A: sp.spmatrix, B: sp.spmatrix) -> float:
+    """Default shift ``sigma = -SHIFT_FRACTION * typical_eigenvalue(A, B)`` (negative)."""
+    return -SHIFT_FRACTION * typical_eigenvalue(A, B)
+
+
+def relative_residuals(
+    A: sp.spmatrix,
+    B: sp.spmatrix,
+    values: np.ndarray,
+    vectors: np.ndarray,
+    scale: float | None = None,
+) -> np.ndarray:
+    """Relative residuals of approximate eigenpairs.
+
+    ``||A x - lam B x|| / (||A x|| + max(|lam|, scale) ||B x||)`` per column, 2-norms. The floor
+    ``scale`` (default :func:`typical_eigenvalue`) keeps the measure meaningful for a zero
+    eigenvalue, where the textbook denominator ``||A x|| + |lam| ||B x||`` vanishes.
+
+    Parameters
+    ----------
+    A, B : (n, n) sparse
+    values : (k,) float
+    vectors : (n, k) float or complex
+    scale : float, optional
+
+    Returns
+    -------
+    (k,) float64
+    """
+    X = np.asarray(vectors)
+    if X.ndim == 1:
+        X = X[:, None]
+    lam = np.asarray(values, dtype=np.float64).reshape(-1)
+    if scale is None:
+        scale = typical_eigenvalue(A, B)
+    AX = np.asarray(A @ X)
+    BX = np.asarray(B @ X)
+    r = np.linalg.norm(AX - BX * lam[None, :], axis=0)
+    nb = np.linalg.norm(BX, axis=0)
+    den = np.linalg.norm(AX, axis=0) + np.maximum(np.abs(lam), scale) * nb
+    return r / np.where(den > 0, den, 1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# factorisations
+
+
+class Factor(abc.ABC):
+    """A factorisation of a Hermitian positive definite sparse matrix M, for solves M x = b.
+
+    Attributes
+    ----------
+    n : int
+        Order of M.
+    is_complex : bool
+        M has a non-zero imaginary part.
+    backend : str
+        What does the work, e.g. ``"cholmod"``, ``"superlu"``, ``"cholmod+lowrank(s=126)"``.
+    matrix : scipy.sparse.csr_matrix
+        The factored matrix M (kept for low-rank updates and diagnostics).
+    """
+
+    n: int
+    is_complex: bool
+    backend: str
+    matrix: sp.csr_matrix
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve M x = b for b of shape (n,) or (n, r), real or complex; returns x like b."""
+        b = np.asarray(b)
+        if b.ndim not in (1, 2) or b.shape[0] != self.n:
+            raise ValueError(
+                f"right-hand side must have shape ({self.n},) or ({self.n}, r), got {b.shape}"
+            )
+        if b.ndim == 1:
+            return self._solve2(b[:, None])[:, 0]
+        return self._solve2(b)
+
+    @abc.abstractmethod
+    def _solve2(self, b: np.ndarray) -> np.ndarray:
+        """Solve for a 2-D right-hand side (n, r)."""
+
+
+class _RealFactor(Factor):
+    """A factorisation of a real M; complex right-hand sides are split into real and imaginary."""
+
+    is_complex = False
+
+    def _solve2(self, b: np.ndarray) -> np.ndarray:
+        if b.dtype.kind == "c":
+            r = b.shape[1]
+            rhs = np.empty((self.n, 2 * r))
+            rhs[:, :r] = b.real
+            rhs[:, r:] = b.imag
+            x = self._solve_real(rhs)
+            return x[:, :r] + 1j * x[:, r:]
+        return self._solve_real(np.ascontiguousarray(b, dtype=np.float64))
+
+    @abc.abstractmethod
+    def _solve_real(self, b: np.ndarray) -> np.ndarray:
+        """Solve for a real C-contiguous (n, r) float64 right-hand side."""
+
+
+class _CholmodFactor(_RealFactor):
+    backend = "cholmod"
+
+    def __init__(self, M: sp.csr_matrix) -> None:
+        if _cholespy is None:  # pragma: no cover
+            raise RuntimeError("cholespy is not installed; use backend='superlu'")
+        n = M.shape[0]
+        self.n = n
+        self.matrix = M
+        if n >= 2**31 - 1 or M.nnz >= 2**31 - 1:
+            raise ValueError(f"matrix with n={n}, nnz={M.nnz} exceeds CHOLMOD's 32-bit indices")
+        # cholespy re-sorts CSC input arrays in place but copies CSR input; a symmetric matrix
+        # has the same arrays in both layouts, and CHOLMOD reads only its lower triangle.
+        try:
+            self._chol = _cholespy.CholeskySolverD(
+                n,
+                M.indptr.astype(np.int32),
+                M.indices.astype(np.int32),
+                np.ascontiguousarray(M.data, dtype=np.float64),
+                _cholespy.MatrixType.CSR,
+            )
+        except ValueError as exc:
+            if "positive definite" in str(exc):
+                raise ValueError(
+                    "the matrix to factor is not positive definite; for A - sigma B the shift "
+                    "sigma must lie below the smallest eigenvalue (use a more negative sigma)"
+                ) from None
+            raise
+
+    def _solve_real(self, b: np.ndarray) -> np.ndarray:
+        x = np.empty_like(b)
+        self._chol.solve(b if b.shape[1] > 1 else b[:, 0], x if b.shape[1] > 1 else x[:, 0])
+        return x
+
+
+class _SuperLUFactor(Factor):
+    """SuperLU on a real or complex M with the symmetric-mode options suited to an HPD matrix."""
+
+    def __init__(self, M: sp.csr_matrix) -> None:
+        self.n = M.shape[0]
+        self.matrix = M
+        self.is_complex = M.dtype.kind == "c"
+        self.backend = "superlu"
+        # A Hermitian positive definite matrix needs no pivoting; the minimum degree ordering of
+        # A^T + A keeps the fill of a symmetric pattern far below COLAMD's.
+        self._lu = spla.splu(
+            M.tocsc(),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+
+    def _solve2(self, b: np.ndarray) -> np.ndarray:
+        if self.is_complex or b.dtype.kind != "c":
+            dt = np.complex128 if (self.is_complex or b.dtype.kind == "c") else np.float64
+            return self._lu.solve(np.asarray(b, dtype=dt))
+        return self._lu.solve(b.real) + 1j * self._lu.solve(np.ascontiguousarray(b.imag))
+
+
+class _SuperLURealFactor(_RealFactor):
+    backend = "superlu"
+
+    def __init__(self, M: sp.csr_matrix) -> None:
+        self._inner = _SuperLUFactor(M)
+        self.n = self._inner.n
+        self.matrix = M
+
+    def _solve_real(self, b: np.ndarray) -> np.ndarray:
+        return self._inner._lu.solve(b)
+
+
+class _LowRankFactor(Factor):
+    """M = M0 + U D U^T with a real factored M0 and a dense Hermitian D on s rows (Woodbury).
+
+    M^{-1} = M0^{-1} - M0^{-1} U D (I + G D)^{-1} U^T M0^{-1}, G = U^T M0^{-1} U = (M0^{-1})[S, S].
+    """
+
+    is_complex = True
+
+    def __init__(self, M: sp.csr_matrix, base: _RealFactor, rows: np.ndarray, D: np.ndarray,
+                 G: np.ndarray) -> None:
+        self.n = M.shape[0]
+        self.matrix = M
+        self.base = base
+        self.rows = rows
+        self.D = D
+        self.backend = f"{base.backend}+lowrank(s={rows.size})"
+        cap = np.eye(rows.size, dtype=np.complex128) + G @ D
+        self._cap = sla.lu_factor(cap, check_finite=False)
+
+    def _solve2(self, b: np.ndarray) -> np.ndarray:
+        y = self.base._solve2(np.asarray(b, dtype=np.complex128))
+        z = sla.lu_solve(self._cap, y[self.rows], check_finite=False)
+        corr = np.zeros_like(y)
+        corr[self.rows] = self.D @ z
+        return y - self.base._solve2(corr)
+
+
+class _EmbeddedFactor(Factor):
+    """Complex Hermitian M through CHOLMOD on the real symmetric 2n embedding [[R, -K], [K, R]]."""
+
+    is_complex = True
+    backend = "cholmod-embedded"
+
+    def __init__(self, M: sp.csr_matrix) -> None:
+        self.n = M.shape[0]
+        self.matrix = M
+        R = _part(M, imag=False)
+        K = _part(M, imag=True)
+        E = sp.bmat([[R, -K], [K, R]], format="csr")
+        E.sort_indices()
+        self._real = _CholmodFactor(E)
+
+    def _solve2(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, dtype=np.complex128)
+        rhs = np.ascontiguousarray(np.vstack([b.real, b.imag]))
+        x = self._real._solve_real(rhs)
+        return x[: self.n] + 1j * x[self.n :]
+
+
+def _real_factor(M: sp.csr_matrix, backend: str) -> _RealFactor:
+    if backend == "cholmod" or (backend == "auto" and HAVE_CHOLMOD):
+        if not HAVE_CHOLMOD:
+            raise RuntimeError(
+                "backend='cholmod' needs the cholespy package (pip install cholespy); "
+                "use backend='superlu' or 'auto'"
+            )
+        return _CholmodFactor(M)
+    return _SuperLURealFactor(M)
+
+
+def _inverse_block(base: _RealFactor, rows: np.ndarray) -> np.ndarray:
+    """(M0^{-1})[rows, rows] by solves with unit vectors, in blocks that keep memory small."""
+    n, s = base.n, rows.size
+    G = np.empty((s, s))
+    chunk = int(max(8, min(128, 8_000_000 // max(n, 1))))  # <= ~64 MB of right-hand sides
+    for j0 in range(0, s, chunk):
+        j1 = min(s, j0 + chunk)
+        E = np.zeros((n, j1 - j0))
+        E[rows[j0:j1], np.arange(j1 - j0)] = 1.0
+        G[:, j0:j1] = base._solve_real(E)[rows]
+    return 0.5 * (G + G.T)
+
+
+def _touched_rows(D: sp.csr_matrix) -> np.ndarray:
+    D = D.tocoo()
+    return np.unique(np.concatenate([D.row, D.col])).astype(np.int64)
+
+
+def factorize(
+    M: sp.spmatrix,
+    *,
+    backend: Backend = "auto",
+    base: Factor | None = None,
+) -> Factor:
+    """Factor a sparse Hermitian positive definite matrix for repeated solves.
+
+    Parameters
+    ----------
+    M : (n, n) sparse, float64 or complex128
+        Hermitian positive definite, e.g. A - sigma B with sigma below the spectrum.
+    backend : {"auto", "cholmod", "superlu"}
+        ``"cholmod"``: CHOLMOD (cholespy) for real M; for complex M CHOLMOD on Re(M) plus an exact
+        low-rank correction for the imaginary part, or on the real 2n embedding when that part is
+        spread over many rows. ``"superlu"``: SciPy's SuperLU on M itself (real or complex).
+        ``"auto"``: CHOLMOD when cholespy is importable, with SuperLU for complex M whose imaginary
+        part is not low rank; SuperLU otherwise.
+    base : Factor, optional
+        A factorisation of a *real* matrix M0 that differs from M only on a few rows and columns
+        (e.g. the phase-0 matrix of a phase sweep). M is then solved by a Woodbury update of
+        ``base``; the s x s block of M0^{-1} on those rows is cached on ``base``.
+
+    Returns
+    -------
+    Factor
+        With ``.solve(b)`` for (n,) or (n, r) real or complex right-hand sides.
+    """
+    if backend not in ("auto", "cholmod", "superlu"):
+        raise ValueError(f"backend must be 'auto', 'cholmod' or 'superlu', got {backend!r}")
+    Mc = _real_if_possible(_as_csr(M, "M"))
+    if not Mc.has_sorted_indices:
+        Mc = Mc.sorted_indices()
+    n = Mc.shape[0]
+    if base is not None:
+        if base.n != n:
+            raise ValueError(f"base factor has order {base.n}, but M has order {n}")
+        if not isinstance(base, _RealFactor):
+            raise ValueError(f"base must factor a real matrix, got backend {base.backend!r}")
+        D = (Mc - base.matrix).tocsr()
+        D.eliminate_zeros()
+        if D.nnz == 0:
+            return base
+        rows = _touched_rows(D)
+        cache: dict[bytes, np.ndarray] = base.__dict__.setdefault("_inverse_blocks", {})
+        key = rows.tobytes()
+        if key not in cache:
+            cache[key] = _inverse_block(base, rows)
+        Dd = D[rows][:, rows].toarray().astype(np.complex128)
+        return _LowRankFactor(Mc, base, rows, Dd, cache[key])
+    if Mc.dtype.kind != "c":
+        return _real_factor(Mc, backend)
+    if backend == "superlu" or (backend == "auto" and not HAVE_CHOLMOD):
+        return _SuperLUFactor(Mc)
+    K = _part(Mc, imag=True)
+    rows = _touched_rows(K)
+    if rows.size > min(LOWRANK_MAX_ROWS, LOWRANK_MAX_FRACTION * n):
+        if backend == "auto":
+            return _SuperLUFactor(Mc)
+        return _EmbeddedFactor(Mc)
+    R = _part(Mc, imag=False)
+    R.sort_indices()
+    f0 = _real_factor(R, backend)
+    G = _inverse_block(f0, rows)
+    Dd = 1j * K[rows][:, rows].toarray()
+    return _LowRankFactor(Mc, f0, rows, Dd, G)
+
+
+# --------------------------------------------------------------------------------------------
+# the eigensolver
+
+
+def _start_block(
+    v0: np.ndarray | None, n: int, p: int, dtype: type, rng: np.random.Generator
+) -> np.ndarray:
+    """The first Lanczos block (p, n): v0 (or generic combinations of a block v0), completed by
+    seeded random vectors."""
+    def random(q: int) -> np.ndarray:
+        x = rng.uniform(-1.0, 1.0, (q, n))
+        if dtype is np.complex128:
+            x = x + 1j * rng.uniform(-1.0, 1.0, (q, n))
+        return x.astype(dtype)
+
+    if v0 is None:
+        return random(p)
+    x = np.asarray(v0)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2 or x.shape[0] != n:
+        raise ValueError(f"v0 must have shape ({n},) or ({n}, j), got {np.shape(v0)}")
+    if not np.all(np.isfinite(x)) or not np.any(x):
+        raise ValueError("v0 must be finite and not zero")
+    if dtype is np.float64 and x.dtype.kind == "c":
+        # a real pencil's eigenvectors are real up to a unit factor; keep both parts
+        x = x.real + 0.6180339887 * x.imag
+    x = x.astype(dtype)
+    j = x.shape[1]
+    if j > p:
+        # generic combinations keep a component along every column of the block
+        x = x @ rng.uniform(0.5, 1.5, (j, p))
+    rows = np.ascontiguousarray(x.T)
+    if rows.shape[0] < p:
+        rows = np.vstack([rows, random(p - rows.shape[0])])
+    return rows
+
+
+def _check_k(k: object, n: int) -> int:
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    k = int(k)
+    if k < 1:
+        raise ValueError(f"k must be at least 1, got {k}")
+    if k > n:
+        raise ValueError(f"k={k} eigenpairs requested, but the problem has only n={n} unknowns")
+    return k
+
+
+def _dense(A: sp.csr_matrix, B: sp.csr_matrix, k: int, sigma: float, scale: float) -> EigenResult:
+    Ad = A.toarray()
+    Bd = B.toarray()
+    w, X = sla.eigh(Ad, Bd, subset_by_index=[0, k - 1])
+    res = relative_residuals(A, B, w, X, scale)
+    return EigenResult(w, X, res, 0, 0, float(sigma), "dense")
+
+
+def shift_invert_eigsh(
+    A: sp.spmatrix,
+    B: sp.spmatrix,
+    k: int,
+    *,
+    sigma: float | None = None,
+    seed: int = 0,
+    tol: float = DEFAULT_TOL,
+    maxiter: int = 300,
+    v0: np.ndarray | None = None,
+    factor: Factor | None = None,
+    ncv: int | None = None,
+    method: Method = "auto",
+    backend: Backend = "auto",
+    block_size: int = 1,
+) -> EigenResult:
+    """The ``k`` smallest eigenpairs of A x = lambda B x.
+
+    Parameters
+    ----------
+    A : (n, n) sparse, Hermitian positive semi-definite (float64 or complex128)
+    B : (n, n) sparse, Hermitian positive definite
+    k : int
+        Number of eigenpairs, 1 <= k <= n (k close to n only on the dense path).
+    sigma : float, optional
+        Shift below the spectrum; default :func:`default_shift` (a small negative multiple of the
+        typical eigenvalue, so that a scaled mesh gets a scaled shift).
+    seed : int
+        Seed of the random start vector (and of the combination weights of a block ``v0``);
+        equal inputs and seed give identical results.
+    tol : float
+        Every returned pair satisfies ``relative_residuals(...) <= tol``.
+    maxiter : int
+        Maximum number of Lanczos restarts.
+    v0 : (n,) or (n, j) array, optional
+        Start vector, or a block (e.g. the eigenvectors of a neighbouring phase) that is combined
+        into one start vector.
+    factor : Factor, optional
+        A factorisation of ``A - sigma B`` to reuse (``sigma`` must then be given).
+    ncv : int, optional
+        Lanczos basis size, default ``min(n, max(2 k + 1, k + 20))``.
+    method : {"auto", "lanczos", "dense"}
+        ``"auto"`` uses dense ``scipy.linalg.eigh`` for n <= DENSE_MAX_AUTO or when the basis
+        would not be smaller than n.
+    backend : {"auto", "cholmod", "superlu"}
+        Passed to :func:`factorize` when ``factor`` is not given.
+
+    Returns
+    -------
+    EigenResult
+        ``values`` (k,) ascending, ``vectors`` (n, k) B-orthonormal (float64 for a real pencil,
+        complex128 otherwise), ``residuals`` (k,).
+
+    Raises
+    ------
+    EigenNoConvergence
+        Fewer than k pairs reached ``tol`` within ``maxiter`` restarts; carries the converged ones.
+    ValueError
+        Bad shapes, k, sigma or options.
+    """
+    A = _real_if_possible(_as_csr(A, "A"))
+    B = _real_if_possible(_as_csr(B, "B"))
+    n = A.shape[0]
+    if B.shape != A.shape:
+        raise ValueError(f"A has shape {A.shape} but B has shape {B.shape}; they must match")
+    k = _check_k(k, n)
+    if method not in ("auto", "lanczos", "dense"):
+        raise ValueError(f"method must be 'auto', 'lanczos' or 'dense', got {method!r}")
+    if backend not in ("auto", "cholmod", "superlu"):
+        raise ValueError(f"backend must be 'auto', 'cholmod' or 'superlu', got {backend!r}")
+    if not (isinstance(tol, (int, float)) and 0.0 < tol < 1.0):
+        raise ValueError(f"tol must be a relative residual in (0, 1), got {tol!r}")
+    if isinstance(maxiter, bool) or not isinstance(maxiter, (int, np.integer)) or maxiter < 1:
+        raise ValueError(f"maxiter must be a positive integer, got {maxiter!r}")
+    if factor is not None and sigma is None:
+        raise ValueError("a reused factor needs the sigma it was built with: pass sigma=...")
+    scale = typical_eigenvalue(A, B)
+    if sigma is None:
+        sigma = default_shift(A, B)
+    sigma = float(sigma)
+    if not np.isfinite(sigma):
+        raise ValueError(f"sigma must be finite, got {sigma}")
+    if isinstance(block_size, bool) or not isinstance(block_size, (int, np.integer)) or block_size < 1:
+        raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
+    p = int(block_size)
+    if ncv is None:
+        ncv = max(2 * k + 1, k + 20, k + 2 * p)
+    ncv = int(p * -(-int(ncv) // p))  # a whole number of blocks
+    use_dense = method == "dense" or (method == "auto" and (n <= DENSE_MAX_AUTO or ncv + p > n))
+    if use_dense:
+        if n > DENSE_MAX:
+            raise ValueError(
+                f"the dense eigensolver is limited to n <= {DENSE_MAX}, got n={n}; "
+                f"ask for fewer eigenpairs (k={k}) so that the Lanczos basis fits"
+            )
+        return _dense(A, B, k, sigma, scale)
+    if not (k + p <= ncv and ncv + p <= n):
+        raise ValueError(
+            f"the Lanczos basis size ncv={ncv} must satisfy k + block_size <= ncv <= n - "
+            f"block_size (k={k}, block_size={p}, n={n}); "
+            f"use method='dense' for k close to n"
+        )
+    is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
+    dtype = np.complex128 if is_complex else np.float64
+    if factor is None:
+        factor = factorize((A - sigma * B).tocsr(), backend=backend)
+    elif factor.n != n:
+        raise ValueError(f"factor has order {factor.n}, but A has order {n}")
+    elif factor.is_complex and not is_complex:
+        raise ValueError("factor is complex but the pencil is real; factor A - sigma B instead")
+    rng = np.random.default_rng(seed)
+    start = _start_block(v0, n, p, dtype, rng)
+    return _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
+
+
+def _lanczos(
+    A: sp.csr_matrix,
+    B: sp.csr_matrix,
+    k: int,
+    sigma: float,
+    factor: Factor,
+    start: np.ndarray,
+    m: int,
+    p: int,
+    tol: float,
+    maxiter: int,
+    dtype: type,
+    rng: np.random.Generator,
+    scale: float,
+) -> EigenResult:
+    """Thick-restart block Lanczos on C = M^{-1} B in the B inner product.
+
+    Invariant (columns of V^T are the basis vectors, stored as rows so each is contiguous):
+    V[:j + p] is B-orthonormal and C V[:j]^T = V[:j + p]^T T[:j + p, :j], with T Hermitian
+    block-tridiagonal, plus an arrowhead coupling to the kept Ritz vectors after a restart.
+    ``start`` is the (p, n) first block.
+    """
+    n = A.shape[0]
+    cplx = dtype is np.complex128
+    V = np.empty((m + p, n), dtype=dtype)
+    T = np.zeros((m + p, m), dtype=dtype)
+    eta = 1.0 / np.sqrt(2.0)
+    chunk = 8192
+
+    def bmul(W: np.ndarray) -> np.ndarray:
+        """B applied to the rows of W, as rows."""
+        return np.ascontiguousarray((B @ W.T).T)
+
+    def coefficients(BW: np.ndarray, j: int) -> np.ndarray:
+        """H[a, b] = <V[a], W[b]>_B for a < j, given the rows of B W."""
+        return np.conj(V[:j] @ np.conj(BW.T)) if cplx else V[:j] @ BW.T
+
+    def norms(W: np.ndarray, BW: np.ndarray) -> np.ndarray:
+        return np.sqrt(np.maximum(np.real(np.sum(np.conj(W) * BW, axis=1)), 0.0))
+
+    def orthogonalize(W: np.ndarray, BW: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """B-orthogonalise the rows of W against V[:j]; classical Gram-Schmidt, repeated while
+        a row loses more than 1 - 1/sqrt(2) of its norm. Returns W, B W, coefficients."""
+        H = np.zeros((j, W.shape[0]), dtype=dtype)
+        before = norms(W, BW)
+        for _ in range(3):
+            H2 = coefficients(BW, j)
+            W = W - H2.T @ V[:j]
+            H += H2
+            BW = bmul(W)
+            after = norms(W, BW)
+            if np.all(after >= eta * before):
+                break
+            before = after
+        return W, BW, H
+
+    def orthonormalize(W: np.ndarray, BW: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """B-orthonormal Q with W = R^T Q (R upper triangular), Q also B-orthogonal to V[:j].
+
+        Cholesky QR twice; rows that are (numerically) dependent are replaced by random
+        directions, with a zero row of R.
+        """
+        q = W.shape[0]
+        scale0 = norms(W, BW)
+        R = np.eye(q, dtype=dtype)
+        for _ in range(2):
+            G = np.conj(W) @ BW.T
+            G = 0.5 * (G + np.conj(G.T))
+            try:
+                U = sla.cholesky(G, lower=False, check_finite=False)
+            except sla.LinAlgError:
+                break
+            d = np.abs(np.diag(U))
+            if d.min() <= 1e-8 * max(d.max(), np.finfo(float).tiny):
+                break
+            W = sla.solve_triangular(U, W, trans="T", lower=False, check_finite=False)
+            BW = sla.solve_triangular(U, BW, trans="T", lower=False, check_finite=False)
+            R = U @ R
+        else:
+            return W, BW, R
+        # rank-deficient block: Gram-Schmidt row by row (q is small) with random replacements
+        Wc = W.copy()
+        Q = np.empty_like(W)
+        BQ = np.empty_like(W)
+        Rr = np.zeros((q, q), dtype=dtype)
+        for a in range(q):
+            x = Wc[a]
+            Bx = BW[a]
+            for _ in range(2):
+                if a:
+                    c = np.conj(Q[:a] @ np.conj(Bx)) if cplx else Q[:a] @ Bx
+                    x = x - c @ Q[:a]
+                    Rr[:a, a] += c
+                Bx = B @ x
+            nx = float(np.sqrt(max(np.real(np.vdot(x, Bx)), 0.0)))
+            if nx <= 1e-10 * max(float(scale0.max()), np.finfo(float).tiny):
+                x = rng.uniform(-1.0, 1.0, n).astype(dtype)
+                xx, Bxx, _h = orthogonalize(x[None, :], bmul(x[None, :]), j)
+                x, Bx = xx[0], Bxx[0]
+                for _ in range(2):
+                    if a:
+                        c = np.conj(Q[:a] @ np.conj(Bx)) if cplx else Q[:a] @ Bx
+                        x = x - c @ Q[:a]
+                    Bx = B @ x
+                nr = float(np.sqrt(max(np.real(np.vdot(x, Bx)), 0.0)))
+                Q[a], BQ[a] = x / nr, Bx / nr
+            else:
+                Q[a], BQ[a] = x / nx, Bx / nx
+                Rr[a, a] = nx
+        return Q, BQ, Rr @ R
+
+    # Cheap residual estimates between restarts: for a Ritz pair (theta, x = V[:j]^T y) of the
+    # first j vectors, C x - theta x = V[j:j+p]^T S with S = R y[j-p:j], so the residual in the
+    # pencil is -(M V[j:j+p]^T S) / theta, whose norm needs only the p x p Gram matrix of
+    # M V[j:j+p]^T. ||B x|| is taken from the last explicit check (initially sqrt(mean diag B)).
+    bx_norm = float(np.sqrt(max(np.real(B.diagonal()).mean(), np.finfo(float).tiny)))
+    calib = 1.0
+    check_step = p * max(1, -(-8 // p))
+    eps = np.finfo(float).eps
+
+    def ritz(jj: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        Tj = T[:jj, :jj]
+        theta, Y = np.linalg.eigh(0.5 * (Tj + np.conj(Tj.T)))
+        theta, Y = theta[::-1], Y[:, ::-1]
+        S = T[jj : jj + p, jj - p : jj] @ Y[jj - p : jj]
+        return theta, Y, S, min(k, int(np.count_nonzero(theta > 0)))
+
+    def estimate(theta: np.ndarray, S: np.ndarray, kk: int, jj: int) -> np.ndarray:
+        Vr = V[jj : jj + p]
+        MV = np.asarray(A @ Vr.T) - sigma * np.asarray(B @ Vr.T)
+        G = np.conj(MV.T) @ MV
+        Sk = S[:, :kk]
+        num = np.sqrt(np.maximum(np.real(np.sum(np.conj(Sk) * (G @ Sk), axis=0)), 0.0))
+        lam = sigma + 1.0 / theta[:kk]
+        den = (np.abs(lam) + np.maximum(np.abs(lam), scale)) * bx_norm
+        return calib * num / theta[:kk] / den
+
+    def exact(theta: np.ndarray, X: np.ndarray, kk: int, est: np.ndarray, S: np.ndarray):
+        nonlocal calib, bx_norm
+        lam = sigma + 1.0 / theta[:kk]
+        res = relative_residuals(A, B, lam, X, scale)
+        bx_norm = float(np.linalg.norm(np.asarray(B @ X), axis=0).min())
+        open_ = (res > tol) & (est[:kk] > 0)
+        if np.any(open_):
+            calib = float(np.clip(calib * np.max(res[open_] / est[:kk][open_]), 1e-2, 1e2))
+        # Rounding floor: the Krylov residuals are at machine precision but the pencil residual
+        # is not below tol; more iterations cannot help.
+        stuck = bool(np.any(res > tol)) and bool(
+            np.all(np.linalg.norm(S[:, :kk], axis=0)[res > tol] <= 10 * eps * theta[0])
+        )
+        return lam, res, stuck
+
+    def finish(lam: np.ndarray, X: np.ndarray, res: np.ndarray, it: int) -> EigenResult:
+        order = np.argsort(lam)
+        return EigenResult(
+            values=lam[order],
+            vectors=np.array(X[:, order]),
+            residuals=res[order],
+            iterations=it,
+            n_solves=n_solves,
+            sigma=sigma,
+            method="lanczos",
+        )
+
+    def fail(lam: np.ndarray, X: np.ndarray, res: np.ndarray, it: int, why: str) -> EigenNoConvergence:
+        good = np.flatnonzero(res <= tol)
+        good = good[np.argsort(lam[good])]
+        worst = float(res.max()) if res.size else float("nan")
+        return EigenNoConvergence(
+            f"shift-invert Lanczos converged {good.size} of {k} eigenpairs in {it} restart(s) "
+            f"({n_solves} solves); worst relative residual {worst:.2e} > tol={tol:.1e}; {why}",
+            lam[good],
+            np.array(X[:, good]),
+            res[good],
+        )
+
+    # first block
+    Q0, BQ, _r = orthonormalize(start, bmul(start), 0)
+    V[:p] = Q0
+    nkeep = 0  # Ritz vectors kept from the previous cycle
+    n_solves = 0
+    it = 0
+    while True:
+        for j in range(nkeep, m, p):
+            W = factor.solve(np.ascontiguousarray(BQ.T)).T
+            n_solves += p
+            if not cplx and W.dtype.kind == "c":
+                W = W.real
+            W = np.ascontiguousarray(W, dtype=dtype)
+            # Local block recurrence first (coupling to the current block and, past the kept
+            # Ritz vectors, to the previous one, known from T); the full re-orthogonalisation
+            # then removes rounding-level components only, so one pass is nearly always enough.
+            Hloc = np.zeros((j + p, p), dtype=dtype)
+            Hloc[j:] = np.conj(BQ) @ W.T
+            if j > nkeep:
+                Hloc[j - p : j] = np.conj(T[j : j + p, j - p : j].T)
+            lo = j - p if j > nkeep else j
+            W = W - Hloc[lo:].T @ V[lo : j + p]
+            W, BW, H = orthogonalize(W, bmul(W), j + p)
+            T[: j + p, j : j + p] = H + Hloc
+            Qn, BQ, R = orthonormalize(W, BW, j + p)
+            V[j + p : j + 2 * p] = Qn
+            T[j + p : j + 2 * p, j : j + p] = R
+            jj = j + p
+            if jj < m and jj >= k + p and (jj - nkeep) % check_step == 0:
+                theta, Y, S, kk = ritz(jj)
+                if kk < k:
+                    continue
+                est = estimate(theta, S, kk, jj)
+                if np.all(est <= tol):
+                    Xr = np.ascontiguousarray(Y[:, :kk].T) @ V[:jj]
+                    lam, res, stuck = exact(theta, Xr.T, kk, est, S)
+                    if np.all(res <= tol):
+                        return finish(lam, Xr.T, res, it)
+                    if stuck:
+                        raise fail(lam, Xr.T, res, it, "the residuals stopped at the rounding "
+                                   "floor; ask for a larger tol")
+        it += 1
+        theta, Y, S, kk = ritz(m)
+        est = estimate(theta, S, kk, m) if kk else np.zeros(0)
+        nconv_est = int(np.count_nonzero(est <= tol))
+        # keep k Ritz vectors plus up to half the free space (more as pairs converge), with
+        # m - keep a multiple of the block size
+        target = max(kk, min(m - p, k + min(nconv_est, (m - k) // 2)))
+        keep = m - p * ((m - target + p - 1) // p)
+        if keep < kk:
+            keep += p
+        Yk = np.ascontiguousarray(Y[:, :keep].T)
+        for c0 in range(0, n, chunk):
+            V[:keep, c0 : c0 + chunk] = Yk @ V[:m, c0 : c0 + chunk]
+        X = V[:kk].T
+        lam, res, stuck = exact(theta, X, kk, est, S)
+        if kk == k and np.all(res <= tol):
+            return finish(lam, X, res, it)
+        if stuck:
+            raise fail(lam, X, res, it, "the residuals stopped at the rounding floor; ask for a "
+                       "larger tol")
+        if it >= maxiter:
+            raise fail(lam, X, res, it, f"raise maxiter or ncv (ncv={m})")
+        # thick restart: the kept Ritz vectors, then the last block of Lanczos vectors
+        V[keep : keep + p] = V[m : m + p]
+        BQ = bmul(V[keep : keep + p])
+        T[:] = 0
+        T[np.arange(keep), np.arange(keep)] = theta[:keep]
+        T[keep : keep + p, :keep] = S[:, :keep]
+        nkeep = keep
