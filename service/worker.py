@@ -8,10 +8,14 @@ failure) and hands the numerics to a long-lived *computing process* of its own, 
 
 so a mesh that crashes the solver (segfault, ``os._exit``, the out-of-memory killer) only takes
 down the computing process: the worker records the crash as a failed attempt (``worker_crashed``)
-and starts a new computing process. While waiting for a result the worker extends its lease every
-``lease_seconds / 3``; if the worker itself dies, the lease runs out and another worker retries the
-job. The computing process is started with one BLAS/OpenMP thread (``OMP_NUM_THREADS=1`` etc. in
-its environment before numpy is imported), since parallelism comes from running several workers.
+and starts a new computing process (forked from a per-worker fork server that has the solver
+imported already, so a restart is cheap). While waiting for a result the worker's loop extends its
+lease every ``lease_seconds / 3`` (the heartbeat needs no thread of its own: the worker only waits
+on the pipe) and notices a stop request or a lost lease (the mesh was deleted, or the job was taken
+over) within a quarter second, then kills the computation. If the worker itself dies, the lease
+runs out and another worker retries the job. Computing processes run with one BLAS/OpenMP thread
+(``OMP_NUM_THREADS=1`` etc. in their environment before numpy is imported), since parallelism
+comes from running several workers.
 
 :func:`start_workers` runs ``n`` workers as separate processes and restarts any that die.
 

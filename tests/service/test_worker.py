@@ -239,6 +239,28 @@ def test_stopping_the_pool_gives_the_running_job_back(tmp_path: Path) -> None:
         assert st.get_mesh(mesh_id).status == "queued"  # type: ignore[union-attr]
 
 
+def test_deleting_a_mesh_abandons_its_running_job(tmp_path: Path) -> None:
+    s = settings_for(tmp_path / "w.db", lease_seconds=1.0)
+    with Storage(s) as st:
+        doomed = add_torus(st, 0, ("sleep=60",))
+        stop = threading.Event()
+        worker = threading.Thread(target=run_worker, args=(s, stop))
+        worker.start()
+        try:
+            wait_for(lambda: job_of(st, doomed).status == "running", 60, "the claim")
+            assert st.delete_mesh(doomed)
+            nxt = add_torus(st, 1)
+            # the worker notices at its next heartbeat, kills the computation (which would sleep
+            # 60 s) and takes the next job
+            wait_for(lambda: st.get_mesh(nxt).status == "done", 40, "the next job")  # type: ignore[union-attr]
+        finally:
+            stop.set()
+            worker.join(30)
+        assert not worker.is_alive()
+        assert st.get_mesh(doomed) is None
+        assert st.job_counts() == {"queued": 0, "running": 0, "done": 1, "failed": 0}
+
+
 def test_computing_process_has_single_threaded_blas(tmp_path: Path) -> None:
     proc = ComputeProcess(settings_for(tmp_path / "w.db"))
     proc.start()
