@@ -11,8 +11,8 @@ down the computing process: the worker records the crash as a failed attempt (``
 and starts a new computing process (forked from a per-worker fork server that has the solver
 imported already, so a restart is cheap). While waiting for a result the worker's loop extends its
 lease every ``lease_seconds / 3`` (the heartbeat needs no thread of its own: the worker only waits
-on the pipe) and notices a stop request or a lost lease (the mesh was deleted, or the job was taken
-over) within a quarter second, then kills the computation. If the worker itself dies, the lease
+on the pipe). A lost lease (the mesh was deleted, or the job was taken over) is noticed at the
+next heartbeat and a stop request within a quarter second; either kills the computation. If the worker itself dies, the lease
 runs out and another worker retries the job. Computing processes run with one BLAS/OpenMP thread
 (``OMP_NUM_THREADS=1`` etc. in their environment before numpy is imported), since parallelism
 comes from running several workers.
