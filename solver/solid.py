@@ -323,8 +323,13 @@ class TetMesh:
         # faces: incidence i = 4 t + k is the face opposite local vertex k
         g = t[:, OUTWARD_FACES].reshape(-1, 3)
         gs = np.sort(g, axis=1)
-        fkeys, finv, fcnt = _unique_rows((gs[:, 0] * n + gs[:, 1]) * n + gs[:, 2])
-        faces = np.column_stack([fkeys // (n * n), (fkeys // n) % n, fkeys % n]).astype(np.int64)
+        if n < 2**21:  # n^3 fits in int64: one integer key per triangle
+            fkeys, finv, fcnt = _unique_rows((gs[:, 0] * n + gs[:, 1]) * n + gs[:, 2])
+            faces = np.column_stack([fkeys // (n * n), (fkeys // n) % n, fkeys % n])
+        else:  # pragma: no cover - beyond two million vertices
+            faces, finv, fcnt = np.unique(gs, axis=0, return_inverse=True, return_counts=True)
+            finv = finv.ravel()
+        faces = faces.astype(np.int64)
         over = fcnt > 2
         if over.any():
             f = int(np.flatnonzero(over)[0])
@@ -643,6 +648,14 @@ class TetMesh:
         b3 = int(closed.sum())
         b2 = self.euler_characteristic - self.b0 + self.b1 + b3
         return (self.b0, self.b1, int(b2), b3)
+
+    def topology(self) -> dict[str, int | float]:
+        """Summary dict: n_vertices, n_tets, n_components, b0, b1, b2, b3,
+        euler_characteristic, volume."""
+        b0, b1, b2, b3 = self.betti_numbers
+        return {"n_vertices": self.n_vertices, "n_tets": self.n_tets,
+                "n_components": self.n_components, "b0": b0, "b1": b1, "b2": b2, "b3": b3,
+                "euler_characteristic": self.euler_characteristic, "volume": self.volume}
 
     def __repr__(self) -> str:
         return (f"TetMesh(n_vertices={self.n_vertices}, n_tets={self.n_tets}, dim={self.dim}, "

@@ -323,6 +323,8 @@ def test_betti_numbers(name, build, betti):
         v, t = build()
     m = TetMesh(v, t)
     assert m.betti_numbers == betti
+    topo = m.topology()
+    assert (topo["b0"], topo["b1"], topo["b2"], topo["b3"]) == betti
     b0, b1, b2, b3 = betti
     assert m.euler_characteristic == b0 - b1 + b2 - b3
     if m.boundary_surface is not None:  # chi(M) = chi(dM) / 2 for a compact 3-manifold
