@@ -29,8 +29,9 @@ Kinds
     lattice: order statistics over characters).
 ``si_hks`` (optional, ``config.si_hks``)
     Scale-invariant HKS (Bronstein & Kokkinos 2010) at phase 0: per vertex, log HKS sampled at
-    t = 2^(tau), differentiated in tau, modulus of the DFT (first ``si_frequencies`` bins),
-    aggregated by area-weighted mean and quantiles.
+    t = 2^tau (zero modes included), differentiated in tau, modulus of the DFT (the first
+    ``si_frequencies`` non-constant bins), aggregated by area-weighted mean and quantiles.
+    Needs no area normalisation: scaling the shape only shifts tau.
 
 Distances: :func:`descriptor_distance` is the Euclidean distance of two vectors of one kind; the
 weighting is built into the vectors.
@@ -334,14 +335,22 @@ def _hks_features(vals, vecs, node_w, area, cfg: DescriptorConfig, scale_t: floa
     return np.concatenate([trace, q.ravel()])
 
 
+#: log2 of the heat times of the scale-invariant HKS: wide enough that the whole transition of
+#: log HKS (flat at both ends for a truncated spectrum with its zero mode) lies inside the window
+#: for shapes from 1e-6 to 1e6 in area.
+SI_LOG2_TIMES = np.arange(-36.0, 36.0, 0.5)
+
+
 def _si_hks(vals, vecs, node_w, cfg: DescriptorConfig) -> np.ndarray:
-    tau = np.arange(1.0, 25.0, 0.25)
-    t = 2.0 ** (tau - 10.0)
-    e = np.exp(-np.outer(vals, t))
+    """Bronstein & Kokkinos: |DFT| of d/dtau log HKS(x, 2^tau); a scale change is a shift in tau,
+    which the modulus of the DFT ignores. ``vals``/``vecs`` include the zero modes, so that log HKS
+    is flat at large t as well as at small t (truncated spectrum)."""
+    t = 2.0**SI_LOG2_TIMES
+    e = np.exp(-np.outer(np.maximum(vals, 0.0), t))
     h = (np.abs(vecs) ** 2) @ e
     h = np.log(np.maximum(h, 1e-300))
     d = np.diff(h, axis=1)
-    f = np.abs(np.fft.fft(d, axis=1))[:, : cfg.si_frequencies]
+    f = np.abs(np.fft.rfft(d, axis=1))[:, 1 : cfg.si_frequencies + 1]
     mean = (node_w[:, None] * f).sum(axis=0) / node_w.sum()
     q = _weighted_quantiles(f, node_w, cfg.hks_quantiles)
     return np.concatenate([mean, q.ravel()])
@@ -410,8 +419,7 @@ def describe(
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
     if cfg.si_hks:
-        z = int(zeros[0])
-        sel = slice(z, z + cfg.k)
+        sel = slice(0, int(zeros[0]) + cfg.k)
         vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)
     vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
     families = [

@@ -103,7 +103,7 @@ class PhasePlan:
                 fams.append(
                     Family(j, [0, *range(start, start + betas.size)], [0.0, *betas.tolist()])
                 )
-            return np.array(rows).reshape(-1, n_cuts), fams
+            return np.array(rows).reshape(len(rows), n_cuts), fams
         if self.kind == "lattice":
             size = self.roots**n_cuts
             if size > self.cap:
