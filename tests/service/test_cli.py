@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import httpx
@@ -11,6 +14,7 @@ import numpy as np
 import pytest
 
 from service.api.deps import topology_dict
+from service.api.isolated import CHILD_ENV
 from service.cli import SUBCOMMANDS, build_parser, main
 from service.compute import load_config
 from service.loader import mesh_to_bytes, parse_mesh
@@ -18,6 +22,7 @@ from service.storage import Storage
 from service.worker import run_worker
 from solver import shapes
 from tests.service.api_support import (
+    REPO,
     Server,
     make_settings,
     moved,
@@ -53,11 +58,20 @@ def test_every_subcommand_is_registered():
     assert missing.value.code == 2
 
 
-def test_describe_json_gives_topology_and_the_descriptor(tmp_path, capsys):
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    """Run the console command in a fresh process (one BLAS thread, as the workers do: this
+    machine is shared, and small dense eigenproblems are slowest with many threads)."""
+    env = {**os.environ, **CHILD_ENV}
+    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
+                          text=True, env=env, cwd=REPO, timeout=600)
+
+
+def test_describe_json_gives_topology_and_the_descriptor(tmp_path):
     data = torus_obj(nu=12, nv=6)
     path = _write(tmp_path, "ring.obj", data)
-    assert main(["describe", path, "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    run = _cli("describe", path, "--json")
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout)
     t = out["topology"]
     assert (out["format"], t["n_vertices"], t["n_faces"], t["genus"], t["euler_characteristic"]) \
         == ("obj", 72, 144, 1, 0)
@@ -91,12 +105,12 @@ def test_describe_missing_file(tmp_path, capsys):
     assert "cannot read" in capsys.readouterr().err
 
 
-def test_query_reads_neighbours_from_the_database(tmp_path, capsys):
+def test_query_reads_neighbours_from_the_database(tmp_path):
     settings = make_settings(tmp_path)
-    tv, tf = shapes.torus(R=1.0, r=0.4, nu=24, nv=12)
+    tv, tf = shapes.torus(R=1.0, r=0.4, nu=16, nv=8)  # small: the CLI computes in-process
     storage = Storage(settings)
     ids = {}
-    for name, data in {"torus": obj_bytes(tv, tf), "sphere": sphere_obj(2)}.items():
+    for name, data in {"torus": obj_bytes(tv, tf), "sphere": sphere_obj(1)}.items():
         loaded = parse_mesh(data)
         record, _, _ = storage.add_mesh(data, loaded.format, name=name, label=name,
                                         topology=topology_dict(loaded.mesh))
@@ -105,14 +119,15 @@ def test_query_reads_neighbours_from_the_database(tmp_path, capsys):
     assert run_worker(settings, once=True) == 2
     query = _write(tmp_path, "query.obj", moved(tv, tf, seed=3, scale=1.7))
     kind = _first_kind()
-    assert main(["query", query, "--db", settings.database_url, "-k", "2", "--kind", kind,
-                 "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)
+    run = _cli("query", query, "--db", settings.database_url, "-k", "2", "--kind", kind, "--json")
+    assert run.returncode == 0, run.stderr
+    rows = json.loads(run.stdout)
     assert [r["id"] for r in rows] == [ids["torus"], ids["sphere"]]
     assert [r["rank"] for r in rows] == [1, 2] and rows[0]["distance"] < rows[1]["distance"]
-    assert main(["query", query, "--db", settings.database_url, "-k", "1", "--kind", kind]) == 0
-    out = capsys.readouterr().out
-    assert ids["torus"] in out and ids["sphere"] not in out
+    assert [r["label"] for r in rows] == ["torus", "sphere"]
+    run = _cli("query", query, "--db", settings.database_url, "-k", "1", "--kind", kind)
+    assert run.returncode == 0, run.stderr
+    assert ids["torus"] in run.stdout and ids["sphere"] not in run.stdout
 
 
 def test_query_errors(tmp_path, capsys):
