@@ -112,7 +112,7 @@ class IsolatedRunner:
         if self.slots < 1:
             raise ValueError(f"slots={self.slots} must be at least 1")
         self._semaphore = threading.BoundedSemaphore(self.slots)
-        self._context = multiprocessing.get_context(self.start_method)
+        self._context: Any = multiprocessing.get_context(self.start_method)
         if self.start_method == "forkserver":
             self._context.set_forkserver_preload(list(PRELOAD_MODULES))
 
