@@ -1,7 +1,9 @@
 """Batch indexing: a folder or CSV manifest of mesh files -> descriptors in the service database.
 
->>> [s for s in MESH_SUFFIXES]
-['.obj', '.ply', '.stl', '.off']
+>>> summary = IndexSummary("shapes", "0123456789abcdef", total=3, indexed=["a.obj"],
+...                        skipped=["b.obj"], failed=[Failure("c.off", "c.off", "invalid_mesh", "...")])
+>>> summary.ok, summary.lines()[0][:59]
+(False, 'indexed 1, skipped 1 (already indexed), failed 1 of 3 files')
 
 :func:`index_collection` is what ``phasedna index`` runs:
 
