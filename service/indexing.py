@@ -39,6 +39,7 @@ import itertools
 import math
 import multiprocessing as mp
 import os
+import shutil
 import signal
 import sys
 import time
@@ -710,10 +711,9 @@ class Progress:
             fill = int(round(width * self.done / self.total)) if self.total else width
             bar = "#" * fill + "." * (width - fill)
             line = f"\r[{bar}] {self.done}/{self.total} {pct:3.0f}%{stats}  {status}: {name}"
-            cols = 100
-            with contextlib.suppress(OSError, ValueError):
-                cols = os.get_terminal_size(self.stream.fileno()).columns
-            self.stream.write(line[: max(20, cols - 1)].ljust(max(20, cols - 1)))
+            cols = shutil.get_terminal_size((100, 24)).columns
+            cols = max(40, cols if cols > 0 else 100) - 1
+            self.stream.write(line[:cols].ljust(cols))
         else:
             self.stream.write(f"[{self.done}/{self.total} {pct:3.0f}%] {status}: {name}{stats}\n")
         self.stream.flush()
