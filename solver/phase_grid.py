@@ -17,7 +17,8 @@ Error bounds (:attr:`PhaseGrid.error_bounds`, relative to the eigenvalue):
 B by ``B >= diag(d)`` (d from the element mass matrices). There is an eigenvalue within ``eps_j`` of
 ``theta_j`` (Bauer–Fike for Hermitian definite pencils); the reported bound is the quadratic
 (Kato–Temple / Davis–Kahan) refinement ``eps_cluster^2 / gap`` applied to clusters of nearly equal
-Ritz values, with the gap to the neighbouring Ritz values, capped by the linear bound.
+Ritz values, with the gap to the neighbouring Ritz values, capped by the linear bound, plus the
+rounding level of the eigenvalues (32 machine epsilons times the largest eigenvalue estimate).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ PLAN_KINDS = ("families", "lattice", "explicit")
 LATTICE_CAP = 256
 #: Default relative eigenvalue tolerance that every reduced-basis point is certified to.
 GRID_TOL = 1e-8
+#: Eigenvalues below this fraction of the largest one of their row count as zero for relative
+#: error bounds.
+ZERO_SCALE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,9 @@ class PhaseGrid:
     eigenvalues : (S, k) float64, ascending per row.
     eigenvectors : (S, n_nodes, k) complex128 or None (rotated, see :func:`solver.spectrum`).
     error_bounds : (S, k) float64
-        Certified relative error bound of every eigenvalue (see module docs).
+        Certified relative error bound of every eigenvalue (see module docs); relative to
+        max(|lambda|, ZERO_SCALE * max |lambda| of the row), so zero eigenvalues are measured
+        against the row's scale.
     residuals : (S, k) float64
         Relative residuals ||A x - lambda B x|| / (||A x|| + |lambda| ||B x||).
     full_solve : (S,) bool
@@ -183,12 +189,20 @@ def _residual_norms(A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray):
     return rel, eps, r
 
 
-def _error_bounds(theta: np.ndarray, eps: np.ndarray, theta_next: float) -> np.ndarray:
-    """Relative bounds from linear residual bounds, refined quadratically per Ritz cluster."""
+def _error_bounds(
+    theta: np.ndarray, eps: np.ndarray, theta_next: float, floor: float = 0.0
+) -> np.ndarray:
+    """Relative bounds from linear residual bounds, refined quadratically per Ritz cluster.
+
+    ``floor`` is the absolute rounding level of the eigenvalues (see ``rounding_floor``): no
+    computed eigenvalue is closer to the exact one than that, whatever the residual says.
+    """
     k = theta.size
     vals = np.append(theta, theta_next)
     e = np.append(eps, eps[-1] if k else 0.0)
-    scale = np.maximum(np.abs(theta), 1e-300)
+    # Relative to |theta|, but a (numerically) zero eigenvalue is measured against 1e-3 of the
+    # largest one: a relative error of a zero is meaningless.
+    scale = np.maximum(np.abs(theta), ZERO_SCALE * np.abs(theta).max(initial=1e-300))
     # Clusters: consecutive Ritz values whose linear intervals overlap, or that are nearly equal.
     close = np.diff(vals) <= 2 * (e[:-1] + e[1:]) + 1e-6 * np.abs(vals[1:])
     starts = np.flatnonzero(np.r_[True, ~close])
@@ -207,18 +221,45 @@ def _error_bounds(theta: np.ndarray, eps: np.ndarray, theta_next: float) -> np.n
         lin = e[members]
         quad = eps_c**2 / gap if gap > 0 else np.inf
         out[members] = np.minimum(lin, quad)
-    return out / scale
+    return (out + floor) / scale
+
+
+def rounding_floor(A, B) -> float:
+    """Absolute rounding level of computed eigenvalues of (A, B): 32 machine epsilons times an
+    estimate of the largest eigenvalue, max_i A_ii / B_ii."""
+    da, db = np.abs(A.diagonal()), np.abs(B.diagonal())
+    lam_max = float(np.max(da / np.where(db > 0, db, np.inf)))
+    return 32.0 * np.finfo(np.float64).eps * lam_max
 
 
 # --------------------------------------------------------------------------------------------------
 # solver
 
 
-def _orthonormal_columns(X: np.ndarray, drop: float = 1e-10) -> np.ndarray:
-    q, r, _ = sla.qr(X, mode="economic", pivoting=True)
-    d = np.abs(np.diag(r))
-    keep = d > drop * (d[0] if d.size else 1.0)
-    return q[:, keep]
+def _gram_orthonormal(X: np.ndarray, floor: float) -> np.ndarray:
+    """Orthonormal basis of span(X) from the eigen-decomposition of X^H X (BLAS-3, cheaper than a
+    Householder QR for tall X), dropping directions with singular value below ``floor``."""
+    w, U = np.linalg.eigh(X.conj().T @ X)
+    keep = w > floor**2
+    return X @ (U[:, keep] / np.sqrt(w[keep]))
+
+
+def _extend_orthonormal(Q: np.ndarray | None, X: np.ndarray) -> np.ndarray:
+    """Append an orthonormal basis of the part of X orthogonal to Q: (n, m) -> (n, m + r).
+
+    Two passes of block classical Gram-Schmidt against Q first, so that only directions carrying
+    less than 1e-12 of a column's norm are dropped (they are already in the span to rounding);
+    then an orthonormalisation of the block, itself repeated once for orthogonality to rounding.
+    """
+    X = np.asarray(X, dtype=np.complex128)
+    floor = 1e-12 * float(np.linalg.norm(X, axis=0).max())
+    for _ in range(2 if Q is not None else 0):
+        X = X - Q @ (Q.conj().T @ X)
+    q = _gram_orthonormal(X, floor)
+    if Q is not None:
+        q = q - Q @ (Q.conj().T @ q)
+    q = _gram_orthonormal(q, 0.5)
+    return q if Q is None else np.concatenate([Q, q], axis=1)
 
 
 class _Projector:
@@ -305,9 +346,12 @@ def phase_grid(
     full = np.zeros(S, dtype=bool)
     vecs = np.zeros((S, op.n_free, k), dtype=np.complex128) if vectors else None
 
+    floor = rounding_floor(*op.matrices(np.zeros(op.n_cuts)))
+
     def full_solve(row: int, kk: int, v0=None):
         A, B = op.matrices(grid[row])
-        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0)
+        # Anchors are solved to well below the certification tolerance.
+        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=min(1e-9, 0.1 * tol))
         rel, eps, _ = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
         return res, rel, eps
 
@@ -315,7 +359,7 @@ def phase_grid(
         vals[row] = res.values[:k]
         resid[row] = rel[:k]
         nxt = res.values[k] if res.values.size > k else np.inf
-        bounds[row] = _error_bounds(res.values[:k], eps[:k], nxt)
+        bounds[row] = _error_bounds(res.values[:k], eps[:k], nxt, floor)
         full[row] = True
         if vecs is not None:
             vecs[row] = res.vectors[:, :k]
@@ -337,21 +381,21 @@ def phase_grid(
         sub = grid[rows_arr]
         # Initial anchors: the ends and the middle of the sweep (on the phase torus).
         if fams:
+            # 0 and pi (real, cheaper solves) and pi/2; the greedy loop adds what is missing.
             targets = [sub[0], sub[len(rows) // 2], sub[-1]]
         else:
             targets = [sub[0]]
             far = np.argmax(np.sum(np.angle(np.exp(1j * (sub - sub[0]))) ** 2, axis=1))
             targets.append(sub[far])
         anchors = sorted({rows[i] for i in _nearest_rows(sub, np.array(targets))})
-        blocks = []
+        V = None
         for a in anchors:
             if a not in basis_cache:
                 res, rel, eps = full_solve(a, kk)
                 store_full(a, res, rel, eps)
                 basis_cache[a] = res.vectors
-            blocks.append(basis_cache[a])
+            V = _extend_orthonormal(V, basis_cache[a])
         while True:
-            V = _orthonormal_columns(np.concatenate(blocks, axis=1).astype(np.complex128))
             pa = _Projector(op.stiffness, op.free, op.n_nodes, V)
             pb = _Projector(op.mass, op.free, op.n_nodes, V)
             worst, worst_row = 0.0, -1
@@ -365,7 +409,7 @@ def phase_grid(
                 A, B = op.matrices(grid[row])
                 rel, eps, _ = _residual_norms(A, B, x, theta[:k], op.mass_lower_bound)
                 nxt = theta[k] if theta.size > k else np.inf
-                bnd = _error_bounds(theta[:k], eps, nxt)
+                bnd = _error_bounds(theta[:k], eps, nxt, floor)
                 vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
                 if vecs is not None:
                     vecs[row] = x
@@ -376,7 +420,7 @@ def phase_grid(
             res, rel, eps = full_solve(worst_row, kk)
             store_full(worst_row, res, rel, eps)
             basis_cache[worst_row] = res.vectors
-            blocks.append(res.vectors)
+            V = _extend_orthonormal(V, res.vectors)
     return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
 
 

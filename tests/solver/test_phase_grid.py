@@ -7,7 +7,7 @@ import pytest
 
 import solver
 from solver import PhasePlan, SurfaceMesh, shapes
-from solver.phase_grid import GRID_TOL
+from solver.phase_grid import GRID_TOL, ZERO_SCALE
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +63,7 @@ def test_reduced_basis_matches_independent_solves(fixture, request):
     ref = solver.phase_grid(
         mesh, k, cuts, PhasePlan("explicit", phases=grid.phases[reduced]), method="full"
     ).eigenvalues
-    scale = np.maximum(np.abs(ref), ref[:, -1:] * 1e-6)
+    scale = np.maximum(np.abs(ref), ref[:, -1:] * ZERO_SCALE)
     assert np.max(np.abs(grid.eigenvalues[reduced] - ref) / scale) < GRID_TOL
 
 
