@@ -27,25 +27,31 @@ to the repository) and are skipped with a message when it is absent; (c) needs n
     .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard] [--configs]
         [--workers 2] [--max-faces 6000] [--out bench/out/retrieval] [--readme bench/README.md]
 
-``--configs`` also indexes (b) and (c) with alternative descriptor configurations (k, steps, G)
-to compare with the default. ``--readme`` rewrites the "## Retrieval" section of that file with
+``--configs`` also indexes (c), and (b) for some, with alternative descriptor configurations
+(k, steps, G; :data:`ALTERNATIVES`) to compare with the default, and times ``describe`` for each. ``--readme`` rewrites the "## Retrieval" section of that file with
 the tables of this run.
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import os
-import shutil
-import sys
-import tempfile
-import time
-from dataclasses import dataclass
-from pathlib import Path
 
-import numpy as np
+# One BLAS thread in this process too (the cost comparison below times describe() here); set
+# before numpy is imported.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import json  # noqa: E402
+import shutil  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data"
@@ -70,10 +76,13 @@ TOPOLOGY_MODELS = (
     ("DiscreteGradientExplorer/9handles.off", "9handles"),
 )
 
-#: Alternative configurations compared with the default by ``--configs``.
-ALTERNATIVES = {
-    "k20-s3-G2": {"k": 20, "steps": 3, "generators": 2},
-    "k30-s9-G3": {"k": 30, "steps": 9, "generators": 3},
+#: Alternative configurations compared with the default by ``--configs``, and the sets each one
+#: is run on: fewer eigenvalues, coarser or finer phase sampling, one or three phase families.
+ALTERNATIVES: dict[str, tuple[dict[str, int], tuple[str, ...]]] = {
+    "k20-s3-G2": ({"k": 20, "steps": 3, "generators": 2}, ("topology", "hard")),
+    "k10-s5-G2": ({"k": 10, "steps": 5, "generators": 2}, ("topology", "hard")),
+    "k30-s5-G1": ({"k": 30, "steps": 5, "generators": 1}, ("hard",)),
+    "k30-s9-G3": ({"k": 30, "steps": 9, "generators": 3}, ("hard",)),
 }
 
 
@@ -263,6 +272,25 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
                      [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall)
 
 
+def measure_costs(samples: list[Path], configs: dict[str, str | None],
+                  repeats: int = 1) -> dict[str, float]:
+    """Mean seconds of one ``describe`` per sample mesh and configuration, measured in this
+    process with the configurations interleaved per mesh (so machine load affects all alike)."""
+    from service import compute
+    from service.loader import parse_mesh
+
+    meshes = [parse_mesh(p.read_bytes(), p.name).mesh for p in samples]
+    total = dict.fromkeys(configs, 0.0)
+    for mesh in meshes:
+        for _ in range(repeats):
+            for name, cfg in configs.items():
+                t = time.perf_counter()
+                compute.describe_mesh(mesh, compute.load_config(cfg))
+                total[name] += time.perf_counter() - t
+    n = max(1, len(meshes) * repeats)
+    return {name: t / n for name, t in total.items()}
+
+
 def _table(r: SetResult) -> list[str]:
     from service.metrics import METRIC_NAMES
 
@@ -277,7 +305,8 @@ def _table(r: SetResult) -> list[str]:
 
 
 def render(results: list[SetResult], command: str, max_faces: int, skipped: list[str],
-           total_seconds: float) -> str:
+           total_seconds: float, costs: dict[str, float] | None = None,
+           cost_note: str = "") -> str:
     from solver import DescriptorConfig
 
     default = [r for r in results if r.config_name == "default"]
@@ -313,18 +342,22 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
     compared = [r for r in results if r.config_name != "default"]
     if compared:
         lines += ["### Configurations (mAP)", "",
-                  "| set | config | shapedna | ext_shapedna | hks | ext_hks | index time |",
-                  "|---|---|---:|---:|---:|---:|---:|"]
+                  "| set | config | shapedna | ext_shapedna | hks | ext_hks | s / mesh | "
+                  "index wall time |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|"]
         for r in sorted(results, key=lambda r: (r.name, r.config_name != "default",
                                                  r.config_name)):
             if r.name not in {c.name for c in compared}:
                 continue
             cfg = json.loads(r.config_json)
             desc = f"{r.config_name} (k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']})"
+            cost = f"{costs[r.config_name]:.1f}" if costs and r.config_name in costs else "-"
             lines.append(f"| {r.name} | {desc} | " + " | ".join(
                 f"{r.overall[k]['map']:.3f}" for k in ("shapedna", "ext_shapedna", "hks",
-                                                         "ext_hks")) + f" | {r.seconds:.0f} s |")
-        lines.append("")
+                                                         "ext_hks"))
+                + f" | {cost} | {r.seconds:.0f} s |")
+        lines += ["", "s / mesh: " + cost_note + "; index wall time: the set indexed with 2 "
+                  "workers on a shared machine (load varies between rows).", ""]
     return "\n".join(lines)
 
 
@@ -352,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--max-faces", type=int, default=6000)
     ap.add_argument("--configs", action="store_true",
-                    help=f"also run (b) and (c) with {sorted(ALTERNATIVES)}")
+                    help=f"also run (c) (and (b)) with {sorted(ALTERNATIVES)}")
     ap.add_argument("--readme", type=Path, default=None)
     args = ap.parse_args(argv)
     wanted = [s for s in args.sets.split(",") if s]
@@ -386,14 +419,27 @@ def main(argv: list[str] | None = None) -> int:
         results.append(run_set(name, manifest, db, "default", None, args.workers,
                                args.max_faces, args.out))
     if args.configs:
-        for cname, cfg in ALTERNATIVES.items():
-            for name in ("topology", "hard"):
+        for cname, (cfg, on) in ALTERNATIVES.items():
+            for name in on:
                 if name in manifests:
                     results.append(run_set(name, manifests[name], db, cname, json.dumps(cfg),
                                            args.workers, args.max_faces, args.out))
+    costs, cost_note = None, ""
+    if args.configs:
+        samples = [work / "topology" / f"{m}-0.ply" for m in ("kitten", "botijo", "9handles")]
+        samples += [work / "hard" / f"{c}-0.ply" for c in ("handle-0.16", "thin-at-end")]
+        samples = [p for p in samples if p.exists()]
+        if samples:
+            configs = {"default": None,
+                       **{k: json.dumps(v) for k, (v, _on) in ALTERNATIVES.items()}}
+            costs = measure_costs(samples, configs)
+            cost_note = (f"mean time of one describe() over {len(samples)} sample meshes "
+                         f"({', '.join(p.stem for p in samples)}), one process, one BLAS thread, "
+                         "configurations interleaved")
+            print("describe() seconds per mesh:", {k: round(v, 2) for k, v in costs.items()})
     command = "python bench/retrieval.py " + " ".join(argv if argv is not None else sys.argv[1:])
     section = render(results, command.strip(), args.max_faces, skipped,
-                     time.monotonic() - started)
+                     time.monotonic() - started, costs, cost_note)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "retrieval.md").write_text(section + "\n")
     print("\n" + section)
