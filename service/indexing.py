@@ -557,7 +557,10 @@ class DaskBackend:
     so the workers need no access to this machine's files); at most two tasks per worker thread
     are in flight, and the results come back to this process, the single database writer. A task
     whose worker died more often than the cluster allows (``KilledWorker``) fails with code
-    ``worker_crashed``.
+    ``worker_crashed``. The workers need phasedna installed (the same version as here). Dask's
+    nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1`` etc.) by default;
+    use one thread per worker process (``dask worker --nthreads 1``) for the same reason as the
+    local pool.
 
     Parameters
     ----------
