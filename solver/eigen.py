@@ -4,7 +4,10 @@ A is Hermitian positive semi-definite (a bundle Laplacian stiffness matrix), B H
 definite (its mass matrix). With a shift ``sigma`` below the spectrum, M = A - sigma B is positive
 definite and the operator C = M^{-1} B is self-adjoint in the B inner product <x, y>_B = x^H B y;
 its largest eigenvalues theta = 1 / (lambda - sigma) belong to the smallest lambda. A thick-restart
-Lanczos iteration on C in that inner product, with full re-orthogonalisation, gives the eigenpairs.
+block Lanczos iteration on C in that inner product (block classical Gram-Schmidt against the whole
+basis, repeated when a vector loses too much norm; Cholesky QR within a block) gives the
+eigenpairs; convergence is judged on the residuals in the original pencil (see
+:func:`relative_residuals`), cheaply estimated between restarts and computed exactly for the result.
 Real pencils (phases 0 or pi) run in real arithmetic, complex ones in complex arithmetic.
 
 The solves with M come from :func:`factorize`:
@@ -211,14 +214,32 @@ def relative_residuals(
     if X.ndim == 1:
         X = X[:, None]
     lam = np.asarray(values, dtype=np.float64).reshape(-1)
+    if lam.size != X.shape[1]:
+        raise ValueError(f"{lam.size} eigenvalues for {X.shape[1]} eigenvectors")
     if scale is None:
         scale = typical_eigenvalue(A, B)
-    AX = np.asarray(A @ X)
-    BX = np.asarray(B @ X)
-    r = np.linalg.norm(AX - BX * lam[None, :], axis=0)
-    nb = np.linalg.norm(BX, axis=0)
-    den = np.linalg.norm(AX, axis=0) + np.maximum(np.abs(lam), scale) * nb
-    return r / np.where(den > 0, den, 1.0)
+    return _residual_parts(A, B, lam, X, scale)[0]
+
+
+def _residual_parts(
+    A: sp.spmatrix, B: sp.spmatrix, lam: np.ndarray, X: np.ndarray, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relative residuals and ||B x||_2 per column, a few columns at a time (small temporaries)."""
+    res = np.empty(lam.size)
+    nb_all = np.empty(lam.size)
+    step = 16
+    for c0 in range(0, lam.size, step):
+        Xc = np.ascontiguousarray(X[:, c0 : c0 + step])
+        lc = lam[c0 : c0 + step]
+        AX = np.asarray(A @ Xc)
+        BX = np.asarray(B @ Xc)
+        nA = np.linalg.norm(AX, axis=0)
+        nB = np.linalg.norm(BX, axis=0)
+        AX -= BX * lc[None, :]
+        den = nA + np.maximum(np.abs(lc), scale) * nB
+        res[c0 : c0 + step] = np.linalg.norm(AX, axis=0) / np.where(den > 0, den, 1.0)
+        nb_all[c0 : c0 + step] = nB
+    return res, nb_all
 
 
 # --------------------------------------------------------------------------------------------
@@ -416,7 +437,8 @@ def _inverse_block(base: _RealFactor, rows: np.ndarray) -> np.ndarray:
     """(M0^{-1})[rows, rows] by solves with unit vectors, in blocks that keep memory small."""
     n, s = base.n, rows.size
     G = np.empty((s, s))
-    chunk = int(max(8, min(128, 8_000_000 // max(n, 1))))  # <= ~64 MB of right-hand sides
+    # a few right-hand sides at a time keep the (n, chunk) blocks (ours and CHOLMOD's) small
+    chunk = int(max(4, min(32, 1_000_000 // max(n, 1))))
     for j0 in range(0, s, chunk):
         j1 = min(s, j0 + chunk)
         E = np.zeros((n, j1 - j0))
@@ -569,7 +591,7 @@ def shift_invert_eigsh(
     ncv: int | None = None,
     method: Method = "auto",
     backend: Backend = "auto",
-    block_size: int = 1,
+    block_size: int | None = None,
 ) -> EigenResult:
     """The ``k`` smallest eigenpairs of A x = lambda B x.
 
@@ -595,12 +617,22 @@ def shift_invert_eigsh(
     factor : Factor, optional
         A factorisation of ``A - sigma B`` to reuse (``sigma`` must then be given).
     ncv : int, optional
-        Lanczos basis size, default ``min(n, max(2 k + 1, k + 20))``.
+        Lanczos basis size, default ``max(2 k + 1, k + 20, k + 2 block_size)`` rounded up to a
+        multiple of ``block_size``.
     method : {"auto", "lanczos", "dense"}
         ``"auto"`` uses dense ``scipy.linalg.eigh`` for n <= DENSE_MAX_AUTO or when the basis
         would not be smaller than n.
     backend : {"auto", "cholmod", "superlu"}
         Passed to :func:`factorize` when ``factor`` is not given.
+    block_size : int, optional
+        Lanczos block size p; default 4 for a real pencil (a CHOLMOD solve with 4 right-hand
+        sides costs about 2 single ones) and 2 for a complex one (each complex solve already
+        carries 4 real right-hand sides). The p solves of a block share one call, and an
+        (almost) degenerate eigenvalue of multiplicity up to p is resolved directly. When p or
+        more (at least 2) copies of one eigenvalue are found below the largest wanted one, the
+        converged vectors are locked and the iteration continues with a fresh random block of
+        size multiplicity + 1, so copies beyond p are not missed (symmetric meshes: spheres,
+        flat tori).
 
     Returns
     -------
@@ -637,6 +669,9 @@ def shift_invert_eigsh(
     sigma = float(sigma)
     if not np.isfinite(sigma):
         raise ValueError(f"sigma must be finite, got {sigma}")
+    is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
+    if block_size is None:
+        block_size = 2 if is_complex else 4
     if isinstance(block_size, bool) or not isinstance(block_size, (int, np.integer)) or block_size < 1:
         raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
     p = int(block_size)
@@ -657,7 +692,6 @@ def shift_invert_eigsh(
             f"block_size (k={k}, block_size={p}, n={n}); "
             f"use method='dense' for k close to n"
         )
-    is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
     dtype = np.complex128 if is_complex else np.float64
     if factor is None:
         factor = factorize((A - sigma * B).tocsr(), backend=backend)
@@ -665,9 +699,55 @@ def shift_invert_eigsh(
         raise ValueError(f"factor has order {factor.n}, but A has order {n}")
     elif factor.is_complex and not is_complex:
         raise ValueError("factor is complex but the pencil is real; factor A - sigma B instead")
+    elif is_complex and not factor.is_complex:
+        raise ValueError(
+            "factor is real but the pencil is complex; factor A - sigma B (complex) instead, "
+            "e.g. factorize(A - sigma * B, base=real_factor) to reuse a real factorisation"
+        )
     rng = np.random.default_rng(seed)
     start = _start_block(v0, n, p, dtype, rng)
-    return _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
+    res = _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
+    # A Krylov method with block size p sees at most p copies of an exactly (or very nearly)
+    # degenerate eigenvalue; further copies come only from rounding. When a cluster of p or more
+    # found copies is followed by larger found eigenvalues, copies may be missing below them:
+    # restart with the converged vectors locked and a fresh random block one larger than the
+    # cluster, asking for one pair more, until no such cluster is left.
+    solves, iterations = res.n_solves, res.iterations
+    for _ in range(4):
+        c = _inner_cluster_size(res.values, scale)
+        if c < max(p, 2):
+            break
+        p = c + 1
+        m = k + p * max(2, -(-(ncv - k) // p))
+        if m + p > n:
+            break
+        start = _start_block(None, n, p, dtype, rng)
+        theta = 1.0 / (res.values - sigma)
+        locked = (np.ascontiguousarray(res.vectors.T), theta)
+        more = _lanczos(A, B, k + 1, sigma, factor, start, m, p, tol, maxiter, dtype, rng, scale,
+                        locked=locked)
+        solves += more.n_solves
+        iterations += more.iterations
+        res = EigenResult(more.values[:k], more.vectors[:, :k], more.residuals[:k], iterations,
+                          solves, sigma, "lanczos")
+    return res
+
+
+#: Found eigenvalues closer than this (relative) count as one cluster for the multiplicity check.
+CLUSTER_RTOL = 1e-4
+
+
+def _inner_cluster_size(values: np.ndarray, scale: float) -> int:
+    """Size of the largest cluster of (nearly) equal values that is not at the top end."""
+    lam = np.asarray(values)
+    if lam.size < 2:
+        return 1
+    close = np.diff(lam) <= CLUSTER_RTOL * np.maximum(np.abs(lam[1:]), scale)
+    # cluster ids: a new cluster starts wherever two neighbours are not close
+    ids = np.concatenate([[0], np.cumsum(~close)])
+    sizes = np.bincount(ids)
+    inner = sizes[: ids[-1]]  # the cluster containing the largest value cannot lose copies
+    return int(inner.max()) if inner.size else 1
 
 
 def _lanczos(
@@ -684,8 +764,12 @@ def _lanczos(
     dtype: type,
     rng: np.random.Generator,
     scale: float,
+    locked: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> EigenResult:
     """Thick-restart block Lanczos on C = M^{-1} B in the B inner product.
+
+    ``locked`` = (X (q, n) rows, theta (q,)): converged eigenvectors to start from as if they were
+    kept Ritz vectors of a previous cycle (``start`` is then made B-orthogonal to them).
 
     Invariant (columns of V^T are the basis vectors, stored as rows so each is contiguous):
     V[:j + p] is B-orthonormal and C V[:j]^T = V[:j + p]^T T[:j + p, :j], with T Hermitian
@@ -700,8 +784,11 @@ def _lanczos(
     chunk = 8192
 
     def bmul(W: np.ndarray) -> np.ndarray:
-        """B applied to the rows of W, as rows."""
-        return np.ascontiguousarray((B @ W.T).T)
+        """B applied to the rows of W, as rows (row by row: no transposed copies)."""
+        out = np.empty_like(W)
+        for a in range(W.shape[0]):
+            out[a] = B @ W[a]
+        return out
 
     def coefficients(BW: np.ndarray, j: int) -> np.ndarray:
         """H[a, b] = <V[a], W[b]>_B for a < j, given the rows of B W."""
@@ -799,8 +886,10 @@ def _lanczos(
 
     def estimate(theta: np.ndarray, S: np.ndarray, kk: int, jj: int) -> np.ndarray:
         Vr = V[jj : jj + p]
-        MV = np.asarray(A @ Vr.T) - sigma * np.asarray(B @ Vr.T)
-        G = np.conj(MV.T) @ MV
+        MV = np.empty_like(Vr)
+        for a in range(p):
+            MV[a] = A @ Vr[a] - sigma * (B @ Vr[a])
+        G = np.conj(MV) @ MV.T
         Sk = S[:, :kk]
         num = np.sqrt(np.maximum(np.real(np.sum(np.conj(Sk) * (G @ Sk), axis=0)), 0.0))
         lam = sigma + 1.0 / theta[:kk]
@@ -810,8 +899,8 @@ def _lanczos(
     def exact(theta: np.ndarray, X: np.ndarray, kk: int, est: np.ndarray, S: np.ndarray):
         nonlocal calib, bx_norm
         lam = sigma + 1.0 / theta[:kk]
-        res = relative_residuals(A, B, lam, X, scale)
-        bx_norm = float(np.linalg.norm(np.asarray(B @ X), axis=0).min())
+        res, nb = _residual_parts(A, B, lam, X, scale)
+        bx_norm = float(nb.min())
         open_ = (res > tol) & (est[:kk] > 0)
         if np.any(open_):
             calib = float(np.clip(calib * np.max(res[open_] / est[:kk][open_]), 1e-2, 1e2))
@@ -822,19 +911,7 @@ def _lanczos(
         )
         return lam, res, stuck
 
-    def finish(lam: np.ndarray, X: np.ndarray, res: np.ndarray, it: int) -> EigenResult:
-        order = np.argsort(lam)
-        return EigenResult(
-            values=lam[order],
-            vectors=np.array(X[:, order]),
-            residuals=res[order],
-            iterations=it,
-            n_solves=n_solves,
-            sigma=sigma,
-            method="lanczos",
-        )
-
-    def fail(lam: np.ndarray, X: np.ndarray, res: np.ndarray, it: int, why: str) -> EigenNoConvergence:
+    def fail(lam: np.ndarray, res: np.ndarray, it: int, why: str) -> EigenNoConvergence:
         good = np.flatnonzero(res <= tol)
         good = good[np.argsort(lam[good])]
         worst = float(res.max()) if res.size else float("nan")
@@ -842,77 +919,98 @@ def _lanczos(
             f"shift-invert Lanczos converged {good.size} of {k} eigenpairs in {it} restart(s) "
             f"({n_solves} solves); worst relative residual {worst:.2e} > tol={tol:.1e}; {why}",
             lam[good],
-            np.array(X[:, good]),
+            np.array(V[good].T),
             res[good],
         )
 
-    # first block
-    Q0, BQ, _r = orthonormalize(start, bmul(start), 0)
-    V[:p] = Q0
     nkeep = 0  # Ritz vectors kept from the previous cycle
+    if locked is not None:
+        nkeep = locked[0].shape[0]
+        V[:nkeep] = locked[0]
+        T[np.arange(nkeep), np.arange(nkeep)] = locked[1]
+        start, Bstart, _h = orthogonalize(start, bmul(start), nkeep)
+        start, Bstart, _h = orthogonalize(start, Bstart, nkeep)
+    # first block
+    Q0, BQ, _r = orthonormalize(start, bmul(start), nkeep)
+    V[nkeep : nkeep + p] = Q0
     n_solves = 0
     it = 0
+    j = nkeep
     while True:
-        for j in range(nkeep, m, p):
-            W = factor.solve(np.ascontiguousarray(BQ.T)).T
-            n_solves += p
-            if not cplx and W.dtype.kind == "c":
-                W = W.real
-            W = np.ascontiguousarray(W, dtype=dtype)
-            # Local block recurrence first (coupling to the current block and, past the kept
-            # Ritz vectors, to the previous one, known from T); the full re-orthogonalisation
-            # then removes rounding-level components only, so one pass is nearly always enough.
-            Hloc = np.zeros((j + p, p), dtype=dtype)
-            Hloc[j:] = np.conj(BQ) @ W.T
-            if j > nkeep:
-                Hloc[j - p : j] = np.conj(T[j : j + p, j - p : j].T)
-            lo = j - p if j > nkeep else j
-            W = W - Hloc[lo:].T @ V[lo : j + p]
-            W, BW, H = orthogonalize(W, bmul(W), j + p)
-            T[: j + p, j : j + p] = H + Hloc
-            Qn, BQ, R = orthonormalize(W, BW, j + p)
-            V[j + p : j + 2 * p] = Qn
-            T[j + p : j + 2 * p, j : j + p] = R
-            jj = j + p
-            if jj < m and jj >= k + p and (jj - nkeep) % check_step == 0:
-                theta, Y, S, kk = ritz(jj)
-                if kk < k:
-                    continue
-                est = estimate(theta, S, kk, jj)
-                if np.all(est <= tol):
-                    Xr = np.ascontiguousarray(Y[:, :kk].T) @ V[:jj]
-                    lam, res, stuck = exact(theta, Xr.T, kk, est, S)
-                    if np.all(res <= tol):
-                        return finish(lam, Xr.T, res, it)
-                    if stuck:
-                        raise fail(lam, Xr.T, res, it, "the residuals stopped at the rounding "
-                                   "floor; ask for a larger tol")
-        it += 1
-        theta, Y, S, kk = ritz(m)
-        est = estimate(theta, S, kk, m) if kk else np.zeros(0)
+        # expand the block V[j:j+p]
+        W = factor.solve(np.ascontiguousarray(BQ.T)).T
+        n_solves += p
+        if not cplx and W.dtype.kind == "c":
+            W = W.real
+        W = np.ascontiguousarray(W, dtype=dtype)
+        # Local block recurrence first (coupling to the current block and, past the kept Ritz
+        # vectors, to the previous one, known from T); the full re-orthogonalisation then
+        # removes rounding-level components only, so one pass is nearly always enough.
+        Hloc = np.zeros((j + p, p), dtype=dtype)
+        Hloc[j:] = np.conj(BQ) @ W.T
+        if j > nkeep:
+            Hloc[j - p : j] = np.conj(T[j : j + p, j - p : j].T)
+        lo = j - p if j > nkeep else j
+        W = W - Hloc[lo:].T @ V[lo : j + p]
+        W, BW, H = orthogonalize(W, bmul(W), j + p)
+        T[: j + p, j : j + p] = H + Hloc
+        Qn, BQ, R = orthonormalize(W, BW, j + p)
+        V[j + p : j + 2 * p] = Qn
+        T[j + p : j + 2 * p, j : j + p] = R
+        j += p
+        full = j == m
+        if not full and (j < k + p or (j - nkeep) % check_step):
+            continue
+        # checkpoint: Ritz pairs of V[:j] and cheap estimates of their pencil residuals
+        theta, Y, S, kk = ritz(j)
+        est = estimate(theta, S, kk, j) if kk else np.zeros(0)
+        ready = kk == k and bool(np.all(est <= tol))
+        if not (full or ready):
+            continue
+        if full:
+            it += 1
+        # thick restart: rotate V[:keep] to the leading Ritz vectors (in place, by column
+        # chunks); keep k plus up to half the free space (more as pairs converge), with
+        # m - keep a whole number of blocks
         nconv_est = int(np.count_nonzero(est <= tol))
-        # keep k Ritz vectors plus up to half the free space (more as pairs converge), with
-        # m - keep a multiple of the block size
         target = max(kk, min(m - p, k + min(nconv_est, (m - k) // 2)))
         keep = m - p * ((m - target + p - 1) // p)
         if keep < kk:
             keep += p
+        keep = min(keep, j)
         Yk = np.ascontiguousarray(Y[:, :keep].T)
         for c0 in range(0, n, chunk):
-            V[:keep, c0 : c0 + chunk] = Yk @ V[:m, c0 : c0 + chunk]
-        X = V[:kk].T
-        lam, res, stuck = exact(theta, X, kk, est, S)
-        if kk == k and np.all(res <= tol):
-            return finish(lam, X, res, it)
-        if stuck:
-            raise fail(lam, X, res, it, "the residuals stopped at the rounding floor; ask for a "
-                       "larger tol")
-        if it >= maxiter:
-            raise fail(lam, X, res, it, f"raise maxiter or ncv (ncv={m})")
-        # thick restart: the kept Ritz vectors, then the last block of Lanczos vectors
-        V[keep : keep + p] = V[m : m + p]
-        BQ = bmul(V[keep : keep + p])
+            V[:keep, c0 : c0 + chunk] = Yk @ V[:j, c0 : c0 + chunk]
+        lam = sigma + 1.0 / theta[:kk]
+        if ready or it >= maxiter:
+            lam, res, stuck = exact(theta, V[:kk].T, kk, est, S)
+            if kk == k and np.all(res <= tol):
+                break
+            if stuck:
+                raise fail(lam, res, it, "the residuals stopped at the rounding floor; ask for "
+                           "a larger tol")
+            if it >= maxiter:
+                raise fail(lam, res, it, f"raise maxiter or ncv (ncv={m})")
+        # continue from the kept Ritz vectors and the last block
+        if keep < j:
+            V[keep : keep + p] = V[j : j + p]
         T[:] = 0
         T[np.arange(keep), np.arange(keep)] = theta[:keep]
         T[keep : keep + p, :keep] = S[:, :keep]
         nkeep = keep
+        j = keep
+    # Return the first kk rows of V without a second (n, k) array: theta is descending, so the
+    # rows are already in ascending eigenvalue order; shrink V in place and hand out its
+    # transpose.
+    del W, BW, Qn, Q0, BQ
+    V = V[:kk].copy() if not V.flags.owndata else V
+    V.resize((kk, n), refcheck=False)
+    return EigenResult(
+        values=lam,
+        vectors=V.T,
+        residuals=res,
+        iterations=it,
+        n_solves=n_solves,
+        sigma=sigma,
+        method="lanczos",
+    )

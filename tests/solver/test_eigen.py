@@ -144,12 +144,24 @@ def test_degenerate_eigenvalues_come_with_full_multiplicity():
     assert idx.size == A.shape[0]
     # multiplicities 1, 4, 4, 4, 8, ...: a block at least as large as the multiplicity finds
     # every copy (a Krylov method cannot tell copies apart beyond its block size)
-    for k, p in ((13, 4), (21, 8)):
+    # ... and a smaller block is completed by the locked restart
+    for k, p in ((13, 4), (21, 8), (21, 1), (21, 3)):
         res = shift_invert_eigsh(A, B, k, method="lanczos", block_size=p)
         np.testing.assert_allclose(res.values, exact[:k], rtol=1e-9, atol=1e-12)
         _, counts = np.unique(np.round(res.values, 8), return_counts=True)
         _, counts_exact = np.unique(np.round(exact[:k], 8), return_counts=True)
         np.testing.assert_array_equal(counts, counts_exact)
+
+
+def test_inner_cluster_size():
+    f = eigen._inner_cluster_size
+    assert f(np.array([0.0, 1.0, 2.0]), 1.0) == 1
+    assert f(np.array([0.0, 1.0, 1.0 + 1e-9, 1.0 - 1e-9 + 1e-9, 2.0]), 1.0) == 3
+    # the cluster at the top end cannot hide copies below the largest value: not counted
+    assert f(np.array([0.0, 1.0, 2.0, 2.0, 2.0]), 1.0) == 1
+    # relative closeness, with the scale as floor for values near zero
+    assert f(np.array([0.0, 1e-13, 1.0]), 1.0) == 2
+    assert f(np.array([1e6, 1e6 + 1.0, 2e6]), 1.0) == 2
 
 
 def test_zero_eigenvalue_of_a_closed_surface_is_accurate(pencils):
@@ -431,6 +443,12 @@ def test_factor_is_reused_by_the_eigensolver(pencils, references):
     np.testing.assert_allclose(res.values, references["cut"][0][:10], rtol=1e-9)
     with pytest.raises(ValueError, match="order"):
         shift_invert_eigsh(A[:-1, :-1], B[:-1, :-1], 3, sigma=sigma, factor=F, method="lanczos")
+    Ar, Br = pencils["real"]
+    with pytest.raises(ValueError, match="complex"):
+        shift_invert_eigsh(Ar, Br, 3, sigma=sigma, factor=F, method="lanczos")
+    Fr = factorize((Ar - sigma * Br).tocsr())
+    with pytest.raises(ValueError, match="real"):
+        shift_invert_eigsh(A, B, 3, sigma=sigma, factor=Fr, method="lanczos")
 
 
 def test_superlu_fallback_without_cholespy(pencils, references, monkeypatch):
