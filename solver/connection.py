@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
-from .cuts import Cut
+from .cuts import Cut, validate_cuts
 
 if TYPE_CHECKING:  # pragma: no cover
     from .mesh import SurfaceMesh
@@ -101,18 +101,6 @@ def _gather_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     total = int(counts.sum())
     offsets = np.repeat(np.cumsum(counts) - counts, counts)
     return np.repeat(starts, counts) + (np.arange(total) - offsets)
-
-
-def _check_cuts(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> list[Cut]:
-    out = list(cuts)
-    for k, c in enumerate(out):
-        if not isinstance(c, Cut):
-            raise TypeError(f"cuts[{k}] is a {type(c).__name__}, expected solver.cuts.Cut")
-        try:
-            c.validate(mesh)
-        except ValueError as err:
-            raise ValueError(f"cut {k}: {err}") from None
-    return out
 
 
 class _MeshTopology:
@@ -256,7 +244,7 @@ def cut_sides(mesh: SurfaceMesh, cuts: Sequence[Cut], order: int = 1) -> CutSide
     """
     if order not in (1, 2):
         raise ValueError(f"element order must be 1 or 2, got {order!r}")
-    cl = _check_cuts(mesh, cuts)
+    cl = list(validate_cuts(mesh, cuts))
     topo = _MeshTopology(mesh)
     parts = [_cut_windings(topo, c, k, order) for k, c in enumerate(cl)]
     ids = [np.full(p[0].size, k, dtype=np.int64) for k, p in enumerate(parts)]

@@ -12,6 +12,7 @@ applied on the right side.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -88,3 +89,20 @@ class Cut:
                     f"arc joins boundary loop {a} to itself; an arc must join two different "
                     "boundary loops"
                 )
+
+
+def validate_cuts(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> tuple[Cut, ...]:
+    """Check every cut against ``mesh`` (see :meth:`Cut.validate`); errors name the cut index.
+
+    Raises ``TypeError`` for an entry that is not a :class:`Cut`, ``ValueError`` for a cut that
+    does not run along the mesh's edges or an arc that does not join two boundary loops.
+    """
+    out = tuple(cuts)
+    for k, c in enumerate(out):
+        if not isinstance(c, Cut):
+            raise TypeError(f"cuts[{k}] is a {type(c).__name__}, expected solver.Cut")
+        try:
+            c.validate(mesh)
+        except ValueError as err:
+            raise ValueError(f"cut {k}: {err}") from None
+    return out

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import connection, fem
-from .cuts import Cut
+from .cuts import Cut, validate_cuts
 from .mesh import SurfaceMesh
 
 BOUNDARY_CONDITIONS = ("neumann", "dirichlet")
@@ -33,19 +33,6 @@ def check_boundary(boundary: Any) -> str:
             f"boundary must be 'neumann' or 'dirichlet', got {boundary!r}"
         )
     return str(boundary)
-
-
-def check_cuts(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> tuple[Cut, ...]:
-    out = []
-    for i, c in enumerate(cuts):
-        if not isinstance(c, Cut):
-            raise ValueError(f"cut {i} is a {type(c).__name__}, expected solver.Cut")
-        try:
-            c.validate(mesh)
-        except ValueError as exc:
-            raise ValueError(f"cut {i}: {exc}") from None
-        out.append(c)
-    return tuple(out)
 
 
 def check_phases(phases: Any, n_cuts: int) -> np.ndarray:
@@ -89,7 +76,7 @@ class BundleOperator:
         self.mesh = mesh
         self.order = check_order(order)
         self.boundary = check_boundary(boundary)
-        self.cuts = check_cuts(mesh, cuts)
+        self.cuts = validate_cuts(mesh, cuts)
         if self.order == 1:
             K, M = fem.p1_element_matrices(mesh.vertices, mesh.faces)
             self.n_nodes = mesh.n_vertices
