@@ -152,6 +152,44 @@ def _upsert(s: Session, model: type, key: dict[str, Any], values: dict[str, Any]
         s.execute(insert(table).values(**key, **values))
 
 
+def write_results(
+    s: Session,
+    mesh_id: str,
+    config_hash: str,
+    collection: str,
+    vectors: dict[str, np.ndarray],
+    spectrum_text: str,
+    now: datetime,
+) -> None:
+    """Upsert the descriptors and spectrum of ``mesh_id`` under ``config_hash`` inside a write
+    transaction, stamping the descriptors with a fresh sequence number of ``collection``.
+
+    ``vectors`` maps kind -> contiguous little-endian float32 (dim,) array, already checked;
+    ``spectrum_text`` is the JSON text of ``Descriptor.spectrum_json()``.
+    """
+    seq = bump_collection(s, collection)
+    for kind, v in vectors.items():
+        _upsert(
+            s,
+            DescriptorRow,
+            {"mesh_id": mesh_id, "kind": kind, "config_hash": config_hash},
+            {
+                "collection": collection,
+                "dim": int(v.size),
+                "vector": v.tobytes(),
+                "seq": seq,
+                "created_at": now,
+                "updated_at": now,
+            },
+        )
+    _upsert(
+        s,
+        SpectrumRow,
+        {"mesh_id": mesh_id, "config_hash": config_hash},
+        {"data": spectrum_text, "created_at": now, "updated_at": now},
+    )
+
+
 # -- claiming --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ClaimedJob:
@@ -326,6 +364,17 @@ def _set_mesh_status(s: Session, mesh_id: str, status: str, now: datetime) -> No
 
 
 # -- finishing -------------------------------------------------------------------------------
+def _end_lease(s: Session, job: ClaimedJob, now: datetime, **values: Any) -> bool:
+    """Clear the lease of ``job`` and set ``values`` on it, if it is still running under our
+    lease token; True when the row was updated."""
+    res = s.execute(
+        update(Job)
+        .where(Job.id == job.id, Job.lease_token == job.token, Job.status == RUNNING)
+        .values(lease_owner=None, lease_token=None, lease_expires_at=None, updated_at=now, **values)
+    )
+    return res.rowcount == 1  # type: ignore[attr-defined]
+
+
 def complete_job(
     engine: Engine,
     job: ClaimedJob,
@@ -358,46 +407,14 @@ def complete_job(
     def tx() -> bool:
         now = utcnow()
         with write_session(engine) as s:
-            res = s.execute(
-                update(Job)
-                .where(Job.id == job.id, Job.lease_token == job.token, Job.status == RUNNING)
-                .values(
-                    status=DONE,
-                    lease_owner=None,
-                    lease_token=None,
-                    lease_expires_at=None,
-                    error_code=None,
-                    error_message=None,
-                    updated_at=now,
-                    finished_at=now,
-                )
-            )
-            if res.rowcount != 1:  # type: ignore[attr-defined]
+            if not _end_lease(
+                s, job, now, status=DONE, error_code=None, error_message=None, finished_at=now
+            ):
                 return False
             collection = s.execute(
                 select(Mesh.collection).where(Mesh.id == job.mesh_id)
             ).scalar_one()
-            seq = bump_collection(s, collection)
-            for kind, v in prepared.items():
-                _upsert(
-                    s,
-                    DescriptorRow,
-                    {"mesh_id": job.mesh_id, "kind": kind, "config_hash": job.config_hash},
-                    {
-                        "collection": collection,
-                        "dim": int(v.size),
-                        "vector": v.tobytes(),
-                        "seq": seq,
-                        "created_at": now,
-                        "updated_at": now,
-                    },
-                )
-            _upsert(
-                s,
-                SpectrumRow,
-                {"mesh_id": job.mesh_id, "config_hash": job.config_hash},
-                {"data": spectrum_text, "created_at": now, "updated_at": now},
-            )
+            write_results(s, job.mesh_id, job.config_hash, collection, prepared, spectrum_text, now)
             _set_mesh_status(s, job.mesh_id, DONE, now)
             return True
 
@@ -459,19 +476,7 @@ def release_job(engine: Engine, job: ClaimedJob) -> bool:
     def tx() -> bool:
         now = utcnow()
         with write_session(engine) as s:
-            res = s.execute(
-                update(Job)
-                .where(Job.id == job.id, Job.lease_token == job.token, Job.status == RUNNING)
-                .values(
-                    status=QUEUED,
-                    attempts=Job.attempts - 1,
-                    lease_owner=None,
-                    lease_token=None,
-                    lease_expires_at=None,
-                    updated_at=now,
-                )
-            )
-            if res.rowcount != 1:  # type: ignore[attr-defined]
+            if not _end_lease(s, job, now, status=QUEUED, attempts=Job.attempts - 1):
                 return False
             _set_mesh_status(s, job.mesh_id, QUEUED, now)
             return True

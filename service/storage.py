@@ -36,6 +36,7 @@ from service.jobs import (
     ensure_config,
     new_id,
     retry_conflicts,
+    write_results,
 )
 from service.models import (
     COLLECTION_LEN,
@@ -235,6 +236,61 @@ def _check_topology(topology: Any) -> dict[str, Any]:
     return out
 
 
+def _check_mesh_input(
+    data: Any, fmt: Any, name: Any, label: Any, collection: Any, topology: Any
+) -> tuple[bytes, str, str | None, str, dict[str, Any]]:
+    """Validate the arguments describing a new mesh (as :meth:`Storage.add_mesh` takes them).
+
+    Returns ``(data, name, label, collection, topology)`` normalised; raises
+    :class:`StorageError` ``invalid_request`` (422) naming the bad argument.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) == 0:
+        raise StorageError("invalid_request", "mesh data must be non-empty bytes", 422)
+    data = bytes(data)
+    if fmt not in FORMATS:
+        raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
+    name = _check_text("name", name, NAME_LEN)
+    label = _check_text("label", label, NAME_LEN, optional=True)
+    collection = check_collection(collection)
+    topo = _check_topology(topology)
+    return data, name, label, collection, topo  # type: ignore[return-value]
+
+
+def _new_mesh(
+    s: Any,
+    data: bytes,
+    sha: str,
+    fmt: str,
+    name: str,
+    label: str | None,
+    collection: str,
+    topo: dict[str, Any],
+    status: str,
+    now: datetime,
+) -> Mesh:
+    """Insert a mesh row (and its blob if new, and its collection if new) inside a write
+    transaction ``s``; the row is flushed so its id is usable."""
+    if s.get(Blob, sha) is None:
+        s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
+    ensure_collection(s, collection)
+    mesh = Mesh(
+        id=new_id(),
+        name=name,
+        label=label,
+        collection=collection,
+        sha256=sha,
+        format=fmt,
+        size_bytes=len(data),
+        status=status,
+        created_at=now,
+        updated_at=now,
+        **topo,
+    )
+    s.add(mesh)
+    s.flush()
+    return mesh
+
+
 class Storage:
     """Database access for the service.
 
@@ -300,15 +356,9 @@ class Storage:
         -------
         (MeshRecord, job_id, created)
         """
-        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) == 0:
-            raise StorageError("invalid_request", "mesh data must be non-empty bytes", 422)
-        data = bytes(data)
-        if fmt not in FORMATS:
-            raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
-        name = _check_text("name", name, NAME_LEN)  # type: ignore[assignment]
-        label = _check_text("label", label, NAME_LEN, optional=True)
-        collection = check_collection(collection)
-        topo = _check_topology(topology)
+        data, name, label, collection, topo = _check_mesh_input(
+            data, fmt, name, label, collection, topology
+        )
         sha = hashlib.sha256(data).hexdigest()
 
         def tx() -> tuple[MeshRecord, str, bool]:
@@ -322,24 +372,7 @@ class Storage:
                 if found is not None:
                     mesh, job_id = found
                     return _mesh_record(mesh, job_id), job_id, False
-                if s.get(Blob, sha) is None:
-                    s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
-                ensure_collection(s, collection)
-                mesh = Mesh(
-                    id=new_id(),
-                    name=name,
-                    label=label,
-                    collection=collection,
-                    sha256=sha,
-                    format=fmt,
-                    size_bytes=len(data),
-                    status=QUEUED,
-                    created_at=now,
-                    updated_at=now,
-                    **topo,
-                )
-                s.add(mesh)
-                s.flush()
+                mesh = _new_mesh(s, data, sha, fmt, name, label, collection, topo, QUEUED, now)
                 job_id = enqueue(s, mesh.id, self.config_hash)
                 return _mesh_record(mesh, job_id), job_id, True
 
@@ -630,18 +663,11 @@ class Storage:
         (MeshRecord, created)
             ``created`` is False when the mesh row already existed.
         """
-        from service import jobs as _jobs
         from service.models import RUNNING
 
-        if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) == 0:
-            raise StorageError("invalid_request", "mesh data must be non-empty bytes", 422)
-        data = bytes(data)
-        if fmt not in FORMATS:
-            raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
-        name = _check_text("name", name, NAME_LEN)  # type: ignore[assignment]
-        label = _check_text("label", label, NAME_LEN, optional=True)
-        collection = check_collection(collection)
-        topo = _check_topology(topology)
+        data, name, label, collection, topo = _check_mesh_input(
+            data, fmt, name, label, collection, topology
+        )
         missing = sorted(set(self.config.kinds) - set(vectors))
         if missing:
             raise StorageError(
@@ -666,24 +692,7 @@ class Storage:
                 ).scalar_one_or_none()
                 created = mesh is None
                 if mesh is None:
-                    if s.get(Blob, sha) is None:
-                        s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
-                    ensure_collection(s, collection)
-                    mesh = Mesh(
-                        id=new_id(),
-                        name=name,
-                        label=label,
-                        collection=collection,
-                        sha256=sha,
-                        format=fmt,
-                        size_bytes=len(data),
-                        status=DONE,
-                        created_at=now,
-                        updated_at=now,
-                        **topo,
-                    )
-                    s.add(mesh)
-                    s.flush()
+                    mesh = _new_mesh(s, data, sha, fmt, name, label, collection, topo, DONE, now)
                 mesh_id = mesh.id
                 s.execute(
                     update(Job)
@@ -715,26 +724,8 @@ class Storage:
                         finished_at=now,
                     )
                 )
-                seq = bump_collection(s, collection)
-                for kind, v in prepared.items():
-                    _jobs._upsert(
-                        s,
-                        DescriptorRow,
-                        {"mesh_id": mesh_id, "kind": kind, "config_hash": self.config_hash},
-                        {
-                            "collection": collection,
-                            "dim": int(v.size),
-                            "vector": v.tobytes(),
-                            "seq": seq,
-                            "created_at": now,
-                            "updated_at": now,
-                        },
-                    )
-                _jobs._upsert(
-                    s,
-                    SpectrumRow,
-                    {"mesh_id": mesh_id, "config_hash": self.config_hash},
-                    {"data": spectrum_text, "created_at": now, "updated_at": now},
+                write_results(
+                    s, mesh_id, self.config_hash, collection, prepared, spectrum_text, now
                 )
                 if running is None:
                     mesh.status = DONE
