@@ -243,6 +243,7 @@ class SetResult:
     failed: list[str]
     seconds: float
     overall: dict[str, dict[str, float]]
+    per_class_map: dict[str, dict[str, float]]
 
 
 def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: str | None,
@@ -267,9 +268,12 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     finally:
         storage.close()
     overall = {kind: dict(r.overall) for kind, r in result.results.items()}
+    per_class = {kind: {label: v["map"] for label, v in r.per_class.items()}
+                 for kind, r in result.results.items()}
     return SetResult(name, config_name, cfg_text, result.data.n_meshes,
                      len(set(result.data.labels)),
-                     [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall)
+                     [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall,
+                     per_class)
 
 
 def measure_costs(samples: list[Path], configs: dict[str, str | None],
@@ -358,7 +362,70 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
                 + f" | {cost} | {r.seconds:.0f} s |")
         lines += ["", "s / mesh: " + cost_note + "; index wall time: the set indexed with 2 "
                   "workers on a shared machine (load varies between rows).", ""]
+    lines += findings(results, costs)
     return "\n".join(lines)
+
+
+#: ext_shapedna mAP differences below this are treated as ties when choosing a configuration
+#: (on 30 meshes, one query ranking one mesh differently moves mAP by about this much).
+MAP_TIE = 0.02
+
+
+def findings(results: list[SetResult], costs: dict[str, float] | None) -> list[str]:
+    """Data-driven summary lines, and the configuration the benchmark chooses."""
+    from solver import DescriptorConfig
+
+    letters = {"labelled": "a", "topology": "b", "hard": "c"}
+    out = ["### Findings", ""]
+    for r in results:
+        if r.config_name != "default":
+            continue
+        m = {k: v["map"] for k, v in r.overall.items()}
+        out.append(
+            f"- ({letters.get(r.name, '?')}) {r.name}: ext_shapedna mAP {m['ext_shapedna']:.3f} "
+            f"vs shapedna {m['shapedna']:.3f} ({m['ext_shapedna'] - m['shapedna']:+.3f}); "
+            f"ext_hks {m['ext_hks']:.3f} vs hks {m['hks']:.3f} ({m['ext_hks'] - m['hks']:+.3f}).")
+    out.append("- A closed genus-0 surface has no cut, so its extended vectors repeat the phase-0 "
+               "spectrum (the padding of missing generators) and rank like the plain ones; in (a) "
+               "only the horse (two boundary loops, one arc) has a phase family. The E-measure "
+               "stays low by definition: it looks 32 deep into classes of 2 to 12 meshes.")
+    compared = {r.config_name for r in results if r.config_name != "default"}
+    if not compared or not costs:
+        return out + [""]
+    by_set: dict[str, dict[str, float]] = {}
+    for r in results:
+        by_set.setdefault(r.name, {})[r.config_name] = r.overall["ext_shapedna"]["map"]
+    eligible = []
+    for name in ["default", *sorted(compared)]:
+        scores = [(s, v[name], max(v.values())) for s, v in by_set.items() if name in v]
+        if name in costs and all(x >= best - MAP_TIE for _s, x, best in scores):
+            eligible.append(name)
+    chosen = min(eligible, key=lambda n: costs[n]) if eligible else "default"
+    cfg = {k: getattr(DescriptorConfig(), k) for k in ("k", "steps", "generators")}
+    out.append(
+        f"- Choice of the default: among the configurations whose ext_shapedna mAP is within "
+        f"{MAP_TIE} of the best on every set they ran on ({', '.join(eligible) or 'none'}), the "
+        f"cheapest per describe() is **{chosen}**"
+        + (" -- the documented default." if chosen == "default" else
+           f" ({costs[chosen]:.1f} s vs {costs['default']:.1f} s per mesh for the default "
+           f"k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']}). The benchmark does not "
+           "favour the current default; changing `DescriptorConfig()` changes every config "
+           "hash, so stored descriptors would be recomputed."))
+    hard = {r.config_name: r for r in results if r.name == "hard"}
+    if "k30-s5-G1" in hard and "default" in hard:
+        one, two = (hard[c].per_class_map["ext_shapedna"] for c in ("k30-s5-G1", "default"))
+        worse = [f"{c} {one[c]:.3f} vs {two[c]:.3f}" for c in sorted(two)
+                 if c in one and one[c] < two[c] - MAP_TIE]
+        h = by_set["hard"]
+        out.append(f"- One phase family (G=1) on (c): ext_shapedna mAP {h['k30-s5-G1']:.3f} vs "
+                   f"{h['default']:.3f} with two; per class it loses on "
+                   f"{'; '.join(worse) or 'no class'} (a handle has two loops, around its tube "
+                   "and through it, and G=1 sweeps the phase across one of them only).")
+    if "k30-s9-G3" in hard and "k30-s9-G3" in costs:
+        out.append(f"- Finer phase sampling with a third family (k30-s9-G3): "
+                   f"{by_set['hard']['k30-s9-G3']:.3f} on (c) at "
+                   f"{costs['k30-s9-G3'] / costs['default']:.1f}x the cost of the default.")
+    return out + [""]
 
 
 def update_readme(path: Path, section: str) -> None:
@@ -442,6 +509,9 @@ def main(argv: list[str] | None = None) -> int:
                      time.monotonic() - started, costs, cost_note)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "retrieval.md").write_text(section + "\n")
+    (args.out / "results.json").write_text(json.dumps(
+        {"results": [r.__dict__ for r in results], "costs": costs, "cost_note": cost_note,
+         "skipped": skipped}, indent=2) + "\n")
     print("\n" + section)
     if args.readme:
         update_readme(args.readme, section)
