@@ -53,6 +53,7 @@ from service.models import (
 )
 from service.neighbors import Neighbor, NeighborIndex
 from service.settings import Settings
+from service.topology import TOPOLOGY_KEYS, topology_dict
 
 __all__ = [
     "JobRecord",
@@ -65,15 +66,6 @@ __all__ = [
 
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
 _COLLECTION_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-TOPOLOGY_KEYS = (
-    "n_vertices",
-    "n_faces",
-    "genus",
-    "n_boundaries",
-    "n_components",
-    "euler_characteristic",
-    "area",
-)
 FORMATS = ("obj", "ply", "stl", "off")
 MAX_K = 1000
 MAX_LIST = 1000
@@ -164,15 +156,7 @@ def _mesh_record(m: Mesh, job_id: str | None) -> MeshRecord:
         size_bytes=int(m.size_bytes),
         created_at=_iso(m.created_at),
         status=m.status,
-        topology={
-            "n_vertices": int(m.n_vertices),
-            "n_faces": int(m.n_faces),
-            "genus": int(m.genus),
-            "n_boundaries": int(m.n_boundaries),
-            "n_components": int(m.n_components),
-            "euler_characteristic": int(m.euler_characteristic),
-            "area": float(m.area),
-        },
+        topology=topology_dict(m),
         job_id=job_id,
     )
 

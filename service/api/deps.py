@@ -24,6 +24,7 @@ from service.schemas import (
     Topology,
 )
 from service.settings import Settings, get_settings
+from service.topology import topology_dict
 
 __all__ = [
     "SearchLimits",
@@ -220,19 +221,6 @@ def require_done(record: Any) -> None:
     raise ApiError(409, "not_ready",
                    f"the descriptors of mesh {record.id} are not computed yet (status "
                    f"{record.status!r}); poll GET /v1/jobs/{record.job_id} until it is 'done'")
-
-
-def topology_dict(mesh: Any) -> dict[str, Any]:
-    """Topology of a ``SurfaceMesh`` as stored with the record."""
-    return {
-        "n_vertices": int(mesh.n_vertices),
-        "n_faces": int(mesh.n_faces),
-        "genus": int(mesh.genus),
-        "n_boundaries": int(mesh.n_boundaries),
-        "n_components": int(mesh.n_components),
-        "euler_characteristic": int(mesh.euler_characteristic),
-        "area": float(mesh.area),
-    }
 
 
 def mesh_out(record: Any) -> MeshOut:
