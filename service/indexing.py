@@ -384,20 +384,9 @@ def _local_worker_main(conn: Any, known: frozenset[str]) -> None:
     os.environ.update(BLAS_ENV)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the writer decides when to stop
     from service import compute  # noqa: F401  (import the solver before saying ready)
+    from service.worker import serve_requests
 
-    conn.send("ready")
-    while True:
-        try:
-            task = conn.recv()
-        except (EOFError, OSError):
-            return
-        if task is None:
-            return
-        result = compute_task(task, known)
-        try:
-            conn.send(result)
-        except (BrokenPipeError, OSError):
-            return
+    serve_requests(conn, "ready", lambda task: compute_task(task, known))
 
 
 def _describe_exit(exitcode: int | None) -> str:

@@ -124,6 +124,25 @@ def _compute_one(req: tuple[Any, ...], settings: Settings) -> tuple[Any, ...]:
         return ("error", "compute_failed", f"{type(exc).__name__}: {exc}")
 
 
+def serve_requests(conn: Any, ready: Any, handle: Callable[[Any], Any]) -> None:
+    """Request loop of a computing child process: send ``ready`` over the pipe ``conn``, then
+    answer each request received with ``handle(request)`` until ``None`` arrives or the pipe
+    closes (the parent is gone)."""
+    conn.send(ready)
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if req is None:
+            return
+        result = handle(req)
+        try:
+            conn.send(result)
+        except (BrokenPipeError, OSError):
+            return
+
+
 def _compute_main(conn: Any, settings_dump: dict[str, Any]) -> None:
     """Entry point of the computing process."""
     os.environ.update(BLAS_ENV)
@@ -139,19 +158,7 @@ def _compute_main(conn: Any, settings_dump: dict[str, Any]) -> None:
             log.warning("cannot limit the computing process memory: %s", exc)
     from service import compute  # noqa: F401  (import the solver before saying ready)
 
-    conn.send(("ready", os.getpid()))
-    while True:
-        try:
-            req = conn.recv()
-        except (EOFError, OSError):
-            return  # the worker is gone
-        if req is None:
-            return
-        result = _compute_one(req, settings)
-        try:
-            conn.send(result)
-        except (BrokenPipeError, OSError):
-            return
+    serve_requests(conn, ("ready", os.getpid()), lambda req: _compute_one(req, settings))
 
 
 @dataclass(frozen=True)
