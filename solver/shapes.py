@@ -42,6 +42,7 @@ __all__ = [
     "flat_torus_r4_projection",
     "genus_surface",
     "implicit_surface",
+    "kuhn_tets",
     "marching_tetrahedra",
     "pair_of_pants",
     "permute",
@@ -731,10 +732,27 @@ def _marching_table() -> tuple[Array, Array]:
 _CYCLES, _CYCLE_SIZES = _marching_table()
 
 
-def _kuhn_tets() -> Array:
-    """The 6 tetrahedra of the Kuhn (Freudenthal) split of the unit cube as corner offsets
-    (6, 4, 3), all positively oriented. The split is translation invariant, so neighbouring cubes
-    agree on their shared faces."""
+def kuhn_tets(swap: tuple[int, int] = (1, 2)) -> Array:
+    """The 6 tetrahedra of the Kuhn (Freudenthal) split of the unit cube as corner offsets.
+
+    Tetrahedron ``t`` walks from corner (0, 0, 0) to (1, 1, 1) one axis step at a time, the axes
+    in the ``t``-th permutation of (0, 1, 2) in lexicographic order. The split is translation
+    invariant, so neighbouring cubes agree on their shared faces.
+
+    Parameters
+    ----------
+    swap : (2,) int
+        The two corners exchanged in a negatively oriented walk to orient it positively (this only
+        fixes the corner order within those tetrahedra).
+
+    Returns
+    -------
+    (6, 4, 3) int64
+        Corner offsets, every tetrahedron positively oriented.
+    """
+    i, j = swap
+    fix = np.arange(4)
+    fix[[i, j]] = fix[[j, i]]
     tets = []
     for perm in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]):
         p = np.zeros((4, 3), dtype=np.int64)
@@ -742,12 +760,12 @@ def _kuhn_tets() -> Array:
             p[k + 1] = p[k]
             p[k + 1, axis] += 1
         if np.linalg.det((p[1:] - p[0]).astype(float)) < 0:
-            p = p[[0, 2, 1, 3]]
+            p = p[fix]
         tets.append(p)
     return np.array(tets)
 
 
-_KUHN = _kuhn_tets()
+_KUHN = kuhn_tets()
 
 
 def _grid_spec(bounds: ArrayLike, resolution: int | tuple[int, int, int]) -> tuple[Array, Array, Array]:

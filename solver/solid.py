@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from . import eigen, fem
 from .discretize import check_boundary, check_phases
 from .mesh import MeshError, SurfaceMesh
+from .shapes import kuhn_tets
 from .solid_homology import check_cocycles, cocycle_basis, generator_surface, zero_surface
 from .spectrum import Spectrum, check_k, rotate_to_reference
 
@@ -832,22 +833,8 @@ def solid_spectrum(
 # shapes
 
 
-def _kuhn_offsets() -> np.ndarray:
-    """(6, 4, 3) corner offsets of the Kuhn (Freudenthal) split of the unit cube; translation
-    invariant, so neighbouring cubes agree on their shared faces."""
-    out = []
-    for perm in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]):
-        p = np.zeros((4, 3), dtype=np.int64)
-        for j, axis in enumerate(perm):
-            p[j + 1] = p[j]
-            p[j + 1, axis] += 1
-        if np.linalg.det((p[1:] - p[0]).astype(float)) < 0:
-            p = p[[1, 0, 2, 3]]
-        out.append(p)
-    return np.array(out)
-
-
-_KUHN = _kuhn_offsets()
+# the tets of a grid cell, oriented by exchanging the first two corners of a negative walk
+_KUHN = kuhn_tets(swap=(0, 1))
 
 
 def _check_cells(cells: Any, periodic: Sequence[bool]) -> np.ndarray:
