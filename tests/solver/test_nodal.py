@@ -20,24 +20,12 @@ from solver.nodal import (
 from solver.spectrum import spectrum
 
 from .analytic import fitted_slope
+from .grids import u_loop, v_loop
 
 RNG = np.random.default_rng(7)
 
 
 # ------------------------------------------------------------------------------------ helpers
-
-
-def grid_id(i: int, j: int, nu: int, nv: int) -> int:
-    return (i % nu) * nv + (j % nv)
-
-
-def u_loop(j: int, nu: int, nv: int) -> Cut:
-    """Grid row j of a periodic grid of solver.shapes: a loop along u."""
-    return Cut(tuple(grid_id(i, j, nu, nv) for i in range(nu)), closed=True)
-
-
-def v_loop(i: int, nu: int, nv: int) -> Cut:
-    return Cut(tuple(grid_id(i, j, nu, nv) for j in range(nv)), closed=True)
 
 
 def square(n: int) -> SurfaceMesh:

@@ -23,23 +23,12 @@ from solver.zeros import (
     isolated_zeros,
 )
 
+from .grids import u_loop, v_loop
+
 RNG = np.random.default_rng(20240611)
 
 
 # ------------------------------------------------------------------------------------ helpers
-
-
-def grid_id(i: int, j: int, nu: int, nv: int) -> int:
-    """Vertex (i, j) of a periodic grid of solver.shapes (torus, flat torus)."""
-    return (i % nu) * nv + (j % nv)
-
-
-def u_loop(j: int, nu: int, nv: int) -> Cut:
-    return Cut(tuple(grid_id(i, j, nu, nv) for i in range(nu)), closed=True)
-
-
-def v_loop(i: int, nu: int, nv: int) -> Cut:
-    return Cut(tuple(grid_id(i, j, nu, nv) for j in range(nv)), closed=True)
 
 
 def complex_xy(mesh: SurfaceMesh) -> np.ndarray:
