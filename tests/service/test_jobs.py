@@ -19,15 +19,7 @@ from service.models import DescriptorRow, Job, SpectrumRow, utcnow
 from service.settings import Settings
 from service.storage import Storage
 
-TOPO = {
-    "n_vertices": 4,
-    "n_faces": 4,
-    "genus": 0,
-    "n_boundaries": 0,
-    "n_components": 1,
-    "euler_characteristic": 2,
-    "area": 1.0,
-}
+from .records import TOPO
 
 
 @pytest.fixture

@@ -18,15 +18,9 @@ from service.models import Base, Blob, DescriptorRow, Job, SpectrumRow
 from service.settings import Settings
 from service.storage import Storage, StorageError
 
-TOPO = {
-    "n_vertices": 4,
-    "n_faces": 4,
-    "genus": 0,
-    "n_boundaries": 0,
-    "n_components": 1,
-    "euler_characteristic": 2,
-    "area": 1.5,
-}
+from . import records
+
+TOPO = {**records.TOPO, "area": 1.5}
 TABLES = {
     "blobs",
     "meshes",
