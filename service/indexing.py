@@ -50,6 +50,11 @@ from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import IO, Any, Protocol
 
+# Environment of local worker processes (the job worker's computing process uses the same): one
+# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes (several
+# threaded BLAS pools on few cores are slower).
+from service.worker import BLAS_ENV, serve_requests
+
 __all__ = [
     "BLAS_ENV",
     "ComputeResult",
@@ -71,15 +76,6 @@ __all__ = [
 #: File name endings picked up when indexing a folder (case-insensitive).
 MESH_SUFFIXES = [".obj", ".ply", ".stl", ".off"]
 
-#: Environment of local worker processes: one thread per BLAS / OpenMP runtime, since the
-#: parallelism comes from the processes (several threaded BLAS pools on few cores are slower).
-BLAS_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "VECLIB_MAXIMUM_THREADS": "1",
-    "NUMEXPR_NUM_THREADS": "1",
-}
 
 #: Longest mesh name stored (``meshes.name``); longer relative paths keep their tail.
 _NAME_LEN = 255
@@ -384,7 +380,6 @@ def _local_worker_main(conn: Any, known: frozenset[str]) -> None:
     os.environ.update(BLAS_ENV)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the writer decides when to stop
     from service import compute  # noqa: F401  (import the solver before saying ready)
-    from service.worker import serve_requests
 
     serve_requests(conn, "ready", lambda task: compute_task(task, known))
 
