@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
@@ -227,7 +227,7 @@ def _residual_parts(
     """Relative residuals and ||B x||_2 per column, a few columns at a time (small temporaries)."""
     res = np.empty(lam.size)
     nb_all = np.empty(lam.size)
-    step = 16
+    step = 8
     for c0 in range(0, lam.size, step):
         Xc = np.ascontiguousarray(X[:, c0 : c0 + step])
         lc = lam[c0 : c0 + step]
@@ -525,7 +525,7 @@ def factorize(
 
 
 def _start_block(
-    v0: np.ndarray | None, n: int, p: int, dtype: type, rng: np.random.Generator
+    v0: np.ndarray | None, n: int, p: int, dtype: Any, rng: np.random.Generator
 ) -> np.ndarray:
     """The first Lanczos block (p, n): v0 (or generic combinations of a block v0), completed by
     seeded random vectors."""
@@ -617,8 +617,8 @@ def shift_invert_eigsh(
     factor : Factor, optional
         A factorisation of ``A - sigma B`` to reuse (``sigma`` must then be given).
     ncv : int, optional
-        Lanczos basis size, default ``max(2 k + 1, k + 20, k + 2 block_size)`` rounded up to a
-        multiple of ``block_size``.
+        Lanczos basis size, default ``max(ceil(1.8 k), k + 20, k + 2 block_size)`` rounded up
+        to a multiple of ``block_size``. Memory: (ncv + block_size) vectors of length n.
     method : {"auto", "lanczos", "dense"}
         ``"auto"`` uses dense ``scipy.linalg.eigh`` for n <= DENSE_MAX_AUTO or when the basis
         would not be smaller than n.
@@ -676,7 +676,9 @@ def shift_invert_eigsh(
         raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
     p = int(block_size)
     if ncv is None:
-        ncv = max(2 * k + 1, k + 20, k + 2 * p)
+        # measured on tori of 10k-160k vertices: about 1.8 k is fastest (fewer vectors to
+        # orthogonalise against, one or two restarts more) and keeps the basis small
+        ncv = max(-(-9 * k // 5), k + 20, k + 2 * p)
     ncv = int(p * -(-int(ncv) // p))  # a whole number of blocks
     use_dense = method == "dense" or (method == "auto" and (n <= DENSE_MAX_AUTO or ncv + p > n))
     if use_dense:
@@ -761,7 +763,7 @@ def _lanczos(
     p: int,
     tol: float,
     maxiter: int,
-    dtype: type,
+    dtype: Any,
     rng: np.random.Generator,
     scale: float,
     locked: tuple[np.ndarray, np.ndarray] | None = None,
@@ -832,8 +834,10 @@ def _lanczos(
             d = np.abs(np.diag(U))
             if d.min() <= 1e-8 * max(d.max(), np.finfo(float).tiny):
                 break
-            W = sla.solve_triangular(U, W, trans="T", lower=False, check_finite=False)
-            BW = sla.solve_triangular(U, BW, trans="T", lower=False, check_finite=False)
+            # rows: W = U^T Q, so Q = U^{-T} W (U is q x q and well conditioned here)
+            Ui_T = sla.solve_triangular(U, np.eye(q, dtype=dtype), check_finite=False).T
+            W = Ui_T @ W
+            BW = Ui_T @ BW
             R = U @ R
         else:
             return W, BW, R
