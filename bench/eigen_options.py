@@ -38,11 +38,11 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 REAL = ["lapy", "arpack+cholmod", "lanczos-p1+cholmod", "lanczos-p2+cholmod",
-        "lanczos-p3+cholmod", "lanczos-p4+cholmod", "lanczos-p4-ncv152+cholmod",
-        "lanczos-p8+cholmod"]
+        "lanczos-p3+cholmod", "lanczos-p4+cholmod", "lanczos-p4-ncv104+cholmod",
+        "lanczos-p4-ncv152+cholmod", "lanczos-p8+cholmod"]
 COMPLEX = ["arpack+superlu", "arpack2n+cholmod", "lanczos-p2+superlu", "lanczos-p2+embedded",
-           "lanczos-p1+lowrank", "lanczos-p2+lowrank", "lanczos-p3+lowrank",
-           "lanczos-p4+lowrank", "sweep-p2"]
+           "lanczos-p1+lowrank", "lanczos-p2+lowrank", "lanczos-p2-ncv102+lowrank",
+           "lanczos-p3+lowrank", "lanczos-p4+lowrank", "sweep-p2"]
 REFERENCE = {"real": "arpack+cholmod", "complex": "arpack+superlu"}
 BETA = 1.5707963267948966
 

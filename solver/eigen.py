@@ -377,9 +377,8 @@ class _LowRankFactor(Factor):
     """M = M0 + U D U^T with a real factored M0 and a dense Hermitian D on s rows (Woodbury).
 
     M^{-1} = M0^{-1} - M0^{-1} U D (I + G D)^{-1} U^T M0^{-1}, G = U^T M0^{-1} U = (M0^{-1})[S, S].
+    Real when D is real (e.g. phase pi on a phase-0 base).
     """
-
-    is_complex = True
 
     def __init__(self, M: sp.csr_matrix, base: _RealFactor, rows: np.ndarray, D: np.ndarray,
                  G: np.ndarray) -> None:
@@ -388,12 +387,14 @@ class _LowRankFactor(Factor):
         self.base = base
         self.rows = rows
         self.D = D
+        self.is_complex = D.dtype.kind == "c"
         self.backend = f"{base.backend}+lowrank(s={rows.size})"
-        cap = np.eye(rows.size, dtype=np.complex128) + G @ D
+        cap = np.eye(rows.size, dtype=D.dtype) + G @ D
         self._cap = sla.lu_factor(cap, check_finite=False)
 
     def _solve2(self, b: np.ndarray) -> np.ndarray:
-        y = self.base._solve2(np.asarray(b, dtype=np.complex128))
+        dt = np.complex128 if (self.is_complex or b.dtype.kind == "c") else np.float64
+        y = self.base._solve2(np.asarray(b, dtype=dt))
         z = sla.lu_solve(self._cap, y[self.rows], check_finite=False)
         corr = np.zeros_like(y)
         corr[self.rows] = self.D @ z
@@ -500,7 +501,7 @@ def factorize(
         key = rows.tobytes()
         if key not in cache:
             cache[key] = _inverse_block(base, rows)
-        Dd = D[rows][:, rows].toarray().astype(np.complex128)
+        Dd = D[rows][:, rows].toarray()
         return _LowRankFactor(Mc, base, rows, Dd, cache[key])
     if Mc.dtype.kind != "c":
         return _real_factor(Mc, backend)

@@ -425,10 +425,19 @@ def test_factorize_with_a_base_reuses_its_inverse_block():
     b = rng.standard_normal(A0.shape[0]) + 1j * rng.standard_normal(A0.shape[0])
     for beta in (0.4, 2.0, np.pi):
         A, B = grid_pencil(30, 24, "cut", beta=beta)
+        if beta == np.pi:  # phase pi: a real pencil, and a real update of the real base
+            A, B = sp.csr_matrix(A.real), sp.csr_matrix(B.real)
         M = (A + 0.01 * B).tocsr()
         F = factorize(M, base=F0)
+        assert F.is_complex == (beta != np.pi)
         x = F.solve(b)
         assert np.linalg.norm(M @ x - b) <= 1e-10 * np.linalg.norm(b)
+        xr = F.solve(b.real)
+        assert xr.dtype == (np.complex128 if F.is_complex else np.float64)
+        assert np.linalg.norm(M @ xr - b.real) <= 1e-10 * np.linalg.norm(b.real)
+        # the eigensolver takes the reused factor
+        res = shift_invert_eigsh(A, B, 8, sigma=-0.01, factor=F, method="lanczos")
+        np.testing.assert_allclose(res.values, dense_eigs(A, B, 8)[0], rtol=1e-9)
     assert len(F0.__dict__["_inverse_blocks"]) == 1
     assert factorize((A0 + 0.01 * B0).tocsr(), base=F0) is F0
     with pytest.raises(ValueError, match="order"):
