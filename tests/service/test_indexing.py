@@ -446,3 +446,36 @@ def test_dask_cluster_gives_the_same_descriptors_as_the_local_pool(indexed, coll
         assert remote[sha].keys() == set(KINDS)
         for kind in KINDS:  # same code, same inputs, one BLAS thread: the same bits
             np.testing.assert_array_equal(remote[sha][kind], local[sha][kind])
+
+
+# -- the storage side of indexing --------------------------------------------------------------
+def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> None:
+    from service.storage import StorageError
+
+    st = Storage(_settings(tmp_path / "s.db"))
+    try:
+        v, f = shapes.cylinder(nu=8, h=1.0)
+        data = mesh_to_bytes(v, f, "obj")
+        topo = parse_mesh(data).mesh.topology()
+        rec, job_id, created = st.add_mesh(data, "obj", name="up.obj", collection="c",
+                                           topology=topo)
+        assert created and st.get_job(job_id).status == "queued"
+        assert st.indexed_sha256s("c") == set()
+        vectors = {k: np.full(n, 0.5) for k, n in st.config.lengths().items()}
+        with pytest.raises(StorageError, match=r"vectors lack the kinds \['ext_hks'\]"):
+            st.store_computed(data, "obj", name="up.obj", collection="c", topology=topo,
+                              vectors={k: x for k, x in vectors.items() if k != "ext_hks"},
+                              spectrum={})
+        again, created = st.store_computed(data, "obj", name="other.obj", label="x",
+                                           collection="c", topology=topo, vectors=vectors,
+                                           spectrum={"eigenvalues": [[0.0]]})
+        assert not created and again.id == rec.id and again.name == "up.obj"
+        assert again.status == "done" and again.job_id != job_id
+        assert st.get_job(job_id).status == "done"  # a worker will not compute it again
+        assert st.job_counts() == {"queued": 0, "running": 0, "done": 2, "failed": 0}
+        assert st.indexed_sha256s("c") == {rec.sha256}
+        assert st.indexed_sha256s("elsewhere") == set()
+        np.testing.assert_array_equal(st.get_descriptor(rec.id, "hks")[0],
+                                      np.full(st.config.lengths()["hks"], 0.5, np.float32))
+    finally:
+        st.close()
