@@ -90,9 +90,12 @@ class DescriptorConfig:
     seed : int
     """
 
-    k: int = 30
+    # Default chosen by the retrieval benchmark (bench/README.md, "Retrieval"): k=20 with the
+    # phases 0, pi/2, pi on the two shortest generators matches k=30 / 5 phases in mAP at less
+    # than half the cost; one family (G=1) loses on one-handle classes.
+    k: int = 20
     plan: str = "families"
-    steps: int = 5
+    steps: int = 3
     generators: int = 2
     roots: int = 2
     order: int = 1
