@@ -289,12 +289,11 @@ class _RealFactor(Factor):
 
     def _solve2(self, b: np.ndarray) -> np.ndarray:
         if b.dtype.kind == "c":
-            r = b.shape[1]
-            rhs = np.empty((self.n, 2 * r))
-            rhs[:, :r] = b.real
-            rhs[:, r:] = b.imag
-            x = self._solve_real(rhs)
-            return x[:, :r] + 1j * x[:, r:]
+            # a C-contiguous complex (n, r) array is the real (n, 2r) array of interleaved real
+            # and imaginary parts: solve for all 2r columns at once, without copies
+            bc = np.ascontiguousarray(b, dtype=np.complex128)
+            x = self._solve_real(bc.view(np.float64))
+            return x.view(np.complex128)
         return self._solve_real(np.ascontiguousarray(b, dtype=np.float64))
 
     @abc.abstractmethod
@@ -370,7 +369,7 @@ class _SuperLURealFactor(_RealFactor):
         self.matrix = M
 
     def _solve_real(self, b: np.ndarray) -> np.ndarray:
-        return self._inner._lu.solve(b)
+        return np.ascontiguousarray(self._inner._lu.solve(b))
 
 
 class _LowRankFactor(Factor):
