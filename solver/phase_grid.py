@@ -329,7 +329,7 @@ def phase_grid(
     tol : float
         Relative eigenvalue error every point is certified to (reduced method).
     buffer : int, optional
-        Extra eigenvectors per anchor solve (default max(10, k // 2)); more buffer, fewer anchors.
+        Extra eigenvectors per anchor solve (default max(10, k // 4)); more buffer, fewer anchors.
     operator : BundleOperator, optional
         A prepared operator for (mesh, cuts, order, boundary), to share across calls.
     """
@@ -372,7 +372,7 @@ def phase_grid(
             prev = res.vectors[:, 0]
         return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
 
-    kk = min(k + (buffer if buffer is not None else max(10, k // 2)), op.n_free - 1)
+    kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
     basis_cache: dict[int, np.ndarray] = {}
 
