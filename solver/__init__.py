@@ -28,7 +28,7 @@ from .descriptors import (
     descriptor_distance,
 )
 from .discretize import BundleOperator
-from .eigen import EigenNoConvergence
+from .eigen import EigenNoConvergence, EigenResult, Factor, factorize, shift_invert_eigsh
 from .homology import homology_basis, homology_classes, homology_rank, z2_homology_classes
 from .mesh import MeshError, SurfaceMesh
 from .nodal import CharacteristicCycle, ZeroSet, characteristic_cycles, zero_set
@@ -45,6 +45,8 @@ __all__ = [
     "Descriptor",
     "DescriptorConfig",
     "EigenNoConvergence",
+    "EigenResult",
+    "Factor",
     "Family",
     "MeshError",
     "PhaseGrid",
@@ -56,11 +58,13 @@ __all__ = [
     "characteristic_cycles",
     "describe",
     "descriptor_distance",
+    "factorize",
     "homology_basis",
     "homology_classes",
     "homology_rank",
     "isolated_zeros",
     "phase_grid",
+    "shift_invert_eigsh",
     "spectrum",
     "tol",
     "z2_homology_classes",
