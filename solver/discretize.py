@@ -9,6 +9,7 @@ O(#cut entries) arithmetic. It is shared by :func:`solver.spectrum` and the phas
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -107,12 +108,18 @@ class BundleOperator:
             self.free = fem.dirichlet_keep(self.n_nodes, fixed)
         else:
             self.free = np.arange(self.n_nodes)
-        # Per-node lower bound of B from the element mass matrices (B >= diag(d)): gives
-        # rigorous ||r||_{B^-1} bounds without a factorisation of B.
-        lam_min = np.linalg.eigvalsh(M).min(axis=1).clip(min=0.0)
-        d = np.bincount(elements.ravel(), weights=np.repeat(lam_min, elements.shape[1]),
-                        minlength=self.n_nodes)
-        self.mass_lower_bound = d[self.free]
+        self._elements = elements
+        self._element_mass = M
+
+    @cached_property
+    def mass_lower_bound(self) -> np.ndarray:
+        """Per-node lower bound d of B on the free nodes (B >= diag(d), for every phase): the sum of
+        the smallest eigenvalue of each element mass matrix over the node's elements. Gives
+        rigorous ||r||_{B^-1} bounds without a factorisation of B."""
+        el = self._elements
+        lam_min = np.linalg.eigvalsh(self._element_mass).min(axis=1).clip(min=0.0)
+        d = np.bincount(el.ravel(), weights=np.repeat(lam_min, el.shape[1]), minlength=self.n_nodes)
+        return d[self.free]
 
     @property
     def n_cuts(self) -> int:
