@@ -797,7 +797,13 @@ def _lanczos(
         return np.conj(V[:j] @ np.conj(BW.T)) if cplx else V[:j] @ BW.T
 
     def norms(W: np.ndarray, BW: np.ndarray) -> np.ndarray:
-        return np.sqrt(np.maximum(np.real(np.sum(np.conj(W) * BW, axis=1)), 0.0))
+        # Re(w^H B w) = sum(Re w Re Bw + Im w Im Bw): one real dot product per row, no
+        # temporaries (the float64 views interleave real and imaginary parts)
+        if cplx:
+            d = np.einsum("ij,ij->i", W.view(np.float64), BW.view(np.float64))
+        else:
+            d = np.einsum("ij,ij->i", W, BW)
+        return np.sqrt(np.maximum(d, 0.0))
 
     def orthogonalize(W: np.ndarray, BW: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """B-orthogonalise the rows of W against V[:j]; classical Gram-Schmidt, repeated while
@@ -828,17 +834,17 @@ def _lanczos(
             G = np.conj(W) @ BW.T
             G = 0.5 * (G + np.conj(G.T))
             try:
-                U = sla.cholesky(G, lower=False, check_finite=False)
-            except sla.LinAlgError:
+                L = np.linalg.cholesky(G)  # G = L L^H
+            except np.linalg.LinAlgError:
                 break
-            d = np.abs(np.diag(U))
+            d = np.abs(np.diag(L))
             if d.min() <= 1e-8 * max(d.max(), np.finfo(float).tiny):
                 break
-            # rows: W = U^T Q, so Q = U^{-T} W (U is q x q and well conditioned here)
-            Ui_T = sla.solve_triangular(U, np.eye(q, dtype=dtype), check_finite=False).T
-            W = Ui_T @ W
-            BW = Ui_T @ BW
-            R = U @ R
+            # rows: W = conj(L) Q, so Q = conj(L)^{-1} W (L is q x q, well conditioned here)
+            Li = np.linalg.inv(np.conj(L)) if cplx else np.linalg.inv(L)
+            W = Li @ W
+            BW = Li @ BW
+            R = np.conj(L.T) @ R
         else:
             return W, BW, R
         # rank-deficient block: Gram-Schmidt row by row (q is small) with random replacements
@@ -880,6 +886,22 @@ def _lanczos(
     calib = 1.0
     check_step = p * max(1, -(-8 // p))
     eps = np.finfo(float).eps
+    # Checkpoints cost a dense eigensolve of T and 2p sparse products: after the first two, the
+    # next one is put where the worst estimate, decreasing geometrically at its last observed
+    # rate, is predicted to reach tol (half that distance, so an accelerating convergence is
+    # not overshot by much; a full basis is always checked).
+    history: list[tuple[int, float]] = []
+    next_check = 0
+
+    def schedule(est: np.ndarray | None) -> int:
+        worst = float(est.max()) if est is not None and est.size else float("inf")
+        step = check_step
+        if history and np.isfinite(worst) and worst > tol and worst < history[-1][1]:
+            rate = (np.log(history[-1][1]) - np.log(worst)) / max(n_solves - history[-1][0], 1)
+            need = (np.log(worst) - np.log(tol)) / rate
+            step = max(step, p * int(0.5 * need / p))
+        history.append((n_solves, worst))
+        return step
 
     def ritz(jj: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         Tj = T[:jj, :jj]
@@ -963,12 +985,13 @@ def _lanczos(
         T[j + p : j + 2 * p, j : j + p] = R
         j += p
         full = j == m
-        if not full and (j < k + p or (j - nkeep) % check_step):
+        if not full and (j < k + p or n_solves < next_check):
             continue
         # checkpoint: Ritz pairs of V[:j] and cheap estimates of their pencil residuals
         theta, Y, S, kk = ritz(j)
         est = estimate(theta, S, kk, j) if kk else np.zeros(0)
         ready = kk == k and bool(np.all(est <= tol))
+        next_check = n_solves + schedule(est if kk == k else None)
         if not (full or ready):
             continue
         if full:
