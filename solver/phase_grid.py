@@ -4,13 +4,18 @@ A grid of phase vectors (a :class:`PhasePlan`) is solved either point by point (
 one shift-invert solve per point, each started from the previous point's eigenvectors) or by a
 certified reduced basis (``method="reduced"``, the default):
 
-1. full solves at a few *anchor* points give eigenvectors ``X_a`` (k + buffer columns each);
-2. ``V = orth([X_a ...])``; for every grid point the small dense pencil
-   ``V^H A(beta) V y = theta V^H B(beta) V y`` is solved. Only the few cut terms of A(beta), B(beta)
-   change with beta (:class:`solver.fem.FourierExpansion`), so each point costs O(#cut entries)
-   plus a dense eigensolve;
-3. every Ritz pair is checked by its full-space residual ``r = A x - theta B x``; points whose
-   error bound exceeds ``tol`` become new anchors, until all points are certified.
+1. full solves at a few *anchor* points give eigenvectors ``X_a`` (k + buffer columns each): for a
+   families plan the two real bundles of each sweep, phases 0 and pi (real arithmetic);
+2. ``V = orth([X_a ...])`` (its real columns kept real); for every grid point the small dense
+   pencil ``V^H A(beta) V y = theta V^H B(beta) V y`` is solved. Only the few cut terms of A(beta),
+   B(beta) change with beta (:class:`solver.fem.FourierExpansion`), so a projection costs
+   O(#cut entries) plus a dense eigensolve, and V grows by blocks without re-projecting;
+3. every Ritz pair is checked by its full-space residual ``r = A x - theta B x``. Certified points
+   are final; at the worst remaining point the basis is *enriched* by one block shift-invert step
+   ``(A - sigma B)^{-1} B X`` from that point's Ritz vectors X, solved through the phase-0
+   factorisation updated on the cut rows (one multi-right-hand-side solve, a fraction of a full
+   solve). A point still above ``tol`` after ``MAX_ENRICH`` enrichments is solved in full and
+   becomes an anchor. Repeat until every point is certified.
 
 Error bounds (:attr:`PhaseGrid.error_bounds`, relative to the eigenvalue):
 ``eps_j = ||r_j||_{B^-1}`` for a B-normalised Ritz vector, bounded above without a factorisation of
@@ -40,6 +45,9 @@ PLAN_KINDS = ("families", "lattice", "explicit")
 LATTICE_CAP = 256
 #: Default relative eigenvalue tolerance that every reduced-basis point is certified to.
 GRID_TOL = 1e-8
+#: Block shift-invert enrichments of the reduced basis at one grid point before that point is
+#: solved in full instead.
+MAX_ENRICH = 2
 #: Eigenvalues below this fraction of the largest one of their row count as zero for relative
 #: error bounds.
 ZERO_SCALE = 1e-3
@@ -177,16 +185,57 @@ class PhaseGrid:
 # certification
 
 
+def _column_sq_norms(x: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+    """Squared 2-norms of the columns of real or complex x (n, k), optionally weighted by rows."""
+    xr = np.ascontiguousarray(x)
+    if xr.dtype.kind == "c":
+        v = xr.view(np.float64)  # (n, 2k): real and imaginary parts interleaved
+        w = v if weight is None else v * weight[:, None]
+        return np.einsum("ij,ij->j", w, v).reshape(-1, 2).sum(axis=1)
+    w = xr if weight is None else xr * weight[:, None]
+    return np.einsum("ij,ij->j", w, xr)
+
+
+def _norms_from(ax: np.ndarray, bx: np.ndarray, theta: np.ndarray, dinv: np.ndarray):
+    r = ax - bx * theta[None, :]
+    den = np.sqrt(_column_sq_norms(ax)) + np.abs(theta) * np.sqrt(_column_sq_norms(bx))
+    rel = np.sqrt(_column_sq_norms(r)) / np.where(den > 0, den, 1.0)
+    eps = np.sqrt(_column_sq_norms(r, dinv))
+    return rel, eps, r
+
+
 def _residual_norms(A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray):
     """Relative residuals and ||r||_{B^-1} upper bounds for B-normalised columns x."""
-    ax = A @ x
-    bx = B @ x
-    r = ax - bx * theta[None, :]
-    rel = np.linalg.norm(r, axis=0) / (
-        np.linalg.norm(ax, axis=0) + np.abs(theta) * np.linalg.norm(bx, axis=0)
-    )
-    eps = np.sqrt(np.einsum("ij,ij->j", np.abs(r) ** 2, 1.0 / dlow[:, None]))
-    return rel, eps, r
+    return _norms_from(A @ x, B @ x, theta, 1.0 / dlow)
+
+
+class _PhaseMatrix:
+    """``A(beta) x`` for many beta from the Fourier expansion: the real phase-independent part
+    times x (real arithmetic on the real and imaginary parts), plus the few cut rows."""
+
+    def __init__(self, expansion, free: np.ndarray, n_nodes: int) -> None:
+        full = free.size == n_nodes
+        c0 = expansion.constant
+        self.const = c0 if full else c0[free][:, free].tocsr()
+        self.terms = []
+        for t in expansion.terms:
+            if not full:
+                t = t[free][:, free]
+            t = t.tocsr()
+            rows = np.flatnonzero(np.diff(t.indptr))
+            cols = np.unique(t.indices)
+            # compact (rows x cols) block: products touch only the cut rows of x
+            self.terms.append((rows, cols, t[rows][:, cols].astype(np.complex128)))
+        self.expansion = expansion
+
+    def apply(self, phases: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """A(phases) @ x for x (n, q)."""
+        out = _real_times(self.const, x)
+        if self.terms:
+            coef = self.expansion.coefficients(phases)
+            for a, (rows, cols, t) in zip(coef, self.terms, strict=True):
+                out[rows] += a * (t @ x[cols])
+        return out
 
 
 def _error_bounds(
@@ -238,55 +287,127 @@ def rounding_floor(A, B) -> float:
 
 def _gram_orthonormal(X: np.ndarray, floor: float) -> np.ndarray:
     """Orthonormal basis of span(X) from the eigen-decomposition of X^H X (BLAS-3, cheaper than a
-    Householder QR for tall X), dropping directions with singular value below ``floor``."""
+    Householder QR for tall X), dropping directions with singular value below ``floor``.
+    Real X gives a real basis."""
     w, U = np.linalg.eigh(X.conj().T @ X)
     keep = w > floor**2
     return X @ (U[:, keep] / np.sqrt(w[keep]))
 
 
-def _extend_orthonormal(Q: np.ndarray | None, X: np.ndarray) -> np.ndarray:
-    """Append an orthonormal basis of the part of X orthogonal to Q: (n, m) -> (n, m + r).
+def _cmul(M: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Real M (a, b) times complex y (b, q) as one real product on the interleaved parts."""
+    y = np.ascontiguousarray(y, dtype=np.complex128)
+    return np.ascontiguousarray(M @ y.view(np.float64)).view(np.complex128)
 
-    Two passes of block classical Gram-Schmidt against Q first, so that only directions carrying
-    less than 1e-12 of a column's norm are dropped (they are already in the span to rounding);
-    then an orthonormalisation of the block, itself repeated once for orthogonality to rounding.
-    """
-    X = np.asarray(X, dtype=np.complex128)
-    floor = 1e-12 * float(np.linalg.norm(X, axis=0).max())
-    for _ in range(2 if Q is not None else 0):
-        X = X - Q @ (Q.conj().T @ X)
-    q = _gram_orthonormal(X, floor)
-    if Q is not None:
-        q = q - Q @ (Q.conj().T @ q)
-    q = _gram_orthonormal(q, 0.5)
-    return q if Q is None else np.concatenate([Q, q], axis=1)
+
+class _Basis:
+    """An orthonormal basis V = [R | C] of the reduced space: real columns R (from the real
+    anchors, phases 0 and pi) kept in real arithmetic, complex columns C after them. Products
+    with R cost half of complex ones."""
+
+    def __init__(self, n: int) -> None:
+        self.real = np.zeros((n, 0))
+        self.cplx = np.zeros((n, 0), dtype=np.complex128)
+
+    @property
+    def m(self) -> int:
+        return self.real.shape[1] + self.cplx.shape[1]
+
+    def times(self, y: np.ndarray) -> np.ndarray:
+        """V @ y for y (m, q) -> (n, q) complex."""
+        r = self.real.shape[1]
+        out = _cmul(self.real, y[:r])
+        if self.cplx.shape[1]:
+            out += self.cplx @ y[r:]
+        return out
+
+    def adjoint_times(self, X: np.ndarray) -> np.ndarray:
+        """V^H X for X (n, q) real or complex -> (m, q) complex."""
+        if X.dtype.kind == "c":
+            top = _cmul(self.real.T, X)
+        else:
+            top = (self.real.T @ X).astype(np.complex128)
+        return np.concatenate([top, self.cplx.conj().T @ X], axis=0)
+
+    def rows(self, idx: np.ndarray, stop: int | None = None) -> np.ndarray:
+        """V[idx, :stop] as a complex array."""
+        out = np.concatenate([self.real[idx], self.cplx[idx]], axis=1).astype(np.complex128)
+        return out if stop is None else out[:, :stop]
+
+    def extend(self, X: np.ndarray) -> np.ndarray:
+        """Append an orthonormal basis of the part of X orthogonal to V; returns the new columns.
+
+        Two passes of block classical Gram-Schmidt against V first, so that only directions
+        carrying less than 1e-12 of a column's norm are dropped (they are already in the span to
+        rounding); then an orthonormalisation of the block, itself repeated once for
+        orthogonality to rounding. Real X is kept real while V has no complex columns.
+        """
+        real = X.dtype.kind != "c" and not self.cplx.shape[1]
+        X = np.asarray(X, dtype=np.float64 if real else np.complex128)
+        floor = 1e-12 * float(np.linalg.norm(X, axis=0).max())
+        for _ in range(2 if self.m else 0):
+            X = X - self._project(X, real)
+        q = _gram_orthonormal(X, floor)
+        if self.m:
+            q = q - self._project(q, real)
+        q = _gram_orthonormal(q, 0.5)
+        if real:
+            self.real = np.concatenate([self.real, q], axis=1)
+        else:
+            self.cplx = np.concatenate([self.cplx, q], axis=1)
+        return q
+
+    def _project(self, X: np.ndarray, real: bool) -> np.ndarray:
+        """V V^H X."""
+        if real:
+            return self.real @ (self.real.T @ X)
+        return self.times(self.adjoint_times(X))
+
+
+def _real_times(M, x: np.ndarray) -> np.ndarray:
+    """Real sparse M times x (n, q): real x directly, complex x in real arithmetic on the
+    interleaved parts."""
+    if x.dtype.kind != "c":
+        return np.asarray(M @ x)
+    x = np.ascontiguousarray(x, dtype=np.complex128)
+    return np.ascontiguousarray(M @ x.view(np.float64)).view(np.complex128)
 
 
 class _Projector:
-    """Projections V^H A(beta) V of the Fourier expansion of A onto a fixed basis V."""
+    """Projections V^H A(beta) V of the Fourier expansion of A onto a basis V that grows by
+    blocks: extending V by q columns costs O(n m q), not O(n m^2)."""
 
-    def __init__(self, expansion, free: np.ndarray, n_nodes: int, V: np.ndarray) -> None:
-        full = free.size == n_nodes
-        c0 = expansion.constant
-        if not full:
-            c0 = c0[free][:, free]
-        self.const = V.conj().T @ (c0 @ V)
-        self.terms = []
-        for t in expansion.terms:
-            if not full:
-                t = t[free][:, free]
-            t = t.tocoo()
-            if t.nnz == 0:
-                self.terms.append(np.zeros_like(self.const))
-                continue
-            rows, cols = np.unique(t.row), np.unique(t.col)
-            sub = t.tocsr()[rows][:, cols]
-            self.terms.append(V[rows].conj().T @ (sub @ V[cols]))
-        self.expansion = expansion
+    def __init__(self, matrix: _PhaseMatrix) -> None:
+        self.matrix = matrix
+        self.const = np.zeros((0, 0), dtype=np.complex128)
+        self.terms = [np.zeros((0, 0), dtype=np.complex128) for _ in matrix.terms]
+        self.m = 0
+
+    def extend(self, V: _Basis, Q: np.ndarray) -> None:
+        """Account for the columns Q (n, q), just appended to V (now m + q columns)."""
+        m, mq = self.m, V.m
+        # the phase-independent part is real symmetric: the lower block is the upper's adjoint
+        up = V.adjoint_times(_real_times(self.matrix.const, Q))
+        self.const = self._grown(self.const, up, up[:m].conj().T)
+        for i, (rows, cols, t) in enumerate(self.matrix.terms):
+            # a Fourier term alone is not symmetric: both off-diagonal blocks, on its rows only
+            up = V.rows(rows).conj().T @ (t @ Q[cols])
+            low = Q[rows].conj().T @ (t @ V.rows(cols, m))
+            self.terms[i] = self._grown(self.terms[i], up, low)
+        self.m = mq
+
+    @staticmethod
+    def _grown(block: np.ndarray, up: np.ndarray, low: np.ndarray) -> np.ndarray:
+        m, mq = block.shape[0], up.shape[0]
+        out = np.empty((mq, mq), dtype=np.complex128)
+        out[:m, :m] = block
+        out[:, m:] = up
+        out[m:, :m] = low
+        return out
 
     def project(self, phases: np.ndarray) -> np.ndarray:
-        coef = self.expansion.coefficients(phases) if self.terms else np.zeros(0)
-        out = self.const.astype(np.complex128, copy=True)
+        coef = self.matrix.expansion.coefficients(phases) if self.terms else np.zeros(0)
+        out = self.const.copy()
         for a, t in zip(coef, self.terms, strict=True):
             out += a * t
         return 0.5 * (out + out.conj().T)
@@ -348,10 +469,11 @@ def phase_grid(
 
     floor = rounding_floor(*op.matrices(np.zeros(op.n_cuts)))
 
-    def full_solve(row: int, kk: int, v0=None):
+    def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
         A, B = op.matrices(grid[row])
         # Anchors are solved to well below the certification tolerance.
-        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=min(1e-9, 0.1 * tol))
+        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=min(1e-9, 0.1 * tol),
+                                       factor=factor, sigma=sigma)
         rel, eps, _ = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
         return res, rel, eps
 
@@ -375,52 +497,85 @@ def phase_grid(
     kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
     basis_cache: dict[int, np.ndarray] = {}
+    # One shift for every phase (the diagonals of A and B do not depend on the phases), so the
+    # phase-0 factorisation serves every other phase through a low-rank update on the cut rows.
+    A0, B0 = op.matrices(np.zeros(op.n_cuts))
+    sigma = eigen.default_shift(A0, B0)
+    base = eigen.factorize((A0 - sigma * B0).tocsr())
+    enriched: dict[int, int] = {}
+    certified: set[int] = set()
+
+    def enrich(row: int, V: _Basis, pa: _Projector, pb: _Projector) -> np.ndarray:
+        """One block shift-invert step at ``row`` from its current Ritz vectors."""
+        a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
+        _, y = sla.eigh(a_r, b_r, subset_by_index=(0, min(kk, V.m) - 1))
+        A, B = op.matrices(grid[row])
+        factor = eigen.factorize((A - sigma * B).tocsr(), base=base)
+        return factor.solve(B @ V.times(y))
+
+    amat = _PhaseMatrix(op.stiffness, op.free, op.n_nodes)
+    bmat = _PhaseMatrix(op.mass, op.free, op.n_nodes)
+    dinv = 1.0 / op.mass_lower_bound
 
     for rows in groups:
         rows_arr = np.asarray(rows)
         sub = grid[rows_arr]
-        # Initial anchors: the ends and the middle of the sweep (on the phase torus).
+        # Initial anchors: the ends of the sweep (for a family 0 and pi: real, cheaper solves);
+        # the greedy loop below adds what is missing.
         if fams:
-            # 0 and pi (real, cheaper solves) and pi/2; the greedy loop adds what is missing.
-            targets = [sub[0], sub[len(rows) // 2], sub[-1]]
+            targets = [sub[0], sub[-1]]
         else:
             targets = [sub[0]]
             far = np.argmax(np.sum(np.angle(np.exp(1j * (sub - sub[0]))) ** 2, axis=1))
             targets.append(sub[far])
         anchors = sorted({rows[i] for i in _nearest_rows(sub, np.array(targets))})
-        V = None
+        V = _Basis(op.n_free)
+        pa, pb = _Projector(amat), _Projector(bmat)
+
+        def add(X: np.ndarray, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb) -> None:
+            Q = V.extend(X)
+            pa.extend(V, Q)
+            pb.extend(V, Q)
+
         for a in anchors:
             if a not in basis_cache:
-                res, rel, eps = full_solve(a, kk)
+                res, rel, eps = full_solve(a, kk, factor=base if not np.any(grid[a]) else None,
+                                           sigma=sigma)
                 store_full(a, res, rel, eps)
                 basis_cache[a] = res.vectors
-            V = _extend_orthonormal(V, basis_cache[a])
+            add(basis_cache[a])
         while True:
-            pa = _Projector(op.stiffness, op.free, op.n_nodes, V)
-            pb = _Projector(op.mass, op.free, op.n_nodes, V)
             worst, worst_row = 0.0, -1
             for row in rows:  # loops over grid points only
-                if full[row]:
+                if full[row] or row in certified:
                     continue
                 a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
-                kr = min(k + 1, V.shape[1])
+                kr = min(k + 1, V.m)
                 theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
-                x = V @ y[:, :k]
-                A, B = op.matrices(grid[row])
-                rel, eps, _ = _residual_norms(A, B, x, theta[:k], op.mass_lower_bound)
+                x = V.times(y[:, :k])
+                rel, eps, _ = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
+                                          theta[:k], dinv)
                 nxt = theta[k] if theta.size > k else np.inf
                 bnd = _error_bounds(theta[:k], eps, nxt, floor)
                 vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
                 if vecs is not None:
                     vecs[row] = x
-                if bnd.max() > worst:
+                if bnd.max() <= tol:
+                    certified.add(row)  # a certified point stays certified as V grows
+                elif bnd.max() > worst:
                     worst, worst_row = float(bnd.max()), row
             if worst <= tol or worst_row < 0:
                 break
-            res, rel, eps = full_solve(worst_row, kk)
+            if enriched.get(worst_row, 0) < MAX_ENRICH:
+                # cheap first: a block shift-invert step from the point's Ritz vectors (one
+                # multi-right-hand-side solve through the phase-0 factorisation)
+                enriched[worst_row] = enriched.get(worst_row, 0) + 1
+                add(enrich(worst_row, V, pa, pb))
+                continue
+            res, rel, eps = full_solve(worst_row, kk, sigma=sigma)
             store_full(worst_row, res, rel, eps)
             basis_cache[worst_row] = res.vectors
-            V = _extend_orthonormal(V, res.vectors)
+            add(res.vectors)
     return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
 
 
