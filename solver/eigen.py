@@ -224,21 +224,25 @@ def relative_residuals(
 def _residual_parts(
     A: sp.spmatrix, B: sp.spmatrix, lam: np.ndarray, X: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Relative residuals and ||B x||_2 per column, a few columns at a time (small temporaries)."""
+    """Relative residuals and ||B x||_2 per column, one column at a time (small temporaries;
+    a column of a row-major block, e.g. the transpose of the Lanczos basis, is contiguous)."""
     res = np.empty(lam.size)
     nb_all = np.empty(lam.size)
-    step = 8
-    for c0 in range(0, lam.size, step):
-        Xc = np.ascontiguousarray(X[:, c0 : c0 + step])
-        lc = lam[c0 : c0 + step]
-        AX = np.asarray(A @ Xc)
-        BX = np.asarray(B @ Xc)
-        nA = np.linalg.norm(AX, axis=0)
-        nB = np.linalg.norm(BX, axis=0)
-        AX -= BX * lc[None, :]
-        den = nA + np.maximum(np.abs(lc), scale) * nB
-        res[c0 : c0 + step] = np.linalg.norm(AX, axis=0) / np.where(den > 0, den, 1.0)
-        nb_all[c0 : c0 + step] = nB
+    cplx = X.dtype.kind == "c"
+
+    def sq(v: np.ndarray) -> float:
+        w = v.view(np.float64) if cplx else v
+        return float(w @ w)
+
+    for c in range(lam.size):  # loops over the k eigenpairs
+        x = np.ascontiguousarray(X[:, c])
+        ax = A @ x
+        bx = B @ x
+        na, nb = np.sqrt(sq(ax)), np.sqrt(sq(bx))
+        ax -= lam[c] * bx
+        den = na + max(abs(lam[c]), scale) * nb
+        res[c] = np.sqrt(sq(ax)) / den if den > 0 else np.sqrt(sq(ax))
+        nb_all[c] = nb
     return res, nb_all
 
 

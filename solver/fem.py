@@ -122,9 +122,14 @@ def p1_element_matrices(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarr
     x, f = _check_arrays(vertices, faces)
     eo, area = _opposite_edges_and_area(x, f)
     # grad l_a = R e_a / (2 area) with R the rotation by 90 degrees in the face plane, hence
-    # grad l_a . grad l_b = e_a . e_b / (4 area^2).
-    K = np.einsum("mak,mbk->mab", eo, eo) / (4.0 * area)[:, None, None]
-    K = 0.5 * (K + K.transpose(0, 2, 1))
+    # grad l_a . grad l_b = e_a . e_b / (4 area^2): six dot products per face, symmetric by
+    # construction.
+    w = 1.0 / (4.0 * area)
+    K = np.empty((f.shape[0], 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            K[:, a, b] = np.einsum("mk,mk->m", eo[:, a], eo[:, b]) * w
+            K[:, b, a] = K[:, a, b]
     M = area[:, None, None] * ((np.ones((3, 3)) + np.eye(3)) / 12.0)
     return K, M
 
