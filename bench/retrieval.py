@@ -1,6 +1,6 @@
 """Retrieval benchmark: plain Shape-DNA / HKS against their phase-extended versions.
 
-Three collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
+Four collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
 (service.indexing into an SQLite database, then service.benchmark), one collection each:
 
 (a) ``labelled``: the labelled pose collections of the shared data folder (``labeled.csv``: 8
@@ -17,19 +17,41 @@ Three collections go through the same pipeline as ``phasedna index`` + ``phasedn
     Within a class the body (ellipsoid axes), the grid resolution, a mild deformation, a rigid
     motion and the scale vary, so the phase-0 spectrum changes within a class about as much as
     between classes.
+(d) ``thickness``: the same question on REAL models (:data:`THICKNESS_MODELS`: the kitten, whose
+    tail paper Fig. 8 thickens, the eight, 3holes, fertility, the botijo, 9handles). The model is
+    refined (1-to-4 subdivision while below 2x ``--max-faces``, then decimation to 4x) and its
+    shortest homology loop A (``homology_basis(mesh, "shortest")``: around the thinnest tube, or
+    the wall of the narrowest hole) is thickened or thinned by ``solver.shapes.thicken_loop``:
+    vertices move along their normals by :data:`THICKNESS` (25 %) of the tube radius (loop
+    length / 2 pi) within one radius of the loop (distance along edges), decaying smoothly to 0
+    at three radii. Classes per model: A thinned, the original, A thickened. On the models where
+    the shortest loop B whose band is disjoint from A's lies on a different, non-congruent
+    feature (fertility and the botijo, checked by eye) also "A thin, B thick" and "A thick, B
+    thin"; on the eight, 3holes and 9handles that B is A's mirror or rotated copy, and swapping
+    the thickness between congruent features changes no intrinsic quantity. Within a class
+    every member is a different nuisance draw, as repeated scans of one object would be: a mild
+    non-rigid deformation (``shapes.deform``, amplitude 0.5-1.5 %), an anisotropic stretch (up
+    to 3 % per axis along random axes), a remeshing (decimation of the refined mesh to 60-100 %
+    of ``--max-faces``), noise along the normals (2-8 % of the mean edge length), a rigid motion
+    and a scale (0.5-3). The ranking compares all classes of all models; the hard part is
+    telling a model's classes apart. Reported per model besides mAP: the class spread of the
+    plain vectors (:func:`class_spread`) and how often the loops the extended kinds probe are
+    tied in length (:func:`generator_ties`).
 
 Meshes above ``--max-faces`` (default 6000) are decimated with topology preserved
-(``service.loader.decimate``; the indexer's ``--max-faces``), so the run fits in ~15 minutes on two
-cores. Derived meshes and the database live in ``--work`` (default: a temporary folder), never in
-the repository. Sets (a) and (b) need the data folder (``--data``, default ``../shared/data`` next
-to the repository) and are skipped with a message when it is absent; (c) needs nothing.
+(``service.loader.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
+fits in about 20 minutes on two cores. Derived meshes and the database live in ``--work``
+(default: a temporary folder), never in the repository. Sets (a), (b) and (d) need the data
+folder (``--data``, default ``../shared/data`` next to the repository) and are skipped with a
+message when it is absent; (c) needs nothing.
 
-    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard] [--configs]
+    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard,thickness] [--configs]
         [--workers 2] [--max-faces 6000] [--out bench/out/retrieval] [--readme bench/README.md]
 
-``--configs`` also indexes (c), and (b) for some, with alternative descriptor configurations
-(k, steps, G; :data:`ALTERNATIVES`) to compare with the default, and times ``describe`` for each. ``--readme`` rewrites the "## Retrieval" section of that file with
-the tables of this run.
+``--configs`` also indexes (c), and (b) and (d) for some, with alternative descriptor
+configurations (k, steps, G; :data:`ALTERNATIVES`) to compare with the default, and times
+``describe`` for each. ``--readme`` rewrites the "## Retrieval" section of that file with the
+tables of this run.
 """
 
 from __future__ import annotations
@@ -48,14 +70,16 @@ import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data"
-SETS = ("labelled", "topology", "hard")
+SETS = ("labelled", "topology", "hard", "thickness")
+#: Sets built from the data folder (skipped when it is absent).
+DATA_SETS = ("labelled", "topology", "thickness")
 
 #: Genus >= 1 models of the catalogue used as classes of set (b) (path, class name). Left out:
 #: MeshesRA/kitten.off (damaged: 131 holes, pinch vertices; the clean main component is used),
@@ -76,12 +100,34 @@ TOPOLOGY_MODELS = (
     ("DiscreteGradientExplorer/9handles.off", "9handles"),
 )
 
-#: Alternative configurations compared with the default by ``--configs``, and the sets each one
-#: is run on: fewer eigenvalues, coarser or finer phase sampling, one or three phase families.
+#: Real genus >= 1 models of set (d) (path, class prefix, swap classes): ones with a clear thin
+#: handle or narrow hole; "swap" where loop B is not congruent to loop A. Left out: rocker-arm
+#: (its shortest loop goes around a thick block, not a tube, and thinning it folds faces), genus3
+#: (thinning its shortest loop folds faces at a saddle), 670_loop10 and the skull (the tubes of
+#: their shortest loops are under 1.5 edge lengths in radius even at 4x --max-faces), the two tori
+#: (synthetic).
+THICKNESS_MODELS = (
+    ("submesh/kitten_main_component.off", "kitten", False),
+    ("PatchEncoder/eight.off", "eight", False),
+    ("libigl-tutorial-data/3holes.off", "3holes", False),
+    ("libigl-tutorial-data/fertility.off", "fertility", True),
+    ("MeshesRA/Botijo.off", "botijo", True),
+    ("DiscreteGradientExplorer/9handles.off", "9handles", False),
+)
+#: Relative change of the tube radius of a thickened (+) or thinned (-) loop in set (d).
+THICKNESS = 0.25
+#: Band of ``shapes.thicken_loop`` in set (d), in tube radii: full displacement up to PLATEAU
+#: from the loop, smooth decay over FALLOFF more.
+PLATEAU, FALLOFF = 1.0, 2.0
+
+#: Alternative configurations compared with the default (``DescriptorConfig()``: k=20, steps=3,
+#: G=2) by ``--configs``, and the sets each one is run on: the former default (k=30, 5 phases),
+#: fewer eigenvalues, one or three phase families, finer sampling with three families.
 ALTERNATIVES: dict[str, tuple[dict[str, int], tuple[str, ...]]] = {
-    "k20-s3-G2": ({"k": 20, "steps": 3, "generators": 2}, ("topology", "hard")),
-    "k10-s5-G2": ({"k": 10, "steps": 5, "generators": 2}, ("topology", "hard")),
-    "k30-s5-G1": ({"k": 30, "steps": 5, "generators": 1}, ("hard",)),
+    "k30-s5-G2": ({"k": 30, "steps": 5, "generators": 2}, ("topology", "hard", "thickness")),
+    "k10-s5-G2": ({"k": 10, "steps": 5, "generators": 2}, ("topology", "hard", "thickness")),
+    "k20-s3-G1": ({"k": 20, "steps": 3, "generators": 1}, ("hard", "thickness")),
+    "k20-s3-G3": ({"k": 20, "steps": 3, "generators": 3}, ("hard", "thickness")),
     "k30-s9-G3": ({"k": 30, "steps": 9, "generators": 3}, ("hard",)),
 }
 
@@ -166,14 +212,6 @@ def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
 
 
 # -- topology-rich set (b) ---------------------------------------------------------------------------
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for j in range(3):
-        np.add.at(n, f[:, j], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-
-
 def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list[str]]:
     """Set (b): five members per genus >= 1 model; returns the manifest and skipped models."""
     from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
@@ -202,7 +240,7 @@ def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list
             skipped.append(f"{rel} remeshing: {getattr(exc, 'code', exc)}")
             remeshed = None
         noise = np.random.default_rng(400 + k).normal(0.0, 0.05 * h, len(v))
-        members.append(shapes.rigid_motion(v + noise[:, None] * _vertex_normals(v, f),
+        members.append(shapes.rigid_motion(v + noise[:, None] * shapes.vertex_normals(v, f),
                                            seed=500 + k))
         members.append(shapes.rigid_motion(shapes.deform(v, amplitude=0.015, seed=k),
                                            seed=600 + k))
@@ -212,6 +250,158 @@ def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list
             path.write_bytes(mesh_to_bytes(mv, mf, "ply", binary=True))
             rows.append((str(path), label, path.name))
     return _write_manifest(folder / "manifest.csv", rows), skipped
+
+
+# -- real-model thickness set (d) --------------------------------------------------------------------
+@dataclass(frozen=True)
+class ThicknessModel:
+    """What set (d) did with one model (for the README): base mesh, loops, classes."""
+
+    name: str
+    genus: int
+    faces: int
+    radius_a: float  # tube radius of loop A over the mean edge length of the refined base
+    band_a: float  # area fraction of the surface that loop A's thickening moves
+    radius_b: float | None = None
+    band_b: float | None = None
+    classes: tuple[str, ...] = ()
+
+
+def _refined(mesh, max_faces: int):
+    """The model at 2-4x ``max_faces``: subdivide a coarse one, decimate a fine one."""
+    from service.loader import decimate
+    from solver import SurfaceMesh, shapes
+
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    while len(f) < 2 * max_faces:
+        v, f = shapes.subdivide(v, f)
+    return decimate(SurfaceMesh(v, f), 4 * max_faces)
+
+
+def _band_area(mesh, loop: tuple[int, ...], radius: float) -> float:
+    """Area fraction of the faces that ``thicken_loop`` moves (a vertex within the band)."""
+    from solver import shapes
+
+    d = shapes.distance_along_edges(mesh.vertices, mesh.faces, loop,
+                                    limit=(PLATEAU + FALLOFF) * radius)
+    moved = np.isfinite(d)[mesh.faces].any(axis=1)
+    return float(mesh.face_areas[moved].sum() / mesh.area)
+
+
+def _thickness_classes(name: str, mesh,
+                       swap: bool) -> tuple[dict[str, np.ndarray], ThicknessModel]:
+    """Vertices of every class of one model (class suffix -> (n, 3)) and its summary."""
+    from solver import SurfaceMesh, homology_basis, shapes
+
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    cuts = homology_basis(mesh, "shortest")
+    radii = [c.length(mesh) / (2 * np.pi) for c in cuts]
+    a, ra = cuts[0].vertices, radii[0]
+    b = None
+    if swap:
+        from_a = shapes.distance_along_edges(v, f, a)
+        b = next((j for j in range(1, len(cuts)) if from_a[list(cuts[j].vertices)].min()
+                  > (PLATEAU + FALLOFF) * (ra + radii[j])), None)
+        if b is None:
+            raise ValueError("no loop has a band disjoint from the shortest loop's")
+
+    def thick(x: np.ndarray, loop: tuple[int, ...], amount: float) -> np.ndarray:
+        return shapes.thicken_loop(x, f, loop, amount, plateau=PLATEAU, falloff=FALLOFF)
+
+    classes = {"thin": thick(v, a, -THICKNESS), "orig": v, "thick": thick(v, a, THICKNESS)}
+    if b is not None:
+        bv = cuts[b].vertices
+        classes["Athin-Bthick"] = thick(thick(v, a, -THICKNESS), bv, THICKNESS)
+        classes["Athick-Bthin"] = thick(thick(v, a, THICKNESS), bv, -THICKNESS)
+    for x in classes.values():  # combinatorially unchanged, so only a degenerate face could fail
+        SurfaceMesh(x, f)
+    h = mesh.mean_edge_length
+    info = ThicknessModel(name, mesh.genus, mesh.n_faces, ra / h, _band_area(mesh, a, ra),
+                          None if b is None else radii[b] / h,
+                          None if b is None else _band_area(mesh, cuts[b].vertices, radii[b]),
+                          tuple(classes))
+    return classes, info
+
+
+def _stretch(v: np.ndarray, factors: np.ndarray, seed: int) -> np.ndarray:
+    """Scale by ``factors`` (3,) along the axes of a random rotation, about the centroid."""
+    q, rr = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    q = q * np.sign(np.diag(rr))
+    c = v.mean(axis=0)
+    return ((v - c) @ q * factors) @ q.T + c
+
+
+def _nuisance(v: np.ndarray, f: np.ndarray, max_faces: int,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One member of a class of set (d): deformation, stretch, remeshing, noise, rigid motion."""
+    from service.loader import decimate
+    from solver import SurfaceMesh, shapes
+
+    v = shapes.deform(v, amplitude=float(rng.uniform(0.005, 0.015)),
+                      seed=int(rng.integers(1 << 30)))
+    v = _stretch(v, 1.0 + rng.uniform(-0.03, 0.03, 3), int(rng.integers(1 << 30)))
+    mesh = decimate(SurfaceMesh(v, f), int(rng.uniform(0.6, 1.0) * max_faces))
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    sigma = float(rng.uniform(0.02, 0.08)) * mesh.mean_edge_length
+    v = v + rng.normal(0.0, sigma, len(v))[:, None] * shapes.vertex_normals(v, f)
+    scale = float(np.exp(rng.uniform(np.log(0.5), np.log(3.0))))
+    return shapes.rigid_motion(v, seed=int(rng.integers(1 << 30)), scale=scale), f
+
+
+def build_thickness(data: Path, folder: Path, max_faces: int,
+                    members: int = 6) -> tuple[Path, list[ThicknessModel], list[str]]:
+    """Set (d): write the meshes and their manifest; returns the manifest, what was done per
+    model, and the models left out (with the reason)."""
+    from service.loader import MeshLoadError, mesh_to_bytes, parse_mesh
+    from solver import MeshError, SurfaceMesh
+
+    rows, models, skipped = [], [], []
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, (rel, name, swap) in enumerate(THICKNESS_MODELS):
+        src = data / rel
+        try:
+            base = _refined(parse_mesh(src.read_bytes(), src.name).mesh, max_faces)
+            classes, info = _thickness_classes(name, base, swap)
+        except (OSError, MeshLoadError, MeshError, ValueError) as exc:
+            skipped.append(f"{rel}: {getattr(exc, 'code', None) or exc}")
+            continue
+        models.append(info)
+        f = np.asarray(base.faces)
+        for c, (suffix, v) in enumerate(classes.items()):
+            label = f"{name}.{suffix}"
+            rng = np.random.default_rng([7, k, c])
+            for i in range(members):
+                mv, mf = _nuisance(v, f, max_faces, rng)
+                SurfaceMesh(mv, mf)  # a valid member, or a loud failure
+                path = folder / f"{label}-{i}.ply"
+                path.write_bytes(mesh_to_bytes(mv, mf, "ply", binary=True))
+                rows.append((str(path), label, path.name))
+    return _write_manifest(folder / "manifest.csv", rows), models, skipped
+
+
+#: Two loops whose lengths differ by less than this (relative) count as tied in
+#: :func:`generator_ties`.
+TIE_MARGIN = 0.05
+
+
+def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
+    """Per model of set (d): the fraction of its meshes on which the ``generators``-th and the
+    next shortest loop of ``homology_basis(mesh, "shortest")`` differ in length by less than
+    :data:`TIE_MARGIN`. ``describe`` sweeps the phase across the ``generators`` shortest loops,
+    so on such a mesh a small nuisance can change which features the extended kinds probe."""
+    from service.loader import parse_mesh
+    from solver import homology_basis
+
+    tied: dict[str, list[bool]] = {}
+    with manifest.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            path = Path(row["path"])
+            mesh = parse_mesh(path.read_bytes(), path.name).mesh
+            lengths = sorted(c.length(mesh) for c in homology_basis(mesh, "shortest"))
+            tie = len(lengths) > generators and (
+                lengths[generators] < (1 + TIE_MARGIN) * lengths[generators - 1])
+            tied.setdefault(model_of(row["label"]), []).append(bool(tie))
+    return {m: float(np.mean(t)) for m, t in tied.items()}
 
 
 def build_labelled(data: Path, folder: Path) -> Path:
@@ -244,6 +434,32 @@ class SetResult:
     seconds: float
     overall: dict[str, dict[str, float]]
     per_class_map: dict[str, dict[str, float]]
+    #: Set (d), per kind and model (label prefix before "."): mean distance between members of
+    #: one class over mean distance between members of different classes of the model.
+    spread: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def model_of(label: str) -> str:
+    """The model a class of set (d) belongs to (``"kitten.thin"`` -> ``"kitten"``)."""
+    return label.split(".", 1)[0]
+
+
+def class_spread(vectors: np.ndarray, labels: list[str]) -> dict[str, float]:
+    """Within-class over between-class mean Euclidean distance, per model (see SetResult)."""
+    from service.benchmark import pairwise_distances
+
+    lab = np.asarray(labels)
+    mod = np.array([model_of(x) for x in labels])
+    out = {}
+    for m in dict.fromkeys(mod):
+        k = np.flatnonzero(mod == m)
+        d = pairwise_distances(vectors[k])
+        same = lab[k][:, None] == lab[k][None, :]
+        np.fill_diagonal(same, False)
+        differ = lab[k][:, None] != lab[k][None, :]
+        if same.any() and differ.any():
+            out[str(m)] = float(d[same].mean() / d[differ].mean())
+    return out
 
 
 def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: str | None,
@@ -270,10 +486,14 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     overall = {kind: dict(r.overall) for kind, r in result.results.items()}
     per_class = {kind: {label: v["map"] for label, v in r.per_class.items()}
                  for kind, r in result.results.items()}
+    spread = {}
+    if name == "thickness":
+        spread = {kind: class_spread(result.data.vectors[kind], list(result.data.labels))
+                  for kind in result.results}
     return SetResult(name, config_name, cfg_text, result.data.n_meshes,
                      len(set(result.data.labels)),
                      [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall,
-                     per_class)
+                     per_class, spread)
 
 
 def measure_costs(samples: list[Path], configs: dict[str, str | None],
@@ -295,13 +515,51 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
     return {name: t / n for name, t in total.items()}
 
 
+KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+
+
+def _thickness_tables(r: SetResult, models: list[ThicknessModel],
+                      ties: dict[str, float]) -> list[str]:
+    """Set (d): what was done per model, and mAP, class spread and generator ties per model."""
+    from solver import DescriptorConfig
+
+    G = DescriptorConfig().generators
+    out = ["Per model: the refined base mesh, the tube radius r of loop A (and B) in mean edge "
+           "lengths of the base and the area fraction its thickening moves:", "",
+           "| model | genus | base faces | A: r / h | A: area moved | B: r / h | B: area moved "
+           "| classes |", "|---|---:|---:|---:|---:|---:|---:|---|"]
+    for m in models:
+        b = ("-", "-") if m.radius_b is None else (f"{m.radius_b:.1f}", f"{m.band_b:.3f}")
+        out.append(f"| {m.name} | {m.genus} | {m.faces} | {m.radius_a:.1f} | {m.band_a:.3f} | "
+                   f"{b[0]} | {b[1]} | {', '.join(m.classes)} |")
+    out += ["", "mAP over the queries of each model's classes (the ranking still runs over the "
+            "whole set), and the class spread of the plain Shape-DNA vectors (mean distance "
+            "within a class / mean distance between the model's classes; 1 would mean the "
+            "nuisance moves the phase-0 spectrum as much as the thickness), and the fraction of "
+            "the model's meshes whose G-th and (G+1)-th shortest loops are tied (lengths within "
+            f"{TIE_MARGIN:.0%}; G = {G}, the phase families of the default): there the loops the "
+            "extended kinds probe depend on the nuisance:", "",
+            "| model | shapedna | ext_shapedna | hks | ext_hks | spread (shapedna) | tied "
+            "loops |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for m in models:
+        cells = []
+        for kind in KINDS:
+            v = [x for c, x in r.per_class_map.get(kind, {}).items() if model_of(c) == m.name]
+            cells.append(f"{np.mean(v):.3f}" if v else "-")
+        sp, tie = r.spread.get("shapedna", {}).get(m.name), ties.get(m.name)
+        out.append(f"| {m.name} | " + " | ".join(cells)
+                   + f" | {'-' if sp is None else f'{sp:.2f}'} | "
+                   + f"{'-' if tie is None else f'{tie:.2f}'} |")
+    return out + [""]
+
+
 def _table(r: SetResult) -> list[str]:
     from service.metrics import METRIC_NAMES
 
     names = {"nn": "NN", "ft": "FT", "st": "ST", "e": "E", "dcg": "DCG", "map": "mAP"}
     out = ["| kind | " + " | ".join(names[m] for m in METRIC_NAMES) + " |",
            "|---|" + "---:|" * len(METRIC_NAMES)]
-    for kind in ("shapedna", "ext_shapedna", "hks", "ext_hks"):
+    for kind in KINDS:
         if kind in r.overall:
             out.append(f"| {kind} | " + " | ".join(f"{r.overall[kind][m]:.3f}"
                                                    for m in METRIC_NAMES) + " |")
@@ -310,7 +568,9 @@ def _table(r: SetResult) -> list[str]:
 
 def render(results: list[SetResult], command: str, max_faces: int, skipped: list[str],
            total_seconds: float, costs: dict[str, float] | None = None,
-           cost_note: str = "") -> str:
+           cost_note: str = "", models: list[ThicknessModel] | None = None,
+           thickness_skipped: list[str] | None = None,
+           ties: dict[str, float] | None = None) -> str:
     from solver import DescriptorConfig
 
     default = [r for r in results if r.config_name == "default"]
@@ -320,7 +580,7 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "Leave-one-out retrieval (Princeton Shape Benchmark metrics, `service.metrics`; Euclidean "
         "distance as in the search) of plain Shape-DNA / HKS (phase 0 only) against the "
         "phase-extended `ext_shapedna` / `ext_hks`. Produced by `bench/retrieval.py` (its "
-        "docstring describes the three collections) with",
+        "docstring describes the four collections) with",
         "",
         f"    {command}",
         "",
@@ -334,6 +594,10 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "topology": "(b) topology-rich set: genus >= 1 models, each a class (rigid motion, "
                     "scaling, remeshing, noise, deformation)",
         "hard": "(c) hard synthetic set: handle thickness / which handle is thinner",
+        "thickness": f"(d) real-model thickness set: one handle or hole of a real genus >= 1 "
+                     f"model thinned / thickened by {THICKNESS:.0%} of its radius, or which of "
+                     "two is the thinner (deformation, stretch, remeshing, noise, rigid motion "
+                     "and scale within a class)",
     }
     for r in default:
         lines += [f"### {titles.get(r.name, r.name)}", "",
@@ -341,8 +605,12 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         if r.failed:
             lines.append(f"Left out by the indexer ({len(r.failed)}): " + ", ".join(r.failed) + ".")
         lines += [""] + _table(r) + [""]
-    if skipped:
-        lines += ["Not used for (b): " + "; ".join(skipped) + ".", ""]
+        if r.name == "topology" and skipped:
+            lines += ["Not used for (b): " + "; ".join(skipped) + ".", ""]
+        if r.name == "thickness" and models:
+            lines += _thickness_tables(r, models, ties or {})
+            if thickness_skipped:
+                lines += ["Not used for (d): " + "; ".join(thickness_skipped) + ".", ""]
     compared = [r for r in results if r.config_name != "default"]
     if compared:
         lines += ["### Configurations (mAP)", "",
@@ -362,7 +630,7 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
                 + f" | {cost} | {r.seconds:.0f} s |")
         lines += ["", "s / mesh: " + cost_note + "; index wall time: the set indexed with 2 "
                   "workers on a shared machine (load varies between rows).", ""]
-    lines += findings(results, costs)
+    lines += findings(results, costs, models, ties)
     return "\n".join(lines)
 
 
@@ -371,11 +639,84 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
 MAP_TIE = 0.02
 
 
-def findings(results: list[SetResult], costs: dict[str, float] | None) -> list[str]:
+def _thickness_findings(r: SetResult, models: list[ThicknessModel],
+                        ties: dict[str, float]) -> list[str]:
+    """Set (d): where plain Shape-DNA fails, and what the phase sweep does there."""
+    def per_model(kind: str) -> dict[str, float]:
+        maps = r.per_class_map.get(kind, {})
+        return {m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
+                for m in models if any(model_of(c) == m.name for c in maps)}
+
+    plain, ext = per_model("shapedna"), per_model("ext_shapedna")
+    band = {m.name: m.band_a for m in models}
+    hard = sorted((m for m in plain if plain[m] < 1.0 - MAP_TIE), key=plain.get)
+    easy = [m for m in plain if m not in hard]
+    out = []
+    if hard:
+        out.append(
+            "- (d) per model (area fraction moved by thickening A): plain Shape-DNA mAP below "
+            f"{1 - MAP_TIE:.2f} on " + ", ".join(
+                f"{m} ({band[m]:.0%}: {plain[m]:.3f}, ext_shapedna {ext[m]:.3f})" for m in hard)
+            + "; at least that on " + (", ".join(f"{m} ({band[m]:.0%}: ext_shapedna {ext[m]:.3f})"
+                                                 for m in easy) or "no model")
+            + f". Mean ext_shapedna - shapedna over the first group "
+              f"{np.mean([ext[m] - plain[m] for m in hard]):+.3f}.")
+    gain = {m: ext[m] - plain[m] for m in plain}
+    tied = [m for m in gain if ties.get(m, 0.0) >= 0.5]
+    untied = [m for m in gain if m not in tied]
+    if tied and untied:
+        out.append(
+            "- (d) ext_shapedna - shapedna mAP on the models where most meshes have tied loops "
+            f"({', '.join(tied)}): {np.mean([gain[m] for m in tied]):+.3f} on average; on the "
+            f"others ({', '.join(untied)}): {np.mean([gain[m] for m in untied]):+.3f}.")
+    sp = r.spread.get("shapedna", {})
+    if sp:
+        out.append(f"- (d) class spread of the plain Shape-DNA vectors {min(sp.values()):.2f} to "
+                   f"{max(sp.values()):.2f} over the models (within / between a model's "
+                   "classes; 1 would mean the nuisance moves the phase-0 spectrum as much as the "
+                   "thickness does).")
+    swap = [c for c in r.per_class_map.get("shapedna", {}) if "Bth" in c]
+    if swap:
+        out.append("- (d) \"which loop is the thinner\" classes, mAP shapedna / ext_shapedna: "
+                   + "; ".join(f"{c} {r.per_class_map['shapedna'][c]:.3f} / "
+                               f"{r.per_class_map['ext_shapedna'][c]:.3f}" for c in sorted(swap))
+                   + ".")
+    return out
+
+
+def _family_count_findings(results: list[SetResult], models: list[ThicknessModel]) -> list[str]:
+    """Set (d): ext_shapedna per model for the alternatives that change only G."""
+    from solver import DescriptorConfig
+
+    base = DescriptorConfig()
+    runs = {r.config_name: r for r in results if r.name == "thickness"}
+    if "default" not in runs:
+        return []
+
+    def per_model(r: SetResult) -> dict[str, float]:
+        maps = r.per_class_map["ext_shapedna"]
+        return {m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
+                for m in models}
+
+    ref = per_model(runs["default"])
+    out = []
+    for name, (cfg, _sets) in ALTERNATIVES.items():
+        if name not in runs or (cfg["k"], cfg["steps"]) != (base.k, base.steps):
+            continue
+        alt = per_model(runs[name])
+        out.append(f"- (d) G={cfg['generators']} phase families ({name}) instead of "
+                   f"{base.generators}, ext_shapedna mAP per model: " + "; ".join(
+                       f"{m} {alt[m]:.3f} vs {ref[m]:.3f}" for m in ref) + ".")
+    return out
+
+
+def findings(results: list[SetResult], costs: dict[str, float] | None,
+             models: list[ThicknessModel] | None = None,
+             ties: dict[str, float] | None = None) -> list[str]:
     """Data-driven summary lines, and the configuration the benchmark chooses."""
     from solver import DescriptorConfig
 
-    letters = {"labelled": "a", "topology": "b", "hard": "c"}
+    letters = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d"}
     out = ["### Findings", ""]
     for r in results:
         if r.config_name != "default":
@@ -385,6 +726,8 @@ def findings(results: list[SetResult], costs: dict[str, float] | None) -> list[s
             f"- ({letters.get(r.name, '?')}) {r.name}: ext_shapedna mAP {m['ext_shapedna']:.3f} "
             f"vs shapedna {m['shapedna']:.3f} ({m['ext_shapedna'] - m['shapedna']:+.3f}); "
             f"ext_hks {m['ext_hks']:.3f} vs hks {m['hks']:.3f} ({m['ext_hks'] - m['hks']:+.3f}).")
+        if r.name == "thickness" and models:
+            out += _thickness_findings(r, models, ties or {})
     out.append("- A closed genus-0 surface has no cut, so its extended vectors repeat the phase-0 "
                "spectrum (the padding of missing generators) and rank like the plain ones; in (a) "
                "only the horse (two boundary loops, one arc) has a phase family. The E-measure "
@@ -411,16 +754,24 @@ def findings(results: list[SetResult], costs: dict[str, float] | None) -> list[s
            f"k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']}). The benchmark does not "
            "favour the current default; changing `DescriptorConfig()` changes every config "
            "hash, so stored descriptors would be recomputed."))
+    one_family = [n for n in sorted(compared) if ALTERNATIVES.get(n, ({}, ()))[0].get(
+        "generators") == 1]
+    for g1 in one_family:
+        for set_name, letter in (("hard", "c"), ("thickness", "d")):
+            runs = {r.config_name: r for r in results if r.name == set_name}
+            if g1 not in runs or "default" not in runs:
+                continue
+            one, two = (runs[c].per_class_map["ext_shapedna"] for c in (g1, "default"))
+            worse = [f"{c} {one[c]:.3f} vs {two[c]:.3f}" for c in sorted(two)
+                     if c in one and one[c] < two[c] - MAP_TIE]
+            h = by_set[set_name]
+            why = (" (a handle has two loops, around its tube and through it, and G=1 sweeps "
+                   "the phase across one of them only)") if worse else ""
+            out.append(f"- One phase family ({g1}) on ({letter}): ext_shapedna mAP {h[g1]:.3f} "
+                       f"vs {h['default']:.3f} with two; per class it loses more than {MAP_TIE} "
+                       f"on {'; '.join(worse) or 'no class'}{why}.")
+    out += _family_count_findings(results, models or [])
     hard = {r.config_name: r for r in results if r.name == "hard"}
-    if "k30-s5-G1" in hard and "default" in hard:
-        one, two = (hard[c].per_class_map["ext_shapedna"] for c in ("k30-s5-G1", "default"))
-        worse = [f"{c} {one[c]:.3f} vs {two[c]:.3f}" for c in sorted(two)
-                 if c in one and one[c] < two[c] - MAP_TIE]
-        h = by_set["hard"]
-        out.append(f"- One phase family (G=1) on (c): ext_shapedna mAP {h['k30-s5-G1']:.3f} vs "
-                   f"{h['default']:.3f} with two; per class it loses on "
-                   f"{'; '.join(worse) or 'no class'} (a handle has two loops, around its tube "
-                   "and through it, and G=1 sweeps the phase across one of them only).")
     if "k30-s9-G3" in hard and "k30-s9-G3" in costs:
         out.append(f"- Finer phase sampling with a third family (k30-s9-G3): "
                    f"{by_set['hard']['k30-s9-G3']:.3f} on (c) at "
@@ -452,7 +803,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--max-faces", type=int, default=6000)
     ap.add_argument("--configs", action="store_true",
-                    help=f"also run (c) (and (b)) with {sorted(ALTERNATIVES)}")
+                    help=f"also run (c) (and (b), (d)) with {sorted(ALTERNATIVES)}")
     ap.add_argument("--readme", type=Path, default=None)
     args = ap.parse_args(argv)
     wanted = [s for s in args.sets.split(",") if s]
@@ -460,9 +811,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown sets {sorted(unknown)}; choose from {SETS}")
     have_data = (args.data / "CATALOG.tsv").exists()
-    if not have_data and any(s in wanted for s in ("labelled", "topology")):
-        print(f"data folder {args.data} not found: skipping the real-data sets (a) and (b)")
-        wanted = [s for s in wanted if s == "hard"]
+    if not have_data and any(s in wanted for s in DATA_SETS):
+        print(f"data folder {args.data} not found: skipping the real-data sets (a), (b) and (d)")
+        wanted = [s for s in wanted if s not in DATA_SETS]
     if not wanted:
         return 0
     started = time.monotonic()
@@ -470,6 +821,8 @@ def main(argv: list[str] | None = None) -> int:
     db = work / "retrieval.db"
     manifests: dict[str, Path] = {}
     skipped: list[str] = []
+    models: list[ThicknessModel] = []
+    thickness_skipped: list[str] = []
     if "labelled" in wanted:
         manifests["labelled"] = build_labelled(args.data, work / "labelled")
     if "topology" in wanted:
@@ -481,6 +834,12 @@ def main(argv: list[str] | None = None) -> int:
         t = time.monotonic()
         manifests["hard"] = build_hard(work / "hard", args.max_faces)
         print(f"built set (c) in {time.monotonic() - t:.0f} s")
+    if "thickness" in wanted:
+        t = time.monotonic()
+        manifests["thickness"], models, thickness_skipped = build_thickness(
+            args.data, work / "thickness", args.max_faces)
+        print(f"built set (d) in {time.monotonic() - t:.0f} s"
+              + "".join(f"\n  left out: {s}" for s in thickness_skipped))
     results = []
     for name, manifest in manifests.items():
         results.append(run_set(name, manifest, db, "default", None, args.workers,
@@ -505,13 +864,20 @@ def main(argv: list[str] | None = None) -> int:
                          "configurations interleaved")
             print("describe() seconds per mesh:", {k: round(v, 2) for k, v in costs.items()})
     command = "python bench/retrieval.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    ties = None
+    if "thickness" in manifests:
+        from solver import DescriptorConfig
+
+        ties = generator_ties(manifests["thickness"], DescriptorConfig().generators)
     section = render(results, command.strip(), args.max_faces, skipped,
-                     time.monotonic() - started, costs, cost_note)
+                     time.monotonic() - started, costs, cost_note, models, thickness_skipped,
+                     ties)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "retrieval.md").write_text(section + "\n")
     (args.out / "results.json").write_text(json.dumps(
         {"results": [r.__dict__ for r in results], "costs": costs, "cost_note": cost_note,
-         "skipped": skipped}, indent=2) + "\n")
+         "skipped": skipped, "thickness_models": [m.__dict__ for m in models],
+         "thickness_skipped": thickness_skipped, "generator_ties": ties}, indent=2) + "\n")
     print("\n" + section)
     if args.readme:
         update_readme(args.readme, section)
