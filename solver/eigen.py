@@ -787,7 +787,7 @@ def _lanczos(
     V = np.empty((m + p, n), dtype=dtype)
     T = np.zeros((m + p, m), dtype=dtype)
     eta = 1.0 / np.sqrt(2.0)
-    chunk = 8192
+    chunk = 2048  # columns per step of the restart rotation: its temporary stays small
 
     def bmul(W: np.ndarray) -> np.ndarray:
         """B applied to the rows of W, as rows (row by row: no transposed copies)."""
