@@ -570,7 +570,7 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
            total_seconds: float, costs: dict[str, float] | None = None,
            cost_note: str = "", models: list[ThicknessModel] | None = None,
            thickness_skipped: list[str] | None = None,
-           ties: dict[str, float] | None = None) -> str:
+           ties: dict[str, float] | None = None, workers: int = 2) -> str:
     from solver import DescriptorConfig
 
     default = [r for r in results if r.config_name == "default"]
@@ -586,7 +586,9 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "",
         f"Descriptor configuration (`DescriptorConfig()`, the default): `{DescriptorConfig().to_json()}`.",
         f"Meshes above {max_faces} faces are decimated with their topology kept (`--max-faces "
-        f"{max_faces}` of `phasedna index`); whole run {total_seconds / 60:.1f} min on 2 cores.",
+        f"{max_faces}` of `phasedna index`); whole run {total_seconds / 60:.1f} min with {workers} "
+        f"indexing worker{'s' if workers != 1 else ''} on a 2-core machine shared with other "
+        "jobs.",
         "",
     ]
     titles = {
@@ -628,8 +630,9 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
                 f"{r.overall[k]['map']:.3f}" for k in ("shapedna", "ext_shapedna", "hks",
                                                          "ext_hks"))
                 + f" | {cost} | {r.seconds:.0f} s |")
-        lines += ["", "s / mesh: " + cost_note + "; index wall time: the set indexed with 2 "
-                  "workers on a shared machine (load varies between rows).", ""]
+        lines += ["", "s / mesh: " + cost_note + f"; index wall time: the set indexed with "
+                  f"{workers} worker{'s' if workers != 1 else ''} on a shared machine (load "
+                  "varies between rows).", ""]
     lines += findings(results, costs, models, ties)
     return "\n".join(lines)
 
@@ -871,7 +874,7 @@ def main(argv: list[str] | None = None) -> int:
         ties = generator_ties(manifests["thickness"], DescriptorConfig().generators)
     section = render(results, command.strip(), args.max_faces, skipped,
                      time.monotonic() - started, costs, cost_note, models, thickness_skipped,
-                     ties)
+                     ties, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "retrieval.md").write_text(section + "\n")
     (args.out / "results.json").write_text(json.dumps(
