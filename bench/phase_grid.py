@@ -49,7 +49,8 @@ def main() -> None:
     n_full = int(grid.full_solve.sum())
     print(
         f"phase_grid (reduced):   {t_grid:7.2f} s = {t_grid / t_lapy:5.2f} x LaPy "
-        f"({n_full} full solves, max certified bound {grid.error_bounds.max():.1e})"
+        f"({n_full} full solves, {grid.enrichments} enrichments, basis {grid.basis_size}, "
+        f"max certified bound {grid.error_bounds.max():.1e})"
     )
     if args.skip_independent:
         return

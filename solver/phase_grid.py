@@ -164,6 +164,10 @@ class PhaseGrid:
         True where the point was solved in the full space (an anchor or ``method="full"``).
     families : list of Family
     order, boundary : as in :class:`solver.Spectrum`.
+    enrichments : int
+        Block shift-invert enrichments of the reduced basis (reduced method).
+    basis_size : int
+        Columns of the final reduced basis (0 for the full method).
     """
 
     phases: np.ndarray
@@ -175,6 +179,8 @@ class PhaseGrid:
     families: list[Family] = field(default_factory=list)
     order: int = 1
     boundary: str = "neumann"
+    enrichments: int = 0
+    basis_size: int = 0
 
     @property
     def n_points(self) -> int:
@@ -504,6 +510,7 @@ def phase_grid(
     base = eigen.factorize((A0 - sigma * B0).tocsr())
     enriched: dict[int, int] = {}
     certified: set[int] = set()
+    sizes: list[int] = []
 
     def enrich(row: int, V: _Basis, pa: _Projector, pb: _Projector) -> np.ndarray:
         """One block shift-invert step at ``row`` from its current Ritz vectors."""
@@ -565,6 +572,7 @@ def phase_grid(
                 elif bnd.max() > worst:
                     worst, worst_row = float(bnd.max()), row
             if worst <= tol or worst_row < 0:
+                sizes.append(V.m)
                 break
             if enriched.get(worst_row, 0) < MAX_ENRICH:
                 # cheap first: a block shift-invert step from the point's Ritz vectors (one
@@ -576,10 +584,12 @@ def phase_grid(
             store_full(worst_row, res, rel, eps)
             basis_cache[worst_row] = res.vectors
             add(res.vectors)
-    return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
+    return _finish(grid, vals, vecs, bounds, resid, full, fams, op,
+                   enrichments=sum(enriched.values()), basis_size=max(sizes, default=0))
 
 
-def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator) -> PhaseGrid:
+def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator,
+            enrichments: int = 0, basis_size: int = 0) -> PhaseGrid:
     out_vecs = None
     if vecs is not None:
         lifted = np.stack([rotate_to_reference(op.lift(v)) for v in vecs])
@@ -594,4 +604,6 @@ def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator) -> 
         families=fams,
         order=op.order,
         boundary=op.boundary,
+        enrichments=enrichments,
+        basis_size=basis_size,
     )
