@@ -67,6 +67,24 @@ def test_reduced_basis_matches_independent_solves(fixture, request):
     assert np.max(np.abs(grid.eigenvalues[reduced] - ref) / scale) < GRID_TOL
 
 
+def test_families_anchor_only_the_real_bundles(torus):
+    """A family sweep is solved in full only at its real ends (phases 0 and pi); the complex
+    points come from the reduced basis, enriched by shift-invert steps where needed, and agree
+    with independent solves."""
+    mesh, cuts = torus
+    plan = PhasePlan("families", steps=9, generators=1)
+    grid = solver.phase_grid(mesh, 12, cuts, plan)
+    fam = grid.families[0]
+    assert sorted(np.flatnonzero(grid.full_solve)) == sorted([fam.rows[0], fam.rows[-1]])
+    assert grid.enrichments >= 1 and grid.basis_size > 2 * 12
+    inner = np.asarray(fam.rows[1:-1])
+    ref = solver.phase_grid(
+        mesh, 12, cuts, PhasePlan("explicit", phases=grid.phases[inner]), method="full"
+    ).eigenvalues
+    scale = np.maximum(np.abs(ref), ref[:, -1:] * ZERO_SCALE)
+    assert np.max(np.abs(grid.eigenvalues[inner] - ref) / scale) < GRID_TOL
+
+
 def test_full_method_matches_reduced(torus):
     mesh, cuts = torus
     plan = PhasePlan("families", steps=5, generators=1)
