@@ -14,8 +14,9 @@ certified reduced basis (``method="reduced"``, the default):
    are final; at the worst remaining point the basis is *enriched* by one block shift-invert step
    ``(A - sigma B)^{-1} B X`` from that point's Ritz vectors X, solved through the phase-0
    factorisation updated on the cut rows (one multi-right-hand-side solve, a fraction of a full
-   solve). A point still above ``tol`` after ``MAX_ENRICH`` enrichments is solved in full and
-   becomes an anchor. Repeat until every point is certified.
+   solve); a family sweep is enriched at its middle point before the first pass. A point still
+   above ``tol`` after ``MAX_ENRICH`` enrichments is solved in full and becomes an anchor. Repeat
+   until every point is certified.
 
 Error bounds (:attr:`PhaseGrid.error_bounds`, relative to the eigenvalue):
 ``eps_j = ||r_j||_{B^-1}`` for a B-normalised Ritz vector, bounded above without a factorisation of
@@ -551,6 +552,14 @@ def phase_grid(
                 store_full(a, res, rel, eps)
                 basis_cache[a] = res.vectors
             add(basis_cache[a])
+        if fams and len(rows) > 2:
+            # The middle of a sweep is the point farthest from both real anchors (where a
+            # basis of them alone was measured to fail first): enrich there before any
+            # certification pass, which then mostly succeeds at once.
+            mid = rows[len(rows) // 2]
+            if not full[mid]:
+                enriched[mid] = enriched.get(mid, 0) + 1
+                add(enrich(mid, V, pa, pb))
         while True:
             worst, worst_row = 0.0, -1
             for row in rows:  # loops over grid points only
