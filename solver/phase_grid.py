@@ -192,28 +192,29 @@ class PhaseGrid:
 # certification
 
 
-def _column_sq_norms(x: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
-    """Squared 2-norms of the columns of real or complex x (n, k), optionally weighted by rows."""
+def _column_sq_norms(x: np.ndarray) -> np.ndarray:
+    """Squared 2-norms of the columns of real or complex x (n, k)."""
     xr = np.ascontiguousarray(x)
     if xr.dtype.kind == "c":
         v = xr.view(np.float64)  # (n, 2k): real and imaginary parts interleaved
-        w = v if weight is None else v * weight[:, None]
-        return np.einsum("ij,ij->j", w, v).reshape(-1, 2).sum(axis=1)
-    w = xr if weight is None else xr * weight[:, None]
-    return np.einsum("ij,ij->j", w, xr)
+        return np.einsum("ij,ij->j", v, v).reshape(-1, 2).sum(axis=1)
+    return np.einsum("ij,ij->j", xr, xr)
 
 
 def _norms_from(ax: np.ndarray, bx: np.ndarray, theta: np.ndarray, dinv: np.ndarray):
-    r = ax - bx * theta[None, :]
+    """Relative residuals and ||r||_{B^-1} bounds from A x and B x (both overwritten)."""
     den = np.sqrt(_column_sq_norms(ax)) + np.abs(theta) * np.sqrt(_column_sq_norms(bx))
+    np.multiply(bx, theta[None, :], out=bx)
+    r = np.subtract(ax, bx, out=ax)
     rel = np.sqrt(_column_sq_norms(r)) / np.where(den > 0, den, 1.0)
-    eps = np.sqrt(_column_sq_norms(r, dinv))
-    return rel, eps, r
+    r *= np.sqrt(dinv)[:, None]
+    eps = np.sqrt(_column_sq_norms(r))
+    return rel, eps
 
 
 def _residual_norms(A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray):
     """Relative residuals and ||r||_{B^-1} upper bounds for B-normalised columns x."""
-    return _norms_from(A @ x, B @ x, theta, 1.0 / dlow)
+    return _norms_from(np.asarray(A @ x), np.asarray(B @ x), theta, 1.0 / dlow)
 
 
 class _PhaseMatrix:
@@ -481,7 +482,7 @@ def phase_grid(
         # Anchors are solved to well below the certification tolerance.
         res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=min(1e-9, 0.1 * tol),
                                        factor=factor, sigma=sigma)
-        rel, eps, _ = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
         return res, rel, eps
 
     def store_full(row: int, res, rel, eps) -> None:
@@ -569,7 +570,7 @@ def phase_grid(
                 kr = min(k + 1, V.m)
                 theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
                 x = V.times(y[:, :k])
-                rel, eps, _ = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
+                rel, eps = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
                                           theta[:k], dinv)
                 nxt = theta[k] if theta.size > k else np.inf
                 bnd = _error_bounds(theta[:k], eps, nxt, floor)
