@@ -13,10 +13,11 @@ certified reduced basis (``method="reduced"``, the default):
 3. every Ritz pair is checked by its full-space residual ``r = A x - theta B x``. Certified points
    are final; at the worst remaining point the basis is *enriched* by one block shift-invert step
    ``(A - sigma B)^{-1} B X`` from that point's Ritz vectors X, solved through the phase-0
-   factorisation updated on the cut rows (one multi-right-hand-side solve, a fraction of a full
-   solve); a family sweep is enriched at its middle point before the first pass. A point still
-   above ``tol`` after ``MAX_ENRICH`` enrichments is solved in full and becomes an anchor. Repeat
-   until every point is certified.
+   factorisation updated on the cut rows (one multi-right-hand-side solve, about a quarter of a
+   full complex solve). An enrichment lowers a bound by a factor measured at 5x-500x, so it is
+   chosen only while the steps predicted to reach ``tol`` fit into ``MAX_ENRICH``; otherwise the
+   point is solved in full and becomes an anchor. The middle of a family sweep, farthest from
+   both real anchors, is settled first. Repeat until every point is certified.
 
 Error bounds (:attr:`PhaseGrid.error_bounds`, relative to the eigenvalue):
 ``eps_j = ||r_j||_{B^-1}`` for a B-normalised Ritz vector, bounded above without a factorisation of
@@ -48,7 +49,12 @@ LATTICE_CAP = 256
 GRID_TOL = 1e-8
 #: Block shift-invert enrichments of the reduced basis at one grid point before that point is
 #: solved in full instead.
-MAX_ENRICH = 2
+MAX_ENRICH = 3
+#: Assumed factor by which one enrichment lowers a point's certified bound before one has been
+#: measured there (measured on tori and genus-2/3 surfaces: 5x to 500x, typically 50x); with
+#: MAX_ENRICH it decides whether enriching a point is expected to be cheaper than a full solve
+#: (an enrichment costs about a quarter of a complex full solve).
+ENRICH_RATE = 30.0
 #: Eigenvalues below this fraction of the largest one of their row count as zero for relative
 #: error bounds.
 ZERO_SCALE = 1e-3
@@ -512,6 +518,7 @@ def phase_grid(
     base = eigen.factorize((A0 - sigma * B0).tocsr())
     enriched: dict[int, int] = {}
     certified: set[int] = set()
+    last_bound: dict[int, float] = {}
     sizes: list[int] = []
 
     def enrich(row: int, V: _Basis, pa: _Projector, pb: _Projector) -> np.ndarray:
@@ -553,47 +560,64 @@ def phase_grid(
                 store_full(a, res, rel, eps)
                 basis_cache[a] = res.vectors
             add(basis_cache[a])
+        def evaluate(row: int, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb) -> float:
+            """Ritz pairs of ``row`` in the current basis, certified; returns the worst bound."""
+            a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
+            kr = min(k + 1, V.m)
+            theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
+            x = V.times(y[:, :k])
+            rel, eps = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
+                                   theta[:k], dinv)
+            nxt = theta[k] if theta.size > k else np.inf
+            bnd = _error_bounds(theta[:k], eps, nxt, floor)
+            vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
+            if vecs is not None:
+                vecs[row] = x
+            if bnd.max() <= tol:
+                certified.add(row)  # a certified point stays certified as V grows
+            return float(bnd.max())
+
+        def improve(row: int, bound: float, V: _Basis = V, pa: _Projector = pa,
+                    pb: _Projector = pb) -> None:
+            """Enrich the basis at ``row`` or, when that is not expected to pay, solve it in full.
+
+            Enrichment is chosen while the steps it is predicted to need (at the reduction rate
+            measured at this point, else ENRICH_RATE) fit into MAX_ENRICH."""
+            done = enriched.get(row, 0)
+            rate = ENRICH_RATE
+            if row in last_bound:
+                rate = max(last_bound[row] / bound, 2.0)
+            steps = int(np.ceil(np.log(bound / tol) / np.log(rate)))
+            if done + steps <= MAX_ENRICH:
+                # a block shift-invert step from the point's Ritz vectors: one
+                # multi-right-hand-side solve through the phase-0 factorisation
+                enriched[row] = done + 1
+                last_bound[row] = bound
+                add(enrich(row, V, pa, pb))
+                return
+            res, rel, eps = full_solve(row, kk, sigma=sigma)
+            store_full(row, res, rel, eps)
+            basis_cache[row] = res.vectors
+            add(res.vectors)
+
         if fams and len(rows) > 2:
-            # The middle of a sweep is the point farthest from both real anchors (where a
-            # basis of them alone was measured to fail first): enrich there before any
-            # certification pass, which then mostly succeeds at once.
+            # The middle of a sweep is the point farthest from both real anchors: settle it
+            # first, so that the first pass over the sweep mostly certifies at once.
             mid = rows[len(rows) // 2]
-            if not full[mid]:
-                enriched[mid] = enriched.get(mid, 0) + 1
-                add(enrich(mid, V, pa, pb))
+            while not full[mid] and mid not in certified:
+                improve(mid, evaluate(mid))
         while True:
             worst, worst_row = 0.0, -1
             for row in rows:  # loops over grid points only
                 if full[row] or row in certified:
                     continue
-                a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
-                kr = min(k + 1, V.m)
-                theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
-                x = V.times(y[:, :k])
-                rel, eps = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
-                                          theta[:k], dinv)
-                nxt = theta[k] if theta.size > k else np.inf
-                bnd = _error_bounds(theta[:k], eps, nxt, floor)
-                vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
-                if vecs is not None:
-                    vecs[row] = x
-                if bnd.max() <= tol:
-                    certified.add(row)  # a certified point stays certified as V grows
-                elif bnd.max() > worst:
-                    worst, worst_row = float(bnd.max()), row
-            if worst <= tol or worst_row < 0:
+                bound = evaluate(row)
+                if bound > tol and bound > worst:
+                    worst, worst_row = bound, row
+            if worst_row < 0:
                 sizes.append(V.m)
                 break
-            if enriched.get(worst_row, 0) < MAX_ENRICH:
-                # cheap first: a block shift-invert step from the point's Ritz vectors (one
-                # multi-right-hand-side solve through the phase-0 factorisation)
-                enriched[worst_row] = enriched.get(worst_row, 0) + 1
-                add(enrich(worst_row, V, pa, pb))
-                continue
-            res, rel, eps = full_solve(worst_row, kk, sigma=sigma)
-            store_full(worst_row, res, rel, eps)
-            basis_cache[worst_row] = res.vectors
-            add(res.vectors)
+            improve(worst_row, worst)
     return _finish(grid, vals, vecs, bounds, resid, full, fams, op,
                    enrichments=sum(enriched.values()), basis_size=max(sizes, default=0))
 
