@@ -769,7 +769,7 @@ def findings(results: list[SetResult], costs: dict[str, float] | None,
                      if c in one and one[c] < two[c] - MAP_TIE]
             h = by_set[set_name]
             why = (" (a handle has two loops, around its tube and through it, and G=1 sweeps "
-                   "the phase across one of them only)") if worse else ""
+                   "the phase across one of them only)") if worse and set_name == "hard" else ""
             out.append(f"- One phase family ({g1}) on ({letter}): ext_shapedna mAP {h[g1]:.3f} "
                        f"vs {h['default']:.3f} with two; per class it loses more than {MAP_TIE} "
                        f"on {'; '.join(worse) or 'no class'}{why}.")
