@@ -13,11 +13,13 @@ Kinds
     information and are dropped: the vector holds the first k *positive* eigenvalues.
 ``ext_shapedna``
     The same normalised spectrum at every grid point of the plan, concatenated. Families plan:
-    the phase-0 block, then one block of (steps - 1) spectra per family; the G families are ordered
-    by their own spectrum (ascending normalised eigenvalue sum at beta = pi), not by cut length, so
-    two cuts of nearly equal length cannot swap blocks between near-identical shapes. Missing
-    generators (fewer than G cuts) are padded with the phase-0 spectrum, which is what a phase
-    across a cut that does not exist gives. Lattice plan: per-eigenvalue order statistics
+    the phase-0 block, then G blocks of (steps - 1) spectra, one per family. The families swept
+    are the G shortest cuts plus up to MAX_TIED_EXTRA more whose length is within TIE_MARGIN of
+    the G-th (a near-tie in length must not decide which handle is probed); they are ordered by
+    their own spectrum (ascending normalised eigenvalue sum at beta = pi), not by cut length, and
+    the first G are kept, so cut order and near-equal lengths cannot swap blocks between
+    near-identical shapes. Missing generators (fewer than G cuts) count as families with the
+    phase-0 spectrum, which is what a phase across a cut that does not exist gives. Lattice plan: per-eigenvalue order statistics
     (min, quartiles, max) over all characters, a basis-independent summary.
 ``hks``
     Global heat kernel features at phase 0 at dimensionless times ``t = tau * area``: the
@@ -54,7 +56,11 @@ from .homology import homology_basis
 from .mesh import SurfaceMesh
 from .phase_grid import PhasePlan, phase_grid
 
-DESCRIPTOR_VERSION = "1"
+DESCRIPTOR_VERSION = "2"
+#: Cuts whose length is within this fraction of the G-th shortest one are swept too.
+TIE_MARGIN = 0.1
+#: At most this many such extra phase families.
+MAX_TIED_EXTRA = 2
 BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
 LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -359,6 +365,20 @@ def _si_hks(vals, vecs, node_w, cfg: DescriptorConfig) -> np.ndarray:
     return np.concatenate([mean, q.ravel()])
 
 
+def _family_cuts(mesh: SurfaceMesh, cuts: list[Cut], g: int) -> list[Cut]:
+    """The G shortest cuts plus those tied with the G-th in length (within TIE_MARGIN, at most
+    MAX_TIED_EXTRA more): which of several nearly equally long loops comes G-th depends on
+    remeshing and noise, so all of them are swept and summarised symmetrically."""
+    if len(cuts) <= g or g == 0:
+        return cuts[:g]
+    lengths = [c.length(mesh) for c in cuts]
+    limit = lengths[g - 1] * (1.0 + TIE_MARGIN)
+    n = g
+    while n < min(len(cuts), g + MAX_TIED_EXTRA) and lengths[n] <= limit:
+        n += 1
+    return cuts[:n]
+
+
 def describe(
     mesh: SurfaceMesh, config: DescriptorConfig | None = None, cuts: Sequence[Cut] | None = None
 ) -> Descriptor:
@@ -377,15 +397,17 @@ def describe(
     if cuts is None:
         cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
     cuts = sorted(cuts, key=lambda c: (c.length(mesh), c.vertices))
+    plan = cfg.phase_plan
     if cfg.plan == "families":
-        cuts = cuts[: cfg.generators]
+        cuts = _family_cuts(mesh, cuts, cfg.generators)
+        plan = PhasePlan("families", steps=cfg.steps, generators=len(cuts))
     area = mesh.area
     scale = area if cfg.normalisation == "area" else 1.0
     # Extra eigenpairs cover the dropped zero modes.
     k_raw = cfg.k + mesh.n_components
     op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
     grid = phase_grid(
-        mesh, k_raw, cuts, cfg.phase_plan, order=cfg.order, boundary=cfg.boundary,
+        mesh, k_raw, cuts, plan, order=cfg.order, boundary=cfg.boundary,
         vectors=True, seed=cfg.seed, operator=op,
     )
     zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
@@ -413,11 +435,15 @@ def describe(
         for _ in range(cfg.generators - len(grid.families)):
             blocks_s.append(np.repeat(spectra_a[:1], per, axis=0))
             blocks_h.append(np.repeat(hks_a[:1], per, axis=0))
+        # Families ordered by their own spectrum (normalised eigenvalue sum at beta = pi), not by
+        # cut length, and the first G kept: the order of the cuts, and which of several tied
+        # cuts came G-th, do not decide which blocks are compared.
         order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
+        keep = order[: cfg.generators]
         vectors["ext_shapedna"] = np.concatenate(
-            [spectra_a[0]] + [blocks_s[j].ravel() for j in order]
+            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep]
         )
-        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in order])
+        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in keep])
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()

@@ -87,6 +87,23 @@ def test_families_plan_independent_of_cut_order(base):
     assert close(e.vector("ext_shapedna"), d.vector("ext_shapedna"))
 
 
+def test_extended_kinds_continuous_when_loop_lengths_tie():
+    """On a torus with r = 0.5, R ~ 0.98 the meridian and the inner equator are almost equally
+    long, and which one is shortest flips between R = 0.98 and 0.985. With one phase family
+    the extended vectors must still move only as much as the plain spectrum does (a sweep of
+    whichever loop happens to be shortest would jump by about 100x the plain distance here)."""
+    cfg = DescriptorConfig(k=12, steps=3, generators=1)
+    a = SurfaceMesh(*shapes.torus(R=0.98, r=0.5, nu=96, nv=48))
+    b = SurfaceMesh(*shapes.torus(R=0.985, r=0.5, nu=96, nv=48))
+    first = [len(solver.homology_basis(m)[0].vertices) for m in (a, b)]
+    assert first[0] != first[1]  # the shortest loop is a different one on the two tori
+    da, db = solver.describe(a, cfg), solver.describe(b, cfg)
+    for ext, plain in (("ext_shapedna", "shapedna"), ("ext_hks", "hks")):
+        d_ext = solver.descriptor_distance(da, db, ext)
+        d_plain = solver.descriptor_distance(da, db, plain)
+        assert 0 < d_ext <= 3 * d_plain, (ext, d_ext, d_plain)
+
+
 def test_hks_unchanged_by_homologous_cut():
     nu, nv = 48, 18
     mesh = tor(nu=nu, nv=nv)
