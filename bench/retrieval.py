@@ -387,8 +387,10 @@ TIE_MARGIN = 0.05
 def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
     """Per model of set (d): the fraction of its meshes on which the ``generators``-th and the
     next shortest loop of ``homology_basis(mesh, "shortest")`` differ in length by less than
-    :data:`TIE_MARGIN`. ``describe`` sweeps the phase across the ``generators`` shortest loops,
-    so on such a mesh a small nuisance can change which features the extended kinds probe."""
+    :data:`TIE_MARGIN`. On such a mesh a small nuisance changes which loops are the
+    ``generators`` shortest; ``describe`` therefore also sweeps the loops tied with the G-th
+    (``solver.descriptors.TIE_MARGIN``) and keeps the G families with the smallest beta = pi
+    spectrum."""
     from service.loader import parse_mesh
     from solver import homology_basis
 
@@ -537,8 +539,10 @@ def _thickness_tables(r: SetResult, models: list[ThicknessModel],
             "within a class / mean distance between the model's classes; 1 would mean the "
             "nuisance moves the phase-0 spectrum as much as the thickness), and the fraction of "
             "the model's meshes whose G-th and (G+1)-th shortest loops are tied (lengths within "
-            f"{TIE_MARGIN:.0%}; G = {G}, the phase families of the default): there the loops the "
-            "extended kinds probe depend on the nuisance:", "",
+            f"{TIE_MARGIN:.0%}; G = {G}, the phase families of the default): there the G "
+            "shortest loops alone would depend on the nuisance, so ``describe`` also sweeps the "
+            "loops tied with the G-th (solver.descriptors.TIE_MARGIN) and keeps the G families "
+            "with the smallest beta = pi spectrum:", "",
             "| model | shapedna | ext_shapedna | hks | ext_hks | spread (shapedna) | tied "
             "loops |", "|---|---:|---:|---:|---:|---:|---:|"]
     for m in models:
