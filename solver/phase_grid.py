@@ -11,10 +11,12 @@ certified reduced basis (``method="reduced"``, the default):
    B(beta) change with beta (:class:`solver.fem.FourierExpansion`), so a projection costs
    O(#cut entries) plus a dense eigensolve, and V grows by blocks without re-projecting;
 3. every Ritz pair is checked by its full-space residual ``r = A x - theta B x``. Certified points
-   are final; at the worst remaining point the basis is *enriched* by one block shift-invert step
-   ``(A - sigma B)^{-1} B X`` from that point's Ritz vectors X, solved through the phase-0
-   factorisation updated on the cut rows (one multi-right-hand-side solve, about a quarter of a
-   full complex solve). An enrichment lowers a bound by a factor measured at 5x-500x, so it is
+   are final; at the worst remaining point the basis is *enriched* by one preconditioned block
+   step ``(A_0 - sigma B_0)^{-1} B(beta) X`` from that point's Ritz vectors X, with the phase-0
+   factorisation (one multi-right-hand-side solve, a small fraction of a full complex solve; it
+   differs from the exact shift-invert step ``(A(beta) - sigma B(beta))^{-1} B(beta) X`` by
+   solves with right-hand sides on the cut rows, the directions the jump across the cut needs,
+   and was measured to enrich as well at less cost). An enrichment lowers a bound by a factor measured at 5x-500x, so it is
    chosen only while the steps predicted to reach ``tol`` fit into ``MAX_ENRICH``; otherwise the
    point is solved in full and becomes an anchor. The middle of a family sweep, farthest from
    both real anchors, is settled first. Repeat until every point is certified.
@@ -47,13 +49,13 @@ PLAN_KINDS = ("families", "lattice", "explicit")
 LATTICE_CAP = 256
 #: Default relative eigenvalue tolerance that every reduced-basis point is certified to.
 GRID_TOL = 1e-8
-#: Block shift-invert enrichments of the reduced basis at one grid point before that point is
-#: solved in full instead.
+#: Enrichments (preconditioned block steps) of the reduced basis at one grid point before that
+#: point is solved in full instead.
 MAX_ENRICH = 3
 #: Assumed factor by which one enrichment lowers a point's certified bound before one has been
 #: measured there (measured on tori and genus-2/3 surfaces: 5x to 500x, typically 50x); with
 #: MAX_ENRICH it decides whether enriching a point is expected to be cheaper than a full solve
-#: (an enrichment costs about a quarter of a complex full solve).
+#: (an enrichment costs a small fraction of a complex full solve).
 ENRICH_RATE = 30.0
 #: Eigenvalues below this fraction of the largest one of their row count as zero for relative
 #: error bounds.
@@ -511,8 +513,7 @@ def phase_grid(
     kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
     basis_cache: dict[int, np.ndarray] = {}
-    # One shift for every phase (the diagonals of A and B do not depend on the phases), so the
-    # phase-0 factorisation serves every other phase through a low-rank update on the cut rows.
+    # The phase-0 factorisation: anchor solve at phase 0 and preconditioner of every enrichment.
     A0, B0 = op.matrices(np.zeros(op.n_cuts))
     sigma = eigen.default_shift(A0, B0)
     base = eigen.factorize((A0 - sigma * B0).tocsr())
@@ -522,12 +523,10 @@ def phase_grid(
     sizes: list[int] = []
 
     def enrich(row: int, V: _Basis, pa: _Projector, pb: _Projector) -> np.ndarray:
-        """One block shift-invert step at ``row`` from its current Ritz vectors."""
+        """One preconditioned block step at ``row`` from its current Ritz vectors."""
         a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
         _, y = sla.eigh(a_r, b_r, subset_by_index=(0, min(kk, V.m) - 1))
-        A, B = op.matrices(grid[row])
-        factor = eigen.factorize((A - sigma * B).tocsr(), base=base)
-        return factor.solve(B @ V.times(y))
+        return base.solve(bmat.apply(grid[row], V.times(y)))
 
     amat = _PhaseMatrix(op.stiffness, op.free, op.n_nodes)
     bmat = _PhaseMatrix(op.mass, op.free, op.n_nodes)
@@ -589,8 +588,8 @@ def phase_grid(
                 rate = max(last_bound[row] / bound, 2.0)
             steps = int(np.ceil(np.log(bound / tol) / np.log(rate)))
             if done + steps <= MAX_ENRICH:
-                # a block shift-invert step from the point's Ritz vectors: one
-                # multi-right-hand-side solve through the phase-0 factorisation
+                # a preconditioned block step from the point's Ritz vectors: one
+                # multi-right-hand-side solve with the phase-0 factorisation
                 enriched[row] = done + 1
                 last_bound[row] = bound
                 add(enrich(row, V, pa, pb))
