@@ -97,8 +97,9 @@ class DescriptorConfig:
     """
 
     # Default chosen by the retrieval benchmark (bench/README.md, "Retrieval"): k=20 with the
-    # phases 0, pi/2, pi on the two shortest generators matches k=30 / 5 phases in mAP at less
-    # than half the cost; one family (G=1) loses on one-handle classes.
+    # phases 0, pi/2, pi on the two shortest generators (and those tied with the second) is
+    # within 0.02 mAP of the best configuration on every set at the lowest cost; one family (G=1)
+    # loses on one-handle classes, three lose on real models with many equal holes.
     k: int = 20
     plan: str = "families"
     steps: int = 3
