@@ -487,10 +487,18 @@ def phase_grid(
 
     def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
         A, B = op.matrices(grid[row])
-        # Anchors are solved to well below the certification tolerance.
-        res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=min(1e-9, 0.1 * tol),
-                                       factor=factor, sigma=sigma)
-        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        # To the eigensolver's residual tolerance (or tol, if tighter); the quadratic bounds then
+        # lie far below tol. Should the certified bound of the k wanted pairs still exceed tol
+        # (tight clusters), once more at a tenth of the residual tolerance, warm-started.
+        res_tol = min(eigen.DEFAULT_TOL, tol)
+        for attempt in range(2):
+            res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=res_tol,
+                                           factor=factor, sigma=sigma)
+            rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+            nxt = res.values[k] if res.values.size > k else np.inf
+            if attempt or _error_bounds(res.values[:k], eps[:k], nxt, floor).max() <= tol:
+                break
+            res_tol, v0 = 0.1 * res_tol, res.vectors
         return res, rel, eps
 
     def store_full(row: int, res, rel, eps) -> None:
