@@ -310,12 +310,6 @@ def _gram_orthonormal(X: np.ndarray, floor: float) -> np.ndarray:
     return X @ (U[:, keep] / np.sqrt(w[keep]))
 
 
-def _cmul(M: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Real M (a, b) times complex y (b, q) as one real product on the interleaved parts."""
-    y = np.ascontiguousarray(y, dtype=np.complex128)
-    return np.ascontiguousarray(M @ y.view(np.float64)).view(np.complex128)
-
-
 class _Basis:
     """An orthonormal basis V = [R | C] of the reduced space: real columns R (from the real
     anchors, phases 0 and pi) kept in real arithmetic, complex columns C after them. Products
@@ -332,17 +326,14 @@ class _Basis:
     def times(self, y: np.ndarray) -> np.ndarray:
         """V @ y for y (m, q) -> (n, q) complex."""
         r = self.real.shape[1]
-        out = _cmul(self.real, y[:r])
+        out = _real_times(self.real, np.asarray(y[:r], dtype=np.complex128))
         if self.cplx.shape[1]:
             out += self.cplx @ y[r:]
         return out
 
     def adjoint_times(self, X: np.ndarray) -> np.ndarray:
         """V^H X for X (n, q) real or complex -> (m, q) complex."""
-        if X.dtype.kind == "c":
-            top = _cmul(self.real.T, X)
-        else:
-            top = (self.real.T @ X).astype(np.complex128)
+        top = _real_times(self.real.T, X).astype(np.complex128, copy=False)
         return np.concatenate([top, self.cplx.conj().T @ X], axis=0)
 
     def rows(self, idx: np.ndarray, stop: int | None = None) -> np.ndarray:
@@ -381,8 +372,8 @@ class _Basis:
 
 
 def _real_times(M, x: np.ndarray) -> np.ndarray:
-    """Real sparse M times x (n, q): real x directly, complex x in real arithmetic on the
-    interleaved parts."""
+    """Real M (sparse or dense) times x (n, q): real x directly, complex x as one real product on
+    the interleaved real and imaginary parts."""
     if x.dtype.kind != "c":
         return np.asarray(M @ x)
     x = np.ascontiguousarray(x, dtype=np.complex128)
@@ -483,7 +474,8 @@ def phase_grid(
     full = np.zeros(S, dtype=bool)
     vecs = np.zeros((S, op.n_free, k), dtype=np.complex128) if vectors else None
 
-    floor = rounding_floor(*op.matrices(np.zeros(op.n_cuts)))
+    A0, B0 = op.matrices(np.zeros(op.n_cuts))
+    floor = rounding_floor(A0, B0)
 
     def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
         A, B = op.matrices(grid[row])
@@ -496,16 +488,16 @@ def phase_grid(
                                            factor=factor, sigma=sigma)
             rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
             nxt = res.values[k] if res.values.size > k else np.inf
-            if attempt or _error_bounds(res.values[:k], eps[:k], nxt, floor).max() <= tol:
+            bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+            if attempt or bnd.max() <= tol:
                 break
             res_tol, v0 = 0.1 * res_tol, res.vectors
-        return res, rel, eps
+        return res, rel, bnd
 
-    def store_full(row: int, res, rel, eps) -> None:
+    def store_full(row: int, res, rel, bnd) -> None:
         vals[row] = res.values[:k]
         resid[row] = rel[:k]
-        nxt = res.values[k] if res.values.size > k else np.inf
-        bounds[row] = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+        bounds[row] = bnd
         full[row] = True
         if vecs is not None:
             vecs[row] = res.vectors[:, :k]
@@ -513,28 +505,22 @@ def phase_grid(
     if method == "full" or S <= 2:
         prev = None
         for row in range(S):
-            res, rel, eps = full_solve(row, k, v0=prev)
-            store_full(row, res, rel, eps)
+            res, rel, bnd = full_solve(row, k, v0=prev)
+            store_full(row, res, rel, bnd)
             prev = res.vectors[:, 0]
         return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
 
     kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
+    # anchor eigenvectors by grid row: the phase-0 row is shared by every family
     basis_cache: dict[int, np.ndarray] = {}
     # The phase-0 factorisation: anchor solve at phase 0 and preconditioner of every enrichment.
-    A0, B0 = op.matrices(np.zeros(op.n_cuts))
     sigma = eigen.default_shift(A0, B0)
     base = eigen.factorize((A0 - sigma * B0).tocsr())
     enriched: dict[int, int] = {}
     certified: set[int] = set()
     last_bound: dict[int, float] = {}
     sizes: list[int] = []
-
-    def enrich(row: int, V: _Basis, pa: _Projector, pb: _Projector) -> np.ndarray:
-        """One preconditioned block step at ``row`` from its current Ritz vectors."""
-        a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
-        _, y = sla.eigh(a_r, b_r, subset_by_index=(0, min(kk, V.m) - 1))
-        return base.solve(bmat.apply(grid[row], V.times(y)))
 
     amat = _PhaseMatrix(op.stiffness, op.free, op.n_nodes)
     bmat = _PhaseMatrix(op.mass, op.free, op.n_nodes)
@@ -562,11 +548,12 @@ def phase_grid(
 
         for a in anchors:
             if a not in basis_cache:
-                res, rel, eps = full_solve(a, kk, factor=base if not np.any(grid[a]) else None,
+                res, rel, bnd = full_solve(a, kk, factor=base if not np.any(grid[a]) else None,
                                            sigma=sigma)
-                store_full(a, res, rel, eps)
+                store_full(a, res, rel, bnd)
                 basis_cache[a] = res.vectors
             add(basis_cache[a])
+
         def evaluate(row: int, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb) -> float:
             """Ritz pairs of ``row`` in the current basis, certified; returns the worst bound."""
             a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
@@ -600,11 +587,12 @@ def phase_grid(
                 # multi-right-hand-side solve with the phase-0 factorisation
                 enriched[row] = done + 1
                 last_bound[row] = bound
-                add(enrich(row, V, pa, pb))
+                a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
+                _, y = sla.eigh(a_r, b_r, subset_by_index=(0, min(kk, V.m) - 1))
+                add(base.solve(bmat.apply(grid[row], V.times(y))))
                 return
-            res, rel, eps = full_solve(row, kk, sigma=sigma)
-            store_full(row, res, rel, eps)
-            basis_cache[row] = res.vectors
+            res, rel, bnd = full_solve(row, kk, sigma=sigma)
+            store_full(row, res, rel, bnd)
             add(res.vectors)
 
         if fams and len(rows) > 2:
