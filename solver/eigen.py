@@ -894,17 +894,19 @@ def _lanczos(
     # next one is put where the worst estimate, decreasing geometrically at its last observed
     # rate, is predicted to reach tol (half that distance, so an accelerating convergence is
     # not overshot by much; a full basis is always checked).
-    history: list[tuple[int, float]] = []
+    last_check = (0, float("inf"))  # (solves, worst estimate) at the previous checkpoint
     next_check = 0
 
     def schedule(est: np.ndarray | None) -> int:
+        nonlocal last_check
         worst = float(est.max()) if est is not None and est.size else float("inf")
         step = check_step
-        if history and np.isfinite(worst) and worst > tol and worst < history[-1][1]:
-            rate = (np.log(history[-1][1]) - np.log(worst)) / max(n_solves - history[-1][0], 1)
+        solves0, worst0 = last_check
+        if np.isfinite(worst) and tol < worst < worst0:
+            rate = (np.log(worst0) - np.log(worst)) / max(n_solves - solves0, 1)
             need = (np.log(worst) - np.log(tol)) / rate
             step = max(step, p * int(0.5 * need / p))
-        history.append((n_solves, worst))
+        last_check = (n_solves, worst)
         return step
 
     def ritz(jj: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
