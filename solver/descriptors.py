@@ -366,18 +366,17 @@ def _si_hks(vals, vecs, node_w, cfg: DescriptorConfig) -> np.ndarray:
     return np.concatenate([mean, q.ravel()])
 
 
-def _family_cuts(mesh: SurfaceMesh, cuts: list[Cut], g: int) -> list[Cut]:
-    """The G shortest cuts plus those tied with the G-th in length (within TIE_MARGIN, at most
-    MAX_TIED_EXTRA more): which of several nearly equally long loops comes G-th depends on
-    remeshing and noise, so all of them are swept and summarised symmetrically."""
-    if len(cuts) <= g or g == 0:
-        return cuts[:g]
-    lengths = [c.length(mesh) for c in cuts]
+def _family_count(lengths: Sequence[float], g: int) -> int:
+    """How many of the cuts (lengths ascending) get a phase family: the G shortest plus those
+    tied with the G-th in length (within TIE_MARGIN, at most MAX_TIED_EXTRA more), since which
+    of several nearly equally long loops comes G-th depends on remeshing and noise."""
+    if len(lengths) <= g or g == 0:
+        return min(len(lengths), g)
     limit = lengths[g - 1] * (1.0 + TIE_MARGIN)
     n = g
-    while n < min(len(cuts), g + MAX_TIED_EXTRA) and lengths[n] <= limit:
+    while n < min(len(lengths), g + MAX_TIED_EXTRA) and lengths[n] <= limit:
         n += 1
-    return cuts[:n]
+    return n
 
 
 def describe(
@@ -397,11 +396,14 @@ def describe(
     cfg = config or DescriptorConfig()
     if cuts is None:
         cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
-    cuts = sorted(cuts, key=lambda c: (c.length(mesh), c.vertices))
+    ranked = sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])
+    lengths = [t[0] for t in ranked]
+    cuts = [t[2] for t in ranked]
     plan = cfg.phase_plan
     if cfg.plan == "families":
-        cuts = _family_cuts(mesh, cuts, cfg.generators)
-        plan = PhasePlan("families", steps=cfg.steps, generators=len(cuts))
+        n_fam = _family_count(lengths, cfg.generators)
+        cuts, lengths = cuts[:n_fam], lengths[:n_fam]
+        plan = PhasePlan("families", steps=cfg.steps, generators=n_fam)
     area = mesh.area
     scale = area if cfg.normalisation == "area" else 1.0
     # Extra eigenpairs cover the dropped zero modes.
@@ -464,5 +466,5 @@ def describe(
         eigenvalues=grid.eigenvalues,
         error_bounds=grid.error_bounds,
         families=families,
-        cut_lengths=[c.length(mesh) for c in cuts],
+        cut_lengths=lengths,
     )
