@@ -141,8 +141,14 @@ class BundleOperator:
 
     def lift(self, x: np.ndarray) -> np.ndarray:
         """Values on free nodes (n_free, ...) -> all nodes (n_nodes, ...), zero on fixed ones."""
-        if self.free.size == self.n_nodes:
-            return x
-        out = np.zeros((self.n_nodes,) + x.shape[1:], dtype=x.dtype)
-        out[self.free] = x
-        return out
+        return lift_free(x, self.free, self.n_nodes)
+
+
+def lift_free(x: np.ndarray, free: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Values on the ``free`` nodes (n_free, ...) -> all ``n_nodes`` nodes, zero elsewhere
+    (``x`` itself when every node is free)."""
+    if free.size == n_nodes:
+        return x
+    out = np.zeros((n_nodes,) + x.shape[1:], dtype=x.dtype)
+    out[free] = x
+    return out

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from . import eigen, fem
-from .discretize import check_boundary, check_phases
+from .discretize import check_boundary, check_phases, lift_free
 from .mesh import MeshError, SurfaceMesh
 from .shapes import kuhn_tets
 from .solid_homology import check_cocycles, cocycle_basis, generator_surface, zero_surface
@@ -746,11 +746,7 @@ class SolidOperator:
 
     def lift(self, x: np.ndarray) -> np.ndarray:
         """Values on free nodes (n_free, ...) -> all vertices (n, ...), zero on fixed ones."""
-        if self.free.size == self.n_nodes:
-            return x
-        out = np.zeros((self.n_nodes,) + x.shape[1:], dtype=x.dtype)
-        out[self.free] = x
-        return out
+        return lift_free(x, self.free, self.n_nodes)
 
 
 def _fourier(pattern: fem.SparsityPattern, data: np.ndarray, expo: np.ndarray
