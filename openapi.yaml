@@ -471,11 +471,25 @@ components:
             type: array
           title: Eigenvalues
           type: array
+        error_bounds:
+          description: (S, k) certified relative error bound of each eigenvalue.
+          items:
+            items:
+              type: number
+            type: array
+          title: Error Bounds
+          type: array
         families:
           items:
             $ref: '#/components/schemas/SpectrumFamily'
           title: Families
           type: array
+        max_error_bound:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: The largest of error_bounds (None for old records).
+          title: Max Error Bound
         mesh_id:
           title: Mesh Id
           type: string
@@ -486,6 +500,14 @@ components:
               type: number
             type: array
           title: Phases
+          type: array
+        solve_paths:
+          description: 'Per grid row, how it was solved: ''reduced'' (certified in the reduced basis)
+            or the eigensolver steps of its full solve, e.g. ''lanczos'' or ''lanczos>cold-start'' (''>kept'':
+            pairs kept at their achieved residuals).'
+          items:
+            type: string
+          title: Solve Paths
           type: array
       required:
       - mesh_id

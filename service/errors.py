@@ -26,34 +26,14 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.error_codes import ERRORS
+
 logger = logging.getLogger("phasedna.api")
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 
-#: Codes the API itself emits, with their status. Mesh loading may add codes of its own (the
-#: loader's ``MeshLoadError.code``); they keep the status the loader gives them.
-ERROR_CODES: dict[str, int] = {
-    "bad_request": 400,
-    "unauthorized": 401,
-    "not_found": 404,
-    "method_not_allowed": 405,
-    "not_ready": 409,
-    "too_large": 413,
-    "unsupported_format": 415,
-    "unsupported_media_type": 415,
-    "invalid_request": 422,
-    "invalid_mesh": 422,
-    "non_manifold": 422,
-    "degenerate_faces": 422,
-    "empty_mesh": 422,
-    "compute_failed": 422,
-    "unknown_kind": 422,
-    "dimension_mismatch": 422,
-    "internal_error": 500,
-    "busy": 503,
-    "unavailable": 503,
-    "compute_timeout": 504,
-}
+#: Every stable code with its HTTP status, from the one table :mod:`service.error_codes`.
+ERROR_CODES: dict[str, int] = {e.code: e.status for e in ERRORS.values()}
 
 _CODE_BY_HTTP_STATUS = {
     400: "bad_request",

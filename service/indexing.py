@@ -50,6 +50,8 @@ from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import IO, Any, Protocol
 
+from service.error_codes import classify
+
 # Environment of local worker processes (the job worker's computing process uses the same): one
 # thread per BLAS / OpenMP runtime, since the parallelism comes from the processes (several
 # threaded BLAS pools on few cores are slower).
@@ -276,12 +278,13 @@ class ComputeResult:
 
 
 def _error_code(exc: BaseException) -> tuple[str, str]:
-    code = getattr(exc, "code", None)
-    if isinstance(code, str) and isinstance(exc, ValueError):  # MeshLoadError, MeshError
-        return code, str(getattr(exc, "message", exc))
-    frame = traceback.extract_tb(exc.__traceback__)[-1:] if exc.__traceback__ else []
-    where = f" (at {Path(frame[0].filename).name}:{frame[0].lineno})" if frame else ""
-    return "solver_error", f"{type(exc).__name__}: {exc}{where}"
+    """(code, message) from the one table of :mod:`service.error_codes`; a computation failure
+    also names where it was raised."""
+    code, message = classify(exc)
+    if code == "compute_failed" and exc.__traceback__:
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        message += f" (at {Path(frame.filename).name}:{frame.lineno})"
+    return code, message
 
 
 def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
@@ -323,10 +326,6 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
             vectors=vectors, spectrum=d.spectrum_json(), decimated_from=decimated_from,
             seconds=time.perf_counter() - start,
         )
-    except MemoryError as exc:
-        return ComputeResult(task.index, "failed", code="out_of_memory",
-                             message=f"the computation ran out of memory ({exc})",
-                             seconds=time.perf_counter() - start)
     except Exception as exc:  # every failure is a recorded result, never a dead batch
         code, message = _error_code(exc)
         return ComputeResult(task.index, "failed", code=code, message=message,
@@ -598,7 +597,7 @@ class DaskBackend:
                     result = fut.result()
                 except Exception as exc:
                     name = type(exc).__name__
-                    code = "worker_crashed" if name == "KilledWorker" else "solver_error"
+                    code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
                     result = ComputeResult(task.index, "failed", code=code,
                                            message=f"{name}: {exc}")
                 fut.release()

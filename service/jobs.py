@@ -31,6 +31,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import Engine, and_, func, insert, or_, select, update
+
+from service.error_codes import PERMANENT
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
@@ -50,19 +52,9 @@ from service.models import (
     utcnow,
 )
 
-#: Error codes of failures that will not go away by retrying (bad input, deterministic limits).
-PERMANENT_ERRORS = frozenset(
-    {
-        "unsupported_format",
-        "invalid_mesh",
-        "non_manifold",
-        "degenerate_faces",
-        "empty_mesh",
-        "too_large",
-        "decimation_changes_topology",
-        "timeout",
-    }
-)
+#: Error codes of failures that will not go away by retrying (bad input, a solver failure,
+#: deterministic limits): every code of :mod:`service.error_codes` but a crash and a timeout.
+PERMANENT_ERRORS = PERMANENT
 
 #: Longest error message stored.
 MAX_ERROR_CHARS = 4000

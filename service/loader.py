@@ -45,6 +45,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from service.error_codes import ERRORS, MESH_CODES
 from solver.mesh import MeshError, SurfaceMesh
 
 __all__ = [
@@ -69,16 +70,8 @@ FORMATS = ("obj", "ply", "stl", "off")
 #: coordinates written with 10+ significant digits.
 DEFAULT_MERGE_TOL = 1e-9
 
-#: HTTP status of each error code.
-ERROR_STATUS = {
-    "unsupported_format": 415,
-    "too_large": 413,
-    "empty_mesh": 422,
-    "invalid_mesh": 422,
-    "non_manifold": 422,
-    "degenerate_faces": 422,
-    "decimation_changes_topology": 422,
-}
+#: HTTP status of each error code the loader raises (from :mod:`service.error_codes`).
+ERROR_STATUS = {code: ERRORS[code].status for code in sorted(MESH_CODES)}
 
 _STR = np.dtypes.StringDType()
 _PLY_HEADER_LIMIT = 1 << 16  # bytes searched for ``end_header``

@@ -155,6 +155,16 @@ class SpectrumOut(_Model):
     phases: list[list[float]] = Field(description="(S, G) phases per grid row, radians.")
     eigenvalues: list[list[float]] = Field(description="(S, k) eigenvalues per grid row.")
     families: list[SpectrumFamily]
+    error_bounds: list[list[float]] = Field(
+        default_factory=list,
+        description="(S, k) certified relative error bound of each eigenvalue.")
+    max_error_bound: float | None = Field(
+        default=None, description="The largest of error_bounds (None for old records).")
+    solve_paths: list[str] = Field(
+        default_factory=list,
+        description="Per grid row, how it was solved: 'reduced' (certified in the reduced "
+                    "basis) or the eigensolver steps of its full solve, e.g. 'lanczos' or "
+                    "'lanczos>cold-start' ('>kept': pairs kept at their achieved residuals).")
 
 
 class NeighborOut(_Model):

@@ -115,13 +115,10 @@ def _compute_one(req: tuple[Any, ...], settings: Settings) -> tuple[Any, ...]:
         d = compute.describe_mesh(mesh, config)
         vectors = {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
         return ("ok", vectors, d.spectrum_json())
-    except MemoryError as exc:
-        return ("error", "out_of_memory", f"the computation ran out of memory ({exc})")
     except Exception as exc:  # every failure becomes a stored error, never a dead worker
-        code = getattr(exc, "code", None)
-        if isinstance(code, str) and isinstance(exc, ValueError):  # MeshLoadError, MeshError
-            return ("error", code, str(getattr(exc, "message", exc)))
-        return ("error", "compute_failed", f"{type(exc).__name__}: {exc}")
+        from service.error_codes import classify
+
+        return ("error", *classify(exc))
 
 
 def serve_requests(conn: Any, ready: Any, handle: Callable[[Any], Any]) -> None:

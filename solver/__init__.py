@@ -29,6 +29,7 @@ from .descriptors import (
 )
 from .discretize import BundleOperator
 from .eigen import EigenNoConvergence, EigenResult, Factor, factorize, shift_invert_eigsh
+from .eigenpairs import eigenpairs
 from .homology import homology_basis, homology_classes, homology_rank, z2_homology_classes
 from .mesh import MeshError, SurfaceMesh
 from .nodal import CharacteristicCycle, ZeroSet, characteristic_cycles, zero_set
@@ -57,6 +58,7 @@ __all__ = [
     "Zeros",
     "characteristic_cycles",
     "describe",
+    "eigenpairs",
     "descriptor_distance",
     "factorize",
     "homology_basis",

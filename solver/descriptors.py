@@ -203,6 +203,7 @@ class Descriptor:
     error_bounds : (S, k_raw) certified relative error bounds
     families : list of dicts {"generator", "rows", "betas"}
     cut_lengths : lengths of the generators used
+    solve_paths : per grid point, how it was solved (:attr:`solver.PhaseGrid.solve_paths`)
     """
 
     config: DescriptorConfig
@@ -213,6 +214,7 @@ class Descriptor:
     error_bounds: np.ndarray
     families: list[dict[str, Any]] = field(default_factory=list)
     cut_lengths: list[float] = field(default_factory=list)
+    solve_paths: list[str] = field(default_factory=list)
 
     @property
     def kinds(self) -> tuple[str, ...]:
@@ -235,6 +237,8 @@ class Descriptor:
             "families": self.families,
             "cut_lengths": self.cut_lengths,
             "topology": self.topology,
+            "solve_paths": self.solve_paths,
+            "max_error_bound": float(self.error_bounds.max(initial=0.0)),
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -253,6 +257,7 @@ class Descriptor:
             "families": self.families,
             "cut_lengths": self.cut_lengths,
             "kinds": list(self.kinds),
+            "solve_paths": self.solve_paths,
         }
         arrays = {f"v_{k}": v for k, v in self.vectors.items()}
         np.savez_compressed(
@@ -278,6 +283,7 @@ class Descriptor:
                 error_bounds=z["error_bounds"],
                 families=meta["families"],
                 cut_lengths=meta["cut_lengths"],
+                solve_paths=list(meta.get("solve_paths", [])),
             )
 
 
@@ -467,4 +473,5 @@ def describe(
         error_bounds=grid.error_bounds,
         families=families,
         cut_lengths=lengths,
+        solve_paths=list(grid.solve_paths),
     )

@@ -85,6 +85,13 @@ class EigenNoConvergence(RuntimeError):
         Their B-orthonormal eigenvectors.
     residuals : (c,) float64
         Their relative residuals.
+    best : EigenResult or None
+        All k Ritz pairs of the last checkpoint with their achieved residuals (some above tol),
+        when the iteration had k of them: what a caller that accepts a looser tolerance keeps
+        (see :func:`solver.eigenpairs.eigenpairs`).
+    stuck : bool
+        True when the residuals stopped at the rounding floor (more iterations cannot help),
+        False when the iteration ran out of restarts.
     """
 
     def __init__(
@@ -93,11 +100,15 @@ class EigenNoConvergence(RuntimeError):
         eigenvalues: np.ndarray,
         eigenvectors: np.ndarray,
         residuals: np.ndarray,
+        best: EigenResult | None = None,
+        stuck: bool = False,
     ) -> None:
         super().__init__(message)
         self.eigenvalues = eigenvalues
         self.eigenvectors = eigenvectors
         self.residuals = residuals
+        self.best = best
+        self.stuck = stuck
 
 
 @dataclass(frozen=True)
@@ -120,6 +131,13 @@ class EigenResult:
         The shift used.
     method : str
         ``"lanczos"`` or ``"dense"``.
+    converged : bool
+        Every pair reached the requested tolerance. False only for results of the fallback
+        ladder (:func:`solver.eigenpairs.eigenpairs`) that kept pairs at their achieved
+        residuals.
+    path : str
+        How the result was obtained: the steps of the fallback ladder that were tried, joined by
+        ``">"`` (e.g. ``"lanczos>cold-start"``); just ``method`` for a direct call.
     """
 
     values: np.ndarray
@@ -129,6 +147,8 @@ class EigenResult:
     n_solves: int
     sigma: float
     method: str
+    converged: bool = True
+    path: str = ""
 
 
 # --------------------------------------------------------------------------------------------
@@ -578,7 +598,7 @@ def _dense(A: sp.csr_matrix, B: sp.csr_matrix, k: int, sigma: float, scale: floa
     Bd = B.toarray()
     w, X = sla.eigh(Ad, Bd, subset_by_index=[0, k - 1])
     res = relative_residuals(A, B, w, X, scale)
-    return EigenResult(w, X, res, 0, 0, float(sigma), "dense")
+    return EigenResult(w, X, res, 0, 0, float(sigma), "dense", path="dense")
 
 
 def shift_invert_eigsh(
@@ -735,7 +755,7 @@ def shift_invert_eigsh(
         solves += more.n_solves
         iterations += more.iterations
         res = EigenResult(more.values[:k], more.vectors[:, :k], more.residuals[:k], iterations,
-                          solves, sigma, "lanczos")
+                          solves, sigma, "lanczos", path="lanczos")
     return res
 
 
@@ -943,16 +963,23 @@ def _lanczos(
         )
         return lam, res, stuck
 
-    def fail(lam: np.ndarray, res: np.ndarray, it: int, why: str) -> EigenNoConvergence:
+    def fail(lam: np.ndarray, res: np.ndarray, it: int, why: str,
+             stuck: bool) -> EigenNoConvergence:
         good = np.flatnonzero(res <= tol)
         good = good[np.argsort(lam[good])]
         worst = float(res.max()) if res.size else float("nan")
+        best = None
+        if lam.size == k:
+            best = EigenResult(lam.copy(), np.array(V[:k].T), res.copy(), it, n_solves,
+                               sigma, "lanczos", converged=False, path="lanczos")
         return EigenNoConvergence(
             f"shift-invert Lanczos converged {good.size} of {k} eigenpairs in {it} restart(s) "
             f"({n_solves} solves); worst relative residual {worst:.2e} > tol={tol:.1e}; {why}",
             lam[good],
             np.array(V[good].T),
             res[good],
+            best=best,
+            stuck=stuck,
         )
 
     nkeep = 0  # Ritz vectors kept from the previous cycle
@@ -1021,9 +1048,9 @@ def _lanczos(
                 break
             if stuck:
                 raise fail(lam, res, it, "the residuals stopped at the rounding floor; ask for "
-                           "a larger tol")
+                           "a larger tol", True)
             if it >= maxiter:
-                raise fail(lam, res, it, f"raise maxiter or ncv (ncv={m})")
+                raise fail(lam, res, it, f"raise maxiter or ncv (ncv={m})", False)
         # continue from the kept Ritz vectors and the last block
         if keep < j:
             V[keep : keep + p] = V[j : j + p]
@@ -1046,4 +1073,5 @@ def _lanczos(
         n_solves=n_solves,
         sigma=sigma,
         method="lanczos",
+        path="lanczos",
     )

@@ -27,13 +27,15 @@ B by ``B >= diag(d)`` (d from the element mass matrices). There is an eigenvalue
 ``theta_j`` (Bauer–Fike for Hermitian definite pencils); the reported bound is the quadratic
 (Kato–Temple / Davis–Kahan) refinement ``eps_cluster^2 / gap`` applied to clusters of nearly equal
 Ritz values, with the gap to the neighbouring Ritz values, capped by the linear bound, plus the
-rounding level of the eigenvalues (32 machine epsilons times the largest eigenvalue estimate).
+rounding level of each eigenvalue (32 machine epsilons times ``|x|^T |A| |x|``, see
+:func:`rounding_floors`). A point is certified when every bound is below ``tol`` or, where the
+rounding level alone exceeds it (sliver triangles), below twice that level: no solve gets closer.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -41,6 +43,7 @@ import scipy.linalg as sla
 from . import eigen
 from .cuts import Cut
 from .discretize import BundleOperator
+from .eigenpairs import eigenpairs
 from .mesh import SurfaceMesh
 from .spectrum import check_k, rotate_to_reference
 
@@ -177,6 +180,11 @@ class PhaseGrid:
         Block shift-invert enrichments of the reduced basis (reduced method).
     basis_size : int
         Columns of the final reduced basis (0 for the full method).
+    solve_paths : tuple of str, one per grid point
+        ``"reduced"`` for a point certified in the reduced basis, else the eigensolver's path
+        of its full solve (:attr:`solver.EigenResult.path`, e.g. ``"lanczos"`` or
+        ``"lanczos>cold-start"``; ``">kept"`` at the end where pairs were kept at their achieved
+        residuals, ``">tighter"`` where a second solve at a tenth of the tolerance was kept).
     """
 
     phases: np.ndarray
@@ -190,10 +198,16 @@ class PhaseGrid:
     boundary: str = "neumann"
     enrichments: int = 0
     basis_size: int = 0
+    solve_paths: tuple[str, ...] = ()
 
     @property
     def n_points(self) -> int:
         return int(self.phases.shape[0])
+
+    @property
+    def max_error_bound(self) -> float:
+        """The largest certified relative eigenvalue error over the grid."""
+        return float(self.error_bounds.max(initial=0.0))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -255,12 +269,13 @@ class _PhaseMatrix:
 
 
 def _error_bounds(
-    theta: np.ndarray, eps: np.ndarray, theta_next: float, floor: float = 0.0
+    theta: np.ndarray, eps: np.ndarray, theta_next: float, floor: float | np.ndarray = 0.0
 ) -> np.ndarray:
     """Relative bounds from linear residual bounds, refined quadratically per Ritz cluster.
 
-    ``floor`` is the absolute rounding level of the eigenvalues (see ``rounding_floor``): no
-    computed eigenvalue is closer to the exact one than that, whatever the residual says.
+    ``floor`` is the absolute rounding level of the eigenvalues, one per eigenvalue or one for
+    all (see :func:`rounding_floors`): no computed eigenvalue is closer to the exact one than
+    that, whatever the residual says.
     """
     k = theta.size
     vals = np.append(theta, theta_next)
@@ -290,11 +305,25 @@ def _error_bounds(
 
 
 def rounding_floor(A, B) -> float:
-    """Absolute rounding level of computed eigenvalues of (A, B): 32 machine epsilons times an
-    estimate of the largest eigenvalue, max_i A_ii / B_ii."""
+    """Worst-case absolute rounding level of computed eigenvalues of (A, B): 32 machine epsilons
+    times an estimate of the largest eigenvalue, max_i A_ii / B_ii. Sliver triangles make it
+    huge; :func:`rounding_floors` gives the level of each computed eigenvalue instead."""
     da, db = np.abs(A.diagonal()), np.abs(B.diagonal())
     lam_max = float(np.max(da / np.where(db > 0, db, np.inf)))
     return 32.0 * np.finfo(np.float64).eps * lam_max
+
+
+def rounding_floors(abs_a, x: np.ndarray) -> np.ndarray:
+    """Absolute rounding level of the Rayleigh quotients of B-normalised columns x (n, k):
+    32 machine epsilons times ``|x|^T |A| |x|``, the size of the terms whose sum is x^H A x.
+
+    ``abs_a`` is the entrywise modulus of the phase-0 stiffness matrix (a bundle's entries have
+    the same modulus up to the few cut terms). A smooth low eigenvector weights the rows of |A|
+    by their share of the mass, so a few sliver rows raise its level by their share only, not
+    to the largest eigenvalue as :func:`rounding_floor` assumes.
+    """
+    ax = np.abs(x)
+    return 32.0 * np.finfo(np.float64).eps * np.einsum("ij,ij->j", ax, abs_a @ ax)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -472,29 +501,52 @@ def phase_grid(
     bounds = np.zeros((S, k))
     resid = np.zeros((S, k))
     full = np.zeros(S, dtype=bool)
+    paths = ["reduced"] * S
     vecs = np.zeros((S, op.n_free, k), dtype=np.complex128) if vectors else None
 
     A0, B0 = op.matrices(np.zeros(op.n_cuts))
-    floor = rounding_floor(A0, B0)
+    abs_a0 = abs(A0).tocsr()
+
+    def _excess(bnd: np.ndarray, theta: np.ndarray, nxt: float, floor: np.ndarray) -> float:
+        """How far a point's bounds are above their targets (<= 1: certified). The target of
+        an eigenvalue is ``tol``, or twice the part of its bound that the rounding floor alone
+        gives where that is larger (sliver triangles make the largest eigenvalue, and so the
+        floor, huge): no solve can certify below that, so a point is not refined past it."""
+        target = np.maximum(tol, 2.0 * _error_bounds(theta, np.zeros_like(theta), nxt, floor))
+        return float(np.max(bnd / target, initial=0.0))
 
     def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
         A, B = op.matrices(grid[row])
         # To the eigensolver's residual tolerance (or tol, if tighter); the quadratic bounds then
         # lie far below tol. Should the certified bound of the k wanted pairs still exceed tol
-        # (tight clusters), once more at a tenth of the residual tolerance, warm-started.
+        # (tight clusters), once more at a tenth of the residual tolerance from a fresh start
+        # (a start block of converged eigenvectors spans an invariant subspace: the Krylov space
+        # breaks down). The tighter solve is kept only where it certifies better; at the rounding
+        # floor the first result stands, with its achieved bounds.
         res_tol = min(eigen.DEFAULT_TOL, tol)
-        for attempt in range(2):
-            res = eigen.shift_invert_eigsh(A, B, kk, seed=seed, v0=v0, tol=res_tol,
-                                           factor=factor, sigma=sigma)
-            rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
-            nxt = res.values[k] if res.values.size > k else np.inf
-            bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
-            if attempt or bnd.max() <= tol:
-                break
-            res_tol, v0 = 0.1 * res_tol, res.vectors
+        res = eigenpairs(A, B, kk, seed=seed, v0=v0, tol=res_tol, factor=factor, sigma=sigma)
+        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        nxt = res.values[k] if res.values.size > k else np.inf
+        floor = rounding_floors(abs_a0, res.vectors[:, :k])
+        bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+        if _excess(bnd, res.values[:k], nxt, floor) > 1.0 and res.converged:
+            try:
+                res2 = eigenpairs(A, B, kk, seed=seed + 1, tol=0.1 * res_tol, factor=factor,
+                                  sigma=sigma)
+            except eigen.EigenNoConvergence:
+                res2 = None
+            if res2 is not None:
+                rel2, eps2 = _residual_norms(A, B, res2.vectors, res2.values,
+                                             op.mass_lower_bound)
+                nxt2 = res2.values[k] if res2.values.size > k else np.inf
+                floor2 = rounding_floors(abs_a0, res2.vectors[:, :k])
+                bnd2 = _error_bounds(res2.values[:k], eps2[:k], nxt2, floor2)
+                if bnd2.max() < bnd.max():
+                    res, rel, bnd = replace(res2, path=res.path + ">tighter"), rel2, bnd2
         return res, rel, bnd
 
     def store_full(row: int, res, rel, bnd) -> None:
+        paths[row] = res.path or res.method
         vals[row] = res.values[:k]
         resid[row] = rel[:k]
         bounds[row] = bnd
@@ -508,7 +560,7 @@ def phase_grid(
             res, rel, bnd = full_solve(row, k, v0=prev)
             store_full(row, res, rel, bnd)
             prev = res.vectors[:, 0]
-        return _finish(grid, vals, vecs, bounds, resid, full, fams, op)
+        return _finish(grid, vals, vecs, bounds, resid, full, fams, op, paths=paths)
 
     kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
@@ -563,25 +615,28 @@ def phase_grid(
             rel, eps = _norms_from(amat.apply(grid[row], x), bmat.apply(grid[row], x),
                                    theta[:k], dinv)
             nxt = theta[k] if theta.size > k else np.inf
+            floor = rounding_floors(abs_a0, x)
             bnd = _error_bounds(theta[:k], eps, nxt, floor)
             vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
             if vecs is not None:
                 vecs[row] = x
-            if bnd.max() <= tol:
+            excess = _excess(bnd, theta[:k], nxt, floor)
+            if excess <= 1.0:
                 certified.add(row)  # a certified point stays certified as V grows
-            return float(bnd.max())
+            return excess
 
         def improve(row: int, bound: float, V: _Basis = V, pa: _Projector = pa,
                     pb: _Projector = pb) -> None:
             """Enrich the basis at ``row`` or, when that is not expected to pay, solve it in full.
 
-            Enrichment is chosen while the steps it is predicted to need (at the reduction rate
-            measured at this point, else ENRICH_RATE) fit into MAX_ENRICH."""
+            ``bound`` is the point's excess over its target (> 1). Enrichment is chosen while
+            the steps it is predicted to need (at the reduction rate measured at this point,
+            else ENRICH_RATE) fit into MAX_ENRICH."""
             done = enriched.get(row, 0)
             rate = ENRICH_RATE
             if row in last_bound:
                 rate = max(last_bound[row] / bound, 2.0)
-            steps = int(np.ceil(np.log(bound / tol) / np.log(rate)))
+            steps = int(np.ceil(np.log(bound) / np.log(rate)))
             if done + steps <= MAX_ENRICH:
                 # a preconditioned block step from the point's Ritz vectors: one
                 # multi-right-hand-side solve with the phase-0 factorisation
@@ -607,18 +662,18 @@ def phase_grid(
                 if full[row] or row in certified:
                     continue
                 bound = evaluate(row)
-                if bound > tol and bound > worst:
+                if bound > 1.0 and bound > worst:
                     worst, worst_row = bound, row
             if worst_row < 0:
                 sizes.append(V.m)
                 break
             improve(worst_row, worst)
-    return _finish(grid, vals, vecs, bounds, resid, full, fams, op,
+    return _finish(grid, vals, vecs, bounds, resid, full, fams, op, paths=paths,
                    enrichments=sum(enriched.values()), basis_size=max(sizes, default=0))
 
 
-def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator,
-            enrichments: int = 0, basis_size: int = 0) -> PhaseGrid:
+def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator, *,
+            paths: list[str], enrichments: int = 0, basis_size: int = 0) -> PhaseGrid:
     out_vecs = None
     if vecs is not None:
         lifted = np.stack([rotate_to_reference(op.lift(v)) for v in vecs])
@@ -635,4 +690,5 @@ def _finish(grid, vals, vecs, bounds, resid, full, fams, op: BundleOperator,
         boundary=op.boundary,
         enrichments=enrichments,
         basis_size=basis_size,
+        solve_paths=tuple(paths),
     )

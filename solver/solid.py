@@ -32,7 +32,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from . import eigen, fem
+from . import fem
+from .eigenpairs import eigenpairs
 from .discretize import check_boundary, check_phases, lift_free
 from .mesh import MeshError, SurfaceMesh
 from .shapes import kuhn_tets
@@ -819,10 +820,11 @@ def solid_spectrum(
     op = SolidOperator(mesh, cocycles, boundary=boundary)
     k = check_k(k, op.n_free)
     A, B = op.matrices(b)
-    res = eigen.shift_invert_eigsh(A, B, k, seed=seed, block_size=block_size)
+    res = eigenpairs(A, B, k, seed=seed, block_size=block_size)
     vecs = rotate_to_reference(op.lift(res.vectors)) if vectors else None
     return Spectrum(eigenvalues=res.values, eigenvectors=vecs, phases=check_phases(b, op.n_cuts),
-                    order=1, boundary=op.boundary, residuals=res.residuals)
+                    order=1, boundary=op.boundary, residuals=res.residuals,
+                    converged=res.converged, solve_path=res.path or res.method)
 
 
 # --------------------------------------------------------------------------------------------------

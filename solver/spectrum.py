@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from . import eigen
+from .eigenpairs import eigenpairs
 from .cuts import Cut
 from .discretize import BundleOperator, check_phases
 from .mesh import SurfaceMesh
@@ -40,6 +40,11 @@ class Spectrum:
     boundary : "neumann" or "dirichlet".
     residuals : (k,) float64
         Relative residuals ||A x - lambda B x|| / (||A x|| + |lambda| ||B x||).
+    converged : bool
+        Every pair reached the eigensolver's tolerance; False when pairs were kept at their
+        achieved ``residuals`` (see :func:`solver.eigenpairs.eigenpairs`).
+    solve_path : str
+        The eigensolver steps taken, e.g. ``"lanczos"`` or ``"lanczos>cold-start"``.
     """
 
     eigenvalues: np.ndarray
@@ -48,6 +53,8 @@ class Spectrum:
     order: int
     boundary: str
     residuals: np.ndarray
+    converged: bool = True
+    solve_path: str = ""
 
     @property
     def k(self) -> int:
@@ -101,7 +108,7 @@ def solve(
     k = check_k(k, op.n_free)
     b = check_phases(phases, op.n_cuts)
     A, B = op.matrices(b)
-    res = eigen.shift_invert_eigsh(A, B, k, seed=seed, v0=v0)
+    res = eigenpairs(A, B, k, seed=seed, v0=v0)
     vecs = None
     if vectors:
         vecs = rotate_to_reference(op.lift(res.vectors))
@@ -112,6 +119,8 @@ def solve(
         order=op.order,
         boundary=op.boundary,
         residuals=res.residuals,
+        converged=res.converged,
+        solve_path=res.path or res.method,
     )
 
 

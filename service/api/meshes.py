@@ -214,7 +214,10 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
     record, spectrum = _spectrum_or_409(storage, mesh_id)
     return SpectrumOut(mesh_id=record.id, phases=spectrum.get("phases", []),
                        eigenvalues=spectrum.get("eigenvalues", []),
-                       families=spectrum.get("families", []))
+                       families=spectrum.get("families", []),
+                       error_bounds=spectrum.get("error_bounds", []),
+                       max_error_bound=spectrum.get("max_error_bound"),
+                       solve_paths=spectrum.get("solve_paths", []))
 
 
 @router.get(

@@ -166,8 +166,9 @@ def test_failed_job_reports_code_and_message_and_descriptor_is_not_ready(client,
     for _ in range(settings.max_attempts):
         run_worker(settings, once=True)
     job = client.get(f"/v1/jobs/{body['job_id']}").json()
-    assert job["status"] == "failed" and job["attempts"] == settings.max_attempts
-    assert job["error_code"] and "solver exploded" in job["error_message"]
+    # a solver failure is deterministic: the job fails at its first attempt
+    assert job["status"] == "failed" and job["attempts"] == 1
+    assert job["error_code"] == "compute_failed" and "solver exploded" in job["error_message"]
     problem = assert_problem(client.get(f"/v1/meshes/{body['mesh']['id']}/neighbors",
                                         params={"kind": _kind(client)}), 409, "not_ready")
     assert "failed" in problem["detail"]

@@ -125,7 +125,7 @@ def test_failures_retry_then_fail_with_the_last_error(st: Storage) -> None:
     for attempt in (1, 2, 3):
         job = jobs.claim_next(st.engine, "A", 30.0, 3)
         assert job is not None and job.attempts == attempt
-        status = jobs.fail_attempt(st.engine, job, "compute_failed", f"boom {attempt}", 3)
+        status = jobs.fail_attempt(st.engine, job, "worker_crashed", f"boom {attempt}", 3)
         assert status == ("failed" if attempt == 3 else "queued")
     assert jobs.claim_next(st.engine, "A", 30.0, 3) is None
     rec = st.get_job(job_id)
@@ -133,9 +133,20 @@ def test_failures_retry_then_fail_with_the_last_error(st: Storage) -> None:
     assert (rec.status, rec.attempts, rec.error_code, rec.error_message) == (
         "failed",
         3,
-        "compute_failed",
+        "worker_crashed",
         "boom 3",
     )
+    assert st.get_mesh(mesh_id).status == "failed"  # type: ignore[union-attr]
+
+
+def test_a_deterministic_failure_is_not_retried(st: Storage) -> None:
+    mesh_id, job_id = _add(st, 0)
+    job = jobs.claim_next(st.engine, "A", 30.0, 3)
+    assert job is not None
+    assert jobs.fail_attempt(st.engine, job, "compute_failed", "no pair usable", 3) == "failed"
+    assert jobs.claim_next(st.engine, "A", 30.0, 3) is None
+    rec = st.get_job(job_id)
+    assert rec is not None and (rec.status, rec.attempts) == ("failed", 1)
     assert st.get_mesh(mesh_id).status == "failed"  # type: ignore[union-attr]
 
 

@@ -113,21 +113,21 @@ def test_worker_stores_exactly_what_the_solver_computes(tmp_path: Path) -> None:
         )
 
 
-def test_failing_job_retries_up_to_max_attempts(tmp_path: Path) -> None:
+def test_deterministic_failures_fail_at_once_and_crashes_are_retried(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db", max_attempts=3)
     with Storage(s) as st:
-        always = add_torus(st, 0, ("raise=solver exploded",))
-        flaky = add_torus(st, 1, ("fail_before_attempt=2",))
+        always = add_torus(st, 0, ("raise=solver exploded",))  # a solver failure: not retried
+        crashing = add_torus(st, 1, ("exit=3",))  # a crash of the computing process: retried
         bad, _, _ = st.add_mesh(
             b"v 0 0 0\n", "obj", name="bad", topology=st.get_mesh(always).topology
         )  # type: ignore[union-attr]
-        assert run_worker(s, once=True) == 3 + 2 + 1
+        assert run_worker(s, once=True) == 1 + 3 + 1
         job = job_of(st, always)
-        assert (job.status, job.attempts, job.error_code) == ("failed", 3, "compute_failed")
+        assert (job.status, job.attempts, job.error_code) == ("failed", 1, "compute_failed")
         assert job.error_message == "RuntimeError: solver exploded"
         assert st.get_mesh(always).status == "failed"  # type: ignore[union-attr]
-        job = job_of(st, flaky)
-        assert (job.status, job.attempts, job.error_code) == ("done", 2, None)
+        job = job_of(st, crashing)
+        assert (job.status, job.attempts, job.error_code) == ("failed", 3, "worker_crashed")
         job = job_of(st, bad.id)  # bad input is not retried
         assert (job.status, job.attempts, job.error_code) == ("failed", 1, "empty_mesh")
         assert "no faces" in (job.error_message or "")
@@ -138,10 +138,11 @@ def test_timeout_stops_the_computation(tmp_path: Path) -> None:
     with Storage(s) as st:
         slow = add_torus(st, 0, ("sleep=60",))
         t0 = time.monotonic()
-        assert run_worker(s, once=True) == 1
-        assert time.monotonic() - t0 < 30
+        assert run_worker(s, once=True) == 3
+        assert time.monotonic() - t0 < 60
         job = job_of(st, slow)
-        assert (job.status, job.attempts, job.error_code) == ("failed", 1, "timeout")
+        # a timeout may be load on the machine: retried up to max_attempts (3)
+        assert (job.status, job.attempts, job.error_code) == ("failed", 3, "timeout")
 
 
 def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
@@ -165,7 +166,8 @@ def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
         assert (job.status, job.error_code) == ("failed", "worker_crashed")
         assert "exited with status 3" in (job.error_message or "")
         job = job_of(st, oom)
-        assert (job.status, job.attempts, job.error_code) == ("failed", 2, "out_of_memory")
+        # a MemoryError inside the computation recurs on retry: failed at once
+        assert (job.status, job.attempts, job.error_code) == ("failed", 1, "out_of_memory")
         for g in good:
             assert job_of(st, g).status == "done"
 

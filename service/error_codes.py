@@ -1,0 +1,98 @@
+"""The one table of error codes: code -> HTTP status, whether a retry can help, what it means.
+
+The loader (:class:`service.loader.MeshLoadError`), the solver wrapper (:func:`classify`), the job
+queue (:data:`service.jobs.PERMANENT_ERRORS`), batch indexing and the API
+(:data:`service.errors.ERROR_CODES`) all read this table, so one failure has one code everywhere:
+a mesh the solver cannot describe is ``compute_failed`` in a job, in a batch index and in a
+search alike.
+
+Retry policy: a failure that the same input would produce again (bad mesh, solver failure, out
+of memory inside the computation) fails its job at once; only a crash or kill of the computing
+process (``worker_crashed``) and a timeout are retried, up to the configured number of attempts.
+
+>>> ERRORS["compute_failed"].status, ERRORS["compute_failed"].retryable
+(422, False)
+>>> ERRORS["worker_crashed"].retryable
+True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ErrorCode:
+    """One stable error code: its HTTP status, whether retrying can help, and its meaning."""
+
+    code: str
+    status: int
+    retryable: bool
+    meaning: str
+
+
+_TABLE = (
+    # request and routing
+    ErrorCode("bad_request", 400, False, "the request body could not be parsed"),
+    ErrorCode("unauthorized", 401, False, "a valid API key is required"),
+    ErrorCode("not_found", 404, False, "no such resource"),
+    ErrorCode("method_not_allowed", 405, False, "the method is not allowed on this path"),
+    ErrorCode("not_ready", 409, False, "the mesh has no descriptors yet"),
+    ErrorCode("invalid_request", 422, False, "a parameter or form field is invalid"),
+    ErrorCode("unsupported_media_type", 415, False, "the request's content type is not accepted"),
+    # mesh input (the loader and solver.MeshError)
+    ErrorCode("too_large", 413, False, "the upload exceeds a size, vertex or face limit"),
+    ErrorCode("unsupported_format", 415, False, "not an OBJ, OFF, PLY or STL mesh"),
+    ErrorCode("empty_mesh", 422, False, "the mesh has no vertices or no faces"),
+    ErrorCode("invalid_mesh", 422, False, "the mesh cannot be read or is inconsistent"),
+    ErrorCode("non_manifold", 422, False, "an edge or vertex is not manifold"),
+    ErrorCode("degenerate_faces", 422, False, "faces of zero area"),
+    ErrorCode("decimation_changes_topology", 422, False,
+              "decimating to the face limit would change the topology"),
+    # computation
+    ErrorCode("compute_failed", 422, False, "the solver could not describe the mesh"),
+    ErrorCode("out_of_memory", 507, False, "the computation ran out of memory"),
+    ErrorCode("worker_crashed", 500, True, "the computing process crashed or was killed"),
+    ErrorCode("timeout", 504, True, "the job exceeded its time limit"),
+    ErrorCode("compute_timeout", 504, False, "a synchronous computation exceeded its time limit"),
+    # descriptors and search
+    ErrorCode("unknown_kind", 422, False, "no descriptor of that kind"),
+    ErrorCode("dimension_mismatch", 422, False, "descriptor lengths differ"),
+    # the service itself
+    ErrorCode("internal_error", 500, False, "an unexpected server error"),
+    ErrorCode("busy", 503, False, "every computing slot is taken; try again shortly"),
+    ErrorCode("unavailable", 503, False, "a dependency (database) is unavailable"),
+)
+
+#: code -> ErrorCode
+ERRORS: dict[str, ErrorCode] = {e.code: e for e in _TABLE}
+
+#: Codes of mesh-input problems (raised by the loader and by ``solver.MeshError``).
+MESH_CODES = frozenset({
+    "too_large", "unsupported_format", "empty_mesh", "invalid_mesh", "non_manifold",
+    "degenerate_faces", "decimation_changes_topology",
+})
+
+#: Codes whose failures a retry cannot mend.
+PERMANENT = frozenset(e.code for e in _TABLE if not e.retryable)
+
+
+def status_of(code: str) -> int:
+    """HTTP status of ``code`` (500 for an unknown code)."""
+    entry = ERRORS.get(code)
+    return entry.status if entry is not None else 500
+
+
+def classify(exc: BaseException) -> tuple[str, str]:
+    """(code, message) of an exception raised while loading or describing a mesh.
+
+    A ``ValueError`` with a ``code`` of the table (``MeshLoadError``, ``solver.MeshError``) keeps
+    it; ``MemoryError`` is ``out_of_memory``; every other exception (an eigensolver failure, a
+    mesh too small for the requested number of eigenpairs) is ``compute_failed``.
+    """
+    code = getattr(exc, "code", None)
+    if isinstance(exc, ValueError) and isinstance(code, str) and code in ERRORS:
+        return code, str(getattr(exc, "message", exc))
+    if isinstance(exc, MemoryError):
+        return "out_of_memory", f"the computation ran out of memory ({exc})"
+    return "compute_failed", f"{type(exc).__name__}: {exc}"

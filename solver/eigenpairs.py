@@ -1,0 +1,163 @@
+"""Eigenpairs that a valid mesh always gets: shift-invert Lanczos, then a ladder of fallbacks.
+
+:func:`solver.eigen.shift_invert_eigsh` is strict: it raises :class:`~solver.eigen.EigenNoConvergence`
+when fewer than k pairs reach ``tol``. Real meshes (slivers from marching cubes, scans with
+triangles 1e-6 of the median area, coordinates far from unit scale) put the rounding floor of the
+pencil residual near or above the default tolerance, and a start block that already spans an
+(almost) invariant subspace makes the Krylov space break down. :func:`eigenpairs` degrades in steps
+instead of failing:
+
+1. ``lanczos``: the call as asked (warm start, reused factor and shift);
+2. ``cold-start``: a fresh random start block with another seed (only when a warm start was given);
+3. ``wide``: a Lanczos basis twice as large and twice the restarts (only when the iteration ran
+   out of restarts: at the rounding floor more vectors cannot help);
+4. ``shift``: a shift a whole typical eigenvalue below the spectrum (better conditioned
+   A - sigma B, so a lower rounding floor) and a new factorisation;
+5. ``superlu``: SciPy's SuperLU instead of CHOLMOD, and
+6. ``dense``: ``scipy.linalg.eigh`` when n <= :data:`DENSE_FALLBACK_MAX`, both only while no
+   step has given usable pairs.
+
+The first step whose pairs all reach ``tol`` wins. If none does, the attempt whose worst residual
+is smallest is kept, provided that residual is at most ``usable`` (default
+:data:`USABLE_RESIDUAL`: the eigenvalues are then correct to about that relative accuracy, far
+below what a descriptor distance resolves); the result says ``converged=False`` and its
+``residuals`` are the achieved ones, so callers derive honest error bounds from them. Only when no
+attempt has k usable pairs is :class:`~solver.eigen.EigenNoConvergence` raised, with every step's
+outcome and what to do.
+
+``path`` of the result lists the steps tried, e.g. ``"lanczos>cold-start"``; a plain success is
+``"lanczos"`` (or ``"dense"`` for a small problem).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import eigen
+from .eigen import EigenNoConvergence, EigenResult, Factor
+
+#: Largest worst relative residual of pairs kept when no step reaches the tolerance.
+USABLE_RESIDUAL = 1e-5
+#: The dense fallback step is tried up to this order (time ~ n^3: about 5 s at 4000 on one core).
+DENSE_FALLBACK_MAX = 4000
+
+
+def _short(exc: BaseException) -> str:
+    text = str(exc)
+    return text if len(text) <= 160 else text[:157] + "..."
+
+
+def eigenpairs(
+    A: sp.spmatrix,
+    B: sp.spmatrix,
+    k: int,
+    *,
+    tol: float = eigen.DEFAULT_TOL,
+    sigma: float | None = None,
+    factor: Factor | None = None,
+    v0: np.ndarray | None = None,
+    seed: int = 0,
+    ncv: int | None = None,
+    block_size: int | None = None,
+    usable: float = USABLE_RESIDUAL,
+) -> EigenResult:
+    """The ``k`` smallest eigenpairs of A x = lambda B x; never fails on a solvable pencil.
+
+    Parameters are those of :func:`solver.eigen.shift_invert_eigsh` (``factor`` needs ``sigma``),
+    plus ``usable``: the largest worst relative residual accepted when no step reaches ``tol``.
+
+    Returns
+    -------
+    EigenResult
+        ``converged`` is False when the pairs were kept at residuals above ``tol`` (each pair's
+        achieved residual is in ``residuals``); ``path`` names the steps tried.
+
+    Raises
+    ------
+    EigenNoConvergence
+        No step gave k pairs with residuals <= ``usable``; the message lists each step.
+    ValueError
+        Bad arguments (as :func:`solver.eigen.shift_invert_eigsh`).
+    """
+    A = sp.csr_matrix(A)
+    B = sp.csr_matrix(B)
+    n = A.shape[0]
+    steps: list[str] = []
+    notes: list[str] = []
+    best: EigenResult | None = None
+    stuck = False  # the last Lanczos failure was at the rounding floor
+
+    def attempt(name: str, **kw) -> EigenResult | None:
+        nonlocal best, stuck
+        steps.append(name)
+        try:
+            res = eigen.shift_invert_eigsh(A, B, k, tol=tol, **kw)
+        except EigenNoConvergence as exc:
+            stuck = exc.stuck
+            notes.append(f"{name}: {_short(exc)}")
+            cand = exc.best
+            if cand is not None and np.all(np.isfinite(cand.residuals)):
+                if best is None or cand.residuals.max() < best.residuals.max():
+                    best = cand
+            return None
+        except (ValueError, RuntimeError, np.linalg.LinAlgError, MemoryError) as exc:
+            if name == "lanczos":
+                raise  # the caller's own arguments are wrong: say so, do not mask it
+            notes.append(f"{name}: {type(exc).__name__}: {_short(exc)}")
+            return None
+        worst = float(res.residuals.max(initial=0.0))
+        if worst > tol:  # the dense step does not iterate to tol: judge it like the others
+            notes.append(f"{name}: worst relative residual {worst:.2e} > tol={tol:.1e}")
+            if best is None or worst < best.residuals.max():
+                best = res
+            return None
+        return replace(res, path=">".join(steps), converged=True)
+
+    common = {"ncv": ncv, "block_size": block_size}
+
+    def usable_yet() -> bool:
+        return best is not None and float(best.residuals.max()) <= usable
+
+    out = attempt("lanczos", sigma=sigma, factor=factor, v0=v0, seed=seed, **common)
+    if out is not None:
+        return out
+    if v0 is not None:
+        out = attempt("cold-start", sigma=sigma, factor=factor, seed=seed + 1, **common)
+        if out is not None:
+            return out
+    p = block_size or 4
+    wide = max(2 * k + 4 * p, k + 40, int(ncv or 0))
+    if not stuck and wide + p < n:  # out of restarts, not at the floor: a larger basis helps
+        out = attempt("wide", sigma=sigma, factor=factor, seed=seed + 2, ncv=wide,
+                      maxiter=600, block_size=block_size)
+        if out is not None:
+            return out
+    # a better conditioned A - sigma B lowers the rounding floor of the residuals
+    far = -max(abs(sigma) if sigma is not None else 0.0, eigen.typical_eigenvalue(A, B))
+    out = attempt("shift", sigma=far, seed=seed + 3, **common)
+    if out is not None:
+        return out
+    if not usable_yet():  # another factorisation, then dense, only while nothing is usable
+        out = attempt("superlu", sigma=far, seed=seed + 4, backend="superlu", **common)
+        if out is not None:
+            return out
+    if not usable_yet() and n <= DENSE_FALLBACK_MAX:
+        out = attempt("dense", method="dense")
+        if out is not None:
+            return out
+    if best is not None and float(best.residuals.max()) <= usable:
+        return replace(best, path=">".join(steps) + ">kept", converged=False)
+    achieved = f"{best.residuals.max():.1e}" if best is not None else "none"
+    raise EigenNoConvergence(
+        f"no eigensolver step gave {k} usable eigenpairs (best worst residual {achieved}, "
+        f"usable <= {usable:.0e}); steps: " + " | ".join(notes) + ". The mesh is probably "
+        "too badly conditioned (near-zero-area or needle triangles, or a huge spread of "
+        "triangle sizes): remesh or decimate it, or ask for fewer eigenpairs",
+        np.zeros(0),
+        np.zeros((n, 0)),
+        np.zeros(0),
+        best=best,
+    )
