@@ -38,6 +38,7 @@ True
 from __future__ import annotations
 
 import abc
+import contextlib
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -52,6 +53,24 @@ try:  # CHOLMOD through cholespy; SciPy's SuperLU is the fallback.
     import cholespy as _cholespy
 except ImportError:  # pragma: no cover - exercised only where cholespy is missing
     _cholespy = None
+
+try:  # BLAS thread control (a declared dependency; optional for library users)
+    from threadpoolctl import threadpool_limits as _threadpool_limits
+except ImportError:  # pragma: no cover
+    _threadpool_limits = None
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """Context in which BLAS runs on one thread.
+
+    The Lanczos iteration's dense steps are products of the (j, n) basis with blocks of p <= 4
+    vectors and p x p Cholesky factors: memory-bound, so extra BLAS threads add only their
+    start-up and, on a busy machine, lose their time slices (measured: phase 0 at 10k-160k
+    vertices 0.55x LaPy with the default threads of a busy 2-core machine, 0.38x with one).
+    """
+    if _threadpool_limits is None:
+        return contextlib.nullcontext()
+    return _threadpool_limits(limits=1, user_api="blas")
 
 
 Backend = Literal["auto", "cholmod", "superlu"]
@@ -732,7 +751,8 @@ def shift_invert_eigsh(
         )
     rng = np.random.default_rng(seed)
     start = _start_block(v0, n, p, dtype, rng)
-    res = _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
+    with one_blas_thread():
+        res = _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
     # A Krylov method with block size p sees at most p copies of an exactly (or very nearly)
     # degenerate eigenvalue; further copies come only from rounding. When a cluster of p or more
     # found copies is followed by larger found eigenvalues, copies may be missing below them:
@@ -750,8 +770,9 @@ def shift_invert_eigsh(
         start = _start_block(None, n, p, dtype, rng)
         theta = 1.0 / (res.values - sigma)
         locked = (np.ascontiguousarray(res.vectors.T), theta)
-        more = _lanczos(A, B, k + 1, sigma, factor, start, m, p, tol, maxiter, dtype, rng, scale,
-                        locked=locked)
+        with one_blas_thread():
+            more = _lanczos(A, B, k + 1, sigma, factor, start, m, p, tol, maxiter, dtype, rng,
+                            scale, locked=locked)
         solves += more.n_solves
         iterations += more.iterations
         res = EigenResult(more.values[:k], more.vectors[:, :k], more.residuals[:k], iterations,

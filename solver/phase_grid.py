@@ -34,6 +34,7 @@ rounding level alone exceeds it (sliver triangles), below twice that level: no s
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -458,6 +459,20 @@ def _nearest_rows(grid: np.ndarray, targets: np.ndarray) -> list[int]:
     return out
 
 
+def _one_blas_thread(fn):
+    """Run ``fn`` with BLAS on one thread: the grid's dense steps (small projected pencils,
+    (n, m) x (m, k) products with m ~ 100) lose more to thread start-up and, on a busy machine,
+    to preempted threads than they gain (see :func:`solver.eigen.one_blas_thread`)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with eigen.one_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+@_one_blas_thread
 def phase_grid(
     mesh: SurfaceMesh,
     k: int,
