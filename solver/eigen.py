@@ -65,8 +65,9 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
 
     The Lanczos iteration's dense steps are products of the (j, n) basis with blocks of p <= 4
     vectors and p x p Cholesky factors: memory-bound, so extra BLAS threads add only their
-    start-up and, on a busy machine, lose their time slices (measured: phase 0 at 10k-160k
-    vertices 0.55x LaPy with the default threads of a busy 2-core machine, 0.38x with one).
+    start-up and, on a busy machine, lose their time slices (bench/README.md, "Spectrum vs
+    LaPy": with the default threads of a busy machine the eigensolver used to lose a third of
+    its speed; pinned to one thread inside, it runs as with OPENBLAS_NUM_THREADS=1).
     """
     if _threadpool_limits is None:
         return contextlib.nullcontext()

@@ -305,15 +305,6 @@ def _error_bounds(
     return (out + floor) / scale
 
 
-def rounding_floor(A, B) -> float:
-    """Worst-case absolute rounding level of computed eigenvalues of (A, B): 32 machine epsilons
-    times an estimate of the largest eigenvalue, max_i A_ii / B_ii. Sliver triangles make it
-    huge; :func:`rounding_floors` gives the level of each computed eigenvalue instead."""
-    da, db = np.abs(A.diagonal()), np.abs(B.diagonal())
-    lam_max = float(np.max(da / np.where(db > 0, db, np.inf)))
-    return 32.0 * np.finfo(np.float64).eps * lam_max
-
-
 def rounding_floors(abs_a, x: np.ndarray) -> np.ndarray:
     """Absolute rounding level of the Rayleigh quotients of B-normalised columns x (n, k):
     32 machine epsilons times ``|x|^T |A| |x|``, the size of the terms whose sum is x^H A x.
@@ -321,7 +312,7 @@ def rounding_floors(abs_a, x: np.ndarray) -> np.ndarray:
     ``abs_a`` is the entrywise modulus of the phase-0 stiffness matrix (a bundle's entries have
     the same modulus up to the few cut terms). A smooth low eigenvector weights the rows of |A|
     by their share of the mass, so a few sliver rows raise its level by their share only, not
-    to the largest eigenvalue as :func:`rounding_floor` assumes.
+    to the largest eigenvalue (32 eps max_i A_ii / B_ii, the worst case).
     """
     ax = np.abs(x)
     return 32.0 * np.finfo(np.float64).eps * np.einsum("ij,ij->j", ax, abs_a @ ax)
@@ -524,9 +515,9 @@ def phase_grid(
 
     def _excess(bnd: np.ndarray, theta: np.ndarray, nxt: float, floor: np.ndarray) -> float:
         """How far a point's bounds are above their targets (<= 1: certified). The target of
-        an eigenvalue is ``tol``, or twice the part of its bound that the rounding floor alone
-        gives where that is larger (sliver triangles make the largest eigenvalue, and so the
-        floor, huge): no solve can certify below that, so a point is not refined past it."""
+        an eigenvalue is ``tol``, or twice the part of its bound that its rounding level alone
+        gives where that is larger (a near-zero eigenvalue of a badly scaled or sliver-ridden
+        mesh): no solve can certify below that, so a point is not refined past it."""
         target = np.maximum(tol, 2.0 * _error_bounds(theta, np.zeros_like(theta), nxt, floor))
         return float(np.max(bnd / target, initial=0.0))
 
