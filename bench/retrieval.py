@@ -70,7 +70,7 @@ import shutil  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
+from dataclasses import dataclass, field, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -464,6 +464,34 @@ def class_spread(vectors: np.ndarray, labels: list[str]) -> dict[str, float]:
     return out
 
 
+#: Weights of the torus blocks tried offline (the stored vectors carry the configured weight).
+TORUS_WEIGHTS = (0.25, 0.5, 2.0, 4.0, 8.0)
+
+
+def _torus_weightings(data, cfg: dict) -> dict:
+    """Retrieval of torus_shapedna / torus_hks with their torus block reweighted: the head
+    (plain shapedna / hks) is kept, the tail scaled by w / configured weight. Named
+    ``kind@w``."""
+    from service.benchmark import evaluate
+    from solver import DescriptorConfig
+
+    c = DescriptorConfig.from_json(json.dumps(cfg))
+    lengths = c.lengths()
+    heads = {"torus_shapedna": lengths["shapedna"], "torus_hks": lengths["hks"]}
+    vecs = {}
+    for kind, head in heads.items():
+        x = data.vectors.get(kind)
+        if x is None or not c.torus_weight:
+            continue
+        for w in TORUS_WEIGHTS:
+            y = np.array(x, dtype=np.float64)
+            y[:, head:] *= w / c.torus_weight
+            vecs[f"{kind}@{w:g}"] = y
+    if not vecs:
+        return {}
+    return evaluate(replace(data, vectors=vecs))
+
+
 def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: str | None,
             workers: int, max_faces: int, out: Path) -> SetResult:
     from service.benchmark import run_benchmark
@@ -485,9 +513,11 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
         cfg_text = storage.config.to_json()
     finally:
         storage.close()
-    overall = {kind: dict(r.overall) for kind, r in result.results.items()}
+    results = dict(result.results)
+    results.update(_torus_weightings(result.data, json.loads(cfg_text)))
+    overall = {kind: dict(r.overall) for kind, r in results.items()}
     per_class = {kind: {label: v["map"] for label, v in r.per_class.items()}
-                 for kind, r in result.results.items()}
+                 for kind, r in results.items()}
     spread = {}
     if name == "thickness":
         spread = {kind: class_spread(result.data.vectors[kind], list(result.data.labels))
@@ -517,7 +547,10 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
     return {name: t / n for name, t in total.items()}
 
 
-KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks", "torus_shapedna", "torus_hks")
+#: Rows of the overall tables: the kinds, then the torus kinds at the offline weights.
+TABLE_KINDS = KINDS + tuple(f"{k}@{w:g}" for k in ("torus_shapedna", "torus_hks")
+                            for w in TORUS_WEIGHTS)
 
 
 def _thickness_tables(r: SetResult, models: list[ThicknessModel],
@@ -543,8 +576,8 @@ def _thickness_tables(r: SetResult, models: list[ThicknessModel],
             "shortest loops alone would depend on the nuisance, so ``describe`` also sweeps the "
             "loops tied with the G-th (solver.descriptors.TIE_MARGIN) and keeps the G families "
             "with the smallest beta = pi spectrum:", "",
-            "| model | shapedna | ext_shapedna | hks | ext_hks | spread (shapedna) | tied "
-            "loops |", "|---|---:|---:|---:|---:|---:|---:|"]
+            "| model | " + " | ".join(KINDS) + " | spread (shapedna) | tied loops |",
+            "|---|" + "---:|" * (len(KINDS) + 2)]
     for m in models:
         cells = []
         for kind in KINDS:
@@ -563,7 +596,7 @@ def _table(r: SetResult) -> list[str]:
     names = {"nn": "NN", "ft": "FT", "st": "ST", "e": "E", "dcg": "DCG", "map": "mAP"}
     out = ["| kind | " + " | ".join(names[m] for m in METRIC_NAMES) + " |",
            "|---|" + "---:|" * len(METRIC_NAMES)]
-    for kind in KINDS:
+    for kind in TABLE_KINDS:
         if kind in r.overall:
             out.append(f"| {kind} | " + " | ".join(f"{r.overall[kind][m]:.3f}"
                                                    for m in METRIC_NAMES) + " |")

@@ -31,12 +31,11 @@ from typing import Any, TypeVar
 
 import numpy as np
 from sqlalchemy import Engine, and_, func, insert, or_, select, update
-
-from service.error_codes import PERMANENT
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from service.db import read_session, write_session
+from service.error_codes import PERMANENT
 from service.models import (
     DONE,
     FAILED,

@@ -99,3 +99,4 @@ def heat_features(lam: np.ndarray, times: Sequence[float]) -> np.ndarray:
     tau = np.asarray(times, dtype=np.float64)
     e = np.exp(-np.maximum(np.asarray(lam, dtype=np.float64), 0.0)[:, :, None] * tau[None, None, :])
     return e.sum(axis=1).mean(axis=0) * 4.0 * np.pi * tau
+

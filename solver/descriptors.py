@@ -29,6 +29,17 @@ Kinds
 ``ext_hks``
     The same features at every grid point (families ordered and padded as in ext_shapedna;
     lattice: order statistics over characters).
+``torus_shapedna`` (optional, ``config.torus_points > 0``)
+    Basis-independent: the spectra at ``torus_points`` characters spread evenly over the whole
+    character torus (phases on every generator at once, :mod:`solver.characters`), summarised per
+    band by the mean and quantiles over the characters (band j counts from the bottom, zero mode
+    included) minus their values at the trivial character, after the plain Shape-DNA block.
+    Genus 0 (a one-point torus): the block is zero, so a genus-0 collection ranks exactly as
+    with ``shapedna``; as a handle pinches off the bundle spectra tend to the phase-0 one and
+    the block to zero.
+``torus_hks`` (optional, as ``torus_shapedna``)
+    Plain ``hks``, then the heat trace averaged over the characters of ``torus_shapedna`` minus
+    the phase-0 heat trace.
 ``si_hks`` (optional, ``config.si_hks``)
     Scale-invariant HKS (Bronstein & Kokkinos 2010) at phase 0: per vertex, log HKS sampled at
     t = 2^tau (zero modes included), differentiated in tau, modulus of the DFT (the first
@@ -50,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from .characters import BAND_QUANTILES, band_features, character_points, heat_features
 from .cuts import Cut
 from .discretize import BundleOperator
 from .homology import homology_basis
@@ -62,6 +74,7 @@ TIE_MARGIN = 0.1
 #: At most this many such extra phase families.
 MAX_TIED_EXTRA = 2
 BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+TORUS_KINDS = ("torus_shapedna", "torus_hks")
 LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
@@ -94,6 +107,16 @@ class DescriptorConfig:
     homology : {"shortest", "tree-cotree"}
         Generator method.
     seed : int
+    torus_points : int
+        Characters sampled on the whole character torus for the kinds ``torus_shapedna`` /
+        ``torus_hks`` (0, the default: those kinds are not computed). They cost a reduced-basis
+        grid over every generator at once: several times a default describe on genus >= 2.
+    torus_bands : int
+        Lowest bands summarised per character (band 0 the lifted zero mode).
+    torus_weight : float
+        Weight of the torus blocks against the plain block.
+    torus_tol : float
+        Relative eigenvalue tolerance the torus grid is certified to.
     """
 
     # Default chosen by the retrieval benchmark (bench/README.md, "Retrieval"): k=20 with the
@@ -114,6 +137,10 @@ class DescriptorConfig:
     si_frequencies: int = 8
     homology: str = "shortest"
     seed: int = 0
+    torus_points: int = 0
+    torus_bands: int = 10
+    torus_weight: float = 1.0
+    torus_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hks_times", tuple(float(t) for t in self.hks_times))
@@ -131,6 +158,14 @@ class DescriptorConfig:
         if any(not 0.0 <= q <= 1.0 for q in self.hks_quantiles):
             raise ValueError("hks_quantiles must lie in [0, 1]")
         PhasePlan(self.plan, steps=self.steps, generators=self.generators, roots=self.roots)
+        if self.torus_points < 0:
+            raise ValueError(f"torus_points must be >= 0 (0: no torus kinds), got {self.torus_points}")
+        if not (self.torus_weight >= 0 and np.isfinite(self.torus_weight)):
+            raise ValueError(f"torus_weight must be a finite number >= 0, got {self.torus_weight}")
+        if self.torus_bands < 1:
+            raise ValueError(f"torus_bands must be >= 1, got {self.torus_bands}")
+        if not 0 < self.torus_tol < 1:
+            raise ValueError(f"torus_tol must lie in (0, 1), got {self.torus_tol}")
 
     @property
     def version(self) -> str:
@@ -138,7 +173,8 @@ class DescriptorConfig:
 
     @property
     def kinds(self) -> tuple[str, ...]:
-        return BASE_KINDS + (("si_hks",) if self.si_hks else ())
+        torus = TORUS_KINDS if self.torus_points else ()
+        return BASE_KINDS + torus + (("si_hks",) if self.si_hks else ())
 
     @property
     def phase_plan(self) -> PhasePlan:
@@ -183,6 +219,9 @@ class DescriptorConfig:
         else:
             ext, ext_h = len(LATTICE_STATS) * k, len(LATTICE_STATS) * hks
         out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
+        if self.torus_points:
+            out["torus_shapedna"] = k + self.torus_bands * (1 + len(BAND_QUANTILES))
+            out["torus_hks"] = hks + nt
         if self.si_hks:
             out["si_hks"] = self.si_frequencies * (1 + nq)
         return out
@@ -385,6 +424,34 @@ def _family_count(lengths: Sequence[float], g: int) -> int:
     return n
 
 
+def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
+                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray) -> dict[str, np.ndarray]:
+    """torus_shapedna and torus_hks (see the module docs): spectra at ``cfg.torus_points``
+    characters on all generators, certified to ``cfg.torus_tol`` by the reduced-basis grid.
+    The extra blocks are the band statistics and averaged heat trace minus their values at the
+    trivial character, weighted by ``cfg.torus_weight``."""
+    kb = cfg.torus_bands  # bands 0 .. kb - 1, band 0 the lifted zero mode
+    if cuts:
+        # the trivial character first: a real anchor of the reduced basis (phase-0 factor)
+        pts = np.vstack([np.zeros(len(cuts)), character_points(len(cuts), cfg.torus_points)])
+        plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
+        grid = phase_grid(mesh, kb + mesh.n_components - 1, cuts, plan, order=cfg.order,
+                          boundary=cfg.boundary, seed=cfg.seed, tol=cfg.torus_tol)
+        lam = grid.eigenvalues[1:, :kb]
+    else:  # the one-point torus: the phase-0 spectrum
+        lam = np.asarray(lam0)[None, :kb]
+    w = cfg.torus_weight
+    lam_0 = np.asarray(lam0)[None, :kb]
+    # relative to the trivial character: what the bundles add to plain Shape-DNA / HKS (zero for
+    # genus 0, and tending to zero as a handle pinches off)
+    bands = band_features(lam, scale, kb) - band_features(lam_0, scale, kb)
+    heat = heat_features(lam * scale, cfg.hks_times) - heat_features(lam_0 * scale, cfg.hks_times)
+    return {
+        "torus_shapedna": np.concatenate([shapedna, w * bands]),
+        "torus_hks": np.concatenate([hks, w * heat]),
+    }
+
+
 def describe(
     mesh: SurfaceMesh, config: DescriptorConfig | None = None, cuts: Sequence[Cut] | None = None
 ) -> Descriptor:
@@ -405,6 +472,7 @@ def describe(
     ranked = sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])
     lengths = [t[0] for t in ranked]
     cuts = [t[2] for t in ranked]
+    all_cuts = list(cuts)
     plan = cfg.phase_plan
     if cfg.plan == "families":
         n_fam = _family_count(lengths, cfg.generators)
@@ -456,6 +524,9 @@ def describe(
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    if cfg.torus_points:
+        vectors.update(_torus_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"],
+                                    vectors["hks"], grid.eigenvalues[0]))
     if cfg.si_hks:
         sel = slice(0, int(zeros[0]) + cfg.k)
         vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)

@@ -33,8 +33,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from . import fem
-from .eigenpairs import eigenpairs
 from .discretize import check_boundary, check_phases, lift_free
+from .eigenpairs import eigenpairs
 from .mesh import MeshError, SurfaceMesh
 from .shapes import kuhn_tets
 from .solid_homology import check_cocycles, cocycle_basis, generator_surface, zero_surface

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .eigenpairs import eigenpairs
 from .cuts import Cut
 from .discretize import BundleOperator, check_phases
+from .eigenpairs import eigenpairs
 from .mesh import SurfaceMesh
 
 #: Eigenvectors are rotated to be real and >= 0 at this node when it is not (numerically) a zero

@@ -1,0 +1,81 @@
+"""Tests for solver.characters and the torus descriptor kinds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver import SurfaceMesh, describe, homology_basis, shapes
+from solver.characters import band_features, character_points, heat_features
+from solver.descriptors import DescriptorConfig
+
+
+@pytest.mark.parametrize("n", [1, 2, 10, 40])
+def test_character_points_cover_the_torus_evenly(n: int) -> None:
+    pts = character_points(n, 64)
+    assert pts.shape == (64, n)
+    assert np.all((pts >= 0) & (pts < 2 * np.pi))
+    np.testing.assert_array_equal(pts, character_points(n, 64))  # deterministic
+    # the first Fourier modes of the empirical measure are small (uniform measure: 0)
+    assert np.abs(np.exp(1j * pts).mean(axis=0)).max() < 0.1
+    # distinct points
+    assert len({tuple(np.round(p, 9)) for p in pts}) == 64
+
+
+def test_the_one_point_torus_of_genus_zero() -> None:
+    assert character_points(0, 5).shape == (5, 0)
+    lam = np.array([[0.0, 2.0, 2.0, 2.0, 6.0]])
+    f = band_features(lam, 1.0, 5)
+    # mean and every quantile are the spectrum itself, Weyl-weighted (band 0 as band 1)
+    w = lam[0] / (4 * np.pi * np.array([1, 1, 2, 3, 4]))
+    np.testing.assert_allclose(f.reshape(4, 5), np.tile(w, (4, 1)))
+    h = heat_features(lam, [0.1])
+    np.testing.assert_allclose(h, np.exp(-lam[0] * 0.1).sum() * 4 * np.pi * 0.1)
+
+
+FAST = DescriptorConfig(k=10, torus_points=8, torus_bands=6)
+
+
+def test_genus_zero_torus_kinds_add_nothing_to_the_plain_ones() -> None:
+    a = describe(SurfaceMesh(*shapes.sphere(3)), FAST)
+    b = describe(SurfaceMesh(*shapes.implicit_surface(
+        lambda x, y, z: (x / 1.3) ** 2 + y**2 + (z / 0.8) ** 2 - 1, [[-2, -2, -2], [2, 2, 2]], 24)),
+        FAST)
+    for d in (a, b):
+        k, kh = FAST.lengths()["shapedna"], FAST.lengths()["hks"]
+        np.testing.assert_array_equal(d.vector("torus_shapedna")[:k], d.vector("shapedna"))
+        assert not np.any(d.vector("torus_shapedna")[k:])
+        assert not np.any(d.vector("torus_hks")[kh:])
+        for kind, n in FAST.lengths().items():
+            assert d.vector(kind).shape == (n,)
+    # so distances, and any ranking of genus-0 shapes, equal the plain ones
+    plain = np.linalg.norm(a.vector("shapedna") - b.vector("shapedna"))
+    torus = np.linalg.norm(a.vector("torus_shapedna") - b.vector("torus_shapedna"))
+    assert torus == pytest.approx(plain, rel=1e-6)
+
+
+def test_torus_kinds_converge_to_basis_independent_integrals() -> None:
+    """Tree-cotree and shortest bases differ by a GL(2, Z) change of torus coordinates: the
+    sampled statistics differ by the quadrature error only, which shrinks with the points."""
+    v, f = shapes.torus(R=1.0, r=0.45, nu=48, nv=24)
+    mesh = SurfaceMesh(v, f)
+    tc_cuts = homology_basis(mesh, method="tree-cotree", seed=3)
+    other = SurfaceMesh(*shapes.torus(R=1.0, r=0.3, nu=48, nv=24))
+    k = FAST.k
+    gaps = []
+    for n in (8, 32):
+        cfg = DescriptorConfig(k=10, torus_points=n, torus_bands=6)
+        a, b, c = describe(mesh, cfg), describe(mesh, cfg, cuts=tc_cuts), describe(other, cfg)
+        assert a.cut_lengths != b.cut_lengths  # really another basis
+        x, y, z = (d.vector("torus_shapedna")[k:] for d in (a, b, c))
+        assert np.any(x != 0)  # a genus-1 shape has a real block
+        gaps.append(np.linalg.norm(x - y) / np.linalg.norm(x - z))
+    assert gaps[1] < 0.5 * gaps[0] and gaps[1] < 0.1
+
+
+def test_torus_kinds_are_scale_and_translation_invariant() -> None:
+    v, f = shapes.torus(R=1.0, r=0.4, nu=40, nv=20)
+    a = describe(SurfaceMesh(v, f), FAST)
+    b = describe(SurfaceMesh(7.0 * v + 3.0, f), FAST)
+    for kind in ("torus_shapedna", "torus_hks"):
+        np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-4, atol=1e-5)
