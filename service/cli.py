@@ -21,6 +21,7 @@ from service.commands import CliError
 #: Modules defining ``register(subparsers)``, one per subcommand.
 SUBCOMMANDS: tuple[str, ...] = (
     "service.commands.serve",
+    "service.commands.worker",
     "service.commands.describe",
     "service.commands.query",
     "service.commands.index",

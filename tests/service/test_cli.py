@@ -193,3 +193,46 @@ def test_serve_environment_and_options(tmp_path, monkeypatch):
     args = build_parser().parse_args(["serve", "--workers", "1", "--db", "sqlite:///x.db"])
     s = settings_from_args(args)
     assert (s.port, s.workers, s.database_url) == (9123, 1, "sqlite:///x.db")
+
+
+def _queue_two(tmp_path: Path) -> tuple[str, list[str]]:
+    settings = make_settings(tmp_path)
+    with Storage(settings) as st:
+        ids = []
+        for i, data in enumerate((torus_obj(), sphere_obj(1))):
+            loaded = parse_mesh(data)
+            rec, job, _ = st.add_mesh(data, "obj", name=f"m{i}", topology=loaded.mesh.topology())
+            ids.append(rec.id)
+    return settings.database_url, ids
+
+
+def _statuses(db: str, ids: list[str]) -> list[str]:
+    with Storage(make_settings(Path("."), database_url=db)) as st:
+        return [st.get_mesh(i).status for i in ids]  # type: ignore[union-attr]
+
+
+def test_worker_once_drains_the_queue(tmp_path: Path) -> None:
+    db, ids = _queue_two(tmp_path)
+    out = _cli("worker", "--db", db, "--once")
+    assert out.returncode == 0, out.stderr
+    assert "processed 2 job attempts" in out.stdout
+    assert _statuses(db, ids) == ["done", "done"]
+
+
+def test_worker_pool_computes_until_sigterm(tmp_path: Path) -> None:
+    db, ids = _queue_two(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "worker", "--db", db,
+                             "--workers", "1"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: _statuses(db, ids) == ["done", "done"], 120, what="both jobs done")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "descriptor worker(s) running" in out
+
+
+def test_worker_without_processes_is_refused(tmp_path: Path) -> None:
+    out = _cli("worker", "--db", f"sqlite:///{tmp_path / 'w.db'}", "--workers", "0")
+    assert out.returncode == 2 and "--workers N with N >= 1" in out.stderr

@@ -1,0 +1,67 @@
+"""``phasedna worker``: descriptor workers without the HTTP server.
+
+For a deployment that runs the API (``phasedna serve --workers 0``) and the computations apart,
+e.g. on other machines sharing one PostgreSQL database, or to drain a queue once
+(``--once``). Migrations run once at start-up; SIGINT or SIGTERM stops the workers, a job being
+computed goes back to the queue uncounted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from types import FrameType
+from typing import Any
+
+from service.commands import CliError
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "worker", help="run descriptor workers on the job queue (no HTTP server)",
+        description="Compute the descriptors of queued uploads with N worker processes until "
+                    "stopped (SIGINT / SIGTERM), or drain the queue once with --once. Options "
+                    "override the PHASEDNA_* environment.")
+    parser.add_argument("--db", metavar="URL",
+                        help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="worker processes (default PHASEDNA_WORKERS or 2)")
+    parser.add_argument("--once", action="store_true",
+                        help="compute every claimable job in this process, then exit")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.settings import Settings
+    from service.storage import Storage
+    from service.worker import run_worker, start_workers
+
+    overrides = {"database_url": args.db, "workers": args.workers}
+    try:
+        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValueError as exc:
+        raise CliError(str(exc), status=2) from exc
+    Storage(settings).close()  # migrations once, before any worker starts
+    if args.once:
+        print(f"processed {run_worker(settings, once=True)} job attempts")
+        return 0
+    if settings.workers < 1:
+        raise CliError("phasedna worker needs --workers N with N >= 1 (or --once)", status=2)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    pool = start_workers(settings, settings.workers)
+    try:
+        print(f"{settings.workers} descriptor worker(s) running; SIGTERM or Ctrl-C stops them",
+              flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        pool.stop()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
