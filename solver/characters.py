@@ -6,7 +6,9 @@ matrix, which preserves the Haar measure, so an *integral over the torus* of a f
 spectrum is a shape invariant: the per-band means and quantiles of lambda_j(theta) (the
 integrated density of states of the maximal abelian cover, band by band) and the heat trace
 averaged over characters. The integrals are estimated on a fixed number of points of a
-quasi-random (Kronecker) sequence on T^n, the same number whatever the genus.
+quasi-random (Kronecker) sequence on T^n, the same number whatever the genus, laid out in
+canonical coordinates (:func:`canonical_points`: the LLL-reduced basis of the lattice of harmonic
+1-forms, :func:`harmonic_gram`), so that the quadrature itself does not depend on the basis.
 
 Conventions for the vectors (:func:`band_features`, :func:`heat_features`):
 
@@ -100,3 +102,96 @@ def heat_features(lam: np.ndarray, times: Sequence[float]) -> np.ndarray:
     e = np.exp(-np.maximum(np.asarray(lam, dtype=np.float64), 0.0)[:, :, None] * tau[None, None, :])
     return e.sum(axis=1).mean(axis=0) * 4.0 * np.pi * tau
 
+
+
+# --------------------------------------------------------------------------------------------------
+# canonical torus coordinates: the lattice of harmonic 1-forms
+
+
+def harmonic_gram(op) -> np.ndarray:
+    """Gram matrix Q (n_cuts, n_cuts) of the harmonic 1-forms dual to the generators.
+
+    The energy of the section ``exp(i theta . u)`` of the bundle theta, minimised over the
+    potentials u, is ``theta^T Q theta + O(|theta|^4)``: the lowest band near the trivial
+    character is ``lambda_0(theta) ~ theta^T Q theta / area``. With the Fourier split
+    A(beta) = A_0 + sum_t e^{i beta . d_t} A_t, entry (a, b) of term t carries the phase
+    difference g = d_t + u_b - u_a and Q = -1/2 sum A_ab g g^T; u_c solves A u_c = -r_c with
+    r_c = sum_t d_tc A_t 1 (shifted factorisation; constants are irrelevant).
+    """
+    from . import eigen
+
+    exp = op.stiffness
+    pat = exp.pattern
+    n_nodes, n_cuts = op.n_nodes, op.n_cuts
+    rows, cols = pat.rows, pat.indices.astype(np.int64)
+    R = np.zeros((n_nodes, n_cuts))
+    for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
+        at1 = np.bincount(rows[pos], weights=vals, minlength=n_nodes)
+        R += at1[:, None] * d[None, :]
+    A0, B0 = op.matrices(np.zeros(n_cuts))
+    sigma = eigen.default_shift(A0, B0)
+    factor = eigen.factorize((A0 - sigma * B0).tocsr())
+    U = np.zeros((n_nodes, n_cuts))
+    U[op.free] = np.asarray(factor.solve(-R[op.free])).reshape(op.free.size, n_cuts)
+    Q = np.zeros((n_cuts, n_cuts))
+    parts = [(np.zeros(n_cuts, dtype=np.int64), np.arange(pat.nnz), exp.constant_data)]
+    parts += list(zip(exp.exponents, exp.term_positions, exp.term_data, strict=True))
+    for d, pos, vals in parts:
+        g = d[None, :] + U[cols[pos]] - U[rows[pos]]
+        Q -= 0.5 * (g * vals[:, None]).T @ g
+    return 0.5 * (Q + Q.T)
+
+
+def lll_reduce(Q: np.ndarray, delta: float = 0.99) -> np.ndarray:
+    """Unimodular integer M with M^T Q M LLL-reduced (Q symmetric positive definite).
+
+    Columns of M are the reduced basis in the original coordinates, ordered by their Q-norm
+    and signed so that the first nonzero entry of each is positive (a convention: the spectrum is
+    only invariant under theta -> -theta as a whole).
+    """
+    n = Q.shape[0]
+    M = np.eye(n, dtype=np.int64)
+    if n <= 1:
+        return M
+
+    def gso(M):
+        G = M.T @ Q @ M
+        mu = np.zeros((n, n))
+        bstar = np.zeros(n)
+        for i in range(n):  # loops over the n basis vectors (n = 2g + arcs, small)
+            mu[i, :i] = 0.0
+            for j in range(i):
+                mu[i, j] = (G[i, j] - mu[j, :j] @ (mu[i, :j] * bstar[:j])) / bstar[j]
+            bstar[i] = G[i, i] - np.sum(mu[i, :i] ** 2 * bstar[:i])
+        return mu, bstar
+
+    k = 1
+    mu, bstar = gso(M)
+    for _ in range(100 * n * n):  # bounded: LLL terminates in polynomially many swaps
+        if k >= n:
+            break
+        for j in range(k - 1, -1, -1):
+            q = int(np.rint(mu[k, j]))
+            if q:
+                M[:, k] -= q * M[:, j]
+                mu, bstar = gso(M)
+        if bstar[k] >= (delta - mu[k, k - 1] ** 2) * bstar[k - 1]:
+            k += 1
+        else:
+            M[:, [k - 1, k]] = M[:, [k, k - 1]]
+            mu, bstar = gso(M)
+            k = max(k - 1, 1)
+    norms = np.einsum("ij,ik,kj->j", M, Q, M)
+    M = M[:, np.argsort(norms, kind="stable")]
+    first = M[np.argmax(M != 0, axis=0), np.arange(n)]
+    return M * np.where(first < 0, -1, 1)[None, :]
+
+
+def canonical_points(Q: np.ndarray, count: int) -> np.ndarray:
+    """``count`` characters (count, n) in radians: the Kronecker points in the LLL-reduced
+    coordinates of the harmonic-form lattice Q, mapped back (theta = M phi mod 2 pi, a
+    measure-preserving bijection of the torus), so that the sample set follows the shape, not
+    the basis the generators happen to come in."""
+    M = lll_reduce(Q)
+    phi = character_points(Q.shape[0], count)
+    return np.mod(phi @ M.T.astype(np.float64), 2.0 * np.pi)

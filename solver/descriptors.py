@@ -31,7 +31,9 @@ Kinds
     lattice: order statistics over characters).
 ``torus_shapedna`` (optional, ``config.torus_points > 0``)
     Basis-independent: the spectra at ``torus_points`` characters spread evenly over the whole
-    character torus (phases on every generator at once, :mod:`solver.characters`), summarised per
+    character torus (phases on every generator at once; a Kronecker sequence in the LLL-reduced
+    coordinates of the lattice of harmonic 1-forms, so the sample set does not depend on the
+    basis the generators come in; :mod:`solver.characters`), summarised per
     band by the mean and quantiles over the characters (band j counts from the bottom, zero mode
     included) minus their values at the trivial character, after the plain Shape-DNA block.
     Genus 0 (a one-point torus): the block is zero, so a genus-0 collection ranks exactly as
@@ -61,7 +63,13 @@ from typing import Any
 
 import numpy as np
 
-from .characters import BAND_QUANTILES, band_features, character_points, heat_features
+from .characters import (
+    BAND_QUANTILES,
+    band_features,
+    canonical_points,
+    harmonic_gram,
+    heat_features,
+)
 from .cuts import Cut
 from .discretize import BundleOperator
 from .homology import homology_basis
@@ -433,10 +441,13 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
     kb = cfg.torus_bands  # bands 0 .. kb - 1, band 0 the lifted zero mode
     if cuts:
         # the trivial character first: a real anchor of the reduced basis (phase-0 factor)
-        pts = np.vstack([np.zeros(len(cuts)), character_points(len(cuts), cfg.torus_points)])
+        op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
+        pts = np.vstack([np.zeros(len(cuts)),
+                         canonical_points(harmonic_gram(op), cfg.torus_points)])
         plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
         grid = phase_grid(mesh, kb + mesh.n_components - 1, cuts, plan, order=cfg.order,
-                          boundary=cfg.boundary, seed=cfg.seed, tol=cfg.torus_tol)
+                          boundary=cfg.boundary, seed=cfg.seed, tol=cfg.torus_tol,
+                          operator=op)
         lam = grid.eigenvalues[1:, :kb]
     else:  # the one-point torus: the phase-0 spectrum
         lam = np.asarray(lam0)[None, :kb]

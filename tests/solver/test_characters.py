@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from solver import SurfaceMesh, describe, homology_basis, shapes
-from solver.characters import band_features, character_points, heat_features
+from solver.characters import (
+    band_features,
+    character_points,
+    harmonic_gram,
+    heat_features,
+    lll_reduce,
+)
 from solver.descriptors import DescriptorConfig
+from solver.discretize import BundleOperator
 
 
 @pytest.mark.parametrize("n", [1, 2, 10, 40])
@@ -54,23 +61,42 @@ def test_genus_zero_torus_kinds_add_nothing_to_the_plain_ones() -> None:
     assert torus == pytest.approx(plain, rel=1e-6)
 
 
-def test_torus_kinds_converge_to_basis_independent_integrals() -> None:
-    """Tree-cotree and shortest bases differ by a GL(2, Z) change of torus coordinates: the
-    sampled statistics differ by the quadrature error only, which shrinks with the points."""
+def test_torus_kinds_do_not_depend_on_the_homology_basis() -> None:
+    """Tree-cotree and shortest bases differ by a GL(2, Z) change of torus coordinates; the
+    sample points live in the LLL-reduced coordinates of the harmonic-form lattice, so both give
+    the same characters up to the lattice's symmetries."""
     v, f = shapes.torus(R=1.0, r=0.45, nu=48, nv=24)
     mesh = SurfaceMesh(v, f)
     tc_cuts = homology_basis(mesh, method="tree-cotree", seed=3)
     other = SurfaceMesh(*shapes.torus(R=1.0, r=0.3, nu=48, nv=24))
     k = FAST.k
-    gaps = []
-    for n in (8, 32):
-        cfg = DescriptorConfig(k=10, torus_points=n, torus_bands=6)
-        a, b, c = describe(mesh, cfg), describe(mesh, cfg, cuts=tc_cuts), describe(other, cfg)
-        assert a.cut_lengths != b.cut_lengths  # really another basis
-        x, y, z = (d.vector("torus_shapedna")[k:] for d in (a, b, c))
+    a, b, c = describe(mesh, FAST), describe(mesh, FAST, cuts=tc_cuts), describe(other, FAST)
+    assert a.cut_lengths != b.cut_lengths  # really another basis
+    for kind, head in (("torus_shapedna", k), ("torus_hks", FAST.lengths()["hks"])):
+        x, y, z = (d.vector(kind)[head:] for d in (a, b, c))
         assert np.any(x != 0)  # a genus-1 shape has a real block
-        gaps.append(np.linalg.norm(x - y) / np.linalg.norm(x - z))
-    assert gaps[1] < 0.5 * gaps[0] and gaps[1] < 0.1
+        assert np.linalg.norm(x - y) < 0.02 * np.linalg.norm(x - z), kind
+
+
+def test_harmonic_gram_of_a_flat_torus() -> None:
+    """Flat torus with loops of lengths L1 = 2 pi r1, L2 = 2 pi r2: the potential that jumps by
+    1 across the cut along loop a grows by 1 over the other loop's length, so its energy is
+    L_a / L_b; Q = diag(L_a / L_b, L_b / L_a) in the shortest basis, det Q = 1."""
+    mesh = SurfaceMesh(*shapes.flat_torus_r4(1.0, 2.0, nu=64, nv=128))
+    cuts = homology_basis(mesh)
+    Q = harmonic_gram(BundleOperator(mesh, cuts))
+    ratio = cuts[0].length(mesh) / cuts[1].length(mesh)
+    np.testing.assert_allclose(np.diag(Q), [ratio, 1 / ratio], rtol=0.01)
+    assert abs(Q[0, 1]) < 0.01 and abs(np.linalg.det(Q) - 1) < 0.01
+
+
+def test_lll_undoes_a_unimodular_change_of_basis() -> None:
+    Q = np.diag([0.5, 2.0, 3.0])
+    P = np.array([[2, 1, 0], [1, 1, 3], [0, 0, 1]])  # det 1
+    Qp = P.T @ Q @ P
+    M = lll_reduce(Qp)
+    assert round(abs(np.linalg.det(M))) == 1
+    np.testing.assert_allclose(M.T @ Qp @ M, Q, atol=1e-9)
 
 
 def test_torus_kinds_are_scale_and_translation_invariant() -> None:
