@@ -77,12 +77,6 @@ MESH_CODES = frozenset({
 PERMANENT = frozenset(e.code for e in _TABLE if not e.retryable)
 
 
-def status_of(code: str) -> int:
-    """HTTP status of ``code`` (500 for an unknown code)."""
-    entry = ERRORS.get(code)
-    return entry.status if entry is not None else 500
-
-
 def classify(exc: BaseException) -> tuple[str, str]:
     """(code, message) of an exception raised while loading or describing a mesh.
 

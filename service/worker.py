@@ -43,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from service.error_codes import classify
 from service.settings import Settings
 
 log = logging.getLogger("phasedna.worker")
@@ -116,8 +117,6 @@ def _compute_one(req: tuple[Any, ...], settings: Settings) -> tuple[Any, ...]:
         vectors = {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
         return ("ok", vectors, d.spectrum_json())
     except Exception as exc:  # every failure becomes a stored error, never a dead worker
-        from service.error_codes import classify
-
         return ("error", *classify(exc))
 
 

@@ -433,15 +433,19 @@ def _family_count(lengths: Sequence[float], g: int) -> int:
 
 
 def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
-                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray) -> dict[str, np.ndarray]:
+                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray,
+                 op: BundleOperator | None = None) -> dict[str, np.ndarray]:
     """torus_shapedna and torus_hks (see the module docs): spectra at ``cfg.torus_points``
     characters on all generators, certified to ``cfg.torus_tol`` by the reduced-basis grid.
     The extra blocks are the band statistics and averaged heat trace minus their values at the
-    trivial character, weighted by ``cfg.torus_weight``."""
+    trivial character, weighted by ``cfg.torus_weight``. ``op``: a prepared operator over
+    exactly ``cuts``, if one exists."""
     kb = cfg.torus_bands  # bands 0 .. kb - 1, band 0 the lifted zero mode
+    lam_0 = np.asarray(lam0)[None, :kb]
+    lam = lam_0  # the one-point torus of a shape without generators: the phase-0 spectrum
     if cuts:
         # the trivial character first: a real anchor of the reduced basis (phase-0 factor)
-        op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
+        op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
         pts = np.vstack([np.zeros(len(cuts)),
                          canonical_points(harmonic_gram(op), cfg.torus_points)])
         plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
@@ -449,10 +453,7 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
                           boundary=cfg.boundary, seed=cfg.seed, tol=cfg.torus_tol,
                           operator=op)
         lam = grid.eigenvalues[1:, :kb]
-    else:  # the one-point torus: the phase-0 spectrum
-        lam = np.asarray(lam0)[None, :kb]
     w = cfg.torus_weight
-    lam_0 = np.asarray(lam0)[None, :kb]
     # relative to the trivial character: what the bundles add to plain Shape-DNA / HKS (zero for
     # genus 0, and tending to zero as a handle pinches off)
     bands = band_features(lam, scale, kb) - band_features(lam_0, scale, kb)
@@ -537,7 +538,8 @@ def describe(
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
     if cfg.torus_points:
         vectors.update(_torus_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"],
-                                    vectors["hks"], grid.eigenvalues[0]))
+                                    vectors["hks"], grid.eigenvalues[0],
+                                    op if len(cuts) == len(all_cuts) else None))
     if cfg.si_hks:
         sel = slice(0, int(zeros[0]) + cfg.k)
         vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)

@@ -148,7 +148,7 @@ def eigenpairs(
         out = attempt("dense", method="dense")
         if out is not None:
             return out
-    if best is not None and float(best.residuals.max()) <= usable:
+    if best is not None and usable_yet():
         return replace(best, path=">".join(steps) + ">kept", converged=False)
     achieved = f"{best.residuals.max():.1e}" if best is not None else "none"
     raise EigenNoConvergence(

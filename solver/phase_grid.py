@@ -205,11 +205,6 @@ class PhaseGrid:
     def n_points(self) -> int:
         return int(self.phases.shape[0])
 
-    @property
-    def max_error_bound(self) -> float:
-        """The largest certified relative eigenvalue error over the grid."""
-        return float(self.error_bounds.max(initial=0.0))
-
 
 # --------------------------------------------------------------------------------------------------
 # certification
@@ -529,30 +524,31 @@ def phase_grid(
         # (a start block of converged eigenvectors spans an invariant subspace: the Krylov space
         # breaks down). The tighter solve is kept only where it certifies better; at the rounding
         # floor the first result stands, with its achieved bounds.
+        def certify(res):
+            """Relative residuals, bounds of the k wanted pairs, and their excess."""
+            rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+            nxt = res.values[k] if res.values.size > k else np.inf
+            floor = rounding_floors(abs_a0, res.vectors[:, :k])
+            bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+            return rel, bnd, _excess(bnd, res.values[:k], nxt, floor)
+
         res_tol = min(eigen.DEFAULT_TOL, tol)
         res = eigenpairs(A, B, kk, seed=seed, v0=v0, tol=res_tol, factor=factor, sigma=sigma)
-        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
-        nxt = res.values[k] if res.values.size > k else np.inf
-        floor = rounding_floors(abs_a0, res.vectors[:, :k])
-        bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
-        if _excess(bnd, res.values[:k], nxt, floor) > 1.0 and res.converged:
+        rel, bnd, excess = certify(res)
+        if excess > 1.0 and res.converged:
             try:
                 res2 = eigenpairs(A, B, kk, seed=seed + 1, tol=0.1 * res_tol, factor=factor,
                                   sigma=sigma)
             except eigen.EigenNoConvergence:
                 res2 = None
             if res2 is not None:
-                rel2, eps2 = _residual_norms(A, B, res2.vectors, res2.values,
-                                             op.mass_lower_bound)
-                nxt2 = res2.values[k] if res2.values.size > k else np.inf
-                floor2 = rounding_floors(abs_a0, res2.vectors[:, :k])
-                bnd2 = _error_bounds(res2.values[:k], eps2[:k], nxt2, floor2)
+                rel2, bnd2, _ = certify(res2)
                 if bnd2.max() < bnd.max():
                     res, rel, bnd = replace(res2, path=res.path + ">tighter"), rel2, bnd2
         return res, rel, bnd
 
     def store_full(row: int, res, rel, bnd) -> None:
-        paths[row] = res.path or res.method
+        paths[row] = res.path
         vals[row] = res.values[:k]
         resid[row] = rel[:k]
         bounds[row] = bnd

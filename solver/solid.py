@@ -824,7 +824,7 @@ def solid_spectrum(
     vecs = rotate_to_reference(op.lift(res.vectors)) if vectors else None
     return Spectrum(eigenvalues=res.values, eigenvectors=vecs, phases=check_phases(b, op.n_cuts),
                     order=1, boundary=op.boundary, residuals=res.residuals,
-                    converged=res.converged, solve_path=res.path or res.method)
+                    converged=res.converged, solve_path=res.path)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -120,7 +120,7 @@ def solve(
         boundary=op.boundary,
         residuals=res.residuals,
         converged=res.converged,
-        solve_path=res.path or res.method,
+        solve_path=res.path,
     )
 
 

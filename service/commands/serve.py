@@ -39,11 +39,12 @@ def register(subparsers: Any) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> Any:
-    """``Settings`` from the environment with the command-line options on top."""
+    """``Settings`` from the environment with the command-line options on top (those the
+    subcommand has: ``serve`` and ``worker`` share this)."""
     from service.settings import Settings
 
-    overrides = {"host": args.host, "port": args.port, "database_url": args.db,
-                 "workers": args.workers}
+    overrides = {"host": getattr(args, "host", None), "port": getattr(args, "port", None),
+                 "database_url": args.db, "workers": args.workers}
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:

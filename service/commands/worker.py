@@ -33,15 +33,11 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.settings import Settings
+    from service.commands.serve import settings_from_args
     from service.storage import Storage
     from service.worker import run_worker, start_workers
 
-    overrides = {"database_url": args.db, "workers": args.workers}
-    try:
-        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
+    settings = settings_from_args(args)
     Storage(settings).close()  # migrations once, before any worker starts
     if args.once:
         print(f"processed {run_worker(settings, once=True)} job attempts")
