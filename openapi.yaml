@@ -23,7 +23,7 @@ components:
           type: integer
         kind:
           $ref: '#/components/schemas/DescriptorKind'
-          default: ext_shapedna
+          default: canon_shapedna
           description: Descriptor kind.
       required:
       - file
@@ -97,12 +97,20 @@ components:
 
         normalised; ``ext_shapedna``: the same over the whole phase grid; ``hks`` / ``ext_hks``: global
 
-        heat-kernel-signature features at phase 0 / over the grid.'
+        heat-kernel-signature features at phase 0 / over the grid; ``canon_shapedna`` /
+
+        ``canon_hks`` (the default): plain Shape-DNA / HKS with the handle conductances and the
+
+        spectra twisted across the cheapest handles, functions of the shape alone (no choice of
+
+        homology generators enters; bench/README.md, "Retrieval").'
       enum:
       - shapedna
       - ext_shapedna
       - hks
       - ext_hks
+      - canon_shapedna
+      - canon_hks
       title: DescriptorKind
       type: string
     DescriptorOut:
@@ -904,7 +912,7 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/DescriptorKind'
-          default: ext_shapedna
+          default: canon_shapedna
           description: Descriptor kind.
       responses:
         '200':
@@ -968,7 +976,7 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/DescriptorKind'
-          default: ext_shapedna
+          default: canon_shapedna
           description: Descriptor kind.
       responses:
         '200':

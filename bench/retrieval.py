@@ -77,9 +77,25 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data"
-SETS = ("labelled", "topology", "hard", "thickness")
+SETS = ("labelled", "topology", "hard", "thickness", "straps")
 #: Sets built from the data folder (skipped when it is absent).
-DATA_SETS = ("labelled", "topology", "thickness")
+DATA_SETS = ("labelled", "topology", "thickness", "straps")
+
+#: Real genus-0 models of set (e) (path, class): closed, one component, manifold.
+STRAP_MODELS = (
+    ("libigl-tutorial-data/bunny.off", "bunny"),
+    ("common-3d-test-models/spot.obj", "spot"),
+    ("common-3d-test-models/cheburashka.obj", "cheburashka"),
+    ("common-3d-test-models/homer.obj", "homer"),
+    ("common-3d-test-models/fandisk.obj", "fandisk"),
+    ("odedstein-meshes/penguin.obj", "penguin"),
+    ("odedstein-meshes/koala_low_resolution.obj", "koala"),
+    ("odedstein-meshes/goathead.obj", "goathead"),
+    ("libigl-tutorial-data/screwdriver.off", "screwdriver"),
+    ("pyFM-examples/lion-00.off", "lion"),
+)
+#: Strap radius over the mean one-ring radius at its foot (bench/straps.py).
+STRAP_THINNESS = 0.3
 
 #: Genus >= 1 models of the catalogue used as classes of set (b) (path, class name). Left out:
 #: MeshesRA/kitten.off (damaged: 131 holes, pinch vertices; the clean main component is used),
@@ -384,6 +400,41 @@ def build_thickness(data: Path, folder: Path, max_faces: int,
 TIE_MARGIN = 0.05
 
 
+def build_straps(data: Path, folder: Path, max_faces: int,
+                 members: int = 5) -> tuple[Path, list[str]]:
+    """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
+    with a thin strap glued on (bench/straps.py; genus 1), all in the model's class."""
+    from straps import add_strap
+
+    from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
+    from solver import SurfaceMesh
+
+    rows, skipped = [], []
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, (rel, label) in enumerate(STRAP_MODELS):
+        src = data / rel
+        try:
+            base = decimate(parse_mesh(src.read_bytes(), src.name).mesh, int(0.8 * max_faces))
+        except (OSError, MeshLoadError) as exc:
+            skipped.append(f"{rel}: {getattr(exc, 'code', type(exc).__name__)}")
+            continue
+        rng = np.random.default_rng(7000 + k)
+        v0, f0 = np.asarray(base.vertices), np.asarray(base.faces)
+        for i in range(members + 1):
+            v, f = _nuisance(v0, f0, int(0.8 * max_faces), rng)
+            name = f"{label}-{i}"
+            if i == members:
+                v, f = add_strap(v, f, seed=k, thinness=STRAP_THINNESS)
+                if SurfaceMesh(v, f).genus != 1:
+                    skipped.append(f"{rel}: the strap did not add one handle")
+                    continue
+                name = f"{label}-strap"
+            path = folder / f"{name}.ply"
+            path.write_bytes(mesh_to_bytes(v, f, "ply", binary=True))
+            rows.append((str(path), label, path.name))
+    return _write_manifest(folder / "manifest.csv", rows), skipped
+
+
 def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
     """Per model of set (d): the fraction of its meshes on which the ``generators``-th and the
     next shortest loop of ``homology_basis(mesh, "shortest")`` differ in length by less than
@@ -439,6 +490,8 @@ class SetResult:
     #: Set (d), per kind and model (label prefix before "."): mean distance between members of
     #: one class over mean distance between members of different classes of the model.
     spread: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: Set (e), per kind: fraction of the strapped meshes whose nearest neighbour is in class.
+    strap_nn: dict[str, float] = field(default_factory=dict)
 
 
 def model_of(label: str) -> str:
@@ -522,10 +575,29 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     if name == "thickness":
         spread = {kind: class_spread(result.data.vectors[kind], list(result.data.labels))
                   for kind in result.results}
+    strap_nn = {}
+    if name == "straps":
+        strap_nn = strap_neighbours(result.data)
     return SetResult(name, config_name, cfg_text, result.data.n_meshes,
                      len(set(result.data.labels)),
                      [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall,
-                     per_class, spread)
+                     per_class, spread, strap_nn)
+
+
+def strap_neighbours(data) -> dict[str, float]:
+    """Per kind, the fraction of strapped meshes (set (e)) whose nearest other mesh shares
+    their class."""
+    from service.benchmark import pairwise_distances
+
+    labels = np.asarray(data.labels)
+    strapped = np.array(["-strap" in n for n in data.names])
+    out = {}
+    for kind, x in data.vectors.items():
+        d = pairwise_distances(np.asarray(x, dtype=np.float64))
+        np.fill_diagonal(d, np.inf)
+        nn = np.argmin(d[strapped], axis=1)
+        out[kind] = float(np.mean(labels[nn] == labels[strapped])) if strapped.any() else 1.0
+    return out
 
 
 def measure_costs(samples: list[Path], configs: dict[str, str | None],
@@ -547,7 +619,8 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
     return {name: t / n for name, t in total.items()}
 
 
-KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks", "torus_shapedna", "torus_hks")
+KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna", "canon_hks",
+         "torus_shapedna", "torus_hks")
 #: Rows of the overall tables: the kinds, then the torus kinds at the offline weights.
 TABLE_KINDS = KINDS + tuple(f"{k}@{w:g}" for k in ("torus_shapedna", "torus_hks")
                             for w in TORUS_WEIGHTS)
@@ -633,6 +706,8 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "topology": "(b) topology-rich set: genus >= 1 models, each a class (rigid motion, "
                     "scaling, remeshing, noise, deformation)",
         "hard": "(c) hard synthetic set: handle thickness / which handle is thinner",
+        "straps": "(e) thin extra handles: real genus-0 models under nuisance, and one draw "
+                  "each with a thin strap glued on (genus 1), in the same class",
         "thickness": f"(d) real-model thickness set: one handle or hole of a real genus >= 1 "
                      f"model thinned / thickened by {THICKNESS:.0%} of its radius, or which of "
                      "two is the thinner (deformation, stretch, remeshing, noise, rigid motion "
@@ -756,16 +831,24 @@ def findings(results: list[SetResult], costs: dict[str, float] | None,
     """Data-driven summary lines, and the configuration the benchmark chooses."""
     from solver import DescriptorConfig
 
-    letters = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d"}
+    letters = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d", "straps": "e"}
     out = ["### Findings", ""]
     for r in results:
         if r.config_name != "default":
             continue
         m = {k: v["map"] for k, v in r.overall.items()}
+        canon = (f"; canon_shapedna {m['canon_shapedna']:.3f} "
+                 f"({m['canon_shapedna'] - m['shapedna']:+.3f}), canon_hks {m['canon_hks']:.3f} "
+                 f"({m['canon_hks'] - m['hks']:+.3f})" if "canon_shapedna" in m else "")
         out.append(
             f"- ({letters.get(r.name, '?')}) {r.name}: ext_shapedna mAP {m['ext_shapedna']:.3f} "
             f"vs shapedna {m['shapedna']:.3f} ({m['ext_shapedna'] - m['shapedna']:+.3f}); "
-            f"ext_hks {m['ext_hks']:.3f} vs hks {m['hks']:.3f} ({m['ext_hks'] - m['hks']:+.3f}).")
+            f"ext_hks {m['ext_hks']:.3f} vs hks {m['hks']:.3f} ({m['ext_hks'] - m['hks']:+.3f})"
+            + canon + ".")
+        if r.strap_nn:
+            out.append("- (e) nearest neighbour of each strapped mesh (itself excluded) in its "
+                       "own class, per kind: " + ", ".join(
+                           f"{k} {v:.2f}" for k, v in r.strap_nn.items()) + ".")
         if r.name == "thickness" and models:
             out += _thickness_findings(r, models, ties or {})
     out.append("- A closed genus-0 surface has no cut, so its extended vectors repeat the phase-0 "
@@ -845,6 +928,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--configs", action="store_true",
                     help=f"also run (c) (and (b), (d)) with {sorted(ALTERNATIVES)}")
     ap.add_argument("--readme", type=Path, default=None)
+    ap.add_argument("--costs", action="store_true",
+                    help="time describe() of the default configuration on the sample meshes")
     args = ap.parse_args(argv)
     wanted = [s for s in args.sets.split(",") if s]
     unknown = set(wanted) - set(SETS)
@@ -874,6 +959,12 @@ def main(argv: list[str] | None = None) -> int:
         t = time.monotonic()
         manifests["hard"] = build_hard(work / "hard", args.max_faces)
         print(f"built set (c) in {time.monotonic() - t:.0f} s")
+    if "straps" in wanted:
+        t = time.monotonic()
+        manifests["straps"], strap_skipped = build_straps(args.data, work / "straps",
+                                                          args.max_faces)
+        print(f"built set (e) in {time.monotonic() - t:.0f} s"
+              + "".join(f"\n  left out: {s}" for s in strap_skipped))
     if "thickness" in wanted:
         t = time.monotonic()
         manifests["thickness"], models, thickness_skipped = build_thickness(
@@ -891,13 +982,14 @@ def main(argv: list[str] | None = None) -> int:
                     results.append(run_set(name, manifests[name], db, cname, json.dumps(cfg),
                                            args.workers, args.max_faces, args.out))
     costs, cost_note = None, ""
-    if args.configs:
+    if args.configs or args.costs:
         samples = [work / "topology" / f"{m}-0.ply" for m in ("kitten", "botijo", "9handles")]
         samples += [work / "hard" / f"{c}-0.ply" for c in ("handle-0.16", "thin-at-end")]
         samples = [p for p in samples if p.exists()]
         if samples:
-            configs = {"default": None,
-                       **{k: json.dumps(v) for k, (v, _on) in ALTERNATIVES.items()}}
+            configs = {"default": None}
+            if args.configs:
+                configs.update({k: json.dumps(v) for k, (v, _on) in ALTERNATIVES.items()})
             costs = measure_costs(samples, configs)
             cost_note = (f"mean time of one describe() over {len(samples)} sample meshes "
                          f"({', '.join(p.stem for p in samples)}), one process, one BLAS thread, "

@@ -24,16 +24,23 @@ class DescriptorKind(StrEnum):
 
     ``shapedna``: first eigenvalues of the ordinary Laplace-Beltrami operator (phase 0), scale
     normalised; ``ext_shapedna``: the same over the whole phase grid; ``hks`` / ``ext_hks``: global
-    heat-kernel-signature features at phase 0 / over the grid.
+    heat-kernel-signature features at phase 0 / over the grid; ``canon_shapedna`` /
+    ``canon_hks`` (the default): plain Shape-DNA / HKS with the handle conductances and the
+    spectra twisted across the cheapest handles, functions of the shape alone (no choice of
+    homology generators enters; bench/README.md, "Retrieval").
     """
 
     shapedna = "shapedna"
     ext_shapedna = "ext_shapedna"
     hks = "hks"
     ext_hks = "ext_hks"
+    canon_shapedna = "canon_shapedna"
+    canon_hks = "canon_hks"
 
 
-DEFAULT_KIND = DescriptorKind.ext_shapedna
+#: Chosen by the retrieval benchmark: the best kind on the real-model thickness set and the
+#: synthetic one, equal to plain Shape-DNA on genus-0 collections.
+DEFAULT_KIND = DescriptorKind.canon_shapedna
 
 
 class _Model(BaseModel):

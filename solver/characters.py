@@ -195,3 +195,58 @@ def canonical_points(Q: np.ndarray, count: int) -> np.ndarray:
     M = lll_reduce(Q)
     phi = character_points(Q.shape[0], count)
     return np.mod(phi @ M.T.astype(np.float64), 2.0 * np.pi)
+
+
+# --------------------------------------------------------------------------------------------------
+# the lattice itself: conductances of the handles and the cheapest twists
+
+
+def lattice_minima(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Q-norms of the LLL-reduced basis of the lattice (Q, Z^n), ascending, and that basis.
+
+    Returns
+    -------
+    norms : (n,) float64
+        ``m_i = M_i^T Q M_i``, an approximation of the successive minima (exact up to the LLL
+        factor, and exact for n <= 2). ``m_i`` is the Dirichlet energy of the cheapest harmonic
+        1-form with integer periods in the i-th direction: the "conductance" of a handle, about
+        (circumference / length) of a tube, scale and isometry invariant (it depends only on the
+        conformal structure), and unchanged by any change of homology basis.
+    M : (n, n) int64
+        Columns: the reduced basis in the generators' coordinates, in the order of ``norms``.
+    """
+    Q = np.asarray(Q, dtype=np.float64)
+    if Q.shape[0] == 0:
+        return np.zeros(0), np.zeros((0, 0), dtype=np.int64)
+    M = lll_reduce(Q)
+    return np.einsum("ij,ik,kj->j", M, Q, M), M
+
+
+def cheap_half(n: int) -> int:
+    """How many reduced directions count as cheap twists: n // 2 (a closed surface of genus g
+    has n = 2g and its lattice pairs each conductance m with about 1 / m, the other way round
+    the same handle)."""
+    return n // 2
+
+
+def conductance_features(norms: np.ndarray, slots: int) -> np.ndarray:
+    """(slots,) float64: square roots of the cheap half of the lattice norms, largest first,
+    zero-padded (the ``slots`` largest when there are more).
+
+    Largest first and zero padding make the vector continuous across a change of topology: as a
+    handle pinches off its conductance tends to 0, which is the padding of a shape without it.
+    """
+    m = np.sort(np.asarray(norms, dtype=np.float64))[: cheap_half(len(norms))]
+    v = np.sqrt(np.maximum(m, 0.0))[::-1][:slots]
+    out = np.zeros(slots)
+    out[: v.size] = v
+    return out
+
+
+def cheap_twists(norms: np.ndarray, M: np.ndarray, count: int) -> np.ndarray:
+    """(c, n) int64, c <= count: the ``count`` cheapest reduced directions of the cheap half, the
+    most expensive of them first (the order of :func:`conductance_features`, so that a handle
+    that pinches off leaves the last slot). A character ``beta * row`` twists the phase by
+    beta across that handle only."""
+    order = np.argsort(norms, kind="stable")[: min(count, cheap_half(len(norms)))]
+    return M[:, order[::-1]].T.astype(np.int64)

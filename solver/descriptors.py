@@ -29,6 +29,23 @@ Kinds
 ``ext_hks``
     The same features at every grid point (families ordered and padded as in ext_shapedna;
     lattice: order statistics over characters).
+``canon_shapedna``
+    Plain Shape-DNA, then two blocks that are functions of the shape alone, not of a choice of
+    homology generators (:mod:`solver.characters`): the *conductances* of the handles -- the
+    Q-norms of the LLL-reduced basis of the lattice of harmonic 1-forms (Q: lambda_0(theta) ~
+    theta^T Q theta / area near the trivial bundle; for a tube about circumference / length,
+    scale and isometry invariant), the cheap half (n // 2 of n = 2g + arcs), square roots,
+    largest first, ``canon_slots`` of them, zero-padded -- and the lowest ``canon_bands``
+    eigenvalues of the bundles twisted by beta in (0, pi] (the phases of ``steps``) along the
+    ``canon_twists`` cheapest reduced directions (each the twist across one handle), minus their
+    phase-0 values, Weyl-weighted as Shape-DNA. A thin handle is the cheapest twist and changes
+    its conductance first, which is what a thickness change moves most. Genus 0: both blocks are
+    zero, so a genus-0 collection ranks exactly as with ``shapedna``; as a handle pinches off its
+    conductance and its twisted spectra tend to the padding (continuity across a change of
+    topology). Weights ``canon_lattice_weight`` / ``canon_twist_weight``.
+``canon_hks``
+    Plain ``hks``, the conductance block, then per twisted bundle the heat trace minus the
+    phase-0 heat trace (Weyl-normalised as in :func:`solver.characters.heat_features`).
 ``torus_shapedna`` (optional, ``config.torus_points > 0``)
     Basis-independent: the spectra at ``torus_points`` characters spread evenly over the whole
     character torus (phases on every generator at once; a Kronecker sequence in the LLL-reduced
@@ -67,8 +84,11 @@ from .characters import (
     BAND_QUANTILES,
     band_features,
     canonical_points,
+    cheap_twists,
+    conductance_features,
     harmonic_gram,
     heat_features,
+    lattice_minima,
 )
 from .cuts import Cut
 from .discretize import BundleOperator
@@ -81,7 +101,8 @@ DESCRIPTOR_VERSION = "2"
 TIE_MARGIN = 0.1
 #: At most this many such extra phase families.
 MAX_TIED_EXTRA = 2
-BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+CANON_KINDS = ("canon_shapedna", "canon_hks")
+BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks") + CANON_KINDS
 TORUS_KINDS = ("torus_shapedna", "torus_hks")
 LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -125,6 +146,15 @@ class DescriptorConfig:
         Weight of the torus blocks against the plain block.
     torus_tol : float
         Relative eigenvalue tolerance the torus grid is certified to.
+    canon_twists : int
+        Cheapest twists of the harmonic-form lattice swept by ``canon_shapedna`` / ``canon_hks``
+        (at the phases of ``steps`` but 0).
+    canon_bands : int
+        Lowest bands of each twisted spectrum kept (band 0 the lifted zero mode).
+    canon_slots : int
+        Handle conductances kept (the largest of the cheap half).
+    canon_lattice_weight, canon_twist_weight : float
+        Weights of the conductance block and of the twisted-spectra block against the plain one.
     """
 
     # Default chosen by the retrieval benchmark (bench/README.md, "Retrieval"): k=20 with the
@@ -149,6 +179,13 @@ class DescriptorConfig:
     torus_bands: int = 10
     torus_weight: float = 1.0
     torus_tol: float = 1e-6
+    # Weights chosen by the retrieval benchmark (bench/README.md, "Retrieval"), inside a plateau
+    # of width about 2x on both the synthetic and the real-model thickness sets.
+    canon_twists: int = 2
+    canon_bands: int = 12
+    canon_slots: int = 8
+    canon_lattice_weight: float = 4.0
+    canon_twist_weight: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hks_times", tuple(float(t) for t in self.hks_times))
@@ -174,6 +211,15 @@ class DescriptorConfig:
             raise ValueError(f"torus_bands must be >= 1, got {self.torus_bands}")
         if not 0 < self.torus_tol < 1:
             raise ValueError(f"torus_tol must lie in (0, 1), got {self.torus_tol}")
+        for name in ("canon_twists", "canon_slots"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.canon_bands < 1:
+            raise ValueError(f"canon_bands must be >= 1, got {self.canon_bands}")
+        for name in ("canon_lattice_weight", "canon_twist_weight"):
+            w = getattr(self, name)
+            if not (w >= 0 and np.isfinite(w)):
+                raise ValueError(f"{name} must be a finite number >= 0, got {w}")
 
     @property
     def version(self) -> str:
@@ -227,6 +273,9 @@ class DescriptorConfig:
         else:
             ext, ext_h = len(LATTICE_STATS) * k, len(LATTICE_STATS) * hks
         out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
+        twisted = self.canon_twists * (self.steps - 1)
+        out["canon_shapedna"] = k + self.canon_slots + twisted * self.canon_bands
+        out["canon_hks"] = hks + self.canon_slots + twisted * nt
         if self.torus_points:
             out["torus_shapedna"] = k + self.torus_bands * (1 + len(BAND_QUANTILES))
             out["torus_hks"] = hks + nt
@@ -464,6 +513,39 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
     }
 
 
+def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
+                 shapedna: np.ndarray, hks: np.ndarray,
+                 op: BundleOperator | None = None) -> dict[str, np.ndarray]:
+    """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
+    over every generator in ``cuts``. ``op``: a prepared operator over exactly ``cuts``."""
+    kb, nt = cfg.canon_bands, len(cfg.hks_times)
+    betas = np.linspace(0.0, np.pi, cfg.steps)[1:]
+    slots = np.zeros(cfg.canon_slots)
+    bands = np.zeros((cfg.canon_twists * betas.size, kb))
+    heat = np.zeros((cfg.canon_twists * betas.size, nt))
+    if cuts:
+        op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
+        norms, M = lattice_minima(harmonic_gram(op))
+        slots = conductance_features(norms, cfg.canon_slots)
+        twists = cheap_twists(norms, M, cfg.canon_twists)
+        if twists.size:
+            pts = np.vstack([np.zeros(len(cuts))]
+                            + [np.mod(b * t, 2.0 * np.pi) for t in twists for b in betas])
+            grid = phase_grid(mesh, kb + 1, cuts, PhasePlan("explicit", phases=tuple(map(tuple, pts))),
+                              order=cfg.order, boundary=cfg.boundary, seed=cfg.seed, operator=op)
+            lam = grid.eigenvalues[:, :kb] * scale
+            rows = lam.shape[0] - 1
+            bands[:rows] = (lam[1:] - lam[:1]) / (4.0 * np.pi * np.maximum(np.arange(kb), 1))
+            tau = np.asarray(cfg.hks_times)
+            trace = np.exp(-np.maximum(lam, 0.0)[:, :, None] * tau).sum(axis=1) * 4.0 * np.pi * tau
+            heat[:rows] = trace[1:] - trace[:1]
+    wl, wt = cfg.canon_lattice_weight, cfg.canon_twist_weight
+    return {
+        "canon_shapedna": np.concatenate([shapedna, wl * slots, wt * bands.ravel()]),
+        "canon_hks": np.concatenate([hks, wl * slots, wt * heat.ravel()]),
+    }
+
+
 def describe(
     mesh: SurfaceMesh, config: DescriptorConfig | None = None, cuts: Sequence[Cut] | None = None
 ) -> Descriptor:
@@ -536,6 +618,8 @@ def describe(
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    vectors.update(_canon_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"], vectors["hks"],
+                                op if len(cuts) == len(all_cuts) else None))
     if cfg.torus_points:
         vectors.update(_torus_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"],
                                     vectors["hks"], grid.eigenvalues[0],

@@ -1,4 +1,4 @@
-"""Tests for solver.characters and the torus descriptor kinds."""
+"""Tests for solver.characters and the torus and canon descriptor kinds."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ from solver import SurfaceMesh, describe, homology_basis, shapes
 from solver.characters import (
     band_features,
     character_points,
+    cheap_twists,
+    conductance_features,
     harmonic_gram,
     heat_features,
+    lattice_minima,
     lll_reduce,
 )
 from solver.descriptors import DescriptorConfig
@@ -104,4 +107,81 @@ def test_torus_kinds_are_scale_and_translation_invariant() -> None:
     a = describe(SurfaceMesh(v, f), FAST)
     b = describe(SurfaceMesh(7.0 * v + 3.0, f), FAST)
     for kind in ("torus_shapedna", "torus_hks"):
+        np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-4, atol=1e-5)
+
+
+# -- canon kinds: handle conductances and the cheapest twists -------------------------------------
+
+CANON = DescriptorConfig(k=10, canon_bands=6)
+
+
+@pytest.mark.parametrize("r", [0.2, 0.35, 0.5])
+def test_conductance_of_a_torus_of_revolution(r: float) -> None:
+    """The torus (R, r) is conformal to the flat torus 2 pi x 2 pi r / sqrt(R^2 - r^2) (psi = the
+    integral of r dv / (R + r cos v)), so its cheapest conductance is r / sqrt(R^2 - r^2) and the
+    other one the inverse."""
+    mesh = SurfaceMesh(*shapes.torus(R=1.0, r=r, nu=96, nv=48))
+    norms, M = lattice_minima(harmonic_gram(BundleOperator(mesh, homology_basis(mesh))))
+    exact = r / np.sqrt(1.0 - r * r)
+    np.testing.assert_allclose(norms, [exact, 1.0 / exact], rtol=0.01)
+    assert round(abs(np.linalg.det(M))) == 1
+    feats = conductance_features(norms, 3)
+    np.testing.assert_allclose(feats, [np.sqrt(norms[0]), 0.0, 0.0])
+
+
+def test_conductance_features_keep_the_largest_of_the_cheap_half_first() -> None:
+    norms = np.array([0.09, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1 / 0.09])  # genus 3
+    np.testing.assert_allclose(conductance_features(norms, 4), [0.6, 0.5, 0.3, 0.0])
+    np.testing.assert_allclose(conductance_features(norms, 2), [0.6, 0.5])
+    # a handle pinching off (conductance -> 0) tends to the vector of the shape without it
+    pinched = np.array([1e-8, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1e8])
+    genus2 = np.array([0.25, 0.36, 1 / 0.36, 1 / 0.25])
+    np.testing.assert_allclose(conductance_features(pinched, 4), conductance_features(genus2, 4),
+                               atol=1e-4)
+    M = np.eye(6, dtype=np.int64)
+    np.testing.assert_array_equal(cheap_twists(norms, M, 2), M[:, [1, 0]].T)
+    assert cheap_twists(norms[:0], M[:0, :0], 2).shape[0] == 0
+
+
+def test_canon_kinds_of_genus_zero_add_nothing_to_the_plain_ones() -> None:
+    d = describe(SurfaceMesh(*shapes.sphere(3)), CANON)
+    k, kh = CANON.k, CANON.lengths()["hks"]
+    np.testing.assert_array_equal(d.vector("canon_shapedna")[:k], d.vector("shapedna"))
+    np.testing.assert_array_equal(d.vector("canon_hks")[:kh], d.vector("hks"))
+    assert not np.any(d.vector("canon_shapedna")[k:]) and not np.any(d.vector("canon_hks")[kh:])
+    for kind in ("canon_shapedna", "canon_hks"):
+        assert d.vector(kind).shape == (CANON.lengths()[kind],)
+
+
+def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
+    mesh = SurfaceMesh(*shapes.torus(R=1.0, r=0.45, nu=48, nv=24))
+    other = SurfaceMesh(*shapes.torus(R=1.0, r=0.4, nu=48, nv=24))
+    tc_cuts = homology_basis(mesh, method="tree-cotree", seed=3)
+    a, b, c = describe(mesh, CANON), describe(mesh, CANON, cuts=tc_cuts), describe(other, CANON)
+    assert a.cut_lengths != b.cut_lengths  # really another basis
+    for kind in ("canon_shapedna", "canon_hks"):
+        x, y, z = (d.vector(kind) for d in (a, b, c))
+        assert np.linalg.norm(x - y) < 0.02 * np.linalg.norm(x - z), kind
+
+
+def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
+    """Tori r = 0.40 and 0.44 (R = 1): the conductance block moves by about 10 %, the plain
+    spectrum by a few; relative to their norms the canon vectors separate the two further."""
+    a, b = (describe(SurfaceMesh(*shapes.torus(R=1.0, r=r, nu=48, nv=24)), CANON)
+            for r in (0.40, 0.44))
+    k = CANON.k
+    plain = np.linalg.norm(a.vector("shapedna") - b.vector("shapedna"))
+    canon = np.linalg.norm(a.vector("canon_shapedna") - b.vector("canon_shapedna"))
+    slots = slice(k, k + CANON.canon_slots)
+    cond = a.vector("canon_shapedna")[slots][0] / b.vector("canon_shapedna")[slots][0]
+    exact = np.sqrt((0.40 / np.sqrt(1 - 0.40**2)) / (0.44 / np.sqrt(1 - 0.44**2)))
+    assert cond == pytest.approx(exact, rel=0.01)
+    assert canon > 2 * plain
+
+
+def test_canon_kinds_are_scale_and_translation_invariant() -> None:
+    v, f = shapes.torus(R=1.0, r=0.4, nu=40, nv=20)
+    a = describe(SurfaceMesh(v, f), CANON)
+    b = describe(SurfaceMesh(7.0 * v + 3.0, f), CANON)
+    for kind in ("canon_shapedna", "canon_hks"):
         np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-4, atol=1e-5)
