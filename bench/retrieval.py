@@ -94,8 +94,9 @@ STRAP_MODELS = (
     ("libigl-tutorial-data/screwdriver.off", "screwdriver"),
     ("pyFM-examples/lion-00.off", "lion"),
 )
-#: Strap radius over the mean one-ring radius at its foot (bench/straps.py).
-STRAP_THINNESS = 0.3
+#: Strap radius over the mean one-ring radius at its foot, and the distance between its feet
+#: over the bounding-box diagonal (bench/straps.py): conductance about 0.03-0.05.
+STRAP_THINNESS, STRAP_SPAN = 0.05, 0.1
 
 #: Genus >= 1 models of the catalogue used as classes of set (b) (path, class name). Left out:
 #: MeshesRA/kitten.off (damaged: 131 holes, pinch vertices; the clean main component is used),
@@ -424,7 +425,7 @@ def build_straps(data: Path, folder: Path, max_faces: int,
             v, f = _nuisance(v0, f0, int(0.8 * max_faces), rng)
             name = f"{label}-{i}"
             if i == members:
-                v, f = add_strap(v, f, seed=k, thinness=STRAP_THINNESS)
+                v, f = add_strap(v, f, seed=k, span=STRAP_SPAN, thinness=STRAP_THINNESS)
                 if SurfaceMesh(v, f).genus != 1:
                     skipped.append(f"{rel}: the strap did not add one handle")
                     continue

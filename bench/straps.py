@@ -45,7 +45,7 @@ def _angles(points: np.ndarray, centre: np.ndarray, t: np.ndarray, e1: np.ndarra
 
 
 def add_strap(vertices: np.ndarray, faces: np.ndarray, seed: int = 0, *,
-              span: float = 0.35, thinness: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+              span: float = 0.1, thinness: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """The surface with a thin tube joining two of its vertices (genus + 1).
 
     Parameters

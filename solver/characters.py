@@ -230,14 +230,17 @@ def cheap_half(n: int) -> int:
 
 
 def conductance_features(norms: np.ndarray, slots: int) -> np.ndarray:
-    """(slots,) float64: square roots of the cheap half of the lattice norms, largest first,
+    """(slots,) float64: squares of the cheap half of the lattice norms, largest first,
     zero-padded (the ``slots`` largest when there are more).
 
-    Largest first and zero padding make the vector continuous across a change of topology: as a
-    handle pinches off its conductance tends to 0, which is the padding of a shape without it.
+    Squares, largest first and zero padding make the vector continuous across a change of
+    topology and flat at it: as a handle pinches off its conductance m tends to 0, which is the
+    padding of a shape without it, and a thin handle (m ~ 0.03: a strap, a defect that closes a
+    gap) adds m^2 ~ 0.001, while a substantial handle (m ~ 0.3-0.5) registers a 10 % change of
+    its thickness.
     """
     m = np.sort(np.asarray(norms, dtype=np.float64))[: cheap_half(len(norms))]
-    v = np.sqrt(np.maximum(m, 0.0))[::-1][:slots]
+    v = np.maximum(m, 0.0)[::-1][:slots] ** 2
     out = np.zeros(slots)
     out[: v.size] = v
     return out

@@ -34,7 +34,7 @@ Kinds
     homology generators (:mod:`solver.characters`): the *conductances* of the handles -- the
     Q-norms of the LLL-reduced basis of the lattice of harmonic 1-forms (Q: lambda_0(theta) ~
     theta^T Q theta / area near the trivial bundle; for a tube about circumference / length,
-    scale and isometry invariant), the cheap half (n // 2 of n = 2g + arcs), square roots,
+    scale and isometry invariant), the cheap half (n // 2 of n = 2g + arcs), squared,
     largest first, ``canon_slots`` of them, zero-padded -- and the lowest ``canon_bands``
     eigenvalues of the bundles twisted by beta in (0, pi] (the phases of ``steps``) along the
     ``canon_twists`` cheapest reduced directions (each the twist across one handle), minus their
@@ -184,7 +184,7 @@ class DescriptorConfig:
     canon_twists: int = 2
     canon_bands: int = 12
     canon_slots: int = 8
-    canon_lattice_weight: float = 4.0
+    canon_lattice_weight: float = 8.0
     canon_twist_weight: float = 1.0
 
     def __post_init__(self) -> None:

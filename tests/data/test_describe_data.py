@@ -60,7 +60,8 @@ def test_stored_descriptors_are_finite_and_certified(indexed) -> None:
         worst = 0.0
         for rec in records:
             kinds = st.descriptor_kinds(rec.id)
-            assert {"shapedna", "ext_shapedna", "hks", "ext_hks"} <= set(kinds)
+            assert {"shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna",
+                    "canon_hks"} <= set(kinds)
             for kind in kinds:
                 vec, _ = st.get_descriptor(rec.id, kind)
                 assert np.all(np.isfinite(vec)), (rec.name, kind)

@@ -102,11 +102,13 @@ def test_lll_undoes_a_unimodular_change_of_basis() -> None:
     np.testing.assert_allclose(M.T @ Qp @ M, Q, atol=1e-9)
 
 
-def test_torus_kinds_are_scale_and_translation_invariant() -> None:
+@pytest.mark.parametrize("family", ["torus", "canon"])
+def test_basis_free_kinds_are_scale_and_translation_invariant(family: str) -> None:
+    cfg = FAST if family == "torus" else DescriptorConfig(k=10, canon_bands=6)
     v, f = shapes.torus(R=1.0, r=0.4, nu=40, nv=20)
-    a = describe(SurfaceMesh(v, f), FAST)
-    b = describe(SurfaceMesh(7.0 * v + 3.0, f), FAST)
-    for kind in ("torus_shapedna", "torus_hks"):
+    a = describe(SurfaceMesh(v, f), cfg)
+    b = describe(SurfaceMesh(7.0 * v + 3.0, f), cfg)
+    for kind in (f"{family}_shapedna", f"{family}_hks"):
         np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-4, atol=1e-5)
 
 
@@ -126,13 +128,13 @@ def test_conductance_of_a_torus_of_revolution(r: float) -> None:
     np.testing.assert_allclose(norms, [exact, 1.0 / exact], rtol=0.01)
     assert round(abs(np.linalg.det(M))) == 1
     feats = conductance_features(norms, 3)
-    np.testing.assert_allclose(feats, [np.sqrt(norms[0]), 0.0, 0.0])
+    np.testing.assert_allclose(feats, [norms[0] ** 2, 0.0, 0.0])
 
 
 def test_conductance_features_keep_the_largest_of_the_cheap_half_first() -> None:
     norms = np.array([0.09, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1 / 0.09])  # genus 3
-    np.testing.assert_allclose(conductance_features(norms, 4), [0.6, 0.5, 0.3, 0.0])
-    np.testing.assert_allclose(conductance_features(norms, 2), [0.6, 0.5])
+    np.testing.assert_allclose(conductance_features(norms, 4), [0.36**2, 0.25**2, 0.09**2, 0.0])
+    np.testing.assert_allclose(conductance_features(norms, 2), [0.36**2, 0.25**2])
     # a handle pinching off (conductance -> 0) tends to the vector of the shape without it
     pinched = np.array([1e-8, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1e8])
     genus2 = np.array([0.25, 0.36, 1 / 0.36, 1 / 0.25])
@@ -174,14 +176,6 @@ def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
     canon = np.linalg.norm(a.vector("canon_shapedna") - b.vector("canon_shapedna"))
     slots = slice(k, k + CANON.canon_slots)
     cond = a.vector("canon_shapedna")[slots][0] / b.vector("canon_shapedna")[slots][0]
-    exact = np.sqrt((0.40 / np.sqrt(1 - 0.40**2)) / (0.44 / np.sqrt(1 - 0.44**2)))
+    exact = ((0.40 / np.sqrt(1 - 0.40**2)) / (0.44 / np.sqrt(1 - 0.44**2))) ** 2
     assert cond == pytest.approx(exact, rel=0.01)
     assert canon > 2 * plain
-
-
-def test_canon_kinds_are_scale_and_translation_invariant() -> None:
-    v, f = shapes.torus(R=1.0, r=0.4, nu=40, nv=20)
-    a = describe(SurfaceMesh(v, f), CANON)
-    b = describe(SurfaceMesh(7.0 * v + 3.0, f), CANON)
-    for kind in ("canon_shapedna", "canon_hks"):
-        np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-4, atol=1e-5)
