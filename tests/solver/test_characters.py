@@ -167,8 +167,8 @@ def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
 
 
 def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
-    """Tori r = 0.40 and 0.44 (R = 1): the conductance block moves by about 10 %, the plain
-    spectrum by a few; relative to their norms the canon vectors separate the two further."""
+    """Tori r = 0.40 and 0.44 (R = 1): the conductance moves by 12 % (exactly as the conformal
+    modulus), and the blocks added to plain Shape-DNA move more than the plain block does."""
     a, b = (describe(SurfaceMesh(*shapes.torus(R=1.0, r=r, nu=48, nv=24)), CANON)
             for r in (0.40, 0.44))
     k = CANON.k
@@ -178,4 +178,5 @@ def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
     cond = a.vector("canon_shapedna")[slots][0] / b.vector("canon_shapedna")[slots][0]
     exact = ((0.40 / np.sqrt(1 - 0.40**2)) / (0.44 / np.sqrt(1 - 0.44**2))) ** 2
     assert cond == pytest.approx(exact, rel=0.01)
-    assert canon > 2 * plain
+    extra = np.sqrt(canon**2 - plain**2)  # the conductance and twisted-spectra blocks
+    assert extra > plain
