@@ -74,6 +74,7 @@ def _child(name: str, n_target: int, k: int, out) -> None:
     import scipy.sparse.linalg as spla
 
     from solver import eigen
+    from solver.eigen.factor import _EmbeddedFactor
 
     v, f, op = _torus(n_target)
     complex_ = name in COMPLEX
@@ -131,7 +132,7 @@ def _child(name: str, n_target: int, k: int, out) -> None:
             backend = {"cholmod": "cholmod", "superlu": "superlu", "lowrank": "cholmod",
                        "embedded": "cholmod"}[name.split("+")[1]]
             if name.endswith("embedded"):
-                F = eigen._EmbeddedFactor(M)
+                F = _EmbeddedFactor(M)
             else:
                 F = eigen.factorize(M, backend=backend)
             res = eigen.shift_invert_eigsh(A, B, k, sigma=sigma, factor=F, block_size=p, ncv=ncv)

@@ -28,8 +28,14 @@ from .descriptors import (
     descriptor_distance,
 )
 from .discretize import BundleOperator
-from .eigen import EigenNoConvergence, EigenResult, Factor, factorize, shift_invert_eigsh
-from .eigenpairs import eigenpairs
+from .eigen import (
+    EigenNoConvergence,
+    EigenResult,
+    Factor,
+    eigenpairs,
+    factorize,
+    shift_invert_eigsh,
+)
 from .homology import homology_basis, homology_classes, homology_rank, z2_homology_classes
 from .mesh import MeshError, SurfaceMesh
 from .nodal import CharacteristicCycle, ZeroSet, characteristic_cycles, zero_set

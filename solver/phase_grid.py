@@ -44,7 +44,7 @@ import scipy.linalg as sla
 from . import eigen
 from .cuts import Cut
 from .discretize import BundleOperator
-from .eigenpairs import eigenpairs
+from .eigen import eigenpairs
 from .mesh import SurfaceMesh
 from .spectrum import check_k, rotate_to_reference
 

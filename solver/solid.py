@@ -34,7 +34,7 @@ from scipy.sparse.csgraph import connected_components
 
 from . import fem
 from .discretize import check_boundary, check_phases, lift_free
-from .eigenpairs import eigenpairs
+from .eigen import eigenpairs
 from .mesh import MeshError, SurfaceMesh
 from .shapes import kuhn_tets
 from .solid_homology import check_cocycles, cocycle_basis, generator_surface, zero_surface

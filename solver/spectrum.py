@@ -15,7 +15,7 @@ import numpy as np
 
 from .cuts import Cut
 from .discretize import BundleOperator, check_phases
-from .eigenpairs import eigenpairs
+from .eigen import eigenpairs
 from .mesh import SurfaceMesh
 
 #: Eigenvectors are rotated to be real and >= 0 at this node when it is not (numerically) a zero
@@ -42,7 +42,7 @@ class Spectrum:
         Relative residuals ||A x - lambda B x|| / (||A x|| + |lambda| ||B x||).
     converged : bool
         Every pair reached the eigensolver's tolerance; False when pairs were kept at their
-        achieved ``residuals`` (see :func:`solver.eigenpairs.eigenpairs`).
+        achieved ``residuals`` (see :func:`solver.eigen.eigenpairs`).
     solve_path : str
         The eigensolver steps taken, e.g. ``"lanczos"`` or ``"lanczos>cold-start"``.
     """

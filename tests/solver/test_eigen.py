@@ -9,6 +9,8 @@ import scipy.sparse as sp
 
 from solver import eigen
 from solver.eigen import EigenNoConvergence, EigenResult, factorize, shift_invert_eigsh
+from solver.eigen import factor as eigen_factor
+from solver.eigen.eigsh import _inner_cluster_size
 from solver.tolerances import tol
 
 
@@ -154,7 +156,7 @@ def test_degenerate_eigenvalues_come_with_full_multiplicity():
 
 
 def test_inner_cluster_size():
-    f = eigen._inner_cluster_size
+    f = _inner_cluster_size
     assert f(np.array([0.0, 1.0, 2.0]), 1.0) == 1
     assert f(np.array([0.0, 1.0, 1.0 + 1e-9, 1.0 - 1e-9 + 1e-9, 2.0]), 1.0) == 3
     # the cluster at the top end cannot hide copies below the largest value: not counted
@@ -461,7 +463,7 @@ def test_factor_is_reused_by_the_eigensolver(pencils, references):
 
 
 def test_superlu_fallback_without_cholespy(pencils, references, monkeypatch):
-    monkeypatch.setattr(eigen, "HAVE_CHOLMOD", False)
+    monkeypatch.setattr(eigen_factor, "HAVE_CHOLMOD", False)
     A, B = pencils["cut"]
     F = factorize((A + 0.01 * B).tocsr())
     assert F.backend == "superlu"

@@ -1,6 +1,6 @@
 """Eigenpairs that a valid mesh always gets: shift-invert Lanczos, then a ladder of fallbacks.
 
-:func:`solver.eigen.shift_invert_eigsh` is strict: it raises :class:`~solver.eigen.EigenNoConvergence`
+:func:`solver.eigen.shift_invert_eigsh` is strict: it raises :class:`~solver.EigenNoConvergence`
 when fewer than k pairs reach ``tol``. Real meshes (slivers from marching cubes, scans with
 triangles 1e-6 of the median area, coordinates far from unit scale) put the rounding floor of the
 pencil residual near or above the default tolerance, and a start block that already spans an
@@ -22,7 +22,7 @@ is smallest is kept, provided that residual is at most ``usable`` (default
 :data:`USABLE_RESIDUAL`: the eigenvalues are then correct to about that relative accuracy, far
 below what a descriptor distance resolves); the result says ``converged=False`` and its
 ``residuals`` are the achieved ones, so callers derive honest error bounds from them. Only when no
-attempt has k usable pairs is :class:`~solver.eigen.EigenNoConvergence` raised, with every step's
+attempt has k usable pairs is :class:`~solver.EigenNoConvergence` raised, with every step's
 outcome and what to do.
 
 ``path`` of the result lists the steps tried, e.g. ``"lanczos>cold-start"``; a plain success is
@@ -36,8 +36,10 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
-from . import eigen
-from .eigen import EigenNoConvergence, EigenResult, Factor
+from .eigsh import shift_invert_eigsh
+from .factor import Factor
+from .pencil import DEFAULT_TOL, typical_eigenvalue
+from .result import EigenNoConvergence, EigenResult
 
 #: Largest worst relative residual of pairs kept when no step reaches the tolerance.
 USABLE_RESIDUAL = 1e-5
@@ -55,7 +57,7 @@ def eigenpairs(
     B: sp.spmatrix,
     k: int,
     *,
-    tol: float = eigen.DEFAULT_TOL,
+    tol: float = DEFAULT_TOL,
     sigma: float | None = None,
     factor: Factor | None = None,
     v0: np.ndarray | None = None,
@@ -94,7 +96,7 @@ def eigenpairs(
         nonlocal best, stuck
         steps.append(name)
         try:
-            res = eigen.shift_invert_eigsh(A, B, k, tol=tol, **kw)
+            res = shift_invert_eigsh(A, B, k, tol=tol, **kw)
         except EigenNoConvergence as exc:
             stuck = exc.stuck
             notes.append(f"{name}: {_short(exc)}")
@@ -131,12 +133,19 @@ def eigenpairs(
     p = block_size or 4
     wide = max(2 * k + 4 * p, k + 40, int(ncv or 0))
     if not stuck and wide + p < n:  # out of restarts, not at the floor: a larger basis helps
-        out = attempt("wide", sigma=sigma, factor=factor, seed=seed + 2, ncv=wide,
-                      maxiter=600, block_size=block_size)
+        out = attempt(
+            "wide",
+            sigma=sigma,
+            factor=factor,
+            seed=seed + 2,
+            ncv=wide,
+            maxiter=600,
+            block_size=block_size,
+        )
         if out is not None:
             return out
     # a better conditioned A - sigma B lowers the rounding floor of the residuals
-    far = -max(abs(sigma) if sigma is not None else 0.0, eigen.typical_eigenvalue(A, B))
+    far = -max(abs(sigma) if sigma is not None else 0.0, typical_eigenvalue(A, B))
     out = attempt("shift", sigma=far, seed=seed + 3, **common)
     if out is not None:
         return out
