@@ -35,8 +35,8 @@ from scipy.sparse.csgraph import connected_components
 from . import fem
 from .discretize import check_boundary, check_phases, lift_free
 from .eigen import eigenpairs
+from .level_sets import kuhn_tets
 from .mesh import MeshError, SurfaceMesh
-from .shapes import kuhn_tets
 from .solid_homology import check_cocycles, cocycle_basis, generator_surface, zero_surface
 from .spectrum import Spectrum, check_k, rotate_to_reference
 
