@@ -17,20 +17,18 @@ from solver.solid import (
     SolidOperator,
     TetMesh,
     box,
+    check_cocycles,
+    coboundary,
+    cocycle_basis,
     flat_torus3_r6,
+    generator_surface,
+    integer_kernel,
     kuhn_grid,
     p1_tet_element_matrices,
     periodic_slab_r4,
     solid_spectrum,
     solid_torus,
     voxel_solid,
-)
-from solver.solid_homology import (
-    check_cocycles,
-    coboundary,
-    cocycle_basis,
-    generator_surface,
-    integer_kernel,
     zero_surface,
 )
 from solver.tolerances import tol

@@ -9,24 +9,19 @@ integer 1-cocycle ``w`` on the edges (signed sum 0 around every triangle); its s
   forest (every cocycle vanishes on the forest, which makes the representatives unique).
 * :func:`generator_surface`: the dual surface of a cocycle, as triangles of the barycentric
   subdivision.
-* :func:`zero_surface`: the zero level set of a real section (phases multiples of pi), e.g. the
-  first eigenfunction, a smooth representative of the generator class.
 
 Edge values refer to ``mesh.edges[e] = (i, j)``, i < j, directed i -> j.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
-from .discretize import check_phases
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .solid import TetMesh
+from .complex import TetComplex
 
 __all__ = [
     "check_cocycles",
@@ -34,7 +29,6 @@ __all__ = [
     "cocycle_basis",
     "generator_surface",
     "integer_kernel",
-    "zero_surface",
 ]
 
 #: Signs of ``face_edges = [ab, bc, ac]`` in the boundary of the triangle a -> b -> c -> a.
@@ -44,19 +38,17 @@ _INT_LIMIT = 2**40
 
 
 def _check_mesh(mesh: Any) -> None:
-    from .solid import TetMesh
-
-    if not isinstance(mesh, TetMesh):
+    if not isinstance(mesh, TetComplex):
         raise ValueError(f"mesh must be a solver.solid.TetMesh, got {type(mesh).__name__}")
 
 
-def _face_sums(mesh: TetMesh, w: np.ndarray) -> np.ndarray:
+def _face_sums(mesh: TetComplex, w: np.ndarray) -> np.ndarray:
     """Signed sums of cochains (c, E) around every face -> (c, F)."""
     fe = mesh.face_edges
     return w[:, fe[:, 0]] + w[:, fe[:, 1]] - w[:, fe[:, 2]]
 
 
-def coboundary(mesh: TetMesh, f: Any) -> np.ndarray:
+def coboundary(mesh: TetComplex, f: Any) -> np.ndarray:
     """delta f: (E,) differences ``f[j] - f[i]`` of a vertex function over ``edges[e] = (i, j)``.
 
     Adding an integer coboundary to a cocycle is a gauge change: the spectrum does not change.
@@ -65,13 +57,14 @@ def coboundary(mesh: TetMesh, f: Any) -> np.ndarray:
     _check_mesh(mesh)
     a = np.asarray(f)
     if a.shape[-1] != mesh.n_vertices:
-        raise ValueError(f"vertex function has {a.shape[-1]} values; the solid has "
-                         f"{mesh.n_vertices} vertices")
+        raise ValueError(
+            f"vertex function has {a.shape[-1]} values; the solid has {mesh.n_vertices} vertices"
+        )
     e = mesh.edges
     return a[..., e[:, 1]] - a[..., e[:, 0]]
 
 
-def check_cocycles(mesh: TetMesh, cocycles: Any) -> np.ndarray:
+def check_cocycles(mesh: TetComplex, cocycles: Any) -> np.ndarray:
     """Validate integer cocycles: shape (c, E) (or (E,)), integer values, closed on every triangle.
 
     Returns an int64 (c, E) copy; raises ``ValueError`` naming the offending cocycle and triangle.
@@ -81,11 +74,16 @@ def check_cocycles(mesh: TetMesh, cocycles: Any) -> np.ndarray:
     if w.ndim == 1:
         w = w[None, :]
     if w.ndim != 2 or w.shape[1] != mesh.n_edges:
-        raise ValueError(f"cocycles must have shape (c, {mesh.n_edges}) (one value per edge), "
-                         f"got shape {np.shape(cocycles)}")
+        raise ValueError(
+            f"cocycles must have shape (c, {mesh.n_edges}) (one value per edge), "
+            f"got shape {np.shape(cocycles)}"
+        )
     if w.size and not np.issubdtype(w.dtype, np.integer):
-        if not (np.issubdtype(w.dtype, np.floating) and np.all(np.isfinite(w))
-                and np.all(w == np.round(w))):
+        if not (
+            np.issubdtype(w.dtype, np.floating)
+            and np.all(np.isfinite(w))
+            and np.all(w == np.round(w))
+        ):
             raise ValueError(f"cocycles must be integer valued, got dtype {w.dtype}")
     w = w.astype(np.int64)
     r = _face_sums(mesh, w)
@@ -95,7 +93,8 @@ def check_cocycles(mesh: TetMesh, cocycles: Any) -> np.ndarray:
         raise ValueError(
             f"cocycle {k} is not closed: its signed sum around triangle {mesh.faces[f].tolist()} "
             f"is {int(r[k, f])} ({int((r[k] != 0).sum())} such triangles); a cocycle must sum to 0 "
-            "around every triangle (see cocycle_basis)")
+            "around every triangle (see cocycle_basis)"
+        )
     return w
 
 
@@ -131,8 +130,10 @@ def integer_kernel(R: Any) -> np.ndarray:
             R[:, piv + others] -= np.outer(R[:, piv + jm], q)
             U[:, piv + others] -= np.outer(U[:, piv + jm], q)
             if np.abs(R).max() > _INT_LIMIT or np.abs(U).max() > _INT_LIMIT:  # pragma: no cover
-                raise OverflowError("integer elimination grew beyond 2^40; the relations are "
-                                    "too ill-conditioned for this method")
+                raise OverflowError(
+                    "integer elimination grew beyond 2^40; the relations are "
+                    "too ill-conditioned for this method"
+                )
         j = piv + int(nz[0])
         R[:, [piv, j]] = R[:, [j, piv]]
         U[:, [piv, j]] = U[:, [j, piv]]
@@ -140,7 +141,7 @@ def integer_kernel(R: Any) -> np.ndarray:
     return U[:, piv:]
 
 
-def _spanning_forest(mesh: TetMesh) -> np.ndarray:
+def _spanning_forest(mesh: TetComplex) -> np.ndarray:
     """Edge ids of a shortest-path spanning forest, rooted at the smallest vertex of each
     component."""
     n, e = mesh.n_vertices, mesh.edges
@@ -148,8 +149,7 @@ def _spanning_forest(mesh: TetMesh) -> np.ndarray:
     comp = mesh.vertex_component
     roots = np.full(mesh.n_components, n, dtype=np.int64)
     np.minimum.at(roots, comp, np.arange(n))
-    _, pred, _ = dijkstra(g, directed=False, indices=roots, return_predecessors=True,
-                          min_only=True)
+    _, pred, _ = dijkstra(g, directed=False, indices=roots, return_predecessors=True, min_only=True)
     child = np.flatnonzero(pred >= 0)
     return mesh.edge_index(np.column_stack([child, pred[child]]))
 
@@ -164,7 +164,7 @@ def _gather(indptr: np.ndarray, data: np.ndarray, ids: np.ndarray) -> np.ndarray
     return data[np.arange(cnt.sum()) + offs]
 
 
-def cocycle_basis(mesh: TetMesh) -> np.ndarray:
+def cocycle_basis(mesh: TetComplex) -> np.ndarray:
     """Integer basis of H^1(M; Z) as cocycles vanishing on a spanning forest.
 
     Parameters
@@ -252,18 +252,22 @@ def cocycle_basis(mesh: TetMesh) -> np.ndarray:
     if np.any(_face_sums(mesh, w)):  # pragma: no cover - guaranteed by the construction
         raise RuntimeError("internal error: computed cocycles are not closed")
     if w.size and np.abs(w).max() > np.iinfo(np.int8).max:  # pragma: no cover
-        raise OverflowError(f"a basis cocycle has an edge value {int(np.abs(w).max())} beyond "
-                            "int8; the spanning forest winds too often around a generator")
+        raise OverflowError(
+            f"a basis cocycle has an edge value {int(np.abs(w).max())} beyond "
+            "int8; the spanning forest winds too often around a generator"
+        )
     return w.astype(np.int8)
 
 
 #: For each local edge (i, j) of an oriented tet, (i, j, k, l) is an even permutation, so the
 #: dual triangles (m_ij, c_ijk, c_T), (m_ij, c_T, c_ijl) are oriented along i -> j.
-_EDGE_FRAMES = np.array([[0, 1, 2, 3], [0, 2, 3, 1], [0, 3, 1, 2],
-                         [1, 2, 0, 3], [1, 3, 2, 0], [2, 3, 0, 1]], dtype=np.int64)
+_EDGE_FRAMES = np.array(
+    [[0, 1, 2, 3], [0, 2, 3, 1], [0, 3, 1, 2], [1, 2, 0, 3], [1, 3, 2, 0], [2, 3, 0, 1]],
+    dtype=np.int64,
+)
 
 
-def _oriented_tet_faces(mesh: TetMesh) -> np.ndarray:
+def _oriented_tet_faces(mesh: TetComplex) -> np.ndarray:
     """(m, 4) face opposite oriented local vertex k."""
     flipped = mesh.oriented_tets[:, 0] != mesh.tets[:, 0]
     tf = np.array(mesh.tet_faces, copy=True)
@@ -271,7 +275,7 @@ def _oriented_tet_faces(mesh: TetMesh) -> np.ndarray:
     return tf
 
 
-def generator_surface(mesh: TetMesh, cocycle: Any) -> tuple[np.ndarray, np.ndarray]:
+def generator_surface(mesh: TetComplex, cocycle: Any) -> tuple[np.ndarray, np.ndarray]:
     """The surface dual to a cocycle: a representative of its class in H_2(M, dM).
 
     For every tetrahedron T and every edge ij of T with ``w_ij != 0`` the dual cell of the edge
@@ -322,174 +326,3 @@ def generator_surface(mesh: TetMesh, cocycle: Any) -> tuple[np.ndarray, np.ndarr
     pts[is_f] = x[mesh.faces[used[is_f] - E]].mean(axis=1)
     pts[is_t] = x[mesh.tets[used[is_t] - E - F]].mean(axis=1)
     return pts, local.reshape(-1, 3).astype(np.int64)
-
-
-# --------------------------------------------------------------------------------------------------
-# zero surfaces of real sections
-
-_LOCAL_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]], dtype=np.int64)
-
-
-def _marching_cases() -> tuple[np.ndarray, np.ndarray]:
-    """For each sign pattern (bit k set: local vertex k negative) of a positively oriented tet,
-    the cycle of crossed local edges, padded with -1, with its normal pointing from the negative
-    to the positive side, and the cycle length (0, 3 or 4)."""
-    ref = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
-    cycles = -np.ones((16, 4), dtype=np.int64)
-    sizes = np.zeros(16, dtype=np.int64)
-    for code in range(16):
-        neg = np.array([(code >> k) & 1 for k in range(4)], dtype=bool)
-        crossed = [j for j in range(6) if neg[_LOCAL_EDGES[j, 0]] != neg[_LOCAL_EDGES[j, 1]]]
-        if not crossed:
-            continue
-        cyc = [crossed.pop(0)]
-        while crossed:
-            last = set(_LOCAL_EDGES[cyc[-1]].tolist())
-            nxt = next(j for j in crossed if len(last & set(_LOCAL_EDGES[j].tolist())) == 1)
-            crossed.remove(nxt)
-            cyc.append(nxt)
-        mid = ref[_LOCAL_EDGES[cyc]].mean(axis=1)
-        normal = sum(np.cross(mid[i], mid[(i + 1) % len(cyc)]) for i in range(len(cyc)))
-        if normal @ (ref[~neg].mean(axis=0) - ref[neg].mean(axis=0)) < 0:
-            cyc = cyc[::-1]
-        cycles[code, :len(cyc)] = cyc
-        sizes[code] = len(cyc)
-    return cycles, sizes
-
-
-_CASES, _CASE_SIZES = _marching_cases()
-
-
-def _orient_triangles(tri: np.ndarray) -> np.ndarray:
-    """Flip triangles so that every edge shared by two of them is traversed in opposite
-    directions, where the surface allows it (per component, keeping the majority's orientation);
-    returns the input unchanged if it is non-orientable."""
-    m = tri.shape[0]
-    if m == 0:
-        return tri
-    n = int(tri.max()) + 1
-    a, b = tri.ravel(), tri[:, [1, 2, 0]].ravel()
-    key = np.minimum(a, b) * n + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    k = key[order]
-    pair = np.flatnonzero((k[1:] == k[:-1])
-                          & np.r_[True, k[1:-1] != k[:-2]] & np.r_[k[2:] != k[1:-1], True])
-    h0, h1 = order[pair], order[pair + 1]
-    same = a[h0] == a[h1]
-    f0, f1 = h0 // 3, h1 // 3
-    src = np.concatenate([f0[~same], f0[~same] + m, f0[same], f0[same] + m])
-    dst = np.concatenate([f1[~same], f1[~same] + m, f1[same] + m, f1[same]])
-    g = sp.coo_matrix((np.ones(src.size, dtype=np.int8), (src, dst)), shape=(2 * m, 2 * m))
-    _, lab = connected_components(g, directed=False)
-    if np.any(lab[:m] == lab[m:]):
-        return tri
-    key_c = np.minimum(lab[:m], lab[m:])
-    flip = lab[:m] != key_c
-    n_flip = np.bincount(key_c, weights=flip, minlength=2 * m)
-    n_all = np.bincount(key_c, minlength=2 * m)
-    flip = np.where(n_flip[key_c] * 2 > n_all[key_c], ~flip, flip)
-    out = tri.copy()
-    out[flip] = out[flip][:, [0, 2, 1]]
-    return out
-
-
-def zero_surface(
-    mesh: TetMesh,
-    values: Any,
-    cocycles: Any = None,
-    phases: Any = (),
-) -> tuple[np.ndarray, np.ndarray]:
-    """Zero level set of a real section of the bundle, by marching tetrahedra.
-
-    With every phase a multiple of pi the bundle is real: a section jumps by
-    ``(-1)^(sum_k (beta_k / pi) w_k)`` along each edge. Inside each tetrahedron the values are
-    brought to one local gauge (relative to its first oriented vertex), the P1 function's zero set
-    there is a triangle or a quad (split along its shorter diagonal), and crossings on shared
-    edges are welded; a common sign flip does not move a crossing, so the pieces fit. For the first
-    eigenfunction with phase pi on a generator this is a smooth representative of the generator
-    class in H_2(M, dM) (paper §4.6). Triangles are oriented consistently where the surface is
-    orientable (normal from negative to positive values for the trivial bundle).
-
-    Parameters
-    ----------
-    mesh : TetMesh
-    values : (n,) float or complex
-        Vertex values (a complex array must be real up to 1e-8 of its largest modulus, as the
-        eigenvectors of a real pencil rotated by :func:`solver.spectrum.rotate_to_reference`).
-        Exact zeros count as positive. With Dirichlet eigenfunctions the boundary itself is zero
-        and is not part of the result.
-    cocycles : (c, E) int, optional
-        Default ``mesh.cocycles`` when phases are given.
-    phases : (c,) float
-        Multiples of pi.
-
-    Returns
-    -------
-    vertices : (k, d) float64
-        One point on every crossed edge.
-    triangles : (f, 3) int64
-    """
-    _check_mesh(mesh)
-    x = np.asarray(values)
-    if x.shape != (mesh.n_vertices,):
-        raise ValueError(f"values must have shape ({mesh.n_vertices},) (one per vertex), got "
-                         f"{x.shape}")
-    if np.iscomplexobj(x):
-        scale = np.abs(x).max()
-        if np.abs(x.imag).max() > 1e-8 * scale:
-            raise ValueError("values are complex; a zero surface needs a real section (phases "
-                             "multiples of pi, eigenvectors rotated to be real)")
-        x = x.real
-    x = np.asarray(x, dtype=np.float64)
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"values contain {int((~np.isfinite(x)).sum())} NaN or inf entries")
-    b = np.asarray(phases, dtype=np.float64).ravel()
-    if cocycles is None:
-        w = np.asarray(mesh.cocycles, dtype=np.int64) if b.size else \
-            np.zeros((0, mesh.n_edges), dtype=np.int64)
-    else:
-        w = check_cocycles(mesh, cocycles)
-    b = check_phases(b, w.shape[0])
-    q = b / np.pi
-    if np.any(np.abs(q - np.round(q)) > 1e-9):
-        raise ValueError(f"zero_surface needs phases that are multiples of pi (a real bundle), "
-                         f"got {b.tolist()}")
-    parity = (np.round(q).astype(np.int64) @ w) % 2 if w.shape[0] else \
-        np.zeros(mesh.n_edges, dtype=np.int64)
-    ot = mesh.oriented_tets
-    m = ot.shape[0]
-    te = mesh.edge_index(np.column_stack([ot[:, _LOCAL_EDGES[:, 0]].ravel(),
-                                          ot[:, _LOCAL_EDGES[:, 1]].ravel()])).reshape(m, 6)
-    sign = np.ones((m, 4))
-    sign[:, 1:] = 1.0 - 2.0 * parity[te[:, :3]]  # edges 01, 02, 03 from the local root
-    y = x[ot] * sign
-    code = (y < 0) @ np.array([1, 2, 4, 8])
-    size = _CASE_SIZES[code]
-    act = np.flatnonzero(size > 0)
-    if act.size == 0:
-        return np.zeros((0, mesh.dim)), np.zeros((0, 3), dtype=np.int64)
-    cyc = _CASES[code[act]]
-    valid = cyc >= 0
-    ge = np.where(valid, np.take_along_axis(te[act], np.maximum(cyc, 0), axis=1), -1)
-    uniq, first, vid = np.unique(ge[valid], return_index=True, return_inverse=True)
-    corner = -np.ones(ge.shape, dtype=np.int64)
-    corner[valid] = vid.ravel()
-    # crossing point of each welded edge, from the first tet that crosses it
-    rows = np.nonzero(valid)[0][first]
-    locj = cyc[valid][first]
-    tt = act[rows]
-    pa, pb = _LOCAL_EDGES[locj, 0], _LOCAL_EDGES[locj, 1]
-    ya, yb = y[tt, pa], y[tt, pb]
-    t = ya / (ya - yb)
-    xa, xb = mesh.vertices[ot[tt, pa]], mesh.vertices[ot[tt, pb]]
-    pts = xa + t[:, None] * (xb - xa)
-    sz = size[act]
-    tri = corner[sz == 3, :3]
-    quad = corner[sz == 4]
-    d02 = np.linalg.norm(pts[quad[:, 0]] - pts[quad[:, 2]], axis=1)
-    d13 = np.linalg.norm(pts[quad[:, 1]] - pts[quad[:, 3]], axis=1)
-    use02 = (d02 <= d13)[:, None]
-    q1 = np.where(use02, quad[:, [0, 1, 2]], quad[:, [0, 1, 3]])
-    q2 = np.where(use02, quad[:, [0, 2, 3]], quad[:, [1, 2, 3]])
-    tris = np.concatenate([tri, q1, q2]).astype(np.int64)
-    return pts, _orient_triangles(tris)

@@ -1,0 +1,153 @@
+"""Zero surfaces of real sections of a flat bundle on a solid, by marching tetrahedra."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from ..discretize import check_phases
+from ..level_sets import CYCLE_SIZES, CYCLES, LOCAL_EDGES, cycle_triangles
+from .cohomology import check_cocycles
+from .mesh import TetMesh
+
+
+def _orient_triangles(tri: np.ndarray) -> np.ndarray:
+    """Flip triangles so that every edge shared by two of them is traversed in opposite
+    directions, where the surface allows it (per component, keeping the majority's orientation);
+    returns the input unchanged if it is non-orientable."""
+    m = tri.shape[0]
+    if m == 0:
+        return tri
+    n = int(tri.max()) + 1
+    a, b = tri.ravel(), tri[:, [1, 2, 0]].ravel()
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    pair = np.flatnonzero(
+        (k[1:] == k[:-1]) & np.r_[True, k[1:-1] != k[:-2]] & np.r_[k[2:] != k[1:-1], True]
+    )
+    h0, h1 = order[pair], order[pair + 1]
+    same = a[h0] == a[h1]
+    f0, f1 = h0 // 3, h1 // 3
+    src = np.concatenate([f0[~same], f0[~same] + m, f0[same], f0[same] + m])
+    dst = np.concatenate([f1[~same], f1[~same] + m, f1[same] + m, f1[same]])
+    g = sp.coo_matrix((np.ones(src.size, dtype=np.int8), (src, dst)), shape=(2 * m, 2 * m))
+    _, lab = connected_components(g, directed=False)
+    if np.any(lab[:m] == lab[m:]):
+        return tri
+    key_c = np.minimum(lab[:m], lab[m:])
+    flip = lab[:m] != key_c
+    n_flip = np.bincount(key_c, weights=flip, minlength=2 * m)
+    n_all = np.bincount(key_c, minlength=2 * m)
+    flip = np.where(n_flip[key_c] * 2 > n_all[key_c], ~flip, flip)
+    out = tri.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out
+
+
+def zero_surface(
+    mesh: TetMesh,
+    values: Any,
+    cocycles: Any = None,
+    phases: Any = (),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero level set of a real section of the bundle, by marching tetrahedra.
+
+    With every phase a multiple of pi the bundle is real: a section jumps by
+    ``(-1)^(sum_k (beta_k / pi) w_k)`` along each edge. Inside each tetrahedron the values are
+    brought to one local gauge (relative to its first oriented vertex), the P1 function's zero set
+    there is a triangle or a quad (split along its shorter diagonal), and crossings on shared
+    edges are welded; a common sign flip does not move a crossing, so the pieces fit. For the first
+    eigenfunction with phase pi on a generator this is a smooth representative of the generator
+    class in H_2(M, dM) (paper §4.6). Triangles are oriented consistently where the surface is
+    orientable (normal from negative to positive values for the trivial bundle).
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    values : (n,) float or complex
+        Vertex values (a complex array must be real up to 1e-8 of its largest modulus, as the
+        eigenvectors of a real pencil rotated by :func:`solver.spectrum.rotate_to_reference`).
+        Exact zeros count as positive. With Dirichlet eigenfunctions the boundary itself is zero
+        and is not part of the result.
+    cocycles : (c, E) int, optional
+        Default ``mesh.cocycles`` when phases are given.
+    phases : (c,) float
+        Multiples of pi.
+
+    Returns
+    -------
+    vertices : (k, d) float64
+        One point on every crossed edge.
+    triangles : (f, 3) int64
+    """
+    if not isinstance(mesh, TetMesh):
+        raise ValueError(f"mesh must be a solver.solid.TetMesh, got {type(mesh).__name__}")
+    x = np.asarray(values)
+    if x.shape != (mesh.n_vertices,):
+        raise ValueError(
+            f"values must have shape ({mesh.n_vertices},) (one per vertex), got {x.shape}"
+        )
+    if np.iscomplexobj(x):
+        scale = np.abs(x).max()
+        if np.abs(x.imag).max() > 1e-8 * scale:
+            raise ValueError(
+                "values are complex; a zero surface needs a real section (phases "
+                "multiples of pi, eigenvectors rotated to be real)"
+            )
+        x = x.real
+    x = np.asarray(x, dtype=np.float64)
+    if not np.all(np.isfinite(x)):
+        raise ValueError(f"values contain {int((~np.isfinite(x)).sum())} NaN or inf entries")
+    b = np.asarray(phases, dtype=np.float64).ravel()
+    if cocycles is None:
+        w = (
+            np.asarray(mesh.cocycles, dtype=np.int64)
+            if b.size
+            else np.zeros((0, mesh.n_edges), dtype=np.int64)
+        )
+    else:
+        w = check_cocycles(mesh, cocycles)
+    b = check_phases(b, w.shape[0])
+    q = b / np.pi
+    if np.any(np.abs(q - np.round(q)) > 1e-9):
+        raise ValueError(
+            f"zero_surface needs phases that are multiples of pi (a real bundle), got {b.tolist()}"
+        )
+    parity = (
+        (np.round(q).astype(np.int64) @ w) % 2
+        if w.shape[0]
+        else np.zeros(mesh.n_edges, dtype=np.int64)
+    )
+    ot = mesh.oriented_tets
+    m = ot.shape[0]
+    te = mesh.edge_index(
+        np.column_stack([ot[:, LOCAL_EDGES[:, 0]].ravel(), ot[:, LOCAL_EDGES[:, 1]].ravel()])
+    ).reshape(m, 6)
+    sign = np.ones((m, 4))
+    sign[:, 1:] = 1.0 - 2.0 * parity[te[:, :3]]  # edges 01, 02, 03 from the local root
+    y = x[ot] * sign
+    code = (y < 0) @ np.array([1, 2, 4, 8])
+    size = CYCLE_SIZES[code]
+    act = np.flatnonzero(size > 0)
+    if act.size == 0:
+        return np.zeros((0, mesh.dim)), np.zeros((0, 3), dtype=np.int64)
+    cyc = CYCLES[code[act]]
+    valid = cyc >= 0
+    ge = np.where(valid, np.take_along_axis(te[act], np.maximum(cyc, 0), axis=1), -1)
+    uniq, first, vid = np.unique(ge[valid], return_index=True, return_inverse=True)
+    corner = -np.ones(ge.shape, dtype=np.int64)
+    corner[valid] = vid.ravel()
+    # crossing point of each welded edge, from the first tet that crosses it
+    rows = np.nonzero(valid)[0][first]
+    locj = cyc[valid][first]
+    tt = act[rows]
+    pa, pb = LOCAL_EDGES[locj, 0], LOCAL_EDGES[locj, 1]
+    ya, yb = y[tt, pa], y[tt, pb]
+    t = ya / (ya - yb)
+    xa, xb = mesh.vertices[ot[tt, pa]], mesh.vertices[ot[tt, pb]]
+    pts = xa + t[:, None] * (xb - xa)
+    return pts, _orient_triangles(cycle_triangles(corner, size[act], pts))
