@@ -59,7 +59,7 @@ import io
 import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -313,7 +313,7 @@ class Descriptor:
             phases=self.phases,
             eigenvalues=self.eigenvalues,
             error_bounds=self.error_bounds,
-            **arrays,
+            **cast("dict[str, Any]", arrays),
         )
         return buf.getvalue()
 
