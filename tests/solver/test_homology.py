@@ -375,7 +375,8 @@ def test_candidate_loops_lose_their_tails():
     # A torus whose tube has a flat top and a deep bottom. From a root on the outer equator the
     # shortest loop around the hole crosses the flat top to the inner side, goes around the hole
     # and comes back the same way: both tree paths share that walk, which must be cut off.
-    from solver.homology import _Coordinates, _LoopPool
+    from solver.homology.classes import _Coordinates
+    from solver.homology.loops import _LoopPool
 
     R, a, top, bottom, nu, nv = 3.0, 2.0, 0.2, 2.0, 48, 24
     _, f = shapes.torus(nu=nu, nv=nv)
