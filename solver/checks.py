@@ -12,6 +12,16 @@ def check_count(name: str, value: int, minimum: int) -> int:
     return int(value)
 
 
+def check_positive_int(name: str, value: object) -> int:
+    """``value`` as an int, or ValueError when it is not an integer (bool excluded) >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    out = int(value)
+    if out < 1:
+        raise ValueError(f"{name} must be at least 1, got {out}")
+    return out
+
+
 def check_positive(name: str, value: float) -> float:
     """``value`` as a float, or ValueError when it is not positive and finite."""
     if not np.isfinite(value) or value <= 0:

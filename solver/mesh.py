@@ -69,6 +69,23 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def pair_index(keys: np.ndarray, n_vertices: int, pairs: Any) -> np.ndarray:
+    """Position in ``keys`` of each vertex pair, -1 where it is absent.
+
+    ``keys`` are the sorted codes ``i * n_vertices + j`` (i < j) of a mesh's edges; ``pairs`` is
+    (p, 2) in either order. Out-of-range vertices and repeated ones (i == j) give -1.
+    """
+    p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    n = n_vertices
+    lo, hi = p.min(axis=1), p.max(axis=1)
+    ok = (lo >= 0) & (hi < n) & (lo != hi)
+    key = np.where(ok, lo * n + hi, -1)
+    if keys.size == 0:
+        return np.full(key.shape, -1, dtype=np.int64)
+    pos = np.minimum(np.searchsorted(keys, key), keys.size - 1)
+    return np.where(ok & (keys[pos] == key), pos, -1).astype(np.int64)
+
+
 def _triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Triangle areas in any ambient dimension from the bivector of two edge vectors.
 
@@ -449,15 +466,7 @@ class SurfaceMesh:
         ndarray, shape (p,), int64
             Edge index, or -1 where the pair is not an edge (including out-of-range vertices).
         """
-        p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        n = self.n_vertices
-        lo, hi = p.min(axis=1), p.max(axis=1)
-        ok = (lo >= 0) & (hi < n) & (lo != hi)
-        key = np.where(ok, lo * n + hi, -1)
-        pos = np.searchsorted(self._edge_keys, key)
-        pos = np.minimum(pos, self._edge_keys.size - 1)
-        found = ok & (self._edge_keys[pos] == key)
-        return np.where(found, pos, -1).astype(np.int64)
+        return pair_index(self._edge_keys, self.n_vertices, pairs)
 
     # ------------------------------------------------------------------ geometry
     @cached_property

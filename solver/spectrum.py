@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .checks import check_positive_int
 from .cuts import Cut
 from .discretize import BundleOperator, check_phases
 from .eigen import eigenpairs
@@ -82,11 +83,8 @@ def rotate_to_reference(vectors: np.ndarray, reference: int = REFERENCE_VERTEX) 
 
 
 def check_k(k: Any, n_free: int) -> int:
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
-        raise ValueError(f"k must be a positive integer, got {k!r}")
-    k = int(k)
-    if k < 1:
-        raise ValueError(f"k must be at least 1, got {k}")
+    """``k`` as an int, or ValueError unless 1 <= k < n_free."""
+    k = check_positive_int("k", k)
     if k >= n_free:
         raise ValueError(
             f"k={k} eigenpairs requested, but the discretisation has only {n_free} free nodes; "

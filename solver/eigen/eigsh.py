@@ -13,6 +13,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from ..checks import check_positive_int
 from .factor import Backend, Factor, factorize
 from .lanczos import _lanczos
 from .pencil import (
@@ -70,11 +71,7 @@ def _start_block(
 
 
 def _check_k(k: object, n: int) -> int:
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
-        raise ValueError(f"k must be a positive integer, got {k!r}")
-    k = int(k)
-    if k < 1:
-        raise ValueError(f"k must be at least 1, got {k}")
+    k = check_positive_int("k", k)
     if k > n:
         raise ValueError(f"k={k} eigenpairs requested, but the problem has only n={n} unknowns")
     return k

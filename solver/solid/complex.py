@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..level_sets import LOCAL_EDGES
-from ..mesh import MeshError, SurfaceMesh
+from ..mesh import MeshError, SurfaceMesh, pair_index
 from .elements import edge_vectors, flat_tets
 
 #: Face opposite local vertex k, ordered counter-clockwise seen from outside for a positively
@@ -449,15 +449,7 @@ class TetComplex:
 
     def edge_index(self, pairs: Any) -> np.ndarray:
         """(p,) int64 index into ``edges`` of each (sorted or unsorted) vertex pair, -1 if absent."""
-        p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-        n = self.n_vertices
-        lo, hi = np.minimum(p[:, 0], p[:, 1]), np.maximum(p[:, 0], p[:, 1])
-        ok = (lo >= 0) & (hi < n)
-        key = np.where(ok, lo * n + hi, -1)
-        pos = np.searchsorted(self._edge_keys, key)
-        pos = np.minimum(pos, self._edge_keys.size - 1)
-        found = ok & (self._edge_keys[pos] == key)
-        return np.where(found, pos, -1).astype(np.int64)
+        return pair_index(self._edge_keys, self.n_vertices, pairs)
 
     # ------------------------------------------------------------------ topology
     @property
