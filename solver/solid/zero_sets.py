@@ -5,11 +5,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from ..discretize import check_phases
 from ..level_sets import CYCLE_SIZES, CYCLES, LOCAL_EDGES, cycle_triangles
+from ..orientation import orientation_flips
 from .cohomology import check_cocycles
 from .mesh import TetMesh
 
@@ -18,31 +17,9 @@ def _orient_triangles(tri: np.ndarray) -> np.ndarray:
     """Flip triangles so that every edge shared by two of them is traversed in opposite
     directions, where the surface allows it (per component, keeping the majority's orientation);
     returns the input unchanged if it is non-orientable."""
-    m = tri.shape[0]
-    if m == 0:
+    flip = orientation_flips(tri)
+    if flip is None or not flip.any():
         return tri
-    n = int(tri.max()) + 1
-    a, b = tri.ravel(), tri[:, [1, 2, 0]].ravel()
-    key = np.minimum(a, b) * n + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    k = key[order]
-    pair = np.flatnonzero(
-        (k[1:] == k[:-1]) & np.r_[True, k[1:-1] != k[:-2]] & np.r_[k[2:] != k[1:-1], True]
-    )
-    h0, h1 = order[pair], order[pair + 1]
-    same = a[h0] == a[h1]
-    f0, f1 = h0 // 3, h1 // 3
-    src = np.concatenate([f0[~same], f0[~same] + m, f0[same], f0[same] + m])
-    dst = np.concatenate([f1[~same], f1[~same] + m, f1[same] + m, f1[same]])
-    g = sp.coo_matrix((np.ones(src.size, dtype=np.int8), (src, dst)), shape=(2 * m, 2 * m))
-    _, lab = connected_components(g, directed=False)
-    if np.any(lab[:m] == lab[m:]):
-        return tri
-    key_c = np.minimum(lab[:m], lab[m:])
-    flip = lab[:m] != key_c
-    n_flip = np.bincount(key_c, weights=flip, minlength=2 * m)
-    n_all = np.bincount(key_c, minlength=2 * m)
-    flip = np.where(n_flip[key_c] * 2 > n_all[key_c], ~flip, flip)
     out = tri.copy()
     out[flip] = out[flip][:, [0, 2, 1]]
     return out
