@@ -95,7 +95,7 @@ STRAP_MODELS = (
     ("pyFM-examples/lion-00.off", "lion"),
 )
 #: Strap radius over the mean one-ring radius at its foot, and the distance between its feet
-#: over the bounding-box diagonal (bench/straps.py): conductance about 0.03-0.05.
+#: over the bounding-box diagonal (solver.shapes.add_strap): conductance about 0.03-0.05.
 STRAP_THINNESS, STRAP_SPAN = 0.05, 0.1
 
 #: Genus >= 1 models of the catalogue used as classes of set (b) (path, class name). Left out:
@@ -404,7 +404,7 @@ TIE_MARGIN = 0.05
 def build_straps(data: Path, folder: Path, max_faces: int,
                  members: int = 5) -> tuple[Path, list[str]]:
     """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
-    with a thin strap glued on (bench/straps.py; genus 1), all in the model's class."""
+    with a thin strap glued on (solver.shapes.add_strap; genus 1), all in the model's class."""
     from straps import add_strap
 
     from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh

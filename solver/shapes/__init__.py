@@ -1,8 +1,9 @@
 """Synthetic triangle meshes built in code, and small mesh transformations for tests.
 
 One module per family: :mod:`.parametric` (grid surfaces, icosphere, projections),
-:mod:`.planar` (disks with holes), :mod:`.implicit` (level sets of scalar fields) and
-:mod:`.transforms` (rigid motions, permutations, subdivision, deformations). The geometry that
+:mod:`.planar` (disks with holes), :mod:`.implicit` (level sets of scalar fields),
+:mod:`.transforms` (rigid motions, permutations, subdivision, deformations) and :mod:`.surgery`
+(a thin strap glued on: one extra handle). The geometry that
 production code uses lives outside this package and is re-exported here:
 :func:`~solver.level_sets.marching_tetrahedra` and :func:`~solver.level_sets.kuhn_tets`
 (:mod:`solver.level_sets`), :func:`~solver.thicken.thicken_loop` and its helpers
@@ -46,10 +47,12 @@ from .parametric import (
     uv_sphere,
 )
 from .planar import disk, disk_with_holes, pair_of_pants
+from .surgery import add_strap
 from .transforms import deform, permute, rigid_motion, subdivide
 
 __all__ = [
     "Diagonal",
+    "add_strap",
     "ScalarField",
     "cylinder",
     "cylinder_projection",

@@ -180,3 +180,26 @@ def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
     assert cond == pytest.approx(exact, rel=0.01)
     extra = np.sqrt(canon**2 - plain**2)  # the conductance and twisted-spectra blocks
     assert extra > plain
+
+
+def test_a_thin_strap_keeps_the_canon_kinds_near_the_shape_without_it() -> None:
+    """Continuity across a change of topology: an ellipsoid and the same ellipsoid with a thin
+    strap glued on (genus 1, conductance ~0.03) stay closer in canon_shapedna than two
+    ellipsoids of slightly different axes, while the families of ext_shapedna jump."""
+    def ellipsoid(a: float, c: float):
+        return shapes.implicit_surface(lambda x, y, z: (x / a) ** 2 + y**2 + (z / c) ** 2 - 1,
+                                       [[-2, -2, -2], [2, 2, 2]], 28)
+
+    base = ellipsoid(1.3, 0.8)
+    strapped = SurfaceMesh(*shapes.add_strap(*base, seed=1))
+    assert strapped.genus == 1
+    a, s, b = (describe(m, CANON) for m in (SurfaceMesh(*base), strapped,
+                                            SurfaceMesh(*ellipsoid(1.25, 0.85))))
+    k = CANON.k
+    assert 0 < s.vector("canon_shapedna")[k] < 0.05 * CANON.canon_lattice_weight
+
+    def dist(x, y, kind):
+        return float(np.linalg.norm(x.vector(kind) - y.vector(kind)))
+
+    assert dist(a, s, "canon_shapedna") < 0.5 * dist(a, b, "canon_shapedna")
+    assert dist(a, s, "ext_shapedna") > dist(a, b, "ext_shapedna")

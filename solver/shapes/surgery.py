@@ -1,8 +1,8 @@
 """A thin strap glued onto a closed surface: the same shape with one small extra handle.
 
-Used by the retrieval benchmark's set (e): a real genus-0 model and the same model with a thin
-tube between two of its vertices (a mesh defect that closes a gap, a strap of a bag) must rank
-together. The surgery is combinatorial: the one-rings of two vertices are cut out and their
+The retrieval benchmark's set (e) and the continuity tests of the canon kinds: a genus-0 shape
+and the same shape with a thin tube between two nearby vertices (a mesh defect that closes a
+gap, a strap of a bag) must stay near each other. The surgery is combinatorial: the one-rings of two vertices are cut out and their
 boundary loops joined by a tube of rings around an arched path. The tube's radius is a fraction
 of the mean edge length around the first vertex, so its conductance (circumference / length) is
 small; its embedding may cross the surface, which no intrinsic quantity sees.
