@@ -14,7 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from service.api import jobs, meshes, search, system
+from service.api import jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.isolated import IsolatedRunner
@@ -38,7 +38,10 @@ TAGS = [
                                       "spectra and neighbours of a stored mesh."},
     {"name": "jobs", "description": "Background descriptor computations."},
     {"name": "search", "description": "Search by an uploaded query mesh."},
+    {"name": "pictures", "description": "Eigenfunctions, zeros, characteristic cycles, "
+                                        "spectral flow and thumbnails of a stored mesh."},
     {"name": "system", "description": "Health and configuration."},
+    {"name": "page", "description": "The web page for people."},
 ]
 
 
@@ -84,10 +87,11 @@ def create_app(settings: Settings | None = None, *,
                                              queue_seconds=limits.queue_seconds)
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
-    for module in (system, meshes, jobs, search):
+    for module in (system, meshes, pictures, jobs, search, page):
         app.include_router(module.router)
+    page.mount_static(app)
     app.state.route_methods = [(route.path_regex, frozenset(route.methods or ()))
-                               for module in (system, meshes, jobs, search)
+                               for module in (system, meshes, pictures, jobs, search, page)
                                for route in module.router.routes
                                if hasattr(route, "path_regex")]
     app.add_middleware(

@@ -23,7 +23,8 @@ from typing import Any
 #: re-runs the program's main script under the name "__mp_main__", as multiprocessing does; the
 #: ``phasedna`` console script imports only the light :mod:`service.cli`.)
 PRELOAD_MODULES = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "solver",
-                   "solver.mesh", "service.compute", "service.api.isolated")
+                   "solver.mesh", "service.compute", "service.api.isolated",
+                   "service.loader", "service.render.tasks")
 
 
 #: Environment of the children: one BLAS/OpenMP thread each, like the job workers, so that a query

@@ -10,7 +10,7 @@ import posixpath
 import threading
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Response, UploadFile
 
 from service.api.deps import (
     SettingsDep,
@@ -228,10 +228,24 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
     responses={200: {"content": {"image/png": {"schema": {"type": "string",
                                                            "format": "binary"}}},
                      "description": "PNG image."},
-               **problems(404, 409)},
+               **problems(404, 409, 422, 503, 504)},
 )
-def get_spectrum_png(mesh_id: MeshId, storage: StorageDep) -> PNGResponse:
+def get_spectrum_png(
+    request: Request,
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    steps: Annotated[int | None, Query(ge=3, le=65, description="Phases per generator of a "
+                                       "fine sweep computed on demand (cached); default: the "
+                                       "stored grid.")] = None,
+    k: Annotated[int, Query(ge=1, le=24, description="Eigenvalues per phase of the fine "
+                                                     "sweep.")] = 8,
+) -> Response:
     """Eigenvalues against the phase of each swept generator (PNG)."""
+    if steps is not None:
+        from service.api.pictures import sweep_png
+
+        return sweep_png(request, settings, storage, mesh_id, steps, k)
     _, spectrum = _spectrum_or_409(storage, mesh_id)
     from service.plots import spectrum_png
 

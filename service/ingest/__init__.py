@@ -1,0 +1,45 @@
+"""Uploads in, validated meshes out: triangle surfaces through :mod:`service.loader`, tetrahedral
+solids through :mod:`service.ingest.solid`.
+
+:func:`parse_upload` sniffs the bytes: a Medit ``.mesh``, Gmsh ``.msh`` or legacy VTK file is a
+solid, everything else goes to :func:`service.loader.parse_mesh` unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["Loaded", "parse_upload", "sniff_solid"]
+
+
+@dataclass(frozen=True)
+class Loaded:
+    """A parsed upload: ``kind`` is ``"surface"`` (``mesh`` a ``SurfaceMesh``) or ``"solid"``
+    (``mesh`` a ``solver.solid.TetMesh``); ``format`` names the file format."""
+
+    kind: str
+    mesh: Any
+    format: str
+
+
+def sniff_solid(data: bytes) -> str | None:
+    """``"medit"``, ``"gmsh"`` or ``"vtk"`` when the bytes start like that format, else None."""
+    from service.ingest.solid import sniff
+
+    return sniff(data)
+
+
+def parse_upload(data: bytes, filename: str | None = None, *, max_vertices: int | None = None,
+                 max_faces: int | None = None) -> Loaded:
+    """Parse an upload into a validated surface or solid (errors are ``MeshLoadError``)."""
+    from service.ingest.solid import parse_solid, sniff
+
+    fmt = sniff(bytes(data))
+    if fmt is not None:
+        return Loaded("solid", parse_solid(bytes(data), fmt, filename, max_vertices=max_vertices,
+                                           max_cells=max_faces), fmt)
+    from service.loader import parse_mesh
+
+    loaded = parse_mesh(data, filename, max_vertices=max_vertices, max_faces=max_faces)
+    return Loaded("surface", loaded.mesh, loaded.format)

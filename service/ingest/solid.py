@@ -1,0 +1,109 @@
+"""Tetrahedral solids from upload bytes (Medit ``.mesh``, Gmsh ``.msh``, legacy VTK) via meshio.
+
+meshio reads these formats only from a file, so the bytes are written to a private temporary file
+named by the sniffed format (never by the user's file name) and removed at once. Only the
+tetrahedra are kept; vertices no tetrahedron uses are dropped. Every failure is a
+:class:`service.loader.MeshLoadError` with a stable code.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from typing import Any
+
+import numpy as np
+
+from service.loader import MeshLoadError
+
+#: Sniffed solid format -> (meshio reader name, temporary file suffix).
+SOLID_FORMATS = {"medit": ("medit", ".mesh"), "gmsh": ("gmsh", ".msh"), "vtk": ("vtk", ".vtk")}
+_MAGIC = ((b"MeshVersionFormatted", "medit"), (b"$MeshFormat", "gmsh"), (b"# vtk DataFile", "vtk"))
+
+
+def sniff(data: bytes) -> str | None:
+    """The solid format the bytes start with (Medit lines may be preceded by ``#`` comments)."""
+    head = data[:4096].lstrip()
+    for magic, name in _MAGIC:
+        if head.startswith(magic):
+            return name
+    lines = [ln.strip() for ln in head.splitlines()]
+    first = next((ln for ln in lines if ln and not ln.startswith(b"#")), b"")
+    return "medit" if first.startswith(b"MeshVersionFormatted") else None
+
+
+def _read(data: bytes, fmt: str) -> Any:
+    import meshio
+
+    reader, suffix = SOLID_FORMATS[fmt]
+    fd, path = tempfile.mkstemp(prefix="phasedna-solid-", suffix=suffix)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        return meshio.read(path, file_format=reader)
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+
+
+def parse_solid(data: bytes, fmt: str, filename: str | None = None, *,
+                max_vertices: int | None = None, max_cells: int | None = None) -> Any:
+    """Bytes of a sniffed solid format -> a validated ``solver.solid.TetMesh``.
+
+    Raises ``MeshLoadError``: ``invalid_mesh`` (unreadable, no tetrahedra, invalid solid),
+    ``too_large`` (above ``max_vertices`` vertices or ``max_cells`` tetrahedra).
+    """
+    from solver.solid import TetMesh
+
+    who = f"'{filename}'" if filename else "the upload"
+    try:
+        parsed = _read(data, fmt)
+    except MemoryError:
+        raise MeshLoadError("too_large", f"{who} is too large to read") from None
+    except Exception as exc:  # meshio raises many types; each is a bad file here
+        raise MeshLoadError("invalid_mesh", f"{who} could not be read as a {fmt} solid "
+                            f"({type(exc).__name__}: {exc})") from None
+    blocks = [np.asarray(c.data) for c in parsed.cells if c.type == "tetra"]
+    if not blocks:
+        found = sorted({c.type for c in parsed.cells}) or ["no cells"]
+        raise MeshLoadError("invalid_mesh", f"{who} has no tetrahedra (found: "
+                            f"{', '.join(found)}); a solid needs 'tetra' cells, a surface "
+                            "can be uploaded as OBJ, PLY, STL or OFF")
+    tets = np.concatenate(blocks).astype(np.int64)
+    points = np.asarray(parsed.points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise MeshLoadError("invalid_mesh", f"{who} has points of shape {points.shape}; a "
+                            "solid needs 3 coordinates per point")
+    if max_cells is not None and tets.shape[0] > max_cells:
+        raise MeshLoadError("too_large", f"{who} has {tets.shape[0]} tetrahedra, more than the "
+                            f"limit of {max_cells}")
+    if tets.min() < 0 or tets.max() >= points.shape[0]:
+        raise MeshLoadError("invalid_mesh", f"a tetrahedron of {who} references vertex "
+                            f"{int(tets.max())}, but there are {points.shape[0]} points")
+    used, tets = np.unique(tets, return_inverse=True)
+    tets = tets.reshape(-1, 4)
+    if max_vertices is not None and used.size > max_vertices:
+        raise MeshLoadError("too_large", f"{who} has {used.size} vertices, more than the limit "
+                            f"of {max_vertices}")
+    try:
+        return TetMesh(points[used, :3], tets)
+    except ValueError as exc:
+        raise MeshLoadError("invalid_mesh", f"{who} is not a valid solid: {exc}") from None
+
+
+def solid_topology(mesh: Any) -> dict[str, Any]:
+    """The stored topology keys for a solid: its boundary surface's faces, genus (b1 of the
+    solid), boundary components and area, with the solid's vertices, components and Euler
+    characteristic."""
+    surface = mesh.boundary_surface
+    b0, b1, _b2, _b3 = mesh.betti_numbers
+    return {
+        "n_vertices": int(mesh.n_vertices),
+        "n_faces": int(mesh.boundary_faces.shape[0]),
+        "genus": int(b1),
+        "n_boundaries": int(surface.n_components) if surface is not None else 0,
+        "n_components": int(b0),
+        "euler_characteristic": int(mesh.euler_characteristic),
+        "area": float(surface.area) if surface is not None else float(mesh.volume),
+    }
