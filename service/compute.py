@@ -29,8 +29,9 @@ def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
 
     Parameters
     ----------
-    mesh : solver.mesh.SurfaceMesh
-        A validated mesh.
+    mesh : solver.mesh.SurfaceMesh or solver.solid.TetMesh
+        A validated surface, or a tetrahedral solid (phases across the generators of
+        H_2(M, dM), :func:`solver.solid_descriptors.describe_solid`).
     config : DescriptorConfig
 
     Returns
@@ -39,4 +40,10 @@ def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
         ``.kinds``, ``.vector(kind)`` (float32, fixed length per config and kind),
         ``.spectrum_json()``, ``.to_bytes()``.
     """
+    from solver.solid import TetMesh
+
+    if isinstance(mesh, TetMesh):
+        from solver.solid_descriptors import describe_solid
+
+        return describe_solid(mesh, config)
     return describe(mesh, config)

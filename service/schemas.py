@@ -88,7 +88,8 @@ class MeshOut(_Model):
     label: str | None
     collection: str
     sha256: str = Field(description="SHA-256 of the uploaded bytes (hex).")
-    format: str = Field(description="Sniffed file format: obj, ply, stl or off.")
+    format: str = Field(description="Sniffed file format: obj, ply, stl or off; medit, gmsh or "
+                        "vtk for a tetrahedral solid.")
     size_bytes: int = Field(ge=0)
     created_at: str = Field(description="ISO 8601 timestamp (UTC).")
     status: JobStatus = Field(description="State of the descriptor computation.")

@@ -66,7 +66,7 @@ __all__ = [
 
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
 _COLLECTION_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-FORMATS = ("obj", "ply", "stl", "off")
+FORMATS = ("obj", "ply", "stl", "off", "medit", "gmsh", "vtk")
 MAX_K = 1000
 MAX_LIST = 1000
 

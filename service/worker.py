@@ -92,10 +92,10 @@ def _run_hooks(data: bytes, attempt: int) -> None:
 
 
 def _parse_mesh(data: bytes, name: str, settings: Settings) -> Any:
-    """Bytes -> validated SurfaceMesh, through the service loader."""
-    from service.loader import parse_mesh
+    """Bytes -> validated SurfaceMesh (or TetMesh for a solid), through the service ingest."""
+    from service.ingest import parse_upload
 
-    loaded = parse_mesh(
+    loaded = parse_upload(
         data, name, max_vertices=settings.max_vertices, max_faces=settings.max_faces
     )
     return loaded.mesh

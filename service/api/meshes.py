@@ -23,7 +23,6 @@ from service.api.deps import (
     require_done,
     require_multipart,
     require_write_access,
-    topology_dict,
 )
 from service.api.responses import problems
 from service.errors import ApiError
@@ -79,7 +78,9 @@ def upload_mesh(
     settings: SettingsDep,
     storage: StorageDep,
     file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
-                                                 "(format sniffed from the content).")],
+                                                 "surfaces, or Medit .mesh, Gmsh .msh or "
+                                                 "legacy VTK tetrahedral solids (format "
+                                                 "sniffed from the content).")],
     name: Annotated[str | None, Form(max_length=200, description="Display name "
                                      "(default: the file name).")] = None,
     label: Annotated[str | None, Form(max_length=100,
@@ -94,11 +95,11 @@ def upload_mesh(
     in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
     computation is deferred.
     """
-    from service.loader import parse_mesh
+    from service.ingest import parse_upload, upload_topology
 
     data = read_upload(file, settings.max_upload_bytes)
-    loaded = parse_mesh(data, file.filename, max_vertices=settings.max_vertices,
-                        max_faces=settings.max_faces)
+    loaded = parse_upload(data, file.filename, max_vertices=settings.max_vertices,
+                          max_faces=settings.max_faces)
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,
@@ -106,7 +107,7 @@ def upload_mesh(
         name=_clean(name) or _clean(filename) or f"unnamed.{loaded.format}",
         label=_clean(label),
         collection=collection,
-        topology=topology_dict(loaded.mesh),
+        topology=upload_topology(loaded),
     )
     response.status_code = 202 if created else 200
     response.headers["Location"] = f"/v1/meshes/{record.id}"

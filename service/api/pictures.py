@@ -3,7 +3,8 @@
 the mesh geometry for a 3D view and a thumbnail.
 
 Each answer is computed from the stored mesh bytes in a killable child process
-(:class:`service.api.isolated.IsolatedRunner`, one slot, a wall-clock limit) and cached by
+(:class:`service.api.isolated.IsolatedRunner` with a wall-clock limit; one slot for the quick
+renders and one for the sweeps) and cached by
 (mesh content, descriptor config, request) in :class:`service.render.cache.RenderCache`. None of
 them needs the descriptor job to be done.
 """
@@ -57,14 +58,22 @@ _PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "
 _STATE_LOCK = threading.Lock()
 
 
-def _runner_and_cache(request: Request) -> tuple[IsolatedRunner, RenderCache]:
+#: Renders that solve many eigenproblems; they get a slot of their own so that they never hold up
+#: the interactive ones (an eigenfunction at a new phase, a thumbnail).
+HEAVY = frozenset({"spectrum.png", "nodal"})
+
+
+def _runner_and_cache(request: Request, what: str) -> tuple[IsolatedRunner, RenderCache]:
     state = request.app.state
     with _STATE_LOCK:
-        if getattr(state, "render_runner", None) is None:
-            state.render_runner = IsolatedRunner(timeout_seconds=RENDER_TIMEOUT_SECONDS,
-                                                 slots=1, queue_seconds=60.0)
+        if getattr(state, "render_cache", None) is None:
+            state.render_runners = {
+                heavy: IsolatedRunner(timeout_seconds=RENDER_TIMEOUT_SECONDS, slots=1,
+                                      queue_seconds=60.0)
+                for heavy in (False, True)
+            }
             state.render_cache = RenderCache()
-    return state.render_runner, state.render_cache
+    return state.render_runners[what in HEAVY], state.render_cache
 
 
 def rendered(request: Request, settings: Any, storage: Any, mesh_id: str,
@@ -72,7 +81,7 @@ def rendered(request: Request, settings: Any, storage: Any, mesh_id: str,
     """The cached or freshly computed answer to ``what`` for the stored mesh ``mesh_id``."""
     record = mesh_or_404(storage, mesh_id)
     config = current_config(settings)
-    runner, cache = _runner_and_cache(request)
+    runner, cache = _runner_and_cache(request, what.what)
     key = (record.sha256, str(config.config_hash), what.key())
     media_type = MEDIA_TYPES[what.what]
     body = cache.get(key)

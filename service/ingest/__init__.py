@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Loaded", "parse_upload", "sniff_solid"]
+__all__ = ["Loaded", "parse_upload", "sniff_solid", "upload_topology"]
 
 
 @dataclass(frozen=True)
@@ -43,3 +43,15 @@ def parse_upload(data: bytes, filename: str | None = None, *, max_vertices: int 
 
     loaded = parse_mesh(data, filename, max_vertices=max_vertices, max_faces=max_faces)
     return Loaded("surface", loaded.mesh, loaded.format)
+
+
+def upload_topology(loaded: Loaded) -> dict[str, Any]:
+    """The topology stored with the mesh record (for a solid: see
+    :func:`service.ingest.solid.solid_topology`)."""
+    if loaded.kind == "solid":
+        from service.ingest.solid import solid_topology
+
+        return solid_topology(loaded.mesh)
+    from service.topology import topology_dict
+
+    return topology_dict(loaded.mesh)

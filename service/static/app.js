@@ -186,15 +186,17 @@ void main() {
 }`;
 const FRAGMENT_SHADER = `
 uniform float levels;
+uniform float contours;
 varying vec2 vPhase;
 varying float vModulus;
 varying vec3 vNormal;
 void main() {
   float t = atan(vPhase.y, vPhase.x) / 6.28318530718;
   vec3 colour = 0.5 + 0.45 * cos(6.28318530718 * (t + vec3(0.0, 0.333, 0.667)));
-  float f = vModulus * levels;
+  float f = vModulus * (levels + 1.0);
   float d = abs(fract(f - 0.5) - 0.5) / max(fwidth(f), 1e-6);
-  float line = 1.0 - smoothstep(0.5, 1.5, d);
+  float inside = step(0.5, f) * step(f, levels + 0.5);
+  float line = contours * inside * (1.0 - smoothstep(0.5, 1.5, d));
   float light = 0.35 + 0.65 * abs(normalize(vNormal).z);
   gl_FragColor = vec4(colour * light * (1.0 - 0.75 * line), 1.0);
 }`;
@@ -238,7 +240,7 @@ class Viewer {
     this.positions = positions;
     this.material = new THREE.ShaderMaterial({
       vertexShader: VERTEX_SHADER, fragmentShader: FRAGMENT_SHADER,
-      uniforms: { levels: { value: 8.0 } }, side: THREE.DoubleSide,
+      uniforms: { levels: { value: 8.0 }, contours: { value: 1.0 } }, side: THREE.DoubleSide,
     });
     this.scene.add(new THREE.Mesh(g, this.material));
     this.overlay = new THREE.Group();
@@ -258,10 +260,13 @@ class Viewer {
   setField(field) {
     const phaseVec = this.geometry.getAttribute("phaseVec");
     const modulus = this.geometry.getAttribute("modulus");
-    const top = Math.max(...field.modulus) || 1;
+    let lo = Infinity, hi = -Infinity;
+    for (const m of field.modulus) { lo = Math.min(lo, m); hi = Math.max(hi, m); }
+    const flat = !(hi - lo > 1e-6 * hi);
+    this.material.uniforms.contours.value = flat ? 0.0 : 1.0;
     for (let i = 0; i < field.n_vertices; i++) {
       phaseVec.setXY(i, Math.cos(field.phase[i]), Math.sin(field.phase[i]));
-      modulus.setX(i, field.modulus[i] / top);
+      modulus.setX(i, flat ? 0.5 : (field.modulus[i] - lo) / (hi - lo));
     }
     phaseVec.needsUpdate = true;
     modulus.needsUpdate = true;
@@ -351,8 +356,15 @@ async function loadEigenfunction() {
     if (state !== current || seq !== state.seq) return;
     if (!state.slidersBuilt) {
       state.phases = field.phases.slice();
-      buildSliders(field.phases.length);
       state.slidersBuilt = true;
+      if (state.phases.length) {
+        // open on a complex eigenfunction: a quarter turn across the shortest generator
+        state.phases[0] = Math.PI / 2;
+        buildSliders(state.phases.length);
+        loadEigenfunction();
+        return;
+      }
+      buildSliders(0);
     }
     if (state.viewer) state.viewer.setField(field);
     info.dataset.state = "ready";
@@ -372,6 +384,7 @@ async function loadImage(img, path, message) {
   try {
     const blob = await (await api(path)).blob();
     img.src = URL.createObjectURL(blob);
+    img.dataset.loaded = path;
     message.textContent = "";
     message.className = "";
   } catch (err) {
@@ -476,6 +489,7 @@ async function showMesh(id) {
   const select = $("eig-index");
   select.replaceChildren(...Array.from({ length: 12 }, (_, i) =>
     el("option", { value: i }, i === 0 ? "0 (lowest)" : String(i))));
+  select.value = "1";
   try {
     state.viewer = new Viewer($("viewer"));
     state.viewer.setGeometry(await getJSON(`/v1/meshes/${id}/geometry`));
@@ -485,6 +499,8 @@ async function showMesh(id) {
       `3D view unavailable: ${errorText(err)}`));
   }
   loadEigenfunction();
+  $("spectrum-img").removeAttribute("src");
+  $("spectrum-info").textContent = "computing the sweep (17 phases per generator)…";
   loadImage($("spectrum-img"), `/v1/meshes/${id}/spectrum.png?steps=17&k=8`, $("spectrum-info"));
   // neighbours need the descriptors: wait for the job
   const status = $("mesh-status");

@@ -1,0 +1,86 @@
+"""Pictures and fields of a tetrahedral solid, drawn on its boundary surface.
+
+The eigenfunctions are those of the solid's bundle Laplacian with phases across the generator
+surfaces of H_2(M, dM) (one per cocycle of :attr:`solver.solid.TetMesh.cocycles`); the pictures
+show their values on the boundary. Isolated zeros and characteristic cycles are surface notions
+and are refused for solids.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from service.render import fields, images
+from solver import DescriptorConfig, PhasePlan
+from solver.solid import TetMesh, solid_spectrum
+
+
+def _json(value: Any) -> bytes:
+    return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _no_zeros() -> dict[str, Any]:
+    return {"points": [], "faces": [], "indices": [], "index_sum": 0, "n_zeros": 0}
+
+
+def solid_sweep(mesh: TetMesh, config: DescriptorConfig, steps: int, k: int) -> dict[str, Any]:
+    """Families plan over the cocycles at ``steps`` phases, first ``k`` eigenvalues per row."""
+    n_cuts = int(mesh.b1)
+    plan = PhasePlan("families", steps=steps, generators=min(config.generators, n_cuts))
+    grid, fams = plan.grid(n_cuts)
+    cocycles = mesh.cocycles if n_cuts else None
+    eig = np.array([solid_spectrum(mesh, k, cocycles, row if n_cuts else (),
+                                   boundary=config.boundary, seed=config.seed).eigenvalues
+                    for row in grid])
+    topo = mesh.topology()
+    return {"phases": grid.tolist(), "eigenvalues": eig.tolist(),
+            "families": [{"generator": f.generator, "rows": list(f.rows),
+                          "betas": list(f.betas)} for f in fams],
+            "topology": {"genus": topo["b1"], "n_components": topo["n_components"],
+                         "n_vertices": topo["n_vertices"]}}
+
+
+def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes:
+    """The answer to a :class:`service.render.tasks.RenderRequest` for a solid."""
+    surface = mesh.boundary_surface
+    what = request.what
+    if what in ("zeros", "nodal"):
+        raise ValueError(f"{what} are computed for surfaces; this mesh is a tetrahedral solid")
+    if what == "spectrum.png":
+        from service.plots import spectrum_png
+
+        sweep = solid_sweep(mesh, config, request.steps, request.k)
+        return spectrum_png(sweep, title=f"solid, spectral flow, {request.steps} phases per "
+                                         "generator of H_2(M, ∂M)")
+    if surface is None:
+        raise ValueError("this solid has no boundary surface to draw")
+    if what == "geometry":
+        v = images.display_vertices(surface.vertices)
+        return _json({"kind": "solid", "n_vertices": surface.n_vertices,
+                      "n_faces": surface.n_faces, "vertices": np.round(v, 6).ravel().tolist(),
+                      "faces": surface.faces.ravel().tolist()})
+    if what == "thumbnail.png":
+        return images.thumbnail_png(surface.vertices, surface.faces, request.size)
+    n_cuts = int(mesh.b1)
+    b = fields.full_phases(request.phases, n_cuts)
+    s = solid_spectrum(mesh, request.index + 1, mesh.cocycles if n_cuts else None,
+                       b if n_cuts else (), boundary=config.boundary, vectors=True,
+                       seed=config.seed)
+    assert s.eigenvectors is not None
+    x = s.eigenvectors[mesh.boundary_vertices, request.index]
+    field = {"index": request.index, "phases": b.tolist(),
+             "eigenvalue": float(s.eigenvalues[request.index]), "n_vertices": int(x.size),
+             "real": np.round(x.real, 6).tolist(), "imag": np.round(x.imag, 6).tolist(),
+             "modulus": np.round(np.abs(x), 6).tolist(), "phase": np.round(np.angle(x), 6).tolist(),
+             "zeros": _no_zeros(), "cuts": []}
+    if what == "eigenfunction":
+        return _json(field)
+    phase_text = ", ".join(f"{v:.2f}" for v in b) or "none"
+    return images.eigenfunction_png(
+        surface.vertices, surface.faces, x, zero_points=np.zeros((0, 3)), zero_indices=[],
+        cuts=[], closed=[], size=request.size,
+        title=(f"solid eigenfunction {request.index} on the boundary, "
+               f"λ = {field['eigenvalue']:.4g}\nphases ({phase_text})"))

@@ -1,0 +1,117 @@
+"""Shape-DNA and HKS descriptors of a tetrahedral solid over a phase grid (paper §5).
+
+The phases sit on a basis of H^1(M; Z) (:attr:`solver.solid.TetMesh.cocycles`), dual to the
+generator surfaces of H_2(M, dM): a section picks up ``e^{i beta_k}`` across surface k. The
+layout of the vectors is that of :func:`solver.descriptors.describe` (same kinds, same lengths
+under one config), so solids and surfaces share the stored tables; eigenvalues are scaled by
+``volume^(2/3)`` (Weyl's law in three dimensions) instead of the area.
+
+>>> from solver.solid import TetMesh, solid_torus
+>>> d = describe_solid(TetMesh(*solid_torus(cells=(10, 3, 2))), DescriptorConfig(k=4))
+>>> d.vector("ext_shapedna").shape == (4 * (1 + 2 * 2),), len(d.families)
+(True, 1)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .descriptors import (
+    LATTICE_STATS,
+    Descriptor,
+    DescriptorConfig,
+    _hks_features,
+    _normalised,
+    _si_hks,
+)
+from .phase_grid import PhasePlan
+from .solid import TetMesh, solid_spectrum
+
+__all__ = ["describe_solid", "solid_zero_modes"]
+
+
+def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> np.ndarray:
+    """(S,) number of zero eigenvalues per phase row (Neumann): the components on which every
+    cocycle phase is trivial."""
+    cocycles = np.asarray(mesh.cocycles)
+    edge_comp = mesh.vertex_component[mesh.edges[:, 0]]
+    comp_of = np.array([edge_comp[np.flatnonzero(c)[0]] for c in cocycles], dtype=np.int64)
+    trivial = np.isclose(np.cos(phases), 1.0, atol=1e-12)
+    out = np.zeros(phases.shape[0], dtype=np.int64)
+    for c in range(mesh.n_components):  # loops over connected components
+        sel = comp_of == c
+        out += np.all(trivial[:, sel], axis=1) if sel.any() else 1
+    return out
+
+
+def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Descriptor:
+    """Every descriptor kind of the solid ``mesh`` under ``config`` (P1 elements).
+
+    The families plan sweeps the phase on each of the first G cocycles with the others 0; the
+    lattice plan takes every {0, pi/m ...} character as for surfaces. ``torus_points`` is not
+    available for solids.
+    """
+    cfg = config or DescriptorConfig()
+    if cfg.torus_points:
+        raise ValueError("the torus descriptor kinds are computed for surfaces only; use a "
+                         "descriptor config with torus_points=0 for solids")
+    if cfg.order != 1:
+        raise ValueError(f"solids use P1 elements; the config asks for order {cfg.order}")
+    n_cuts = int(mesh.b1)
+    if cfg.plan == "families":
+        n_fam = min(cfg.generators, n_cuts)
+        plan = PhasePlan("families", steps=cfg.steps, generators=n_fam)
+    else:
+        plan = cfg.phase_plan
+    grid, fams = plan.grid(n_cuts)
+    volume = float(mesh.volume)
+    scale = volume ** (2.0 / 3.0) if cfg.normalisation == "area" else 1.0
+    k_raw = cfg.k + mesh.n_components
+    node_w = np.bincount(mesh.tets.ravel(), weights=np.repeat(mesh.tet_volumes / 4.0, 4),
+                         minlength=mesh.n_vertices)
+    zeros = solid_zero_modes(mesh, grid) if n_cuts else np.full(grid.shape[0], mesh.n_components)
+    cocycles = mesh.cocycles if n_cuts else None
+    vals = np.zeros((grid.shape[0], k_raw))
+    bounds = np.zeros_like(vals)
+    paths, spectra, hks = [], [], []
+    first_vecs = None
+    for s, row in enumerate(grid):  # one eigensolve per phase vector
+        sp = solid_spectrum(mesh, k_raw, cocycles, row if n_cuts else (), boundary=cfg.boundary,
+                            vectors=True, seed=cfg.seed)
+        assert sp.eigenvectors is not None
+        vals[s], bounds[s] = sp.eigenvalues, sp.residuals
+        paths.append(sp.solve_path)
+        z = int(zeros[s])
+        spectra.append(_normalised(sp.eigenvalues, z, cfg.k, scale))
+        sel = slice(z, z + cfg.k)
+        hks.append(_hks_features(sp.eigenvalues[sel], sp.eigenvectors[:, sel], node_w, volume,
+                                 cfg, scale))
+        if s == 0:
+            first_vecs = sp.eigenvectors
+    spectra_a, hks_a = np.array(spectra), np.array(hks)
+    vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
+    if cfg.plan == "families":
+        per = cfg.steps - 1
+        blocks_s = [spectra_a[f.rows[1:]] for f in fams]
+        blocks_h = [hks_a[f.rows[1:]] for f in fams]
+        for _ in range(cfg.generators - len(fams)):  # missing generators: phase 0 repeated
+            blocks_s.append(np.repeat(spectra_a[:1], per, axis=0))
+            blocks_h.append(np.repeat(hks_a[:1], per, axis=0))
+        order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
+        keep = order[: cfg.generators]
+        vectors["ext_shapedna"] = np.concatenate(
+            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep])
+        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in keep])
+    else:
+        vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
+        vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    if cfg.si_hks:
+        assert first_vecs is not None
+        sel = slice(0, int(zeros[0]) + cfg.k)
+        vectors["si_hks"] = _si_hks(vals[0, sel], first_vecs[:, sel], node_w, cfg)
+    vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
+    families = [{"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
+                for f in fams]
+    return Descriptor(config=cfg, vectors=vectors, topology=mesh.topology(), phases=grid,
+                      eigenvalues=vals, error_bounds=bounds, families=families,
+                      cut_lengths=[], solve_paths=paths)

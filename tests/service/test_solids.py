@@ -1,0 +1,120 @@
+"""Tetrahedral solids: read from Medit, Gmsh and VTK bytes through meshio, uploaded over HTTP,
+described through the same job path (phases across the generators of H_2(M, dM)) and shown."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import meshio
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.ingest import parse_upload
+from service.ingest.solid import sniff
+from service.loader import MeshLoadError
+from service.worker import run_worker
+from solver import DescriptorConfig
+from solver.solid import TetMesh, solid_spectrum, solid_torus
+from solver.solid_descriptors import describe_solid
+from tests.service.api_support import assert_problem, make_settings, upload
+
+WRITERS = {"medit": ("medit", ".mesh", {}), "gmsh": ("gmsh22", ".msh", {"binary": False}),
+           "vtk": ("vtk", ".vtk", {"binary": False})}
+
+
+def solid_bytes(vertices: np.ndarray, tets: np.ndarray, fmt: str) -> bytes:
+    """The solid written by meshio in ``fmt`` (an independent writer of the formats)."""
+    writer, suffix, options = WRITERS[fmt]
+    fd, path = tempfile.mkstemp(suffix=suffix)
+    os.close(fd)
+    try:
+        meshio.write(path, meshio.Mesh(vertices, [("tetra", tets)]), file_format=writer,
+                     **options)
+        with open(path, "rb") as f:
+            return f.read()
+    finally:
+        os.unlink(path)
+
+
+TORUS = solid_torus(cells=(2, 10, 2))
+
+
+@pytest.mark.parametrize("fmt", sorted(WRITERS))
+def test_each_format_reads_back_the_same_solid(fmt):
+    data = solid_bytes(*TORUS, fmt)
+    assert sniff(data) == fmt
+    loaded = parse_upload(data, f"t.{fmt}")
+    assert (loaded.kind, loaded.format) == ("solid", fmt)
+    reference = TetMesh(*TORUS)
+    assert loaded.mesh.n_vertices == reference.n_vertices
+    assert loaded.mesh.n_tets == reference.n_tets
+    assert loaded.mesh.betti_numbers == reference.betti_numbers == (1, 1, 0, 0)
+    np.testing.assert_allclose(loaded.mesh.vertices, TORUS[0], atol=1e-9)
+
+
+def test_bad_solids_have_stable_codes():
+    surface_only = solid_bytes(*TORUS, "medit").split(b"Tetrahedra")[0] + b"End\n"
+    with pytest.raises(MeshLoadError) as exc:
+        parse_upload(surface_only)
+    assert exc.value.code == "invalid_mesh" and "no tetrahedra" in exc.value.message
+    with pytest.raises(MeshLoadError) as exc:
+        parse_upload(b"MeshVersionFormatted 2\nDimension 3\nVertices\n2\n0 0 zero 0\n")
+    assert exc.value.code == "invalid_mesh"
+    with pytest.raises(MeshLoadError) as exc:
+        parse_upload(solid_bytes(*TORUS, "vtk"), max_vertices=10)
+    assert exc.value.code == "too_large"
+    flat = TORUS[0].copy()
+    flat[:, 2] = 0.0  # every tetrahedron flattened to zero volume
+    with pytest.raises(MeshLoadError) as exc:
+        parse_upload(solid_bytes(flat, TORUS[1], "medit"))
+    assert exc.value.code == "invalid_mesh"
+
+
+def test_solid_descriptor_sweeps_the_cocycle_phase():
+    mesh = TetMesh(*TORUS)
+    cfg = DescriptorConfig(k=4, steps=3)
+    d = describe_solid(mesh, cfg)
+    assert {k: v.shape for k, v in d.vectors.items()} == {
+        k: (n,) for k, n in cfg.lengths().items() if k in d.vectors}
+    assert [f["betas"] for f in d.families] == [[0.0, np.pi / 2, np.pi]]
+    for row, phase in zip((0, 1, 2), (0.0, np.pi / 2, np.pi), strict=True):
+        ref = solid_spectrum(mesh, 5, mesh.cocycles, [phase])
+        np.testing.assert_allclose(d.eigenvalues[row], ref.eigenvalues, rtol=1e-6, atol=1e-9)
+    # the phase lifts the zero mode: the solid torus's loop carries the holonomy
+    assert abs(d.eigenvalues[0, 0]) < 1e-8 < d.eigenvalues[2, 0]
+
+
+def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
+    settings = make_settings(tmp_path)
+    with TestClient(create_app(settings)) as c:
+        r = upload(c, solid_bytes(*TORUS, "medit"), "torus.mesh", label="solid")
+        assert r.status_code == 202, r.text
+        mesh = r.json()["mesh"]
+        assert mesh["format"] == "medit"
+        assert (mesh["topology"]["genus"], mesh["topology"]["n_components"]) == (1, 1)
+        assert run_worker(settings, once=True) == 1
+        mesh_id = mesh["id"]
+        assert c.get(f"/v1/meshes/{mesh_id}").json()["status"] == "done"
+        spectrum = c.get(f"/v1/meshes/{mesh_id}/spectrum").json()
+        solid = TetMesh(*TORUS)
+        ref = solid_spectrum(solid, 3, solid.cocycles, [np.pi])
+        row = spectrum["families"][0]["rows"][-1]
+        np.testing.assert_allclose(spectrum["eigenvalues"][row][:3], ref.eigenvalues, rtol=1e-6)
+        assert c.get(f"/v1/meshes/{mesh_id}/spectrum.png").status_code == 200
+        sweep = c.get(f"/v1/meshes/{mesh_id}/spectrum.png", params={"steps": 5, "k": 4})
+        assert sweep.status_code == 200 and sweep.headers["content-type"] == "image/png"
+        geo = c.get(f"/v1/meshes/{mesh_id}/geometry").json()
+        assert geo["kind"] == "solid" and geo["n_vertices"] == solid.boundary_surface.n_vertices
+        field = c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0", params={"phases": [np.pi]})
+        assert field.status_code == 200, field.text
+        assert field.json()["eigenvalue"] == pytest.approx(ref.eigenvalues[0], rel=1e-6)
+        assert c.get(f"/v1/meshes/{mesh_id}/thumbnail.png").status_code == 200
+        assert c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0.png").status_code == 200
+        assert_problem(c.get(f"/v1/meshes/{mesh_id}/zeros"), 422, "invalid_request")
+        assert_problem(c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0",
+                             params={"phases": [1, 1]}), 422, "invalid_request")
+        bad = upload(c, b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n", "x.msh")
+        assert_problem(bad, 422, "invalid_mesh")
