@@ -241,6 +241,7 @@ class Viewer {
     this.material = new THREE.ShaderMaterial({
       vertexShader: VERTEX_SHADER, fragmentShader: FRAGMENT_SHADER,
       uniforms: { levels: { value: 8.0 }, contours: { value: 1.0 } }, side: THREE.DoubleSide,
+      polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
     });
     this.scene.add(new THREE.Mesh(g, this.material));
     this.overlay = new THREE.Group();
@@ -324,7 +325,7 @@ function buildSliders(n) {
   for (let j = 0; j < n; j++) {
     const value = el("span", { class: "phase-value" }, formatPhase(current.phases[j]));
     const input = el("input", { type: "range", min: "0", max: (2 * Math.PI).toFixed(4),
-                                step: (Math.PI / 32).toFixed(4), value: current.phases[j],
+                                step: "any", value: current.phases[j],
                                 class: "phase-slider", dataset: { generator: j } });
     input.addEventListener("input", () => {
       current.phases[j] = Number(input.value);
@@ -489,7 +490,7 @@ async function showMesh(id) {
   const select = $("eig-index");
   select.replaceChildren(...Array.from({ length: 12 }, (_, i) =>
     el("option", { value: i }, i === 0 ? "0 (lowest)" : String(i))));
-  select.value = "1";
+  select.value = "2";
   try {
     state.viewer = new Viewer($("viewer"));
     state.viewer.setGeometry(await getJSON(`/v1/meshes/${id}/geometry`));
