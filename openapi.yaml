@@ -39,7 +39,8 @@ components:
           type: string
         file:
           contentMediaType: application/octet-stream
-          description: 'The mesh file: OBJ, PLY, STL or OFF (format sniffed from the content).'
+          description: 'The mesh file: OBJ, PLY, STL or OFF surfaces, or Medit .mesh, Gmsh .msh or legacy
+            VTK tetrahedral solids (format sniffed from the content).'
           format: binary
           title: File
           type: string
@@ -89,6 +90,85 @@ components:
       - kinds
       title: ConfigOut
       type: object
+    CurveOut:
+      additionalProperties: false
+      description: A polyline of a zero set.
+      properties:
+        closed:
+          title: Closed
+          type: boolean
+        points:
+          items:
+            items:
+              type: number
+            type: array
+          title: Points
+          type: array
+      required:
+      - points
+      - closed
+      title: CurveOut
+      type: object
+    CutOut:
+      additionalProperties: false
+      description: A homology generator as a path of vertex indices.
+      properties:
+        closed:
+          description: A closed loop (True) or a boundary-to-boundary arc.
+          title: Closed
+          type: boolean
+        vertices:
+          items:
+            type: integer
+          title: Vertices
+          type: array
+      required:
+      - vertices
+      - closed
+      title: CutOut
+      type: object
+    CycleOut:
+      additionalProperties: false
+      description: Zero set of the first eigenfunction of one real bundle (paper §4.5).
+      properties:
+        curves:
+          items:
+            $ref: '#/components/schemas/CurveOut'
+          title: Curves
+          type: array
+        eigenvalue:
+          title: Eigenvalue
+          type: number
+        homology_class:
+          description: The Z_2 class in the basis of the cuts.
+          items:
+            type: integer
+          title: Homology Class
+          type: array
+        length:
+          title: Length
+          type: number
+        parity:
+          description: Measured intersection parity with each cut.
+          items:
+            type: integer
+          title: Parity
+          type: array
+        phases:
+          description: 0 or π per generator.
+          items:
+            type: number
+          title: Phases
+          type: array
+      required:
+      - phases
+      - homology_class
+      - parity
+      - eigenvalue
+      - length
+      - curves
+      title: CycleOut
+      type: object
     DescriptorKind:
       description: 'Descriptor vectors stored per mesh.
 
@@ -134,6 +214,100 @@ components:
       - length
       - vector
       title: DescriptorOut
+      type: object
+    EigenfunctionOut:
+      additionalProperties: false
+      description: A complex eigenfunction of the bundle Laplacian at one phase vector.
+      properties:
+        cuts:
+          items:
+            $ref: '#/components/schemas/CutOut'
+          title: Cuts
+          type: array
+        eigenvalue:
+          title: Eigenvalue
+          type: number
+        imag:
+          items:
+            type: number
+          title: Imag
+          type: array
+        index:
+          title: Index
+          type: integer
+        modulus:
+          items:
+            type: number
+          title: Modulus
+          type: array
+        n_vertices:
+          title: N Vertices
+          type: integer
+        phase:
+          description: arg f per vertex, in (-π, π].
+          items:
+            type: number
+          title: Phase
+          type: array
+        phases:
+          description: Phase across each generator, shortest first.
+          items:
+            type: number
+          title: Phases
+          type: array
+        real:
+          items:
+            type: number
+          title: Real
+          type: array
+        zeros:
+          $ref: '#/components/schemas/ZerosOut'
+      required:
+      - index
+      - phases
+      - eigenvalue
+      - n_vertices
+      - real
+      - imag
+      - modulus
+      - phase
+      - zeros
+      - cuts
+      title: EigenfunctionOut
+      type: object
+    GeometryOut:
+      additionalProperties: false
+      description: 'A triangle mesh as flat arrays (a solid: its boundary surface).'
+      properties:
+        faces:
+          description: Three vertex indices per triangle, concatenated.
+          items:
+            type: integer
+          title: Faces
+          type: array
+        kind:
+          description: '''surface'' or ''solid''.'
+          title: Kind
+          type: string
+        n_faces:
+          title: N Faces
+          type: integer
+        n_vertices:
+          title: N Vertices
+          type: integer
+        vertices:
+          description: x, y, z of each vertex, concatenated.
+          items:
+            type: number
+          title: Vertices
+          type: array
+      required:
+      - kind
+      - n_vertices
+      - n_faces
+      - vertices
+      - faces
+      title: GeometryOut
       type: object
     HealthOut:
       additionalProperties: false
@@ -244,7 +418,8 @@ components:
           title: Created At
           type: string
         format:
-          description: 'Sniffed file format: obj, ply, stl or off.'
+          description: 'Sniffed file format: obj, ply, stl or off; medit, gmsh or vtk for a tetrahedral
+            solid.'
           title: Format
           type: string
         id:
@@ -354,6 +529,23 @@ components:
       - collection
       - neighbors
       title: NeighborsOut
+      type: object
+    NodalOut:
+      additionalProperties: false
+      description: 'Characteristic cycles: one per homology generator, shortest first.'
+      properties:
+        cycles:
+          items:
+            $ref: '#/components/schemas/CycleOut'
+          title: Cycles
+          type: array
+        n_generators:
+          title: N Generators
+          type: integer
+      required:
+      - n_generators
+      - cycles
+      title: NodalOut
       type: object
     Problem:
       additionalProperties: false
@@ -607,6 +799,64 @@ components:
       - type
       title: ValidationIssue
       type: object
+    ZerosOut:
+      additionalProperties: false
+      description: Isolated zeros of a complex eigenfunction (paper §4.4).
+      properties:
+        eigenvalue:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Eigenvalue
+        faces:
+          description: Face containing each zero.
+          items:
+            type: integer
+          title: Faces
+          type: array
+        index:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: Eigenfunction index (0-based).
+          title: Index
+        index_sum:
+          description: 0 on a closed surface, the boundary winding otherwise.
+          title: Index Sum
+          type: integer
+        indices:
+          description: 'Index of each zero: +1 or -1.'
+          items:
+            type: integer
+          title: Indices
+          type: array
+        n_zeros:
+          title: N Zeros
+          type: integer
+        phases:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          description: Phase per generator (radians).
+          title: Phases
+        points:
+          description: Position of each zero (mesh coordinates).
+          items:
+            items:
+              type: number
+            type: array
+          title: Points
+          type: array
+      required:
+      - points
+      - faces
+      - indices
+      - index_sum
+      - n_zeros
+      title: ZerosOut
+      type: object
   securitySchemes:
     HTTPBearer:
       description: Required on POST and DELETE when the server sets PHASEDNA_API_KEY.
@@ -632,6 +882,20 @@ info:
   version: 0.1.0
 openapi: 3.1.0
 paths:
+  /:
+    get:
+      description: The single-page interface; it talks to this API with the same-origin ``/v1`` routes.
+      operationId: getPage
+      responses:
+        '200':
+          content:
+            text/html:
+              schema:
+                type: string
+          description: The page (HTML).
+      summary: 'The web page: upload, browse, compare, see the eigenfunctions'
+      tags:
+      - page
   /healthz:
     get:
       description: '``{"status": "ok"}`` when the database opens and answers a trivial query; 503 otherwise.'
@@ -935,6 +1199,218 @@ paths:
       summary: Read a stored descriptor vector
       tags:
       - meshes
+  /v1/meshes/{mesh_id}/eigenfunctions/{index}:
+    get:
+      description: 'Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
+
+        real and imaginary parts, modulus and phase per vertex, isolated zeros with their indices,
+
+        and the cuts (vertex paths) the phases jump across.'
+      operationId: getEigenfunction
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Eigenfunction index, 0-based by ascending eigenvalue.
+        in: path
+        name: index
+        required: true
+        schema:
+          description: Eigenfunction index, 0-based by ascending eigenvalue.
+          maximum: 31
+          minimum: 0
+          title: Index
+          type: integer
+      - description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+          ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+        in: query
+        name: phases
+        required: false
+        schema:
+          default: []
+          description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+            ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+          items:
+            maximum: 6.283185307179586
+            minimum: -6.283185307179586
+            type: number
+          maxItems: 16
+          title: Phases
+          type: array
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EigenfunctionOut'
+          description: The eigenfunction.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: 'A complex eigenfunction at a phase vector: values per vertex, zeros, cuts'
+      tags:
+      - pictures
+  /v1/meshes/{mesh_id}/eigenfunctions/{index}.png:
+    get:
+      description: 'Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their
+
+        index (+1 red, -1 blue), the cuts dashed (PNG).'
+      operationId: getEigenfunctionPlot
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Eigenfunction index, 0-based by ascending eigenvalue.
+        in: path
+        name: index
+        required: true
+        schema:
+          description: Eigenfunction index, 0-based by ascending eigenvalue.
+          maximum: 31
+          minimum: 0
+          title: Index
+          type: integer
+      - description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+          ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+        in: query
+        name: phases
+        required: false
+        schema:
+          default: []
+          description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+            ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+          items:
+            maximum: 6.283185307179586
+            minimum: -6.283185307179586
+            type: number
+          maxItems: 16
+          title: Phases
+          type: array
+      - description: Picture width in pixels.
+        in: query
+        name: size
+        required: false
+        schema:
+          default: 640
+          description: Picture width in pixels.
+          maximum: 1600
+          minimum: 64
+          title: Size
+          type: integer
+      responses:
+        '200':
+          content:
+            image/png:
+              schema:
+                format: binary
+                type: string
+          description: PNG image.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: Picture of a complex eigenfunction at a phase vector
+      tags:
+      - pictures
+  /v1/meshes/{mesh_id}/geometry:
+    get:
+      description: 'The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
+
+        triangle); for a solid, its boundary surface.'
+      operationId: getGeometry
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/GeometryOut'
+          description: Flat vertex and face arrays.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: Vertices and triangles of the mesh, for a 3D view
+      tags:
+      - pictures
   /v1/meshes/{mesh_id}/neighbors:
     get:
       description: 'The ``k`` nearest meshes of the collection by descriptor distance, ascending; the
@@ -999,6 +1475,58 @@ paths:
       summary: Nearest meshes in the same collection
       tags:
       - meshes
+  /v1/meshes/{mesh_id}/nodal:
+    get:
+      description: 'For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one
+        cycle
+
+        per homology generator, shortest first, with its Z_2 class (paper §4.4–4.5).'
+      operationId: getNodal
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/NodalOut'
+          description: The characteristic cycles.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: Zero sets of real eigenfunctions and the characteristic cycles they give
+      tags:
+      - pictures
   /v1/meshes/{mesh_id}/spectrum:
     get:
       description: Phases (S, G) and eigenvalues (S, k) of the grid, and the families of the plan.
@@ -1047,6 +1575,31 @@ paths:
           description: Mesh id (32 hex digits); anything else is 404.
           title: Mesh Id
           type: string
+      - description: 'Phases per generator of a fine sweep computed on demand (cached); default: the stored
+          grid.'
+        in: query
+        name: steps
+        required: false
+        schema:
+          anyOf:
+          - maximum: 65
+            minimum: 3
+            type: integer
+          - type: 'null'
+          description: 'Phases per generator of a fine sweep computed on demand (cached); default: the
+            stored grid.'
+          title: Steps
+      - description: Eigenvalues per phase of the fine sweep.
+        in: query
+        name: k
+        required: false
+        schema:
+          default: 8
+          description: Eigenvalues per phase of the fine sweep.
+          maximum: 24
+          minimum: 1
+          title: K
+          type: integer
       responses:
         '200':
           content:
@@ -1067,9 +1620,169 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: The descriptors are not computed yet, or their computation failed (code not_ready).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
       summary: Plot of the eigenvalues against the phase, one panel per family
       tags:
       - meshes
+  /v1/meshes/{mesh_id}/thumbnail.png:
+    get:
+      description: The mesh in grey, shaded by inclination to the viewer (PNG).
+      operationId: getThumbnail
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Width and height in pixels.
+        in: query
+        name: size
+        required: false
+        schema:
+          default: 160
+          description: Width and height in pixels.
+          maximum: 512
+          minimum: 64
+          title: Size
+          type: integer
+      responses:
+        '200':
+          content:
+            image/png:
+              schema:
+                format: binary
+                type: string
+          description: PNG image.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: A small shaded picture of the mesh
+      tags:
+      - pictures
+  /v1/meshes/{mesh_id}/zeros:
+    get:
+      description: 'Positions, faces and indices (+1 / -1) of the isolated zeros, and the index sum (0
+        on a
+
+        closed surface, the boundary winding otherwise).'
+      operationId: getZeros
+      parameters:
+      - description: Mesh id (32 hex digits); anything else is 404.
+        in: path
+        name: mesh_id
+        required: true
+        schema:
+          description: Mesh id (32 hex digits); anything else is 404.
+          title: Mesh Id
+          type: string
+      - description: Eigenfunction index, 0-based.
+        in: query
+        name: index
+        required: false
+        schema:
+          default: 0
+          description: Eigenfunction index, 0-based.
+          maximum: 31
+          minimum: 0
+          title: Index
+          type: integer
+      - description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+          ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+        in: query
+        name: phases
+        required: false
+        schema:
+          default: []
+          description: 'Phase (radians, |β| <= 2π) across each homology generator, shortest first; missing
+            ones are 0. Repeat the parameter: phases=1.57&phases=0.'
+          items:
+            maximum: 6.283185307179586
+            minimum: -6.283185307179586
+            type: number
+          maxItems: 16
+          title: Phases
+          type: array
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ZerosOut'
+          description: The zeros.
+        '404':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: No such mesh or job; also for a malformed id (code not_found).
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
+            retry later.
+        '504':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The query descriptor took longer than the search timeout (compute_timeout).
+      summary: Isolated zeros of a complex eigenfunction and their indices
+      tags:
+      - pictures
   /v1/search:
     post:
       description: Compute the query's descriptor (bounded in size and time) and rank the collection.
@@ -1144,5 +1857,10 @@ tags:
   name: jobs
 - description: Search by an uploaded query mesh.
   name: search
+- description: Eigenfunctions, zeros, characteristic cycles, spectral flow and thumbnails of a stored
+    mesh.
+  name: pictures
 - description: Health and configuration.
   name: system
+- description: The web page for people.
+  name: page
