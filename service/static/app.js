@@ -274,10 +274,12 @@ class Viewer {
     this.overlay.clear();
     const r = this.radius * 0.022;
     const sphere = new THREE.SphereGeometry(r, 12, 8);
-    const plus = new THREE.MeshBasicMaterial({ color: 0xd01818 });
-    const minus = new THREE.MeshBasicMaterial({ color: 0x1838d8 });
+    // zeros are drawn over the surface, so that those on the far side show through as well
+    const plus = new THREE.MeshBasicMaterial({ color: 0xd01818, depthTest: false });
+    const minus = new THREE.MeshBasicMaterial({ color: 0x1838d8, depthTest: false });
     field.zeros.points.forEach((p, j) => {
       const m = new THREE.Mesh(sphere, field.zeros.indices[j] > 0 ? plus : minus);
+      m.renderOrder = 2;
       m.position.set(p[0], p[1], p[2] || 0);
       this.overlay.add(m);
     });
