@@ -10,7 +10,7 @@ import posixpath
 import threading
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Response, UploadFile
 
 from service.api.deps import (
     SettingsDep,
@@ -23,7 +23,6 @@ from service.api.deps import (
     require_done,
     require_multipart,
     require_write_access,
-    topology_dict,
 )
 from service.api.responses import problems
 from service.errors import ApiError
@@ -79,7 +78,9 @@ def upload_mesh(
     settings: SettingsDep,
     storage: StorageDep,
     file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
-                                                 "(format sniffed from the content).")],
+                                                 "surfaces, or Medit .mesh, Gmsh .msh or "
+                                                 "legacy VTK tetrahedral solids (format "
+                                                 "sniffed from the content).")],
     name: Annotated[str | None, Form(max_length=200, description="Display name "
                                      "(default: the file name).")] = None,
     label: Annotated[str | None, Form(max_length=100,
@@ -94,11 +95,11 @@ def upload_mesh(
     in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
     computation is deferred.
     """
-    from service.loader import parse_mesh
+    from service.ingest import parse_upload, upload_topology
 
     data = read_upload(file, settings.max_upload_bytes)
-    loaded = parse_mesh(data, file.filename, max_vertices=settings.max_vertices,
-                        max_faces=settings.max_faces)
+    loaded = parse_upload(data, file.filename, max_vertices=settings.max_vertices,
+                          max_faces=settings.max_faces)
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,
@@ -106,7 +107,7 @@ def upload_mesh(
         name=_clean(name) or _clean(filename) or f"unnamed.{loaded.format}",
         label=_clean(label),
         collection=collection,
-        topology=topology_dict(loaded.mesh),
+        topology=upload_topology(loaded),
     )
     response.status_code = 202 if created else 200
     response.headers["Location"] = f"/v1/meshes/{record.id}"
@@ -228,10 +229,24 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
     responses={200: {"content": {"image/png": {"schema": {"type": "string",
                                                            "format": "binary"}}},
                      "description": "PNG image."},
-               **problems(404, 409)},
+               **problems(404, 409, 422, 503, 504)},
 )
-def get_spectrum_png(mesh_id: MeshId, storage: StorageDep) -> PNGResponse:
+def get_spectrum_png(
+    request: Request,
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    steps: Annotated[int | None, Query(ge=3, le=65, description="Phases per generator of a "
+                                       "fine sweep computed on demand (cached); default: the "
+                                       "stored grid.")] = None,
+    k: Annotated[int, Query(ge=1, le=24, description="Eigenvalues per phase of the fine "
+                                                     "sweep.")] = 8,
+) -> Response:
     """Eigenvalues against the phase of each swept generator (PNG)."""
+    if steps is not None:
+        from service.api.pictures import sweep_png
+
+        return sweep_png(request, settings, storage, mesh_id, steps, k)
     _, spectrum = _spectrum_or_409(storage, mesh_id)
     from service.plots import spectrum_png
 
