@@ -222,16 +222,20 @@ def lattice_minima(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.einsum("ij,ik,kj->j", M, Q, M), M
 
 
-def cheap_half(n: int) -> int:
-    """How many reduced directions count as cheap twists: n // 2 (a closed surface of genus g
-    has n = 2g and its lattice pairs each conductance m with about 1 / m, the other way round
-    the same handle)."""
-    return n // 2
+def cheap_count(n: int, handles: int) -> int:
+    """How many of the n reduced directions count as cheap twists: all but one per handle.
+
+    On a surface the 2g loops of the g handles pair up (around a tube and through it) and the
+    lattice pairs each such conductance m with about 1 / m, so only the cheaper one of each pair
+    is kept; the b - 1 arcs between boundaries have no partner. A solid's H^1 has no pairing:
+    ``handles = 0`` keeps every direction.
+    """
+    return max(n - handles, 0)
 
 
-def conductance_features(norms: np.ndarray, slots: int) -> np.ndarray:
-    """(slots,) float64: squares of the cheap half of the lattice norms, largest first,
-    zero-padded (the ``slots`` largest when there are more).
+def conductance_features(norms: np.ndarray, slots: int, keep: int) -> np.ndarray:
+    """(slots,) float64: squares of the ``keep`` smallest lattice norms (:func:`cheap_count`),
+    largest first, zero-padded (the ``slots`` largest when there are more).
 
     Squares, largest first and zero padding make the vector continuous across a change of
     topology and flat at it: as a handle pinches off its conductance m tends to 0, which is the
@@ -239,17 +243,17 @@ def conductance_features(norms: np.ndarray, slots: int) -> np.ndarray:
     gap) adds m^2 ~ 0.001, while a substantial handle (m ~ 0.3-0.5) registers a 10 % change of
     its thickness.
     """
-    m = np.sort(np.asarray(norms, dtype=np.float64))[: cheap_half(len(norms))]
+    m = np.sort(np.asarray(norms, dtype=np.float64))[:keep]
     v = np.maximum(m, 0.0)[::-1][:slots] ** 2
     out = np.zeros(slots)
     out[: v.size] = v
     return out
 
 
-def cheap_twists(norms: np.ndarray, M: np.ndarray, count: int) -> np.ndarray:
-    """(c, n) int64, c <= count: the ``count`` cheapest reduced directions of the cheap half, the
-    most expensive of them first (the order of :func:`conductance_features`, so that a handle
+def cheap_twists(norms: np.ndarray, M: np.ndarray, count: int, keep: int) -> np.ndarray:
+    """(c, n) int64, c <= count: the ``count`` cheapest reduced directions among the ``keep``
+    cheap ones (:func:`cheap_count`), the most expensive of them first (the order of :func:`conductance_features`, so that a handle
     that pinches off leaves the last slot). A character ``beta * row`` twists the phase by
     beta across that handle only."""
-    order = np.argsort(norms, kind="stable")[: min(count, cheap_half(len(norms)))]
+    order = np.argsort(norms, kind="stable")[: min(count, keep)]
     return M[:, order[::-1]].T.astype(np.int64)

@@ -34,7 +34,8 @@ Kinds
     homology generators (:mod:`solver.characters`): the *conductances* of the handles -- the
     Q-norms of the LLL-reduced basis of the lattice of harmonic 1-forms (Q: lambda_0(theta) ~
     theta^T Q theta / area near the trivial bundle; for a tube about circumference / length,
-    scale and isometry invariant), the cheap half (n // 2 of n = 2g + arcs), squared,
+    scale and isometry invariant), the cheap ones (one per handle -- around its tube or
+    through it, whichever is cheaper -- and every arc between boundaries), squared,
     largest first, ``canon_slots`` of them, zero-padded -- and the lowest ``canon_bands``
     eigenvalues of the bundles twisted by beta in (0, pi] (the phases of ``steps``) along the
     ``canon_twists`` cheapest reduced directions (each the twist across one handle), minus their
@@ -84,6 +85,7 @@ from .characters import (
     BAND_QUANTILES,
     band_features,
     canonical_points,
+    cheap_count,
     cheap_twists,
     conductance_features,
     harmonic_gram,
@@ -513,37 +515,50 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
     }
 
 
+def canon_vectors(cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray,
+                  slots: np.ndarray, lam: np.ndarray) -> dict[str, np.ndarray]:
+    """canon_shapedna and canon_hks from the conductance block ``slots`` and the scale-free
+    eigenvalues ``lam`` (1 + t, >= canon_bands): row 0 the trivial character, then the t
+    twisted characters (cheapest twists, each at the phases of ``steps`` but 0)."""
+    kb, nt = cfg.canon_bands, len(cfg.hks_times)
+    n_rows = cfg.canon_twists * (cfg.steps - 1)
+    lam = np.asarray(lam, dtype=np.float64)[:, :kb]
+    bands = np.zeros((n_rows, kb))
+    heat = np.zeros((n_rows, nt))
+    rows = lam.shape[0] - 1
+    bands[:rows] = (lam[1:] - lam[:1]) / (4.0 * np.pi * np.maximum(np.arange(kb), 1))
+    tau = np.asarray(cfg.hks_times)
+    trace = np.exp(-np.maximum(lam, 0.0)[:, :, None] * tau).sum(axis=1) * 4.0 * np.pi * tau
+    heat[:rows] = trace[1:] - trace[:1]
+    wl, wt = cfg.canon_lattice_weight, cfg.canon_twist_weight
+    return {
+        "canon_shapedna": np.concatenate([shapedna, wl * slots, wt * bands.ravel()]),
+        "canon_hks": np.concatenate([hks, wl * slots, wt * heat.ravel()]),
+    }
+
+
 def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
                  shapedna: np.ndarray, hks: np.ndarray,
                  op: BundleOperator | None = None) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
     over every generator in ``cuts``. ``op``: a prepared operator over exactly ``cuts``."""
-    kb, nt = cfg.canon_bands, len(cfg.hks_times)
+    kb = cfg.canon_bands
     betas = np.linspace(0.0, np.pi, cfg.steps)[1:]
     slots = np.zeros(cfg.canon_slots)
-    bands = np.zeros((cfg.canon_twists * betas.size, kb))
-    heat = np.zeros((cfg.canon_twists * betas.size, nt))
+    lam = np.zeros((1, kb))
     if cuts:
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
         norms, M = lattice_minima(harmonic_gram(op))
-        slots = conductance_features(norms, cfg.canon_slots)
-        twists = cheap_twists(norms, M, cfg.canon_twists)
+        keep = cheap_count(len(cuts), mesh.genus)
+        slots = conductance_features(norms, cfg.canon_slots, keep)
+        twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         if twists.size:
             pts = np.vstack([np.zeros(len(cuts))]
                             + [np.mod(b * t, 2.0 * np.pi) for t in twists for b in betas])
             grid = phase_grid(mesh, kb + 1, cuts, PhasePlan("explicit", phases=tuple(map(tuple, pts))),
                               order=cfg.order, boundary=cfg.boundary, seed=cfg.seed, operator=op)
             lam = grid.eigenvalues[:, :kb] * scale
-            rows = lam.shape[0] - 1
-            bands[:rows] = (lam[1:] - lam[:1]) / (4.0 * np.pi * np.maximum(np.arange(kb), 1))
-            tau = np.asarray(cfg.hks_times)
-            trace = np.exp(-np.maximum(lam, 0.0)[:, :, None] * tau).sum(axis=1) * 4.0 * np.pi * tau
-            heat[:rows] = trace[1:] - trace[:1]
-    wl, wt = cfg.canon_lattice_weight, cfg.canon_twist_weight
-    return {
-        "canon_shapedna": np.concatenate([shapedna, wl * slots, wt * bands.ravel()]),
-        "canon_hks": np.concatenate([hks, wl * slots, wt * heat.ravel()]),
-    }
+    return canon_vectors(cfg, shapedna, hks, slots, lam)
 
 
 def describe(

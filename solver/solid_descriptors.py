@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .characters import cheap_count, cheap_twists, conductance_features, lattice_minima
 from .descriptors import (
     LATTICE_STATS,
     Descriptor,
@@ -23,11 +24,60 @@ from .descriptors import (
     _hks_features,
     _normalised,
     _si_hks,
+    canon_vectors,
 )
 from .phase_grid import PhasePlan
 from .solid import TetMesh, solid_spectrum
 
 __all__ = ["describe_solid", "solid_zero_modes"]
+
+
+#: Phase of the finite differences that give the harmonic-form lattice of a solid.
+GRAM_STEP = 0.05
+
+
+def solid_gram(mesh: TetMesh, scale: float, boundary: str = "neumann", seed: int = 0) -> np.ndarray:
+    """(b1, b1) dimensionless Gram matrix Q of the harmonic 1-forms dual to the cocycles:
+    ``lambda_0(theta) * scale ~ theta^T Q theta`` near the trivial character (scale = volume^(2/3)),
+    from the lowest lifted eigenvalue at theta = h e_i and h (e_i + e_j), h = GRAM_STEP (relative
+    error O(h^2)). The solid counterpart of :func:`solver.characters.harmonic_gram`."""
+    n = int(mesh.b1)
+    if n == 0:
+        return np.zeros((0, 0))
+    cocycles = mesh.cocycles
+    h = GRAM_STEP
+
+    def lam0(theta: np.ndarray) -> float:
+        z = int(solid_zero_modes(mesh, theta[None, :])[0])
+        sp = solid_spectrum(mesh, z + 1, cocycles, theta, boundary=boundary, seed=seed)
+        return float(sp.eigenvalues[z]) * scale
+
+    eye = np.eye(n)
+    diag = np.array([lam0(h * eye[i]) for i in range(n)])  # one solve per cocycle
+    Q = np.diag(diag)
+    for i in range(n):  # and one per pair of cocycles
+        for j in range(i + 1, n):
+            Q[i, j] = Q[j, i] = 0.5 * (lam0(h * (eye[i] + eye[j])) - diag[i] - diag[j])
+    return Q / (h * h)
+
+
+def _solid_canon(mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: np.ndarray,
+                 hks: np.ndarray) -> dict[str, np.ndarray]:
+    """canon_shapedna / canon_hks of a solid: as for surfaces, with the lattice of
+    :func:`solid_gram` and the twisted spectra of :func:`solver.solid.solid_spectrum`."""
+    kb = cfg.canon_bands
+    betas = np.linspace(0.0, np.pi, cfg.steps)[1:]
+    slots = np.zeros(cfg.canon_slots)
+    lam = np.zeros((1, kb))
+    if mesh.b1:
+        norms, M = lattice_minima(solid_gram(mesh, scale, cfg.boundary, cfg.seed))
+        keep = cheap_count(len(norms), 0)  # H^1 of a solid has no pairing
+        slots = conductance_features(norms, cfg.canon_slots, keep)
+        twists = cheap_twists(norms, M, cfg.canon_twists, keep)
+        rows = [np.zeros(int(mesh.b1))] + [np.mod(b * t, 2.0 * np.pi) for t in twists for b in betas]
+        lam = np.array([solid_spectrum(mesh, kb, mesh.cocycles, row, boundary=cfg.boundary,
+                                       seed=cfg.seed).eigenvalues[:kb] for row in rows]) * scale
+    return canon_vectors(cfg, shapedna, hks, slots, lam)
 
 
 def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> np.ndarray:
@@ -105,6 +155,7 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    vectors.update(_solid_canon(mesh, cfg, scale, vectors["shapedna"], vectors["hks"]))
     if cfg.si_hks:
         assert first_vecs is not None
         sel = slice(0, int(zeros[0]) + cfg.k)

@@ -118,3 +118,28 @@ def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
                              params={"phases": [1, 1]}), 422, "invalid_request")
         bad = upload(c, b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n", "x.msh")
         assert_problem(bad, 422, "invalid_mesh")
+
+
+def test_solid_gram_of_a_solid_torus_and_its_canon_kinds():
+    """Annulus a <= rho <= b swept over a height h: the harmonic form d theta / 2 pi has energy
+    h ln(b / a) / 2 pi; made scale-free, Q = energy / volume^(1/3)."""
+    from solver.solid import solid_torus
+    from solver.solid_descriptors import solid_gram
+
+    a, b, h = 0.6, 1.4, 0.8
+    mesh = TetMesh(*solid_torus(a, b, h, cells=(4, 32, 4)))
+    volume = np.pi * (b * b - a * a) * h
+    exact = h * np.log(b / a) / (2 * np.pi) / volume ** (1 / 3)
+    Q = solid_gram(mesh, volume ** (2 / 3))
+    assert Q.shape == (1, 1) and Q[0, 0] == pytest.approx(exact, rel=0.03)
+    cfg = DescriptorConfig(k=4, steps=3, canon_bands=4)
+    d = describe_solid(mesh, cfg)
+    for kind in ("canon_shapedna", "canon_hks"):
+        assert d.vector(kind).shape == (cfg.lengths()[kind],)
+    v = d.vector("canon_shapedna")
+    np.testing.assert_array_equal(v[: cfg.k], d.vector("shapedna"))
+    slots = v[cfg.k : cfg.k + cfg.canon_slots] / cfg.canon_lattice_weight
+    q = solid_gram(mesh, float(mesh.volume) ** (2 / 3))[0, 0]  # the discrete volume, as describe
+    np.testing.assert_allclose(slots, [q**2] + [0.0] * (cfg.canon_slots - 1), rtol=1e-5)
+    # the twist across the solid torus's loop lifts its zero mode
+    assert v[cfg.k + cfg.canon_slots] > 0

@@ -9,6 +9,7 @@ from solver import SurfaceMesh, describe, homology_basis, shapes
 from solver.characters import (
     band_features,
     character_points,
+    cheap_count,
     cheap_twists,
     conductance_features,
     harmonic_gram,
@@ -127,22 +128,24 @@ def test_conductance_of_a_torus_of_revolution(r: float) -> None:
     exact = r / np.sqrt(1.0 - r * r)
     np.testing.assert_allclose(norms, [exact, 1.0 / exact], rtol=0.01)
     assert round(abs(np.linalg.det(M))) == 1
-    feats = conductance_features(norms, 3)
+    feats = conductance_features(norms, 3, keep=1)
     np.testing.assert_allclose(feats, [norms[0] ** 2, 0.0, 0.0])
 
 
-def test_conductance_features_keep_the_largest_of_the_cheap_half_first() -> None:
+def test_conductance_features_keep_the_largest_of_the_cheap_ones_first() -> None:
     norms = np.array([0.09, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1 / 0.09])  # genus 3
-    np.testing.assert_allclose(conductance_features(norms, 4), [0.36**2, 0.25**2, 0.09**2, 0.0])
-    np.testing.assert_allclose(conductance_features(norms, 2), [0.36**2, 0.25**2])
+    np.testing.assert_allclose(conductance_features(norms, 4, 3), [0.36**2, 0.25**2, 0.09**2, 0.0])
+    np.testing.assert_allclose(conductance_features(norms, 2, 3), [0.36**2, 0.25**2])
     # a handle pinching off (conductance -> 0) tends to the vector of the shape without it
     pinched = np.array([1e-8, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1e8])
     genus2 = np.array([0.25, 0.36, 1 / 0.36, 1 / 0.25])
-    np.testing.assert_allclose(conductance_features(pinched, 4), conductance_features(genus2, 4),
-                               atol=1e-4)
+    np.testing.assert_allclose(conductance_features(pinched, 4, 3),
+                               conductance_features(genus2, 4, 2), atol=1e-4)
     M = np.eye(6, dtype=np.int64)
-    np.testing.assert_array_equal(cheap_twists(norms, M, 2), M[:, [1, 0]].T)
-    assert cheap_twists(norms[:0], M[:0, :0], 2).shape[0] == 0
+    np.testing.assert_array_equal(cheap_twists(norms, M, 2, 3), M[:, [1, 0]].T)
+    assert cheap_twists(norms[:0], M[:0, :0], 2, 0).shape[0] == 0
+    # one per handle on a surface, every arc, every direction of a solid
+    assert (cheap_count(6, 3), cheap_count(5, 2), cheap_count(3, 0)) == (3, 3, 3)
 
 
 def test_canon_kinds_of_genus_zero_add_nothing_to_the_plain_ones() -> None:
