@@ -137,16 +137,50 @@ components:
       type: object
     HealthOut:
       additionalProperties: false
-      description: Liveness and database reachability.
+      description: 'Liveness: the database reads and writes; the workers and the queue.'
       properties:
+        database_writable:
+          default: true
+          description: The database took a (rolled back) write just now.
+          title: Database Writable
+          type: boolean
+        queued:
+          default: 0
+          description: Jobs waiting for a worker.
+          minimum: 0.0
+          title: Queued
+          type: integer
+        running:
+          default: 0
+          description: Jobs being computed.
+          minimum: 0.0
+          title: Running
+          type: integer
         status:
-          const: ok
+          description: '''ok'', or ''degraded'' when fewer workers than configured are alive (uploads
+            are still accepted and queued).'
+          enum:
+          - ok
+          - degraded
           title: Status
           type: string
         version:
           description: phasedna package version.
           title: Version
           type: string
+        workers_alive:
+          anyOf:
+          - minimum: 0.0
+            type: integer
+          - type: 'null'
+          description: 'Worker processes alive now (null: none run here).'
+          title: Workers Alive
+        workers_expected:
+          default: 0
+          description: 'Worker processes this server runs (0: workers run apart).'
+          minimum: 0.0
+          title: Workers Expected
+          type: integer
       required:
       - status
       - version
@@ -634,7 +668,10 @@ openapi: 3.1.0
 paths:
   /healthz:
     get:
-      description: '``{"status": "ok"}`` when the database opens and answers a trivial query; 503 otherwise.'
+      description: '200 when the database answers a read and takes a write (``status`` ``"degraded"``
+        when
+
+        fewer workers than configured are alive); 503 ``unavailable`` when uploads cannot be stored.'
       operationId: healthz
       responses:
         '200':
@@ -648,9 +685,9 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
-            retry later.
-      summary: Liveness and database reachability
+          description: Every query computation slot is busy (busy) or the database is unreachable or cannot
+            be written (unavailable); retry later.
+      summary: 'Can the service accept uploads: database reads and writes, workers, queue'
       tags:
       - system
   /v1/config:
@@ -754,7 +791,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
-            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
       summary: List stored meshes
       tags:
       - meshes
@@ -764,9 +802,13 @@ paths:
 
         Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
 
-        in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
+        in the collection. Invalid meshes are refused here (422 with the reason), and so are meshes
 
-        computation is deferred.'
+        the descriptor config cannot describe (too few free nodes); only the spectral computation is
+
+        deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
+
+        the wait).'
       operationId: uploadMesh
       requestBody:
         content:
@@ -818,8 +860,24 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
-            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
+        '503':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every query computation slot is busy (busy) or the database is unreachable or cannot
+            be written (unavailable); retry later.
       security:
+      - {}
       - HTTPBearer: []
       summary: Upload a mesh and queue its descriptor computation
       tags:
@@ -853,6 +911,7 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: No such mesh or job; also for a malformed id (code not_found).
       security:
+      - {}
       - HTTPBearer: []
       summary: Delete a mesh with its descriptors, spectrum and job
       tags:
@@ -931,7 +990,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
-            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
       summary: Read a stored descriptor vector
       tags:
       - meshes
@@ -995,7 +1055,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
-            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
       summary: Nearest meshes in the same collection
       tags:
       - meshes
@@ -1118,14 +1179,15 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
-            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed).
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
         '503':
           content:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Every query computation slot is busy (busy) or the database is unreachable (unavailable);
-            retry later.
+          description: Every query computation slot is busy (busy) or the database is unreachable or cannot
+            be written (unavailable); retry later.
         '504':
           content:
             application/problem+json:
@@ -1133,6 +1195,7 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: The query descriptor took longer than the search timeout (compute_timeout).
       security:
+      - {}
       - HTTPBearer: []
       summary: Nearest stored meshes of an uploaded query mesh (not stored)
       tags:

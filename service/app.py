@@ -19,6 +19,7 @@ from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.isolated import IsolatedRunner
 from service.api.system import package_version
+from service.api.upload_slots import UploadSlots
 from service.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
 from service.settings import Settings, get_settings
 
@@ -79,6 +80,7 @@ def create_app(settings: Settings | None = None, *,
     app.state.settings = settings
     app.state.storage_provider = provider
     app.state.search_limits = limits
+    app.state.upload_slots = UploadSlots(settings.upload_slots, settings.upload_queue_seconds)
     app.state.search_runner = IsolatedRunner(timeout_seconds=limits.timeout_seconds,
                                              slots=limits.slots,
                                              queue_seconds=limits.queue_seconds)
@@ -103,11 +105,23 @@ def create_app(settings: Settings | None = None, *,
             schema = get_openapi(title=app.title, version=app.version,
                                  description=app.description, routes=app.routes,
                                  tags=app.openapi_tags)
-            app.openapi_schema = _problem_media_types(schema)
+            app.openapi_schema = _optional_security(_problem_media_types(schema))
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+def _optional_security(schema: dict[str, Any]) -> dict[str, Any]:
+    """Declare the bearer key of the write operations as optional (``[{}, {HTTPBearer: []}]``):
+    a server without ``PHASEDNA_API_KEY`` accepts writes without it, and the committed contract
+    must not depend on the settings."""
+    for path_item in schema.get("paths", {}).values():
+        for operation in path_item.values():
+            if isinstance(operation, dict) and operation.get("security"):
+                requirements = [r for r in operation["security"] if r]
+                operation["security"] = [{}, *requirements]
+    return schema
 
 
 def _problem_media_types(schema: dict[str, Any]) -> dict[str, Any]:

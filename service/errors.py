@@ -11,6 +11,8 @@ by :func:`install_error_handlers` map every other failure onto the same body, th
   fields;
 - routing errors (unknown path 404 ``not_found``, wrong method 405 ``method_not_allowed``, a body
   that cannot be parsed 400 ``bad_request``);
+- a database failure (``OperationalError``: read-only file, full disk, lock held too long, server
+  gone) -> 503 ``unavailable`` with ``Retry-After``;
 - anything unexpected -> 500 ``internal_error`` (logged with its traceback, never echoed back).
 """
 
@@ -59,6 +61,8 @@ class ApiError(StarletteHTTPException):
         Human-readable explanation naming the problem, the offending value and the fix.
     headers : mapping, optional
         Extra response headers (e.g. ``WWW-Authenticate`` for 401).
+    errors : sequence of mapping, optional
+        ``{"loc", "msg", "type"}`` entries naming the offending fields (as for validation errors).
 
     Notes
     -----
@@ -74,11 +78,13 @@ class ApiError(StarletteHTTPException):
         message: str,
         *,
         headers: Mapping[str, str] | None = None,
+        errors: Sequence[Mapping[str, Any]] = (),
     ) -> None:
         super().__init__(status_code=status, detail=message, headers=dict(headers or {}))
         self.status = status
         self.code = code
         self.message = message
+        self.errors = [dict(e) for e in errors]
 
     def __str__(self) -> str:
         return f"{self.status} {self.code}: {self.message}"
@@ -148,7 +154,7 @@ def validation_issues(exc: RequestValidationError) -> list[dict[str, Any]]:
 async def _api_error_handler(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ApiError)
     return problem_response(exc.status, exc.code, exc.message, instance=request.url.path,
-                            headers=exc.headers)
+                            errors=exc.errors, headers=exc.headers)
 
 
 async def _coded_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -197,6 +203,17 @@ def _allowed_methods(request: Request) -> str:
     return ", ".join(sorted(methods))
 
 
+async def _database_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    from service.health import describe_failure
+
+    logger.error("database failure on %s %s: %s", request.method, request.url.path,
+                 describe_failure(exc))
+    return problem_response(503, "unavailable",
+                            f"the database failed ({describe_failure(exc)}); nothing was stored; "
+                            "retry later, and see GET /healthz",
+                            instance=request.url.path, headers={"Retry-After": "5"})
+
+
 async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal_error",
@@ -206,12 +223,17 @@ async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONRes
 
 def install_error_handlers(app: FastAPI) -> None:
     """Register the problem+json handlers on ``app`` (see the module docstring)."""
+    from sqlalchemy.exc import InterfaceError, OperationalError
+
     from service.loader import MeshLoadError
     from service.storage import StorageError
 
     app.add_exception_handler(ApiError, _api_error_handler)
     app.add_exception_handler(MeshLoadError, _coded_error_handler)
     app.add_exception_handler(StorageError, _coded_error_handler)
+    # database failures (read-only file, full disk, lock held too long, server gone) are 503
+    app.add_exception_handler(OperationalError, _database_error_handler)
+    app.add_exception_handler(InterfaceError, _database_error_handler)
     app.add_exception_handler(RequestValidationError, _validation_error_handler)
     app.add_exception_handler(StarletteHTTPException, _http_error_handler)
     app.add_exception_handler(Exception, _unexpected_error_handler)

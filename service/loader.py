@@ -27,7 +27,14 @@ reversing faces (optional) and the mesh is validated by :class:`~solver.mesh.Sur
 Error codes and HTTP statuses
 -----------------------------
 ``unsupported_format`` 415 · ``too_large`` 413 · ``empty_mesh``, ``invalid_mesh``,
-``non_manifold``, ``degenerate_faces``, ``decimation_changes_topology`` 422.
+``non_manifold``, ``degenerate_faces``, ``decimation_changes_topology``, ``bad_line_structure``
+422.
+
+Bounded work on hostile text
+----------------------------
+Before a text file is split into lines, :func:`check_line_structure` refuses one that is mostly
+blank or comment lines, or has a line longer than :data:`MAX_LINE_BYTES`, in two byte-level passes:
+the tokenizer's memory grows with the number of lines and tokens, so padding must never reach it.
 """
 
 from __future__ import annotations
@@ -52,8 +59,12 @@ __all__ = [
     "DEFAULT_MERGE_TOL",
     "ERROR_STATUS",
     "FORMATS",
+    "FREE_PADDING_LINES",
+    "MAX_LINE_BYTES",
+    "PADDING_CHECK_BYTES",
     "LoadedMesh",
     "MeshLoadError",
+    "check_line_structure",
     "decimate",
     "mesh_to_bytes",
     "parse_mesh",
@@ -75,6 +86,19 @@ ERROR_STATUS = {code: ERRORS[code].status for code in sorted(MESH_CODES)}
 
 _STR = np.dtypes.StringDType()
 _PLY_HEADER_LIMIT = 1 << 16  # bytes searched for ``end_header``
+
+#: Longest line of a text mesh, bytes (comments and blank lines aside). A polygon of a few
+#: thousand corners fits; a line of millions of tokens, which the tokenizer would hold at once,
+#: does not.
+MAX_LINE_BYTES = 1 << 16
+
+#: Blank and comment-only lines a text mesh may carry beyond as many as it has content lines.
+#: Every line costs the tokenizer memory, so a file that is mostly empty lines is refused before
+#: it is split into lines.
+FREE_PADDING_LINES = 100_000
+
+#: Text files above this size are refused when less than half of their bytes are content.
+PADDING_CHECK_BYTES = 1 << 20
 
 
 class MeshLoadError(ValueError):
@@ -284,6 +308,75 @@ def _unsupported(data: bytes, filename: str | None) -> MeshLoadError:
         f"{who} is not a mesh format this service reads (it starts with {head!r}); upload "
         f"{supported} (the format is recognised from the content, not the file name)",
     )
+
+
+# ----------------------------------------------------------------------------- line structure
+_COMMENT_LINES = re.compile(rb"(?m)^[ \t\r\f\v]*#[^\n]*(?:\n|\Z)")
+_BLANK_RUNS = re.compile(rb"\n[ \t\r\f\v\n]*\n")
+
+
+def _is_text(data: bytes, fmt: str) -> bool:
+    if fmt in ("obj", "off"):
+        return True
+    if fmt == "stl":
+        return not _is_binary_stl(data)
+    return re.search(rb"(?m)^format[ \t]+ascii", data[:_PLY_HEADER_LIMIT]) is not None
+
+
+def check_line_structure(data: bytes, fmt: str) -> None:
+    """Refuse a text mesh whose lines cannot be a mesh, before it is split into lines.
+
+    Runs in time and memory linear in ``len(data)`` with a small constant (two byte-level
+    passes, no per-line objects). Binary PLY and STL pass unchecked.
+
+    Raises
+    ------
+    MeshLoadError
+        ``bad_line_structure`` (422) when the file has more blank or comment-only lines than
+        content lines plus :data:`FREE_PADDING_LINES`, when a file above
+        :data:`PADDING_CHECK_BYTES` is less than half content, or when a line is longer than
+        :data:`MAX_LINE_BYTES`.
+
+    Examples
+    --------
+    >>> check_line_structure(b"v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n", "obj")
+    >>> check_line_structure(b"v 0 0 0 " * 10_000, "obj")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    service.loader.MeshLoadError: the OBJ file has a line of 79999 bytes, ...
+    """
+    if not _is_text(data, fmt):
+        return
+    if b"\n" not in data:
+        data = data.replace(b"\r", b"\n")  # classic Mac line ends, as the tokenizer reads them
+    name = fmt.upper()
+    n_lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
+    body = _COMMENT_LINES.sub(b"", data) if fmt != "ply" and b"#" in data else data
+    body = _BLANK_RUNS.sub(b"\n", body).strip(b" \t\r\f\v\n")
+    n_content = body.count(b"\n") + 1 if body else 0
+    n_padding = n_lines - n_content
+    if n_padding > n_content + FREE_PADDING_LINES:
+        raise MeshLoadError(
+            "bad_line_structure",
+            f"the {name} file has {n_padding} blank or comment-only lines for {n_content} "
+            f"content lines (at most {FREE_PADDING_LINES} more than the content lines are "
+            "accepted); remove the padding",
+        )
+    if len(data) > PADDING_CHECK_BYTES and 2 * len(body) < len(data):
+        raise MeshLoadError(
+            "bad_line_structure",
+            f"only {len(body)} of the {len(data)} bytes of the {name} file are mesh content, the "
+            "rest blank lines or comments; remove the padding",
+        )
+    buf = np.frombuffer(body, dtype=np.uint8)
+    bounds = np.concatenate(([-1], np.flatnonzero(buf == 10), [buf.size]))
+    longest = int(np.diff(bounds).max()) - 1
+    if longest > MAX_LINE_BYTES:
+        raise MeshLoadError(
+            "bad_line_structure",
+            f"the {name} file has a line of {longest} bytes, more than the {MAX_LINE_BYTES}-byte "
+            "limit of one line; a vertex or face takes one short line",
+        )
 
 
 # --------------------------------------------------------------------------------- text tokenizer
@@ -1013,6 +1106,7 @@ def parse_mesh(
         if damaged is not None:
             raise _invalid(damaged)
         raise _unsupported(data, filename)
+    check_line_structure(data, fmt)
     try:
         raw = _PARSERS[fmt](data, max_vertices, max_faces)
     except MeshLoadError:

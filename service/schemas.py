@@ -207,7 +207,17 @@ class ConfigOut(_Model):
 
 
 class HealthOut(_Model):
-    """Liveness and database reachability."""
+    """Liveness: the database reads and writes; the workers and the queue."""
 
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(
+        description="'ok', or 'degraded' when fewer workers than configured are alive (uploads "
+                    "are still accepted and queued).")
     version: str = Field(description="phasedna package version.")
+    database_writable: bool = Field(
+        default=True, description="The database took a (rolled back) write just now.")
+    workers_expected: int = Field(
+        default=0, ge=0, description="Worker processes this server runs (0: workers run apart).")
+    workers_alive: int | None = Field(
+        default=None, ge=0, description="Worker processes alive now (null: none run here).")
+    queued: int = Field(default=0, ge=0, description="Jobs waiting for a worker.")
+    running: int = Field(default=0, ge=0, description="Jobs being computed.")

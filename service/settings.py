@@ -65,6 +65,17 @@ class Settings(BaseSettings):
         How often an idle worker looks for new jobs, seconds.
     descriptor_config : str or None
         JSON of a ``DescriptorConfig`` to use instead of the documented default.
+    upload_slots : int
+        Uploads parsed at the same time; one more waits for a slot.
+    upload_queue_seconds : float
+        How long an upload waits for a parsing slot before it is refused with 429 ``too_many_uploads``
+        (``Retry-After`` set).
+    header_timeout_seconds : float
+        A connection that has not sent a complete request head within this time is closed.
+    keep_alive_seconds : float
+        An idle keep-alive connection is closed after this time.
+    max_connections : int
+        Connections and tasks the HTTP server serves at once; one more is answered 503.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -89,6 +100,11 @@ class Settings(BaseSettings):
     job_memory_mb: int | None = None
     poll_seconds: float = 0.5
     descriptor_config: str | None = None
+    upload_slots: int = 2
+    upload_queue_seconds: float = 10.0
+    header_timeout_seconds: float = 10.0
+    keep_alive_seconds: float = 5.0
+    max_connections: int = 256
     test_hooks: bool = False
 
     @field_validator("database_url")
@@ -210,6 +226,37 @@ class Settings(BaseSettings):
     def _check_poll(cls, v: float) -> float:
         if not 0.01 <= v <= 60:
             raise ValueError(f"PHASEDNA_POLL_SECONDS={v} is outside 0.01 .. 60 seconds")
+        return v
+
+    @field_validator("upload_slots")
+    @classmethod
+    def _check_upload_slots(cls, v: int) -> int:
+        if not 1 <= v <= 64:
+            raise ValueError(f"PHASEDNA_UPLOAD_SLOTS={v} is outside 1 .. 64")
+        return v
+
+    @field_validator("upload_queue_seconds")
+    @classmethod
+    def _check_upload_queue(cls, v: float) -> float:
+        if not 0 <= v <= 600:
+            raise ValueError(f"PHASEDNA_UPLOAD_QUEUE_SECONDS={v} is outside 0 .. 600 seconds")
+        return v
+
+    @field_validator("header_timeout_seconds", "keep_alive_seconds")
+    @classmethod
+    def _check_connection_timeout(cls, v: float) -> float:
+        if not 0.1 <= v <= 600:
+            raise ValueError(
+                f"connection timeout {v} s is outside 0.1 .. 600 seconds; set "
+                "PHASEDNA_HEADER_TIMEOUT_SECONDS / PHASEDNA_KEEP_ALIVE_SECONDS within that range"
+            )
+        return v
+
+    @field_validator("max_connections")
+    @classmethod
+    def _check_max_connections(cls, v: int) -> int:
+        if not 8 <= v <= 100_000:
+            raise ValueError(f"PHASEDNA_MAX_CONNECTIONS={v} is outside 8 .. 100000")
         return v
 
     @field_validator("descriptor_config")

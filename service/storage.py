@@ -179,10 +179,16 @@ def _check_text(field: str, value: Any, limit: int, optional: bool = False) -> s
         return None
     if not isinstance(value, str) or not value.strip():
         raise StorageError("invalid_request", f"{field} must be a non-empty string", 422)
-    if len(value) > limit or not value.isprintable():
+    if len(value) > limit:
+        raise StorageError(
+            "invalid_request", f"{field} must be at most {limit} characters (got {len(value)})", 422
+        )
+    bad = next((i for i, c in enumerate(value) if not c.isprintable()), None)
+    if bad is not None:
         raise StorageError(
             "invalid_request",
-            f"{field} must be at most {limit} printable characters (got {len(value)})",
+            f"{field} contains the control or non-printable character U+{ord(value[bad]):04X} "
+            f"at position {bad}; use printable characters only",
             422,
         )
     return value

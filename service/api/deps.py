@@ -37,6 +37,7 @@ __all__ = [
     "get_search_limits",
     "get_settings",
     "get_storage",
+    "get_upload_slots",
     "is_valid_id",
     "job_out",
     "mesh_or_404",
@@ -45,12 +46,12 @@ __all__ = [
     "read_upload",
     "require_done",
     "require_multipart",
+    "require_single_file",
     "require_write_access",
     "topology_dict",
 ]
 
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
-_READ_CHUNK = 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -105,12 +106,21 @@ class StorageProvider:
         self._lock = threading.Lock()
 
     def get(self) -> Any:
+        """The storage; 503 ``unavailable`` while the database cannot be opened (retried on the
+        next call)."""
         if self._storage is None:
             with self._lock:
                 if self._storage is None:
                     from service.storage import Storage
 
-                    self._storage = Storage(self._settings)
+                    try:
+                        self._storage = Storage(self._settings)
+                    except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"
+                        from service.health import describe_failure
+
+                        raise ApiError(503, "unavailable",
+                                       f"the database cannot be opened ({describe_failure(exc)}); "
+                                       "check PHASEDNA_DATABASE_URL and the disk") from exc
         return self._storage
 
     def close(self) -> None:
@@ -133,6 +143,11 @@ def get_storage(request: Request) -> Any:
 def get_runner(request: Request) -> Any:
     """The app's :class:`service.api.isolated.IsolatedRunner` for query computations."""
     return request.app.state.search_runner
+
+
+def get_upload_slots(request: Request) -> Any:
+    """The app's :class:`service.api.upload_slots.UploadSlots`."""
+    return request.app.state.upload_slots
 
 
 def get_search_limits(request: Request) -> SearchLimits:
@@ -178,22 +193,38 @@ def require_multipart(request: Request) -> None:
 
 def read_upload(file: UploadFile, limit: int) -> bytes:
     """Read an uploaded file part, at most ``limit`` bytes (a second guard after the streaming
-    limit of :mod:`service.api.body_limit`). Empty files are returned as ``b""``; the loader
-    refuses them with ``empty_mesh``."""
-    chunks: list[bytes] = []
-    total = 0
+    limit of :mod:`service.api.body_limit`), in one read (no list of chunks to join: the upload
+    is held once). Empty files are returned as ``b""``; the loader refuses them with
+    ``empty_mesh``."""
     file.file.seek(0)
-    while True:
-        chunk = file.file.read(_READ_CHUNK)
-        if not chunk:
-            break
-        total += len(chunk)
-        if total > limit:
-            raise ApiError(413, "too_large",
-                           f"the uploaded file has more than {limit} bytes, the upload limit; "
-                           "upload a smaller or decimated mesh")
-        chunks.append(chunk)
-    return b"".join(chunks)
+    data = file.file.read(limit + 1)
+    if len(data) > limit:
+        raise ApiError(413, "too_large",
+                       f"the uploaded file has more than {limit} bytes, the upload limit; "
+                       "upload a smaller or decimated mesh")
+    return bytes(data)
+
+
+async def require_single_file(request: Request) -> None:
+    """One rule per form field on the upload routes (the form is already parsed and cached):
+    exactly one ``file`` part (422 for two), and an empty ``collection`` is refused as the list
+    route refuses it, not silently replaced by the default."""
+    form = await request.form()
+    parts = form.getlist("file")
+    if len(parts) > 1:
+        raise ApiError(422, "invalid_request",
+                       f"form field 'file': the request has {len(parts)} 'file' parts; send "
+                       "exactly one mesh per request",
+                       errors=[{"loc": ["body", "file"], "msg": "more than one file part",
+                                "type": "too_many_parts"}])
+    for value in form.getlist("collection"):
+        if isinstance(value, str) and not value.strip():
+            raise ApiError(422, "invalid_request",
+                           "form field 'collection': an empty collection name is not valid; "
+                           "leave the field out for the default collection or give 1-64 "
+                           "letters, digits, '.', '_' or '-'",
+                           errors=[{"loc": ["body", "collection"], "msg": "empty collection",
+                                    "type": "string_too_short"}])
 
 
 def is_valid_id(value: str) -> bool:

@@ -15,13 +15,16 @@ from fastapi import APIRouter, Depends, File, Form, Path, Query, Response, Uploa
 from service.api.deps import (
     SettingsDep,
     check_kind,
+    current_config,
     get_storage,
+    get_upload_slots,
     mesh_or_404,
     mesh_out,
     neighbor_out,
     read_upload,
     require_done,
     require_multipart,
+    require_single_file,
     require_write_access,
     topology_dict,
 )
@@ -70,14 +73,16 @@ def _clean(text: str | None) -> str | None:
         200: {"model": UploadOut,
               "description": "The same bytes are already stored in this collection; no new job."},
         202: {"description": "Stored; the descriptor job is queued."},
-        **problems(400, 401, 413, 415, 422),
+        **problems(400, 401, 413, 415, 422, 429, 503),
     },
-    dependencies=[Depends(require_write_access), Depends(require_multipart)],
+    dependencies=[Depends(require_write_access), Depends(require_multipart),
+                  Depends(require_single_file)],
 )
 def upload_mesh(
     response: Response,
     settings: SettingsDep,
     storage: StorageDep,
+    slots: Annotated[Any, Depends(get_upload_slots)],
     file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
                                                  "(format sniffed from the content).")],
     name: Annotated[str | None, Form(max_length=200, description="Display name "
@@ -91,14 +96,19 @@ def upload_mesh(
     """Parse and validate the mesh, store its bytes and a queued job in one transaction.
 
     Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
-    in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
-    computation is deferred.
+    in the collection. Invalid meshes are refused here (422 with the reason), and so are meshes
+    the descriptor config cannot describe (too few free nodes); only the spectral computation is
+    deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
+    the wait).
     """
+    from service.feasibility import check_describable
     from service.loader import parse_mesh
 
-    data = read_upload(file, settings.max_upload_bytes)
-    loaded = parse_mesh(data, file.filename, max_vertices=settings.max_vertices,
-                        max_faces=settings.max_faces)
+    with slots.hold():
+        data = read_upload(file, settings.max_upload_bytes)
+        loaded = parse_mesh(data, file.filename, max_vertices=settings.max_vertices,
+                            max_faces=settings.max_faces)
+    check_describable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,

@@ -17,9 +17,11 @@ _DESCRIPTIONS = {
          "(unsupported_media_type).",
     422: "Invalid parameters (invalid_request) or a mesh that is not a valid surface "
          "(invalid_mesh, non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor "
-         "cannot be computed (compute_failed).",
-    503: "Every query computation slot is busy (busy) or the database is unreachable "
-         "(unavailable); retry later.",
+         "cannot be computed (compute_failed, too_few_nodes, bad_line_structure).",
+    429: "Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds of "
+         "the Retry-After header.",
+    503: "Every query computation slot is busy (busy) or the database is unreachable or cannot "
+         "be written (unavailable); retry later.",
     504: "The query descriptor took longer than the search timeout (compute_timeout).",
 }
 

@@ -27,19 +27,38 @@ def package_version() -> str:
 @router.get(
     "/healthz",
     operation_id="healthz",
-    summary="Liveness and database reachability",
+    summary="Can the service accept uploads: database reads and writes, workers, queue",
     response_model=HealthOut,
     responses=problems(503),
 )
 def healthz(request: Request) -> HealthOut:
-    """``{"status": "ok"}`` when the database opens and answers a trivial query; 503 otherwise."""
+    """200 when the database answers a read and takes a write (``status`` ``"degraded"`` when
+    fewer workers than configured are alive); 503 ``unavailable`` when uploads cannot be stored."""
+    from service.health import describe_failure, probe_engine, report
+
+    state = request.app.state
     try:
-        get_storage(request).list_meshes(offset=0, limit=1)
+        storage = get_storage(request)
     except Exception as exc:  # noqa: BLE001 - any database failure means unhealthy
         raise ApiError(503, "unavailable",
-                       f"the database does not answer ({type(exc).__name__}); check "
+                       f"the database does not answer ({describe_failure(exc)}); check "
                        "PHASEDNA_DATABASE_URL and the disk") from exc
-    return HealthOut(status="ok", version=package_version())
+    engine = getattr(state, "health_engine", None)
+    if engine is None:
+        engine = state.health_engine = probe_engine(state.settings.database_url)
+    pool = getattr(state, "worker_pool", None)
+    expected = int(getattr(pool, "n", 0)) if pool is not None else 0
+    found = report(storage, engine, expected, pool)
+    if not found.accepts_uploads:
+        what = "answer" if not found.database_readable else "take writes"
+        raise ApiError(503, "unavailable",
+                       f"the database does not {what} ({found.problem}); uploads cannot be "
+                       "stored; check PHASEDNA_DATABASE_URL, the file's permissions and the disk")
+    degraded = found.workers_alive is not None and found.workers_alive < expected
+    return HealthOut(status="degraded" if degraded else "ok", version=package_version(),
+                     database_writable=True, workers_expected=expected,
+                     workers_alive=found.workers_alive, queued=found.queued or 0,
+                     running=found.running or 0)
 
 
 @router.get(

@@ -16,6 +16,7 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.loader import mesh_to_bytes
 from service.schemas import Problem
+from solver import shapes
 from tests.service.api_support import (
     API_KEY,
     assert_problem,
@@ -68,6 +69,11 @@ def _tetra(fmt: str, binary: bool = False) -> bytes:
     return mesh_to_bytes(v, f, fmt, binary=binary)
 
 
+def _sphere(fmt: str) -> bytes:
+    """A 42-vertex sphere: enough free nodes for the default descriptor config."""
+    return mesh_to_bytes(*shapes.sphere(subdivisions=1), fmt)
+
+
 def _zip_of(data: bytes) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
@@ -108,9 +114,9 @@ def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, sta
 
 def test_the_file_name_does_not_choose_the_format(client):
     # a valid PLY called .obj is accepted as PLY; an OBJ called .stl as OBJ
-    r = upload(client, _tetra("ply"), "fake.obj")
+    r = upload(client, _sphere("ply"), "fake.obj")
     assert r.status_code == 202 and r.json()["mesh"]["format"] == "ply"
-    r = upload(client, _tetra("obj"), "fake.stl", collection="names")
+    r = upload(client, _sphere("obj"), "fake.stl", collection="names")
     assert r.status_code == 202 and r.json()["mesh"]["format"] == "obj"
 
 
@@ -285,7 +291,7 @@ def test_writes_need_the_api_key(keyed_client, authorization):
 
 def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
     good = {"Authorization": f"Bearer {API_KEY}"}
-    r = upload(keyed_client, _tetra("obj"), headers=good)
+    r = upload(keyed_client, _sphere("obj"), headers=good)
     assert r.status_code == 202
     mesh_id = r.json()["mesh"]["id"]
     assert keyed_client.get(f"/v1/meshes/{mesh_id}").status_code == 200

@@ -80,7 +80,8 @@ def test_every_error_status_is_declared_as_problem_json(committed):
         if "{mesh_id}" in path or "{job_id}" in path:
             assert "404" in responses, where
         if method in WRITES:
-            assert "401" in responses and op["security"] == [{"HTTPBearer": []}], where
+            # optional: only a server started with PHASEDNA_API_KEY requires it
+            assert "401" in responses and op["security"] == [{}, {"HTTPBearer": []}], where
         if "requestBody" in op:
             assert {"400", "413", "415"} <= set(responses), where
             assert list(op["requestBody"]["content"]) == ["multipart/form-data"], where
