@@ -1181,6 +1181,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:

@@ -20,6 +20,7 @@ from service.api.deps import SearchLimits, StorageProvider
 from service.api.isolated import IsolatedRunner
 from service.api.system import package_version
 from service.api.upload_slots import UploadSlots
+from service.api.write_auth import WriteAuthMiddleware
 from service.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
 from service.settings import Settings, get_settings
 
@@ -80,6 +81,7 @@ def create_app(settings: Settings | None = None, *,
     app.state.settings = settings
     app.state.storage_provider = provider
     app.state.search_limits = limits
+    app.state.worker_pool = None  # set by ``phasedna serve`` when it runs workers
     app.state.upload_slots = UploadSlots(settings.upload_slots, settings.upload_queue_seconds)
     app.state.search_runner = IsolatedRunner(timeout_seconds=limits.timeout_seconds,
                                              slots=limits.slots,
@@ -97,6 +99,7 @@ def create_app(settings: Settings | None = None, *,
         limits={"/v1/meshes": settings.max_upload_bytes,
                 "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes)},
     )
+    app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # outermost: head only
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

@@ -74,7 +74,7 @@ def probe_write(engine: Engine) -> None:
 
 def describe_failure(exc: BaseException) -> str:
     """One line naming a database failure."""
-    message = str(getattr(exc, "orig", None) or exc).splitlines()[0][:200]
+    message = (str(getattr(exc, "orig", None) or exc).splitlines() or [""])[0][:200]
     return f"{type(exc).__name__}: {message}"
 
 

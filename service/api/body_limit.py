@@ -4,6 +4,8 @@ The limit is enforced on the bytes actually received, chunk by chunk, so a body 
 ``limit + one chunk`` whatever the client claims:
 
 - a ``Content-Length`` above the limit is refused with 413 before a single body byte is read;
+- every 413 carries ``Connection: close``: the server closes the connection rather than taking in
+  the rest of the body;
 - otherwise ``receive`` is wrapped and counts; the chunk that passes the limit raises
   :class:`BodyTooLarge` inside the framework's body reader (also for chunked bodies that carry no
   ``Content-Length``), which the error handlers answer with 413 ``too_large``.
@@ -33,6 +35,7 @@ class BodyTooLarge(ApiError):
             "too_large",
             f"the request body {how} {received} bytes, more than the {limit}-byte limit of "
             f"POST {path} (setting {setting}); upload a smaller or decimated mesh",
+            headers={"Connection": "close"},  # the rest of the body is never read
         )
         self.limit = limit
         self.received = received
@@ -66,8 +69,8 @@ class BodySizeLimitMiddleware:
         declared = _content_length(scope)
         if declared is not None and declared > limit:
             error = BodyTooLarge(path, limit, declared, declared=True)
-            await problem_response(error.status, error.code, error.message,
-                                   instance=path)(scope, receive, send)
+            await problem_response(error.status, error.code, error.message, instance=path,
+                                   headers=error.headers)(scope, receive, send)
             return
 
         received = 0
@@ -95,8 +98,8 @@ class BodySizeLimitMiddleware:
             # the error escape before any response was started.
             if response_started:
                 raise
-            await problem_response(error.status, error.code, error.message,
-                                   instance=path)(scope, receive, send)
+            await problem_response(error.status, error.code, error.message, instance=path,
+                                   headers=error.headers)(scope, receive, send)
 
 
 def _content_length(scope: Scope) -> int | None:

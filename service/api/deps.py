@@ -49,6 +49,7 @@ __all__ = [
     "require_single_file",
     "require_write_access",
     "topology_dict",
+    "write_access_error",
 ]
 
 _ID_RE = re.compile(r"^[0-9a-f]{32}$")
@@ -162,23 +163,34 @@ _bearer = HTTPBearer(
 )
 
 
+def write_access_error(expected: str | None, authorization: str | None) -> ApiError | None:
+    """The 401 ``unauthorized`` for a write with this ``Authorization`` header, or None when the
+    header carries the key (or no key is set). Shared by the route dependency and the
+    head-only check of :mod:`service.api.write_auth`."""
+    if not expected:
+        return None
+    challenge = {"WWW-Authenticate": 'Bearer realm="phasedna"'}
+    scheme, _, token = (authorization or "").partition(" ")
+    if not authorization or scheme.lower() != "bearer" or not token.strip():
+        return ApiError(401, "unauthorized",
+                        "this server requires an API key for writes; send the header "
+                        "'Authorization: Bearer <key>'", headers=challenge)
+    if not hmac.compare_digest(token.strip().encode(), expected.encode()):
+        return ApiError(401, "unauthorized",
+                        "the API key in 'Authorization: Bearer' is wrong; use the key the server "
+                        "was started with (PHASEDNA_API_KEY)", headers=challenge)
+    return None
+
+
 def require_write_access(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
     """Refuse a write without the right ``Authorization: Bearer <key>`` when a key is set."""
-    expected = settings.api_key
-    if not expected:
-        return
-    challenge = {"WWW-Authenticate": 'Bearer realm="phasedna"'}
-    if credentials is None:
-        raise ApiError(401, "unauthorized",
-                       "this server requires an API key for writes; send the header "
-                       "'Authorization: Bearer <key>'", headers=challenge)
-    if not hmac.compare_digest(credentials.credentials.encode(), expected.encode()):
-        raise ApiError(401, "unauthorized",
-                       "the API key in 'Authorization: Bearer' is wrong; use the key the server "
-                       "was started with (PHASEDNA_API_KEY)", headers=challenge)
+    header = None if credentials is None else f"Bearer {credentials.credentials}"
+    error = write_access_error(settings.api_key, header)
+    if error is not None:
+        raise error
 
 
 def require_multipart(request: Request) -> None:

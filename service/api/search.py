@@ -19,9 +19,11 @@ from service.api.deps import (
     get_runner,
     get_search_limits,
     get_storage,
+    get_upload_slots,
     neighbor_out,
     read_upload,
     require_multipart,
+    require_single_file,
     require_write_access,
     topology_dict,
 )
@@ -51,11 +53,13 @@ router = APIRouter(prefix="/v1", tags=["search"])
     operation_id="searchByMesh",
     summary="Nearest stored meshes of an uploaded query mesh (not stored)",
     response_model=SearchOut,
-    responses=problems(400, 401, 413, 415, 422, 503, 504),
-    dependencies=[Depends(require_write_access), Depends(require_multipart)],
+    responses=problems(400, 401, 413, 415, 422, 429, 503, 504),
+    dependencies=[Depends(require_write_access), Depends(require_multipart),
+                  Depends(require_single_file)],
 )
 def search_by_mesh(
     settings: SettingsDep,
+    slots: Annotated[Any, Depends(get_upload_slots)],
     storage: Annotated[Any, Depends(get_storage)],
     runner: Annotated[Any, Depends(get_runner)],
     limits: Annotated[SearchLimits, Depends(get_search_limits)],
@@ -67,14 +71,17 @@ def search_by_mesh(
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.compute import Descriptor
+    from service.feasibility import check_describable
     from service.loader import parse_mesh
 
     check_kind(settings, kind)
-    data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
-    loaded = parse_mesh(data, file.filename, max_vertices=limits.max_vertices,
-                        max_faces=limits.max_faces)
+    with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
+        data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
+        loaded = parse_mesh(data, file.filename, max_vertices=limits.max_vertices,
+                            max_faces=limits.max_faces)
     mesh = loaded.mesh
     config = current_config(settings)
+    check_describable(mesh, config)
     try:
         blob = runner.run(describe_arrays, mesh.vertices.copy(), mesh.faces.copy(),
                           config.to_json())

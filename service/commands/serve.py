@@ -59,11 +59,19 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
+    from service.http_server import uvicorn_config
     from service.storage import Storage
     from service.worker import start_workers
 
     settings = settings_from_args(args)
-    Storage(settings).close()  # runs the migrations once, before any worker starts
+    try:
+        Storage(settings).close()  # runs the migrations once, before any worker starts
+    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
+        from service.health import describe_failure
+
+        raise CliError(f"cannot open the database {settings.database_url}: "
+                       f"{describe_failure(exc)}; check PHASEDNA_DATABASE_URL, the folder's "
+                       "permissions and the disk") from None
 
     # uvicorn handles SIGINT/SIGTERM while serving and re-raises them afterwards with the
     # previous handlers: SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated, both caught below.
@@ -72,9 +80,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if settings.workers > 0:
             pool = start_workers(settings, settings.workers)
-        config = uvicorn.Config(create_app(settings), host=settings.host, port=settings.port,
-                                log_level=args.log_level, lifespan="on")
-        server = uvicorn.Server(config)
+        app = create_app(settings)
+        app.state.worker_pool = pool  # /healthz reports the workers' liveness
+        server = uvicorn.Server(uvicorn_config(app, settings, args.log_level))
         server.run()
         if not server.started:
             raise CliError(f"the server could not start on {settings.host}:{settings.port}")

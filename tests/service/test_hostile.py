@@ -303,3 +303,213 @@ def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
     problem(keyed_client.post("/v1/meshes", content=b"{}",
                               headers={"content-type": "application/json", **good}),
             415, "unsupported_media_type")
+
+
+# -- line structure: padding and overlong lines are refused before tokenizing -----------------
+BIG_LIMIT = 8 * 1024 * 1024
+TRIANGLE = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+
+
+@pytest.fixture(scope="module")
+def big_client(tmp_path_factory):
+    settings = make_settings(tmp_path_factory.mktemp("big"), max_upload_bytes=BIG_LIMIT)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+PADDED = [
+    ("a triangle then newlines", TRIANGLE + b"\n" * (4 * 1024 * 1024)),
+    ("newlines then a sphere", b"\n" * (2 * 1024 * 1024) + sphere_obj(1)),
+    ("blank lines of spaces", sphere_obj(1) + b"   \r\n\t\n" * 300_000),
+    ("comment lines", sphere_obj(1) + b"#\n" * 1_000_000),
+    ("one long comment", sphere_obj(1) + b"# " + b"x" * (3 * 1024 * 1024) + b"\n"),
+    ("a vertex line of a million tokens", b"v " + b"0 " * 1_000_000 + b"\n" + TRIANGLE),
+    ("a face line of 100k corners", sphere_obj(1) + b"f " + b"1 2 3 " * 30_000 + b"\n"),
+    ("OFF padded with newlines", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n" + b"\n" * 200_000),
+]
+
+
+@pytest.mark.parametrize(("name", "data"), PADDED, ids=[case[0] for case in PADDED])
+def test_padded_and_overlong_text_is_refused_as_bad_line_structure(big_client, name, data):
+    before = big_client.get("/v1/meshes").json()["total"]
+    body = problem(upload(big_client, data), 422, "bad_line_structure")
+    assert body["detail"]
+    problem(_search(big_client, data), 422, "bad_line_structure")
+    assert big_client.get("/v1/meshes").json()["total"] == before
+
+
+def test_ordinary_comments_and_blank_lines_are_accepted(big_client):
+    data = b"# exported\n\n" + sphere_obj(1).replace(b"\nf ", b"\n\n# face\nf ", 5)
+    r = upload(big_client, data, collection="commented")
+    assert r.status_code == 202, r.text
+
+
+def test_padding_is_refused_in_bounded_time():
+    """The check is byte-level: 30 MiB of newlines are refused in well under a second of CPU
+    (the tokenizer took 9 s and a gigabyte for them)."""
+    import time
+
+    from service.loader import MeshLoadError, parse_mesh
+
+    data = TRIANGLE + b"\n" * (30 * 1024 * 1024)
+    start = time.process_time()
+    with pytest.raises(MeshLoadError) as info:
+        parse_mesh(data)
+    assert info.value.code == "bad_line_structure"
+    assert time.process_time() - start < 1.5
+
+
+# -- what the computation needs is checked at upload ---------------------------------------------
+SMALL = [
+    ("a single triangle", TRIANGLE, "3 free nodes"),
+    ("a tetrahedron", _tetra("obj"), "4 free nodes"),
+    ("two tetrahedra", mesh_to_bytes(
+        np.vstack([np.eye(3, k=0).tolist() + [[0, 0, 0]], np.eye(3).tolist() + [[0, 0, 0]]])
+        + np.repeat([[0, 0, 0], [5, 0, 0]], 4, axis=0),
+        [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [4, 6, 5], [4, 5, 7], [4, 7, 6], [5, 6, 7]],
+        "obj"), "2 components"),
+]
+
+
+@pytest.mark.parametrize(("name", "data", "says"), SMALL, ids=[case[0] for case in SMALL])
+def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(client, name, data,
+                                                                          says):
+    before = client.get("/v1/meshes").json()["total"]
+    body = problem(upload(client, data), 422, "too_few_nodes")
+    assert says in body["detail"] and "k=20" in body["detail"]
+    assert client.get("/v1/meshes").json()["total"] == before  # no job queued to fail later
+
+
+def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):
+    from service.compute import load_config
+
+    config = load_config(None)
+    dirichlet = type(config)(**{**config.__dict__, "boundary": "dirichlet"})
+    settings = make_settings(tmp_path, descriptor_config=dirichlet.to_json())
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        body = problem(upload(c, sphere_obj(1)), 422, "too_few_nodes")
+        assert "Dirichlet" in body["detail"]
+
+
+def test_free_nodes_follow_the_element_order_and_the_boundary():
+    from service.feasibility import free_nodes
+    from service.loader import parse_mesh
+
+    disk = parse_mesh(mesh_to_bytes(*shapes.sphere(1), "obj")).mesh
+    assert free_nodes(disk, 1, "neumann") == disk.n_vertices == 42
+    assert free_nodes(disk, 2, "neumann") == 42 + disk.n_edges
+    quad = parse_mesh(b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv .5 .5 0\n"
+                      b"f 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n").mesh
+    assert free_nodes(quad, 1, "dirichlet") == 1  # only the centre is free
+    assert free_nodes(quad, 2, "dirichlet") == 1 + 4  # and the four inner edges
+
+
+# -- one rule per field ------------------------------------------------------------------------------
+def test_two_file_parts_are_refused(client):
+    files = [("file", ("a.obj", sphere_obj(1))), ("file", ("b.obj", _sphere("obj")))]
+    for route in ("/v1/meshes", "/v1/search"):
+        body = problem(client.post(route, files=files, data={"kind": "shapedna"}), 422,
+                       "invalid_request")
+        assert body["errors"][0]["loc"] == ["body", "file"]
+
+
+def test_an_empty_collection_is_refused_by_every_route(client):
+    problem(client.get("/v1/meshes", params={"collection": ""}), 422, "invalid_request")
+    for route in ("/v1/meshes", "/v1/search"):
+        r = client.post(route, files={"file": ("m.obj", sphere_obj(1))},
+                        data={"collection": "", "kind": "shapedna"})
+        body = problem(r, 422, "invalid_request")
+        assert body["errors"][0]["loc"] == ["body", "collection"]
+
+
+def test_a_file_name_with_control_characters_is_refused_for_them(client):
+    body = problem(upload(client, sphere_obj(1), "bad\x1b[31mname.obj"), 422,
+                   "invalid_request")
+    assert "U+001B at position 3" in body["detail"] and "control" in body["detail"]
+    assert "at most" not in body["detail"]
+
+
+# -- upload slots --------------------------------------------------------------------------------
+def test_uploads_past_the_parsing_slots_are_429_with_retry_after(tmp_path):
+    import threading
+
+    settings = make_settings(tmp_path, upload_slots=1, upload_queue_seconds=0.2)
+    app = create_app(settings)
+    held, release = threading.Event(), threading.Event()
+
+    def occupy() -> None:
+        with app.state.upload_slots.hold():
+            held.set()
+            release.wait(30)
+
+    with TestClient(app, raise_server_exceptions=False) as c:
+        holder = threading.Thread(target=occupy)
+        holder.start()
+        try:
+            assert held.wait(10)
+            r = upload(c, sphere_obj(1))
+            problem(r, 429, "too_many_uploads")
+            assert int(r.headers["retry-after"]) >= 1
+        finally:
+            release.set()
+            holder.join(10)
+        assert upload(c, sphere_obj(1)).status_code == 202  # the slot is free again
+
+
+# -- authentication from the head ----------------------------------------------------------------
+def test_an_unauthenticated_upload_is_refused_before_its_body_is_read(tmp_path):
+    app = create_app(make_settings(tmp_path, api_key=API_KEY))
+    read = 0
+
+    async def body():
+        nonlocal read
+        for _ in range(31):
+            read += 1
+            yield b"x" * (1024 * 1024)
+
+    async def post(headers: dict) -> httpx.Response:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+            return await c.post("/v1/meshes", content=body(), headers={
+                "content-type": f"multipart/form-data; boundary={BOUNDARY}",
+                "content-length": str(31 * 1024 * 1024), **headers})
+
+    for headers in ({}, {"Authorization": "Bearer wrong-key-0123456789"}):
+        read = 0
+        r = asyncio.run(post(headers))
+        problem(r, 401, "unauthorized")
+        assert r.headers["connection"] == "close"
+        assert read <= 1  # the transport may pull one chunk; the app reads none
+    # unknown routes and methods stay 404 / 405 without a key
+    with TestClient(app, raise_server_exceptions=False) as c:
+        problem(c.post("/v2/meshes"), 404, "not_found")
+        problem(c.put("/v1/meshes"), 405, "method_not_allowed")
+
+
+def test_an_early_413_closes_the_connection(client):
+    r = client.post("/v1/meshes", files={"file": ("big.obj", _oversized_obj())})
+    problem(r, 413, "too_large")
+    assert r.headers["connection"] == "close"
+
+
+# -- health that tells the truth -------------------------------------------------------------------
+def test_health_reports_workers_queue_and_goes_503_while_the_database_is_locked(tmp_path):
+    import sqlite3
+    import time
+
+    settings = make_settings(tmp_path)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        assert upload(c, sphere_obj(1)).status_code == 202
+        body = c.get("/healthz").json()
+        assert body["status"] == "ok" and body["database_writable"] is True
+        assert (body["queued"], body["running"], body["workers_expected"]) == (1, 0, 0)
+        blocker = sqlite3.connect(tmp_path / "api.db", isolation_level=None)
+        blocker.execute("BEGIN EXCLUSIVE")  # another writer holds the database
+        try:
+            start = time.monotonic()
+            problem(c.get("/healthz"), 503, "unavailable")
+            assert time.monotonic() - start < 5
+        finally:
+            blocker.execute("ROLLBACK")
+            blocker.close()
+        assert c.get("/healthz").status_code == 200
