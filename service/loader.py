@@ -188,7 +188,6 @@ _OTHER_FORMATS = (
     (b"\xff\xd8\xff", "a JPEG image"),
     (b"%PDF", "a PDF document"),
 )
-_OBJ_VERTEX_LINE = re.compile(rb"(?m)^[ \t]*v[ \t]")
 _OFF_KEYWORDS = ("OFF", "COFF", "NOFF", "CNOFF")
 _OFF_KEYWORDS_B = tuple(k.encode() for k in _OFF_KEYWORDS)
 
@@ -275,7 +274,7 @@ def sniff_format(data: bytes) -> str | None:
     stripped = head.lstrip()
     if stripped[:5].lower() == b"solid" and b"facet" in data[: 1 << 20].lower():
         return "stl"
-    if _OBJ_VERTEX_LINE.search(data):
+    if _has_vertex_line(data):
         return "obj"
     return None
 
@@ -311,8 +310,9 @@ def _unsupported(data: bytes, filename: str | None) -> MeshLoadError:
 
 
 # ----------------------------------------------------------------------------- line structure
-_COMMENT_LINES = re.compile(rb"(?m)^[ \t\r\f\v]*#[^\n]*(?:\n|\Z)")
-_BLANK_RUNS = re.compile(rb"\n[ \t\r\f\v\n]*\n")
+_LINE_BLOCK = 1 << 20  # bytes scanned per step of check_line_structure
+_NEWLINE, _HASH, _SPACE = 10, ord("#"), 32
+_CONTENT_BYTE = re.compile(rb"[^\x00-\x20]")
 
 
 def _is_text(data: bytes, fmt: str) -> bool:
@@ -323,19 +323,63 @@ def _is_text(data: bytes, fmt: str) -> bool:
     return re.search(rb"(?m)^format[ \t]+ascii", data[:_PLY_HEADER_LIMIT]) is not None
 
 
+@dataclass
+class _LineTally:
+    """Running totals of :func:`check_line_structure` over blocks of whole lines."""
+
+    lines: int = 0
+    content_lines: int = 0
+    content_bytes: int = 0
+    longest: int = 0
+
+    def add(self, block: np.ndarray) -> None:
+        """Count the lines of ``block`` (uint8, whole lines: ends with a newline or the file)."""
+        newline = block == _NEWLINE
+        line_of = np.cumsum(newline, dtype=np.int32)  # newlines before each byte (and at it)
+        n_newlines = int(line_of[-1])
+        self.lines += n_newlines + (0 if newline[-1] else 1)
+        # a byte above the space is content; a line's first one decides comment or content
+        marks = np.flatnonzero(block > _SPACE)
+        if marks.size == 0:
+            return
+        lines = line_of[marks]
+        first = np.ones(marks.size, dtype=bool)
+        first[1:] = lines[1:] != lines[:-1]
+        keep = block[marks[first]] != _HASH
+        lines = lines[first][keep]
+        if lines.size == 0:
+            return
+        bounds = np.concatenate(([-1], np.flatnonzero(newline), [block.size]))
+        lengths = bounds[lines + 1] - bounds[lines] - 1
+        self.content_lines += int(lines.size)
+        self.content_bytes += int(lengths.sum())
+        self.longest = max(self.longest, int(lengths.max()))
+
+    def add_long_line(self, data: bytes, start: int, stop: int) -> None:
+        """Count the single line ``data[start:stop]``, longer than a block, without copying it."""
+        self.lines += 1
+        first = _CONTENT_BYTE.search(data, start, stop)
+        if first is not None and data[first.start()] != _HASH:
+            length = stop - start - (1 if data[stop - 1] == _NEWLINE else 0)
+            self.content_lines += 1
+            self.content_bytes += length
+            self.longest = max(self.longest, length)
+
+
 def check_line_structure(data: bytes, fmt: str) -> None:
     """Refuse a text mesh whose lines cannot be a mesh, before it is split into lines.
 
-    Runs in time and memory linear in ``len(data)`` with a small constant (two byte-level
-    passes, no per-line objects). Binary PLY and STL pass unchecked.
+    Reads the bytes in blocks of whole lines with a few vectorised passes each: time linear in
+    ``len(data)`` and memory bounded by the block size, never one object per line. A line whose
+    first non-blank byte is ``#`` is a comment line. Binary PLY and STL pass unchecked.
 
     Raises
     ------
     MeshLoadError
         ``bad_line_structure`` (422) when the file has more blank or comment-only lines than
         content lines plus :data:`FREE_PADDING_LINES`, when a file above
-        :data:`PADDING_CHECK_BYTES` is less than half content, or when a line is longer than
-        :data:`MAX_LINE_BYTES`.
+        :data:`PADDING_CHECK_BYTES` is less than half content, or when a content line is longer
+        than :data:`MAX_LINE_BYTES`.
 
     Examples
     --------
@@ -343,40 +387,83 @@ def check_line_structure(data: bytes, fmt: str) -> None:
     >>> check_line_structure(b"v 0 0 0 " * 10_000, "obj")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    service.loader.MeshLoadError: the OBJ file has a line of 79999 bytes, ...
+    service.loader.MeshLoadError: the OBJ file has a line of 80000 bytes, ...
     """
     if not _is_text(data, fmt):
         return
     if b"\n" not in data:
         data = data.replace(b"\r", b"\n")  # classic Mac line ends, as the tokenizer reads them
+    tally = _LineTally()
+    start, size = 0, len(data)
+    while start < size:
+        stop = min(start + _LINE_BLOCK, size)
+        if stop < size:
+            cut = data.rfind(b"\n", start, stop)
+            if cut < 0:  # one line longer than a block
+                stop = _line_end(data, stop)
+                tally.add_long_line(data, start, stop)
+                start = stop
+                continue
+            stop = cut + 1
+        tally.add(np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start))
+        start = stop
     name = fmt.upper()
-    n_lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
-    body = _COMMENT_LINES.sub(b"", data) if fmt != "ply" and b"#" in data else data
-    body = _BLANK_RUNS.sub(b"\n", body).strip(b" \t\r\f\v\n")
-    n_content = body.count(b"\n") + 1 if body else 0
-    n_padding = n_lines - n_content
-    if n_padding > n_content + FREE_PADDING_LINES:
+    padding = tally.lines - tally.content_lines
+    if padding > tally.content_lines + FREE_PADDING_LINES:
         raise MeshLoadError(
             "bad_line_structure",
-            f"the {name} file has {n_padding} blank or comment-only lines for {n_content} "
-            f"content lines (at most {FREE_PADDING_LINES} more than the content lines are "
-            "accepted); remove the padding",
+            f"the {name} file has {padding} blank or comment-only lines for "
+            f"{tally.content_lines} content lines (at most {FREE_PADDING_LINES} more than the "
+            "content lines are accepted); remove the padding",
         )
-    if len(data) > PADDING_CHECK_BYTES and 2 * len(body) < len(data):
+    if size > PADDING_CHECK_BYTES and 2 * tally.content_bytes < size:
         raise MeshLoadError(
             "bad_line_structure",
-            f"only {len(body)} of the {len(data)} bytes of the {name} file are mesh content, the "
-            "rest blank lines or comments; remove the padding",
+            f"only {tally.content_bytes} of the {size} bytes of the {name} file are mesh "
+            "content, the rest blank lines or comments; remove the padding",
         )
-    buf = np.frombuffer(body, dtype=np.uint8)
-    bounds = np.concatenate(([-1], np.flatnonzero(buf == 10), [buf.size]))
-    longest = int(np.diff(bounds).max()) - 1
-    if longest > MAX_LINE_BYTES:
+    if tally.longest > MAX_LINE_BYTES:
         raise MeshLoadError(
             "bad_line_structure",
-            f"the {name} file has a line of {longest} bytes, more than the {MAX_LINE_BYTES}-byte "
-            "limit of one line; a vertex or face takes one short line",
+            f"the {name} file has a line of {tally.longest} bytes, more than the "
+            f"{MAX_LINE_BYTES}-byte limit of one line; a vertex or face takes one short line",
         )
+
+
+def _line_end(data: bytes, position: int) -> int:
+    """Offset just past the line that contains ``position`` (a line longer than a block)."""
+    end = data.find(b"\n", position)
+    return len(data) if end < 0 else end + 1
+
+
+def _has_vertex_line(data: bytes) -> bool:
+    """True when a line starts (after blanks) with ``v`` and a blank: an OBJ vertex line.
+
+    Linear time whatever the file: each candidate ``v`` is checked against the newline before it,
+    looked up only back to the previous candidate (a regex anchored at every line start takes
+    seconds on millions of empty lines).
+    """
+    previous = 0
+    for position in sorted(_candidates(data)):
+        line_start = max(data.rfind(b"\n", previous, position),
+                         data.rfind(b"\r", previous, position))
+        if line_start >= 0 or previous == 0:
+            lead = data[line_start + 1 : position]
+            if not lead.strip(b" \t"):
+                return True
+        previous = position + 1
+    return False
+
+
+def _candidates(data: bytes, limit: int = 1 << 16) -> list[int]:
+    """Offsets of the first ``limit`` occurrences of ``v `` and ``v<TAB>``."""
+    found: list[int] = []
+    for needle in (b"v ", b"v\t"):
+        i = data.find(needle)
+        while i >= 0 and len(found) < 2 * limit:
+            found.append(i)
+            i = data.find(needle, i + 1)
+    return found
 
 
 # --------------------------------------------------------------------------------- text tokenizer

@@ -4,9 +4,18 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gzip
 import io
+import re
+import shutil
+import socket
+import subprocess
+import threading
+import time
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -21,8 +30,10 @@ from tests.service.api_support import (
     API_KEY,
     assert_problem,
     make_settings,
+    running_server,
     sphere_obj,
     upload,
+    wait_for,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -347,8 +358,6 @@ def test_ordinary_comments_and_blank_lines_are_accepted(big_client):
 def test_padding_is_refused_in_bounded_time():
     """The check is byte-level: 30 MiB of newlines are refused in well under a second of CPU
     (the tokenizer took 9 s and a gigabyte for them)."""
-    import time
-
     from service.loader import MeshLoadError, parse_mesh
 
     data = TRIANGLE + b"\n" * (30 * 1024 * 1024)
@@ -431,8 +440,6 @@ def test_a_file_name_with_control_characters_is_refused_for_them(client):
 
 # -- upload slots --------------------------------------------------------------------------------
 def test_uploads_past_the_parsing_slots_are_429_with_retry_after(tmp_path):
-    import threading
-
     settings = make_settings(tmp_path, upload_slots=1, upload_queue_seconds=0.2)
     app = create_app(settings)
     held, release = threading.Event(), threading.Event()
@@ -495,7 +502,6 @@ def test_an_early_413_closes_the_connection(client):
 # -- health that tells the truth -------------------------------------------------------------------
 def test_health_reports_workers_queue_and_goes_503_while_the_database_is_locked(tmp_path):
     import sqlite3
-    import time
 
     settings = make_settings(tmp_path)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
@@ -513,3 +519,204 @@ def test_health_reports_workers_queue_and_goes_503_while_the_database_is_locked(
             blocker.execute("ROLLBACK")
             blocker.close()
         assert c.get("/healthz").status_code == 200
+
+
+# -- against a real server -----------------------------------------------------------------------
+# ``phasedna serve`` in a subprocess (uvicorn on a loopback port, a real SQLite file): what a
+# hostile client does to the process, its connections and its memory.
+MIB = 1024 * 1024
+HEAD_TIMEOUT = 1.0  # PHASEDNA_HEADER_TIMEOUT_SECONDS of the live servers
+
+
+def _live_env(**extra: str) -> dict[str, str]:
+    return {"PHASEDNA_HEADER_TIMEOUT_SECONDS": str(HEAD_TIMEOUT),
+            "PHASEDNA_KEEP_ALIVE_SECONDS": "2", "OPENBLAS_NUM_THREADS": "1", **extra}
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("live")
+    with running_server(f"sqlite:///{tmp / 'live.db'}", tmp, workers=0, env=_live_env(),
+                        name="live") as server:
+        server.db_path = tmp / "live.db"
+        yield server
+
+
+def _raw(server, head: bytes) -> socket.socket:
+    sock = socket.create_connection(("127.0.0.1", server.port), timeout=10)
+    sock.sendall(head)
+    return sock
+
+
+def _read_response(sock: socket.socket) -> bytes:
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _closed_by_server(sock: socket.socket, within: float) -> bool:
+    """True when the server closes the connection within ``within`` seconds, whatever the
+    client still sends."""
+    sock.settimeout(within)
+    try:
+        while True:
+            if not sock.recv(65536):
+                return True
+    except (ConnectionResetError, BrokenPipeError):
+        return True
+    except TimeoutError:
+        return False
+
+
+def _head(method: str, path: str, length: int, **headers: str) -> bytes:
+    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1",
+             f"Content-Type: multipart/form-data; boundary={BOUNDARY}",
+             f"Content-Length: {length}", *(f"{k}: {v}" for k, v in headers.items())]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode()
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident bytes of process ``pid`` and all its descendants (from /proc)."""
+    parents: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    tree, frontier = {pid}, [pid]
+    while frontier:
+        parent = frontier.pop()
+        children = [p for p, pp in parents.items() if pp == parent and p not in tree]
+        tree.update(children)
+        frontier.extend(children)
+    total = 0
+    for p in tree:
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+        except OSError:
+            continue
+        rss = re.search(r"VmRSS:\s+(\d+) kB", status)
+        total += int(rss.group(1)) * 1024 if rss else 0
+    return total
+
+
+@pytest.mark.slow
+def test_unfinished_request_heads_are_closed_after_the_header_timeout(live):
+    socks = [_raw(live, b"POST /v1/meshes HTTP/1.1\r\nHost: x\r\nX-Slow: ") for _ in range(300)]
+    try:
+        time.sleep(HEAD_TIMEOUT + 2.0)
+        closed = sum(_closed_by_server(s, 0.5) for s in socks)
+        assert closed == len(socks)
+    finally:
+        for s in socks:
+            s.close()
+    # a trickling head is closed too: a byte now and then does not keep it open
+    trickle = _raw(live, b"GET /healthz HTTP/1.1\r\n")
+    for _ in range(int(HEAD_TIMEOUT / 0.25) + 8):
+        try:
+            trickle.sendall(b"X")
+        except OSError:
+            break
+        time.sleep(0.25)
+    assert _closed_by_server(trickle, 1.0)
+    trickle.close()
+    assert httpx.get(live.base_url + "/healthz", timeout=10).status_code == 200
+
+
+@pytest.mark.slow
+def test_a_413_by_content_length_closes_the_connection(live):
+    sock = _raw(live, _head("POST", "/v1/meshes", 200 * MIB))
+    response = _read_response(sock)
+    assert response.startswith(b"HTTP/1.1 413") and b"connection: close" in response.lower()
+    sent = 0
+    with contextlib.suppress(OSError):
+        for _ in range(200):
+            sock.sendall(b"x" * MIB)
+            sent += MIB
+    assert _closed_by_server(sock, 5.0)
+    assert sent < 200 * MIB
+    sock.close()
+
+
+@pytest.mark.slow
+def test_an_unauthenticated_upload_is_answered_401_from_the_head(tmp_path):
+    db = f"sqlite:///{tmp_path / 'keyed.db'}"
+    with running_server(db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY),
+                        name="keyed") as server:
+        sock = _raw(server, _head("POST", "/v1/meshes", 31 * MIB))  # no body byte sent
+        response = _read_response(sock)
+        assert response.startswith(b"HTTP/1.1 401"), response
+        assert b"connection: close" in response.lower()
+        assert _closed_by_server(sock, 5.0)
+        sock.close()
+
+
+@pytest.mark.slow
+def test_four_concurrent_hostile_30_mib_uploads_stay_under_400_mb(live):
+    payloads = [TRIANGLE + b"\n" * (30 * MIB),
+                sphere_obj(1) + b"#\n" * (15 * MIB),
+                b"v " + b"0 " * (15 * MIB) + b"\n" + TRIANGLE,
+                b"\n" * (30 * MIB) + sphere_obj(1)]
+    peak, done = _tree_rss(live.process.pid), threading.Event()
+    baseline = peak
+
+    def sample() -> None:
+        nonlocal peak
+        while not done.is_set():
+            peak = max(peak, _tree_rss(live.process.pid))
+            time.sleep(0.02)
+
+    def post(data: bytes) -> httpx.Response:
+        with httpx.Client(base_url=live.base_url, timeout=120) as c:
+            return c.post("/v1/meshes", files={"file": ("hostile.obj", data)})
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            responses = list(pool.map(post, payloads))
+    finally:
+        done.set()
+        sampler.join()
+    for r in responses:
+        problem(r, 422, "bad_line_structure")
+    print(f"server tree RSS: baseline {baseline / MIB:.0f} MiB, peak {peak / MIB:.0f} MiB")
+    assert peak < 400 * 1e6, f"peak {peak / MIB:.0f} MiB (baseline {baseline / MIB:.0f} MiB)"
+
+
+def _chattr(flag: str, *paths: Path) -> bool:
+    existing = [str(p) for p in paths if p.exists()]
+    run = subprocess.run(["chattr", flag, *existing], capture_output=True)
+    return run.returncode == 0
+
+
+@pytest.mark.slow
+def test_an_unwritable_database_is_503_unavailable_and_health_tells(live):
+    """The database file made unwritable under a running server (immutable: even root cannot
+    write it): uploads are 503 ``unavailable`` on a connection that stays usable, /healthz goes
+    503 within seconds, and both recover when the file is writable again."""
+    if shutil.which("chattr") is None:
+        pytest.skip("chattr is not available")
+    files = (live.db_path, live.db_path.with_name(live.db_path.name + "-wal"))
+    with httpx.Client(base_url=live.base_url, timeout=60) as c:
+        assert upload(c, sphere_obj(1), collection="before").status_code == 202
+        if not _chattr("+i", *files):
+            pytest.skip("the file system does not support immutable files")
+        try:
+            start = time.monotonic()
+            wait_for(lambda: c.get("/healthz").status_code == 503, 10, what="/healthz 503")
+            assert time.monotonic() - start < 10
+            problem(c.get("/healthz"), 503, "unavailable")
+            r = upload(c, sphere_obj(2), collection="during")
+            body = problem(r, 503, "unavailable")
+            assert "database" in body["detail"]
+            assert c.get("/v1/config").status_code == 200  # the same keep-alive connection
+        finally:
+            _chattr("-i", *files)
+        wait_for(lambda: c.get("/healthz").status_code == 200, 10, what="/healthz 200")
+        assert upload(c, sphere_obj(2), collection="after").status_code == 202
