@@ -823,12 +823,54 @@ paths:
               schema:
                 $ref: '#/components/schemas/UploadOut'
           description: The same bytes are already stored in this collection; no new job.
+          links:
+            DeleteMesh:
+              operationId: deleteMesh
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetDescriptor:
+              operationId: getDescriptor
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetJob:
+              operationId: getJob
+              parameters:
+                job_id: $response.body#/job_id
+            GetMesh:
+              operationId: getMesh
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetNeighbors:
+              operationId: getNeighbors
+              parameters:
+                mesh_id: $response.body#/mesh/id
         '202':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/UploadOut'
           description: Stored; the descriptor job is queued.
+          links:
+            DeleteMesh:
+              operationId: deleteMesh
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetDescriptor:
+              operationId: getDescriptor
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetJob:
+              operationId: getJob
+              parameters:
+                job_id: $response.body#/job_id
+            GetMesh:
+              operationId: getMesh
+              parameters:
+                mesh_id: $response.body#/mesh/id
+            GetNeighbors:
+              operationId: getNeighbors
+              parameters:
+                mesh_id: $response.body#/mesh/id
         '400':
           content:
             application/problem+json:
@@ -934,7 +976,24 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MeshOut'
-          description: Successful Response
+          description: The mesh.
+          links:
+            DeleteMesh:
+              operationId: deleteMesh
+              parameters:
+                mesh_id: $response.body#/id
+            GetDescriptor:
+              operationId: getDescriptor
+              parameters:
+                mesh_id: $response.body#/id
+            GetMesh:
+              operationId: getMesh
+              parameters:
+                mesh_id: $response.body#/id
+            GetNeighbors:
+              operationId: getNeighbors
+              parameters:
+                mesh_id: $response.body#/id
         '404':
           content:
             application/problem+json:

@@ -52,6 +52,23 @@ MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else
 _PLOT_LOCK = threading.Lock()
 
 
+def _mesh_links(mesh_id: str) -> dict[str, Any]:
+    """OpenAPI links from a response carrying a mesh id at ``mesh_id`` (a JSON pointer) to the
+    operations on that mesh: what a client (and the stateful contract test) does next."""
+    where = {"mesh_id": f"$response.body#{mesh_id}"}
+    return {
+        "GetMesh": {"operationId": "getMesh", "parameters": where},
+        "GetNeighbors": {"operationId": "getNeighbors", "parameters": where},
+        "GetDescriptor": {"operationId": "getDescriptor", "parameters": where},
+        "DeleteMesh": {"operationId": "deleteMesh", "parameters": where},
+    }
+
+
+_UPLOAD_LINKS = {**_mesh_links("/mesh/id"),
+                 "GetJob": {"operationId": "getJob",
+                            "parameters": {"job_id": "$response.body#/job_id"}}}
+
+
 class PNGResponse(Response):
     media_type = "image/png"
 
@@ -71,8 +88,9 @@ def _clean(text: str | None) -> str | None:
     response_model=UploadOut,
     responses={
         200: {"model": UploadOut,
-              "description": "The same bytes are already stored in this collection; no new job."},
-        202: {"description": "Stored; the descriptor job is queued."},
+              "description": "The same bytes are already stored in this collection; no new job.",
+              "links": _UPLOAD_LINKS},
+        202: {"description": "Stored; the descriptor job is queued.", "links": _UPLOAD_LINKS},
         **problems(400, 401, 413, 415, 422, 429, 503),
     },
     dependencies=[Depends(require_write_access), Depends(require_multipart),
@@ -150,7 +168,8 @@ def list_meshes(
     operation_id="getMesh",
     summary="Read a mesh's metadata, topology and status",
     response_model=MeshOut,
-    responses=problems(404),
+    responses={200: {"description": "The mesh.", "links": _mesh_links("/id")},
+               **problems(404)},
 )
 def get_mesh(mesh_id: MeshId, storage: StorageDep) -> MeshOut:
     """Metadata, topology and computation status of one mesh."""
