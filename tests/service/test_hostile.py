@@ -11,6 +11,7 @@ import re
 import shutil
 import socket
 import subprocess
+import sys
 import threading
 import time
 import zipfile
@@ -28,6 +29,7 @@ from service.schemas import Problem
 from solver import shapes
 from tests.service.api_support import (
     API_KEY,
+    REPO,
     assert_problem,
     make_settings,
     running_server,
@@ -720,3 +722,15 @@ def test_an_unwritable_database_is_503_unavailable_and_health_tells(live):
             _chattr("-i", *files)
         wait_for(lambda: c.get("/healthz").status_code == 200, 10, what="/healthz 200")
         assert upload(c, sphere_obj(2), collection="after").status_code == 202
+
+
+def test_a_database_that_cannot_be_opened_at_start_up_is_one_line(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    run = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--workers", "0",
+                          "--db", f"sqlite:///{blocker}/db.sqlite", "--port", "1"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode != 0
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
+    assert "cannot open the database" in lines[0] and str(blocker) in lines[0]
