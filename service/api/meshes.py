@@ -15,13 +15,16 @@ from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Respon
 from service.api.deps import (
     SettingsDep,
     check_kind,
+    current_config,
     get_storage,
+    get_upload_slots,
     mesh_or_404,
     mesh_out,
     neighbor_out,
     read_upload,
     require_done,
     require_multipart,
+    require_single_file,
     require_write_access,
 )
 from service.api.responses import problems
@@ -48,6 +51,23 @@ MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else
 _PLOT_LOCK = threading.Lock()
 
 
+def _mesh_links(mesh_id: str) -> dict[str, Any]:
+    """OpenAPI links from a response carrying a mesh id at ``mesh_id`` (a JSON pointer) to the
+    operations on that mesh: what a client (and the stateful contract test) does next."""
+    where = {"mesh_id": f"$response.body#{mesh_id}"}
+    return {
+        "GetMesh": {"operationId": "getMesh", "parameters": where},
+        "GetNeighbors": {"operationId": "getNeighbors", "parameters": where},
+        "GetDescriptor": {"operationId": "getDescriptor", "parameters": where},
+        "DeleteMesh": {"operationId": "deleteMesh", "parameters": where},
+    }
+
+
+_UPLOAD_LINKS = {**_mesh_links("/mesh/id"),
+                 "GetJob": {"operationId": "getJob",
+                            "parameters": {"job_id": "$response.body#/job_id"}}}
+
+
 class PNGResponse(Response):
     media_type = "image/png"
 
@@ -67,16 +87,19 @@ def _clean(text: str | None) -> str | None:
     response_model=UploadOut,
     responses={
         200: {"model": UploadOut,
-              "description": "The same bytes are already stored in this collection; no new job."},
-        202: {"description": "Stored; the descriptor job is queued."},
-        **problems(400, 401, 413, 415, 422),
+              "description": "The same bytes are already stored in this collection; no new job.",
+              "links": _UPLOAD_LINKS},
+        202: {"description": "Stored; the descriptor job is queued.", "links": _UPLOAD_LINKS},
+        **problems(400, 401, 413, 415, 422, 429, 503),
     },
-    dependencies=[Depends(require_write_access), Depends(require_multipart)],
+    dependencies=[Depends(require_write_access), Depends(require_multipart),
+                  Depends(require_single_file)],
 )
 def upload_mesh(
     response: Response,
     settings: SettingsDep,
     storage: StorageDep,
+    slots: Annotated[Any, Depends(get_upload_slots)],
     file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
                                                  "surfaces, or Medit .mesh, Gmsh .msh or "
                                                  "legacy VTK tetrahedral solids (format "
@@ -92,14 +115,20 @@ def upload_mesh(
     """Parse and validate the mesh, store its bytes and a queued job in one transaction.
 
     Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
-    in the collection. Invalid meshes are refused here (422 with the reason); only the spectral
-    computation is deferred.
+    in the collection. Invalid meshes are refused here (422 with the reason), and so are meshes
+    the descriptor config cannot describe (too few free nodes); only the spectral computation is
+    deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
+    the wait).
     """
+    from service.feasibility import check_describable
     from service.ingest import parse_upload, upload_topology
 
-    data = read_upload(file, settings.max_upload_bytes)
-    loaded = parse_upload(data, file.filename, max_vertices=settings.max_vertices,
-                          max_faces=settings.max_faces)
+    with slots.hold():
+        data = read_upload(file, settings.max_upload_bytes)
+        loaded = parse_upload(data, file.filename, max_vertices=settings.max_vertices,
+                              max_faces=settings.max_faces)
+    if loaded.kind == "surface":
+        check_describable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,
@@ -141,7 +170,8 @@ def list_meshes(
     operation_id="getMesh",
     summary="Read a mesh's metadata, topology and status",
     response_model=MeshOut,
-    responses=problems(404),
+    responses={200: {"description": "The mesh.", "links": _mesh_links("/id")},
+               **problems(404)},
 )
 def get_mesh(mesh_id: MeshId, storage: StorageDep) -> MeshOut:
     """Metadata, topology and computation status of one mesh."""

@@ -4,9 +4,19 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gzip
 import io
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -16,12 +26,16 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.loader import mesh_to_bytes
 from service.schemas import Problem
+from solver import shapes
 from tests.service.api_support import (
     API_KEY,
+    REPO,
     assert_problem,
     make_settings,
+    running_server,
     sphere_obj,
     upload,
+    wait_for,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -68,6 +82,11 @@ def _tetra(fmt: str, binary: bool = False) -> bytes:
     return mesh_to_bytes(v, f, fmt, binary=binary)
 
 
+def _sphere(fmt: str) -> bytes:
+    """A 42-vertex sphere: enough free nodes for the default descriptor config."""
+    return mesh_to_bytes(*shapes.sphere(subdivisions=1), fmt)
+
+
 def _zip_of(data: bytes) -> bytes:
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
@@ -108,9 +127,9 @@ def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, sta
 
 def test_the_file_name_does_not_choose_the_format(client):
     # a valid PLY called .obj is accepted as PLY; an OBJ called .stl as OBJ
-    r = upload(client, _tetra("ply"), "fake.obj")
+    r = upload(client, _sphere("ply"), "fake.obj")
     assert r.status_code == 202 and r.json()["mesh"]["format"] == "ply"
-    r = upload(client, _tetra("obj"), "fake.stl", collection="names")
+    r = upload(client, _sphere("obj"), "fake.stl", collection="names")
     assert r.status_code == 202 and r.json()["mesh"]["format"] == "obj"
 
 
@@ -285,7 +304,7 @@ def test_writes_need_the_api_key(keyed_client, authorization):
 
 def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
     good = {"Authorization": f"Bearer {API_KEY}"}
-    r = upload(keyed_client, _tetra("obj"), headers=good)
+    r = upload(keyed_client, _sphere("obj"), headers=good)
     assert r.status_code == 202
     mesh_id = r.json()["mesh"]["id"]
     assert keyed_client.get(f"/v1/meshes/{mesh_id}").status_code == 200
@@ -297,3 +316,421 @@ def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
     problem(keyed_client.post("/v1/meshes", content=b"{}",
                               headers={"content-type": "application/json", **good}),
             415, "unsupported_media_type")
+
+
+# -- line structure: padding and overlong lines are refused before tokenizing -----------------
+BIG_LIMIT = 8 * 1024 * 1024
+TRIANGLE = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+
+
+@pytest.fixture(scope="module")
+def big_client(tmp_path_factory):
+    settings = make_settings(tmp_path_factory.mktemp("big"), max_upload_bytes=BIG_LIMIT)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c
+
+
+PADDED = [
+    ("a triangle then newlines", TRIANGLE + b"\n" * (4 * 1024 * 1024)),
+    ("newlines then a sphere", b"\n" * (2 * 1024 * 1024) + sphere_obj(1)),
+    ("blank lines of spaces", sphere_obj(1) + b"   \r\n\t\n" * 300_000),
+    ("comment lines", sphere_obj(1) + b"#\n" * 1_000_000),
+    ("one long comment", sphere_obj(1) + b"# " + b"x" * (3 * 1024 * 1024) + b"\n"),
+    ("a vertex line of a million tokens", b"v " + b"0 " * 1_000_000 + b"\n" + TRIANGLE),
+    ("a face line of 100k corners", sphere_obj(1) + b"f " + b"1 2 3 " * 30_000 + b"\n"),
+    ("OFF padded with newlines", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n" + b"\n" * 200_000),
+]
+
+
+@pytest.mark.parametrize(("name", "data"), PADDED, ids=[case[0] for case in PADDED])
+def test_padded_and_overlong_text_is_refused_as_bad_line_structure(big_client, name, data):
+    before = big_client.get("/v1/meshes").json()["total"]
+    body = problem(upload(big_client, data), 422, "bad_line_structure")
+    assert body["detail"]
+    problem(_search(big_client, data), 422, "bad_line_structure")
+    assert big_client.get("/v1/meshes").json()["total"] == before
+
+
+def test_ordinary_comments_and_blank_lines_are_accepted(big_client):
+    data = b"# exported\n\n" + sphere_obj(1).replace(b"\nf ", b"\n\n# face\nf ", 5)
+    r = upload(big_client, data, collection="commented")
+    assert r.status_code == 202, r.text
+
+
+def test_padding_is_refused_in_bounded_time():
+    """The check is byte-level: 30 MiB of newlines are refused in well under a second of CPU
+    (the tokenizer took 9 s and a gigabyte for them)."""
+    from service.loader import MeshLoadError, parse_mesh
+
+    data = TRIANGLE + b"\n" * (30 * 1024 * 1024)
+    start = time.process_time()
+    with pytest.raises(MeshLoadError) as info:
+        parse_mesh(data)
+    assert info.value.code == "bad_line_structure"
+    assert time.process_time() - start < 1.5
+
+
+# -- what the computation needs is checked at upload ---------------------------------------------
+SMALL = [
+    ("a single triangle", TRIANGLE, "3 free nodes"),
+    ("a tetrahedron", _tetra("obj"), "4 free nodes"),
+    ("two tetrahedra", mesh_to_bytes(
+        np.vstack([np.eye(3, k=0).tolist() + [[0, 0, 0]], np.eye(3).tolist() + [[0, 0, 0]]])
+        + np.repeat([[0, 0, 0], [5, 0, 0]], 4, axis=0),
+        [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [4, 6, 5], [4, 5, 7], [4, 7, 6], [5, 6, 7]],
+        "obj"), "2 components"),
+]
+
+
+@pytest.mark.parametrize(("name", "data", "says"), SMALL, ids=[case[0] for case in SMALL])
+def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(client, name, data,
+                                                                          says):
+    before = client.get("/v1/meshes").json()["total"]
+    body = problem(upload(client, data), 422, "too_few_nodes")
+    assert says in body["detail"] and "k=20" in body["detail"]
+    assert client.get("/v1/meshes").json()["total"] == before  # no job queued to fail later
+
+
+def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):
+    from service.compute import load_config
+
+    config = load_config(None)
+    dirichlet = type(config)(**{**config.__dict__, "boundary": "dirichlet"})
+    settings = make_settings(tmp_path, descriptor_config=dirichlet.to_json())
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        body = problem(upload(c, sphere_obj(1)), 422, "too_few_nodes")
+        assert "Dirichlet" in body["detail"]
+
+
+def test_free_nodes_follow_the_element_order_and_the_boundary():
+    from service.feasibility import free_nodes
+    from service.loader import parse_mesh
+
+    disk = parse_mesh(mesh_to_bytes(*shapes.sphere(1), "obj")).mesh
+    assert free_nodes(disk, 1, "neumann") == disk.n_vertices == 42
+    assert free_nodes(disk, 2, "neumann") == 42 + disk.n_edges
+    quad = parse_mesh(b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv .5 .5 0\n"
+                      b"f 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n").mesh
+    assert free_nodes(quad, 1, "dirichlet") == 1  # only the centre is free
+    assert free_nodes(quad, 2, "dirichlet") == 1 + 4  # and the four inner edges
+
+
+# -- one rule per field ------------------------------------------------------------------------------
+def test_two_file_parts_are_refused(client):
+    files = [("file", ("a.obj", sphere_obj(1))), ("file", ("b.obj", _sphere("obj")))]
+    for route in ("/v1/meshes", "/v1/search"):
+        body = problem(client.post(route, files=files, data={"kind": "shapedna"}), 422,
+                       "invalid_request")
+        assert body["errors"][0]["loc"] == ["body", "file"]
+
+
+def test_an_empty_collection_is_refused_by_every_route(client):
+    problem(client.get("/v1/meshes", params={"collection": ""}), 422, "invalid_request")
+    for route in ("/v1/meshes", "/v1/search"):
+        r = client.post(route, files={"file": ("m.obj", sphere_obj(1))},
+                        data={"collection": "", "kind": "shapedna"})
+        body = problem(r, 422, "invalid_request")
+        assert body["errors"][0]["loc"] == ["body", "collection"]
+
+
+def test_a_file_name_with_control_characters_is_refused_for_them(client):
+    body = problem(upload(client, sphere_obj(1), "bad\x1b[31mname.obj"), 422,
+                   "invalid_request")
+    assert "U+001B at position 3" in body["detail"] and "control" in body["detail"]
+    assert "at most" not in body["detail"]
+
+
+# -- upload slots --------------------------------------------------------------------------------
+def test_uploads_past_the_parsing_slots_are_429_with_retry_after(tmp_path):
+    settings = make_settings(tmp_path, upload_slots=1, upload_queue_seconds=0.2)
+    app = create_app(settings)
+    held, release = threading.Event(), threading.Event()
+
+    def occupy() -> None:
+        with app.state.upload_slots.hold():
+            held.set()
+            release.wait(30)
+
+    with TestClient(app, raise_server_exceptions=False) as c:
+        holder = threading.Thread(target=occupy)
+        holder.start()
+        try:
+            assert held.wait(10)
+            r = upload(c, sphere_obj(1))
+            problem(r, 429, "too_many_uploads")
+            assert int(r.headers["retry-after"]) >= 1
+        finally:
+            release.set()
+            holder.join(10)
+        assert upload(c, sphere_obj(1)).status_code == 202  # the slot is free again
+
+
+# -- authentication from the head ----------------------------------------------------------------
+def test_an_unauthenticated_upload_is_refused_before_its_body_is_read(tmp_path):
+    app = create_app(make_settings(tmp_path, api_key=API_KEY))
+    read = 0
+
+    async def body():
+        nonlocal read
+        for _ in range(31):
+            read += 1
+            yield b"x" * (1024 * 1024)
+
+    async def post(headers: dict) -> httpx.Response:
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+            return await c.post("/v1/meshes", content=body(), headers={
+                "content-type": f"multipart/form-data; boundary={BOUNDARY}",
+                "content-length": str(31 * 1024 * 1024), **headers})
+
+    for headers in ({}, {"Authorization": "Bearer wrong-key-0123456789"}):
+        read = 0
+        r = asyncio.run(post(headers))
+        problem(r, 401, "unauthorized")
+        assert r.headers["connection"] == "close"
+        assert read <= 1  # the transport may pull one chunk; the app reads none
+    # unknown routes and methods stay 404 / 405 without a key
+    with TestClient(app, raise_server_exceptions=False) as c:
+        problem(c.post("/v2/meshes"), 404, "not_found")
+        problem(c.put("/v1/meshes"), 405, "method_not_allowed")
+
+
+def test_an_early_413_closes_the_connection(client):
+    r = client.post("/v1/meshes", files={"file": ("big.obj", _oversized_obj())})
+    problem(r, 413, "too_large")
+    assert r.headers["connection"] == "close"
+
+
+# -- health that tells the truth -------------------------------------------------------------------
+def test_health_reports_workers_queue_and_goes_503_while_the_database_is_locked(tmp_path):
+    import sqlite3
+
+    settings = make_settings(tmp_path)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        assert upload(c, sphere_obj(1)).status_code == 202
+        body = c.get("/healthz").json()
+        assert body["status"] == "ok" and body["database_writable"] is True
+        assert (body["queued"], body["running"], body["workers_expected"]) == (1, 0, 0)
+        blocker = sqlite3.connect(tmp_path / "api.db", isolation_level=None)
+        blocker.execute("BEGIN EXCLUSIVE")  # another writer holds the database
+        try:
+            start = time.monotonic()
+            problem(c.get("/healthz"), 503, "unavailable")
+            assert time.monotonic() - start < 5
+        finally:
+            blocker.execute("ROLLBACK")
+            blocker.close()
+        assert c.get("/healthz").status_code == 200
+
+
+# -- against a real server -----------------------------------------------------------------------
+# ``phasedna serve`` in a subprocess (uvicorn on a loopback port, a real SQLite file): what a
+# hostile client does to the process, its connections and its memory.
+MIB = 1024 * 1024
+HEAD_TIMEOUT = 1.0  # PHASEDNA_HEADER_TIMEOUT_SECONDS of the live servers
+
+
+def _live_env(**extra: str) -> dict[str, str]:
+    return {"PHASEDNA_HEADER_TIMEOUT_SECONDS": str(HEAD_TIMEOUT),
+            "PHASEDNA_KEEP_ALIVE_SECONDS": "2", "OPENBLAS_NUM_THREADS": "1", **extra}
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("live")
+    with running_server(f"sqlite:///{tmp / 'live.db'}", tmp, workers=0, env=_live_env(),
+                        name="live") as server:
+        server.db_path = tmp / "live.db"
+        yield server
+
+
+def _raw(server, head: bytes) -> socket.socket:
+    sock = socket.create_connection(("127.0.0.1", server.port), timeout=10)
+    sock.sendall(head)
+    return sock
+
+
+def _read_response(sock: socket.socket) -> bytes:
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(65536)
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _closed_by_server(sock: socket.socket, within: float) -> bool:
+    """True when the server closes the connection within ``within`` seconds, whatever the
+    client still sends."""
+    sock.settimeout(within)
+    try:
+        while True:
+            if not sock.recv(65536):
+                return True
+    except (ConnectionResetError, BrokenPipeError):
+        return True
+    except TimeoutError:
+        return False
+
+
+def _head(method: str, path: str, length: int, **headers: str) -> bytes:
+    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1",
+             f"Content-Type: multipart/form-data; boundary={BOUNDARY}",
+             f"Content-Length: {length}", *(f"{k}: {v}" for k, v in headers.items())]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode()
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident bytes of process ``pid`` and all its descendants (from /proc)."""
+    parents: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    tree, frontier = {pid}, [pid]
+    while frontier:
+        parent = frontier.pop()
+        children = [p for p, pp in parents.items() if pp == parent and p not in tree]
+        tree.update(children)
+        frontier.extend(children)
+    total = 0
+    for p in tree:
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+        except OSError:
+            continue
+        rss = re.search(r"VmRSS:\s+(\d+) kB", status)
+        total += int(rss.group(1)) * 1024 if rss else 0
+    return total
+
+
+@pytest.mark.slow
+def test_unfinished_request_heads_are_closed_after_the_header_timeout(live):
+    socks = [_raw(live, b"POST /v1/meshes HTTP/1.1\r\nHost: x\r\nX-Slow: ") for _ in range(300)]
+    try:
+        time.sleep(HEAD_TIMEOUT + 2.0)
+        closed = sum(_closed_by_server(s, 0.5) for s in socks)
+        assert closed == len(socks)
+    finally:
+        for s in socks:
+            s.close()
+    # a trickling head is closed too: a byte now and then does not keep it open
+    trickle = _raw(live, b"GET /healthz HTTP/1.1\r\n")
+    for _ in range(int(HEAD_TIMEOUT / 0.25) + 8):
+        try:
+            trickle.sendall(b"X")
+        except OSError:
+            break
+        time.sleep(0.25)
+    assert _closed_by_server(trickle, 1.0)
+    trickle.close()
+    assert httpx.get(live.base_url + "/healthz", timeout=10).status_code == 200
+
+
+@pytest.mark.slow
+def test_a_413_by_content_length_closes_the_connection(live):
+    sock = _raw(live, _head("POST", "/v1/meshes", 200 * MIB))
+    response = _read_response(sock)
+    assert response.startswith(b"HTTP/1.1 413") and b"connection: close" in response.lower()
+    sent = 0
+    with contextlib.suppress(OSError):
+        for _ in range(200):
+            sock.sendall(b"x" * MIB)
+            sent += MIB
+    assert _closed_by_server(sock, 5.0)
+    assert sent < 200 * MIB
+    sock.close()
+
+
+@pytest.mark.slow
+def test_an_unauthenticated_upload_is_answered_401_from_the_head(tmp_path):
+    db = f"sqlite:///{tmp_path / 'keyed.db'}"
+    with running_server(db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY),
+                        name="keyed") as server:
+        sock = _raw(server, _head("POST", "/v1/meshes", 31 * MIB))  # no body byte sent
+        response = _read_response(sock)
+        assert response.startswith(b"HTTP/1.1 401"), response
+        assert b"connection: close" in response.lower()
+        assert _closed_by_server(sock, 5.0)
+        sock.close()
+
+
+@pytest.mark.slow
+def test_four_concurrent_hostile_30_mib_uploads_stay_under_400_mb(live):
+    payloads = [TRIANGLE + b"\n" * (30 * MIB),
+                sphere_obj(1) + b"#\n" * (15 * MIB),
+                b"v " + b"0 " * (15 * MIB) + b"\n" + TRIANGLE,
+                b"\n" * (30 * MIB) + sphere_obj(1)]
+    peak, done = _tree_rss(live.process.pid), threading.Event()
+    baseline = peak
+
+    def sample() -> None:
+        nonlocal peak
+        while not done.is_set():
+            peak = max(peak, _tree_rss(live.process.pid))
+            time.sleep(0.02)
+
+    def post(data: bytes) -> httpx.Response:
+        with httpx.Client(base_url=live.base_url, timeout=120) as c:
+            return c.post("/v1/meshes", files={"file": ("hostile.obj", data)})
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            responses = list(pool.map(post, payloads))
+    finally:
+        done.set()
+        sampler.join()
+    for r in responses:
+        problem(r, 422, "bad_line_structure")
+    print(f"server tree RSS: baseline {baseline / MIB:.0f} MiB, peak {peak / MIB:.0f} MiB")
+    assert peak < 400 * 1e6, f"peak {peak / MIB:.0f} MiB (baseline {baseline / MIB:.0f} MiB)"
+
+
+def _chattr(flag: str, *paths: Path) -> bool:
+    existing = [str(p) for p in paths if p.exists()]
+    run = subprocess.run(["chattr", flag, *existing], capture_output=True)
+    return run.returncode == 0
+
+
+@pytest.mark.slow
+def test_an_unwritable_database_is_503_unavailable_and_health_tells(live):
+    """The database file made unwritable under a running server (immutable: even root cannot
+    write it): uploads are 503 ``unavailable`` on a connection that stays usable, /healthz goes
+    503 within seconds, and both recover when the file is writable again."""
+    if shutil.which("chattr") is None:
+        pytest.skip("chattr is not available")
+    files = (live.db_path, live.db_path.with_name(live.db_path.name + "-wal"))
+    with httpx.Client(base_url=live.base_url, timeout=60) as c:
+        assert upload(c, sphere_obj(1), collection="before").status_code == 202
+        if not _chattr("+i", *files):
+            pytest.skip("the file system does not support immutable files")
+        try:
+            start = time.monotonic()
+            wait_for(lambda: c.get("/healthz").status_code == 503, 10, what="/healthz 503")
+            assert time.monotonic() - start < 10
+            problem(c.get("/healthz"), 503, "unavailable")
+            r = upload(c, sphere_obj(2), collection="during")
+            body = problem(r, 503, "unavailable")
+            assert "database" in body["detail"]
+            assert c.get("/v1/config").status_code == 200  # the same keep-alive connection
+        finally:
+            _chattr("-i", *files)
+        wait_for(lambda: c.get("/healthz").status_code == 200, 10, what="/healthz 200")
+        assert upload(c, sphere_obj(2), collection="after").status_code == 202
+
+
+def test_a_database_that_cannot_be_opened_at_start_up_is_one_line(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    run = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--workers", "0",
+                          "--db", f"sqlite:///{blocker}/db.sqlite", "--port", "1"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode != 0
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
+    assert "cannot open the database" in lines[0] and str(blocker) in lines[0]
