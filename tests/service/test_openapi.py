@@ -101,12 +101,17 @@ _APP = create_app(make_settings(Path(_DB_DIR.name), api_key=API_KEY))
 # The schema cannot say which bytes are a valid mesh, so for the two routes that take a mesh file a
 # schema-valid request may also be refused as not a mesh (415), too large (413) or invalid (422).
 _MESH_ROUTES_ACCEPT = ["2xx", "401", "404", "409", "413", "415", "422"]
+# Likewise the picture routes: how many phases a stored mesh takes (one per generator), and
+# whether it has isolated zeros or characteristic cycles at all (not for a solid), is a property
+# of the mesh that no schema can state, so a schema-valid request may be refused with 422 there.
+MESH_DEPENDENT_OPERATIONS = ("uploadMesh", "searchByMesh", "getEigenfunction",
+                             "getEigenfunctionPlot", "getZeros", "getNodal")
 _CONFIG = schemathesis.Config.from_dict({
     "generation": {"max-examples": 15},
     "operations": [
         {"include-operation-id": op_id,
          "checks": {"positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}}}
-        for op_id in ("uploadMesh", "searchByMesh")
+        for op_id in MESH_DEPENDENT_OPERATIONS
     ],
 })
 schema = schemathesis.openapi.from_path(SPEC_PATH, config=_CONFIG)

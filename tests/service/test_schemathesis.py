@@ -21,6 +21,11 @@ from tests.service.api_support import API_KEY, REPO, make_settings, obj_bytes
 SPEC_PATH = REPO / "openapi.yaml"
 # A schema-valid request may carry bytes that are no mesh: the mesh routes may refuse it.
 _MESH_ROUTES_ACCEPT = ["2xx", "401", "404", "409", "413", "415", "422"]
+# Likewise the picture routes: how many phases a stored mesh takes (one per generator), and
+# whether it has isolated zeros or characteristic cycles at all (not for a solid), is a property
+# of the mesh that no schema can state, so a schema-valid request may be refused with 422 there.
+MESH_DEPENDENT_OPERATIONS = ("uploadMesh", "searchByMesh", "getEigenfunction",
+                             "getEigenfunctionPlot", "getZeros", "getNodal")
 
 
 def _config(**generation: Any) -> Any:
@@ -29,7 +34,7 @@ def _config(**generation: Any) -> Any:
         "operations": [
             {"include-operation-id": op_id,
              "checks": {"positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}}}
-            for op_id in ("uploadMesh", "searchByMesh")
+            for op_id in MESH_DEPENDENT_OPERATIONS
         ],
     })
 
