@@ -8,12 +8,15 @@ Run programmatically by :func:`service.db.upgrade_database` (which passes its en
 from __future__ import annotations
 
 from alembic import context
-from sqlalchemy import Engine
+from sqlalchemy import Engine, text
 
 from service.db import is_sqlite, make_engine, write_engine
 from service.models import Base
 
 target_metadata = Base.metadata
+
+#: Key of the PostgreSQL advisory lock that serialises concurrent upgrades of one database.
+MIGRATION_LOCK_KEY = 0x70686173  # "phas"
 
 
 def _engine() -> Engine:
@@ -47,8 +50,9 @@ def run_migrations_offline() -> None:
 
 def run_migrations_online() -> None:
     engine = _engine()
-    # One write transaction for the whole upgrade: on SQLite a second process running the
-    # upgrade at the same time waits for the lock, then sees the new revision and does nothing.
+    # One write transaction for the whole upgrade: a second process running the upgrade at the
+    # same time waits for the lock (SQLite's write lock, PostgreSQL's advisory lock), then sees
+    # the new revision and does nothing.
     with write_engine(engine).connect() as connection:
         context.configure(
             connection=connection,
@@ -60,6 +64,11 @@ def run_migrations_online() -> None:
             transactional_ddl=True,
         )
         with context.begin_transaction():
+            if connection.dialect.name == "postgresql":
+                # PostgreSQL has no database-wide write lock: a transaction-scoped advisory lock
+                # makes a second upgrader wait, then find the new revision and do nothing.
+                connection.execute(text("SELECT pg_advisory_xact_lock(:k)"),
+                                   {"k": MIGRATION_LOCK_KEY})
             context.run_migrations()
 
 

@@ -1,4 +1,5 @@
-"""Storage on real SQLite files: migrations, pragmas, dedup, listing, cascading deletes, settings."""
+"""Storage on real databases (an SQLite file and a PostgreSQL server, through ``db_url``):
+migrations, pragmas, dedup, listing, cascading deletes, settings."""
 
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ TABLES = {
 
 
 @pytest.fixture
-def st(tmp_path: Path) -> Storage:
-    s = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'store.db'}"))
+def st(db_url: str) -> Storage:
+    s = Storage(Settings(database_url=db_url))
     yield s
     s.close()
 
@@ -46,8 +47,15 @@ def _count(st: Storage, model: type, *where: object) -> int:
 
 
 # -- migrations and engine -----------------------------------------------------------------------
-def test_upgrade_head_on_empty_db_creates_all_tables(tmp_path: Path) -> None:
-    engine = make_engine(f"sqlite:///{tmp_path / 'sub' / 'fresh.db'}")  # folder created too
+def test_sqlite_file_folder_is_created(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'sub' / 'fresh.db'}")
+    upgrade_database(engine)
+    assert (tmp_path / "sub" / "fresh.db").is_file()
+    engine.dispose()
+
+
+def test_upgrade_head_on_empty_db_creates_all_tables(db_url: str) -> None:
+    engine = make_engine(db_url)
     assert current_revision(engine) is None
     upgrade_database(engine)
     head = ScriptDirectory.from_config(alembic_config()).get_current_head()
@@ -58,34 +66,33 @@ def test_upgrade_head_on_empty_db_creates_all_tables(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def _upgrade_after(db: str, barrier: object) -> None:
-    engine = make_engine(f"sqlite:///{db}")
+def _upgrade_after(db_url: str, barrier: object) -> None:
+    engine = make_engine(db_url)
     barrier.wait()  # type: ignore[attr-defined]
     upgrade_database(engine)
     engine.dispose()
 
 
-def test_concurrent_upgrades_of_an_empty_db(tmp_path: Path) -> None:
+def test_concurrent_upgrades_of_an_empty_db(db_url: str) -> None:
     import multiprocessing as mp
 
-    db = tmp_path / "race.db"
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(3)
-    procs = [ctx.Process(target=_upgrade_after, args=(str(db), barrier)) for _ in range(3)]
+    procs = [ctx.Process(target=_upgrade_after, args=(db_url, barrier)) for _ in range(3)]
     for p in procs:
         p.start()
     for p in procs:
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0, 0]
-    engine = make_engine(f"sqlite:///{db}")
+    engine = make_engine(db_url)
     assert set(inspect(engine).get_table_names()) == TABLES
     with engine.connect() as conn:
         assert conn.exec_driver_sql("SELECT count(*) FROM alembic_version").scalar() == 1
     engine.dispose()
 
 
-def test_models_match_the_migrations(tmp_path: Path) -> None:
-    engine = make_engine(f"sqlite:///{tmp_path / 'cmp.db'}")
+def test_models_match_the_migrations(db_url: str) -> None:
+    engine = make_engine(db_url)
     upgrade_database(engine)
     with engine.connect() as conn:
         ctx = MigrationContext.configure(conn, opts={"compare_type": True})
@@ -93,9 +100,9 @@ def test_models_match_the_migrations(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def test_constraint_and_index_names_match_the_models(tmp_path: Path) -> None:
+def test_constraint_and_index_names_match_the_models(db_url: str) -> None:
     # compare_metadata ignores constraint names; batch migrations on SQLite need them right
-    engine = make_engine(f"sqlite:///{tmp_path / 'names.db'}")
+    engine = make_engine(db_url)
     upgrade_database(engine)
     insp = inspect(engine)
     for table in Base.metadata.sorted_tables:
@@ -109,7 +116,9 @@ def test_constraint_and_index_names_match_the_models(tmp_path: Path) -> None:
         assert {c["name"] for c in insp.get_check_constraints(t)} == {
             c.name for c in table.constraints if c.__class__.__name__ == "CheckConstraint"
         }
-        assert {i["name"] for i in insp.get_indexes(t)} == {i.name for i in table.indexes}
+        # PostgreSQL also lists the unique index behind each unique constraint
+        indexes = {i["name"] for i in insp.get_indexes(t) if "duplicates_constraint" not in i}
+        assert indexes == {i.name for i in table.indexes}
         assert insp.get_pk_constraint(t)["name"] == table.primary_key.name
     engine.dispose()
 
@@ -124,10 +133,10 @@ def test_migrations_run_from_any_working_directory(
     engine.dispose()
 
 
-def test_downgrade_to_base_and_back(tmp_path: Path) -> None:
+def test_downgrade_to_base_and_back(db_url: str) -> None:
     from alembic import command
 
-    engine = make_engine(f"sqlite:///{tmp_path / 'down.db'}")
+    engine = make_engine(db_url)
     upgrade_database(engine)
     command.downgrade(alembic_config(engine), "base")
     assert set(inspect(engine).get_table_names()) == {"alembic_version"}
@@ -136,11 +145,13 @@ def test_downgrade_to_base_and_back(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def test_sqlite_pragmas(st: Storage) -> None:
+def test_sqlite_pragmas(tmp_path: Path) -> None:
+    st = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'pragmas.db'}"))
     with st.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 10_000
+    st.close()
 
 
 def test_in_memory_database_works_for_one_process() -> None:
@@ -277,8 +288,8 @@ def test_requeue_missing(st: Storage) -> None:
     assert st.job_counts() == {"queued": 1, "running": 0, "done": 1, "failed": 1}
 
 
-def test_records_survive_reopening(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'reopen.db'}"
+def test_records_survive_reopening(db_url: str) -> None:
+    url = db_url
     with Storage(Settings(database_url=url)) as first:
         rec, job_id, _ = first.add_mesh(b"keep", "ply", name="k", topology=TOPO)
     with Storage(Settings(database_url=url)) as second:
