@@ -278,6 +278,9 @@ def claim_next(
                     .where(_claimable(now), Job.attempts < max_attempts)
                     .order_by(Job.created_at, Job.id)
                     .limit(1)
+                    # PostgreSQL: claimers skip the rows others are claiming (SQLite, which
+                    # serialises writers anyway, renders no locking clause)
+                    .with_for_update(skip_locked=True)
                 ).first()
                 if cand is None:
                     return None

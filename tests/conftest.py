@@ -11,6 +11,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -56,20 +58,26 @@ class PostgresAdmin:
 
 
 @pytest.fixture(scope="session")
-def postgres(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PostgresAdmin]:
-    """The session's PostgreSQL server (started on first use, stopped and deleted at the end)."""
+def postgres() -> Iterator[PostgresAdmin]:
+    """The session's PostgreSQL server (started on first use, stopped and deleted at the end).
+
+    Its data folder is a private temporary folder, not under pytest's base temp folder: pytest
+    prunes old base folders when other sessions start, which would pull the data folder from
+    under the running server.
+    """
     external = os.environ.get("PHASEDNA_TEST_POSTGRES_URL")
     if external:
         yield PostgresAdmin(external)
         return
     import pgserver
 
-    server = pgserver.get_server(tmp_path_factory.mktemp("postgres") / "data",
-                                 cleanup_mode="delete")
+    folder = Path(tempfile.mkdtemp(prefix="phasedna-pg-"))
+    server = pgserver.get_server(folder / "data", cleanup_mode="delete")
     try:
         yield PostgresAdmin(server.get_uri("postgres"), server)
     finally:
         server.cleanup()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture(params=BACKENDS)

@@ -1,4 +1,4 @@
-"""HTTP API against the real app and a real SQLite file; jobs are computed by a real worker
+"""HTTP API against the real app and a real database (SQLite and PostgreSQL, through ``db_url``); jobs are computed by a real worker
 (``run_worker(once=True)``, which uses a real computing process)."""
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
 @pytest.fixture()
-def settings(tmp_path):
-    return make_settings(tmp_path, test_hooks=True)
+def settings(tmp_path, db_url):
+    return make_settings(tmp_path, database_url=db_url, test_hooks=True)
 
 
 @pytest.fixture()

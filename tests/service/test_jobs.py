@@ -1,4 +1,4 @@
-"""Job queue on a real SQLite file: leases, compare-and-set claims, retries, idempotent writes.
+"""Job queue on real databases (SQLite and PostgreSQL, through ``db_url``): leases, compare-and-set claims, retries, idempotent writes.
 
 These drive :mod:`service.jobs` directly (no worker processes; see test_worker.py for those).
 """
@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,8 +22,8 @@ from .records import TOPO
 
 
 @pytest.fixture
-def st(tmp_path: Path) -> Storage:
-    s = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'jobs.db'}", max_attempts=3))
+def st(db_url: str) -> Storage:
+    s = Storage(Settings(database_url=db_url, max_attempts=3))
     yield s
     s.close()
 
