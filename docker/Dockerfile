@@ -1,4 +1,5 @@
-# phasedna HTTP service: API + descriptor workers on SQLite at /data.
+# phasedna HTTP service: API + descriptor workers on SQLite at /data (or on PostgreSQL, see
+# compose.yaml's postgres profile).
 # Build from the repository root:  docker build -f docker/Dockerfile -t phasedna .
 # or with compose:                  docker compose -f docker/compose.yaml up --build
 FROM python:3.11-slim
@@ -17,7 +18,9 @@ COPY pyproject.toml README.md ./
 COPY solver ./solver
 COPY service ./service
 # The Makefile's non-development install, without -e (the image keeps no checkout to edit).
-RUN python -m pip install --quiet .
+# EXTRAS names optional dependency groups, e.g. --build-arg EXTRAS=postgres for PostgreSQL.
+ARG EXTRAS=""
+RUN python -m pip install --quiet ".${EXTRAS:+[$EXTRAS]}"
 
 USER phasedna
 ENV PHASEDNA_DATABASE_URL=sqlite:////data/phasedna.db \

@@ -54,15 +54,35 @@ def _makefile_install() -> str:
     raise AssertionError("the Makefile's $(VENV)/.installed target has no pip install line")
 
 
+def _expand_extras(command: str, extras: str) -> str:
+    """The RUN line's words as /bin/sh expands them with the build argument EXTRAS=``extras``."""
+    import subprocess
+
+    words = shlex.split(command)
+    script = " ".join('"' + w + '"' for w in words)
+    out = subprocess.run(["sh", "-c", f"printf '%s\\n' {script}"], env={"EXTRAS": extras},
+                         check=True, capture_output=True, text=True).stdout
+    return shlex.join(out.splitlines())
+
+
 def test_image_installs_the_package_like_the_makefile(dockerfile):
     runs = [args for word, args in dockerfile if word == "RUN" and "pip install" in args]
     assert len(runs) == 1
-    docker_args = _pip_install_args(runs[0])
+    args = dict(a.partition("=")[::2] for w, a in dockerfile if w == "ARG")
+    assert args["EXTRAS"] == '""'  # no extras unless asked for
+    docker_args = _pip_install_args(_expand_extras(runs[0], ""))
     make_args = [a for a in _pip_install_args(_makefile_install()) if a not in ("-e", "--editable")]
     # the same target and options; the image installs it non-editable (no checkout to edit)
     assert docker_args == make_args
     assert "." in docker_args and not any("[" in a for a in docker_args)  # no extras
     assert runs[0].startswith("python -m pip install")
+    # the PostgreSQL image adds the postgres extra, which pyproject.toml declares
+    assert _pip_install_args(_expand_extras(runs[0], "postgres"))[-1] == ".[postgres]"
+    import tomllib
+
+    extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    assert any(d.startswith("psycopg") for d in extras["postgres"])
 
 
 def test_image_base_user_and_command(dockerfile):
@@ -98,7 +118,8 @@ def test_healthcheck_hits_a_route_of_the_app(dockerfile):
 
 
 def test_compose_builds_the_image_with_a_named_volume(compose):
-    (name, service), = compose["services"].items()
+    service = compose["services"]["phasedna"]
+    assert "profiles" not in service  # the default `up` runs it
     build = service["build"]
     assert (DOCKER / build["context"] / build["dockerfile"]).resolve() == DOCKER / "Dockerfile"
     volume, _, target = service["volumes"][0].partition(":")
@@ -111,3 +132,23 @@ def test_compose_builds_the_image_with_a_named_volume(compose):
         "sqlite:////data/phasedna.db", "0.0.0.0", 8000, 2)
     port = service["ports"][0].rsplit(":", 1)[1]
     assert int(port) == s.port
+
+
+def test_compose_postgres_profile_runs_phasedna_on_the_official_image(compose):
+    services = compose["services"]
+    db, app = services["postgres"], services["phasedna-pg"]
+    assert db["profiles"] == app["profiles"] == ["postgres"]
+    assert db["image"].split(":")[0] == "postgres"  # the official image
+    assert db["volumes"][0].partition(":")[0] in compose["volumes"]
+    assert app["build"]["args"]["EXTRAS"] == "postgres"
+    assert app["depends_on"]["postgres"]["condition"] == "service_healthy"
+    env = app["environment"]
+    s = Settings(**{k.removeprefix("PHASEDNA_").lower(): v for k, v in env.items()})
+    from sqlalchemy.engine import make_url
+
+    url = make_url(s.database_url)
+    assert (url.drivername, url.host, url.port) == ("postgresql+psycopg", "postgres", 5432)
+    assert (url.username, url.password, url.database) == (
+        db["environment"]["POSTGRES_USER"], db["environment"]["POSTGRES_PASSWORD"],
+        db["environment"]["POSTGRES_DB"])
+    assert app["ports"][0].rsplit(":", 1)[1] == str(s.port)

@@ -1,5 +1,5 @@
 """End to end against real ``phasedna serve`` processes (uvicorn on a free loopback port, real
-worker processes, a real SQLite file): retrieval of shape variants, restarts, concurrency."""
+worker processes, a real database: an SQLite file and a PostgreSQL server): retrieval of shape variants, restarts, concurrency."""
 
 from __future__ import annotations
 
@@ -53,8 +53,8 @@ def _neighbors(client: httpx.Client, mesh_id: str, kind: str) -> list[dict]:
     return r.json()["neighbors"]
 
 
-def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path):
-    db = f"sqlite:///{tmp_path / 'e2e.db'}"
+def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path, db_url):
+    db = db_url
     env = {"PHASEDNA_MAX_UPLOAD_BYTES": str(UPLOAD_LIMIT)}
     pairs = _shape_pairs()
     ids: dict[str, str] = {}
@@ -127,8 +127,8 @@ def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path):
         assert (topo["genus"], topo["euler_characteristic"], topo["n_boundaries"]) == (2, -2, 0)
 
 
-def test_twenty_concurrent_uploads_are_all_accepted_and_computed(tmp_path):
-    db = f"sqlite:///{tmp_path / 'concurrent.db'}"
+def test_twenty_concurrent_uploads_are_all_accepted_and_computed(tmp_path, db_url):
+    db = db_url
     meshes = [torus_obj(R=1.0, r=0.4, nu=12 + i, nv=8) for i in range(20)]
     barrier = threading.Barrier(20)
     with running_server(db, tmp_path, workers=2, name="concurrent") as server, \

@@ -1,4 +1,5 @@
-"""Worker processes on a real SQLite file: results, retries, crashes, killed workers, concurrency.
+"""Worker processes on a real SQLite file (and, for the killed-worker and restart cases, on
+PostgreSQL too): results, retries, crashes, killed workers, concurrency.
 
 Meshes carry ``# phasedna-test-hook:`` comment lines (honoured only with ``test_hooks=True``)
 to make the computing process sleep, raise or crash. Descriptors use a small configuration so a
@@ -32,9 +33,10 @@ from solver.shapes import torus
 FAST_CONFIG = compute.DescriptorConfig(k=6, steps=2, generators=1).to_json()
 
 
-def settings_for(db: Path, **kw: object) -> Settings:
+def settings_for(db: Path | str, **kw: object) -> Settings:
+    """Worker settings on the SQLite file ``db``, or on the database URL ``db``."""
     base: dict[str, object] = {
-        "database_url": f"sqlite:///{db}",
+        "database_url": db if isinstance(db, str) else f"sqlite:///{db}",
         "test_hooks": True,
         "poll_seconds": 0.05,
         "lease_seconds": 5.0,
@@ -172,8 +174,8 @@ def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
             assert job_of(st, g).status == "done"
 
 
-def test_killed_worker_job_is_finished_by_another_after_lease_expiry(tmp_path: Path) -> None:
-    s = settings_for(tmp_path / "w.db", lease_seconds=1.0)
+def test_killed_worker_job_is_finished_by_another_after_lease_expiry(db_url: str) -> None:
+    s = settings_for(db_url, lease_seconds=1.0)
     with Storage(s) as st:
         mesh_id = add_torus(st, 0, ("sleep=3",))
         ctx = mp.get_context("spawn")
@@ -208,8 +210,8 @@ def test_killed_worker_job_is_finished_by_another_after_lease_expiry(tmp_path: P
         assert rows(st, SpectrumRow, mesh_id) == 1
 
 
-def test_pool_restarts_a_dead_worker_and_resumes_queued_work(tmp_path: Path) -> None:
-    s = settings_for(tmp_path / "w.db")
+def test_pool_restarts_a_dead_worker_and_resumes_queued_work(db_url: str) -> None:
+    s = settings_for(db_url)
     with Storage(s) as st:
         queued = [add_torus(st, i) for i in range(2)]  # accepted before any worker runs
     pool = start_workers(s, 1)
