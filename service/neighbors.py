@@ -1,4 +1,5 @@
-"""Exact nearest-neighbour search over stored descriptor vectors.
+"""Exact nearest-neighbour search over stored descriptor vectors (the default backend; an HNSW
+graph with exact re-rank is :mod:`service.approximate`, chosen by :func:`make_neighbor_index`).
 
 One in-memory float32 matrix is kept per (collection, kind, config hash). Before every query the
 cache reads the collection's change counters (one indexed row of ``collection_state``):
@@ -240,6 +241,17 @@ class NeighborIndex:
                 f"{collection!r} have {m.dim}; compute the query with the same configuration"
             )
         return _nearest(m, q, k, exclude)
+
+
+def make_neighbor_index(engine: Engine, config_hash: str, backend: str = "exact") -> NeighborIndex:
+    """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), or ``"hnswlib"`` /
+    ``"faiss"`` (:class:`service.approximate.ApproximateIndex`, an HNSW graph with exact
+    re-rank)."""
+    if backend == "exact":
+        return NeighborIndex(engine, config_hash)
+    from service.approximate import ApproximateIndex
+
+    return ApproximateIndex(engine, config_hash, library=backend)
 
 
 def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> list[Neighbor]:

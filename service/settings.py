@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -65,6 +66,9 @@ class Settings(BaseSettings):
         How often an idle worker looks for new jobs, seconds.
     descriptor_config : str or None
         JSON of a ``DescriptorConfig`` to use instead of the documented default.
+    neighbor_backend : {"exact", "hnswlib", "faiss"}
+        Nearest-neighbour search: exact (default), or an HNSW graph with exact re-rank
+        (``service.approximate``) for collections of 5000 vectors and more.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -89,6 +93,7 @@ class Settings(BaseSettings):
     job_memory_mb: int | None = None
     poll_seconds: float = 0.5
     descriptor_config: str | None = None
+    neighbor_backend: Literal["exact", "hnswlib", "faiss"] = "exact"
     test_hooks: bool = False
 
     @field_validator("database_url")

@@ -51,7 +51,7 @@ from service.models import (
     SpectrumRow,
     utcnow,
 )
-from service.neighbors import Neighbor, NeighborIndex
+from service.neighbors import Neighbor, make_neighbor_index
 from service.settings import Settings
 from service.topology import TOPOLOGY_KEYS, topology_dict
 
@@ -296,7 +296,8 @@ class Storage:
         ensure_config(
             self.engine, self.config_hash, str(self.config.version), self.config.to_json()
         )
-        self.index = NeighborIndex(self.engine, self.config_hash)
+        self.index = make_neighbor_index(self.engine, self.config_hash,
+                                         settings.neighbor_backend)
 
     def close(self) -> None:
         """Release the database connections."""

@@ -1,0 +1,131 @@
+"""Approximate nearest neighbours (HNSW graph + exact re-rank) against exact search, for both graph
+libraries: recall, exact distances, incremental adds, recomputed vectors, deletes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.approximate import ApproximateIndex, HnswParams
+from service.bulk import bulk_add_descriptors
+from service.settings import Settings
+from service.storage import Storage
+
+from .test_neighbors import brute_force
+
+
+def store_vectors(st: Storage, vectors: dict[str, np.ndarray]) -> dict[str, str]:
+    """Finished meshes of collection "c" with these "v" vectors; name -> mesh id."""
+    names = list(vectors)
+    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "v",
+                               np.stack([vectors[n] for n in names]), names)
+    return dict(zip(names, ids, strict=True))
+
+
+def clustered(rng: np.random.Generator, n: int, dim: int = 16,
+              clusters: int = 12) -> dict[str, np.ndarray]:
+    """Vectors around a few centres (as descriptors of perturbed shapes are), not uniform noise."""
+    centres = rng.normal(size=(clusters, dim)) * 3.0
+    return {f"m{i:04d}": (centres[i % clusters] + 0.3 * rng.normal(size=dim)).astype(np.float32)
+            for i in range(n)}
+
+
+@pytest.fixture(params=["hnswlib", "faiss"])
+def st(request: pytest.FixtureRequest) -> Storage:
+    s = Storage(Settings(database_url="sqlite://"))  # in memory: thousands of writes stay quick
+    # every collection through the graph, however small
+    s.index = ApproximateIndex(s.engine, s.config_hash, library=request.param,
+                               params=HnswParams(m=8, ef_construction=64, ef_search=32),
+                               exact_below=0)
+    yield s
+    s.close()
+
+
+def test_recall_and_exact_distances_against_brute_force(st: Storage) -> None:
+    rng = np.random.default_rng(3)
+    vectors = clustered(rng, 400)
+    ids = store_vectors(st, vectors)
+    name_of = {v: k for k, v in ids.items()}
+    hits = 0
+    probes = [f"m{i:04d}" for i in range(0, 400, 20)]
+    for probe in probes:
+        got = st.neighbors(ids[probe], 10, "v")
+        want = brute_force(vectors, vectors[probe], ids, exclude=probe)
+        assert ids[probe] not in {n.id for n in got} and len(got) == 10
+        hits += len({name_of[n.id] for n in got} & {w[0] for w in want[:10]})
+        exact = dict(want)
+        # every distance returned is the exact float64 one, in ascending order
+        np.testing.assert_allclose([n.distance for n in got],
+                                   [exact[name_of[n.id]] for n in got], rtol=1e-12)
+        assert [n.distance for n in got] == sorted(n.distance for n in got)
+    assert hits / (10 * len(probes)) >= 0.95
+    assert st.index.graph_builds == 1  # type: ignore[attr-defined]
+
+
+def test_new_descriptors_are_found_without_rebuilding_the_graph(st: Storage) -> None:
+    rng = np.random.default_rng(5)
+    vectors = clustered(rng, 200)
+    store_vectors(st, vectors)
+    st.search(vectors["m0000"], 5, "v", "c")  # builds the graph
+    builds = st.index.graph_builds  # type: ignore[attr-defined]
+    for round_ in range(3):
+        new = {f"new{round_}": (rng.normal(size=16) * 10).astype(np.float32)}
+        new_ids = store_vectors(st, new)
+        got = st.search(new[f"new{round_}"], 3, "v", "c")
+        assert got[0].id == new_ids[f"new{round_}"] and got[0].distance == 0.0
+    assert st.index.graph_builds == builds  # type: ignore[attr-defined]
+    assert st.index.graph_updates == 3  # type: ignore[attr-defined]
+
+
+def test_recomputed_vectors_answer_with_their_new_value(st: Storage) -> None:
+    from service import jobs
+    from service.db import write_session
+
+    rng = np.random.default_rng(9)
+    vectors = clustered(rng, 150)
+    ids = store_vectors(st, vectors)
+    old = vectors["m0007"]
+    st.search(old, 5, "v", "c")
+    moved = (old + 50.0).astype(np.float32)
+    with write_session(st.engine) as s:
+        jobs.enqueue(s, ids["m0007"], st.config_hash)
+    job = jobs.claim_next(st.engine, "t", 60.0, 3)
+    assert job is not None and jobs.complete_job(st.engine, job, {"v": moved}, {})
+    got = st.search(old, 10, "v", "c")
+    assert ids["m0007"] not in {n.id for n in got}  # the old vector is not answered any more
+    again = st.search(moved, 1, "v", "c")
+    assert again[0].id == ids["m0007"] and again[0].distance == 0.0
+
+
+def test_deleted_meshes_never_come_back(st: Storage) -> None:
+    rng = np.random.default_rng(13)
+    vectors = clustered(rng, 300)
+    ids = store_vectors(st, vectors)
+    st.search(vectors["m0000"], 5, "v", "c")
+    gone = [ids[f"m{i:04d}"] for i in range(0, 300, 7)]
+    for mesh_id in gone:
+        assert st.delete_mesh(mesh_id)
+    remaining = {n: v for n, v in vectors.items() if ids[n] not in gone}
+    for name in list(remaining)[:15] + [f"m{i:04d}" for i in range(0, 300, 35)]:
+        got = st.search(vectors[name], 10, "v", "c")
+        assert not set(gone) & {n.id for n in got}
+        assert len(got) == 10
+        want = [w[0] for w in brute_force(remaining, vectors[name], ids)[:10]]
+        name_of = {v: k for k, v in ids.items()}
+        assert len({name_of[n.id] for n in got} & set(want)) >= 9
+
+
+def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> None:
+    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 's.db'}",
+                          neighbor_backend="hnswlib")) as s:
+        assert isinstance(s.index, ApproximateIndex) and s.index.exact_below > 100
+        rng = np.random.default_rng(2)
+        vectors = clustered(rng, 60)
+        ids = store_vectors(s, vectors)
+        got = s.neighbors(ids["m0001"], 5, "v")
+        want = brute_force(vectors, vectors["m0001"], ids, exclude="m0001")[:5]
+        name_of = {v: k for k, v in ids.items()}
+        assert [name_of[n.id] for n in got] == [w[0] for w in want]
+        assert s.index.graph_builds == 0
