@@ -1,0 +1,193 @@
+"""Nearest-neighbour search at 10^4 .. 10^6 descriptors: exact against HNSW (hnswlib, faiss).
+
+Data, not uniform noise: real meshes of the shared data folder (closed, one component, 500 to
+6000 vertices) are described with the default configuration, each also as ``--variants``
+perturbed copies (vertex noise along random directions, 0.2-1 % of the bounding box, and a rigid
+motion). A collection of N vectors is made of those real descriptors' classes: member = the
+class's base descriptor plus a random combination of its observed perturbation deltas, plus
+small isotropic noise, so the clusters have the shape real perturbations give them. Queries are
+descriptors of held-back perturbed meshes (one more variant of each mesh, never in the
+collection), each also perturbed the same way to give ``--queries`` distinct queries.
+
+Per backend and size: build (exact: the matrix from the database; HNSW: matrix + graph), memory
+(resident growth while building), cold start (a new process-local index answering its first
+query from the database), p50 / p99 latency of one k=10 query, and recall@10 against exact.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/nn_scale.py --sizes 10000 100000 1000000
+
+The collection is bulk-loaded into an SQLite file under ``var/`` (or ``--db URL``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+DATA = REPO.parent / "shared" / "data"
+CACHE = REPO / "var" / "nn_scale_descriptors.npz"
+KIND = "ext_shapedna"
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _describe_one(args: tuple[str, int, int]) -> tuple[str, int, np.ndarray | None]:
+    path, variant, seed = args
+    from service.compute import describe_mesh, load_config
+    from service.loader import parse_mesh
+    from solver import shapes
+    from solver.mesh import SurfaceMesh
+
+    try:
+        mesh = parse_mesh((DATA / path).read_bytes(), filename=path).mesh
+        v = mesh.vertices.copy()
+        if variant > 0:
+            rng = np.random.default_rng(seed)
+            extent = float(np.ptp(v, axis=0).max())
+            v = v + rng.normal(size=v.shape) * extent * rng.uniform(0.002, 0.01)
+            v = shapes.rigid_motion(v, seed=seed)
+        d = describe_mesh(SurfaceMesh(v, mesh.faces), load_config(None))
+        return path, variant, np.asarray(d.vector(KIND), np.float32)
+    except Exception as exc:  # a mesh the solver refuses is left out, and said so
+        print(f"  skipped {path} (variant {variant}): {exc}", flush=True)
+        return path, variant, None
+
+
+def real_descriptors(n_meshes: int, variants: int, jobs: int) -> dict[str, np.ndarray]:
+    """Per mesh path: (variants + 2, dim) descriptors (base, variants, one held-back variant)."""
+    if CACHE.exists():
+        z = np.load(CACHE, allow_pickle=False)
+        got = {k: z[k] for k in z.files}
+        if len(got) >= n_meshes and all(a.shape[0] == variants + 2 for a in got.values()):
+            return dict(list(got.items())[:n_meshes])
+    rows = list(csv.DictReader((DATA / "CATALOG.tsv").open(), delimiter="\t"))
+    chosen = [r["path"] for r in rows if r["is_watertight"] == "1" and r["components"] == "1"
+              and 500 <= int(r["vertices"]) <= 6000][: n_meshes + 8]
+    tasks = [(p, j, 1000 * i + j) for i, p in enumerate(chosen) for j in range(variants + 2)]
+    print(f"describing {len(chosen)} meshes x {variants + 2} ...", flush=True)
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        results = pool.map(_describe_one, tasks)
+    by_path: dict[str, list[np.ndarray | None]] = {}
+    for path, _j, vec in sorted(results, key=lambda t: (t[0], t[1])):
+        by_path.setdefault(path, []).append(vec)
+    out = {p.replace("/", "__"): np.stack(v) for p, v in by_path.items()
+           if all(x is not None for x in v)}  # type: ignore[misc]
+    out = dict(list(out.items())[:n_meshes])
+    CACHE.parent.mkdir(exist_ok=True)
+    np.savez(CACHE, **out)
+    return out
+
+
+def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
+               seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(n, dim) collection and (n_queries, dim) queries around the real descriptors."""
+    rng = np.random.default_rng(seed)
+    classes = list(real.values())
+    base = np.stack([c[0] for c in classes]).astype(np.float64)
+    deltas = [c[1:-1].astype(np.float64) - c[0] for c in classes]
+    held = np.stack([c[-1] for c in classes]).astype(np.float64)
+    scale = np.array([np.linalg.norm(d, axis=1).mean() for d in deltas])
+
+    def members(centres: np.ndarray, cls: np.ndarray) -> np.ndarray:
+        w = rng.normal(size=(len(cls), deltas[0].shape[0])) * 1.5
+        out = centres[cls] + np.einsum("nv,nvd->nd", w, np.stack([deltas[c] for c in cls]))
+        noise = rng.normal(size=out.shape) * (0.3 * scale[cls] / np.sqrt(out.shape[1]))[:, None]
+        return (out + noise).astype(np.float32)
+
+    cls = rng.integers(0, len(classes), size=n)
+    data = np.concatenate([members(base, cls[i:i + 200_000]) for i in range(0, n, 200_000)])
+    qcls = rng.integers(0, len(classes), size=n_queries)
+    return data, members(held, qcls)
+
+
+def load_collection(url: str, data: np.ndarray) -> None:
+    from service.bulk import bulk_add_descriptors
+    from service.settings import Settings
+    from service.storage import Storage
+
+    with Storage(Settings(database_url=url, workers=0)) as st:
+        for start in range(0, len(data), 100_000):
+            bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
+                                 data[start:start + 100_000])
+
+
+def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
+            k: int = 10) -> tuple[dict[str, float], list[list[str]]]:
+    from service.settings import Settings
+    from service.storage import Storage
+
+    st = Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
+    rss0 = _rss_mb()
+    t0 = time.perf_counter()
+    first = st.index.query("nn", KIND, queries[0], k)  # cold: matrix from the DB (+ graph)
+    cold = time.perf_counter() - t0
+    mem = _rss_mb() - rss0
+    assert len(first) == k
+    lat, answers = [], []
+    for q in queries:
+        t = time.perf_counter()
+        got = st.index.query("nn", KIND, q, k)
+        lat.append(time.perf_counter() - t)
+        answers.append([g.id for g in got])
+    st.close()
+    recall = 1.0 if truth is None else float(np.mean(
+        [len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
+    ms = np.array(lat) * 1000
+    return {"cold_s": cold, "mem_mb": mem, "p50_ms": float(np.percentile(ms, 50)),
+            "p99_ms": float(np.percentile(ms, 99)), "recall": recall}, answers
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
+    ap.add_argument("--backends", nargs="+", default=["exact", "hnswlib", "faiss"])
+    ap.add_argument("--meshes", type=int, default=16)
+    ap.add_argument("--variants", type=int, default=3)
+    ap.add_argument("--queries", type=int, default=300)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
+    args = ap.parse_args(argv)
+
+    args.backends = ["exact"] + [b for b in args.backends if b != "exact"]  # exact gives truth
+    real = real_descriptors(args.meshes, args.variants, args.jobs)
+    dim = next(iter(real.values())).shape[1]
+    print(f"{len(real)} real meshes, {KIND} dim {dim}", flush=True)
+    print("| N | backend | build + cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
+    print("|---:|---|---:|---:|---:|---:|---:|")
+    for n in args.sizes:
+        data, queries = synthesize(real, n, args.queries)
+        url = args.db or f"sqlite:///{REPO / 'var' / f'nn_scale_{n}.db'}"
+        if args.db is None:
+            Path(url.removeprefix("sqlite:///")).unlink(missing_ok=True)
+        t = time.perf_counter()
+        load_collection(url, data)
+        print(f"<!-- N={n}: bulk load {time.perf_counter() - t:.1f} s -->", flush=True)
+        truth = None
+        for backend in args.backends:
+            row, answers = measure(url, backend, queries, truth)
+            if backend == "exact":
+                truth = answers
+            print(f"| {n:,} | {backend} | {row['cold_s']:.2f} | {row['mem_mb']:.0f} | "
+                  f"{row['p50_ms']:.2f} | {row['p99_ms']:.2f} | {row['recall']:.3f} |",
+                  flush=True)
+    ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"<!-- peak RSS {ru:.0f} MB -->")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
