@@ -129,7 +129,9 @@ class Mesh(Base):
     __table_args__ = (
         UniqueConstraint("collection", "sha256"),
         Index(None, "collection", "label"),
-        Index(None, "collection", "created_at"),
+        # pages of the listing, oldest first, with and without a collection filter
+        Index(None, "collection", "created_at", "id"),
+        Index(None, "created_at", "id"),
         Index(None, "sha256"),
         CheckConstraint(_STATUS_SQL, name="status"),
     )

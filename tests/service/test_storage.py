@@ -381,3 +381,31 @@ def test_settings_refuse_unsafe_values(field: str, value: object, fragment: str)
     assert fragment in str(err.value)
     if field == "api_key":
         assert str(value) not in str(err.value)  # the secret is not echoed
+
+
+@pytest.mark.parametrize("collection", [None, "c1"])
+def test_listing_pages_are_read_in_index_order(tmp_path: Path, collection: str | None) -> None:
+    # the page query of list_meshes, as SQLite plans it: no sort of the whole table
+    from sqlalchemy import event
+
+    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 'plan.db'}")) as st:
+        st.add_mesh(b"x", "obj", name="x", collection="c1", topology=TOPO)
+        seen: list[tuple[str, object]] = []
+
+        def capture(conn, cursor, statement, params, context, executemany):  # noqa: ANN001
+            if "ORDER BY" in statement:
+                seen.append((statement, params))
+
+        event.listen(st.engine, "before_cursor_execute", capture)
+        st.list_meshes(collection=collection, limit=50)
+        event.remove(st.engine, "before_cursor_execute", capture)
+        (statement, params), = seen
+        with st.engine.connect() as conn:
+            rows = conn.exec_driver_sql("EXPLAIN QUERY PLAN " + statement,
+                                        params).all()  # type: ignore[arg-type]
+        # the steps of the outer query (parent 0); the latest-job subquery sorts its few jobs
+        plan = " | ".join(str(r[-1]) for r in rows if r[1] == 0)
+        index = "ix_meshes_created_at_id" if collection is None else \
+            "ix_meshes_collection_created_at_id"
+        assert index in plan, plan
+        assert "TEMP B-TREE FOR ORDER BY" not in plan, plan
