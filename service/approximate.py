@@ -131,6 +131,12 @@ class ApproximateIndex(NeighborIndex):
         super().__init__(engine, config_hash)
         if library not in LIBRARIES:
             raise ValueError(f"unknown graph library {library!r}; use one of {LIBRARIES}")
+        import importlib.util
+
+        if importlib.util.find_spec(library) is None:  # say so at start, not at a query
+            extra = "hnsw" if library == "hnswlib" else "faiss"
+            raise RuntimeError(f"neighbour backend {library!r} needs the {library} package: "
+                               f"pip install 'phasedna[{extra}]'")
         self.library = library
         self.params = params or HnswParams()
         self.exact_below = int(exact_below)
