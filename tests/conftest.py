@@ -98,23 +98,3 @@ def db_url(db_backend: str, tmp_path: Path, request: pytest.FixtureRequest) -> I
         yield url
     finally:
         admin.drop_database(url)
-
-
-@pytest.fixture
-def new_db_url(db_backend: str, tmp_path: Path,
-               request: pytest.FixtureRequest) -> Iterator[Any]:
-    """A factory of further fresh databases on the test's backend (dropped after the test)."""
-    made: list[str] = []
-
-    def make(name: str = "extra") -> str:
-        if db_backend == "sqlite":
-            return f"sqlite:///{tmp_path / (name + '.db')}"
-        admin: PostgresAdmin = request.getfixturevalue("postgres")
-        made.append(admin.create_database())
-        return made[-1]
-
-    yield make
-    if made:
-        admin = request.getfixturevalue("postgres")
-        for url in made:
-            admin.drop_database(url)
