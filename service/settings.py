@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -76,6 +77,9 @@ class Settings(BaseSettings):
         An idle keep-alive connection is closed after this time.
     max_connections : int
         Connections and tasks the HTTP server serves at once; one more is answered 503.
+    neighbor_backend : {"exact", "hnswlib", "faiss"}
+        Nearest-neighbour search: exact (default), or an HNSW graph with exact re-rank
+        (``service.approximate``) for collections of 5000 vectors and more.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -105,6 +109,7 @@ class Settings(BaseSettings):
     header_timeout_seconds: float = 10.0
     keep_alive_seconds: float = 5.0
     max_connections: int = 256
+    neighbor_backend: Literal["exact", "hnswlib", "faiss"] = "exact"
     test_hooks: bool = False
 
     @field_validator("database_url")

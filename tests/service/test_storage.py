@@ -1,4 +1,5 @@
-"""Storage on real SQLite files: migrations, pragmas, dedup, listing, cascading deletes, settings."""
+"""Storage on real databases (an SQLite file and a PostgreSQL server, through ``db_url``):
+migrations, pragmas, dedup, listing, cascading deletes, settings."""
 
 from __future__ import annotations
 
@@ -34,8 +35,8 @@ TABLES = {
 
 
 @pytest.fixture
-def st(tmp_path: Path) -> Storage:
-    s = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'store.db'}"))
+def st(db_url: str) -> Storage:
+    s = Storage(Settings(database_url=db_url))
     yield s
     s.close()
 
@@ -46,8 +47,15 @@ def _count(st: Storage, model: type, *where: object) -> int:
 
 
 # -- migrations and engine -----------------------------------------------------------------------
-def test_upgrade_head_on_empty_db_creates_all_tables(tmp_path: Path) -> None:
-    engine = make_engine(f"sqlite:///{tmp_path / 'sub' / 'fresh.db'}")  # folder created too
+def test_sqlite_file_folder_is_created(tmp_path: Path) -> None:
+    engine = make_engine(f"sqlite:///{tmp_path / 'sub' / 'fresh.db'}")
+    upgrade_database(engine)
+    assert (tmp_path / "sub" / "fresh.db").is_file()
+    engine.dispose()
+
+
+def test_upgrade_head_on_empty_db_creates_all_tables(db_url: str) -> None:
+    engine = make_engine(db_url)
     assert current_revision(engine) is None
     upgrade_database(engine)
     head = ScriptDirectory.from_config(alembic_config()).get_current_head()
@@ -58,34 +66,33 @@ def test_upgrade_head_on_empty_db_creates_all_tables(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def _upgrade_after(db: str, barrier: object) -> None:
-    engine = make_engine(f"sqlite:///{db}")
+def _upgrade_after(db_url: str, barrier: object) -> None:
+    engine = make_engine(db_url)
     barrier.wait()  # type: ignore[attr-defined]
     upgrade_database(engine)
     engine.dispose()
 
 
-def test_concurrent_upgrades_of_an_empty_db(tmp_path: Path) -> None:
+def test_concurrent_upgrades_of_an_empty_db(db_url: str) -> None:
     import multiprocessing as mp
 
-    db = tmp_path / "race.db"
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(3)
-    procs = [ctx.Process(target=_upgrade_after, args=(str(db), barrier)) for _ in range(3)]
+    procs = [ctx.Process(target=_upgrade_after, args=(db_url, barrier)) for _ in range(3)]
     for p in procs:
         p.start()
     for p in procs:
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0, 0]
-    engine = make_engine(f"sqlite:///{db}")
+    engine = make_engine(db_url)
     assert set(inspect(engine).get_table_names()) == TABLES
     with engine.connect() as conn:
         assert conn.exec_driver_sql("SELECT count(*) FROM alembic_version").scalar() == 1
     engine.dispose()
 
 
-def test_models_match_the_migrations(tmp_path: Path) -> None:
-    engine = make_engine(f"sqlite:///{tmp_path / 'cmp.db'}")
+def test_models_match_the_migrations(db_url: str) -> None:
+    engine = make_engine(db_url)
     upgrade_database(engine)
     with engine.connect() as conn:
         ctx = MigrationContext.configure(conn, opts={"compare_type": True})
@@ -93,9 +100,9 @@ def test_models_match_the_migrations(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def test_constraint_and_index_names_match_the_models(tmp_path: Path) -> None:
+def test_constraint_and_index_names_match_the_models(db_url: str) -> None:
     # compare_metadata ignores constraint names; batch migrations on SQLite need them right
-    engine = make_engine(f"sqlite:///{tmp_path / 'names.db'}")
+    engine = make_engine(db_url)
     upgrade_database(engine)
     insp = inspect(engine)
     for table in Base.metadata.sorted_tables:
@@ -109,7 +116,9 @@ def test_constraint_and_index_names_match_the_models(tmp_path: Path) -> None:
         assert {c["name"] for c in insp.get_check_constraints(t)} == {
             c.name for c in table.constraints if c.__class__.__name__ == "CheckConstraint"
         }
-        assert {i["name"] for i in insp.get_indexes(t)} == {i.name for i in table.indexes}
+        # PostgreSQL also lists the unique index behind each unique constraint
+        indexes = {i["name"] for i in insp.get_indexes(t) if "duplicates_constraint" not in i}
+        assert indexes == {i.name for i in table.indexes}
         assert insp.get_pk_constraint(t)["name"] == table.primary_key.name
     engine.dispose()
 
@@ -124,10 +133,10 @@ def test_migrations_run_from_any_working_directory(
     engine.dispose()
 
 
-def test_downgrade_to_base_and_back(tmp_path: Path) -> None:
+def test_downgrade_to_base_and_back(db_url: str) -> None:
     from alembic import command
 
-    engine = make_engine(f"sqlite:///{tmp_path / 'down.db'}")
+    engine = make_engine(db_url)
     upgrade_database(engine)
     command.downgrade(alembic_config(engine), "base")
     assert set(inspect(engine).get_table_names()) == {"alembic_version"}
@@ -136,11 +145,13 @@ def test_downgrade_to_base_and_back(tmp_path: Path) -> None:
     engine.dispose()
 
 
-def test_sqlite_pragmas(st: Storage) -> None:
+def test_sqlite_pragmas(tmp_path: Path) -> None:
+    st = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'pragmas.db'}"))
     with st.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 10_000
+    st.close()
 
 
 def test_in_memory_database_works_for_one_process() -> None:
@@ -168,6 +179,50 @@ def test_add_mesh_dedups_per_collection(st: Storage) -> None:
     assert st.get_mesh_bytes(other.id) == data
     job = st.get_job(job_id)
     assert job is not None and (job.mesh_id, job.status, job.attempts) == (rec.id, "queued", 0)
+
+
+def _race(fn: object, n: int) -> list[object]:
+    """Run ``fn(i)`` in ``n`` threads released together; returns results (or raised errors)."""
+    import threading
+
+    barrier = threading.Barrier(n)
+    out: list[object] = [None] * n
+
+    def run(i: int) -> None:
+        barrier.wait()
+        try:
+            out[i] = fn(i)  # type: ignore[operator]
+        except BaseException as exc:  # reported by the caller's assertions
+            out[i] = exc
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    return out
+
+
+def test_duplicate_uploads_racing_store_one_record_and_one_job(db_url: str) -> None:
+    # separate Storage objects (own engines and connections), as separate API processes have
+    stores = [Storage(Settings(database_url=db_url)) for _ in range(8)]
+    try:
+        same = _race(lambda i: stores[i].add_mesh(b"v 1 2 3\n", "obj", name=f"n{i}",
+                                                  collection="race", topology=TOPO), 8)
+        assert not [r for r in same if isinstance(r, BaseException)], same
+        assert sorted(r[2] for r in same) == [False] * 7 + [True]  # type: ignore[index]
+        assert len({r[0].id for r in same}) == 1 and len({r[1] for r in same}) == 1  # type: ignore[index]
+        # equal bytes into eight collections: eight records sharing one blob
+        spread = _race(lambda i: stores[i].add_mesh(b"v 4 5 6\n", "obj", name="s",
+                                                    collection=f"c{i}", topology=TOPO), 8)
+        assert not [r for r in spread if isinstance(r, BaseException)], spread
+        assert all(r[2] for r in spread)  # type: ignore[index]
+        st = stores[0]
+        assert _count(st, Job) == 9 and _count(st, Blob) == 2
+        assert st.list_meshes(collection="race")[1] == 1
+    finally:
+        for s in stores:
+            s.close()
 
 
 def test_get_mesh_and_job_with_bad_ids(st: Storage) -> None:
@@ -277,8 +332,8 @@ def test_requeue_missing(st: Storage) -> None:
     assert st.job_counts() == {"queued": 1, "running": 0, "done": 1, "failed": 1}
 
 
-def test_records_survive_reopening(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'reopen.db'}"
+def test_records_survive_reopening(db_url: str) -> None:
+    url = db_url
     with Storage(Settings(database_url=url)) as first:
         rec, job_id, _ = first.add_mesh(b"keep", "ply", name="k", topology=TOPO)
     with Storage(Settings(database_url=url)) as second:
@@ -326,3 +381,31 @@ def test_settings_refuse_unsafe_values(field: str, value: object, fragment: str)
     assert fragment in str(err.value)
     if field == "api_key":
         assert str(value) not in str(err.value)  # the secret is not echoed
+
+
+@pytest.mark.parametrize("collection", [None, "c1"])
+def test_listing_pages_are_read_in_index_order(tmp_path: Path, collection: str | None) -> None:
+    # the page query of list_meshes, as SQLite plans it: no sort of the whole table
+    from sqlalchemy import event
+
+    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 'plan.db'}")) as st:
+        st.add_mesh(b"x", "obj", name="x", collection="c1", topology=TOPO)
+        seen: list[tuple[str, object]] = []
+
+        def capture(conn, cursor, statement, params, context, executemany):  # noqa: ANN001
+            if "ORDER BY" in statement:
+                seen.append((statement, params))
+
+        event.listen(st.engine, "before_cursor_execute", capture)
+        st.list_meshes(collection=collection, limit=50)
+        event.remove(st.engine, "before_cursor_execute", capture)
+        (statement, params), = seen
+        with st.engine.connect() as conn:
+            rows = conn.exec_driver_sql("EXPLAIN QUERY PLAN " + statement,
+                                        params).all()  # type: ignore[arg-type]
+        # the steps of the outer query (parent 0); the latest-job subquery sorts its few jobs
+        plan = " | ".join(str(r[-1]) for r in rows if r[1] == 0)
+        index = "ix_meshes_created_at_id" if collection is None else \
+            "ix_meshes_collection_created_at_id"
+        assert index in plan, plan
+        assert "TEMP B-TREE FOR ORDER BY" not in plan, plan
