@@ -37,9 +37,9 @@ Kinds
     scale and isometry invariant), the cheap ones (one per handle -- around its tube or
     through it, whichever is cheaper -- and every arc between boundaries), squared,
     largest first, ``canon_slots`` of them, zero-padded -- and the lowest ``canon_bands``
-    eigenvalues of the bundles twisted by beta in (0, pi] (the phases of ``steps``) along the
-    ``canon_twists`` cheapest reduced directions (each the twist across one handle), minus their
-    phase-0 values, Weyl-weighted as Shape-DNA. A thin handle is the cheapest twist and changes
+    eigenvalues of the bundles twisted by pi (real) along the ``canon_twists`` cheapest reduced
+    directions (each the twist across one handle), minus their phase-0 values, Weyl-weighted as
+    Shape-DNA. A thin handle is the cheapest twist and changes
     its conductance first, which is what a thickness change moves most. Genus 0: both blocks are
     zero, so a genus-0 collection ranks exactly as with ``shapedna``; as a handle pinches off its
     conductance and its twisted spectra tend to the padding (continuity across a change of
@@ -149,10 +149,11 @@ class DescriptorConfig:
     torus_tol : float
         Relative eigenvalue tolerance the torus grid is certified to.
     canon_twists : int
-        Cheapest twists of the harmonic-form lattice swept by ``canon_shapedna`` / ``canon_hks``
-        (at the phases of ``steps`` but 0).
+        Cheapest twists of the harmonic-form lattice whose bundles (phase pi: real, the most
+        twisted) enter ``canon_shapedna`` / ``canon_hks``.
     canon_bands : int
-        Lowest bands of each twisted spectrum kept (band 0 the lifted zero mode).
+        Lowest bands of each twisted spectrum kept (band 0 the lifted zero mode); at most k + 1
+        are used (:attr:`canon_band_count`), the phase-0 spectrum being the reference.
     canon_slots : int
         Handle conductances kept (the largest of the cheap half).
     canon_lattice_weight, canon_twist_weight : float
@@ -233,6 +234,11 @@ class DescriptorConfig:
         return BASE_KINDS + torus + (("si_hks",) if self.si_hks else ())
 
     @property
+    def canon_band_count(self) -> int:
+        """Bands of each twisted spectrum in the canon kinds: canon_bands, at most k + 1."""
+        return min(self.canon_bands, self.k + 1)
+
+    @property
     def phase_plan(self) -> PhasePlan:
         return PhasePlan(self.plan, steps=self.steps, generators=self.generators, roots=self.roots)
 
@@ -275,9 +281,8 @@ class DescriptorConfig:
         else:
             ext, ext_h = len(LATTICE_STATS) * k, len(LATTICE_STATS) * hks
         out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
-        twisted = self.canon_twists * (self.steps - 1)
-        out["canon_shapedna"] = k + self.canon_slots + twisted * self.canon_bands
-        out["canon_hks"] = hks + self.canon_slots + twisted * nt
+        out["canon_shapedna"] = k + self.canon_slots + self.canon_twists * self.canon_band_count
+        out["canon_hks"] = hks + self.canon_slots + self.canon_twists * nt
         if self.torus_points:
             out["torus_shapedna"] = k + self.torus_bands * (1 + len(BAND_QUANTILES))
             out["torus_hks"] = hks + nt
@@ -519,9 +524,9 @@ def canon_vectors(cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray,
                   slots: np.ndarray, lam: np.ndarray) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks from the conductance block ``slots`` and the scale-free
     eigenvalues ``lam`` (1 + t, >= canon_bands): row 0 the trivial character, then the t
-    twisted characters (cheapest twists, each at the phases of ``steps`` but 0)."""
-    kb, nt = cfg.canon_bands, len(cfg.hks_times)
-    n_rows = cfg.canon_twists * (cfg.steps - 1)
+    twisted bundles (phase pi along the cheapest twists)."""
+    kb, nt = cfg.canon_band_count, len(cfg.hks_times)
+    n_rows = cfg.canon_twists
     lam = np.asarray(lam, dtype=np.float64)[:, :kb]
     bands = np.zeros((n_rows, kb))
     heat = np.zeros((n_rows, nt))
@@ -538,14 +543,17 @@ def canon_vectors(cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray,
 
 
 def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
-                 shapedna: np.ndarray, hks: np.ndarray,
+                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray,
                  op: BundleOperator | None = None) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
-    over every generator in ``cuts``. ``op``: a prepared operator over exactly ``cuts``."""
-    kb = cfg.canon_bands
-    betas = np.linspace(0.0, np.pi, cfg.steps)[1:]
+    over every generator in ``cuts``. ``lam0``: the phase-0 eigenvalues (>= canon_bands, zero
+    modes included); ``op``: a prepared operator over exactly ``cuts``.
+
+    The twisted characters move the phase on many generators at once, so a reduced basis from
+    phase 0 rarely certifies them: each is one direct certified solve, real (phases 0 or pi)."""
+    kb = cfg.canon_band_count
     slots = np.zeros(cfg.canon_slots)
-    lam = np.zeros((1, kb))
+    lam = np.asarray(lam0, dtype=np.float64)[None, :kb] * scale
     if cuts:
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
         norms, M = lattice_minima(harmonic_gram(op))
@@ -553,11 +561,11 @@ def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
         slots = conductance_features(norms, cfg.canon_slots, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         if twists.size:
-            pts = np.vstack([np.zeros(len(cuts))]
-                            + [np.mod(b * t, 2.0 * np.pi) for t in twists for b in betas])
-            grid = phase_grid(mesh, kb + 1, cuts, PhasePlan("explicit", phases=tuple(map(tuple, pts))),
-                              order=cfg.order, boundary=cfg.boundary, seed=cfg.seed, operator=op)
-            lam = grid.eigenvalues[:, :kb] * scale
+            pts = np.mod(np.pi * twists, 2.0 * np.pi)
+            grid = phase_grid(mesh, kb, cuts, PhasePlan("explicit", phases=tuple(map(tuple, pts))),
+                              order=cfg.order, boundary=cfg.boundary, seed=cfg.seed, operator=op,
+                              method="full")
+            lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
     return canon_vectors(cfg, shapedna, hks, slots, lam)
 
 
@@ -634,6 +642,7 @@ def describe(
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
     vectors.update(_canon_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"], vectors["hks"],
+                                grid.eigenvalues[0],
                                 op if len(cuts) == len(all_cuts) else None))
     if cfg.torus_points:
         vectors.update(_torus_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"],

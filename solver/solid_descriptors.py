@@ -65,8 +65,7 @@ def _solid_canon(mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: n
                  hks: np.ndarray) -> dict[str, np.ndarray]:
     """canon_shapedna / canon_hks of a solid: as for surfaces, with the lattice of
     :func:`solid_gram` and the twisted spectra of :func:`solver.solid.solid_spectrum`."""
-    kb = cfg.canon_bands
-    betas = np.linspace(0.0, np.pi, cfg.steps)[1:]
+    kb = cfg.canon_band_count
     slots = np.zeros(cfg.canon_slots)
     lam = np.zeros((1, kb))
     if mesh.b1:
@@ -74,7 +73,7 @@ def _solid_canon(mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: n
         keep = cheap_count(len(norms), 0)  # H^1 of a solid has no pairing
         slots = conductance_features(norms, cfg.canon_slots, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
-        rows = [np.zeros(int(mesh.b1))] + [np.mod(b * t, 2.0 * np.pi) for t in twists for b in betas]
+        rows = [np.zeros(int(mesh.b1))] + [np.mod(np.pi * t, 2.0 * np.pi) for t in twists]
         lam = np.array([solid_spectrum(mesh, kb, mesh.cocycles, row, boundary=cfg.boundary,
                                        seed=cfg.seed).eigenvalues[:kb] for row in rows]) * scale
     return canon_vectors(cfg, shapedna, hks, slots, lam)
