@@ -23,12 +23,13 @@ run: $(VENV)/.installed
 	mkdir -p var
 	$(BIN)/phasedna serve --host $(HOST) --port $(PORT) --db $(DB)
 
-test: $(VENV)/.installed-dev
+test: lint
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check solver service tests bench
-	$(BIN)/mypy solver
+	$(BIN)/ruff format --check solver service
+	$(BIN)/mypy solver service
 
 openapi: $(VENV)/.installed
 	$(BIN)/python -m service.openapi_export openapi.yaml

@@ -36,19 +36,26 @@ Errors are `application/problem+json` with a stable `code`. When the server sets
 """
 
 TAGS = [
-    {"name": "meshes", "description": "Upload, list, read and delete meshes; descriptors, "
-                                      "spectra and neighbours of a stored mesh."},
+    {
+        "name": "meshes",
+        "description": "Upload, list, read and delete meshes; descriptors, "
+        "spectra and neighbours of a stored mesh.",
+    },
     {"name": "jobs", "description": "Background descriptor computations."},
     {"name": "search", "description": "Search by an uploaded query mesh."},
-    {"name": "pictures", "description": "Eigenfunctions, zeros, characteristic cycles, "
-                                        "spectral flow and thumbnails of a stored mesh."},
+    {
+        "name": "pictures",
+        "description": "Eigenfunctions, zeros, characteristic cycles, "
+        "spectral flow and thumbnails of a stored mesh.",
+    },
     {"name": "system", "description": "Health and configuration."},
     {"name": "page", "description": "The web page for people."},
 ]
 
 
-def create_app(settings: Settings | None = None, *,
-               search_limits: SearchLimits | None = None) -> FastAPI:
+def create_app(
+    settings: Settings | None = None, *, search_limits: SearchLimits | None = None
+) -> FastAPI:
     """Build the phasedna API.
 
     Parameters
@@ -86,22 +93,28 @@ def create_app(settings: Settings | None = None, *,
     app.state.search_limits = limits
     app.state.worker_pool = None  # set by ``phasedna serve`` when it runs workers
     app.state.upload_slots = UploadSlots(settings.upload_slots, settings.upload_queue_seconds)
-    app.state.search_runner = IsolatedRunner(timeout_seconds=limits.timeout_seconds,
-                                             slots=limits.slots,
-                                             queue_seconds=limits.queue_seconds)
+    app.state.search_runner = IsolatedRunner(
+        timeout_seconds=limits.timeout_seconds,
+        slots=limits.slots,
+        queue_seconds=limits.queue_seconds,
+    )
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
     for module in (system, meshes, pictures, jobs, search, page):
         app.include_router(module.router)
     page.mount_static(app)
-    app.state.route_methods = [(route.path_regex, frozenset(route.methods or ()))
-                               for module in (system, meshes, pictures, jobs, search, page)
-                               for route in module.router.routes
-                               if hasattr(route, "path_regex")]
+    app.state.route_methods = [
+        (route.path_regex, frozenset(route.methods or ()))
+        for module in (system, meshes, pictures, jobs, search, page)
+        for route in module.router.routes
+        if hasattr(route, "path_regex")
+    ]
     app.add_middleware(
         BodySizeLimitMiddleware,
-        limits={"/v1/meshes": settings.max_upload_bytes,
-                "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes)},
+        limits={
+            "/v1/meshes": settings.max_upload_bytes,
+            "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes),
+        },
     )
     app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # outermost: head only
 
@@ -109,9 +122,13 @@ def create_app(settings: Settings | None = None, *,
         if app.openapi_schema is None:
             from fastapi.openapi.utils import get_openapi
 
-            schema = get_openapi(title=app.title, version=app.version,
-                                 description=app.description, routes=app.routes,
-                                 tags=app.openapi_tags)
+            schema = get_openapi(
+                title=app.title,
+                version=app.version,
+                description=app.description,
+                routes=app.routes,
+                tags=app.openapi_tags,
+            )
             app.openapi_schema = _optional_security(_problem_media_types(schema))
         return app.openapi_schema
 

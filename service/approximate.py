@@ -55,8 +55,12 @@ class _Graph:
             import hnswlib
 
             self._g: Any = hnswlib.Index(space="l2", dim=dim)
-            self._g.init_index(max_elements=max(capacity, 16), M=params.m,
-                               ef_construction=params.ef_construction, random_seed=7)
+            self._g.init_index(
+                max_elements=max(capacity, 16),
+                M=params.m,
+                ef_construction=params.ef_construction,
+                random_seed=7,
+            )
             self._g.set_num_threads(1)
         else:
             import faiss
@@ -126,8 +130,14 @@ class ApproximateIndex(NeighborIndex):
         Collections with fewer vectors are searched exactly (no graph is built for them).
     """
 
-    def __init__(self, engine: Engine, config_hash: str, library: str = "hnswlib",
-                 params: HnswParams | None = None, exact_below: int = 5000) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        config_hash: str,
+        library: str = "hnswlib",
+        params: HnswParams | None = None,
+        exact_below: int = 5000,
+    ) -> None:
         super().__init__(engine, config_hash)
         if library not in LIBRARIES:
             raise ValueError(f"unknown graph library {library!r}; use one of {LIBRARIES}")
@@ -135,8 +145,10 @@ class ApproximateIndex(NeighborIndex):
 
         if importlib.util.find_spec(library) is None:  # say so at start, not at a query
             extra = "hnsw" if library == "hnswlib" else "faiss"
-            raise RuntimeError(f"neighbour backend {library!r} needs the {library} package: "
-                               f"pip install 'phasedna[{extra}]'")
+            raise RuntimeError(
+                f"neighbour backend {library!r} needs the {library} package: "
+                f"pip install 'phasedna[{extra}]'"
+            )
         self.library = library
         self.params = params or HnswParams()
         self.exact_below = int(exact_below)
@@ -152,8 +164,9 @@ class ApproximateIndex(NeighborIndex):
         with self._graph_lock:
             self._graphs.clear()
 
-    def query(self, collection: str, kind: str, vector: np.ndarray, k: int,
-              exclude: str | None = None) -> list[Neighbor]:
+    def query(
+        self, collection: str, kind: str, vector: np.ndarray, k: int, exclude: str | None = None
+    ) -> list[Neighbor]:
         """Like :meth:`NeighborIndex.query`, through the graph once the collection is large."""
         m = self.matrix(collection, kind)
         if m.dim is None or len(m) < max(self.exact_below, 1):
@@ -169,16 +182,26 @@ class ApproximateIndex(NeighborIndex):
             synced = self._sync((collection, kind), m)
             labels = synced.graph.search(q, k + 1 + self.params.overfetch)
             ids = [synced.id_of[int(lab)] for lab in labels.tolist()]
-            live = [i for lab, i in zip(labels.tolist(), ids, strict=True)
-                    if synced.label_of.get(i) == lab and i != exclude and i in m.row_of]
+            live = [
+                i
+                for lab, i in zip(labels.tolist(), ids, strict=True)
+                if synced.label_of.get(i) == lab and i != exclude and i in m.row_of
+            ]
         if len(live) < k:  # the graph missed too much (a tiny or heavily retired graph)
             return _nearest(m, q, k, exclude)
         rows = np.fromiter((m.row_of[i] for i in live), dtype=np.int64, count=len(live))
         diff = m.data[rows].astype(np.float64) - q.astype(np.float64)
         d2 = np.einsum("ij,ij->i", diff, diff)
         order = np.lexsort((np.array(live, dtype=str), d2))[:k]
-        return [Neighbor(m.ids[int(rows[j])], m.names[int(rows[j])], m.labels[int(rows[j])],
-                         float(np.sqrt(d2[j]))) for j in order]
+        return [
+            Neighbor(
+                m.ids[int(rows[j])],
+                m.names[int(rows[j])],
+                m.labels[int(rows[j])],
+                float(np.sqrt(d2[j])),
+            )
+            for j in order
+        ]
 
     # -- keeping the graph in step with the matrix ---------------------------------------------
     def _build(self, m: _Matrix) -> _Synced:
@@ -210,8 +233,9 @@ class ApproximateIndex(NeighborIndex):
                     fresh.append(r)
                     if old is not None:
                         gone.append(mesh_id)
-        retire = np.array([synced.label_of.pop(i) for i in gone if i in synced.label_of],
-                          dtype=np.int64)
+        retire = np.array(
+            [synced.label_of.pop(i) for i in gone if i in synced.label_of], dtype=np.int64
+        )
         synced.graph.retire(retire)
         synced.retired += len(retire)
         if synced.retired > 0.2 * max(synced.graph.count, 1):

@@ -122,9 +122,9 @@ def load_collection(
             .order_by(Mesh.name, Mesh.id)
         ).all()
         rows = conn.execute(
-            select(DescriptorRow.mesh_id, DescriptorRow.kind, DescriptorRow.dim,
-                   DescriptorRow.vector)
-            .where(
+            select(
+                DescriptorRow.mesh_id, DescriptorRow.kind, DescriptorRow.dim, DescriptorRow.vector
+            ).where(
                 DescriptorRow.collection == collection,
                 DescriptorRow.config_hash == storage.config_hash,
                 DescriptorRow.kind.in_(wanted),
@@ -143,10 +143,13 @@ def load_collection(
     labelled = [m for m in meshes if m.label is not None and str(m.label).strip()]
     complete = [m for m in labelled if all(k in by_mesh.get(m.id, {}) for k in wanted)]
     if not complete:
-        why = ("no mesh has a label" if not labelled else
-               f"no labelled mesh has descriptors of {list(wanted)} under configuration "
-               f"{storage.config_hash} (still queued, failed, or indexed with another "
-               "configuration)")
+        why = (
+            "no mesh has a label"
+            if not labelled
+            else f"no labelled mesh has descriptors of {list(wanted)} under configuration "
+            f"{storage.config_hash} (still queued, failed, or indexed with another "
+            "configuration)"
+        )
         raise BenchmarkError(f"collection {collection!r} cannot be benchmarked: {why}")
     vectors = {}
     for kind in wanted:
@@ -192,8 +195,10 @@ def pairwise_distances(x: np.ndarray) -> np.ndarray:
 
 def evaluate(data: CollectionVectors) -> dict[str, RetrievalMetrics]:
     """Leave-one-out PSB metrics of every kind of ``data`` (Euclidean distances)."""
-    return {kind: retrieval_metrics(pairwise_distances(x), data.labels)
-            for kind, x in data.vectors.items()}
+    return {
+        kind: retrieval_metrics(pairwise_distances(x), data.labels)
+        for kind, x in data.vectors.items()
+    }
 
 
 def format_table(results: Mapping[str, RetrievalMetrics], title: str | None = None) -> str:
@@ -202,8 +207,9 @@ def format_table(results: Mapping[str, RetrievalMetrics], title: str | None = No
     sep = "|---|" + "---:|" * len(METRIC_NAMES)
     lines = ([f"**{title}**", ""] if title else []) + [head, sep]
     for kind, r in results.items():
-        lines.append(f"| {kind} | " + " | ".join(f"{r.overall[n]:.3f}" for n in METRIC_NAMES)
-                     + " |")
+        lines.append(
+            f"| {kind} | " + " | ".join(f"{r.overall[n]:.3f}" for n in METRIC_NAMES) + " |"
+        )
     return "\n".join(lines)
 
 

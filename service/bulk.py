@@ -49,18 +49,43 @@ def bulk_add_descriptors(
             for i in range(start, stop):
                 data = f"{collection}/{names[i]}/{ids[i]}".encode()
                 sha = hashlib.sha256(data).hexdigest()
-                blobs.append({"sha256": sha, "size_bytes": len(data), "data": data,
-                              "created_at": now})
-                meshes.append({"id": ids[i], "name": names[i], "label": labels[i],
-                               "collection": collection, "sha256": sha, "format": "obj",
-                               "size_bytes": len(data), "n_vertices": 0, "n_faces": 0,
-                               "genus": 0, "n_boundaries": 0, "n_components": 1,
-                               "euler_characteristic": 2, "area": 0.0, "status": DONE,
-                               "created_at": now, "updated_at": now})
-                rows.append({"mesh_id": ids[i], "collection": collection, "kind": kind,
-                             "config_hash": config_hash, "dim": dim,
-                             "vector": vecs[i].tobytes(), "seq": seq, "created_at": now,
-                             "updated_at": now})
+                blobs.append(
+                    {"sha256": sha, "size_bytes": len(data), "data": data, "created_at": now}
+                )
+                meshes.append(
+                    {
+                        "id": ids[i],
+                        "name": names[i],
+                        "label": labels[i],
+                        "collection": collection,
+                        "sha256": sha,
+                        "format": "obj",
+                        "size_bytes": len(data),
+                        "n_vertices": 0,
+                        "n_faces": 0,
+                        "genus": 0,
+                        "n_boundaries": 0,
+                        "n_components": 1,
+                        "euler_characteristic": 2,
+                        "area": 0.0,
+                        "status": DONE,
+                        "created_at": now,
+                        "updated_at": now,
+                    }
+                )
+                rows.append(
+                    {
+                        "mesh_id": ids[i],
+                        "collection": collection,
+                        "kind": kind,
+                        "config_hash": config_hash,
+                        "dim": dim,
+                        "vector": vecs[i].tobytes(),
+                        "seq": seq,
+                        "created_at": now,
+                        "updated_at": now,
+                    }
+                )
             s.execute(insert(Blob), blobs)
             s.execute(insert(Mesh), meshes)
             s.execute(insert(DescriptorRow), rows)

@@ -37,8 +37,7 @@ def build_parser(modules: Sequence[str] = SUBCOMMANDS) -> argparse.ArgumentParse
         prog="phasedna",
         description="Shape retrieval with spectra of complex line bundle Laplacians.",
     )
-    parser.add_argument("--version", action="version",
-                        version=f"phasedna {package_version()}")
+    parser.add_argument("--version", action="version", version=f"phasedna {package_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in modules:
         importlib.import_module(name).register(subparsers)

@@ -47,12 +47,24 @@ _TABLE = (
     ErrorCode("invalid_mesh", 422, False, "the mesh cannot be read or is inconsistent"),
     ErrorCode("non_manifold", 422, False, "an edge or vertex is not manifold"),
     ErrorCode("degenerate_faces", 422, False, "faces of zero area"),
-    ErrorCode("decimation_changes_topology", 422, False,
-              "decimating to the face limit would change the topology"),
-    ErrorCode("bad_line_structure", 422, False,
-              "a text mesh that is mostly blank or comment lines, or has an overlong line"),
-    ErrorCode("too_few_nodes", 422, False,
-              "the mesh has too few free nodes for the eigenpairs the descriptor config needs"),
+    ErrorCode(
+        "decimation_changes_topology",
+        422,
+        False,
+        "decimating to the face limit would change the topology",
+    ),
+    ErrorCode(
+        "bad_line_structure",
+        422,
+        False,
+        "a text mesh that is mostly blank or comment lines, or has an overlong line",
+    ),
+    ErrorCode(
+        "too_few_nodes",
+        422,
+        False,
+        "the mesh has too few free nodes for the eigenpairs the descriptor config needs",
+    ),
     # computation
     ErrorCode("compute_failed", 422, False, "the solver could not describe the mesh"),
     ErrorCode("out_of_memory", 507, False, "the computation ran out of memory"),
@@ -65,8 +77,12 @@ _TABLE = (
     # the service itself
     ErrorCode("internal_error", 500, False, "an unexpected server error"),
     ErrorCode("busy", 503, False, "every computing slot is taken; try again shortly"),
-    ErrorCode("too_many_uploads", 429, False,
-              "every upload parsing slot is taken; retry after the Retry-After seconds"),
+    ErrorCode(
+        "too_many_uploads",
+        429,
+        False,
+        "every upload parsing slot is taken; retry after the Retry-After seconds",
+    ),
     ErrorCode("unavailable", 503, False, "a dependency (database) is unavailable"),
 )
 
@@ -74,10 +90,19 @@ _TABLE = (
 ERRORS: dict[str, ErrorCode] = {e.code: e for e in _TABLE}
 
 #: Codes of mesh-input problems (raised by the loader and by ``solver.MeshError``).
-MESH_CODES = frozenset({
-    "too_large", "unsupported_format", "empty_mesh", "invalid_mesh", "non_manifold",
-    "degenerate_faces", "decimation_changes_topology", "bad_line_structure", "too_few_nodes",
-})
+MESH_CODES = frozenset(
+    {
+        "too_large",
+        "unsupported_format",
+        "empty_mesh",
+        "invalid_mesh",
+        "non_manifold",
+        "degenerate_faces",
+        "decimation_changes_topology",
+        "bad_line_structure",
+        "too_few_nodes",
+    }
+)
 
 #: Codes whose failures a retry cannot mend.
 PERMANENT = frozenset(e.code for e in _TABLE if not e.retryable)

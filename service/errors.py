@@ -134,8 +134,13 @@ def problem_response(
 
 def _location(loc: Sequence[Any]) -> str:
     parts = [str(p) for p in loc]
-    where = {"query": "query parameter", "path": "path parameter", "body": "form field",
-             "header": "header", "cookie": "cookie"}
+    where = {
+        "query": "query parameter",
+        "path": "path parameter",
+        "body": "form field",
+        "header": "header",
+        "cookie": "cookie",
+    }
     if parts and parts[0] in where and len(parts) > 1:
         return f"{where[parts[0]]} '{'.'.join(parts[1:])}'"
     return "'" + ".".join(parts) + "'" if parts else "request"
@@ -146,15 +151,26 @@ def validation_issues(exc: RequestValidationError) -> list[dict[str, Any]]:
     issues = []
     for err in exc.errors():
         loc = [p if isinstance(p, int) else str(p) for p in err.get("loc", ())]
-        issues.append({"loc": loc, "msg": str(err.get("msg", "invalid value")),
-                       "type": str(err.get("type", "value_error"))})
+        issues.append(
+            {
+                "loc": loc,
+                "msg": str(err.get("msg", "invalid value")),
+                "type": str(err.get("type", "value_error")),
+            }
+        )
     return issues
 
 
 async def _api_error_handler(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ApiError)
-    return problem_response(exc.status, exc.code, exc.message, instance=request.url.path,
-                            errors=exc.errors, headers=exc.headers)
+    return problem_response(
+        exc.status,
+        exc.code,
+        exc.message,
+        instance=request.url.path,
+        errors=exc.errors,
+        headers=exc.headers,
+    )
 
 
 async def _coded_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -175,8 +191,9 @@ async def _validation_error_handler(request: Request, exc: Exception) -> JSONRes
             detail += f" (and {len(issues) - 1} more problem(s), see 'errors')"
     else:
         detail = "the request is invalid"
-    return problem_response(422, "invalid_request", detail, instance=request.url.path,
-                            errors=issues)
+    return problem_response(
+        422, "invalid_request", detail, instance=request.url.path, errors=issues
+    )
 
 
 async def _http_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -189,8 +206,7 @@ async def _http_error_handler(request: Request, exc: Exception) -> JSONResponse:
     elif status == 405:
         allowed = _allowed_methods(request) or headers.get("allow", "")
         headers["allow"] = allowed
-        detail = (f"method {request.method} is not allowed on {request.url.path}; "
-                  f"allowed: {allowed}")
+        detail = f"method {request.method} is not allowed on {request.url.path}; allowed: {allowed}"
     else:
         detail = str(exc.detail)
     return problem_response(status, code, detail, instance=request.url.path, headers=headers)
@@ -206,19 +222,27 @@ def _allowed_methods(request: Request) -> str:
 async def _database_error_handler(request: Request, exc: Exception) -> JSONResponse:
     from service.health import describe_failure
 
-    logger.error("database failure on %s %s: %s", request.method, request.url.path,
-                 describe_failure(exc))
-    return problem_response(503, "unavailable",
-                            f"the database failed ({describe_failure(exc)}); nothing was stored; "
-                            "retry later, and see GET /healthz",
-                            instance=request.url.path, headers={"Retry-After": "5"})
+    logger.error(
+        "database failure on %s %s: %s", request.method, request.url.path, describe_failure(exc)
+    )
+    return problem_response(
+        503,
+        "unavailable",
+        f"the database failed ({describe_failure(exc)}); nothing was stored; "
+        "retry later, and see GET /healthz",
+        instance=request.url.path,
+        headers={"Retry-After": "5"},
+    )
 
 
 async def _unexpected_error_handler(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error on %s %s", request.method, request.url.path)
-    return problem_response(500, "internal_error",
-                            "the server failed to handle this request; the error was logged",
-                            instance=request.url.path)
+    return problem_response(
+        500,
+        "internal_error",
+        "the server failed to handle this request; the error was logged",
+        instance=request.url.path,
+    )
 
 
 def install_error_handlers(app: FastAPI) -> None:

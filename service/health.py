@@ -78,8 +78,7 @@ def describe_failure(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {message}"
 
 
-def report(storage: Any, engine: Engine, workers_expected: int,
-           pool: Any | None) -> HealthReport:
+def report(storage: Any, engine: Engine, workers_expected: int, pool: Any | None) -> HealthReport:
     """Check the database (read, write) and the workers; never raises."""
     readable = writable = False
     queued = running = None

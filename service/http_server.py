@@ -43,10 +43,13 @@ def guarded_h11_protocol(header_timeout: float) -> type[H11Protocol]:
         def _head_timed_out(self) -> None:
             self._head_timer = None
             waiting_for_head = self.conn.their_state is h11.IDLE and (
-                self.cycle is None or self.cycle.response_complete)
+                self.cycle is None or self.cycle.response_complete
+            )
             if waiting_for_head and not self.transport.is_closing():
-                self.logger.info("closing a connection that sent no complete request head "
-                                 "within %g s", header_timeout)
+                self.logger.info(
+                    "closing a connection that sent no complete request head within %g s",
+                    header_timeout,
+                )
                 self.transport.close()
 
         def connection_made(self, transport: Any) -> None:  # type: ignore[override]

@@ -147,8 +147,11 @@ def _manifest(path: Path) -> list[IndexItem]:
             )
         file = Path(row[0])
         name = row[2] if len(row) == 3 and row[2] else file.as_posix()
-        items.append(IndexItem(file if file.is_absolute() else base / file, _short_name(name),
-                               _clean_label(row[1])))
+        items.append(
+            IndexItem(
+                file if file.is_absolute() else base / file, _short_name(name), _clean_label(row[1])
+            )
+        )
     return items
 
 
@@ -208,9 +211,13 @@ def discover(source: str | Path, labels: str | None = None) -> list[IndexItem]:
     if mode not in ("dirname", "none"):
         table = _label_file(Path(mode))
     files = sorted(
-        (p for p in src.rglob("*")
-         if p.suffix.lower() in MESH_SUFFIXES and p.is_file()
-         and not any(part.startswith(".") for part in p.relative_to(src).parts)),
+        (
+            p
+            for p in src.rglob("*")
+            if p.suffix.lower() in MESH_SUFFIXES
+            and p.is_file()
+            and not any(part.startswith(".") for part in p.relative_to(src).parts)
+        ),
         key=lambda p: p.relative_to(src).as_posix(),
     )
     items = []
@@ -308,28 +315,40 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
         from service import compute
         from service.loader import decimate, mesh_to_bytes, parse_mesh
 
-        loaded = parse_mesh(task.data, task.name, max_vertices=task.load_max_vertices,
-                            max_faces=task.load_max_faces)
+        loaded = parse_mesh(
+            task.data, task.name, max_vertices=task.load_max_vertices, max_faces=task.load_max_faces
+        )
         mesh, data, fmt, decimated_from = loaded.mesh, None, loaded.format, None
         if task.max_faces is not None and mesh.n_faces > task.max_faces:
             decimated_from = mesh.n_faces
             mesh = decimate(mesh, task.max_faces)
             data, fmt = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True), "ply"
             if hashlib.sha256(data).hexdigest() in set(known):
-                return ComputeResult(task.index, "skipped", decimated_from=decimated_from,
-                                     seconds=time.perf_counter() - start)
+                return ComputeResult(
+                    task.index,
+                    "skipped",
+                    decimated_from=decimated_from,
+                    seconds=time.perf_counter() - start,
+                )
         config = compute.load_config(task.config_json)
         d = compute.describe_mesh(mesh, config)
         vectors = {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
         return ComputeResult(
-            task.index, "ok", data=data, format=fmt, topology=dict(mesh.topology()),
-            vectors=vectors, spectrum=d.spectrum_json(), decimated_from=decimated_from,
+            task.index,
+            "ok",
+            data=data,
+            format=fmt,
+            topology=dict(mesh.topology()),
+            vectors=vectors,
+            spectrum=d.spectrum_json(),
+            decimated_from=decimated_from,
             seconds=time.perf_counter() - start,
         )
     except Exception as exc:  # every failure is a recorded result, never a dead batch
         code, message = _error_code(exc)
-        return ComputeResult(task.index, "failed", code=code, message=message,
-                             seconds=time.perf_counter() - start)
+        return ComputeResult(
+            task.index, "failed", code=code, message=message, seconds=time.perf_counter() - start
+        )
 
 
 # -- backends ----------------------------------------------------------------------------------
@@ -424,8 +443,12 @@ class LocalBackend:
         with _blas_env():
             for _ in range(count):
                 parent, child = self._ctx.Pipe(duplex=True)
-                proc = self._ctx.Process(target=_local_worker_main, args=(child, self.known),
-                                         daemon=True, name="phasedna-index")
+                proc = self._ctx.Process(
+                    target=_local_worker_main,
+                    args=(child, self.known),
+                    daemon=True,
+                    name="phasedna-index",
+                )
                 proc.start()
                 child.close()
                 slots.append(_Slot(proc, parent))
@@ -501,7 +524,9 @@ class LocalBackend:
                     why = _describe_exit(slot.proc.exitcode)
                     self._replace(self._slots.index(slot))
                     yield ComputeResult(
-                        task.index, "failed", code="worker_crashed",
+                        task.index,
+                        "failed",
+                        code="worker_crashed",
                         message=f"the worker process {why} while computing this mesh",
                     )
 
@@ -598,8 +623,9 @@ class DaskBackend:
                 except Exception as exc:
                     name = type(exc).__name__
                     code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
-                    result = ComputeResult(task.index, "failed", code=code,
-                                           message=f"{name}: {exc}")
+                    result = ComputeResult(
+                        task.index, "failed", code=code, message=f"{name}: {exc}"
+                    )
                 fut.release()
                 yield result
 
@@ -652,8 +678,13 @@ class Progress:
         Seconds, monotonic (default :func:`time.monotonic`).
     """
 
-    def __init__(self, total: int, stream: IO[str] | None = None, tty: bool | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        total: int,
+        stream: IO[str] | None = None,
+        tty: bool | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.total = int(total)
         self.stream = stream if stream is not None else sys.stderr
         if tty is None:
@@ -690,8 +721,9 @@ class Progress:
         if computed:
             self.computed += 1
         pct = 100.0 * self.done / self.total if self.total else 100.0
-        stats = (f" ({self.rate():.2f} meshes/s, ETA {_duration(self.eta())})"
-                 if self.computed else "")
+        stats = (
+            f" ({self.rate():.2f} meshes/s, ETA {_duration(self.eta())})" if self.computed else ""
+        )
         if self.tty:
             width = 24
             fill = int(round(width * self.done / self.total)) if self.total else width
@@ -763,13 +795,17 @@ class IndexSummary:
 
     def lines(self) -> list[str]:
         """Human-readable summary."""
-        head = (f"indexed {len(self.indexed)}, skipped {len(self.skipped)} (already indexed), "
-                f"failed {len(self.failed)} of {self.total} files into collection "
-                f"{self.collection!r} (config {self.config_hash[:12]}) in {self.seconds:.1f} s")
+        head = (
+            f"indexed {len(self.indexed)}, skipped {len(self.skipped)} (already indexed), "
+            f"failed {len(self.failed)} of {self.total} files into collection "
+            f"{self.collection!r} (config {self.config_hash[:12]}) in {self.seconds:.1f} s"
+        )
         out = [("interrupted: " if self.interrupted else "") + head]
         if self.interrupted:
-            out.append("the run was interrupted; run the same command again to continue "
-                       "(finished meshes are kept)")
+            out.append(
+                "the run was interrupted; run the same command again to continue "
+                "(finished meshes are kept)"
+            )
         for name, (before, after) in sorted(self.decimated.items()):
             out.append(f"decimated {name}: {before} -> {after} faces")
         if self.failed:
@@ -850,8 +886,7 @@ def index_collection(
         raise IndexingError(exc.message) from exc
     items = discover(source, labels)
     storage = Storage(settings)
-    summary = IndexSummary(collection=collection, config_hash=storage.config_hash,
-                           total=len(items))
+    summary = IndexSummary(collection=collection, config_hash=storage.config_hash, total=len(items))
     backend = None
     try:
         known = storage.indexed_sha256s(collection)
@@ -864,8 +899,14 @@ def index_collection(
             try:
                 sha = hashlib.sha256(item.path.read_bytes()).hexdigest()
             except OSError as exc:
-                summary.failed.append(Failure(item.name, str(item.path), "unreadable",
-                                              f"cannot read the file: {exc.strerror or exc}"))
+                summary.failed.append(
+                    Failure(
+                        item.name,
+                        str(item.path),
+                        "unreadable",
+                        f"cannot read the file: {exc.strerror or exc}",
+                    )
+                )
                 if progress:
                     progress.update(item.name, "failed: unreadable", computed=False)
                 continue
@@ -891,8 +932,15 @@ def index_collection(
                     fail(i, "unreadable", f"cannot read the file: {exc.strerror or exc}")
                     continue
                 inflight[i] = data
-                yield ComputeTask(i, item.name, data, config_json, max_faces,
-                                  int(settings.max_vertices), int(settings.max_faces))
+                yield ComputeTask(
+                    i,
+                    item.name,
+                    data,
+                    config_json,
+                    max_faces,
+                    int(settings.max_vertices),
+                    int(settings.max_faces),
+                )
 
         def fail(i: int, code: str, message: str) -> None:
             item = items[i]
@@ -917,17 +965,24 @@ def index_collection(
                 data = result.data if result.data is not None else original
                 try:
                     storage.store_computed(
-                        data, result.format or "", name=item.name, label=item.label,
-                        collection=collection, topology=result.topology or {},
-                        vectors=result.vectors or {}, spectrum=result.spectrum or {},
+                        data,
+                        result.format or "",
+                        name=item.name,
+                        label=item.label,
+                        collection=collection,
+                        topology=result.topology or {},
+                        vectors=result.vectors or {},
+                        spectrum=result.spectrum or {},
                     )
                 except StorageError as exc:
                     fail(result.index, "store_failed", exc.message)
                     continue
                 summary.indexed.append(item.name)
                 if result.decimated_from is not None and result.topology:
-                    summary.decimated[item.name] = (result.decimated_from,
-                                                    int(result.topology["n_faces"]))
+                    summary.decimated[item.name] = (
+                        result.decimated_from,
+                        int(result.topology["n_faces"]),
+                    )
                 if on_stored:
                     on_stored(item.name)
                 if progress:

@@ -445,8 +445,9 @@ def _has_vertex_line(data: bytes) -> bool:
     """
     previous = 0
     for position in sorted(_candidates(data)):
-        line_start = max(data.rfind(b"\n", previous, position),
-                         data.rfind(b"\r", previous, position))
+        line_start = max(
+            data.rfind(b"\n", previous, position), data.rfind(b"\r", previous, position)
+        )
         if line_start >= 0 or previous == 0:
             lead = data[line_start + 1 : position]
             if not lead.strip(b" \t"):

@@ -28,18 +28,29 @@ def build_spec() -> dict[str, Any]:
 
 def spec_yaml(spec: dict[str, Any] | None = None) -> str:
     """YAML text of ``spec`` (default :func:`build_spec`), keys sorted."""
-    return yaml.safe_dump(build_spec() if spec is None else spec, sort_keys=True,
-                          allow_unicode=True, default_flow_style=False, width=100)
+    return yaml.safe_dump(
+        build_spec() if spec is None else spec,
+        sort_keys=True,
+        allow_unicode=True,
+        default_flow_style=False,
+        width=100,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="python -m service.openapi_export",
-                                     description="Write the phasedna OpenAPI document as YAML.")
-    parser.add_argument("output", nargs="?", default="-",
-                        help="output file (default '-': standard output)")
-    parser.add_argument("--check", action="store_true",
-                        help="do not write; exit 1 when OUTPUT differs from the app's spec")
+    parser = argparse.ArgumentParser(
+        prog="python -m service.openapi_export",
+        description="Write the phasedna OpenAPI document as YAML.",
+    )
+    parser.add_argument(
+        "output", nargs="?", default="-", help="output file (default '-': standard output)"
+    )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="do not write; exit 1 when OUTPUT differs from the app's spec",
+    )
     args = parser.parse_args(argv)
     text = spec_yaml()
     if args.check:
@@ -48,8 +59,11 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.output)
         current = path.read_text(encoding="utf-8") if path.exists() else None
         if current != text:
-            print(f"{path} is out of date; regenerate it with "
-                  f"`python -m service.openapi_export {path}`", file=sys.stderr)
+            print(
+                f"{path} is out of date; regenerate it with "
+                f"`python -m service.openapi_export {path}`",
+                file=sys.stderr,
+            )
             return 1
         return 0
     if args.output == "-":

@@ -95,8 +95,10 @@ class MeshOut(_Model):
     label: str | None
     collection: str
     sha256: str = Field(description="SHA-256 of the uploaded bytes (hex).")
-    format: str = Field(description="Sniffed file format: obj, ply, stl or off; medit, gmsh or "
-                        "vtk for a tetrahedral solid.")
+    format: str = Field(
+        description="Sniffed file format: obj, ply, stl or off; medit, gmsh or "
+        "vtk for a tetrahedral solid."
+    )
     size_bytes: int = Field(ge=0)
     created_at: str = Field(description="ISO 8601 timestamp (UTC).")
     status: JobStatus = Field(description="State of the descriptor computation.")
@@ -165,14 +167,17 @@ class SpectrumOut(_Model):
     families: list[SpectrumFamily]
     error_bounds: list[list[float]] = Field(
         default_factory=list,
-        description="(S, k) certified relative error bound of each eigenvalue.")
+        description="(S, k) certified relative error bound of each eigenvalue.",
+    )
     max_error_bound: float | None = Field(
-        default=None, description="The largest of error_bounds (None for old records).")
+        default=None, description="The largest of error_bounds (None for old records)."
+    )
     solve_paths: list[str] = Field(
         default_factory=list,
         description="Per grid row, how it was solved: 'reduced' (certified in the reduced "
-                    "basis) or the eigensolver steps of its full solve, e.g. 'lanczos' or "
-                    "'lanczos>cold-start' ('>kept': pairs kept at their achieved residuals).")
+        "basis) or the eigensolver steps of its full solve, e.g. 'lanczos' or "
+        "'lanczos>cold-start' ('>kept': pairs kept at their achieved residuals).",
+    )
 
 
 class NeighborOut(_Model):
@@ -219,13 +224,17 @@ class HealthOut(_Model):
 
     status: Literal["ok", "degraded"] = Field(
         description="'ok', or 'degraded' when fewer workers than configured are alive (uploads "
-                    "are still accepted and queued).")
+        "are still accepted and queued)."
+    )
     version: str = Field(description="phasedna package version.")
     database_writable: bool = Field(
-        default=True, description="The database took a (rolled back) write just now.")
+        default=True, description="The database took a (rolled back) write just now."
+    )
     workers_expected: int = Field(
-        default=0, ge=0, description="Worker processes this server runs (0: workers run apart).")
+        default=0, ge=0, description="Worker processes this server runs (0: workers run apart)."
+    )
     workers_alive: int | None = Field(
-        default=None, ge=0, description="Worker processes alive now (null: none run here).")
+        default=None, ge=0, description="Worker processes alive now (null: none run here)."
+    )
     queued: int = Field(default=0, ge=0, description="Jobs waiting for a worker.")
     running: int = Field(default=0, ge=0, description="Jobs being computed.")

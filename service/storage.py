@@ -302,8 +302,7 @@ class Storage:
         ensure_config(
             self.engine, self.config_hash, str(self.config.version), self.config.to_json()
         )
-        self.index = make_neighbor_index(self.engine, self.config_hash,
-                                         settings.neighbor_backend)
+        self.index = make_neighbor_index(self.engine, self.config_hash, settings.neighbor_backend)
 
     def close(self) -> None:
         """Release the database connections."""
@@ -669,7 +668,9 @@ class Storage:
             v = np.ascontiguousarray(np.asarray(vec, dtype="<f4").ravel())
             if v.size == 0 or not np.all(np.isfinite(v)):
                 raise StorageError(
-                    "invalid_request", f"descriptor {kind!r} of {name!r} is empty or not finite", 422
+                    "invalid_request",
+                    f"descriptor {kind!r} of {name!r} is empty or not finite",
+                    422,
                 )
             prepared[str(kind)] = v
         spectrum_text = json.dumps(spectrum, separators=(",", ":"), allow_nan=False)

@@ -103,7 +103,6 @@ def heat_features(lam: np.ndarray, times: Sequence[float]) -> np.ndarray:
     return e.sum(axis=1).mean(axis=0) * 4.0 * np.pi * tau
 
 
-
 # --------------------------------------------------------------------------------------------------
 # canonical torus coordinates: the lattice of harmonic 1-forms
 

@@ -207,7 +207,9 @@ class DescriptorConfig:
             raise ValueError("hks_quantiles must lie in [0, 1]")
         PhasePlan(self.plan, steps=self.steps, generators=self.generators, roots=self.roots)
         if self.torus_points < 0:
-            raise ValueError(f"torus_points must be >= 0 (0: no torus kinds), got {self.torus_points}")
+            raise ValueError(
+                f"torus_points must be >= 0 (0: no torus kinds), got {self.torus_points}"
+            )
         if not (self.torus_weight >= 0 and np.isfinite(self.torus_weight)):
             raise ValueError(f"torus_weight must be a finite number >= 0, got {self.torus_weight}")
         if self.torus_bands < 1:
@@ -488,9 +490,16 @@ def _family_count(lengths: Sequence[float], g: int) -> int:
     return n
 
 
-def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
-                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray,
-                 op: BundleOperator | None = None) -> dict[str, np.ndarray]:
+def _torus_kinds(
+    mesh: SurfaceMesh,
+    cuts: Sequence[Cut],
+    cfg: DescriptorConfig,
+    scale: float,
+    shapedna: np.ndarray,
+    hks: np.ndarray,
+    lam0: np.ndarray,
+    op: BundleOperator | None = None,
+) -> dict[str, np.ndarray]:
     """torus_shapedna and torus_hks (see the module docs): spectra at ``cfg.torus_points``
     characters on all generators, certified to ``cfg.torus_tol`` by the reduced-basis grid.
     The extra blocks are the band statistics and averaged heat trace minus their values at the
@@ -502,12 +511,21 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
     if cuts:
         # the trivial character first: a real anchor of the reduced basis (phase-0 factor)
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
-        pts = np.vstack([np.zeros(len(cuts)),
-                         canonical_points(harmonic_gram(op), cfg.torus_points)])
+        pts = np.vstack(
+            [np.zeros(len(cuts)), canonical_points(harmonic_gram(op), cfg.torus_points)]
+        )
         plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
-        grid = phase_grid(mesh, kb + mesh.n_components - 1, cuts, plan, order=cfg.order,
-                          boundary=cfg.boundary, seed=cfg.seed, tol=cfg.torus_tol,
-                          operator=op)
+        grid = phase_grid(
+            mesh,
+            kb + mesh.n_components - 1,
+            cuts,
+            plan,
+            order=cfg.order,
+            boundary=cfg.boundary,
+            seed=cfg.seed,
+            tol=cfg.torus_tol,
+            operator=op,
+        )
         lam = grid.eigenvalues[1:, :kb]
     w = cfg.torus_weight
     # relative to the trivial character: what the bundles add to plain Shape-DNA / HKS (zero for
@@ -520,8 +538,9 @@ def _torus_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
     }
 
 
-def canon_vectors(cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray,
-                  slots: np.ndarray, lam: np.ndarray) -> dict[str, np.ndarray]:
+def canon_vectors(
+    cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray, slots: np.ndarray, lam: np.ndarray
+) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks from the conductance block ``slots`` and the scale-free
     eigenvalues ``lam`` (1 + t, >= canon_bands): row 0 the trivial character, then the t
     twisted bundles (phase pi along the cheapest twists)."""
@@ -542,9 +561,16 @@ def canon_vectors(cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray,
     }
 
 
-def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, scale: float,
-                 shapedna: np.ndarray, hks: np.ndarray, lam0: np.ndarray,
-                 op: BundleOperator | None = None) -> dict[str, np.ndarray]:
+def _canon_kinds(
+    mesh: SurfaceMesh,
+    cuts: Sequence[Cut],
+    cfg: DescriptorConfig,
+    scale: float,
+    shapedna: np.ndarray,
+    hks: np.ndarray,
+    lam0: np.ndarray,
+    op: BundleOperator | None = None,
+) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
     over every generator in ``cuts``. ``lam0``: the phase-0 eigenvalues (>= canon_bands, zero
     modes included); ``op``: a prepared operator over exactly ``cuts``.
@@ -562,9 +588,17 @@ def _canon_kinds(mesh: SurfaceMesh, cuts: Sequence[Cut], cfg: DescriptorConfig, 
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         if twists.size:
             pts = np.mod(np.pi * twists, 2.0 * np.pi)
-            grid = phase_grid(mesh, kb, cuts, PhasePlan("explicit", phases=tuple(map(tuple, pts))),
-                              order=cfg.order, boundary=cfg.boundary, seed=cfg.seed, operator=op,
-                              method="full")
+            grid = phase_grid(
+                mesh,
+                kb,
+                cuts,
+                PhasePlan("explicit", phases=tuple(map(tuple, pts))),
+                order=cfg.order,
+                boundary=cfg.boundary,
+                seed=cfg.seed,
+                operator=op,
+                method="full",
+            )
             lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
     return canon_vectors(cfg, shapedna, hks, slots, lam)
 
@@ -601,14 +635,22 @@ def describe(
     k_raw = cfg.k + mesh.n_components
     op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
     grid = phase_grid(
-        mesh, k_raw, cuts, plan, order=cfg.order, boundary=cfg.boundary,
-        vectors=True, seed=cfg.seed, operator=op,
+        mesh,
+        k_raw,
+        cuts,
+        plan,
+        order=cfg.order,
+        boundary=cfg.boundary,
+        vectors=True,
+        seed=cfg.seed,
+        operator=op,
     )
     zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
     nv = mesh.n_vertices
     vecs = grid.eigenvectors[:, :nv, :]  # vertex values (P2 edge nodes are not needed here)
-    node_w = np.bincount(mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3),
-                         minlength=nv)
+    node_w = np.bincount(
+        mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3), minlength=nv
+    )
     spectra, hks = [], []
     for s in range(grid.n_points):  # loops over grid points
         z = int(zeros[s])
@@ -641,13 +683,31 @@ def describe(
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
         vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
-    vectors.update(_canon_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"], vectors["hks"],
-                                grid.eigenvalues[0],
-                                op if len(cuts) == len(all_cuts) else None))
+    vectors.update(
+        _canon_kinds(
+            mesh,
+            all_cuts,
+            cfg,
+            scale,
+            vectors["shapedna"],
+            vectors["hks"],
+            grid.eigenvalues[0],
+            op if len(cuts) == len(all_cuts) else None,
+        )
+    )
     if cfg.torus_points:
-        vectors.update(_torus_kinds(mesh, all_cuts, cfg, scale, vectors["shapedna"],
-                                    vectors["hks"], grid.eigenvalues[0],
-                                    op if len(cuts) == len(all_cuts) else None))
+        vectors.update(
+            _torus_kinds(
+                mesh,
+                all_cuts,
+                cfg,
+                scale,
+                vectors["shapedna"],
+                vectors["hks"],
+                grid.eigenvalues[0],
+                op if len(cuts) == len(all_cuts) else None,
+            )
+        )
     if cfg.si_hks:
         sel = slice(0, int(zeros[0]) + cfg.k)
         vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)

@@ -30,9 +30,7 @@ def check_order(order: Any) -> int:
 
 def check_boundary(boundary: Any) -> str:
     if boundary not in BOUNDARY_CONDITIONS:
-        raise ValueError(
-            f"boundary must be 'neumann' or 'dirichlet', got {boundary!r}"
-        )
+        raise ValueError(f"boundary must be 'neumann' or 'dirichlet', got {boundary!r}")
     return str(boundary)
 
 

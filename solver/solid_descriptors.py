@@ -61,8 +61,9 @@ def solid_gram(mesh: TetMesh, scale: float, boundary: str = "neumann", seed: int
     return Q / (h * h)
 
 
-def _solid_canon(mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: np.ndarray,
-                 hks: np.ndarray) -> dict[str, np.ndarray]:
+def _solid_canon(
+    mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: np.ndarray, hks: np.ndarray
+) -> dict[str, np.ndarray]:
     """canon_shapedna / canon_hks of a solid: as for surfaces, with the lattice of
     :func:`solid_gram` and the twisted spectra of :func:`solver.solid.solid_spectrum`."""
     kb = cfg.canon_band_count
@@ -74,8 +75,17 @@ def _solid_canon(mesh: TetMesh, cfg: DescriptorConfig, scale: float, shapedna: n
         slots = conductance_features(norms, cfg.canon_slots, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         rows = [np.zeros(int(mesh.b1))] + [np.mod(np.pi * t, 2.0 * np.pi) for t in twists]
-        lam = np.array([solid_spectrum(mesh, kb, mesh.cocycles, row, boundary=cfg.boundary,
-                                       seed=cfg.seed).eigenvalues[:kb] for row in rows]) * scale
+        lam = (
+            np.array(
+                [
+                    solid_spectrum(
+                        mesh, kb, mesh.cocycles, row, boundary=cfg.boundary, seed=cfg.seed
+                    ).eigenvalues[:kb]
+                    for row in rows
+                ]
+            )
+            * scale
+        )
     return canon_vectors(cfg, shapedna, hks, slots, lam)
 
 
@@ -102,8 +112,10 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     """
     cfg = config or DescriptorConfig()
     if cfg.torus_points:
-        raise ValueError("the torus descriptor kinds are computed for surfaces only; use a "
-                         "descriptor config with torus_points=0 for solids")
+        raise ValueError(
+            "the torus descriptor kinds are computed for surfaces only; use a "
+            "descriptor config with torus_points=0 for solids"
+        )
     if cfg.order != 1:
         raise ValueError(f"solids use P1 elements; the config asks for order {cfg.order}")
     n_cuts = int(mesh.b1)
@@ -116,8 +128,9 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     volume = float(mesh.volume)
     scale = volume ** (2.0 / 3.0) if cfg.normalisation == "area" else 1.0
     k_raw = cfg.k + mesh.n_components
-    node_w = np.bincount(mesh.tets.ravel(), weights=np.repeat(mesh.tet_volumes / 4.0, 4),
-                         minlength=mesh.n_vertices)
+    node_w = np.bincount(
+        mesh.tets.ravel(), weights=np.repeat(mesh.tet_volumes / 4.0, 4), minlength=mesh.n_vertices
+    )
     zeros = solid_zero_modes(mesh, grid) if n_cuts else np.full(grid.shape[0], mesh.n_components)
     cocycles = mesh.cocycles if n_cuts else None
     vals = np.zeros((grid.shape[0], k_raw))
@@ -125,16 +138,24 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     paths, spectra, hks = [], [], []
     first_vecs = None
     for s, row in enumerate(grid):  # one eigensolve per phase vector
-        sp = solid_spectrum(mesh, k_raw, cocycles, row if n_cuts else (), boundary=cfg.boundary,
-                            vectors=True, seed=cfg.seed)
+        sp = solid_spectrum(
+            mesh,
+            k_raw,
+            cocycles,
+            row if n_cuts else (),
+            boundary=cfg.boundary,
+            vectors=True,
+            seed=cfg.seed,
+        )
         assert sp.eigenvectors is not None
         vals[s], bounds[s] = sp.eigenvalues, sp.residuals
         paths.append(sp.solve_path)
         z = int(zeros[s])
         spectra.append(_normalised(sp.eigenvalues, z, cfg.k, scale))
         sel = slice(z, z + cfg.k)
-        hks.append(_hks_features(sp.eigenvalues[sel], sp.eigenvectors[:, sel], node_w, volume,
-                                 cfg, scale))
+        hks.append(
+            _hks_features(sp.eigenvalues[sel], sp.eigenvectors[:, sel], node_w, volume, cfg, scale)
+        )
         if s == 0:
             first_vecs = sp.eigenvectors
     spectra_a, hks_a = np.array(spectra), np.array(hks)
@@ -149,7 +170,8 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
         order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
         keep = order[: cfg.generators]
         vectors["ext_shapedna"] = np.concatenate(
-            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep])
+            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep]
+        )
         vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in keep])
     else:
         vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
@@ -160,8 +182,17 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
         sel = slice(0, int(zeros[0]) + cfg.k)
         vectors["si_hks"] = _si_hks(vals[0, sel], first_vecs[:, sel], node_w, cfg)
     vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
-    families = [{"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
-                for f in fams]
-    return Descriptor(config=cfg, vectors=vectors, topology=mesh.topology(), phases=grid,
-                      eigenvalues=vals, error_bounds=bounds, families=families,
-                      cut_lengths=[], solve_paths=paths)
+    families = [
+        {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)} for f in fams
+    ]
+    return Descriptor(
+        config=cfg,
+        vectors=vectors,
+        topology=mesh.topology(),
+        phases=grid,
+        eigenvalues=vals,
+        error_bounds=bounds,
+        families=families,
+        cut_lengths=[],
+        solve_paths=paths,
+    )

@@ -67,8 +67,9 @@ def run_migrations_online() -> None:
             if connection.dialect.name == "postgresql":
                 # PostgreSQL has no database-wide write lock: a transaction-scoped advisory lock
                 # makes a second upgrader wait, then find the new revision and do nothing.
-                connection.execute(text("SELECT pg_advisory_xact_lock(:k)"),
-                                   {"k": MIGRATION_LOCK_KEY})
+                connection.execute(
+                    text("SELECT pg_advisory_xact_lock(:k)"), {"k": MIGRATION_LOCK_KEY}
+                )
             context.run_migrations()
 
 

@@ -28,8 +28,11 @@ class BodyTooLarge(ApiError):
 
     def __init__(self, path: str, limit: int, received: int, *, declared: bool) -> None:
         how = "declares" if declared else "has at least"
-        setting = "PHASEDNA_SEARCH_MAX_BYTES" if path.endswith("/search") else (
-            "PHASEDNA_MAX_UPLOAD_BYTES")
+        setting = (
+            "PHASEDNA_SEARCH_MAX_BYTES"
+            if path.endswith("/search")
+            else ("PHASEDNA_MAX_UPLOAD_BYTES")
+        )
         super().__init__(
             413,
             "too_large",
@@ -69,8 +72,9 @@ class BodySizeLimitMiddleware:
         declared = _content_length(scope)
         if declared is not None and declared > limit:
             error = BodyTooLarge(path, limit, declared, declared=True)
-            await problem_response(error.status, error.code, error.message, instance=path,
-                                   headers=error.headers)(scope, receive, send)
+            await problem_response(
+                error.status, error.code, error.message, instance=path, headers=error.headers
+            )(scope, receive, send)
             return
 
         received = 0
@@ -98,8 +102,9 @@ class BodySizeLimitMiddleware:
             # the error escape before any response was started.
             if response_started:
                 raise
-            await problem_response(error.status, error.code, error.message, instance=path,
-                                   headers=error.headers)(scope, receive, send)
+            await problem_response(
+                error.status, error.code, error.message, instance=path, headers=error.headers
+            )(scope, receive, send)
 
 
 def _content_length(scope: Scope) -> int | None:

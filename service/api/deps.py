@@ -119,9 +119,12 @@ class StorageProvider:
                     except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"
                         from service.health import describe_failure
 
-                        raise ApiError(503, "unavailable",
-                                       f"the database cannot be opened ({describe_failure(exc)}); "
-                                       "check PHASEDNA_DATABASE_URL and the disk") from exc
+                        raise ApiError(
+                            503,
+                            "unavailable",
+                            f"the database cannot be opened ({describe_failure(exc)}); "
+                            "check PHASEDNA_DATABASE_URL and the disk",
+                        ) from exc
         return self._storage
 
     def close(self) -> None:
@@ -172,13 +175,21 @@ def write_access_error(expected: str | None, authorization: str | None) -> ApiEr
     challenge = {"WWW-Authenticate": 'Bearer realm="phasedna"'}
     scheme, _, token = (authorization or "").partition(" ")
     if not authorization or scheme.lower() != "bearer" or not token.strip():
-        return ApiError(401, "unauthorized",
-                        "this server requires an API key for writes; send the header "
-                        "'Authorization: Bearer <key>'", headers=challenge)
+        return ApiError(
+            401,
+            "unauthorized",
+            "this server requires an API key for writes; send the header "
+            "'Authorization: Bearer <key>'",
+            headers=challenge,
+        )
     if not hmac.compare_digest(token.strip().encode(), expected.encode()):
-        return ApiError(401, "unauthorized",
-                        "the API key in 'Authorization: Bearer' is wrong; use the key the server "
-                        "was started with (PHASEDNA_API_KEY)", headers=challenge)
+        return ApiError(
+            401,
+            "unauthorized",
+            "the API key in 'Authorization: Bearer' is wrong; use the key the server "
+            "was started with (PHASEDNA_API_KEY)",
+            headers=challenge,
+        )
     return None
 
 
@@ -198,9 +209,12 @@ def require_multipart(request: Request) -> None:
     content_type = request.headers.get("content-type", "")
     if content_type.split(";", 1)[0].strip().lower() != "multipart/form-data":
         shown = content_type or "none"
-        raise ApiError(415, "unsupported_media_type",
-                       f"the request body must be multipart/form-data with the mesh in the field "
-                       f"'file', got content type {shown!r}")
+        raise ApiError(
+            415,
+            "unsupported_media_type",
+            f"the request body must be multipart/form-data with the mesh in the field "
+            f"'file', got content type {shown!r}",
+        )
 
 
 def read_upload(file: UploadFile, limit: int) -> bytes:
@@ -211,9 +225,12 @@ def read_upload(file: UploadFile, limit: int) -> bytes:
     file.file.seek(0)
     data = file.file.read(limit + 1)
     if len(data) > limit:
-        raise ApiError(413, "too_large",
-                       f"the uploaded file has more than {limit} bytes, the upload limit; "
-                       "upload a smaller or decimated mesh")
+        raise ApiError(
+            413,
+            "too_large",
+            f"the uploaded file has more than {limit} bytes, the upload limit; "
+            "upload a smaller or decimated mesh",
+        )
     return bytes(data)
 
 
@@ -224,19 +241,35 @@ async def require_single_file(request: Request) -> None:
     form = await request.form()
     parts = form.getlist("file")
     if len(parts) > 1:
-        raise ApiError(422, "invalid_request",
-                       f"form field 'file': the request has {len(parts)} 'file' parts; send "
-                       "exactly one mesh per request",
-                       errors=[{"loc": ["body", "file"], "msg": "more than one file part",
-                                "type": "too_many_parts"}])
+        raise ApiError(
+            422,
+            "invalid_request",
+            f"form field 'file': the request has {len(parts)} 'file' parts; send "
+            "exactly one mesh per request",
+            errors=[
+                {
+                    "loc": ["body", "file"],
+                    "msg": "more than one file part",
+                    "type": "too_many_parts",
+                }
+            ],
+        )
     for value in form.getlist("collection"):
         if isinstance(value, str) and not value.strip():
-            raise ApiError(422, "invalid_request",
-                           "form field 'collection': an empty collection name is not valid; "
-                           "leave the field out for the default collection or give 1-64 "
-                           "letters, digits, '.', '_' or '-'",
-                           errors=[{"loc": ["body", "collection"], "msg": "empty collection",
-                                    "type": "string_too_short"}])
+            raise ApiError(
+                422,
+                "invalid_request",
+                "form field 'collection': an empty collection name is not valid; "
+                "leave the field out for the default collection or give 1-64 "
+                "letters, digits, '.', '_' or '-'",
+                errors=[
+                    {
+                        "loc": ["body", "collection"],
+                        "msg": "empty collection",
+                        "type": "string_too_short",
+                    }
+                ],
+            )
 
 
 def is_valid_id(value: str) -> bool:
@@ -248,8 +281,9 @@ def mesh_or_404(storage: Any, mesh_id: str) -> Any:
     """The stored mesh record, or 404 ``not_found`` (also for a malformed id)."""
     record = storage.get_mesh(mesh_id) if is_valid_id(mesh_id) else None
     if record is None:
-        raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}; list meshes with "
-                       "GET /v1/meshes")
+        raise ApiError(
+            404, "not_found", f"no mesh with id {mesh_id!r}; list meshes with GET /v1/meshes"
+        )
     return record
 
 
@@ -258,12 +292,18 @@ def require_done(record: Any) -> None:
     if record.status == "done":
         return
     if record.status == "failed":
-        raise ApiError(409, "not_ready",
-                       f"the descriptor computation of mesh {record.id} failed; see "
-                       f"GET /v1/jobs/{record.job_id} for the error")
-    raise ApiError(409, "not_ready",
-                   f"the descriptors of mesh {record.id} are not computed yet (status "
-                   f"{record.status!r}); poll GET /v1/jobs/{record.job_id} until it is 'done'")
+        raise ApiError(
+            409,
+            "not_ready",
+            f"the descriptor computation of mesh {record.id} failed; see "
+            f"GET /v1/jobs/{record.job_id} for the error",
+        )
+    raise ApiError(
+        409,
+        "not_ready",
+        f"the descriptors of mesh {record.id} are not computed yet (status "
+        f"{record.status!r}); poll GET /v1/jobs/{record.job_id} until it is 'done'",
+    )
 
 
 def mesh_out(record: Any) -> MeshOut:
@@ -304,8 +344,9 @@ def job_out(record: Any) -> JobOut:
 
 def neighbor_out(neighbor: Any) -> NeighborOut:
     """Response model of a storage ``Neighbor``."""
-    return NeighborOut(id=neighbor.id, name=neighbor.name, label=neighbor.label,
-                       distance=float(neighbor.distance))
+    return NeighborOut(
+        id=neighbor.id, name=neighbor.name, label=neighbor.label, distance=float(neighbor.distance)
+    )
 
 
 def current_config(settings: Settings) -> Any:
@@ -334,6 +375,9 @@ def check_kind(settings: Settings, kind: DescriptorKind) -> None:
     available = config_kinds(current_config(settings))
     if kind not in available:
         names = ", ".join(k.value for k in available)
-        raise ApiError(422, "invalid_request",
-                       f"descriptor kind {kind.value!r} is not computed by this server's "
-                       f"descriptor config; use one of: {names}")
+        raise ApiError(
+            422,
+            "invalid_request",
+            f"descriptor kind {kind.value!r} is not computed by this server's "
+            f"descriptor config; use one of: {names}",
+        )

@@ -22,9 +22,17 @@ from typing import Any
 #: Modules the forkserver imports once, so that forked children start warm. (Each child also
 #: re-runs the program's main script under the name "__mp_main__", as multiprocessing does; the
 #: ``phasedna`` console script imports only the light :mod:`service.cli`.)
-PRELOAD_MODULES = ("numpy", "scipy.sparse", "scipy.sparse.linalg", "solver",
-                   "solver.mesh", "service.compute", "service.api.isolated",
-                   "service.loader", "service.render.tasks")
+PRELOAD_MODULES = (
+    "numpy",
+    "scipy.sparse",
+    "scipy.sparse.linalg",
+    "solver",
+    "solver.mesh",
+    "service.compute",
+    "service.api.isolated",
+    "service.loader",
+    "service.render.tasks",
+)
 
 
 #: Environment of the children: one BLAS/OpenMP thread each, like the job workers, so that a query
@@ -133,8 +141,9 @@ class IsolatedRunner:
 
     def _run_one(self, fn: Callable[..., Any], args: Sequence[Any]) -> Any:
         receiver, sender = self._context.Pipe(duplex=False)
-        process = self._context.Process(target=_child_main, args=(sender, fn, tuple(args)),
-                                        daemon=True)
+        process = self._context.Process(
+            target=_child_main, args=(sender, fn, tuple(args)), daemon=True
+        )
         deadline = time.monotonic() + self.timeout_seconds
         _start_with_env(process)
         sender.close()

@@ -28,6 +28,9 @@ def get_job(
     """queued | running | done | failed, with the error code and message when failed."""
     record = storage.get_job(job_id) if is_valid_id(job_id) else None
     if record is None:
-        raise ApiError(404, "not_found", f"no job with id {job_id!r}; the upload answer names "
-                       "the job of each mesh")
+        raise ApiError(
+            404,
+            "not_found",
+            f"no job with id {job_id!r}; the upload answer names the job of each mesh",
+        )
     return job_out(record)

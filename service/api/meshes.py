@@ -63,9 +63,10 @@ def _mesh_links(mesh_id: str) -> dict[str, Any]:
     }
 
 
-_UPLOAD_LINKS = {**_mesh_links("/mesh/id"),
-                 "GetJob": {"operationId": "getJob",
-                            "parameters": {"job_id": "$response.body#/job_id"}}}
+_UPLOAD_LINKS = {
+    **_mesh_links("/mesh/id"),
+    "GetJob": {"operationId": "getJob", "parameters": {"job_id": "$response.body#/job_id"}},
+}
 
 
 class PNGResponse(Response):
@@ -86,31 +87,43 @@ def _clean(text: str | None) -> str | None:
     status_code=202,
     response_model=UploadOut,
     responses={
-        200: {"model": UploadOut,
-              "description": "The same bytes are already stored in this collection; no new job.",
-              "links": _UPLOAD_LINKS},
+        200: {
+            "model": UploadOut,
+            "description": "The same bytes are already stored in this collection; no new job.",
+            "links": _UPLOAD_LINKS,
+        },
         202: {"description": "Stored; the descriptor job is queued.", "links": _UPLOAD_LINKS},
         **problems(400, 401, 413, 415, 422, 429, 503),
     },
-    dependencies=[Depends(require_write_access), Depends(require_multipart),
-                  Depends(require_single_file)],
+    dependencies=[
+        Depends(require_write_access),
+        Depends(require_multipart),
+        Depends(require_single_file),
+    ],
 )
 def upload_mesh(
     response: Response,
     settings: SettingsDep,
     storage: StorageDep,
     slots: Annotated[Any, Depends(get_upload_slots)],
-    file: Annotated[UploadFile, File(description="The mesh file: OBJ, PLY, STL or OFF "
-                                                 "surfaces, or Medit .mesh, Gmsh .msh or "
-                                                 "legacy VTK tetrahedral solids (format "
-                                                 "sniffed from the content).")],
-    name: Annotated[str | None, Form(max_length=200, description="Display name "
-                                     "(default: the file name).")] = None,
-    label: Annotated[str | None, Form(max_length=100,
-                                      description="Class label, for benchmarks.")] = None,
-    collection: Annotated[str, Form(pattern=COLLECTION_PATTERN,
-                                    description="Collection the mesh belongs to.")]
-    = DEFAULT_COLLECTION,
+    file: Annotated[
+        UploadFile,
+        File(
+            description="The mesh file: OBJ, PLY, STL or OFF "
+            "surfaces, or Medit .mesh, Gmsh .msh or "
+            "legacy VTK tetrahedral solids (format "
+            "sniffed from the content)."
+        ),
+    ],
+    name: Annotated[
+        str | None, Form(max_length=200, description="Display name (default: the file name).")
+    ] = None,
+    label: Annotated[
+        str | None, Form(max_length=100, description="Class label, for benchmarks.")
+    ] = None,
+    collection: Annotated[
+        str, Form(pattern=COLLECTION_PATTERN, description="Collection the mesh belongs to.")
+    ] = DEFAULT_COLLECTION,
 ) -> UploadOut:
     """Parse and validate the mesh, store its bytes and a queued job in one transaction.
 
@@ -125,8 +138,9 @@ def upload_mesh(
 
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)
-        loaded = parse_upload(data, file.filename, max_vertices=settings.max_vertices,
-                              max_faces=settings.max_faces)
+        loaded = parse_upload(
+            data, file.filename, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+        )
     if loaded.kind == "surface":
         check_describable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
@@ -152,17 +166,20 @@ def upload_mesh(
 )
 def list_meshes(
     storage: StorageDep,
-    collection: Annotated[str | None, Query(pattern=COLLECTION_PATTERN,
-                                            description="Only this collection.")] = None,
+    collection: Annotated[
+        str | None, Query(pattern=COLLECTION_PATTERN, description="Only this collection.")
+    ] = None,
     label: Annotated[str | None, Query(max_length=100, description="Only this label.")] = None,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> MeshListOut:
     """One page of meshes matching the filters, with the total count."""
-    records, total = storage.list_meshes(collection=collection, label=label, offset=offset,
-                                         limit=limit)
-    return MeshListOut(items=[mesh_out(r) for r in records], total=total, offset=offset,
-                       limit=limit)
+    records, total = storage.list_meshes(
+        collection=collection, label=label, offset=offset, limit=limit
+    )
+    return MeshListOut(
+        items=[mesh_out(r) for r in records], total=total, offset=offset, limit=limit
+    )
 
 
 @router.get(
@@ -170,8 +187,7 @@ def list_meshes(
     operation_id="getMesh",
     summary="Read a mesh's metadata, topology and status",
     response_model=MeshOut,
-    responses={200: {"description": "The mesh.", "links": _mesh_links("/id")},
-               **problems(404)},
+    responses={200: {"description": "The mesh.", "links": _mesh_links("/id")}, **problems(404)},
 )
 def get_mesh(mesh_id: MeshId, storage: StorageDep) -> MeshOut:
     """Metadata, topology and computation status of one mesh."""
@@ -214,13 +230,17 @@ def get_descriptor(
     require_done(record)
     found = storage.get_descriptor(record.id, kind.value)
     if found is None:
-        raise ApiError(409, "not_ready",
-                       f"mesh {record.id} has no {kind.value!r} descriptor for the current "
-                       "descriptor config; it is computed when the mesh is re-indexed")
+        raise ApiError(
+            409,
+            "not_ready",
+            f"mesh {record.id} has no {kind.value!r} descriptor for the current "
+            "descriptor config; it is computed when the mesh is re-indexed",
+        )
     vector, config_hash = found
     values = [float(x) for x in vector]
-    return DescriptorOut(mesh_id=record.id, kind=kind, config_hash=config_hash,
-                         length=len(values), vector=values)
+    return DescriptorOut(
+        mesh_id=record.id, kind=kind, config_hash=config_hash, length=len(values), vector=values
+    )
 
 
 def _spectrum_or_409(storage: Any, mesh_id: str) -> tuple[Any, dict[str, Any]]:
@@ -228,8 +248,9 @@ def _spectrum_or_409(storage: Any, mesh_id: str) -> tuple[Any, dict[str, Any]]:
     require_done(record)
     spectrum = storage.get_spectrum(record.id)
     if spectrum is None:
-        raise ApiError(409, "not_ready",
-                       f"mesh {record.id} has no spectrum for the current descriptor config")
+        raise ApiError(
+            409, "not_ready", f"mesh {record.id} has no spectrum for the current descriptor config"
+        )
     return record, spectrum
 
 
@@ -243,12 +264,15 @@ def _spectrum_or_409(storage: Any, mesh_id: str) -> tuple[Any, dict[str, Any]]:
 def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
     """Phases (S, G) and eigenvalues (S, k) of the grid, and the families of the plan."""
     record, spectrum = _spectrum_or_409(storage, mesh_id)
-    return SpectrumOut(mesh_id=record.id, phases=spectrum.get("phases", []),
-                       eigenvalues=spectrum.get("eigenvalues", []),
-                       families=spectrum.get("families", []),
-                       error_bounds=spectrum.get("error_bounds", []),
-                       max_error_bound=spectrum.get("max_error_bound"),
-                       solve_paths=spectrum.get("solve_paths", []))
+    return SpectrumOut(
+        mesh_id=record.id,
+        phases=spectrum.get("phases", []),
+        eigenvalues=spectrum.get("eigenvalues", []),
+        families=spectrum.get("families", []),
+        error_bounds=spectrum.get("error_bounds", []),
+        max_error_bound=spectrum.get("max_error_bound"),
+        solve_paths=spectrum.get("solve_paths", []),
+    )
 
 
 @router.get(
@@ -256,21 +280,32 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
     operation_id="getSpectrumPlot",
     summary="Plot of the eigenvalues against the phase, one panel per family",
     response_class=PNGResponse,
-    responses={200: {"content": {"image/png": {"schema": {"type": "string",
-                                                           "format": "binary"}}},
-                     "description": "PNG image."},
-               **problems(404, 409, 422, 503, 504)},
+    responses={
+        200: {
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "PNG image.",
+        },
+        **problems(404, 409, 422, 503, 504),
+    },
 )
 def get_spectrum_png(
     request: Request,
     mesh_id: MeshId,
     settings: SettingsDep,
     storage: StorageDep,
-    steps: Annotated[int | None, Query(ge=3, le=65, description="Phases per generator of a "
-                                       "fine sweep computed on demand (cached); default: the "
-                                       "stored grid.")] = None,
-    k: Annotated[int, Query(ge=1, le=24, description="Eigenvalues per phase of the fine "
-                                                     "sweep.")] = 8,
+    steps: Annotated[
+        int | None,
+        Query(
+            ge=3,
+            le=65,
+            description="Phases per generator of a "
+            "fine sweep computed on demand (cached); default: the "
+            "stored grid.",
+        ),
+    ] = None,
+    k: Annotated[
+        int, Query(ge=1, le=24, description="Eigenvalues per phase of the fine sweep.")
+    ] = 8,
 ) -> Response:
     """Eigenvalues against the phase of each swept generator (PNG)."""
     if steps is not None:
@@ -305,6 +340,10 @@ def get_neighbors(
     record = mesh_or_404(storage, mesh_id)
     require_done(record)
     found = storage.neighbors(record.id, k, kind.value)
-    return NeighborsOut(mesh_id=record.id, kind=kind, k=k, collection=record.collection,
-                        neighbors=[neighbor_out(n) for n in found])
-
+    return NeighborsOut(
+        mesh_id=record.id,
+        kind=kind,
+        k=k,
+        collection=record.collection,
+        neighbors=[neighbor_out(n) for n in found],
+    )

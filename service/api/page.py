@@ -20,13 +20,18 @@ router = APIRouter(tags=["page"])
     operation_id="getPage",
     summary="The web page: upload, browse, compare, see the eigenfunctions",
     response_class=FileResponse,
-    responses={200: {"content": {"text/html": {"schema": {"type": "string"}}},
-                     "description": "The page (HTML)."}},
+    responses={
+        200: {
+            "content": {"text/html": {"schema": {"type": "string"}}},
+            "description": "The page (HTML).",
+        }
+    },
 )
 def get_page() -> FileResponse:
     """The single-page interface; it talks to this API with the same-origin ``/v1`` routes."""
-    return FileResponse(STATIC_DIR / "index.html", media_type="text/html",
-                        headers={"Cache-Control": "no-cache"})
+    return FileResponse(
+        STATIC_DIR / "index.html", media_type="text/html", headers={"Cache-Control": "no-cache"}
+    )
 
 
 def mount_static(app: FastAPI) -> None:

@@ -45,16 +45,25 @@ PHASE_LIMIT = 2 * math.pi
 
 Phases = Annotated[
     list[Annotated[float, Field(ge=-PHASE_LIMIT, le=PHASE_LIMIT)]],
-    Query(max_length=16, description="Phase (radians, |β| <= 2π) across each homology "
-                                     "generator, shortest first; missing ones are 0. Repeat the "
-                                     "parameter: phases=1.57&phases=0."),
+    Query(
+        max_length=16,
+        description="Phase (radians, |β| <= 2π) across each homology "
+        "generator, shortest first; missing ones are 0. Repeat the "
+        "parameter: phases=1.57&phases=0.",
+    ),
 ]
-Index = Annotated[int, Path(ge=0, le=MAX_INDEX,
-                            description="Eigenfunction index, 0-based by ascending eigenvalue.")]
+Index = Annotated[
+    int,
+    Path(ge=0, le=MAX_INDEX, description="Eigenfunction index, 0-based by ascending eigenvalue."),
+]
 Size = Annotated[int, Query(ge=MIN_SIZE, le=MAX_SIZE, description="Picture width in pixels.")]
 
-_PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
-              "description": "PNG image."}}
+_PNG: dict[int | str, dict[str, Any]] = {
+    200: {
+        "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+        "description": "PNG image.",
+    }
+}
 _STATE_LOCK = threading.Lock()
 
 
@@ -68,16 +77,18 @@ def _runner_and_cache(request: Request, what: str) -> tuple[IsolatedRunner, Rend
     with _STATE_LOCK:
         if getattr(state, "render_cache", None) is None:
             state.render_runners = {
-                heavy: IsolatedRunner(timeout_seconds=RENDER_TIMEOUT_SECONDS, slots=1,
-                                      queue_seconds=60.0)
+                heavy: IsolatedRunner(
+                    timeout_seconds=RENDER_TIMEOUT_SECONDS, slots=1, queue_seconds=60.0
+                )
                 for heavy in (False, True)
             }
             state.render_cache = RenderCache()
     return state.render_runners[what in HEAVY], state.render_cache
 
 
-def rendered(request: Request, settings: Any, storage: Any, mesh_id: str,
-             what: RenderRequest) -> Response:
+def rendered(
+    request: Request, settings: Any, storage: Any, mesh_id: str, what: RenderRequest
+) -> Response:
     """The cached or freshly computed answer to ``what`` for the stored mesh ``mesh_id``."""
     record = mesh_or_404(storage, mesh_id)
     config = current_config(settings)
@@ -94,31 +105,55 @@ def rendered(request: Request, settings: Any, storage: Any, mesh_id: str,
         cached = "miss"
     else:
         cached = "hit"
-    return Response(content=body, media_type=media_type,
-                    headers={"X-Render-Cache": cached, "Cache-Control": "private, max-age=3600"})
+    return Response(
+        content=body,
+        media_type=media_type,
+        headers={"X-Render-Cache": cached, "Cache-Control": "private, max-age=3600"},
+    )
 
 
-def _run(runner: IsolatedRunner, data: bytes, name: str, config_json: str, what: RenderRequest,
-         settings: Any) -> bytes:
+def _run(
+    runner: IsolatedRunner,
+    data: bytes,
+    name: str,
+    config_json: str,
+    what: RenderRequest,
+    settings: Any,
+) -> bytes:
     try:
-        out = runner.run(render, data, name, config_json, what, settings.max_vertices,
-                         settings.max_faces)
+        out = runner.run(
+            render, data, name, config_json, what, settings.max_vertices, settings.max_faces
+        )
     except RunnerBusy as exc:
-        raise ApiError(503, "busy", f"the picture computation slot stayed busy for "
-                       f"{exc.seconds:g} s; retry later", headers={"Retry-After": "10"}) from exc
+        raise ApiError(
+            503,
+            "busy",
+            f"the picture computation slot stayed busy for {exc.seconds:g} s; retry later",
+            headers={"Retry-After": "10"},
+        ) from exc
     except ChildTimeout as exc:
-        raise ApiError(504, "compute_timeout", f"the {what.what} computation took longer than "
-                       f"{exc.seconds:g} s and was stopped; ask for a smaller picture or fewer "
-                       "phases") from exc
+        raise ApiError(
+            504,
+            "compute_timeout",
+            f"the {what.what} computation took longer than "
+            f"{exc.seconds:g} s and was stopped; ask for a smaller picture or fewer "
+            "phases",
+        ) from exc
     except ChildFailed as exc:
         if exc.kind in ("ValueError", "MeshLoadError"):
             raise ApiError(422, "invalid_request", exc.message) from exc
-        raise ApiError(422, "compute_failed", f"the {what.what} of this mesh could not be "
-                       f"computed: {exc.message} ({exc.kind})") from exc
+        raise ApiError(
+            422,
+            "compute_failed",
+            f"the {what.what} of this mesh could not be computed: {exc.message} ({exc.kind})",
+        ) from exc
     except ChildCrashed as exc:
-        raise ApiError(422, "compute_failed", f"the {what.what} computation crashed (exit code "
-                       f"{exc.exitcode}); the mesh may be too large for the server's memory"
-                       ) from exc
+        raise ApiError(
+            422,
+            "compute_failed",
+            f"the {what.what} computation crashed (exit code "
+            f"{exc.exitcode}); the mesh may be too large for the server's memory",
+        ) from exc
     return bytes(out)
 
 
@@ -130,14 +165,24 @@ def _run(runner: IsolatedRunner, data: bytes, name: str, config_json: str, what:
     response_class=Response,
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
-def get_eigenfunction_png(request: Request, mesh_id: MeshId, index: Index,
-                          settings: SettingsDep, storage: StorageDep, phases: Phases = [],  # noqa: B006
-                          size: Size = 640) -> Response:
+def get_eigenfunction_png(
+    request: Request,
+    mesh_id: MeshId,
+    index: Index,
+    settings: SettingsDep,
+    storage: StorageDep,
+    phases: Phases = [],  # noqa: B006
+    size: Size = 640,
+) -> Response:
     """Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their
     index (+1 red, -1 blue), the cuts dashed (PNG)."""
-    return rendered(request, settings, storage, mesh_id,
-                    RenderRequest("eigenfunction.png", index=index, phases=tuple(phases),
-                                  size=size))
+    return rendered(
+        request,
+        settings,
+        storage,
+        mesh_id,
+        RenderRequest("eigenfunction.png", index=index, phases=tuple(phases), size=size),
+    )
 
 
 @router.get(
@@ -145,16 +190,29 @@ def get_eigenfunction_png(request: Request, mesh_id: MeshId, index: Index,
     operation_id="getEigenfunction",
     summary="A complex eigenfunction at a phase vector: values per vertex, zeros, cuts",
     response_class=Response,
-    responses={200: {"model": EigenfunctionOut, "description": "The eigenfunction."},
-               **problems(404, 422, 503, 504)},
+    responses={
+        200: {"model": EigenfunctionOut, "description": "The eigenfunction."},
+        **problems(404, 422, 503, 504),
+    },
 )
-def get_eigenfunction(request: Request, mesh_id: MeshId, index: Index, settings: SettingsDep,
-                      storage: StorageDep, phases: Phases = []) -> Response:  # noqa: B006
+def get_eigenfunction(
+    request: Request,
+    mesh_id: MeshId,
+    index: Index,
+    settings: SettingsDep,
+    storage: StorageDep,
+    phases: Phases = [],  # noqa: B006
+) -> Response:
     """Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
     real and imaginary parts, modulus and phase per vertex, isolated zeros with their indices,
     and the cuts (vertex paths) the phases jump across."""
-    return rendered(request, settings, storage, mesh_id,
-                    RenderRequest("eigenfunction", index=index, phases=tuple(phases)))
+    return rendered(
+        request,
+        settings,
+        storage,
+        mesh_id,
+        RenderRequest("eigenfunction", index=index, phases=tuple(phases)),
+    )
 
 
 @router.get(
@@ -162,17 +220,30 @@ def get_eigenfunction(request: Request, mesh_id: MeshId, index: Index, settings:
     operation_id="getZeros",
     summary="Isolated zeros of a complex eigenfunction and their indices",
     response_class=Response,
-    responses={200: {"model": ZerosOut, "description": "The zeros."},
-               **problems(404, 422, 503, 504)},
+    responses={
+        200: {"model": ZerosOut, "description": "The zeros."},
+        **problems(404, 422, 503, 504),
+    },
 )
-def get_zeros(request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep,
-              index: Annotated[int, Query(ge=0, le=MAX_INDEX,
-                                          description="Eigenfunction index, 0-based.")] = 0,
-              phases: Phases = []) -> Response:  # noqa: B006
+def get_zeros(
+    request: Request,
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    index: Annotated[
+        int, Query(ge=0, le=MAX_INDEX, description="Eigenfunction index, 0-based.")
+    ] = 0,
+    phases: Phases = [],  # noqa: B006
+) -> Response:
     """Positions, faces and indices (+1 / -1) of the isolated zeros, and the index sum (0 on a
     closed surface, the boundary winding otherwise)."""
-    return rendered(request, settings, storage, mesh_id,
-                    RenderRequest("zeros", index=index, phases=tuple(phases)))
+    return rendered(
+        request,
+        settings,
+        storage,
+        mesh_id,
+        RenderRequest("zeros", index=index, phases=tuple(phases)),
+    )
 
 
 @router.get(
@@ -180,11 +251,14 @@ def get_zeros(request: Request, mesh_id: MeshId, settings: SettingsDep, storage:
     operation_id="getNodal",
     summary="Zero sets of real eigenfunctions and the characteristic cycles they give",
     response_class=Response,
-    responses={200: {"model": NodalOut, "description": "The characteristic cycles."},
-               **problems(404, 422, 503, 504)},
+    responses={
+        200: {"model": NodalOut, "description": "The characteristic cycles."},
+        **problems(404, 422, 503, 504),
+    },
 )
-def get_nodal(request: Request, mesh_id: MeshId, settings: SettingsDep,
-              storage: StorageDep) -> Response:
+def get_nodal(
+    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
+) -> Response:
     """For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one cycle
     per homology generator, shortest first, with its Z_2 class (paper §4.4–4.5)."""
     return rendered(request, settings, storage, mesh_id, RenderRequest("nodal"))
@@ -195,11 +269,14 @@ def get_nodal(request: Request, mesh_id: MeshId, settings: SettingsDep,
     operation_id="getGeometry",
     summary="Vertices and triangles of the mesh, for a 3D view",
     response_class=Response,
-    responses={200: {"model": GeometryOut, "description": "Flat vertex and face arrays."},
-               **problems(404, 503, 504)},
+    responses={
+        200: {"model": GeometryOut, "description": "Flat vertex and face arrays."},
+        **problems(404, 503, 504),
+    },
 )
-def get_geometry(request: Request, mesh_id: MeshId, settings: SettingsDep,
-                 storage: StorageDep) -> Response:
+def get_geometry(
+    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
+) -> Response:
     """The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
     triangle); for a solid, its boundary surface."""
     return rendered(request, settings, storage, mesh_id, RenderRequest("geometry"))
@@ -212,17 +289,23 @@ def get_geometry(request: Request, mesh_id: MeshId, settings: SettingsDep,
     response_class=Response,
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
-def get_thumbnail(request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep,
-                  size: Annotated[int, Query(ge=MIN_SIZE, le=512,
-                                             description="Width and height in pixels.")] = 160
-                  ) -> Response:
+def get_thumbnail(
+    request: Request,
+    mesh_id: MeshId,
+    settings: SettingsDep,
+    storage: StorageDep,
+    size: Annotated[
+        int, Query(ge=MIN_SIZE, le=512, description="Width and height in pixels.")
+    ] = 160,
+) -> Response:
     """The mesh in grey, shaded by inclination to the viewer (PNG)."""
-    return rendered(request, settings, storage, mesh_id,
-                    RenderRequest("thumbnail.png", size=size))
+    return rendered(request, settings, storage, mesh_id, RenderRequest("thumbnail.png", size=size))
 
 
-def sweep_png(request: Request, settings: Any, storage: Any, mesh_id: str, steps: int,
-              k: int) -> Response:
+def sweep_png(
+    request: Request, settings: Any, storage: Any, mesh_id: str, steps: int, k: int
+) -> Response:
     """``spectrum.png`` with ``steps`` phases per generator, computed on demand (cached)."""
-    return rendered(request, settings, storage, mesh_id,
-                    RenderRequest("spectrum.png", steps=steps, k=k))
+    return rendered(
+        request, settings, storage, mesh_id, RenderRequest("spectrum.png", steps=steps, k=k)
+    )

@@ -14,14 +14,14 @@ _DESCRIPTIONS = {
     409: "The descriptors are not computed yet, or their computation failed (code not_ready).",
     413: "Body or mesh above the limits (code too_large).",
     415: "Not a supported mesh format (unsupported_format) or the body is not multipart/form-data "
-         "(unsupported_media_type).",
+    "(unsupported_media_type).",
     422: "Invalid parameters (invalid_request) or a mesh that is not a valid surface "
-         "(invalid_mesh, non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor "
-         "cannot be computed (compute_failed, too_few_nodes, bad_line_structure).",
+    "(invalid_mesh, non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor "
+    "cannot be computed (compute_failed, too_few_nodes, bad_line_structure).",
     429: "Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds of "
-         "the Retry-After header.",
+    "the Retry-After header.",
     503: "Every query computation slot is busy (busy) or the database is unreachable or cannot "
-         "be written (unavailable); retry later.",
+    "be written (unavailable); retry later.",
     504: "The query descriptor took longer than the search timeout (compute_timeout).",
 }
 

@@ -54,8 +54,11 @@ router = APIRouter(prefix="/v1", tags=["search"])
     summary="Nearest stored meshes of an uploaded query mesh (not stored)",
     response_model=SearchOut,
     responses=problems(400, 401, 413, 415, 422, 429, 503, 504),
-    dependencies=[Depends(require_write_access), Depends(require_multipart),
-                  Depends(require_single_file)],
+    dependencies=[
+        Depends(require_write_access),
+        Depends(require_multipart),
+        Depends(require_single_file),
+    ],
 )
 def search_by_mesh(
     settings: SettingsDep,
@@ -66,8 +69,9 @@ def search_by_mesh(
     file: Annotated[UploadFile, File(description="The query mesh: OBJ, PLY, STL or OFF.")],
     k: Annotated[int, Form(ge=1, le=100, description="Number of neighbours.")] = 10,
     kind: Annotated[DescriptorKind, Form(description="Descriptor kind.")] = DEFAULT_KIND,
-    collection: Annotated[str, Form(pattern=COLLECTION_PATTERN,
-                                    description="Collection searched.")] = DEFAULT_COLLECTION,
+    collection: Annotated[
+        str, Form(pattern=COLLECTION_PATTERN, description="Collection searched.")
+    ] = DEFAULT_COLLECTION,
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.compute import Descriptor
@@ -77,35 +81,52 @@ def search_by_mesh(
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
         data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
-        loaded = parse_mesh(data, file.filename, max_vertices=limits.max_vertices,
-                            max_faces=limits.max_faces)
+        loaded = parse_mesh(
+            data, file.filename, max_vertices=limits.max_vertices, max_faces=limits.max_faces
+        )
     mesh = loaded.mesh
     config = current_config(settings)
     check_describable(mesh, config)
     try:
-        blob = runner.run(describe_arrays, mesh.vertices.copy(), mesh.faces.copy(),
-                          config.to_json())
+        blob = runner.run(
+            describe_arrays, mesh.vertices.copy(), mesh.faces.copy(), config.to_json()
+        )
     except RunnerBusy as exc:
-        raise ApiError(503, "busy", f"every query computation slot ({exc.slots}) stayed busy "
-                       f"for {exc.seconds:g} s; retry later", headers={"Retry-After": "10"}
-                       ) from exc
+        raise ApiError(
+            503,
+            "busy",
+            f"every query computation slot ({exc.slots}) stayed busy "
+            f"for {exc.seconds:g} s; retry later",
+            headers={"Retry-After": "10"},
+        ) from exc
     except ChildTimeout as exc:
-        raise ApiError(504, "compute_timeout",
-                       f"the query descriptor took longer than {exc.seconds:g} s and was "
-                       f"stopped; query with a coarser mesh (it has {mesh.n_vertices} vertices) "
-                       "or upload it with POST /v1/meshes, which computes in the background"
-                       ) from exc
+        raise ApiError(
+            504,
+            "compute_timeout",
+            f"the query descriptor took longer than {exc.seconds:g} s and was "
+            f"stopped; query with a coarser mesh (it has {mesh.n_vertices} vertices) "
+            "or upload it with POST /v1/meshes, which computes in the background",
+        ) from exc
     except ChildFailed as exc:
-        raise ApiError(422, "compute_failed",
-                       f"the descriptor of the query mesh could not be computed: {exc.message} "
-                       f"({exc.kind})") from exc
+        raise ApiError(
+            422,
+            "compute_failed",
+            f"the descriptor of the query mesh could not be computed: {exc.message} ({exc.kind})",
+        ) from exc
     except ChildCrashed as exc:
-        raise ApiError(422, "compute_failed",
-                       "the descriptor computation of the query mesh crashed (exit code "
-                       f"{exc.exitcode}); the mesh may be too large for the server's memory"
-                       ) from exc
+        raise ApiError(
+            422,
+            "compute_failed",
+            "the descriptor computation of the query mesh crashed (exit code "
+            f"{exc.exitcode}); the mesh may be too large for the server's memory",
+        ) from exc
     descriptor = Descriptor.from_bytes(blob)
     found = storage.search(descriptor.vector(kind.value), k, kind.value, collection)
-    return SearchOut(kind=kind, k=k, collection=collection, config_hash=str(config.config_hash),
-                     topology=Topology.model_validate(topology_dict(mesh)),
-                     neighbors=[neighbor_out(n) for n in found])
+    return SearchOut(
+        kind=kind,
+        k=k,
+        collection=collection,
+        config_hash=str(config.config_hash),
+        topology=Topology.model_validate(topology_dict(mesh)),
+        neighbors=[neighbor_out(n) for n in found],
+    )

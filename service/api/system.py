@@ -40,9 +40,12 @@ def healthz(request: Request) -> HealthOut:
     try:
         storage = get_storage(request)
     except Exception as exc:  # noqa: BLE001 - any database failure means unhealthy
-        raise ApiError(503, "unavailable",
-                       f"the database does not answer ({describe_failure(exc)}); check "
-                       "PHASEDNA_DATABASE_URL and the disk") from exc
+        raise ApiError(
+            503,
+            "unavailable",
+            f"the database does not answer ({describe_failure(exc)}); check "
+            "PHASEDNA_DATABASE_URL and the disk",
+        ) from exc
     engine = getattr(state, "health_engine", None)
     if engine is None:
         engine = state.health_engine = probe_engine(state.settings.database_url)
@@ -51,14 +54,22 @@ def healthz(request: Request) -> HealthOut:
     found = report(storage, engine, expected, pool)
     if not found.accepts_uploads:
         what = "answer" if not found.database_readable else "take writes"
-        raise ApiError(503, "unavailable",
-                       f"the database does not {what} ({found.problem}); uploads cannot be "
-                       "stored; check PHASEDNA_DATABASE_URL, the file's permissions and the disk")
+        raise ApiError(
+            503,
+            "unavailable",
+            f"the database does not {what} ({found.problem}); uploads cannot be "
+            "stored; check PHASEDNA_DATABASE_URL, the file's permissions and the disk",
+        )
     degraded = found.workers_alive is not None and found.workers_alive < expected
-    return HealthOut(status="degraded" if degraded else "ok", version=package_version(),
-                     database_writable=True, workers_expected=expected,
-                     workers_alive=found.workers_alive, queued=found.queued or 0,
-                     running=found.running or 0)
+    return HealthOut(
+        status="degraded" if degraded else "ok",
+        version=package_version(),
+        database_writable=True,
+        workers_expected=expected,
+        workers_alive=found.workers_alive,
+        queued=found.queued or 0,
+        running=found.running or 0,
+    )
 
 
 @router.get(
@@ -72,5 +83,9 @@ def get_config(settings: SettingsDep) -> ConfigOut:
     from service.compute import load_config
 
     config = load_config(settings.descriptor_config)
-    return ConfigOut(version=str(config.version), config_hash=str(config.config_hash),
-                     config=json.loads(config.to_json()), kinds=config_kinds(config))
+    return ConfigOut(
+        version=str(config.version),
+        config_hash=str(config.config_hash),
+        config=json.loads(config.to_json()),
+        kinds=config_kinds(config),
+    )

@@ -56,7 +56,8 @@ class UploadSlots:
         if not self._semaphore.acquire(timeout=self.queue_seconds):
             retry = max(1, math.ceil(self.queue_seconds))
             raise ApiError(
-                429, "too_many_uploads",
+                429,
+                "too_many_uploads",
                 f"all {self.slots} upload parsing slots stayed busy for {self.queue_seconds:g} s "
                 f"(setting PHASEDNA_UPLOAD_SLOTS); retry in {retry} s",
                 headers={"Retry-After": str(retry)},

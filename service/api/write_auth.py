@@ -36,8 +36,12 @@ class WriteAuthMiddleware:
         self.api_key = api_key
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if (self.api_key is None or scope["type"] != "http"
-                or scope.get("method") not in WRITE_METHODS or not _is_routed(scope)):
+        if (
+            self.api_key is None
+            or scope["type"] != "http"
+            or scope.get("method") not in WRITE_METHODS
+            or not _is_routed(scope)
+        ):
             await self.app(scope, receive, send)
             return
         from service.api.deps import write_access_error
@@ -46,9 +50,13 @@ class WriteAuthMiddleware:
         if error is None:
             await self.app(scope, receive, send)
             return
-        await problem_response(error.status, error.code, error.message,
-                               instance=scope.get("path"),
-                               headers={**error.headers, **CLOSE})(scope, receive, send)
+        await problem_response(
+            error.status,
+            error.code,
+            error.message,
+            instance=scope.get("path"),
+            headers={**(error.headers or {}), **CLOSE},
+        )(scope, receive, send)
 
 
 def _is_routed(scope: Scope) -> bool:

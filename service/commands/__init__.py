@@ -19,8 +19,9 @@ class CliError(Exception):
         self.status = status
 
 
-def load_mesh_file(path: str, *, max_vertices: int | None = None,
-                   max_faces: int | None = None) -> Any:
+def load_mesh_file(
+    path: str, *, max_vertices: int | None = None, max_faces: int | None = None
+) -> Any:
     """Read and parse a local mesh file; :class:`CliError` with the loader's code on failure.
 
     Returns
@@ -42,8 +43,10 @@ def load_mesh_file(path: str, *, max_vertices: int | None = None,
 
 def topology_line(topology: dict[str, Any]) -> str:
     """One-line summary of a topology dict."""
-    return (f"{topology['n_vertices']} vertices, {topology['n_faces']} faces, "
-            f"genus {topology['genus']}, {topology['n_boundaries']} boundaries, "
-            f"{topology['n_components']} components, "
-            f"Euler characteristic {topology['euler_characteristic']}, "
-            f"area {topology['area']:.6g}")
+    return (
+        f"{topology['n_vertices']} vertices, {topology['n_faces']} faces, "
+        f"genus {topology['genus']}, {topology['n_boundaries']} boundaries, "
+        f"{topology['n_components']} components, "
+        f"Euler characteristic {topology['euler_characteristic']}, "
+        f"area {topology['area']:.6g}"
+    )

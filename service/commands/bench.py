@@ -12,18 +12,26 @@ from service.commands import CliError
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "bench", help="retrieval benchmark of a labelled collection in a database",
+        "bench",
+        help="retrieval benchmark of a labelled collection in a database",
         description="Leave-one-out retrieval over the labelled meshes of a collection for each "
-                    "descriptor kind (Euclidean distance, as the search uses): nearest neighbour, "
-                    "first and second tier, E-measure, DCG, mean average precision and "
-                    "precision-recall curves. Writes report.json, report.md, pr.png and "
-                    "config.json (the descriptor configuration) into --out.")
+        "descriptor kind (Euclidean distance, as the search uses): nearest neighbour, "
+        "first and second tier, E-measure, DCG, mean average precision and "
+        "precision-recall curves. Writes report.json, report.md, pr.png and "
+        "config.json (the descriptor configuration) into --out.",
+    )
     parser.add_argument("--db", required=True, metavar="URL", help="SQLAlchemy database URL")
     parser.add_argument("--collection", required=True, metavar="NAME", help="collection name")
-    parser.add_argument("--kinds", nargs="+", metavar="KIND", default=None,
-                        help="descriptor kinds (default: every kind of the configuration)")
-    parser.add_argument("--out", metavar="DIR", default=None,
-                        help="report folder (default: bench-<collection>)")
+    parser.add_argument(
+        "--kinds",
+        nargs="+",
+        metavar="KIND",
+        default=None,
+        help="descriptor kinds (default: every kind of the configuration)",
+    )
+    parser.add_argument(
+        "--out", metavar="DIR", default=None, help="report folder (default: bench-<collection>)"
+    )
     parser.set_defaults(run=run)
 
 
@@ -54,15 +62,24 @@ def run(args: argparse.Namespace) -> int:
         storage.close()
     assert paths is not None
     data = result.data
-    (out / "config.json").write_text(json.dumps(
-        {"config_hash": storage.config_hash, "config": json.loads(storage.config.to_json())},
-        indent=2) + "\n", encoding="utf-8")
+    (out / "config.json").write_text(
+        json.dumps(
+            {"config_hash": storage.config_hash, "config": json.loads(storage.config.to_json())},
+            indent=2,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
     n_classes = len(set(data.labels))
-    print(f"collection {data.collection!r}: {data.n_meshes} labelled meshes in {n_classes} "
-          f"classes, descriptor config {storage.config_hash[:12]}")
+    print(
+        f"collection {data.collection!r}: {data.n_meshes} labelled meshes in {n_classes} "
+        f"classes, descriptor config {storage.config_hash[:12]}"
+    )
     if data.n_unlabelled or data.n_incomplete:
-        print(f"left out: {data.n_unlabelled} unlabelled, {data.n_incomplete} without all "
-              "requested descriptors")
+        print(
+            f"left out: {data.n_unlabelled} unlabelled, {data.n_incomplete} without all "
+            "requested descriptors"
+        )
     print(format_table(result.results))
     print(f"report: {paths.json}, {paths.markdown}, {paths.pr_png}")
     return 0

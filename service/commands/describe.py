@@ -14,12 +14,15 @@ _PREVIEW = 6
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "describe", help="topology and descriptors of one mesh file (no database)",
+        "describe",
+        help="topology and descriptors of one mesh file (no database)",
         description="Parse a mesh file, print its topology and compute its descriptors with the "
-                    "configured DescriptorConfig (PHASEDNA_DESCRIPTOR_CONFIG or the default).")
+        "configured DescriptorConfig (PHASEDNA_DESCRIPTOR_CONFIG or the default).",
+    )
     parser.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, STL or OFF)")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON object with the full descriptor vectors")
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object with the full descriptor vectors"
+    )
     parser.set_defaults(run=run)
 
 
@@ -30,8 +33,7 @@ def describe_file(path: str) -> dict[str, Any]:
     from service.settings import Settings
 
     settings = Settings(workers=0)
-    loaded = load_mesh_file(path, max_vertices=settings.max_vertices,
-                            max_faces=settings.max_faces)
+    loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
     config = load_config(settings.descriptor_config)
     descriptor = describe_mesh(loaded.mesh, config)
     return {
@@ -39,8 +41,9 @@ def describe_file(path: str) -> dict[str, Any]:
         "format": loaded.format,
         "topology": topology_dict(loaded.mesh),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
-        "descriptors": {kind: [float(x) for x in descriptor.vector(kind)]
-                        for kind in descriptor.kinds},
+        "descriptors": {
+            kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
+        },
     }
 
 

@@ -26,30 +26,57 @@ class _Terminated(KeyboardInterrupt):
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "index", help="index a folder or CSV manifest of meshes into a database",
+        "index",
+        help="index a folder or CSV manifest of meshes into a database",
         description="Compute the descriptors of every mesh file under PATH (recursively: .obj, "
-                    ".ply, .stl, .off) or listed in a CSV manifest (path,label[,name]) and store "
-                    "them in the database. Resumable: meshes already indexed with the current "
-                    "descriptor configuration (PHASEDNA_DESCRIPTOR_CONFIG or the default) are "
-                    "skipped by content hash. Failing files are reported and the batch goes on.")
+        ".ply, .stl, .off) or listed in a CSV manifest (path,label[,name]) and store "
+        "them in the database. Resumable: meshes already indexed with the current "
+        "descriptor configuration (PHASEDNA_DESCRIPTOR_CONFIG or the default) are "
+        "skipped by content hash. Failing files are reported and the batch goes on.",
+    )
     parser.add_argument("path", metavar="PATH", help="folder of meshes or CSV manifest")
-    parser.add_argument("--db", required=True, metavar="URL",
-                        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db")
-    parser.add_argument("--collection", default="default", metavar="NAME",
-                        help="collection to index into (default 'default')")
-    parser.add_argument("--labels", metavar="dirname|none|CSV", default=None,
-                        help="class labels of a folder's files: the parent folder name "
-                             "(dirname, the default), none, or a CSV of path,label rows; a "
-                             "manifest carries its own labels")
-    parser.add_argument("--workers", type=int, metavar="N", default=None,
-                        help="local worker processes (default: number of CPUs; 0: compute in "
-                             "this process)")
-    parser.add_argument("--dask", metavar="ADDRESS", default=None,
-                        help="run the computations on an existing Dask cluster, e.g. "
-                             "tcp://scheduler:8786 (the results are written here)")
-    parser.add_argument("--max-faces", type=int, metavar="N", default=None,
-                        help="decimate meshes with more faces to at most N, keeping their "
-                             "topology (refused, and reported as failed, if impossible)")
+    parser.add_argument(
+        "--db",
+        required=True,
+        metavar="URL",
+        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db",
+    )
+    parser.add_argument(
+        "--collection",
+        default="default",
+        metavar="NAME",
+        help="collection to index into (default 'default')",
+    )
+    parser.add_argument(
+        "--labels",
+        metavar="dirname|none|CSV",
+        default=None,
+        help="class labels of a folder's files: the parent folder name "
+        "(dirname, the default), none, or a CSV of path,label rows; a "
+        "manifest carries its own labels",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        default=None,
+        help="local worker processes (default: number of CPUs; 0: compute in this process)",
+    )
+    parser.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        default=None,
+        help="run the computations on an existing Dask cluster, e.g. "
+        "tcp://scheduler:8786 (the results are written here)",
+    )
+    parser.add_argument(
+        "--max-faces",
+        type=int,
+        metavar="N",
+        default=None,
+        help="decimate meshes with more faces to at most N, keeping their "
+        "topology (refused, and reported as failed, if impossible)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -75,14 +102,21 @@ def run(args: argparse.Namespace) -> int:
         total = len(discover(args.path, args.labels))
     except IndexingError as exc:
         raise CliError(str(exc), status=2) from exc
-    print(f"indexing {total} mesh files from {args.path} into collection {args.collection!r}",
-          file=sys.stderr)
+    print(
+        f"indexing {total} mesh files from {args.path} into collection {args.collection!r}",
+        file=sys.stderr,
+    )
     _received.clear()
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         summary = index_collection(
-            args.path, settings, collection=args.collection, labels=args.labels,
-            workers=args.workers, dask=args.dask, max_faces=args.max_faces,
+            args.path,
+            settings,
+            collection=args.collection,
+            labels=args.labels,
+            workers=args.workers,
+            dask=args.dask,
+            max_faces=args.max_faces,
             progress=Progress(total),
         )
     except IndexingError as exc:

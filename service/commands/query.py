@@ -15,18 +15,30 @@ from service.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "query", help="nearest stored meshes of a mesh file, read from a database",
+        "query",
+        help="nearest stored meshes of a mesh file, read from a database",
         description="Compute the descriptor of MESH and rank the meshes of a collection in the "
-                    "database by descriptor distance.")
+        "database by descriptor distance.",
+    )
     parser.add_argument("mesh", metavar="MESH", help="query mesh file (OBJ, PLY, STL or OFF)")
-    parser.add_argument("--db", required=True, metavar="URL",
-                        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db")
+    parser.add_argument(
+        "--db",
+        required=True,
+        metavar="URL",
+        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db",
+    )
     parser.add_argument("-k", type=int, default=10, help="number of neighbours (default 10)")
-    parser.add_argument("--kind", default=DEFAULT_KIND.value,
-                        choices=[k.value for k in DescriptorKind],
-                        help=f"descriptor kind (default {DEFAULT_KIND.value})")
-    parser.add_argument("--collection", default=DEFAULT_COLLECTION,
-                        help=f"collection searched (default {DEFAULT_COLLECTION!r})")
+    parser.add_argument(
+        "--kind",
+        default=DEFAULT_KIND.value,
+        choices=[k.value for k in DescriptorKind],
+        help=f"descriptor kind (default {DEFAULT_KIND.value})",
+    )
+    parser.add_argument(
+        "--collection",
+        default=DEFAULT_COLLECTION,
+        help=f"collection searched (default {DEFAULT_COLLECTION!r})",
+    )
     parser.add_argument("--json", action="store_true", help="print the neighbours as JSON")
     parser.set_defaults(run=run)
 
@@ -37,8 +49,9 @@ def _require_existing_sqlite(url: str) -> None:
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
         if not Path(parsed.database).exists():
-            raise CliError(f"no database at {parsed.database}; index meshes first or pass the "
-                           "right --db URL")
+            raise CliError(
+                f"no database at {parsed.database}; index meshes first or pass the right --db URL"
+            )
 
 
 def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
@@ -58,15 +71,19 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     config = load_config(settings.descriptor_config)
     available = [x.value for x in config_kinds(config)]
     if kind not in available:
-        raise CliError(f"kind {kind!r} is not computed by the configured descriptor config; "
-                       f"use one of: {', '.join(available)}", status=2)
-    loaded = load_mesh_file(path, max_vertices=settings.max_vertices,
-                            max_faces=settings.max_faces)
+        raise CliError(
+            f"kind {kind!r} is not computed by the configured descriptor config; "
+            f"use one of: {', '.join(available)}",
+            status=2,
+        )
+    loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
     vector = describe_mesh(loaded.mesh, config).vector(kind)
     storage = Storage(settings)
     found = storage.search(vector, k, kind, collection)
-    return [{"rank": i + 1, "id": n.id, "name": n.name, "label": n.label,
-             "distance": float(n.distance)} for i, n in enumerate(found)]
+    return [
+        {"rank": i + 1, "id": n.id, "name": n.name, "label": n.label, "distance": float(n.distance)}
+        for i, n in enumerate(found)
+    ]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'rank':>4}  {'distance':>12}  {'id':<32}  name  [label]")
     for row in rows:
         label = f"  [{row['label']}]" if row["label"] else ""
-        print(f"{row['rank']:>4}  {row['distance']:12.6g}  {row['id']:<32}  "
-              f"{row['name'] or '-'}{label}")
+        print(
+            f"{row['rank']:>4}  {row['distance']:12.6g}  {row['id']:<32}  "
+            f"{row['name'] or '-'}{label}"
+        )
     return 0

@@ -23,18 +23,28 @@ class _Terminated(Exception):
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "serve", help="run the HTTP API and the descriptor workers",
+        "serve",
+        help="run the HTTP API and the descriptor workers",
         description="Serve the phasedna HTTP API with N worker processes computing descriptors. "
-                    "Options override the PHASEDNA_* environment.")
+        "Options override the PHASEDNA_* environment.",
+    )
     parser.add_argument("--host", help="bind address (default PHASEDNA_HOST or 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port (default PHASEDNA_PORT or 8000)")
-    parser.add_argument("--db", metavar="URL",
-                        help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)")
-    parser.add_argument("--workers", type=int, metavar="N",
-                        help="descriptor worker processes (default PHASEDNA_WORKERS or 2)")
-    parser.add_argument("--log-level", default="info",
-                        choices=["critical", "error", "warning", "info", "debug"],
-                        help="uvicorn log level (default info)")
+    parser.add_argument(
+        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="descriptor worker processes (default PHASEDNA_WORKERS or 2)",
+    )
+    parser.add_argument(
+        "--log-level",
+        default="info",
+        choices=["critical", "error", "warning", "info", "debug"],
+        help="uvicorn log level (default info)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -43,8 +53,12 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     subcommand has: ``serve`` and ``worker`` share this)."""
     from service.settings import Settings
 
-    overrides = {"host": getattr(args, "host", None), "port": getattr(args, "port", None),
-                 "database_url": args.db, "workers": args.workers}
+    overrides = {
+        "host": getattr(args, "host", None),
+        "port": getattr(args, "port", None),
+        "database_url": args.db,
+        "workers": args.workers,
+    }
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
@@ -69,9 +83,11 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
         from service.health import describe_failure
 
-        raise CliError(f"cannot open the database {settings.database_url}: "
-                       f"{describe_failure(exc)}; check PHASEDNA_DATABASE_URL, the folder's "
-                       "permissions and the disk") from None
+        raise CliError(
+            f"cannot open the database {settings.database_url}: "
+            f"{describe_failure(exc)}; check PHASEDNA_DATABASE_URL, the folder's "
+            "permissions and the disk"
+        ) from None
 
     # uvicorn handles SIGINT/SIGTERM while serving and re-raises them afterwards with the
     # previous handlers: SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated, both caught below.

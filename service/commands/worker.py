@@ -19,16 +19,21 @@ from service.commands import CliError
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "worker", help="run descriptor workers on the job queue (no HTTP server)",
+        "worker",
+        help="run descriptor workers on the job queue (no HTTP server)",
         description="Compute the descriptors of queued uploads with N worker processes until "
-                    "stopped (SIGINT / SIGTERM), or drain the queue once with --once. Options "
-                    "override the PHASEDNA_* environment.")
-    parser.add_argument("--db", metavar="URL",
-                        help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)")
-    parser.add_argument("--workers", type=int, metavar="N",
-                        help="worker processes (default PHASEDNA_WORKERS or 2)")
-    parser.add_argument("--once", action="store_true",
-                        help="compute every claimable job in this process, then exit")
+        "stopped (SIGINT / SIGTERM), or drain the queue once with --once. Options "
+        "override the PHASEDNA_* environment.",
+    )
+    parser.add_argument(
+        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
+    )
+    parser.add_argument(
+        "--workers", type=int, metavar="N", help="worker processes (default PHASEDNA_WORKERS or 2)"
+    )
+    parser.add_argument(
+        "--once", action="store_true", help="compute every claimable job in this process, then exit"
+    )
     parser.set_defaults(run=run)
 
 
@@ -52,8 +57,10 @@ def run(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     pool = start_workers(settings, settings.workers)
     try:
-        print(f"{settings.workers} descriptor worker(s) running; SIGTERM or Ctrl-C stops them",
-              flush=True)
+        print(
+            f"{settings.workers} descriptor worker(s) running; SIGTERM or Ctrl-C stops them",
+            flush=True,
+        )
         while not stop.wait(0.5):
             pass
     finally:

@@ -30,15 +30,23 @@ def sniff_solid(data: bytes) -> str | None:
     return sniff(data)
 
 
-def parse_upload(data: bytes, filename: str | None = None, *, max_vertices: int | None = None,
-                 max_faces: int | None = None) -> Loaded:
+def parse_upload(
+    data: bytes,
+    filename: str | None = None,
+    *,
+    max_vertices: int | None = None,
+    max_faces: int | None = None,
+) -> Loaded:
     """Parse an upload into a validated surface or solid (errors are ``MeshLoadError``)."""
     from service.ingest.solid import parse_solid, sniff
 
     fmt = sniff(bytes(data))
     if fmt is not None:
-        return Loaded("solid", parse_solid(bytes(data), fmt, filename, max_vertices=max_vertices,
-                                           max_cells=max_faces), fmt)
+        return Loaded(
+            "solid",
+            parse_solid(bytes(data), fmt, filename, max_vertices=max_vertices, max_cells=max_faces),
+            fmt,
+        )
     from service.loader import parse_mesh
 
     loaded = parse_mesh(data, filename, max_vertices=max_vertices, max_faces=max_faces)

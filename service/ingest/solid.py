@@ -47,8 +47,14 @@ def _read(data: bytes, fmt: str) -> Any:
             os.unlink(path)
 
 
-def parse_solid(data: bytes, fmt: str, filename: str | None = None, *,
-                max_vertices: int | None = None, max_cells: int | None = None) -> Any:
+def parse_solid(
+    data: bytes,
+    fmt: str,
+    filename: str | None = None,
+    *,
+    max_vertices: int | None = None,
+    max_cells: int | None = None,
+) -> Any:
     """Bytes of a sniffed solid format -> a validated ``solver.solid.TetMesh``.
 
     Raises ``MeshLoadError``: ``invalid_mesh`` (unreadable, no tetrahedra, invalid solid),
@@ -62,30 +68,42 @@ def parse_solid(data: bytes, fmt: str, filename: str | None = None, *,
     except MemoryError:
         raise MeshLoadError("too_large", f"{who} is too large to read") from None
     except Exception as exc:  # meshio raises many types; each is a bad file here
-        raise MeshLoadError("invalid_mesh", f"{who} could not be read as a {fmt} solid "
-                            f"({type(exc).__name__}: {exc})") from None
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"{who} could not be read as a {fmt} solid ({type(exc).__name__}: {exc})",
+        ) from None
     blocks = [np.asarray(c.data) for c in parsed.cells if c.type == "tetra"]
     if not blocks:
         found = sorted({c.type for c in parsed.cells}) or ["no cells"]
-        raise MeshLoadError("invalid_mesh", f"{who} has no tetrahedra (found: "
-                            f"{', '.join(found)}); a solid needs 'tetra' cells, a surface "
-                            "can be uploaded as OBJ, PLY, STL or OFF")
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"{who} has no tetrahedra (found: "
+            f"{', '.join(found)}); a solid needs 'tetra' cells, a surface "
+            "can be uploaded as OBJ, PLY, STL or OFF",
+        )
     tets = np.concatenate(blocks).astype(np.int64)
     points = np.asarray(parsed.points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise MeshLoadError("invalid_mesh", f"{who} has points of shape {points.shape}; a "
-                            "solid needs 3 coordinates per point")
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"{who} has points of shape {points.shape}; a solid needs 3 coordinates per point",
+        )
     if max_cells is not None and tets.shape[0] > max_cells:
-        raise MeshLoadError("too_large", f"{who} has {tets.shape[0]} tetrahedra, more than the "
-                            f"limit of {max_cells}")
+        raise MeshLoadError(
+            "too_large", f"{who} has {tets.shape[0]} tetrahedra, more than the limit of {max_cells}"
+        )
     if tets.min() < 0 or tets.max() >= points.shape[0]:
-        raise MeshLoadError("invalid_mesh", f"a tetrahedron of {who} references vertex "
-                            f"{int(tets.max())}, but there are {points.shape[0]} points")
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"a tetrahedron of {who} references vertex "
+            f"{int(tets.max())}, but there are {points.shape[0]} points",
+        )
     used, tets = np.unique(tets, return_inverse=True)
     tets = tets.reshape(-1, 4)
     if max_vertices is not None and used.size > max_vertices:
-        raise MeshLoadError("too_large", f"{who} has {used.size} vertices, more than the limit "
-                            f"of {max_vertices}")
+        raise MeshLoadError(
+            "too_large", f"{who} has {used.size} vertices, more than the limit of {max_vertices}"
+        )
     try:
         return TetMesh(points[used, :3], tets)
     except ValueError as exc:

@@ -32,16 +32,20 @@ MAX_NODAL_CUTS = 6
 def canonical_cuts(mesh: SurfaceMesh, config: DescriptorConfig) -> list[Cut]:
     """The homology generators in the descriptors' order (shortest first, ties by vertices)."""
     cuts = homology_basis(mesh, method=config.homology, seed=config.seed)
-    return [c for _, _, c in sorted(((c.length(mesh), c.vertices, c) for c in cuts),
-                                    key=lambda t: t[:2])]
+    return [
+        c
+        for _, _, c in sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])
+    ]
 
 
 def full_phases(phases: Sequence[float], n_cuts: int) -> np.ndarray:
     """One phase per generator: ``phases`` padded with zeros; more than ``n_cuts`` is an error."""
     b = np.asarray(list(phases), dtype=np.float64).reshape(-1)
     if b.size > n_cuts:
-        raise ValueError(f"got {b.size} phases but the mesh has {n_cuts} homology generator(s); "
-                         f"pass at most {n_cuts}")
+        raise ValueError(
+            f"got {b.size} phases but the mesh has {n_cuts} homology generator(s); "
+            f"pass at most {n_cuts}"
+        )
     return np.concatenate([b, np.zeros(n_cuts - b.size)])
 
 
@@ -49,8 +53,9 @@ def _rounded(a: np.ndarray, digits: int = 6) -> list[Any]:
     return np.round(np.asarray(a, dtype=np.float64), digits).tolist()
 
 
-def eigenfunction(mesh: SurfaceMesh, cuts: Sequence[Cut], phases: Sequence[float],
-                  index: int) -> dict[str, Any]:
+def eigenfunction(
+    mesh: SurfaceMesh, cuts: Sequence[Cut], phases: Sequence[float], index: int
+) -> dict[str, Any]:
     """Eigenfunction ``index`` (0-based, ascending eigenvalue) of the bundle Laplacian (P1,
     Neumann) at ``phases``: values per vertex (real, imaginary, modulus, phase), its isolated
     zeros with their indices, and the cuts as vertex paths."""
@@ -88,36 +93,44 @@ def nodal(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> dict[str, Any]:
     """Characteristic cycles (paper §4.5): for every real bundle (phases 0 or pi), the zero set
     of its first eigenfunction; one cycle per generator, shortest first."""
     if len(cuts) > MAX_NODAL_CUTS:
-        raise ValueError(f"the mesh has {len(cuts)} homology generators; characteristic cycles "
-                         f"are computed here for at most {MAX_NODAL_CUTS} "
-                         f"(2^{len(cuts)} - 1 eigensolves)")
+        raise ValueError(
+            f"the mesh has {len(cuts)} homology generators; characteristic cycles "
+            f"are computed here for at most {MAX_NODAL_CUTS} "
+            f"(2^{len(cuts)} - 1 eigensolves)"
+        )
     cycles = characteristic_cycles(mesh, list(cuts)) if cuts else []
     return {
         "n_generators": len(cuts),
-        "cycles": [{
-            "phases": c.phases.tolist(),
-            "homology_class": c.homology_class.tolist(),
-            "parity": c.parity.tolist(),
-            "eigenvalue": float(c.eigenvalue),
-            "length": float(c.length),
-            "curves": [{"points": _rounded(cv.points), "closed": cv.closed}
-                       for cv in c.curves],
-        } for c in cycles],
+        "cycles": [
+            {
+                "phases": c.phases.tolist(),
+                "homology_class": c.homology_class.tolist(),
+                "parity": c.parity.tolist(),
+                "eigenvalue": float(c.eigenvalue),
+                "length": float(c.length),
+                "curves": [{"points": _rounded(cv.points), "closed": cv.closed} for cv in c.curves],
+            }
+            for c in cycles
+        ],
     }
 
 
-def sweep(mesh: SurfaceMesh, cuts: Sequence[Cut], config: DescriptorConfig, steps: int,
-          k: int) -> dict[str, Any]:
+def sweep(
+    mesh: SurfaceMesh, cuts: Sequence[Cut], config: DescriptorConfig, steps: int, k: int
+) -> dict[str, Any]:
     """The families plan of the descriptors at ``steps`` phases per generator: phases (S, G) and
     the first ``k`` eigenvalues (S, k), in the layout of ``Descriptor.spectrum_json()``."""
     g = min(config.generators, len(cuts))
     plan = PhasePlan("families", steps=steps, generators=g)
-    grid = phase_grid(mesh, k, list(cuts), plan, order=config.order, boundary=config.boundary,
-                      seed=config.seed)
+    grid = phase_grid(
+        mesh, k, list(cuts), plan, order=config.order, boundary=config.boundary, seed=config.seed
+    )
     return {
         "phases": grid.phases.tolist(),
         "eigenvalues": grid.eigenvalues.tolist(),
-        "families": [{"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
-                     for f in grid.families],
+        "families": [
+            {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
+            for f in grid.families
+        ],
         "topology": mesh.topology(),
     }

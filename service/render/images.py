@@ -28,24 +28,37 @@ def display_vertices(vertices: Any) -> np.ndarray:
     return np.column_stack([v, np.zeros((v.shape[0], 3 - v.shape[1]))])
 
 
-def eigenfunction_png(vertices: Any, faces: Any, values: Any, *, zero_points: Any,
-                      zero_indices: Sequence[int], cuts: Sequence[Sequence[int]],
-                      closed: Sequence[bool], title: str, size: int) -> bytes:
+def eigenfunction_png(
+    vertices: Any,
+    faces: Any,
+    values: Any,
+    *,
+    zero_points: Any,
+    zero_indices: Sequence[int],
+    cuts: Sequence[Sequence[int]],
+    closed: Sequence[bool],
+    title: str,
+    size: int,
+) -> bytes:
     """Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their index
     (+1 red, -1 blue), cuts dashed; ``size`` pixels wide."""
     v = display_vertices(vertices)
     dpi = 100.0
     width = size / dpi
-    fig = eigenfunction_figure(v, faces, values, view=VIEW, title=title,
-                               figsize=(width, width * 0.84), dpi=dpi)
+    fig = eigenfunction_figure(
+        v, faces, values, view=VIEW, title=title, figsize=(width, width * 0.84), dpi=dpi
+    )
     ax = fig.axes[0]
     paths = []
     for path, is_closed in zip(cuts, closed, strict=True):
         idx = list(path) + ([path[0]] if is_closed else [])
         paths.append(project(v[np.asarray(idx, dtype=np.int64)], VIEW)[0])
     if paths:
-        ax.add_collection(LineCollection(paths, colors="#222222", linewidths=1.4,
-                                         linestyles="dashed", zorder=4, label="cuts"))
+        ax.add_collection(
+            LineCollection(
+                paths, colors="#222222", linewidths=1.4, linestyles="dashed", zorder=4, label="cuts"
+            )
+        )
     zp = np.asarray(zero_points, dtype=np.float64).reshape(-1, np.shape(vertices)[1])
     if zp.size:
         zxy = project(display_vertices(zp), VIEW)[0]
@@ -53,9 +66,16 @@ def eigenfunction_png(vertices: Any, faces: Any, values: Any, *, zero_points: An
         colors = np.where(signs[:, None] > 0, [[0.85, 0.1, 0.1]], [[0.1, 0.25, 0.9]])
         ax.scatter(zxy[:, 0], zxy[:, 1], s=40, c=colors, edgecolors="white", zorder=6)
         for (x, y), s in zip(zxy, signs, strict=True):
-            ax.annotate(f"{int(s):+d}", (x, y), xytext=(4, 4), textcoords="offset points",
-                        fontsize=8, fontweight="bold", zorder=7,
-                        color="#b00000" if s > 0 else "#1030c0")
+            ax.annotate(
+                f"{int(s):+d}",
+                (x, y),
+                xytext=(4, 4),
+                textcoords="offset points",
+                fontsize=8,
+                fontweight="bold",
+                zorder=7,
+                color="#b00000" if s > 0 else "#1030c0",
+            )
     return figure_png(fig)
 
 
@@ -75,8 +95,11 @@ def thumbnail_png(vertices: Any, faces: Any, size: int) -> bytes:
     dpi = 100.0
     fig = Figure(figsize=(size / dpi, size / dpi), dpi=dpi)
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-    ax.add_collection(PolyCollection(cast(Any, xy[f][order]), facecolors=rgba[order],
-                                     edgecolors=rgba[order], linewidths=0.2))
+    ax.add_collection(
+        PolyCollection(
+            cast(Any, xy[f][order]), facecolors=rgba[order], edgecolors=rgba[order], linewidths=0.2
+        )
+    )
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     centre, half = (lo + hi) / 2, 0.53 * float((hi - lo).max() or 1.0)
     ax.set_xlim(centre[0] - half, centre[0] + half)

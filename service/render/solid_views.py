@@ -32,15 +32,27 @@ def solid_sweep(mesh: TetMesh, config: DescriptorConfig, steps: int, k: int) -> 
     plan = PhasePlan("families", steps=steps, generators=min(config.generators, n_cuts))
     grid, fams = plan.grid(n_cuts)
     cocycles = mesh.cocycles if n_cuts else None
-    eig = np.array([solid_spectrum(mesh, k, cocycles, row if n_cuts else (),
-                                   boundary=config.boundary, seed=config.seed).eigenvalues
-                    for row in grid])
+    eig = np.array(
+        [
+            solid_spectrum(
+                mesh, k, cocycles, row if n_cuts else (), boundary=config.boundary, seed=config.seed
+            ).eigenvalues
+            for row in grid
+        ]
+    )
     topo = mesh.topology()
-    return {"phases": grid.tolist(), "eigenvalues": eig.tolist(),
-            "families": [{"generator": f.generator, "rows": list(f.rows),
-                          "betas": list(f.betas)} for f in fams],
-            "topology": {"genus": topo["b1"], "n_components": topo["n_components"],
-                         "n_vertices": topo["n_vertices"]}}
+    return {
+        "phases": grid.tolist(),
+        "eigenvalues": eig.tolist(),
+        "families": [
+            {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)} for f in fams
+        ],
+        "topology": {
+            "genus": topo["b1"],
+            "n_components": topo["n_components"],
+            "n_vertices": topo["n_vertices"],
+        },
+    }
 
 
 def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes:
@@ -53,34 +65,63 @@ def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes
         from service.plots import spectrum_png
 
         sweep = solid_sweep(mesh, config, request.steps, request.k)
-        return spectrum_png(sweep, title=f"solid, spectral flow, {request.steps} phases per "
-                                         "generator of H_2(M, ∂M)")
+        return spectrum_png(
+            sweep, title=f"solid, spectral flow, {request.steps} phases per generator of H_2(M, ∂M)"
+        )
     if surface is None:
         raise ValueError("this solid has no boundary surface to draw")
     if what == "geometry":
         v = images.display_vertices(surface.vertices)
-        return _json({"kind": "solid", "n_vertices": surface.n_vertices,
-                      "n_faces": surface.n_faces, "vertices": np.round(v, 6).ravel().tolist(),
-                      "faces": surface.faces.ravel().tolist()})
+        return _json(
+            {
+                "kind": "solid",
+                "n_vertices": surface.n_vertices,
+                "n_faces": surface.n_faces,
+                "vertices": np.round(v, 6).ravel().tolist(),
+                "faces": surface.faces.ravel().tolist(),
+            }
+        )
     if what == "thumbnail.png":
         return images.thumbnail_png(surface.vertices, surface.faces, request.size)
     n_cuts = int(mesh.b1)
     b = fields.full_phases(request.phases, n_cuts)
-    s = solid_spectrum(mesh, request.index + 1, mesh.cocycles if n_cuts else None,
-                       b if n_cuts else (), boundary=config.boundary, vectors=True,
-                       seed=config.seed)
+    s = solid_spectrum(
+        mesh,
+        request.index + 1,
+        mesh.cocycles if n_cuts else None,
+        b if n_cuts else (),
+        boundary=config.boundary,
+        vectors=True,
+        seed=config.seed,
+    )
     assert s.eigenvectors is not None
     x = s.eigenvectors[mesh.boundary_vertices, request.index]
-    field = {"index": request.index, "phases": b.tolist(),
-             "eigenvalue": float(s.eigenvalues[request.index]), "n_vertices": int(x.size),
-             "real": np.round(x.real, 6).tolist(), "imag": np.round(x.imag, 6).tolist(),
-             "modulus": np.round(np.abs(x), 6).tolist(), "phase": np.round(np.angle(x), 6).tolist(),
-             "zeros": _no_zeros(), "cuts": []}
+    field = {
+        "index": request.index,
+        "phases": b.tolist(),
+        "eigenvalue": float(s.eigenvalues[request.index]),
+        "n_vertices": int(x.size),
+        "real": np.round(x.real, 6).tolist(),
+        "imag": np.round(x.imag, 6).tolist(),
+        "modulus": np.round(np.abs(x), 6).tolist(),
+        "phase": np.round(np.angle(x), 6).tolist(),
+        "zeros": _no_zeros(),
+        "cuts": [],
+    }
     if what == "eigenfunction":
         return _json(field)
     phase_text = ", ".join(f"{v:.2f}" for v in b) or "none"
     return images.eigenfunction_png(
-        surface.vertices, surface.faces, x, zero_points=np.zeros((0, 3)), zero_indices=[],
-        cuts=[], closed=[], size=request.size,
-        title=(f"solid eigenfunction {request.index} on the boundary, "
-               f"λ = {field['eigenvalue']:.4g}\nphases ({phase_text})"))
+        surface.vertices,
+        surface.faces,
+        x,
+        zero_points=np.zeros((0, 3)),
+        zero_indices=[],
+        cuts=[],
+        closed=[],
+        size=request.size,
+        title=(
+            f"solid eigenfunction {request.index} on the boundary, "
+            f"λ = {field['eigenvalue']:.4g}\nphases ({phase_text})"
+        ),
+    )

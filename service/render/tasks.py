@@ -70,8 +70,14 @@ def _json(value: Any) -> bytes:
     return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
 
 
-def render(data: bytes, filename: str, config_json: str, request: RenderRequest,
-           max_vertices: int | None = None, max_faces: int | None = None) -> bytes:
+def render(
+    data: bytes,
+    filename: str,
+    config_json: str,
+    request: RenderRequest,
+    max_vertices: int | None = None,
+    max_faces: int | None = None,
+) -> bytes:
     """Parse the stored mesh bytes and compute ``request`` (PNG or JSON bytes)."""
     from service.compute import load_config
 
@@ -84,9 +90,15 @@ def render(data: bytes, filename: str, config_json: str, request: RenderRequest,
     what = request.what
     if what == "geometry":
         v = images.display_vertices(mesh.vertices)
-        return _json({"kind": "surface", "n_vertices": mesh.n_vertices, "n_faces": mesh.n_faces,
-                      "vertices": np.round(v, 6).ravel().tolist(),
-                      "faces": mesh.faces.ravel().tolist()})
+        return _json(
+            {
+                "kind": "surface",
+                "n_vertices": mesh.n_vertices,
+                "n_faces": mesh.n_faces,
+                "vertices": np.round(v, 6).ravel().tolist(),
+                "faces": mesh.faces.ravel().tolist(),
+            }
+        )
     if what == "thumbnail.png":
         return images.thumbnail_png(mesh.vertices, mesh.faces, request.size)
     config = load_config(config_json)
@@ -100,17 +112,30 @@ def render(data: bytes, filename: str, config_json: str, request: RenderRequest,
         return spectrum_png(sweep, title=f"spectral flow, {request.steps} phases per generator")
     field = fields.eigenfunction(mesh, cuts, request.phases, request.index)
     if what == "zeros":
-        return _json({"index": field["index"], "phases": field["phases"],
-                      "eigenvalue": field["eigenvalue"], **field["zeros"]})
+        return _json(
+            {
+                "index": field["index"],
+                "phases": field["phases"],
+                "eigenvalue": field["eigenvalue"],
+                **field["zeros"],
+            }
+        )
     if what == "eigenfunction":
         return _json(field)
     values = np.asarray(field["real"]) + 1j * np.asarray(field["imag"])
     phase_text = ", ".join(f"{b:.2f}" for b in field["phases"]) or "none"
     return images.eigenfunction_png(
-        mesh.vertices, mesh.faces, values,
-        zero_points=field["zeros"]["points"], zero_indices=field["zeros"]["indices"],
-        cuts=[c["vertices"] for c in field["cuts"]], closed=[c["closed"] for c in field["cuts"]],
-        title=(f"eigenfunction {request.index}, λ = {field['eigenvalue']:.4g}, phases "
-               f"({phase_text})\n{field['zeros']['n_zeros']} isolated zeros, index sum "
-               f"{field['zeros']['index_sum']}"),
-        size=request.size)
+        mesh.vertices,
+        mesh.faces,
+        values,
+        zero_points=field["zeros"]["points"],
+        zero_indices=field["zeros"]["indices"],
+        cuts=[c["vertices"] for c in field["cuts"]],
+        closed=[c["closed"] for c in field["cuts"]],
+        title=(
+            f"eigenfunction {request.index}, λ = {field['eigenvalue']:.4g}, phases "
+            f"({phase_text})\n{field['zeros']['n_zeros']} isolated zeros, index sum "
+            f"{field['zeros']['index_sum']}"
+        ),
+        size=request.size,
+    )

@@ -44,8 +44,14 @@ def _angles(points: np.ndarray, centre: np.ndarray, t: np.ndarray, e1: np.ndarra
     return np.arctan2(d @ e2, d @ e1)
 
 
-def add_strap(vertices: np.ndarray, faces: np.ndarray, seed: int = 0, *,
-              span: float = 0.1, thinness: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def add_strap(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    seed: int = 0,
+    *,
+    span: float = 0.1,
+    thinness: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
     """The surface with a thin tube joining two of its vertices (genus + 1).
 
     Parameters
@@ -85,10 +91,13 @@ def add_strap(vertices: np.ndarray, faces: np.ndarray, seed: int = 0, *,
     n_rings = max(int(np.ceil(1.6 * chord / spacing)), 4)
     t = np.linspace(0.0, 1.0, n_rings + 2)[1:-1]
     # leave along the normal at a and arrive against the normal at b
-    centres = ((1 - t)[:, None] * v[a] + t[:, None] * v[b]
-               + (0.5 * chord * np.sin(np.pi * t))[:, None] * up
-               + (rho * 2 * (1 - t) ** 8)[:, None] * vn[a]
-               + (rho * 2 * t ** 8)[:, None] * vn[b])
+    centres = (
+        (1 - t)[:, None] * v[a]
+        + t[:, None] * v[b]
+        + (0.5 * chord * np.sin(np.pi * t))[:, None] * up
+        + (rho * 2 * (1 - t) ** 8)[:, None] * vn[a]
+        + (rho * 2 * t**8)[:, None] * vn[b]
+    )
     tang = np.gradient(np.vstack([v[a], centres, v[b]]), axis=0)[1:-1]
     tang[0] = vn[a] * 0.5 + tang[0] / np.linalg.norm(tang[0]) * 0.5
     tang[-1] = -vn[b] * 0.5 + tang[-1] / np.linalg.norm(tang[-1]) * 0.5
@@ -118,8 +127,9 @@ def add_strap(vertices: np.ndarray, faces: np.ndarray, seed: int = 0, *,
     e1, _ = _frame(tt, e1)
     ring_ang = psi - psi[0]
     lbr = lb[::-1]  # counter-clockwise about the arriving direction
-    ang_b = np.mod(_angles(v[lbr], v[b], tt, e1) - _angles(rings[-1][:1], centres[-1], tt, e1)[0],
-                   2 * np.pi)
+    ang_b = np.mod(
+        _angles(v[lbr], v[b], tt, e1) - _angles(rings[-1][:1], centres[-1], tt, e1)[0], 2 * np.pi
+    )
     j0 = int(np.argmin(np.minimum(ang_b, 2 * np.pi - ang_b)))
     lbr = np.roll(lbr, -j0)
     ang_b = np.unwrap(np.roll(ang_b, -j0))
@@ -127,15 +137,15 @@ def add_strap(vertices: np.ndarray, faces: np.ndarray, seed: int = 0, *,
     ang_r = np.append(ring_ang, 2 * np.pi)
     ang_b = np.append(ang_b, 2 * np.pi)
     q = len(lbr)
-    i = j = 0
+    ia, jb = 0, 0
     zipper = []
-    while i < m or j < q:  # p + q steps around the seam
-        if j >= q or (i < m and ang_r[i + 1] <= ang_b[j + 1]):
-            zipper.append((last[i % m], last[(i + 1) % m], lbr[j % q]))
-            i += 1
+    while ia < m or jb < q:  # p + q steps around the seam
+        if jb >= q or (ia < m and ang_r[ia + 1] <= ang_b[jb + 1]):
+            zipper.append((last[ia % m], last[(ia + 1) % m], lbr[jb % q]))
+            ia += 1
         else:
-            zipper.append((last[i % m], lbr[(j + 1) % q], lbr[j % q]))
-            j += 1
+            zipper.append((last[ia % m], lbr[(jb + 1) % q], lbr[jb % q]))
+            jb += 1
     new_faces.append(np.array(zipper))
     keep = ~np.any((f == a) | (f == b), axis=1)
     out_v = np.vstack([v, np.vstack(rings)])

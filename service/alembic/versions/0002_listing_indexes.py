@@ -18,8 +18,9 @@ depends_on = None
 
 def upgrade() -> None:
     op.create_index("ix_meshes_created_at_id", "meshes", ["created_at", "id"])
-    op.create_index("ix_meshes_collection_created_at_id", "meshes",
-                    ["collection", "created_at", "id"])
+    op.create_index(
+        "ix_meshes_collection_created_at_id", "meshes", ["collection", "created_at", "id"]
+    )
     op.drop_index("ix_meshes_collection_created_at", table_name="meshes")
 
 
