@@ -405,10 +405,9 @@ def build_straps(data: Path, folder: Path, max_faces: int,
                  members: int = 5) -> tuple[Path, list[str]]:
     """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
     with a thin strap glued on (solver.shapes.add_strap; genus 1), all in the model's class."""
-    from straps import add_strap
-
     from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
     from solver import SurfaceMesh
+    from solver.shapes import add_strap
 
     rows, skipped = [], []
     folder.mkdir(parents=True, exist_ok=True)
