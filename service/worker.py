@@ -43,6 +43,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from sqlalchemy.exc import SQLAlchemyError
+
 from service.error_codes import classify
 from service.settings import Settings
 
@@ -333,7 +335,7 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
     lease = settings.lease_seconds
     heartbeat = max(0.05, lease / 3.0)
     processed = 0
-    backoff = 1.0
+    backoff = db_backoff = 1.0
     log.info("worker %s started", owner)
     try:
         while not should_stop():
@@ -346,7 +348,19 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
                     _sleep_unless(should_stop, backoff)
                     backoff = min(backoff * 2, 60.0)
                     continue
-            job = jobs.claim_next(engine, owner, lease, settings.max_attempts)
+            try:
+                job = jobs.claim_next(engine, owner, lease, settings.max_attempts)
+            except SQLAlchemyError as exc:  # the database cannot be written: wait, not exit
+                log.error(
+                    "cannot claim a job (%s); retrying in %.0f s",
+                    exc.__class__.__name__,
+                    db_backoff,
+                )
+                engine.dispose()  # a connection opened read-only stays so: start afresh
+                _sleep_unless(should_stop, db_backoff)
+                db_backoff = min(db_backoff * 2, 30.0)
+                continue
+            db_backoff = 1.0
             if job is None:
                 if once:
                     break

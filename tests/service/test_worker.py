@@ -343,3 +343,36 @@ def test_twenty_concurrent_uploads_then_two_workers_finish_all(tmp_path: Path) -
             n = sess.execute(select(func.count()).select_from(DescriptorRow)).scalar_one()
         assert n == 20 * len(kinds)
         assert len(st.neighbors(ids[0], 50, kinds[0])) == 19
+
+
+def test_a_worker_waits_out_an_unwritable_database(tmp_path: Path) -> None:
+    """The database file made immutable (even root cannot write it) under a running worker: the
+    worker neither exits nor spins; it claims the queued job once the file is writable again."""
+    import shutil
+    import subprocess
+
+    if shutil.which("chattr") is None:
+        pytest.skip("chattr is not available")
+    db = tmp_path / "w.db"
+    settings = settings_for(db)
+    with Storage(settings) as st:
+        mesh_id = add_torus(st, 0)
+    files = [str(p) for p in (db, db.with_name(db.name + "-wal")) if p.exists()]
+    if subprocess.run(["chattr", "+i", *files], capture_output=True).returncode != 0:
+        pytest.skip("the file system does not support immutable files")
+    stop = threading.Event()
+    handled: list[int] = []
+    worker = threading.Thread(target=lambda: handled.append(run_worker(settings, stop)))
+    try:
+        worker.start()
+        time.sleep(3.0)
+        assert worker.is_alive() and not handled
+    finally:
+        subprocess.run(["chattr", "-i", *files], check=True)
+    try:
+        with Storage(settings) as st:
+            wait_for(finished(st, [mesh_id]), 120, "the job after the database is writable")
+    finally:
+        stop.set()
+        worker.join(60)
+    assert handled == [1]
