@@ -51,6 +51,8 @@ def _store(st: Storage, name: str, label: str | None, x: float, collection: str)
         "ext_shapedna": [x, 2 * x],
         "hks": [0.0 if name.startswith("a") else 100.0],
         "ext_hks": [x] * lengths["ext_hks"],
+        "canon_shapedna": [x] * lengths["canon_shapedna"],
+        "canon_hks": [0.0 if name.startswith("a") else 100.0] * lengths["canon_hks"],
     }
     assert {k: len(v) for k, v in vectors.items()} == lengths
     st.store_computed(f"mesh {name}".encode(), "obj", name=name, label=label,
@@ -82,7 +84,8 @@ def test_bench_writes_a_valid_report_with_hand_computed_metrics(db, tmp_path, ca
     report = json.loads((out / "report.json").read_text())
     validate_report(report)
     assert report["collection"] == "lab" and report["n_meshes"] == 6 and report["n_classes"] == 2
-    assert list(report["kinds"]) == ["shapedna", "ext_shapedna", "hks", "ext_hks"]
+    assert list(report["kinds"]) == ["shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna",
+                                    "canon_hks"]
     for entry in report["kinds"].values():
         values = [entry[m] for m in METRIC_NAMES]
         values += [c[m] for c in entry["per_class"].values() for m in METRIC_NAMES]
