@@ -1,6 +1,6 @@
 """Retrieval benchmark: plain Shape-DNA / HKS against their phase-extended versions.
 
-Four collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
+Five collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
 (service.indexing into an SQLite database, then service.benchmark), one collection each:
 
 (a) ``labelled``: the labelled pose collections of the shared data folder (``labeled.csv``: 8
@@ -38,6 +38,12 @@ Four collections go through the same pipeline as ``phasedna index`` + ``phasedna
     plain vectors (:func:`class_spread`) and how often the loops the extended kinds probe are
     tied in length (:func:`generator_ties`).
 
+(e) ``straps``: real genus-0 models (:data:`STRAP_MODELS`), each a class of nuisance draws as in
+    (d) plus one draw with a thin strap glued on (``solver.shapes.add_strap``: a tube between two
+    nearby vertices, conductance about 0.03-0.05, genus 1). A shape and the same shape with one
+    small extra handle must rank together; reported besides mAP: how often a strapped mesh's
+    nearest neighbour is in its class (:func:`strap_neighbours`).
+
 Meshes above ``--max-faces`` (default 6000) are decimated with topology preserved
 (``service.loader.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
 fits in about 20 minutes on two cores. Derived meshes and the database live in ``--work``
@@ -45,7 +51,8 @@ fits in about 20 minutes on two cores. Derived meshes and the database live in `
 folder (``--data``, default ``../shared/data`` next to the repository) and are skipped with a
 message when it is absent; (c) needs nothing.
 
-    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard,thickness] [--configs]
+    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard,thickness,straps] [--configs]
+        [--costs]
         [--workers 2] [--max-faces 6000] [--out bench/out/retrieval] [--readme bench/README.md]
 
 ``--configs`` also indexes (c), and (b) and (d) for some, with alternative descriptor
@@ -689,8 +696,9 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "",
         "Leave-one-out retrieval (Princeton Shape Benchmark metrics, `service.metrics`; Euclidean "
         "distance as in the search) of plain Shape-DNA / HKS (phase 0 only) against the "
-        "phase-extended `ext_shapedna` / `ext_hks`. Produced by `bench/retrieval.py` (its "
-        "docstring describes the four collections) with",
+        "phase-extended `ext_shapedna` / `ext_hks` (one block per generator family) and the "
+        "basis-free `canon_shapedna` / `canon_hks` (the default kind). Produced by "
+        "`bench/retrieval.py` (its docstring describes the five collections) with",
         "",
         f"    {command}",
         "",

@@ -36,11 +36,11 @@ from service.loader import mesh_to_bytes, parse_mesh
 from service.models import DescriptorRow, Job, Mesh, SpectrumRow
 from service.settings import Settings
 from service.storage import Storage
-from solver import shapes
+from solver import DescriptorConfig, shapes
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2})
-KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+KINDS = DescriptorConfig.from_json(CONFIG).kinds
 GENUS = {"torus_thin": 1, "torus_fat": 1, "cylinder": 0, "sphere": 0, "genus2": 2}
 BOUNDARIES = {"cylinder": 2}
 

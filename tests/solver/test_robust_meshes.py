@@ -18,7 +18,7 @@ KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
 
 
 def _check(d, max_bound: float = 1e-6) -> None:
-    for kind in KINDS:
+    for kind in d.kinds:
         assert np.all(np.isfinite(d.vector(kind))), kind
     assert d.error_bounds.max() <= max_bound, (d.error_bounds.max(), d.solve_paths)
     assert len(d.solve_paths) == d.phases.shape[0]
