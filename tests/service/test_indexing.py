@@ -273,12 +273,18 @@ def _stored(db: Path) -> int:
         return 0
 
 
+def _interruptible() -> None:
+    # as from a terminal: a test runner's worker may ignore SIGINT, which a child inherits
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_index(folder: Path, db: Path) -> subprocess.Popen[str]:
     env = dict(os.environ, PHASEDNA_DESCRIPTOR_CONFIG=CONFIG)
     return subprocess.Popen(
         [sys.executable, "-m", "service.cli", "index", str(folder), "--db", f"sqlite:///{db}",
          "--collection", "shapes", "--workers", "1"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_interruptible,
     )
 
 
