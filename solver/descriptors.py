@@ -538,6 +538,37 @@ def _torus_kinds(
     }
 
 
+def ext_vectors(
+    cfg: DescriptorConfig,
+    spectra: np.ndarray,
+    hks: np.ndarray,
+    family_rows: Sequence[Sequence[int]],
+) -> dict[str, np.ndarray]:
+    """ext_shapedna and ext_hks from the per-grid-point vectors ``spectra`` (S, k) and ``hks``
+    (S, h), row 0 at phase 0; ``family_rows``: per family, its rows other than phase 0 (families
+    plan; ignored by the lattice plan)."""
+    if cfg.plan != "families":
+        return {
+            "ext_shapedna": np.quantile(spectra, LATTICE_STATS, axis=0).ravel(),
+            "ext_hks": np.quantile(hks, LATTICE_STATS, axis=0).ravel(),
+        }
+    per = cfg.steps - 1
+    blocks_s = [spectra[list(rows)] for rows in family_rows]
+    blocks_h = [hks[list(rows)] for rows in family_rows]
+    for _ in range(cfg.generators - len(family_rows)):  # missing generators: phase 0 repeated
+        blocks_s.append(np.repeat(spectra[:1], per, axis=0))
+        blocks_h.append(np.repeat(hks[:1], per, axis=0))
+    # Families ordered by their own spectrum (normalised eigenvalue sum at beta = pi), not by
+    # cut length, and the first G kept: the order of the cuts, and which of several tied
+    # cuts came G-th, do not decide which blocks are compared.
+    order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
+    keep = order[: cfg.generators]
+    return {
+        "ext_shapedna": np.concatenate([spectra[0]] + [blocks_s[j].ravel() for j in keep]),
+        "ext_hks": np.concatenate([hks[0]] + [blocks_h[j].ravel() for j in keep]),
+    }
+
+
 def canon_vectors(
     cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray, slots: np.ndarray, lam: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -661,28 +692,7 @@ def describe(
         )
     spectra_a, hks_a = np.array(spectra), np.array(hks)
     vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
-    if cfg.plan == "families":
-        blocks_s, blocks_h = [], []
-        per = cfg.steps - 1
-        for fam in grid.families:
-            rows = fam.rows[1:]
-            blocks_s.append(spectra_a[rows])
-            blocks_h.append(hks_a[rows])
-        for _ in range(cfg.generators - len(grid.families)):
-            blocks_s.append(np.repeat(spectra_a[:1], per, axis=0))
-            blocks_h.append(np.repeat(hks_a[:1], per, axis=0))
-        # Families ordered by their own spectrum (normalised eigenvalue sum at beta = pi), not by
-        # cut length, and the first G kept: the order of the cuts, and which of several tied
-        # cuts came G-th, do not decide which blocks are compared.
-        order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
-        keep = order[: cfg.generators]
-        vectors["ext_shapedna"] = np.concatenate(
-            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep]
-        )
-        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in keep])
-    else:
-        vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
-        vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    vectors.update(ext_vectors(cfg, spectra_a, hks_a, [fam.rows[1:] for fam in grid.families]))
     vectors.update(
         _canon_kinds(
             mesh,

@@ -18,13 +18,13 @@ import numpy as np
 
 from .characters import cheap_count, cheap_twists, conductance_features, lattice_minima
 from .descriptors import (
-    LATTICE_STATS,
     Descriptor,
     DescriptorConfig,
     _hks_features,
     _normalised,
     _si_hks,
     canon_vectors,
+    ext_vectors,
 )
 from .phase_grid import PhasePlan
 from .solid import TetMesh, solid_spectrum
@@ -160,22 +160,7 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
             first_vecs = sp.eigenvectors
     spectra_a, hks_a = np.array(spectra), np.array(hks)
     vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
-    if cfg.plan == "families":
-        per = cfg.steps - 1
-        blocks_s = [spectra_a[f.rows[1:]] for f in fams]
-        blocks_h = [hks_a[f.rows[1:]] for f in fams]
-        for _ in range(cfg.generators - len(fams)):  # missing generators: phase 0 repeated
-            blocks_s.append(np.repeat(spectra_a[:1], per, axis=0))
-            blocks_h.append(np.repeat(hks_a[:1], per, axis=0))
-        order = sorted(range(len(blocks_s)), key=lambda j: (blocks_s[j][-1].sum(), j))
-        keep = order[: cfg.generators]
-        vectors["ext_shapedna"] = np.concatenate(
-            [spectra_a[0]] + [blocks_s[j].ravel() for j in keep]
-        )
-        vectors["ext_hks"] = np.concatenate([hks_a[0]] + [blocks_h[j].ravel() for j in keep])
-    else:
-        vectors["ext_shapedna"] = np.quantile(spectra_a, LATTICE_STATS, axis=0).ravel()
-        vectors["ext_hks"] = np.quantile(hks_a, LATTICE_STATS, axis=0).ravel()
+    vectors.update(ext_vectors(cfg, spectra_a, hks_a, [f.rows[1:] for f in fams]))
     vectors.update(_solid_canon(mesh, cfg, scale, vectors["shapedna"], vectors["hks"]))
     if cfg.si_hks:
         assert first_vecs is not None
