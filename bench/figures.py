@@ -32,8 +32,8 @@ def main() -> int:
         return 0
 
     import solver
-    from service import plots
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
+    from service.retrieval import plots
 
     mesh = parse_mesh(args.mesh.read_bytes(), args.mesh.name).mesh
     cuts = solver.homology_basis(mesh)

@@ -1,6 +1,6 @@
 """The service under load: a real ``phasedna serve`` (uvicorn on 127.0.0.1) over a 100k collection.
 
-The collection is bulk-loaded (``service.bulk``) from the descriptors ``bench/nn_scale.py`` makes
+The collection is bulk-loaded (``service.store.bulk``) from the descriptors ``bench/nn_scale.py`` makes
 out of the shared data meshes, then a server with no workers answers, per scenario and for 8 and
 32 concurrent clients (threads with their own keep-alive connections), a bounded number of
 requests within a bounded time:
@@ -50,9 +50,9 @@ def prepare(url: str, size: int) -> list[str]:
     """Bulk-load ``size`` descriptors into collection ``nn`` of ``url``; returns the mesh ids."""
     import nn_scale
 
-    from service.bulk import bulk_add_descriptors
     from service.settings import Settings
-    from service.storage import Storage
+    from service.store.bulk import bulk_add_descriptors
+    from service.store.storage import Storage
 
     real = nn_scale.real_descriptors(16, 3, 2)
     data, _ = nn_scale.synthesize(real, size, 1)
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--search-requests", type=int, default=64)
     args = ap.parse_args(argv)
 
-    from service.loader import mesh_to_bytes
+    from service.ingest.loader import mesh_to_bytes
     from solver import shapes
 
     url = args.db or f"sqlite:///{REPO / 'var' / f'load_{args.size}.db'}"

@@ -45,8 +45,8 @@ def _rss_mb() -> float:
 
 def _describe_one(args: tuple[str, int, int]) -> tuple[str, int, np.ndarray | None]:
     path, variant, seed = args
-    from service.compute import describe_mesh, load_config
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
+    from service.jobs.compute import describe_mesh, load_config
     from solver import shapes
     from solver.mesh import SurfaceMesh
 
@@ -115,9 +115,9 @@ def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
 
 
 def load_collection(url: str, data: np.ndarray) -> None:
-    from service.bulk import bulk_add_descriptors
     from service.settings import Settings
-    from service.storage import Storage
+    from service.store.bulk import bulk_add_descriptors
+    from service.store.storage import Storage
 
     with Storage(Settings(database_url=url, workers=0)) as st:
         for start in range(0, len(data), 100_000):
@@ -128,7 +128,7 @@ def load_collection(url: str, data: np.ndarray) -> None:
 def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
             k: int = 10) -> tuple[dict[str, float], list[list[str]]]:
     from service.settings import Settings
-    from service.storage import Storage
+    from service.store.storage import Storage
 
     st = Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
     rss0 = _rss_mb()

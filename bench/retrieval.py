@@ -1,7 +1,7 @@
 """Retrieval benchmark: plain Shape-DNA / HKS against their phase-extended versions.
 
 Five collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
-(service.indexing into an SQLite database, then service.benchmark), one collection each:
+(service.batch.indexing into an SQLite database, then service.retrieval.benchmark), one collection each:
 
 (a) ``labelled``: the labelled pose collections of the shared data folder (``labeled.csv``: 8
     classes, 68 meshes; near-isometric poses within a class). Files that are not valid 2-manifolds
@@ -45,7 +45,7 @@ Five collections go through the same pipeline as ``phasedna index`` + ``phasedna
     nearest neighbour is in its class (:func:`strap_neighbours`).
 
 Meshes above ``--max-faces`` (default 6000) are decimated with topology preserved
-(``service.loader.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
+(``service.ingest.loader.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
 fits in about 20 minutes on two cores. Derived meshes and the database live in ``--work``
 (default: a temporary folder), never in the repository. Sets (a), (b) and (d) need the data
 folder (``--data``, default ``../shared/data`` next to the repository) and are skipped with a
@@ -207,7 +207,7 @@ def handle_surface(axes, handles: list[Handle], step: float):
 
 def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
     """Set (c): write the meshes and their manifest; returns the manifest path."""
-    from service.loader import decimate, mesh_to_bytes
+    from service.ingest.loader import decimate, mesh_to_bytes
     from solver import SurfaceMesh, shapes
 
     rng = np.random.default_rng(2024)
@@ -238,7 +238,7 @@ def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
 # -- topology-rich set (b) ---------------------------------------------------------------------------
 def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list[str]]:
     """Set (b): five members per genus >= 1 model; returns the manifest and skipped models."""
-    from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
+    from service.ingest.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
     from solver import MeshError, SurfaceMesh, shapes
 
     rows, skipped = [], []
@@ -293,7 +293,7 @@ class ThicknessModel:
 
 def _refined(mesh, max_faces: int):
     """The model at 2-4x ``max_faces``: subdivide a coarse one, decimate a fine one."""
-    from service.loader import decimate
+    from service.ingest.loader import decimate
     from solver import SurfaceMesh, shapes
 
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
@@ -358,7 +358,7 @@ def _stretch(v: np.ndarray, factors: np.ndarray, seed: int) -> np.ndarray:
 def _nuisance(v: np.ndarray, f: np.ndarray, max_faces: int,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """One member of a class of set (d): deformation, stretch, remeshing, noise, rigid motion."""
-    from service.loader import decimate
+    from service.ingest.loader import decimate
     from solver import SurfaceMesh, shapes
 
     v = shapes.deform(v, amplitude=float(rng.uniform(0.005, 0.015)),
@@ -376,7 +376,7 @@ def build_thickness(data: Path, folder: Path, max_faces: int,
                     members: int = 6) -> tuple[Path, list[ThicknessModel], list[str]]:
     """Set (d): write the meshes and their manifest; returns the manifest, what was done per
     model, and the models left out (with the reason)."""
-    from service.loader import MeshLoadError, mesh_to_bytes, parse_mesh
+    from service.ingest.loader import MeshLoadError, mesh_to_bytes, parse_mesh
     from solver import MeshError, SurfaceMesh
 
     rows, models, skipped = [], [], []
@@ -412,7 +412,7 @@ def build_straps(data: Path, folder: Path, max_faces: int,
                  members: int = 5) -> tuple[Path, list[str]]:
     """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
     with a thin strap glued on (solver.shapes.add_strap; genus 1), all in the model's class."""
-    from service.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
+    from service.ingest.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
     from solver import SurfaceMesh
     from solver.shapes import add_strap
 
@@ -449,7 +449,7 @@ def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
     ``generators`` shortest; ``describe`` therefore also sweeps the loops tied with the G-th
     (``solver.descriptors.TIE_MARGIN``) and keeps the G families with the smallest beta = pi
     spectrum."""
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
     from solver import homology_basis
 
     tied: dict[str, list[bool]] = {}
@@ -508,7 +508,7 @@ def model_of(label: str) -> str:
 
 def class_spread(vectors: np.ndarray, labels: list[str]) -> dict[str, float]:
     """Within-class over between-class mean Euclidean distance, per model (see SetResult)."""
-    from service.benchmark import pairwise_distances
+    from service.retrieval.benchmark import pairwise_distances
 
     lab = np.asarray(labels)
     mod = np.array([model_of(x) for x in labels])
@@ -532,7 +532,7 @@ def _torus_weightings(data, cfg: dict) -> dict:
     """Retrieval of torus_shapedna / torus_hks with their torus block reweighted: the head
     (plain shapedna / hks) is kept, the tail scaled by w / configured weight. Named
     ``kind@w``."""
-    from service.benchmark import evaluate
+    from service.retrieval.benchmark import evaluate
     from solver import DescriptorConfig
 
     c = DescriptorConfig.from_json(json.dumps(cfg))
@@ -554,10 +554,10 @@ def _torus_weightings(data, cfg: dict) -> dict:
 
 def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: str | None,
             workers: int, max_faces: int, out: Path) -> SetResult:
-    from service.benchmark import run_benchmark
-    from service.indexing import Progress, discover, index_collection
+    from service.batch.indexing import Progress, discover, index_collection
+    from service.retrieval.benchmark import run_benchmark
     from service.settings import Settings
-    from service.storage import Storage
+    from service.store.storage import Storage
 
     settings = Settings(database_url=f"sqlite:///{db}", workers=0, descriptor_config=config_json)
     total = len(discover(manifest))
@@ -594,7 +594,7 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
 def strap_neighbours(data) -> dict[str, float]:
     """Per kind, the fraction of strapped meshes (set (e)) whose nearest other mesh shares
     their class."""
-    from service.benchmark import pairwise_distances
+    from service.retrieval.benchmark import pairwise_distances
 
     labels = np.asarray(data.labels)
     strapped = np.array(["-strap" in n for n in data.names])
@@ -611,8 +611,8 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
                   repeats: int = 1) -> dict[str, float]:
     """Mean seconds of one ``describe`` per sample mesh and configuration, measured in this
     process with the configurations interleaved per mesh (so machine load affects all alike)."""
-    from service import compute
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
+    from service.jobs import compute
 
     meshes = [parse_mesh(p.read_bytes(), p.name).mesh for p in samples]
     total = dict.fromkeys(configs, 0.0)
@@ -671,7 +671,7 @@ def _thickness_tables(r: SetResult, models: list[ThicknessModel],
 
 
 def _table(r: SetResult) -> list[str]:
-    from service.metrics import METRIC_NAMES
+    from service.retrieval.metrics import METRIC_NAMES
 
     names = {"nn": "NN", "ft": "FT", "st": "ST", "e": "E", "dcg": "DCG", "map": "mAP"}
     out = ["| kind | " + " | ".join(names[m] for m in METRIC_NAMES) + " |",
@@ -694,7 +694,7 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
     lines = [
         "## Retrieval",
         "",
-        "Leave-one-out retrieval (Princeton Shape Benchmark metrics, `service.metrics`; Euclidean "
+        "Leave-one-out retrieval (Princeton Shape Benchmark metrics, `service.retrieval.metrics`; Euclidean "
         "distance as in the search) of plain Shape-DNA / HKS (phase 0 only) against the "
         "phase-extended `ext_shapedna` / `ext_hks` (one block per generator family) and the "
         "basis-free `canon_shapedna` / `canon_hks` (the default kind). Produced by "

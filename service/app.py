@@ -17,11 +17,11 @@ from fastapi import FastAPI
 from service.api import jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
+from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
 from service.api.isolated import IsolatedRunner
 from service.api.system import package_version
 from service.api.upload_slots import UploadSlots
 from service.api.write_auth import WriteAuthMiddleware
-from service.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
 from service.settings import Settings, get_settings
 
 DESCRIPTION = """\

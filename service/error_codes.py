@@ -1,8 +1,8 @@
 """The one table of error codes: code -> HTTP status, whether a retry can help, what it means.
 
-The loader (:class:`service.loader.MeshLoadError`), the solver wrapper (:func:`classify`), the job
-queue (:data:`service.jobs.PERMANENT_ERRORS`), batch indexing and the API
-(:data:`service.errors.ERROR_CODES`) all read this table, so one failure has one code everywhere:
+The loader (:class:`service.ingest.loader.MeshLoadError`), the solver wrapper (:func:`classify`), the job
+queue (:data:`service.jobs.queue.PERMANENT_ERRORS`), batch indexing and the API
+(:data:`service.api.errors.ERROR_CODES`) all read this table, so one failure has one code everywhere:
 a mesh the solver cannot describe is ``compute_failed`` in a job, in a batch index and in a
 search alike.
 

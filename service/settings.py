@@ -79,7 +79,7 @@ class Settings(BaseSettings):
         Connections and tasks the HTTP server serves at once; one more is answered 503.
     neighbor_backend : {"exact", "hnswlib", "faiss"}
         Nearest-neighbour search: exact (default), or an HNSW graph with exact re-rank
-        (``service.approximate``) for collections of 5000 vectors and more.
+        (``service.retrieval.approximate``) for collections of 5000 vectors and more.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.

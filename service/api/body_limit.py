@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import ApiError, problem_response
+from service.api.errors import ApiError, problem_response
 
 
 class BodyTooLarge(ApiError):

@@ -1,7 +1,7 @@
 """Dependencies shared by the route modules: settings, storage, auth, uploads, parameters.
 
-Routes stay thin: they take what they need from here, call :class:`service.storage.Storage` and
-:func:`service.loader.parse_mesh`, and turn records into :mod:`service.schemas` models.
+Routes stay thin: they take what they need from here, call :class:`service.store.storage.Storage` and
+:func:`service.ingest.loader.parse_mesh`, and turn records into :mod:`service.api.schemas` models.
 """
 
 from __future__ import annotations
@@ -15,16 +15,16 @@ from typing import Annotated, Any
 from fastapi import Depends, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from service.errors import ApiError
-from service.schemas import (
+from service.api.errors import ApiError
+from service.api.schemas import (
     DescriptorKind,
     JobOut,
     MeshOut,
     NeighborOut,
     Topology,
 )
+from service.ingest.topology import topology_dict
 from service.settings import Settings, get_settings
-from service.topology import topology_dict
 
 __all__ = [
     "SearchLimits",
@@ -95,7 +95,7 @@ class SearchLimits:
 
 
 class StorageProvider:
-    """Creates the app's :class:`~service.storage.Storage` on first use (thread-safe).
+    """Creates the app's :class:`~service.store.storage.Storage` on first use (thread-safe).
 
     Creating the app therefore touches no database (``openapi_export`` needs none); the first
     request opens it and runs the migrations.
@@ -112,12 +112,12 @@ class StorageProvider:
         if self._storage is None:
             with self._lock:
                 if self._storage is None:
-                    from service.storage import Storage
+                    from service.store.storage import Storage
 
                     try:
                         self._storage = Storage(self._settings)
                     except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"
-                        from service.health import describe_failure
+                        from service.api.health import describe_failure
 
                         raise ApiError(
                             503,
@@ -139,7 +139,7 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
 def get_storage(request: Request) -> Any:
-    """The app's :class:`~service.storage.Storage` (one per app, sessions per call)."""
+    """The app's :class:`~service.store.storage.Storage` (one per app, sessions per call)."""
     provider: StorageProvider = request.app.state.storage_provider
     return provider.get()
 
@@ -352,7 +352,7 @@ def neighbor_out(neighbor: Any) -> NeighborOut:
 def current_config(settings: Settings) -> Any:
     """The ``DescriptorConfig`` this server computes with (``PHASEDNA_DESCRIPTOR_CONFIG`` or the
     documented default)."""
-    from service.compute import load_config
+    from service.jobs.compute import load_config
 
     return load_config(settings.descriptor_config)
 
@@ -361,7 +361,7 @@ def config_kinds(config: Any) -> list[DescriptorKind]:
     """Descriptor kinds produced under ``config``, in :class:`DescriptorKind` order."""
     kinds = getattr(config, "kinds", None)
     if not isinstance(kinds, tuple | list):
-        from service.compute import Descriptor
+        from service.jobs.compute import Descriptor
 
         kinds = getattr(Descriptor, "kinds", None)
     if not isinstance(kinds, tuple | list):

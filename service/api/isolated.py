@@ -28,9 +28,9 @@ PRELOAD_MODULES = (
     "scipy.sparse.linalg",
     "solver",
     "solver.mesh",
-    "service.compute",
+    "service.jobs.compute",
     "service.api.isolated",
-    "service.loader",
+    "service.ingest.loader",
     "service.render.tasks",
 )
 
@@ -192,7 +192,7 @@ def describe_arrays(vertices: Any, faces: Any, config_json: str) -> bytes:
     config_json : str
         ``DescriptorConfig.to_json()`` of the server's config.
     """
-    from service.compute import describe_mesh, load_config
+    from service.jobs.compute import describe_mesh, load_config
     from solver.mesh import SurfaceMesh
 
     mesh = SurfaceMesh(vertices, faces)

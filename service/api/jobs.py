@@ -7,9 +7,9 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Path
 
 from service.api.deps import get_storage, is_valid_id, job_out
+from service.api.errors import ApiError
 from service.api.responses import problems
-from service.errors import ApiError
-from service.schemas import JobOut
+from service.api.schemas import JobOut
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 

@@ -27,9 +27,9 @@ from service.api.deps import (
     require_single_file,
     require_write_access,
 )
+from service.api.errors import ApiError
 from service.api.responses import problems
-from service.errors import ApiError
-from service.schemas import (
+from service.api.schemas import (
     COLLECTION_PATTERN,
     DEFAULT_COLLECTION,
     DEFAULT_KIND,
@@ -133,8 +133,8 @@ def upload_mesh(
     deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
     the wait).
     """
-    from service.feasibility import check_describable
     from service.ingest import parse_upload, upload_topology
+    from service.ingest.feasibility import check_describable
 
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)
@@ -313,7 +313,7 @@ def get_spectrum_png(
 
         return sweep_png(request, settings, storage, mesh_id, steps, k)
     _, spectrum = _spectrum_or_409(storage, mesh_id)
-    from service.plots import spectrum_png
+    from service.retrieval.plots import spectrum_png
 
     with _PLOT_LOCK:
         png = spectrum_png(spectrum)

@@ -19,6 +19,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import Field
 
 from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
+from service.api.errors import ApiError
 from service.api.isolated import (
     ChildCrashed,
     ChildFailed,
@@ -27,7 +28,6 @@ from service.api.isolated import (
     RunnerBusy,
 )
 from service.api.responses import problems
-from service.errors import ApiError
 from service.render.cache import RenderCache
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from service.schemas import Problem
+from service.api.schemas import Problem
 
 _DESCRIPTIONS = {
     400: "The request body could not be parsed (code bad_request).",

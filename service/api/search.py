@@ -27,6 +27,7 @@ from service.api.deps import (
     require_write_access,
     topology_dict,
 )
+from service.api.errors import ApiError
 from service.api.isolated import (
     ChildCrashed,
     ChildFailed,
@@ -35,8 +36,7 @@ from service.api.isolated import (
     describe_arrays,
 )
 from service.api.responses import problems
-from service.errors import ApiError
-from service.schemas import (
+from service.api.schemas import (
     COLLECTION_PATTERN,
     DEFAULT_COLLECTION,
     DEFAULT_KIND,
@@ -74,9 +74,9 @@ def search_by_mesh(
     ] = DEFAULT_COLLECTION,
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
-    from service.compute import Descriptor
-    from service.feasibility import check_describable
-    from service.loader import parse_mesh
+    from service.ingest.feasibility import check_describable
+    from service.ingest.loader import parse_mesh
+    from service.jobs.compute import Descriptor
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike

@@ -7,9 +7,9 @@ import json
 from fastapi import APIRouter, Request
 
 from service.api.deps import SettingsDep, config_kinds, get_storage
+from service.api.errors import ApiError
 from service.api.responses import problems
-from service.errors import ApiError
-from service.schemas import ConfigOut, HealthOut
+from service.api.schemas import ConfigOut, HealthOut
 
 router = APIRouter(tags=["system"])
 
@@ -34,7 +34,7 @@ def package_version() -> str:
 def healthz(request: Request) -> HealthOut:
     """200 when the database answers a read and takes a write (``status`` ``"degraded"`` when
     fewer workers than configured are alive); 503 ``unavailable`` when uploads cannot be stored."""
-    from service.health import describe_failure, probe_engine, report
+    from service.api.health import describe_failure, probe_engine, report
 
     state = request.app.state
     try:
@@ -80,7 +80,7 @@ def healthz(request: Request) -> HealthOut:
 )
 def get_config(settings: SettingsDep) -> ConfigOut:
     """Descriptor config (JSON), its version and hash, and the descriptor kinds it produces."""
-    from service.compute import load_config
+    from service.jobs.compute import load_config
 
     config = load_config(settings.descriptor_config)
     return ConfigOut(

@@ -12,7 +12,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from service.errors import ApiError
+from service.api.errors import ApiError
 
 __all__ = ["UploadSlots"]
 

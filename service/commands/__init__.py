@@ -26,9 +26,9 @@ def load_mesh_file(
 
     Returns
     -------
-    service.loader.LoadedMesh
+    service.ingest.loader.LoadedMesh
     """
-    from service.loader import MeshLoadError, parse_mesh
+    from service.ingest.loader import MeshLoadError, parse_mesh
 
     file = Path(path)
     try:

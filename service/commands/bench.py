@@ -38,10 +38,10 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from service.benchmark import BenchmarkError, format_table, run_benchmark
     from service.commands.query import _require_existing_sqlite
+    from service.retrieval.benchmark import BenchmarkError, format_table, run_benchmark
     from service.settings import Settings
-    from service.storage import Storage, StorageError
+    from service.store.storage import Storage, StorageError
 
     try:
         settings = Settings(database_url=args.db, workers=0)

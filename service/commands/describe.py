@@ -29,7 +29,7 @@ def register(subparsers: Any) -> None:
 def describe_file(path: str) -> dict[str, Any]:
     """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
     from service.api.deps import topology_dict
-    from service.compute import describe_mesh, load_config
+    from service.jobs.compute import describe_mesh, load_config
     from service.settings import Settings
 
     settings = Settings(workers=0)

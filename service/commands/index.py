@@ -89,7 +89,7 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.indexing import IndexingError, Progress, discover, index_collection
+    from service.batch.indexing import IndexingError, Progress, discover, index_collection
     from service.settings import Settings
 
     try:

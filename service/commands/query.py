@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from service.api.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
 from service.commands import CliError, load_mesh_file
-from service.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
 
 
 def register(subparsers: Any) -> None:
@@ -57,9 +57,9 @@ def _require_existing_sqlite(url: str) -> None:
 def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
     """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``."""
     from service.api.deps import config_kinds
-    from service.compute import describe_mesh, load_config
+    from service.jobs.compute import describe_mesh, load_config
     from service.settings import Settings
-    from service.storage import Storage
+    from service.store.storage import Storage
 
     if k < 1:
         raise CliError(f"-k {k} must be at least 1", status=2)

@@ -72,16 +72,16 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from service.api.http_server import uvicorn_config
     from service.app import create_app
-    from service.http_server import uvicorn_config
-    from service.storage import Storage
-    from service.worker import start_workers
+    from service.jobs.worker import start_workers
+    from service.store.storage import Storage
 
     settings = settings_from_args(args)
     try:
         Storage(settings).close()  # runs the migrations once, before any worker starts
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
-        from service.health import describe_failure
+        from service.api.health import describe_failure
 
         raise CliError(
             f"cannot open the database {settings.database_url}: "

@@ -39,8 +39,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from service.commands.serve import settings_from_args
-    from service.storage import Storage
-    from service.worker import run_worker, start_workers
+    from service.jobs.worker import run_worker, start_workers
+    from service.store.storage import Storage
 
     settings = settings_from_args(args)
     Storage(settings).close()  # migrations once, before any worker starts

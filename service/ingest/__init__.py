@@ -1,8 +1,8 @@
-"""Uploads in, validated meshes out: triangle surfaces through :mod:`service.loader`, tetrahedral
+"""Uploads in, validated meshes out: triangle surfaces through :mod:`service.ingest.loader`, tetrahedral
 solids through :mod:`service.ingest.solid`.
 
 :func:`parse_upload` sniffs the bytes: a Medit ``.mesh``, Gmsh ``.msh`` or legacy VTK file is a
-solid, everything else goes to :func:`service.loader.parse_mesh` unchanged.
+solid, everything else goes to :func:`service.ingest.loader.parse_mesh` unchanged.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def parse_upload(
             parse_solid(bytes(data), fmt, filename, max_vertices=max_vertices, max_cells=max_faces),
             fmt,
         )
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
 
     loaded = parse_mesh(data, filename, max_vertices=max_vertices, max_faces=max_faces)
     return Loaded("surface", loaded.mesh, loaded.format)
@@ -60,6 +60,6 @@ def upload_topology(loaded: Loaded) -> dict[str, Any]:
         from service.ingest.solid import solid_topology
 
         return solid_topology(loaded.mesh)
-    from service.topology import topology_dict
+    from service.ingest.topology import topology_dict
 
     return topology_dict(loaded.mesh)

@@ -1,7 +1,7 @@
 """PNG pictures of one surface: an eigenfunction with its zeros and cuts, and a thumbnail.
 
-Both project orthographically with :func:`service.plots.project` and paint faces back to front;
-the eigenfunction picture is :func:`service.plots.eigenfunction_figure` with each isolated zero
+Both project orthographically with :func:`service.retrieval.plots.project` and paint faces back to front;
+the eigenfunction picture is :func:`service.retrieval.plots.eigenfunction_figure` with each isolated zero
 labelled by its index and the cuts drawn over it.
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
-from service.plots import eigenfunction_figure, figure_png, project
+from service.retrieval.plots import eigenfunction_figure, figure_png, project
 
 #: Viewer elevation and azimuth (degrees) of every picture.
 VIEW = (25.0, -60.0)

@@ -62,7 +62,7 @@ def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes
     if what in ("zeros", "nodal"):
         raise ValueError(f"{what} are computed for surfaces; this mesh is a tetrahedral solid")
     if what == "spectrum.png":
-        from service.plots import spectrum_png
+        from service.retrieval.plots import spectrum_png
 
         sweep = solid_sweep(mesh, config, request.steps, request.k)
         return spectrum_png(

@@ -79,7 +79,7 @@ def render(
     max_faces: int | None = None,
 ) -> bytes:
     """Parse the stored mesh bytes and compute ``request`` (PNG or JSON bytes)."""
-    from service.compute import load_config
+    from service.jobs.compute import load_config
 
     loaded = parse_upload(data, filename, max_vertices=max_vertices, max_faces=max_faces)
     if loaded.kind == "solid":
@@ -106,7 +106,7 @@ def render(
     if what == "nodal":
         return _json(fields.nodal(mesh, cuts))
     if what == "spectrum.png":
-        from service.plots import spectrum_png
+        from service.retrieval.plots import spectrum_png
 
         sweep = fields.sweep(mesh, cuts, config, request.steps, request.k)
         return spectrum_png(sweep, title=f"spectral flow, {request.steps} phases per generator")

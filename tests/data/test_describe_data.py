@@ -13,10 +13,10 @@ import httpx
 import numpy as np
 import pytest
 
+from service.batch.indexing import discover, index_collection
 from service.error_codes import MESH_CODES
-from service.indexing import discover, index_collection
 from service.settings import Settings
-from service.storage import Storage
+from service.store.storage import Storage
 from tests.service.api_support import running_server, wait_jobs_done
 
 pytestmark = pytest.mark.slow

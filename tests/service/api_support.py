@@ -1,7 +1,7 @@
 """Helpers shared by the API test files: settings, meshes as upload bytes, a real server process.
 
 Everything is built in code: meshes come from :mod:`solver.shapes`, files from
-:func:`service.loader.mesh_to_bytes`, databases are SQLite files under pytest's ``tmp_path``.
+:func:`service.ingest.loader.mesh_to_bytes`, databases are SQLite files under pytest's ``tmp_path``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from service.loader import mesh_to_bytes
+from service.ingest.loader import mesh_to_bytes
 from service.settings import Settings
 from solver import shapes
 
@@ -32,8 +32,8 @@ def reference_descriptor(data: bytes) -> Any:
     """The descriptor of an upload under the default config, computed independently of the
     server (in a one-BLAS-thread child process, as the workers compute)."""
     from service.api.isolated import IsolatedRunner, describe_arrays
-    from service.compute import Descriptor, load_config
-    from service.loader import parse_mesh
+    from service.ingest.loader import parse_mesh
+    from service.jobs.compute import Descriptor, load_config
 
     mesh = parse_mesh(data).mesh
     blob = IsolatedRunner(timeout_seconds=300).run(describe_arrays, mesh.vertices.copy(),

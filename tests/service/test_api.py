@@ -20,8 +20,8 @@ from service.api.isolated import (
     RunnerBusy,
 )
 from service.app import create_app
-from service.compute import load_config
-from service.worker import run_worker
+from service.jobs.compute import load_config
+from service.jobs.worker import run_worker
 from solver import shapes
 from tests.service.api_support import (
     assert_problem,
@@ -148,7 +148,7 @@ def test_descriptor_spectrum_and_plot_after_the_job(client, settings):
 
 
 def test_spectrum_plot_is_a_png(client, settings):
-    pytest.importorskip("service.plots")
+    pytest.importorskip("service.retrieval.plots")
     import matplotlib.image
 
     mesh_id = upload(client, torus_obj(nu=20, nv=10)).json()["mesh"]["id"]

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.approximate import ApproximateIndex, HnswParams
-from service.bulk import bulk_add_descriptors
+from service.retrieval.approximate import ApproximateIndex, HnswParams
 from service.settings import Settings
-from service.storage import Storage
+from service.store.bulk import bulk_add_descriptors
+from service.store.storage import Storage
 
 from .test_neighbors import brute_force
 
@@ -80,8 +80,8 @@ def test_new_descriptors_are_found_without_rebuilding_the_graph(st: Storage) -> 
 
 
 def test_recomputed_vectors_answer_with_their_new_value(st: Storage) -> None:
-    from service import jobs
-    from service.db import write_session
+    from service.jobs import queue as jobs
+    from service.store.db import write_session
 
     rng = np.random.default_rng(9)
     vectors = clustered(rng, 150)

@@ -1,4 +1,4 @@
-"""``phasedna bench`` and service.benchmark on a real SQLite collection with designed vectors.
+"""``phasedna bench`` and service.retrieval.benchmark on a real SQLite collection with designed vectors.
 
 The descriptor vectors are written with ``Storage.store_computed`` (no solver run), placed so that
 the leave-one-out metrics can be worked out by hand.
@@ -15,18 +15,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.benchmark import (
+from service.cli import main as cli_main
+from service.retrieval.benchmark import (
     BenchmarkError,
     evaluate,
     format_table,
     load_collection,
     pairwise_distances,
 )
-from service.cli import main as cli_main
-from service.metrics import METRIC_NAMES, retrieval_metrics
-from service.report import validate_report
+from service.retrieval.metrics import METRIC_NAMES, retrieval_metrics
+from service.retrieval.report import validate_report
 from service.settings import Settings
-from service.storage import Storage
+from service.store.storage import Storage
 
 from .records import TOPO
 

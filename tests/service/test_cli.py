@@ -16,10 +16,10 @@ import pytest
 from service.api.deps import topology_dict
 from service.api.isolated import CHILD_ENV
 from service.cli import SUBCOMMANDS, build_parser, main
-from service.compute import load_config
-from service.loader import mesh_to_bytes, parse_mesh
-from service.storage import Storage
-from service.worker import run_worker
+from service.ingest.loader import mesh_to_bytes, parse_mesh
+from service.jobs.compute import load_config
+from service.jobs.worker import run_worker
+from service.store.storage import Storage
 from solver import shapes
 from tests.service.api_support import (
     REPO,

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from service.api.schemas import Problem
 from service.app import create_app
-from service.loader import mesh_to_bytes
-from service.schemas import Problem
+from service.ingest.loader import mesh_to_bytes
 from solver import shapes
 from tests.service.api_support import (
     API_KEY,
@@ -360,7 +360,7 @@ def test_ordinary_comments_and_blank_lines_are_accepted(big_client):
 def test_padding_is_refused_in_bounded_time():
     """The check is byte-level: 30 MiB of newlines are refused in well under a second of CPU
     (the tokenizer took 9 s and a gigabyte for them)."""
-    from service.loader import MeshLoadError, parse_mesh
+    from service.ingest.loader import MeshLoadError, parse_mesh
 
     data = TRIANGLE + b"\n" * (30 * 1024 * 1024)
     start = time.process_time()
@@ -392,7 +392,7 @@ def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(client
 
 
 def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):
-    from service.compute import load_config
+    from service.jobs.compute import load_config
 
     config = load_config(None)
     dirichlet = type(config)(**{**config.__dict__, "boundary": "dirichlet"})
@@ -403,8 +403,8 @@ def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):
 
 
 def test_free_nodes_follow_the_element_order_and_the_boundary():
-    from service.feasibility import free_nodes
-    from service.loader import parse_mesh
+    from service.ingest.feasibility import free_nodes
+    from service.ingest.loader import parse_mesh
 
     disk = parse_mesh(mesh_to_bytes(*shapes.sphere(1), "obj")).mesh
     assert free_nodes(disk, 1, "neumann") == disk.n_vertices == 42

@@ -22,9 +22,7 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from service.cli import main as cli_main
-from service.db import read_session
-from service.indexing import (
+from service.batch.indexing import (
     ComputeTask,
     IndexingError,
     LocalBackend,
@@ -32,10 +30,12 @@ from service.indexing import (
     discover,
     index_collection,
 )
-from service.loader import mesh_to_bytes, parse_mesh
-from service.models import DescriptorRow, Job, Mesh, SpectrumRow
+from service.cli import main as cli_main
+from service.ingest.loader import mesh_to_bytes, parse_mesh
 from service.settings import Settings
-from service.storage import Storage
+from service.store.db import read_session
+from service.store.models import DescriptorRow, Job, Mesh, SpectrumRow
+from service.store.storage import Storage
 from solver import DescriptorConfig, shapes
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -386,7 +386,7 @@ def test_decimation_keeps_topology_or_is_refused(tmp_path) -> None:
         assert mesh.topology["n_faces"] == after and mesh.topology["genus"] == 1
         # the stored bytes are the decimated surface, so a recomputation sees the same mesh
         with read_session(st.engine) as s:
-            from service.models import Blob
+            from service.store.models import Blob
 
             data = s.execute(select(Blob.data).where(Blob.sha256 == mesh.sha256)).scalar_one()
         assert parse_mesh(bytes(data)).mesh.n_faces == after
@@ -456,7 +456,7 @@ def test_dask_cluster_gives_the_same_descriptors_as_the_local_pool(indexed, coll
 
 # -- the storage side of indexing --------------------------------------------------------------
 def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> None:
-    from service.storage import StorageError
+    from service.store.storage import StorageError
 
     st = Storage(_settings(tmp_path / "s.db"))
     try:

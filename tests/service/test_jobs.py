@@ -1,6 +1,6 @@
 """Job queue on real databases (SQLite and PostgreSQL, through ``db_url``): leases, compare-and-set claims, retries, idempotent writes.
 
-These drive :mod:`service.jobs` directly (no worker processes; see test_worker.py for those).
+These drive :mod:`service.jobs.queue` directly (no worker processes; see test_worker.py for those).
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select, update
 
-from service import jobs
-from service.db import read_session, write_session
-from service.models import DescriptorRow, Job, SpectrumRow, utcnow
+from service.jobs import queue as jobs
 from service.settings import Settings
-from service.storage import Storage
+from service.store.db import read_session, write_session
+from service.store.models import DescriptorRow, Job, SpectrumRow, utcnow
+from service.store.storage import Storage
 
 from .records import TOPO
 

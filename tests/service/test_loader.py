@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.loader import (
+from service.ingest.loader import (
     DEFAULT_MERGE_TOL,
     ERROR_STATUS,
     MeshLoadError,

@@ -1,4 +1,4 @@
-"""Tests of the leave-one-out Princeton-Shape-Benchmark metrics in service.metrics."""
+"""Tests of the leave-one-out Princeton-Shape-Benchmark metrics in service.retrieval.metrics."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from service.metrics import (
+from service.retrieval.metrics import (
     E_MEASURE_DEPTH,
     METRIC_NAMES,
     RetrievalMetrics,

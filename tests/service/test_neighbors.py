@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service import jobs
+from service.jobs import queue as jobs
 from service.settings import Settings
-from service.storage import Storage, StorageError
+from service.store.storage import Storage, StorageError
 
 from .records import TOPO
 
@@ -136,7 +136,7 @@ def test_correct_after_delete(st: Storage) -> None:
 
 
 def _writer(db: str, vectors: dict[str, list[float]], update_id: str, update: list[float]) -> None:
-    from service.db import write_session
+    from service.store.db import write_session
 
     with Storage(Settings(database_url=f"sqlite:///{db}")) as other:
         with write_session(other.engine) as s:  # recompute an existing mesh ...

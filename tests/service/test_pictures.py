@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.loader import parse_mesh
+from service.ingest.loader import parse_mesh
 from solver import Cut, characteristic_cycles, homology_rank, isolated_zeros, shapes
 from solver import spectrum as solve_spectrum
 from tests.service.api_support import assert_problem, make_settings, obj_bytes, upload

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.collections import PathCollection, PolyCollection
 
-from service.plots import (
+from service.retrieval.plots import (
     eigenfunction_figure,
     eigenfunction_png,
     figure_png,

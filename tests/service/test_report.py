@@ -1,4 +1,4 @@
-"""Tests of the benchmark report writer in service.report."""
+"""Tests of the benchmark report writer in service.retrieval.report."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from service.metrics import METRIC_NAMES, RetrievalMetrics, retrieval_metrics
-from service.report import (
+from service.retrieval.metrics import METRIC_NAMES, RetrievalMetrics, retrieval_metrics
+from service.retrieval.report import (
     JSON_NAME,
     MARKDOWN_NAME,
     PNG_NAME,
@@ -129,8 +129,8 @@ def test_pr_png_is_an_image(written) -> None:
 
 
 def test_pr_curve_png_uses_service_plots_when_present(monkeypatch) -> None:
-    fake = types.ModuleType("service.plots")
-    fake.__spec__ = importlib.machinery.ModuleSpec("service.plots", None)
+    fake = types.ModuleType("service.retrieval.plots")
+    fake.__spec__ = importlib.machinery.ModuleSpec("service.retrieval.plots", None)
     seen = {}
 
     def shared(curves):
@@ -138,7 +138,7 @@ def test_pr_curve_png_uses_service_plots_when_present(monkeypatch) -> None:
         return b"\x89PNG\r\n\x1a\nshared"
 
     fake.pr_curve_png = shared
-    monkeypatch.setitem(sys.modules, "service.plots", fake)
+    monkeypatch.setitem(sys.modules, "service.retrieval.plots", fake)
     recall, precision = np.linspace(0, 1, 3), np.array([1.0, 0.5, 0.25])
     assert pr_curve_png({"k": (recall, precision)}) == b"\x89PNG\r\n\x1a\nshared"
     assert list(seen) == ["k"]

@@ -13,9 +13,9 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.ingest import parse_upload
+from service.ingest.loader import MeshLoadError
 from service.ingest.solid import sniff
-from service.loader import MeshLoadError
-from service.worker import run_worker
+from service.jobs.worker import run_worker
 from solver import DescriptorConfig
 from solver.solid import TetMesh, solid_spectrum, solid_torus
 from solver.solid_descriptors import describe_solid

@@ -13,11 +13,17 @@ from alembic.script import ScriptDirectory
 from pydantic import ValidationError
 from sqlalchemy import func, inspect, select
 
-from service import jobs
-from service.db import alembic_config, current_revision, make_engine, read_session, upgrade_database
-from service.models import Base, Blob, DescriptorRow, Job, SpectrumRow
+from service.jobs import queue as jobs
 from service.settings import Settings
-from service.storage import Storage, StorageError
+from service.store.db import (
+    alembic_config,
+    current_revision,
+    make_engine,
+    read_session,
+    upgrade_database,
+)
+from service.store.models import Base, Blob, DescriptorRow, Job, SpectrumRow
+from service.store.storage import Storage, StorageError
 
 from . import records
 

@@ -21,12 +21,13 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select
 
-from service import compute, jobs
-from service.db import read_session
-from service.models import DescriptorRow, Job, SpectrumRow
+from service.jobs import compute
+from service.jobs import queue as jobs
+from service.jobs.worker import BLAS_ENV, ComputeProcess, run_worker, start_workers
 from service.settings import Settings
-from service.storage import Storage
-from service.worker import BLAS_ENV, ComputeProcess, run_worker, start_workers
+from service.store.db import read_session
+from service.store.models import DescriptorRow, Job, SpectrumRow
+from service.store.storage import Storage
 from solver.mesh import SurfaceMesh
 from solver.shapes import torus
 

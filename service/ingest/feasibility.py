@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from service.loader import MeshLoadError
+from service.ingest.loader import MeshLoadError
 
 __all__ = ["check_describable", "free_nodes", "required_eigenpairs"]
 
@@ -52,12 +52,12 @@ def check_describable(mesh: Any, config: Any) -> None:
     Examples
     --------
     >>> from solver.mesh import SurfaceMesh
-    >>> from service.compute import load_config
+    >>> from service.jobs.compute import load_config
     >>> tri = SurfaceMesh(np.eye(3), np.array([[0, 1, 2]]))
     >>> check_describable(tri, load_config(None))  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    service.loader.MeshLoadError: the mesh has 3 free nodes ...
+    service.ingest.loader.MeshLoadError: the mesh has 3 free nodes ...
     """
     order, boundary = int(config.order), str(config.boundary)
     if boundary == "dirichlet" and int(mesh.n_boundaries) == 0:

@@ -16,7 +16,7 @@ The JSON schema (``REPORT_VERSION`` 1) is::
 
 ``n_classes`` counts every distinct label, singleton classes included; ``per_class`` lists only the
 classes whose queries were evaluated (size >= 2). The scalar values of a kind are means over
-queries; ``class_averaged`` holds the means over classes. Definitions: :mod:`service.metrics`.
+queries; ``class_averaged`` holds the means over classes. Definitions: :mod:`service.retrieval.metrics`.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from service.metrics import METRIC_NAMES, RetrievalMetrics, label_keys
+from service.retrieval.metrics import METRIC_NAMES, RetrievalMetrics, label_keys
 
 __all__ = [
     "JSON_NAME",
@@ -256,7 +256,7 @@ def _fallback_pr_curve_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]]) 
 def pr_curve_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> bytes:
     """PNG bytes of precision-recall curves, one line per descriptor kind.
 
-    Uses ``service.plots.pr_curve_png`` when that module provides it, else a small Agg plot.
+    Uses ``service.retrieval.plots.pr_curve_png`` when that module provides it, else a small Agg plot.
 
     Parameters
     ----------
@@ -267,8 +267,8 @@ def pr_curve_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> bytes:
     bytes
         A PNG image.
     """
-    if importlib.util.find_spec("service.plots") is not None:
-        plots = importlib.import_module("service.plots")
+    if importlib.util.find_spec("service.retrieval.plots") is not None:
+        plots = importlib.import_module("service.retrieval.plots")
         shared = getattr(plots, "pr_curve_png", None)
         if callable(shared):
             return bytes(shared(dict(curves)))

@@ -1,6 +1,6 @@
 """Approximate nearest neighbours on the local machine: an HNSW graph over the cached matrix.
 
-:class:`ApproximateIndex` is a :class:`~service.neighbors.NeighborIndex` (same cache, same
+:class:`ApproximateIndex` is a :class:`~service.retrieval.neighbors.NeighborIndex` (same cache, same
 freshness rules, same answers to ``vector_of`` / ``dim``) whose ``query`` asks an HNSW graph for
 a few more candidates than wanted and re-ranks them with exact float64 distances from the cached
 matrix. The graph follows the matrix incrementally:
@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine
 
-from service.neighbors import Neighbor, NeighborIndex, _Matrix, _nearest
+from service.retrieval.neighbors import Neighbor, NeighborIndex, _Matrix, _nearest
 
 #: Graph libraries this module can drive.
 LIBRARIES = ("hnswlib", "faiss")

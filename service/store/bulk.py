@@ -13,9 +13,9 @@ from collections.abc import Sequence
 import numpy as np
 from sqlalchemy import Engine, insert
 
-from service.db import write_session
-from service.jobs import bump_collection, new_id
-from service.models import DONE, Blob, DescriptorRow, Mesh, utcnow
+from service.jobs.queue import bump_collection, new_id
+from service.store.db import write_session
+from service.store.models import DONE, Blob, DescriptorRow, Mesh, utcnow
 
 #: Rows per ``executemany`` batch.
 BATCH = 5000

@@ -1,6 +1,6 @@
 """Pydantic models of every HTTP response body (the ``components.schemas`` of openapi.yaml).
 
-Models are plain data: routes build them from :mod:`service.storage` records. Field names follow the
+Models are plain data: routes build them from :mod:`service.store.storage` records. Field names follow the
 solver's vocabulary (``n_vertices``, ``genus``, ``n_boundaries`` ...) so that the HTTP answer, the
 CLI's ``--json`` output and ``Descriptor.topology`` read the same.
 """

@@ -3,9 +3,9 @@
 One exception type, :class:`ApiError`, carries a stable machine-readable ``code`` (clients branch on
 the code, never on the text), an HTTP status and a message a person understands. Handlers installed
 by :func:`install_error_handlers` map every other failure onto the same body, the
-:class:`service.schemas.Problem` model (RFC 9457 fields plus ``code`` and ``errors``):
+:class:`service.api.schemas.Problem` model (RFC 9457 fields plus ``code`` and ``errors``):
 
-- :class:`ApiError`, ``service.loader.MeshLoadError`` and ``service.storage.StorageError`` ->
+- :class:`ApiError`, ``service.ingest.loader.MeshLoadError`` and ``service.store.storage.StorageError`` ->
   their own status and code;
 - request validation (query, path, form fields) -> 422 ``invalid_request`` with the offending
   fields;
@@ -98,7 +98,7 @@ def problem_body(
     instance: str | None = None,
     errors: Sequence[Mapping[str, Any]] = (),
 ) -> dict[str, Any]:
-    """The JSON body of a problem response (fields of :class:`service.schemas.Problem`)."""
+    """The JSON body of a problem response (fields of :class:`service.api.schemas.Problem`)."""
     try:
         title = HTTPStatus(status).phrase
     except ValueError:
@@ -220,7 +220,7 @@ def _allowed_methods(request: Request) -> str:
 
 
 async def _database_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    from service.health import describe_failure
+    from service.api.health import describe_failure
 
     logger.error(
         "database failure on %s %s: %s", request.method, request.url.path, describe_failure(exc)
@@ -249,8 +249,8 @@ def install_error_handlers(app: FastAPI) -> None:
     """Register the problem+json handlers on ``app`` (see the module docstring)."""
     from sqlalchemy.exc import InterfaceError, OperationalError
 
-    from service.loader import MeshLoadError
-    from service.storage import StorageError
+    from service.ingest.loader import MeshLoadError
+    from service.store.storage import StorageError
 
     app.add_exception_handler(ApiError, _api_error_handler)
     app.add_exception_handler(MeshLoadError, _coded_error_handler)

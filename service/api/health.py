@@ -14,7 +14,7 @@ from typing import Any
 from sqlalchemy import Engine, event, text
 from sqlalchemy.pool import NullPool
 
-from service.db import is_sqlite, make_engine, write_engine
+from service.store.db import is_sqlite, make_engine, write_engine
 
 __all__ = [
     "PROBE_LOCK_WAIT_MS",

@@ -1,5 +1,5 @@
 """Exact nearest-neighbour search over stored descriptor vectors (the default backend; an HNSW
-graph with exact re-rank is :mod:`service.approximate`, chosen by :func:`make_neighbor_index`).
+graph with exact re-rank is :mod:`service.retrieval.approximate`, chosen by :func:`make_neighbor_index`).
 
 One in-memory float32 matrix is kept per (collection, kind, config hash). Before every query the
 cache reads the collection's change counters (one indexed row of ``collection_state``):
@@ -26,8 +26,8 @@ import numpy as np
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from service.db import read_session
-from service.models import CollectionState, DescriptorRow, Mesh
+from service.store.db import read_session
+from service.store.models import CollectionState, DescriptorRow, Mesh
 
 _U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
 
@@ -245,11 +245,11 @@ class NeighborIndex:
 
 def make_neighbor_index(engine: Engine, config_hash: str, backend: str = "exact") -> NeighborIndex:
     """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), or ``"hnswlib"`` /
-    ``"faiss"`` (:class:`service.approximate.ApproximateIndex`, an HNSW graph with exact
+    ``"faiss"`` (:class:`service.retrieval.approximate.ApproximateIndex`, an HNSW graph with exact
     re-rank)."""
     if backend == "exact":
         return NeighborIndex(engine, config_hash)
-    from service.approximate import ApproximateIndex
+    from service.retrieval.approximate import ApproximateIndex
 
     return ApproximateIndex(engine, config_hash, library=backend)
 

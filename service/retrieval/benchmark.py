@@ -6,9 +6,9 @@
 
 :func:`load_collection` reads the descriptor vectors of the current configuration (the one the
 storage was opened with) and the labels of a collection's meshes; :func:`evaluate` runs the
-leave-one-out metrics of :mod:`service.metrics` per descriptor kind on Euclidean distances (the
+leave-one-out metrics of :mod:`service.retrieval.metrics` per descriptor kind on Euclidean distances (the
 distance the service's nearest-neighbour search uses); :func:`run_benchmark` also writes the report
-(:func:`service.report.write_report`: report.json, report.md, pr.png). Unlabelled meshes and meshes
+(:func:`service.retrieval.report.write_report`: report.json, report.md, pr.png). Unlabelled meshes and meshes
 lacking a requested kind are left out and counted.
 """
 
@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 
-from service.metrics import METRIC_NAMES, RetrievalMetrics, retrieval_metrics
-from service.report import ReportPaths, write_report
+from service.retrieval.metrics import METRIC_NAMES, RetrievalMetrics, retrieval_metrics
+from service.retrieval.report import ReportPaths, write_report
 
 __all__ = [
     "BenchmarkError",
@@ -88,7 +88,7 @@ def load_collection(
 
     Parameters
     ----------
-    storage : service.storage.Storage
+    storage : service.store.storage.Storage
         Its ``config_hash`` selects the descriptors.
     collection : str
     kinds : sequence of str, optional
@@ -104,8 +104,8 @@ def load_collection(
     BenchmarkError
         If a kind is not produced by the configuration, or no mesh is left.
     """
-    from service.models import DescriptorRow, Mesh
-    from service.storage import check_collection
+    from service.store.models import DescriptorRow, Mesh
+    from service.store.storage import check_collection
 
     check_collection(collection)
     available = tuple(storage.config.kinds)

@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 from sqlalchemy import delete, exists, func, select, update
 
-from service import compute
-from service.db import make_engine, read_session, upgrade_database, write_session
-from service.jobs import (
+from service.ingest.topology import TOPOLOGY_KEYS, topology_dict
+from service.jobs import compute
+from service.jobs.queue import (
     bump_collection,
     count_by_status,
     enqueue,
@@ -38,7 +38,10 @@ from service.jobs import (
     retry_conflicts,
     write_results,
 )
-from service.models import (
+from service.retrieval.neighbors import Neighbor, make_neighbor_index
+from service.settings import Settings
+from service.store.db import make_engine, read_session, upgrade_database, write_session
+from service.store.models import (
     COLLECTION_LEN,
     DONE,
     FAILED,
@@ -51,9 +54,6 @@ from service.models import (
     SpectrumRow,
     utcnow,
 )
-from service.neighbors import Neighbor, make_neighbor_index
-from service.settings import Settings
-from service.topology import TOPOLOGY_KEYS, topology_dict
 
 __all__ = [
     "JobRecord",
@@ -653,7 +653,7 @@ class Storage:
         (MeshRecord, created)
             ``created`` is False when the mesh row already existed.
         """
-        from service.models import RUNNING
+        from service.store.models import RUNNING
 
         data, name, label, collection, topo = _check_mesh_input(
             data, fmt, name, label, collection, topology

@@ -34,9 +34,9 @@ from sqlalchemy import Engine, and_, func, insert, or_, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
-from service.db import read_session, write_session
 from service.error_codes import PERMANENT
-from service.models import (
+from service.store.db import read_session, write_session
+from service.store.models import (
     DONE,
     FAILED,
     QUEUED,

@@ -18,7 +18,7 @@
    service loader (same caps and checks as an upload), optionally decimates the mesh to
    ``max_faces`` (refused when that would change the topology) and computes the descriptor.
 4. This process is the single writer: each result is stored as soon as it arrives, in one
-   transaction per mesh (:meth:`service.storage.Storage.store_computed`: mesh row, descriptors of
+   transaction per mesh (:meth:`service.store.storage.Storage.store_computed`: mesh row, descriptors of
    every kind, spectrum and a ``done`` job), so an interrupted run (Ctrl-C, SIGTERM, even SIGKILL)
    loses nothing that was finished and never leaves half a mesh behind.
 
@@ -55,7 +55,7 @@ from service.error_codes import classify
 # Environment of local worker processes (the job worker's computing process uses the same): one
 # thread per BLAS / OpenMP runtime, since the parallelism comes from the processes (several
 # threaded BLAS pools on few cores are slower).
-from service.worker import BLAS_ENV, serve_requests
+from service.jobs.worker import BLAS_ENV, serve_requests
 
 __all__ = [
     "BLAS_ENV",
@@ -312,8 +312,8 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
     try:
         import numpy as np
 
-        from service import compute
-        from service.loader import decimate, mesh_to_bytes, parse_mesh
+        from service.ingest.loader import decimate, mesh_to_bytes, parse_mesh
+        from service.jobs import compute
 
         loaded = parse_mesh(
             task.data, task.name, max_vertices=task.load_max_vertices, max_faces=task.load_max_faces
@@ -397,7 +397,7 @@ def _local_worker_main(conn: Any, known: frozenset[str]) -> None:
     """Entry point of a local worker process: compute tasks received over ``conn``."""
     os.environ.update(BLAS_ENV)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the writer decides when to stop
-    from service import compute  # noqa: F401  (import the solver before saying ready)
+    from service.jobs import compute  # noqa: F401  (import the solver before saying ready)
 
     serve_requests(conn, "ready", lambda task: compute_task(task, known))
 
@@ -871,7 +871,7 @@ def index_collection(
     IndexingError
         If the source or labels cannot be read, or ``max_faces`` / ``workers`` are invalid.
     """
-    from service.storage import Storage, StorageError, check_collection
+    from service.store.storage import Storage, StorageError, check_collection
 
     started = time.monotonic()
     if max_faces is not None and max_faces < 4:

@@ -1,6 +1,6 @@
 """Alembic environment for phasedna.
 
-Run programmatically by :func:`service.db.upgrade_database` (which passes its engine in
+Run programmatically by :func:`service.store.db.upgrade_database` (which passes its engine in
 ``config.attributes["engine"]``) or from the command line with
 ``alembic -c service/alembic.ini upgrade head`` (engine built from ``PHASEDNA_DATABASE_URL``).
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import Engine, text
 
-from service.db import is_sqlite, make_engine, write_engine
-from service.models import Base
+from service.store.db import is_sqlite, make_engine, write_engine
+from service.store.models import Base
 
 target_metadata = Base.metadata
 
@@ -60,7 +60,7 @@ def run_migrations_online() -> None:
             render_as_batch=is_sqlite(engine.url),
             compare_type=True,
             transaction_per_migration=False,
-            # SQLite does run DDL inside a transaction when the BEGIN is ours (see service.db)
+            # SQLite does run DDL inside a transaction when the BEGIN is ours (see service.store.db)
             transactional_ddl=True,
         )
         with context.begin_transaction():

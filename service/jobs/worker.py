@@ -109,7 +109,7 @@ def _compute_one(req: tuple[Any, ...], settings: Settings) -> tuple[Any, ...]:
     try:
         import numpy as np
 
-        from service import compute
+        from service.jobs import compute
 
         if settings.test_hooks:
             _run_hooks(data, attempt)
@@ -154,7 +154,7 @@ def _compute_main(conn: Any, settings_dump: dict[str, Any]) -> None:
             resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
         except (ImportError, ValueError, OSError) as exc:  # pragma: no cover - platform
             log.warning("cannot limit the computing process memory: %s", exc)
-    from service import compute  # noqa: F401  (import the solver before saying ready)
+    from service.jobs import compute  # noqa: F401  (import the solver before saying ready)
 
     serve_requests(conn, ("ready", os.getpid()), lambda req: _compute_one(req, settings))
 
@@ -196,7 +196,7 @@ class ComputeProcess:
         # environment below) makes restarting a crashed computing process cheap; each child is
         # forked from that single-threaded server, never from the worker with its threads.
         self._ctx = mp.get_context("forkserver")
-        self._ctx.set_forkserver_preload(["service.worker", "service.compute"])
+        self._ctx.set_forkserver_preload(["service.jobs.worker", "service.jobs.compute"])
         self._proc: Any = None
         self._conn: Any = None
         #: How many computing processes have been started (1 + restarts).
@@ -325,8 +325,8 @@ def _owner_name() -> str:
 
 
 def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int:
-    from service import jobs
-    from service.db import make_engine, upgrade_database
+    from service.jobs import queue as jobs
+    from service.store.db import make_engine, upgrade_database
 
     owner = _owner_name()
     engine = make_engine(settings.database_url)
@@ -406,7 +406,7 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
 def _finish(
     engine: Any, job: Any, outcome: Outcome, state: dict[str, bool], settings: Settings
 ) -> None:
-    from service import jobs
+    from service.jobs import queue as jobs
 
     if outcome.kind == "ok":
         assert outcome.vectors is not None and outcome.spectrum is not None

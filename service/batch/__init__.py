@@ -1,0 +1,1 @@
+"""Batch work over mesh collections: ``phasedna index`` (indexing)."""
