@@ -18,10 +18,10 @@ from service.api import jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
-from service.api.isolated import IsolatedRunner
 from service.api.system import package_version
 from service.api.upload_slots import UploadSlots
 from service.api.write_auth import WriteAuthMiddleware
+from service.jobs.child import ChildPool
 from service.settings import Settings, get_settings
 
 DESCRIPTION = """\
@@ -80,6 +80,9 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
         provider.close()
+        app.state.search_runner.close()
+        for runner in (getattr(app.state, "render_runners", None) or {}).values():
+            runner.close()
 
     app = FastAPI(
         title="phasedna",
@@ -93,7 +96,7 @@ def create_app(
     app.state.search_limits = limits
     app.state.worker_pool = None  # set by ``phasedna serve`` when it runs workers
     app.state.upload_slots = UploadSlots(settings.upload_slots, settings.upload_queue_seconds)
-    app.state.search_runner = IsolatedRunner(
+    app.state.search_runner = ChildPool(
         timeout_seconds=limits.timeout_seconds,
         slots=limits.slots,
         queue_seconds=limits.queue_seconds,

@@ -145,7 +145,7 @@ def get_storage(request: Request) -> Any:
 
 
 def get_runner(request: Request) -> Any:
-    """The app's :class:`service.api.isolated.IsolatedRunner` for query computations."""
+    """The app's :class:`service.jobs.child.ChildPool` for query computations."""
     return request.app.state.search_runner
 
 

@@ -3,7 +3,7 @@
 the mesh geometry for a 3D view and a thumbnail.
 
 Each answer is computed from the stored mesh bytes in a killable child process
-(:class:`service.api.isolated.IsolatedRunner` with a wall-clock limit; one slot for the quick
+(:class:`service.jobs.child.ChildPool` with a wall-clock limit; one slot for the quick
 renders and one for the sweeps) and cached by
 (mesh content, descriptor config, request) in :class:`service.render.cache.RenderCache`. None of
 them needs the descriptor job to be done.
@@ -20,14 +20,8 @@ from pydantic import Field
 
 from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
 from service.api.errors import ApiError
-from service.api.isolated import (
-    ChildCrashed,
-    ChildFailed,
-    ChildTimeout,
-    IsolatedRunner,
-    RunnerBusy,
-)
 from service.api.responses import problems
+from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
 from service.render.cache import RenderCache
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render
@@ -72,12 +66,12 @@ _STATE_LOCK = threading.Lock()
 HEAVY = frozenset({"spectrum.png", "nodal"})
 
 
-def _runner_and_cache(request: Request, what: str) -> tuple[IsolatedRunner, RenderCache]:
+def _runner_and_cache(request: Request, what: str) -> tuple[ChildPool, RenderCache]:
     state = request.app.state
     with _STATE_LOCK:
         if getattr(state, "render_cache", None) is None:
             state.render_runners = {
-                heavy: IsolatedRunner(
+                heavy: ChildPool(
                     timeout_seconds=RENDER_TIMEOUT_SECONDS, slots=1, queue_seconds=60.0
                 )
                 for heavy in (False, True)
@@ -113,7 +107,7 @@ def rendered(
 
 
 def _run(
-    runner: IsolatedRunner,
+    runner: ChildPool,
     data: bytes,
     name: str,
     config_json: str,

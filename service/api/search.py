@@ -1,8 +1,9 @@
 """Route ``POST /v1/search``: nearest stored meshes of an uploaded query mesh.
 
 The query is parsed with tighter caps than an upload (:class:`service.api.deps.SearchLimits`)
-because its descriptor is computed while the client waits, in a killable child process
-(:class:`service.api.isolated.IsolatedRunner`) with a timeout. The query is never stored.
+because its descriptor is computed while the client waits, by :func:`service.jobs.compute.compute`
+in a killable child process (:class:`service.jobs.child.ChildPool`) with a timeout; a failure
+has the code the same mesh gets everywhere else. The query is never stored.
 """
 
 from __future__ import annotations
@@ -28,13 +29,6 @@ from service.api.deps import (
     topology_dict,
 )
 from service.api.errors import ApiError
-from service.api.isolated import (
-    ChildCrashed,
-    ChildFailed,
-    ChildTimeout,
-    RunnerBusy,
-    describe_arrays,
-)
 from service.api.responses import problems
 from service.api.schemas import (
     COLLECTION_PATTERN,
@@ -44,6 +38,8 @@ from service.api.schemas import (
     SearchOut,
     Topology,
 )
+from service.error_codes import ERRORS
+from service.jobs.child import ChildCrashed, ChildFailed, ChildTimeout, RunnerBusy
 
 router = APIRouter(prefix="/v1", tags=["search"])
 
@@ -76,7 +72,7 @@ def search_by_mesh(
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.ingest.feasibility import check_describable
     from service.ingest.loader import parse_mesh
-    from service.jobs.compute import Descriptor
+    from service.jobs.compute import ComputeError, compute
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
@@ -88,9 +84,7 @@ def search_by_mesh(
     config = current_config(settings)
     check_describable(mesh, config)
     try:
-        blob = runner.run(
-            describe_arrays, mesh.vertices.copy(), mesh.faces.copy(), config.to_json()
-        )
+        result = runner.run(compute, mesh, config.to_json())
     except RunnerBusy as exc:
         raise ApiError(
             503,
@@ -107,7 +101,7 @@ def search_by_mesh(
             f"stopped; query with a coarser mesh (it has {mesh.n_vertices} vertices) "
             "or upload it with POST /v1/meshes, which computes in the background",
         ) from exc
-    except ChildFailed as exc:
+    except ChildFailed as exc:  # the answer could not come back from the child
         raise ApiError(
             422,
             "compute_failed",
@@ -120,8 +114,13 @@ def search_by_mesh(
             "the descriptor computation of the query mesh crashed (exit code "
             f"{exc.exitcode}); the mesh may be too large for the server's memory",
         ) from exc
-    descriptor = Descriptor.from_bytes(blob)
-    found = storage.search(descriptor.vector(kind.value), k, kind.value, collection)
+    if isinstance(result, ComputeError):
+        raise ApiError(
+            ERRORS[result.code].status,
+            result.code,
+            f"the descriptor of the query mesh could not be computed: {result.message}",
+        )
+    found = storage.search(result.vectors[kind.value], k, kind.value, collection)
     return SearchOut(
         kind=kind,
         k=k,

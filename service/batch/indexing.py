@@ -37,25 +37,26 @@ import csv
 import hashlib
 import itertools
 import math
-import multiprocessing as mp
 import os
 import shutil
-import signal
 import sys
 import time
-import traceback
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
 from typing import IO, Any, Protocol
 
-from service.error_codes import classify
-
 # Environment of local worker processes (the job worker's computing process uses the same): one
-# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes (several
-# threaded BLAS pools on few cores are slower).
-from service.jobs.worker import BLAS_ENV, serve_requests
+# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
+from service.jobs.child import CHILD_ENV as BLAS_ENV
+from service.jobs.child import (
+    COMPUTE_MODULES,
+    ChildCrashed,
+    ChildFailed,
+    ChildProcess,
+    ChildStartError,
+)
 
 __all__ = [
     "BLAS_ENV",
@@ -82,7 +83,6 @@ MESH_SUFFIXES = [".obj", ".ply", ".stl", ".off"]
 #: Longest mesh name stored (``meshes.name``); longer relative paths keep their tail.
 _NAME_LEN = 255
 _POLL_SECONDS = 0.2
-_START_TIMEOUT = 300.0  # seconds for a worker process to import the solver
 
 
 class IndexingError(ValueError):
@@ -284,18 +284,9 @@ class ComputeResult:
     seconds: float = 0.0
 
 
-def _error_code(exc: BaseException) -> tuple[str, str]:
-    """(code, message) from the one table of :mod:`service.error_codes`; a computation failure
-    also names where it was raised."""
-    code, message = classify(exc)
-    if code == "compute_failed" and exc.__traceback__:
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        message += f" (at {Path(frame.filename).name}:{frame.lineno})"
-    return code, message
-
-
 def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
-    """Parse, optionally decimate, and describe one mesh; never raises.
+    """Parse, optionally decimate, and describe one mesh (:func:`service.jobs.compute.prepare`
+    and :func:`service.jobs.compute.compute`, the computation of every path); never raises.
 
     Parameters
     ----------
@@ -308,47 +299,42 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
     -------
     ComputeResult
     """
+    from service.jobs.compute import ComputeError, compute, prepare
+
     start = time.perf_counter()
-    try:
-        import numpy as np
-
-        from service.ingest.loader import decimate, mesh_to_bytes, parse_mesh
-        from service.jobs import compute
-
-        loaded = parse_mesh(
-            task.data, task.name, max_vertices=task.load_max_vertices, max_faces=task.load_max_faces
-        )
-        mesh, data, fmt, decimated_from = loaded.mesh, None, loaded.format, None
-        if task.max_faces is not None and mesh.n_faces > task.max_faces:
-            decimated_from = mesh.n_faces
-            mesh = decimate(mesh, task.max_faces)
-            data, fmt = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True), "ply"
-            if hashlib.sha256(data).hexdigest() in set(known):
-                return ComputeResult(
-                    task.index,
-                    "skipped",
-                    decimated_from=decimated_from,
-                    seconds=time.perf_counter() - start,
-                )
-        config = compute.load_config(task.config_json)
-        d = compute.describe_mesh(mesh, config)
-        vectors = {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
+    prepared = prepare(
+        task.data,
+        task.name,
+        max_vertices=task.load_max_vertices,
+        max_faces=task.load_max_faces,
+        decimate_to=task.max_faces,
+    )
+    result = prepared
+    if not isinstance(prepared, ComputeError):
+        if prepared.data is not None and hashlib.sha256(prepared.data).hexdigest() in set(known):
+            return ComputeResult(
+                task.index,
+                "skipped",
+                decimated_from=prepared.decimated_from,
+                seconds=time.perf_counter() - start,
+            )
+        result = compute(prepared, task.config_json)
+    seconds = time.perf_counter() - start
+    if isinstance(result, ComputeError):
         return ComputeResult(
-            task.index,
-            "ok",
-            data=data,
-            format=fmt,
-            topology=dict(mesh.topology()),
-            vectors=vectors,
-            spectrum=d.spectrum_json(),
-            decimated_from=decimated_from,
-            seconds=time.perf_counter() - start,
+            task.index, "failed", code=result.code, message=result.message, seconds=seconds
         )
-    except Exception as exc:  # every failure is a recorded result, never a dead batch
-        code, message = _error_code(exc)
-        return ComputeResult(
-            task.index, "failed", code=code, message=message, seconds=time.perf_counter() - start
-        )
+    return ComputeResult(
+        task.index,
+        "ok",
+        data=result.data,
+        format=result.format,
+        topology=result.topology,
+        vectors=result.vectors,
+        spectrum=result.spectrum,
+        decimated_from=result.decimated_from,
+        seconds=seconds,
+    )
 
 
 # -- backends ----------------------------------------------------------------------------------
@@ -377,55 +363,23 @@ class InlineBackend:
         pass
 
 
-@contextlib.contextmanager
-def _blas_env() -> Iterator[None]:
-    """Set :data:`BLAS_ENV` while child processes are spawned (they inherit the environment
-    and configure BLAS at their first numpy import)."""
-    saved = {k: os.environ.get(k) for k in BLAS_ENV}
-    os.environ.update(BLAS_ENV)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _local_worker_main(conn: Any, known: frozenset[str]) -> None:
-    """Entry point of a local worker process: compute tasks received over ``conn``."""
-    os.environ.update(BLAS_ENV)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the writer decides when to stop
-    from service.jobs import compute  # noqa: F401  (import the solver before saying ready)
-
-    serve_requests(conn, "ready", lambda task: compute_task(task, known))
-
-
-def _describe_exit(exitcode: int | None) -> str:
-    if exitcode is None:
-        return "stopped responding"
-    if exitcode < 0:
-        try:
-            return f"was killed by {signal.Signals(-exitcode).name}"
-        except ValueError:
-            return f"was killed by signal {-exitcode}"
-    return f"exited with status {exitcode}"
-
-
 @dataclass
 class _Slot:
-    proc: Any
-    conn: Any
+    child: ChildProcess
     task: ComputeTask | None = None
+
+    @property
+    def proc(self) -> Any:
+        """The slot's current worker process."""
+        return self.child.process
 
 
 class LocalBackend:
     """A pool of ``n`` worker processes on this machine, one task in flight per process.
 
-    Processes are spawned (not forked) with one BLAS thread each. A worker that dies while
-    computing (segfault, out-of-memory killer) fails exactly its own task with code
-    ``worker_crashed`` and is replaced; the other tasks are not affected.
+    Each is a :class:`service.jobs.child.ChildProcess`, spawned (not forked) with one BLAS
+    thread. A worker that dies while computing (segfault, out-of-memory killer) fails exactly its
+    own task with code ``worker_crashed`` and is replaced; the other tasks are not affected.
     """
 
     def __init__(self, n: int, known: Iterable[str] = ()) -> None:
@@ -434,48 +388,37 @@ class LocalBackend:
         self.n = int(n)
         self.known = frozenset(known)
         self.description = f"{self.n} local worker process{'es' if self.n != 1 else ''}"
-        self._ctx = mp.get_context("spawn")
         self._slots: list[_Slot] = []
 
     def _spawn(self, count: int = 1) -> list[_Slot]:
         """Start ``count`` workers and wait until each has imported the solver."""
-        slots = []
-        with _blas_env():
-            for _ in range(count):
-                parent, child = self._ctx.Pipe(duplex=True)
-                proc = self._ctx.Process(
-                    target=_local_worker_main,
-                    args=(child, self.known),
-                    daemon=True,
-                    name="phasedna-index",
-                )
-                proc.start()
-                child.close()
-                slots.append(_Slot(proc, parent))
-        deadline = time.monotonic() + _START_TIMEOUT
-        for slot in slots:
-            ready = False
-            while not ready and time.monotonic() < deadline:
-                if slot.conn.poll(_POLL_SECONDS):
-                    try:
-                        ready = slot.conn.recv() == "ready"
-                    except (EOFError, OSError):
-                        break
-                elif not slot.proc.is_alive():
-                    break
-            if not ready:
-                code = slot.proc.exitcode
-                for s in slots:
-                    if s.proc.is_alive():
-                        s.proc.kill()
-                    s.proc.join(5)
-                raise IndexingError(
-                    f"a local worker process could not start: it {_describe_exit(code)} before "
-                    "importing the solver (see its error output above); when calling "
-                    "index_collection from a script, guard the call with "
-                    "`if __name__ == '__main__':`"
-                )
-        return slots
+        children = [
+            ChildProcess(start_method="spawn", name="phasedna-index", preload=COMPUTE_MODULES)
+            for _ in range(count)
+        ]
+        for child in children:
+            child.launch()
+        try:
+            for child in children:
+                child.wait_ready()
+        except ChildStartError as exc:
+            for child in children:
+                child.kill()
+            raise IndexingError(
+                f"a local worker process could not start: {exc}; it failed before "
+                "importing the solver (see its error output above); when calling "
+                "index_collection from a script, guard the call with "
+                "`if __name__ == '__main__':`"
+            ) from exc
+        return [_Slot(child) for child in children]
+
+    def _submit(self, i: int, task: ComputeTask) -> None:
+        try:
+            self._slots[i].child.submit(compute_task, task, self.known)
+        except ChildCrashed:  # died while idle: replace, retry
+            self._replace(i)
+            self._slots[i].child.submit(compute_task, task, self.known)
+        self._slots[i].task = task
 
     def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
         first = next(tasks, None)
@@ -492,70 +435,45 @@ class LocalBackend:
                     if task is None:
                         exhausted = True
                         break
-                    try:
-                        slot.conn.send(task)
-                        slot.task = task
-                    except (BrokenPipeError, OSError):  # died while idle: replace, retry
-                        self._replace(i)
-                        self._slots[i].conn.send(task)
-                        self._slots[i].task = task
+                    self._submit(i, task)
             busy = [s for s in self._slots if s.task is not None]
             if not busy:
                 return
-            waitables = [s.conn for s in busy] + [s.proc.sentinel for s in busy]
+            waitables = [s.child.connection for s in busy] + [s.child.sentinel for s in busy]
             ready = set(wait_connections(waitables, timeout=_POLL_SECONDS))
             for slot in busy:
                 task = slot.task
                 assert task is not None
-                lost = False
-                if slot.conn in ready:
-                    try:
-                        result = slot.conn.recv()
-                    except (EOFError, OSError):
-                        lost = True
-                    else:
-                        slot.task = None
-                        yield result
-                        continue
-                if lost or slot.proc.sentinel in ready:
-                    if not lost and slot.conn.poll(0):
-                        continue  # its result arrived before the exit: read it next round
-                    slot.proc.join(5)
-                    why = _describe_exit(slot.proc.exitcode)
-                    self._replace(self._slots.index(slot))
-                    yield ComputeResult(
+                if slot.child.connection not in ready and slot.child.sentinel not in ready:
+                    continue
+                if slot.child.connection not in ready and slot.child.answered():
+                    continue  # its result arrived before the exit: read it next round
+                try:
+                    result = slot.child.receive()
+                except ChildCrashed as exc:
+                    result = ComputeResult(
                         task.index,
                         "failed",
                         code="worker_crashed",
-                        message=f"the worker process {why} while computing this mesh",
+                        message=f"the worker process {exc.description} while computing this mesh",
                     )
+                    self._replace(self._slots.index(slot))
+                except ChildFailed as exc:  # the answer could not be sent back
+                    result = ComputeResult(
+                        task.index, "failed", code="compute_failed", message=str(exc)
+                    )
+                slot.task = None
+                yield result
 
     def _replace(self, i: int) -> None:
-        old = self._slots[i]
-        with contextlib.suppress(OSError):
-            old.conn.close()
-        if old.proc.is_alive():
-            old.proc.kill()
-        old.proc.join(5)
+        self._slots[i].child.kill()
         self._slots[i] = self._spawn()[0]
 
     def close(self) -> None:
-        """Stop the workers: idle ones are asked to exit, busy ones are terminated at once."""
+        """Stop the workers: idle ones are asked to exit, busy ones are killed at once."""
         slots, self._slots = self._slots, []
         for s in slots:
-            if s.task is None:
-                with contextlib.suppress(OSError):
-                    s.conn.send(None)
-            else:
-                s.proc.terminate()
-        deadline = time.monotonic() + 5
-        for s in slots:
-            s.proc.join(max(0.0, deadline - time.monotonic()))
-            if s.proc.is_alive():
-                s.proc.kill()
-                s.proc.join(5)
-            with contextlib.suppress(OSError):
-                s.conn.close()
+            s.child.close(timeout=5.0)
 
 
 class DaskBackend:

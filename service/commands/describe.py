@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from service.commands import load_mesh_file, topology_line
+from service.commands import CliError, load_mesh_file, topology_line
 
 _PREVIEW = 6
 
@@ -29,13 +29,16 @@ def register(subparsers: Any) -> None:
 def describe_file(path: str) -> dict[str, Any]:
     """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
     from service.api.deps import topology_dict
-    from service.jobs.compute import describe_mesh, load_config
+    from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
 
     settings = Settings(workers=0)
     loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
     config = load_config(settings.descriptor_config)
-    descriptor = describe_mesh(loaded.mesh, config)
+    result = compute(loaded.mesh, config)
+    if isinstance(result, ComputeError):
+        raise CliError(f"{path}: {result.code}: {result.message}")
+    descriptor = result.descriptor
     return {
         "file": path,
         "format": loaded.format,

@@ -54,10 +54,36 @@ def _require_existing_sqlite(url: str) -> None:
             )
 
 
+def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
+    """:func:`service.jobs.compute.compute` of a parsed mesh in a supervised child process (one
+    BLAS thread, the job memory limit), as the workers compute; :class:`CliError` with the
+    failure's code."""
+    from service.jobs.child import COMPUTE_MODULES, ChildCrashed, ChildFailed, ChildProcess
+    from service.jobs.compute import ComputeError, compute
+
+    child = ChildProcess(
+        start_method="spawn",
+        memory_mb=settings.job_memory_mb or None,
+        name="phasedna-query",
+        preload=COMPUTE_MODULES,
+    )
+    try:
+        result = child.call(compute, mesh, config.to_json())
+    except ChildCrashed as exc:
+        raise CliError(f"{path}: worker_crashed: {exc}") from exc
+    except ChildFailed as exc:
+        raise CliError(f"{path}: compute_failed: {exc}") from exc
+    finally:
+        child.close()
+    if isinstance(result, ComputeError):
+        raise CliError(f"{path}: {result.code}: {result.message}")
+    return result
+
+
 def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
     """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``."""
     from service.api.deps import config_kinds
-    from service.jobs.compute import describe_mesh, load_config
+    from service.jobs.compute import load_config
     from service.settings import Settings
     from service.store.storage import Storage
 
@@ -77,7 +103,7 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
             status=2,
         )
     loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
-    vector = describe_mesh(loaded.mesh, config).vector(kind)
+    vector = describe_in_child(path, loaded.mesh, config, settings).vectors[kind]
     storage = Storage(settings)
     found = storage.search(vector, k, kind, collection)
     return [

@@ -1,20 +1,46 @@
-"""The one place where the service calls the solver: mesh -> descriptors.
+"""The one place where the service calls the solver: mesh -> descriptors, or a coded error.
 
-Workers (and the search endpoint) call :func:`describe_mesh`; configuration JSON from the
-settings or the database is turned back into a ``DescriptorConfig`` by :func:`load_config`.
+Every path that computes a descriptor (the job workers, batch indexing, ``POST /v1/search``,
+``phasedna query``) calls :func:`compute`, usually inside a :class:`service.jobs.child.ChildProcess`:
+mesh bytes (parsed and checked as an upload is) or an already parsed mesh in, a
+:class:`Computed` or a :class:`ComputeError` out, never an exception. The error's code comes from
+the one table of :mod:`service.error_codes` (:func:`service.error_codes.classify`), so the same bad
+mesh has the same code everywhere.
+
+:func:`prepare` is the parsing half alone (with optional decimation, for batch indexing);
+configuration JSON from the settings or the database is turned back into a ``DescriptorConfig``
+by :func:`load_config`.
 
 >>> cfg = load_config(None)
 >>> load_config(cfg.to_json()).config_hash == cfg.config_hash
 True
+>>> compute(b"not a mesh", cfg).code
+'unsupported_format'
 """
 
 from __future__ import annotations
 
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from service.error_codes import classify
 from solver import Descriptor, DescriptorConfig, describe
 
-__all__ = ["Descriptor", "DescriptorConfig", "describe_mesh", "load_config"]
+__all__ = [
+    "ComputeError",
+    "Computed",
+    "Descriptor",
+    "DescriptorConfig",
+    "Prepared",
+    "compute",
+    "describe_mesh",
+    "load_config",
+    "prepare",
+]
 
 
 def load_config(config_json: str | None = None) -> DescriptorConfig:
@@ -25,7 +51,8 @@ def load_config(config_json: str | None = None) -> DescriptorConfig:
 
 
 def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
-    """Compute the descriptor of ``mesh`` under ``config``.
+    """Compute the descriptor of ``mesh`` under ``config`` (raises on failure; :func:`compute`
+    is the coded, never-raising form).
 
     Parameters
     ----------
@@ -47,3 +74,165 @@ def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
 
         return describe_solid(mesh, config)
     return describe(mesh, config)
+
+
+@dataclass(frozen=True)
+class ComputeError:
+    """A computation that failed: a code of :data:`service.error_codes.ERRORS` and the reason."""
+
+    code: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A parsed (and possibly decimated) mesh, ready to describe.
+
+    ``kind`` is ``"surface"`` or ``"solid"``; ``data`` is the bytes to store when they differ
+    from the input (a decimated surface, binary PLY), else None; ``decimated_from`` the face
+    count before decimation.
+    """
+
+    mesh: Any
+    kind: str
+    format: str
+    data: bytes | None = None
+    decimated_from: int | None = None
+
+    def topology(self) -> dict[str, Any]:
+        """The topology stored with the mesh (surface: ``SurfaceMesh.topology()``)."""
+        if self.kind == "solid":
+            from service.ingest.solid import solid_topology
+
+            return dict(solid_topology(self.mesh))
+        return dict(self.mesh.topology())
+
+
+@dataclass(frozen=True)
+class Computed:
+    """A described mesh: its ``descriptor``, the stored ``topology``, and what
+    :class:`Prepared` says about the bytes (``format``, ``data``, ``decimated_from``);
+    ``seconds`` of wall-clock time."""
+
+    descriptor: Descriptor
+    topology: dict[str, Any]
+    format: str | None = None
+    data: bytes | None = None
+    decimated_from: int | None = None
+    seconds: float = 0.0
+
+    @property
+    def vectors(self) -> dict[str, Any]:
+        """Kind -> float32 vector (fixed length per config and kind)."""
+        import numpy as np
+
+        d = self.descriptor
+        return {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
+
+    @property
+    def spectrum(self) -> dict[str, Any]:
+        """The grid spectra as stored (``Descriptor.spectrum_json()``)."""
+        return dict(self.descriptor.spectrum_json())
+
+
+def coded(exc: BaseException) -> ComputeError:
+    """The :class:`ComputeError` of an exception (:func:`service.error_codes.classify`); a
+    computation failure also names where it was raised."""
+    code, message = classify(exc)
+    if code == "compute_failed" and exc.__traceback__ is not None:
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        message += f" (at {Path(frame.filename).name}:{frame.lineno})"
+    return ComputeError(code, message)
+
+
+def prepare(
+    data: bytes,
+    name: str | None = None,
+    *,
+    max_vertices: int | None = None,
+    max_faces: int | None = None,
+    decimate_to: int | None = None,
+) -> Prepared | ComputeError:
+    """Parse upload bytes as an upload is parsed (surface or solid, same caps and checks) and
+    decimate a surface with more than ``decimate_to`` faces (refused when that would change the
+    topology: ``decimation_changes_topology``)."""
+    try:
+        from service.ingest import parse_upload
+
+        loaded = parse_upload(data, name, max_vertices=max_vertices, max_faces=max_faces)
+        if loaded.kind != "surface" or decimate_to is None or loaded.mesh.n_faces <= decimate_to:
+            return Prepared(loaded.mesh, loaded.kind, loaded.format)
+        from service.ingest.loader import decimate, mesh_to_bytes
+
+        before = int(loaded.mesh.n_faces)
+        mesh = decimate(loaded.mesh, decimate_to)
+        out = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True)
+        return Prepared(mesh, "surface", "ply", data=out, decimated_from=before)
+    except Exception as exc:  # every failure is a coded answer
+        return coded(exc)
+
+
+def compute(
+    mesh: bytes | Prepared | Any,
+    config: DescriptorConfig | str | None = None,
+    *,
+    name: str | None = None,
+    max_vertices: int | None = None,
+    max_faces: int | None = None,
+    before: Callable[[], None] | None = None,
+) -> Computed | ComputeError:
+    """Describe one mesh; never raises.
+
+    Parameters
+    ----------
+    mesh : bytes, Prepared, SurfaceMesh or TetMesh
+        Upload bytes (parsed by :func:`prepare` with ``name`` and the caps ``max_vertices``,
+        ``max_faces``) or a parsed mesh.
+    config : DescriptorConfig, its JSON, or None (the default config)
+    before : callable, optional
+        Called first, inside the error handling (the job workers' test hooks).
+
+    Returns
+    -------
+    Computed or ComputeError
+        A surface with too few free nodes for ``config`` is ``too_few_nodes``, as at upload;
+        a solver failure ``compute_failed``; ``MemoryError`` ``out_of_memory``.
+    """
+    start = time.perf_counter()
+    try:
+        if before is not None:
+            before()
+        if isinstance(mesh, bytes | bytearray | memoryview):
+            prepared = prepare(bytes(mesh), name, max_vertices=max_vertices, max_faces=max_faces)
+            if isinstance(prepared, ComputeError):
+                return prepared
+        elif isinstance(mesh, Prepared):
+            prepared = mesh
+        else:
+            from solver.solid import TetMesh
+
+            kind = "solid" if isinstance(mesh, TetMesh) else "surface"
+            prepared = Prepared(mesh, kind, "")
+        cfg = config if isinstance(config, DescriptorConfig) else load_config(config)
+        if prepared.kind == "surface":
+            from service.ingest.feasibility import check_describable
+
+            check_describable(prepared.mesh, cfg)
+        import numpy as np
+
+        d = describe_mesh(prepared.mesh, cfg)
+        bad = [str(k) for k in d.kinds if not np.all(np.isfinite(d.vector(k)))]
+        if bad:
+            return ComputeError(
+                "compute_failed", f"the descriptor has non-finite values (kinds {', '.join(bad)})"
+            )
+        return Computed(
+            descriptor=d,
+            topology=prepared.topology(),
+            format=prepared.format or None,
+            data=prepared.data,
+            decimated_from=prepared.decimated_from,
+            seconds=time.perf_counter() - start,
+        )
+    except Exception as exc:  # every failure is a coded answer, never a dead caller
+        return coded(exc)

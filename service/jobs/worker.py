@@ -1,10 +1,11 @@
 """Worker processes: claim jobs, compute descriptors, store them.
 
 Each worker is a supervisor that owns the database side of a job (claim, heartbeat, result,
-failure) and hands the numerics to a long-lived *computing process* of its own, over a pipe:
+failure) and hands the numerics to a long-lived *computing process* of its own (a
+:class:`service.jobs.child.ChildProcess` running :func:`service.jobs.compute.compute`), over a pipe:
 
     worker (DB, lease) --(mesh bytes, config)--> computing process (parse, solve)
-                       <--(vectors, spectrum | error code + message)--
+                       <--(Computed | ComputeError: code + message)--
 
 so a mesh that crashes the solver (segfault, ``os._exit``, the out-of-memory killer) only takes
 down the computing process: the worker records the crash as a failed attempt (``worker_crashed``)
@@ -12,8 +13,8 @@ and starts a new computing process (forked from a per-worker fork server that ha
 imported already, so a restart is cheap). While waiting for a result the worker's loop extends its
 lease every ``lease_seconds / 3`` (the heartbeat needs no thread of its own: the worker only waits
 on the pipe). A lost lease (the mesh was deleted, or the job was taken over) is noticed at the
-next heartbeat and a stop request within a quarter second; either kills the computation. If the worker itself dies, the lease
-runs out and another worker retries the job. Computing processes run with one BLAS/OpenMP thread
+next heartbeat and a stop request within a quarter second; either kills the computation. If
+the worker itself dies, the lease runs out and another worker retries the job. Computing processes run with one BLAS/OpenMP thread
 (``OMP_NUM_THREADS=1`` etc. in their environment before numpy is imported), since parallelism
 comes from running several workers.
 
@@ -45,22 +46,31 @@ from typing import Any, Protocol
 
 from sqlalchemy.exc import SQLAlchemyError
 
-from service.error_codes import classify
+from service.jobs.child import CHILD_ENV as BLAS_ENV
+from service.jobs.child import (
+    COMPUTE_MODULES,
+    ChildAborted,
+    ChildCrashed,
+    ChildFailed,
+    ChildProcess,
+    ChildTimeout,
+    describe_exit,
+)
 from service.settings import Settings
+
+__all__ = [
+    "BLAS_ENV",
+    "ComputeProcess",
+    "Outcome",
+    "WorkerPool",
+    "compute_job",
+    "run_worker",
+    "start_workers",
+]
 
 log = logging.getLogger("phasedna.worker")
 
-#: Environment of the computing process: one thread per BLAS / OpenMP runtime.
-BLAS_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "VECLIB_MAXIMUM_THREADS": "1",
-    "NUMEXPR_NUM_THREADS": "1",
-}
-
 HOOK_MARK = b"# phasedna-test-hook:"
-_START_TIMEOUT = 300.0  # seconds for a computing process to import the solver
 _TICK_SECONDS = 0.25  # how often a waiting worker checks for a stop request
 _QUICK_DEATH_SECONDS = 10.0  # a worker dying sooner than this after start is restarted later
 
@@ -93,70 +103,39 @@ def _run_hooks(data: bytes, attempt: int) -> None:
                 raise RuntimeError(f"test hook: failing attempt {attempt} (< {arg})")
 
 
-def _parse_mesh(data: bytes, name: str, settings: Settings) -> Any:
-    """Bytes -> validated SurfaceMesh (or TetMesh for a solid), through the service ingest."""
-    from service.ingest import parse_upload
+def compute_job(
+    data: bytes,
+    name: str | None,
+    config_json: str | None,
+    attempt: int,
+    hooks: bool,
+    max_vertices: int | None,
+    max_faces: int | None,
+) -> Any:
+    """One job inside the computing process: :func:`service.jobs.compute.compute` of the
+    uploaded bytes (after the test hooks when ``hooks``); never raises."""
+    from service.jobs.compute import compute
 
-    loaded = parse_upload(
-        data, name, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+    return compute(
+        data,
+        config_json,
+        name=name,
+        max_vertices=max_vertices,
+        max_faces=max_faces,
+        before=(lambda: _run_hooks(data, attempt)) if hooks else None,
     )
-    return loaded.mesh
 
 
-def _compute_one(req: tuple[Any, ...], settings: Settings) -> tuple[Any, ...]:
-    """One job inside the computing process; never raises."""
-    _job_id, data, name, config_json, attempt = req
-    try:
-        import numpy as np
-
-        from service.jobs import compute
-
-        if settings.test_hooks:
-            _run_hooks(data, attempt)
-        mesh = _parse_mesh(data, name, settings)
-        config = compute.load_config(config_json)
-        d = compute.describe_mesh(mesh, config)
-        vectors = {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
-        return ("ok", vectors, d.spectrum_json())
-    except Exception as exc:  # every failure becomes a stored error, never a dead worker
-        return ("error", *classify(exc))
-
-
-def serve_requests(conn: Any, ready: Any, handle: Callable[[Any], Any]) -> None:
-    """Request loop of a computing child process: send ``ready`` over the pipe ``conn``, then
-    answer each request received with ``handle(request)`` until ``None`` arrives or the pipe
-    closes (the parent is gone)."""
-    conn.send(ready)
-    while True:
-        try:
-            req = conn.recv()
-        except (EOFError, OSError):
-            return  # the parent is gone
-        if req is None:
-            return
-        result = handle(req)
-        try:
-            conn.send(result)
-        except (BrokenPipeError, OSError):
-            return
-
-
-def _compute_main(conn: Any, settings_dump: dict[str, Any]) -> None:
-    """Entry point of the computing process."""
-    os.environ.update(BLAS_ENV)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker decides when to stop
-    settings = Settings(**settings_dump)
-    if settings.job_memory_mb:
-        try:
-            import resource
-
-            limit = int(settings.job_memory_mb) * 1024 * 1024
-            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-        except (ImportError, ValueError, OSError) as exc:  # pragma: no cover - platform
-            log.warning("cannot limit the computing process memory: %s", exc)
-    from service.jobs import compute  # noqa: F401  (import the solver before saying ready)
-
-    serve_requests(conn, ("ready", os.getpid()), lambda req: _compute_one(req, settings))
+def ComputeProcess(settings: Settings) -> ChildProcess:  # noqa: N802 - the historical name
+    """The computing process of one worker: a :class:`~service.jobs.child.ChildProcess` forked
+    from a per-worker fork server with the solver preloaded (a restart after a crash is cheap),
+    limited to ``settings.job_memory_mb``."""
+    return ChildProcess(
+        start_method="forkserver",
+        memory_mb=settings.job_memory_mb or None,
+        name="phasedna-compute",
+        preload=COMPUTE_MODULES,
+    )
 
 
 @dataclass(frozen=True)
@@ -174,149 +153,48 @@ class Outcome:
     message: str | None = None
 
 
-def _describe_exit(exitcode: int | None) -> str:
-    if exitcode is None:
-        return "stopped responding"
-    if exitcode < 0:
-        try:
-            name = signal.Signals(-exitcode).name
-        except ValueError:
-            name = f"signal {-exitcode}"
-        return f"was killed by {name}"
-    return f"exited with status {exitcode}"
+def run_job(
+    executor: ChildProcess,
+    job: Any,
+    settings: Settings,
+    tick: Callable[[], bool],
+    tick_seconds: float,
+) -> Outcome:
+    """Compute one claimed job in ``executor``, calling ``tick()`` while waiting (False
+    abandons the job and kills the computation)."""
+    from service.jobs.compute import ComputeError
 
-
-class ComputeProcess:
-    """The computing process of one worker (started on demand, restarted after a crash)."""
-
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        self._dump = settings.model_dump()
-        # A fork server started once per worker (with the solver preloaded and the BLAS
-        # environment below) makes restarting a crashed computing process cheap; each child is
-        # forked from that single-threaded server, never from the worker with its threads.
-        self._ctx = mp.get_context("forkserver")
-        self._ctx.set_forkserver_preload(["service.jobs.worker", "service.jobs.compute"])
-        self._proc: Any = None
-        self._conn: Any = None
-        #: How many computing processes have been started (1 + restarts).
-        self.starts = 0
-
-    @property
-    def alive(self) -> bool:
-        return self._proc is not None and self._proc.is_alive()
-
-    @property
-    def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
-
-    def start(self) -> None:
-        """Start the computing process and wait until it has imported the solver."""
-        self.kill()
-        parent, child = self._ctx.Pipe(duplex=True)
-        # The fork server inherits os.environ when it starts: set the BLAS thread count first,
-        # so numpy's BLAS is configured single-threaded at its first import there.
-        os.environ.update(BLAS_ENV)
-        proc = self._ctx.Process(
-            target=_compute_main,
-            args=(child, self._dump),
-            daemon=True,
-            name="phasedna-compute",
+    timeout = settings.job_timeout_seconds
+    try:
+        result = executor.call(
+            compute_job,
+            job.data,
+            job.name,
+            job.config_json,
+            job.attempts,
+            bool(settings.test_hooks),
+            settings.max_vertices,
+            settings.max_faces,
+            timeout=timeout,
+            tick=tick,
+            tick_seconds=tick_seconds,
         )
-        proc.start()
-        child.close()
-        self._proc, self._conn = proc, parent
-        self.starts += 1
-        deadline = time.monotonic() + _START_TIMEOUT
-        while time.monotonic() < deadline:
-            if parent.poll(0.2):
-                try:
-                    msg = parent.recv()
-                except (EOFError, OSError):
-                    break
-                if msg and msg[0] == "ready":
-                    return
-            if not proc.is_alive():
-                break
-        code = proc.exitcode
-        self.kill()
-        raise RuntimeError(f"the computing process could not start: it {_describe_exit(code)}")
-
-    def kill(self) -> None:
-        """Stop the computing process at once (SIGKILL) and forget it."""
-        proc, conn = self._proc, self._conn
-        self._proc = self._conn = None
-        if conn is not None:
-            conn.close()
-        if proc is not None:
-            if proc.is_alive():
-                proc.kill()
-            proc.join(5)
-
-    def close(self) -> None:
-        """Ask the computing process to exit, then make sure it has."""
-        if self._conn is not None and self.alive:
-            try:
-                self._conn.send(None)
-                self._proc.join(2)
-            except (BrokenPipeError, OSError):
-                pass
-        self.kill()
-
-    def run(
-        self,
-        request: tuple[Any, ...],
-        tick: Callable[[], bool],
-        tick_seconds: float,
-        timeout: float | None,
-    ) -> Outcome:
-        """Compute one request, calling ``tick()`` every ``tick_seconds`` while waiting.
-
-        ``tick`` returns False to abandon the job (the computing process is then killed).
-        """
-        if not self.alive:
-            self.start()
-        assert self._conn is not None and self._proc is not None
-        try:
-            self._conn.send(request)
-        except (BrokenPipeError, OSError):
-            code = self._proc.exitcode
-            self.kill()
-            return Outcome("crashed", message=f"the computing process {_describe_exit(code)}")
-        started = time.monotonic()
-        while True:
-            wait = tick_seconds
-            if timeout is not None:
-                wait = max(0.0, min(wait, timeout - (time.monotonic() - started)))
-            ready = self._conn.poll(wait)
-            if ready:
-                try:
-                    result = self._conn.recv()
-                except (EOFError, OSError):
-                    self._proc.join(5)
-                    code = self._proc.exitcode
-                    self.kill()
-                    return Outcome(
-                        "crashed", message=f"the computing process {_describe_exit(code)}"
-                    )
-                if result[0] == "ok":
-                    return Outcome("ok", vectors=result[1], spectrum=result[2])
-                return Outcome("error", code=result[1], message=result[2])
-            if not self._proc.is_alive() and not self._conn.poll(0):
-                code = self._proc.exitcode
-                self.kill()
-                return Outcome("crashed", message=f"the computing process {_describe_exit(code)}")
-            if timeout is not None and time.monotonic() - started >= timeout:
-                self.kill()
-                return Outcome(
-                    "timeout",
-                    code="timeout",
-                    message=f"the computation took longer than {timeout:g} s and was stopped "
-                    "(PHASEDNA_JOB_TIMEOUT_SECONDS)",
-                )
-            if not tick():
-                self.kill()
-                return Outcome("aborted")
+    except ChildCrashed as exc:
+        return Outcome("crashed", message=str(exc))
+    except ChildTimeout:
+        return Outcome(
+            "timeout",
+            code="timeout",
+            message=f"the computation took longer than {timeout:g} s and was stopped "
+            "(PHASEDNA_JOB_TIMEOUT_SECONDS)",
+        )
+    except ChildAborted:
+        return Outcome("aborted")
+    except ChildFailed as exc:  # the answer could not be sent back (it does not pickle)
+        return Outcome("error", code="compute_failed", message=str(exc))
+    if isinstance(result, ComputeError):
+        return Outcome("error", code=result.code, message=result.message)
+    return Outcome("ok", vectors=result.vectors, spectrum=result.spectrum)
 
 
 # -- the worker loop ---------------------------------------------------------------------------
@@ -385,11 +263,8 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
                         return False
                 return True
 
-            request = (job.id, job.data, job.name, job.config_json, job.attempts)
             try:
-                outcome = executor.run(
-                    request, tick, min(heartbeat, _TICK_SECONDS), settings.job_timeout_seconds
-                )
+                outcome = run_job(executor, job, settings, tick, min(heartbeat, _TICK_SECONDS))
             except RuntimeError as exc:  # the computing process could not be restarted
                 log.error("job %s: %s; giving it back to the queue", job.id, exc)
                 jobs.release_job(engine, job)
@@ -554,7 +429,7 @@ class WorkerPool:
                 "worker %s (pid %s) %s after %.1f s; restarting it in %.0f s",
                 p.name,
                 p.pid,
-                _describe_exit(p.exitcode),
+                describe_exit(p.exitcode),
                 lived,
                 self._backoff[i],
             )

@@ -1,8 +1,8 @@
 """What the isolated child computes for the picture endpoints: mesh bytes in, bytes out.
 
-:func:`render` is a module-level function of plain arguments, so
-:class:`service.api.isolated.IsolatedRunner` can run it in a killable child process with a
-timeout; the answer (PNG or JSON bytes) is what the API caches and sends.
+:func:`render` is a module-level function of plain arguments, so a
+:class:`service.jobs.child.ChildPool` can run it in a killable child process with a timeout; the
+answer (PNG or JSON bytes) is what the API caches and sends.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-# Imported here so that the forkserver of the isolated runner preloads them (each render is a
+# Imported here so that the forkserver of the child pool preloads them (each render is a
 # fork, not an import of matplotlib and the solver).
 from service.ingest import parse_upload
 from service.render import fields, images

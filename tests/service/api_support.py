@@ -31,14 +31,16 @@ API_KEY = "test-key-0123456789abcdef"
 def reference_descriptor(data: bytes) -> Any:
     """The descriptor of an upload under the default config, computed independently of the
     server (in a one-BLAS-thread child process, as the workers compute)."""
-    from service.api.isolated import IsolatedRunner, describe_arrays
     from service.ingest.loader import parse_mesh
-    from service.jobs.compute import Descriptor, load_config
+    from service.jobs.child import ChildPool
+    from service.jobs.compute import compute, load_config
 
     mesh = parse_mesh(data).mesh
-    blob = IsolatedRunner(timeout_seconds=300).run(describe_arrays, mesh.vertices.copy(),
-                                                   mesh.faces.copy(), load_config(None).to_json())
-    return Descriptor.from_bytes(blob)
+    pool = ChildPool(timeout_seconds=300)
+    try:
+        return pool.run(compute, mesh, load_config(None).to_json()).descriptor
+    finally:
+        pool.close()
 
 
 def make_settings(tmp_path: Path, **overrides: Any) -> Settings:
