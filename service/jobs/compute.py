@@ -21,10 +21,8 @@ True
 from __future__ import annotations
 
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from service.error_codes import classify
@@ -136,13 +134,10 @@ class Computed:
 
 
 def coded(exc: BaseException) -> ComputeError:
-    """The :class:`ComputeError` of an exception (:func:`service.error_codes.classify`); a
-    computation failure also names where it was raised."""
-    code, message = classify(exc)
-    if code == "compute_failed" and exc.__traceback__ is not None:
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        message += f" (at {Path(frame.filename).name}:{frame.lineno})"
-    return ComputeError(code, message)
+    """The :class:`ComputeError` of an exception, by the one table
+    (:func:`service.error_codes.classify`): the same failure has the same code and message on
+    every path."""
+    return ComputeError(*classify(exc))
 
 
 def prepare(
