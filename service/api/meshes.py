@@ -134,15 +134,14 @@ def upload_mesh(
     the wait).
     """
     from service.ingest import parse_upload, upload_topology
-    from service.ingest.feasibility import check_describable
+    from service.jobs.compute import check_computable
 
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)
         loaded = parse_upload(
             data, file.filename, max_vertices=settings.max_vertices, max_faces=settings.max_faces
         )
-    if loaded.kind == "surface":
-        check_describable(loaded.mesh, current_config(settings))
+    check_computable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,

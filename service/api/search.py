@@ -70,9 +70,8 @@ def search_by_mesh(
     ] = DEFAULT_COLLECTION,
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
-    from service.ingest.feasibility import check_describable
     from service.ingest.loader import parse_mesh
-    from service.jobs.compute import ComputeError, compute
+    from service.jobs.compute import ComputeError, check_computable, compute
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
@@ -82,7 +81,7 @@ def search_by_mesh(
         )
     mesh = loaded.mesh
     config = current_config(settings)
-    check_describable(mesh, config)
+    check_computable(mesh, config)
     try:
         result = runner.run(compute, mesh, config.to_json())
     except RunnerBusy as exc:

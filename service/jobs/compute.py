@@ -34,6 +34,7 @@ __all__ = [
     "Descriptor",
     "DescriptorConfig",
     "Prepared",
+    "check_computable",
     "compute",
     "describe_mesh",
     "load_config",
@@ -140,6 +141,31 @@ def coded(exc: BaseException) -> ComputeError:
     return ComputeError(*classify(exc))
 
 
+def check_computable(mesh: Any, config: DescriptorConfig) -> None:
+    """Raise the loader's coded error unless :func:`compute` can describe the parsed ``mesh``:
+    a surface whose area overflows (coordinates too large) is ``invalid_mesh``, one with too
+    few free nodes for ``config`` ``too_few_nodes``. The upload, the search and :func:`compute`
+    itself all check through here."""
+    import numpy as np
+
+    from solver.solid import TetMesh
+
+    if isinstance(mesh, TetMesh):
+        return
+    from service.ingest.feasibility import check_describable
+    from service.ingest.loader import MeshLoadError
+
+    area = float(mesh.area)
+    if not np.isfinite(area):
+        largest = float(np.max(np.abs(mesh.vertices)))
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"the surface area overflows ({area}): coordinates up to {largest:.3g} are too "
+            "large to compute with; rescale the mesh",
+        )
+    check_describable(mesh, config)
+
+
 def prepare(
     data: bytes,
     name: str | None = None,
@@ -190,8 +216,8 @@ def compute(
     Returns
     -------
     Computed or ComputeError
-        A surface with too few free nodes for ``config`` is ``too_few_nodes``, as at upload;
-        a solver failure ``compute_failed``; ``MemoryError`` ``out_of_memory``.
+        The checks of an upload first (:func:`check_computable`), then a solver failure is
+        ``compute_failed``, ``MemoryError`` ``out_of_memory``.
     """
     start = time.perf_counter()
     try:
@@ -209,10 +235,7 @@ def compute(
             kind = "solid" if isinstance(mesh, TetMesh) else "surface"
             prepared = Prepared(mesh, kind, "")
         cfg = config if isinstance(config, DescriptorConfig) else load_config(config)
-        if prepared.kind == "surface":
-            from service.ingest.feasibility import check_describable
-
-            check_describable(prepared.mesh, cfg)
+        check_computable(prepared.mesh, cfg)
         import numpy as np
 
         d = describe_mesh(prepared.mesh, cfg)

@@ -25,8 +25,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
 def _huge_sphere() -> bytes:
-    """A valid closed sphere whose coordinates (1e150) make the areas and the mass matrix
-    overflow: the loader accepts it, the solver cannot describe it."""
+    """A closed sphere whose coordinates (1e150) make its area overflow: the loader reads it,
+    nothing can compute with it."""
     v, f = shapes.sphere(subdivisions=1)
     return mesh_to_bytes(v * 1e150, f, "ply", binary=True)
 
@@ -44,7 +44,7 @@ BAD = {
         b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n",
         "too_few_nodes",
     ),
-    "solver_failure": ("huge.ply", _huge_sphere(), "compute_failed"),
+    "overflowing": ("huge.ply", _huge_sphere(), "invalid_mesh"),
 }
 
 
@@ -124,11 +124,3 @@ def test_the_same_bad_mesh_gets_the_same_code_on_every_path(
         "index": index_codes[name],
         "search": search_codes[name],
     } == {"upload": expected, "index": expected, "search": expected}
-
-
-def test_the_solver_failure_passes_the_upload_checks(client, settings):
-    """The solver case is a real computation failure, not a refused upload."""
-    filename, data, _ = BAD["solver_failure"]
-    r = upload(client, data, filename, collection="probe")
-    assert r.status_code == 202, r.text
-    assert r.json()["mesh"]["topology"]["genus"] == 0
