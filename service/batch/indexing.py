@@ -299,7 +299,7 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
     -------
     ComputeResult
     """
-    from service.jobs.compute import ComputeError, compute, prepare
+    from service.jobs.compute import Computed, ComputeError, compute, prepare
 
     start = time.perf_counter()
     prepared = prepare(
@@ -309,8 +309,9 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
         max_faces=task.load_max_faces,
         decimate_to=task.max_faces,
     )
-    result = prepared
-    if not isinstance(prepared, ComputeError):
+    if isinstance(prepared, ComputeError):
+        result: Computed | ComputeError = prepared
+    else:
         if prepared.data is not None and hashlib.sha256(prepared.data).hexdigest() in set(known):
             return ComputeResult(
                 task.index,

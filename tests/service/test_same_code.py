@@ -34,6 +34,7 @@ def _huge_sphere() -> bytes:
 #: name -> (file name, bytes, the code every path must give)
 BAD = {
     "unparseable": ("junk.obj", b"this is not a mesh at all\njust words\n", "unsupported_format"),
+    "no_faces": ("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "empty_mesh"),
     "non_manifold": (
         "fin.obj",
         b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n",
