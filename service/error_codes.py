@@ -71,6 +71,9 @@ _TABLE = (
     ErrorCode("worker_crashed", 500, True, "the computing process crashed or was killed"),
     ErrorCode("timeout", 504, True, "the job exceeded its time limit"),
     ErrorCode("compute_timeout", 504, False, "a synchronous computation exceeded its time limit"),
+    # batch indexing (``phasedna index``; never an HTTP answer)
+    ErrorCode("unreadable", 422, False, "a file of the batch could not be read"),
+    ErrorCode("store_failed", 422, False, "the store refused the computed mesh"),
     # descriptors and search
     ErrorCode("unknown_kind", 422, False, "no descriptor of that kind"),
     ErrorCode("dimension_mismatch", 422, False, "descriptor lengths differ"),
