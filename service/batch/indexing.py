@@ -13,10 +13,13 @@
    with descriptors of every kind of the current ``DescriptorConfig`` are *skipped*, so a re-run
    after an interruption continues where it stopped; equal files within one run are computed once.
 3. The others become :class:`ComputeTask` s, computed by :func:`compute_task` in a backend: a local
-   pool of worker processes (:class:`LocalBackend`, one BLAS thread each) or the workers of an
-   existing Dask distributed cluster (:class:`DaskBackend`). A task parses the bytes with the
-   service loader (same caps and checks as an upload), optionally decimates the mesh to
-   ``max_faces`` (refused when that would change the topology) and computes the descriptor.
+   pool of worker processes (:class:`LocalBackend`, :class:`service.jobs.child.ChildProcess` es
+   with one BLAS thread each) or the workers of an existing Dask distributed cluster
+   (:class:`DaskBackend`). A task parses the bytes as an upload is parsed
+   (:func:`service.jobs.compute.prepare`: same caps and checks), optionally decimates the mesh to
+   ``max_faces`` (refused when that would change the topology) and computes the descriptor with
+   :func:`service.jobs.compute.compute`, so a failure has the code an upload or a search of the
+   same mesh gets.
 4. This process is the single writer: each result is stored as soon as it arrives, in one
    transaction per mesh (:meth:`service.store.storage.Storage.store_computed`: mesh row, descriptors of
    every kind, spectrum and a ``done`` job), so an interrupted run (Ctrl-C, SIGTERM, even SIGKILL)
