@@ -45,7 +45,7 @@ Five collections go through the same pipeline as ``phasedna index`` + ``phasedna
     nearest neighbour is in its class (:func:`strap_neighbours`).
 
 Meshes above ``--max-faces`` (default 6000) are decimated with topology preserved
-(``service.ingest.loader.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
+(``service.batch.decimate.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
 fits in about 20 minutes on two cores. Derived meshes and the database live in ``--work``
 (default: a temporary folder), never in the repository. Sets (a), (b) and (d) need the data
 folder (``--data``, default ``../shared/data`` next to the repository) and are skipped with a
@@ -207,7 +207,8 @@ def handle_surface(axes, handles: list[Handle], step: float):
 
 def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
     """Set (c): write the meshes and their manifest; returns the manifest path."""
-    from service.ingest.loader import decimate, mesh_to_bytes
+    from service.batch.decimate import decimate
+    from service.ingest.loader import mesh_to_bytes
     from solver import SurfaceMesh, shapes
 
     rng = np.random.default_rng(2024)
@@ -238,7 +239,8 @@ def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
 # -- topology-rich set (b) ---------------------------------------------------------------------------
 def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list[str]]:
     """Set (b): five members per genus >= 1 model; returns the manifest and skipped models."""
-    from service.ingest.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
+    from service.batch.decimate import decimate
+    from service.ingest.loader import MeshLoadError, mesh_to_bytes, parse_mesh
     from solver import MeshError, SurfaceMesh, shapes
 
     rows, skipped = [], []
@@ -293,7 +295,7 @@ class ThicknessModel:
 
 def _refined(mesh, max_faces: int):
     """The model at 2-4x ``max_faces``: subdivide a coarse one, decimate a fine one."""
-    from service.ingest.loader import decimate
+    from service.batch.decimate import decimate
     from solver import SurfaceMesh, shapes
 
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
@@ -358,7 +360,7 @@ def _stretch(v: np.ndarray, factors: np.ndarray, seed: int) -> np.ndarray:
 def _nuisance(v: np.ndarray, f: np.ndarray, max_faces: int,
               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """One member of a class of set (d): deformation, stretch, remeshing, noise, rigid motion."""
-    from service.ingest.loader import decimate
+    from service.batch.decimate import decimate
     from solver import SurfaceMesh, shapes
 
     v = shapes.deform(v, amplitude=float(rng.uniform(0.005, 0.015)),
@@ -412,7 +414,8 @@ def build_straps(data: Path, folder: Path, max_faces: int,
                  members: int = 5) -> tuple[Path, list[str]]:
     """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
     with a thin strap glued on (solver.shapes.add_strap; genus 1), all in the model's class."""
-    from service.ingest.loader import MeshLoadError, decimate, mesh_to_bytes, parse_mesh
+    from service.batch.decimate import decimate
+    from service.ingest.loader import MeshLoadError, mesh_to_bytes, parse_mesh
     from solver import SurfaceMesh
     from solver.shapes import add_strap
 

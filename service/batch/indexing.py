@@ -36,20 +36,18 @@ import contextlib
 import csv
 import hashlib
 import itertools
-import math
 import multiprocessing as mp
 import os
-import shutil
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait as wait_connections
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import Any, Protocol
 
+from service.batch.progress import Progress
 from service.error_codes import classify
 
 # Environment of local worker processes (the job worker's computing process uses the same): one
@@ -312,7 +310,8 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
     try:
         import numpy as np
 
-        from service.ingest.loader import decimate, mesh_to_bytes, parse_mesh
+        from service.batch.decimate import decimate
+        from service.ingest.loader import mesh_to_bytes, parse_mesh
         from service.jobs import compute
 
         loaded = parse_mesh(
@@ -648,99 +647,6 @@ class _Known:
 
 def _compute_remote(task: ComputeTask, known: _Known) -> ComputeResult:
     return compute_task(task, known.shas)
-
-
-# -- progress ----------------------------------------------------------------------------------
-def _duration(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    s = int(round(seconds))
-    if s < 60:
-        return f"{s}s"
-    if s < 3600:
-        return f"{s // 60}m{s % 60:02d}s"
-    return f"{s // 3600}h{(s % 3600) // 60:02d}m"
-
-
-class Progress:
-    """Progress of a batch on a stream: a redrawn bar with rate and ETA on a terminal, one plain
-    line per finished item otherwise (logs, CI).
-
-    Parameters
-    ----------
-    total : int
-        Items in the batch.
-    stream : text stream, optional
-        Default ``sys.stderr``.
-    tty : bool, optional
-        Force the terminal (True) or line (False) style; default ``stream.isatty()``.
-    clock : callable, optional
-        Seconds, monotonic (default :func:`time.monotonic`).
-    """
-
-    def __init__(
-        self,
-        total: int,
-        stream: IO[str] | None = None,
-        tty: bool | None = None,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.total = int(total)
-        self.stream = stream if stream is not None else sys.stderr
-        if tty is None:
-            isatty = getattr(self.stream, "isatty", None)
-            tty = bool(isatty()) if callable(isatty) else False
-        self.tty = tty
-        self.done = 0
-        self.computed = 0
-        self.to_compute: int | None = None
-        self.clock = clock
-        self.start = clock()
-        self._first_compute: float | None = None
-
-    def begin_computing(self, to_compute: int) -> None:
-        """Say how many of the items need computing (the rest are skipped quickly)."""
-        self.to_compute = int(to_compute)
-        self._first_compute = self.clock()
-
-    def rate(self) -> float:
-        """Computed meshes per second so far (skipped items excluded)."""
-        t0 = self._first_compute if self._first_compute is not None else self.start
-        elapsed = self.clock() - t0
-        return self.computed / elapsed if elapsed > 0 and self.computed else 0.0
-
-    def eta(self) -> float:
-        """Seconds until the batch is done at the current rate (inf before the first result)."""
-        remaining = (self.to_compute if self.to_compute is not None else self.total) - self.computed
-        r = self.rate()
-        return remaining / r if r > 0 else (0.0 if remaining <= 0 else math.inf)
-
-    def update(self, name: str, status: str, computed: bool = True) -> None:
-        """One item finished with ``status`` (``ok``, ``skipped``, ``failed: code``...)."""
-        self.done += 1
-        if computed:
-            self.computed += 1
-        pct = 100.0 * self.done / self.total if self.total else 100.0
-        stats = (
-            f" ({self.rate():.2f} meshes/s, ETA {_duration(self.eta())})" if self.computed else ""
-        )
-        if self.tty:
-            width = 24
-            fill = int(round(width * self.done / self.total)) if self.total else width
-            bar = "#" * fill + "." * (width - fill)
-            line = f"\r[{bar}] {self.done}/{self.total} {pct:3.0f}%{stats}  {status}: {name}"
-            cols = shutil.get_terminal_size((100, 24)).columns
-            cols = max(40, cols if cols > 0 else 100) - 1
-            self.stream.write(line[:cols].ljust(cols))
-        else:
-            self.stream.write(f"[{self.done}/{self.total} {pct:3.0f}%] {status}: {name}{stats}\n")
-        self.stream.flush()
-
-    def finish(self) -> None:
-        """End the bar's line (terminal style)."""
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 # -- the batch -----------------------------------------------------------------------------------

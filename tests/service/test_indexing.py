@@ -181,13 +181,19 @@ def test_progress_plain_lines_and_terminal_bar() -> None:
                      "[2/5  40%] ok (1.0s): b.obj (0.12 meshes/s, ETA 24s)",
                      "[3/5  60%] failed: non_manifold: c.obj (0.20 meshes/s, ETA 10s)"]
     assert p.rate() == pytest.approx(0.2) and p.eta() == pytest.approx(10.0)
+    # a terminal gets tqdm's bar, redrawn in place, with the same rate and ETA and the item
     tty = io.StringIO()
-    q = Progress(2, tty, tty=True)
+    now[0] = 0.0
+    q = Progress(2, tty, tty=True, clock=lambda: now[0])
+    now[0] = 4.0
     q.update("a.obj", "ok")
     q.finish()
     text = tty.getvalue()
-    assert text.startswith("\r[############............] 1/2  50%") and text.endswith("\n")
-    assert "\n" not in text[:-1]
+    last = text.rstrip("\n").split("\r")[-1]
+    assert text.startswith("\r") and text.endswith("\n") and "\n" not in text[:-1]
+    assert last.startswith(" 50%|") and "| 1/2" in last
+    assert last.endswith("0.25 meshes/s, ETA 4s  ok: a.obj")
+    assert q.rate() == pytest.approx(0.25)
 
 
 # -- the local pool ------------------------------------------------------------------------------

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.batch.decimate import decimate
 from service.ingest.loader import (
     DEFAULT_MERGE_TOL,
     ERROR_STATUS,
     MeshLoadError,
-    decimate,
     mesh_to_bytes,
     parse_mesh,
     sniff_format,

@@ -1,0 +1,267 @@
+"""Polygon File Format: the header is parsed and checked against the byte size here; ASCII data
+goes through the strict tokenizer, binary data through trimesh's reader (no resolver, materials
+skipped, so a ``TextureFile`` is never opened)."""
+
+from __future__ import annotations
+
+import io
+import re
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from service.ingest.errors import MeshLoadError, check_caps, invalid
+from service.ingest.raw import RawMesh
+from service.ingest.sniff import PLY_HEADER_LIMIT
+from service.ingest.text import fan_triangulate, gather_ragged, split_tokens, text_lines, to_numbers
+
+__all__ = ["parse_ply"]
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "int64": "i8", "uint64": "u8",
+    "float": "f4", "float32": "f4", "float16": "f2", "double": "f8", "float64": "f8",
+}  # fmt: skip
+_FACE_LISTS = ("vertex_indices", "vertex_index")
+
+
+@dataclass(frozen=True)
+class _PlyProperty:
+    name: str
+    dtype: str  # value type
+    count_dtype: str | None  # list length type, None for a scalar
+
+
+@dataclass(frozen=True)
+class _PlyElement:
+    name: str
+    count: int
+    properties: tuple[_PlyProperty, ...]
+
+    def min_record_bytes(self, ascii_: bool) -> int:
+        """Lower bound of the bytes one record needs (face lists assumed to be triangles)."""
+        total = 0
+        for p in self.properties:
+            items = 3 if (p.count_dtype and p.name in _FACE_LISTS) else 0
+            if ascii_:
+                total += 2 * (1 + items if p.count_dtype else 1)
+            elif p.count_dtype:
+                total += np.dtype(p.count_dtype).itemsize + items * np.dtype(p.dtype).itemsize
+            else:
+                total += np.dtype(p.dtype).itemsize
+        return total
+
+
+def _parse_ply_header(data: bytes) -> tuple[str, list[_PlyElement], int]:
+    """(encoding, elements, offset of the data section)."""
+    end = re.search(rb"(?m)^end_header[ \t]*\r?\n?", data[:PLY_HEADER_LIMIT])
+    if end is None:
+        raise invalid(
+            f"the PLY header has no 'end_header' line within the first {PLY_HEADER_LIMIT} bytes "
+            "(truncated or not a PLY file)"
+        )
+    try:
+        header = data[: end.start()].decode("ascii")
+    except UnicodeDecodeError:
+        raise invalid("the PLY header contains non-ASCII bytes") from None
+    encoding = None
+    elements: list[_PlyElement] = []
+    current: tuple[str, int, list[_PlyProperty]] | None = None
+    for raw in header.splitlines()[1:]:
+        words = raw.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format":
+            if len(words) < 2 or words[1] not in (
+                "ascii", "binary_little_endian", "binary_big_endian"
+            ):  # fmt: skip
+                raise invalid(f"unknown PLY format line {raw.strip()!r}")
+            encoding = words[1]
+        elif words[0] == "element":
+            if current is not None:
+                elements.append(_PlyElement(current[0], current[1], tuple(current[2])))
+            if len(words) != 3 or not re.fullmatch(r"\d{1,18}", words[2]):
+                raise invalid(f"malformed PLY element line {raw.strip()!r}")
+            current = (words[1], int(words[2]), [])
+        elif words[0] == "property":
+            if current is None:
+                raise invalid(f"PLY property {raw.strip()!r} comes before any element")
+            if len(words) == 3 and words[1] in _PLY_TYPES:
+                current[2].append(_PlyProperty(words[2], _PLY_TYPES[words[1]], None))
+            elif (
+                len(words) == 5
+                and words[1] == "list"
+                and words[2] in _PLY_TYPES
+                and words[3] in _PLY_TYPES
+                and _PLY_TYPES[words[2]][0] in "iu"
+            ):
+                current[2].append(
+                    _PlyProperty(words[4], _PLY_TYPES[words[3]], _PLY_TYPES[words[2]])
+                )
+            else:
+                raise invalid(f"malformed PLY property line {raw.strip()!r}")
+        else:
+            raise invalid(f"unexpected PLY header line {raw.strip()!r}")
+    if current is not None:
+        elements.append(_PlyElement(current[0], current[1], tuple(current[2])))
+    if encoding is None:
+        raise invalid("the PLY header has no 'format' line")
+    return encoding, elements, end.end()
+
+
+def _ply_ascii_element(
+    lines: np.ndarray, element: _PlyElement, first_line: int, want: tuple[str, ...]
+) -> dict[str, Any]:
+    """Values of the wanted properties of one ASCII PLY element (one record per line).
+
+    Scalars come back as (count,) StringDType token arrays, lists as (flat tokens, lengths).
+    """
+    tokens, counts, starts = split_tokens(lines)
+    ends = starts + counts
+    off = starts.copy()
+    out: dict[str, Any] = {}
+    data_line = first_line + 1 + np.arange(lines.size)
+
+    def fail(bad: np.ndarray) -> MeshLoadError:
+        i = int(np.flatnonzero(bad)[0])
+        return invalid(
+            f"PLY {element.name} record {i} (data line {first_line + i + 1}) has "
+            f"{int(counts[i])} values, which does not match the properties declared in the "
+            "header (truncated or malformed line)"
+        )
+
+    for p in element.properties:
+        if (off >= ends).any():
+            raise fail(off >= ends)
+        if p.count_dtype is None:
+            if p.name in want:
+                out[p.name] = (tokens[off], data_line)
+            off = off + 1
+            continue
+        k = to_numbers(tokens[off], np.int64, f"PLY {element.name} list lengths", data_line)
+        if (k < 0).any() or (off + 1 + k > ends).any():
+            raise fail((k < 0) | (off + 1 + k > ends))
+        if p.name in want:
+            out[p.name] = (tokens[gather_ragged(off + 1, k)], k, np.repeat(data_line, k))
+        off = off + 1 + k
+    if (off != ends).any():
+        raise fail(off != ends)
+    return out
+
+
+def _ply_faces(flat: np.ndarray, k: np.ndarray) -> np.ndarray:
+    bad = k < 3
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise invalid(f"PLY face {i} has {int(k[i])} vertices; a face needs at least 3")
+    return fan_triangulate(flat, k)
+
+
+def parse_ply(data: bytes, max_vertices: int | None, max_faces: int | None) -> RawMesh:
+    """Vertices and fan-triangulated faces of an ASCII or binary PLY file."""
+    encoding, elements, offset = _parse_ply_header(data)
+    by_name = {e.name: e for e in elements}
+    vertex, face = by_name.get("vertex"), by_name.get("face")
+    if vertex is None or vertex.count == 0:
+        raise MeshLoadError("empty_mesh", "the PLY file has no vertices")
+    names = [p.name for p in vertex.properties]
+    if not all(c in names for c in "xyz"):
+        raise invalid(f"the PLY vertex element must have x, y and z properties, it has {names}")
+    if face is None or face.count == 0:
+        raise MeshLoadError("empty_mesh", "the PLY file has no faces (a point cloud is not a mesh)")
+    face_list = next((p for p in face.properties if p.count_dtype and p.name in _FACE_LISTS), None)
+    if face_list is None:
+        raise invalid(
+            "the PLY face element has no 'vertex_indices' list property, got "
+            f"{[p.name for p in face.properties]}"
+        )
+    check_caps(vertex.count, face.count, max_vertices, max_faces, "the PLY file")
+    is_ascii = encoding == "ascii"
+    body = len(data) - offset
+    need = sum(e.count * e.min_record_bytes(is_ascii) for e in elements)
+    if need > body:
+        counts = ", ".join(f"{e.count} {e.name}" for e in elements)
+        raise invalid(
+            f"the PLY header declares {counts} records, which need at least {need} bytes, but "
+            f"the data section has only {body} bytes: the file is truncated or its header is wrong"
+        )
+    if is_ascii:
+        return _parse_ply_ascii(data[offset:], elements, vertex, face, face_list, max_faces)
+    return _parse_ply_binary(data, vertex, face, max_faces)
+
+
+def _parse_ply_ascii(
+    body: bytes,
+    elements: list[_PlyElement],
+    vertex: _PlyElement,
+    face: _PlyElement,
+    face_list: _PlyProperty,
+    max_faces: int | None,
+) -> RawMesh:
+    lines = text_lines(body.decode("utf-8", errors="replace"), comments=False)
+    lines = lines[np.strings.str_len(lines) > 0]
+    total = sum(e.count for e in elements)
+    if lines.size < total:
+        raise invalid(
+            "the ASCII PLY header declares "
+            + ", ".join(f"{e.count} {e.name}" for e in elements)
+            + f" records ({total} lines), but the data has only {lines.size} lines: the file is "
+            "truncated"
+        )
+    vertices = faces = None
+    row = 0
+    for e in elements:
+        rows = lines[row : row + e.count]
+        if e is vertex:
+            got = _ply_ascii_element(rows, e, row, ("x", "y", "z"))
+            xyz = np.stack([got[c][0] for c in "xyz"], axis=1)
+            line_of = np.repeat(got["x"][1], 3)
+            vertices = to_numbers(xyz, np.float64, "PLY vertex data (data section)", line_of)
+        elif e is face:
+            got = _ply_ascii_element(rows, e, row, (face_list.name,))
+            flat, k, line_of = got[face_list.name]
+            check_caps(0, int(np.maximum(k - 2, 0).sum()), None, max_faces, "the PLY file")
+            idx = to_numbers(flat, np.int64, "PLY face data (data section)", line_of)
+            faces = _ply_faces(idx, k)
+        row += e.count
+    assert vertices is not None and faces is not None
+    return RawMesh(vertices, faces, vertex.count, face.count)
+
+
+def _parse_ply_binary(
+    data: bytes, vertex: _PlyElement, face: _PlyElement, max_faces: int | None
+) -> RawMesh:
+    from trimesh.exchange.ply import load_ply
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            kwargs = load_ply(
+                io.BytesIO(data), resolver=None, skip_materials=True, fix_texture=False
+            )
+    except Exception as exc:
+        if "unexpected length" in str(exc):
+            raise invalid(
+                "the binary PLY data does not match the layout its header declares: the file is "
+                "truncated or has extra bytes, or its faces mix polygon sizes (faces of a binary "
+                "PLY must all have the same number of vertices here; triangulate it or use ASCII)"
+            ) from None
+        raise invalid(f"the binary PLY file could not be read: {exc}") from None
+    v = np.asarray(kwargs.get("vertices", np.zeros((0, 3))), dtype=np.float64)
+    f = kwargs.get("faces")
+    if f is None:
+        raise invalid("the binary PLY face records could not be read")
+    f = np.asarray(f)
+    if f.ndim == 2 and f.shape[0] == face.count and f.shape[1] > 3:  # quads or larger polygons
+        f = fan_triangulate(f.ravel(), np.full(f.shape[0], f.shape[1]))
+    if v.shape != (vertex.count, 3) or f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < face.count:
+        raise invalid(
+            f"the binary PLY data gives {v.shape[0]} vertices and {f.shape[0]} triangles, but "
+            f"the header declares {vertex.count} vertices and {face.count} faces"
+        )
+    check_caps(0, f.shape[0], None, max_faces, "the PLY file (triangulated)")
+    return RawMesh(v, f.astype(np.int64), vertex.count, face.count)
