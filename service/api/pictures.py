@@ -13,20 +13,16 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import Field
 
+from service.api.child_problems import child_problems
 from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
 from service.api.errors import ApiError
-from service.api.isolated import (
-    ChildCrashed,
-    ChildFailed,
-    ChildTimeout,
-    IsolatedRunner,
-    RunnerBusy,
-)
+from service.api.isolated import IsolatedRunner
 from service.api.responses import problems
 from service.render.cache import RenderCache
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
@@ -120,41 +116,60 @@ def _run(
     what: RenderRequest,
     settings: Any,
 ) -> bytes:
-    try:
+    with child_problems(
+        f"the {what.what} computation",
+        f"the {what.what} of this mesh",
+        slot="the picture computation slot",
+        timeout_hint="ask for a smaller picture or fewer phases",
+        invalid_kinds=frozenset({"ValueError", "MeshLoadError"}),
+    ):
         out = runner.run(
             render, data, name, config_json, what, settings.max_vertices, settings.max_faces
         )
-    except RunnerBusy as exc:
-        raise ApiError(
-            503,
-            "busy",
-            f"the picture computation slot stayed busy for {exc.seconds:g} s; retry later",
-            headers={"Retry-After": "10"},
-        ) from exc
-    except ChildTimeout as exc:
-        raise ApiError(
-            504,
-            "compute_timeout",
-            f"the {what.what} computation took longer than "
-            f"{exc.seconds:g} s and was stopped; ask for a smaller picture or fewer "
-            "phases",
-        ) from exc
-    except ChildFailed as exc:
-        if exc.kind in ("ValueError", "MeshLoadError"):
-            raise ApiError(422, "invalid_request", exc.message) from exc
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"the {what.what} of this mesh could not be computed: {exc.message} ({exc.kind})",
-        ) from exc
-    except ChildCrashed as exc:
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"the {what.what} computation crashed (exit code "
-            f"{exc.exitcode}); the mesh may be too large for the server's memory",
-        ) from exc
     return bytes(out)
+
+
+@dataclass(frozen=True)
+class EigenfunctionParams:
+    """The parameters both eigenfunction routes take: the stored mesh (with the request context
+    that renders it), the eigenfunction index and the phases."""
+
+    request: Request
+    settings: Any
+    storage: Any
+    mesh_id: str
+    index: int
+    phases: tuple[float, ...]
+
+    def render(self, what: str, **options: Any) -> Response:
+        """The answer to the render ``what`` of this eigenfunction (``options``: e.g. size)."""
+        return rendered(
+            self.request,
+            self.settings,
+            self.storage,
+            self.mesh_id,
+            RenderRequest(what, index=self.index, phases=self.phases, **options),
+        )
+
+
+def eigenfunction_params(
+    request: Request,
+    mesh_id: MeshId,
+    index: Index,
+    settings: SettingsDep,
+    storage: StorageDep,
+    phases: Phases = [],  # noqa: B006
+) -> EigenfunctionParams:
+    """Dependency of the eigenfunction routes: their shared path and query parameters."""
+    return EigenfunctionParams(request, settings, storage, mesh_id, index, tuple(phases))
+
+
+EigenfunctionDep = Annotated[EigenfunctionParams, Depends(eigenfunction_params)]
+
+
+def picture_size(size: Size = 640) -> int:
+    """Dependency of the picture width (after the eigenfunction's own parameters)."""
+    return size
 
 
 # The .png route comes first: ``{index}`` would otherwise also match "3.png".
@@ -166,23 +181,11 @@ def _run(
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
 def get_eigenfunction_png(
-    request: Request,
-    mesh_id: MeshId,
-    index: Index,
-    settings: SettingsDep,
-    storage: StorageDep,
-    phases: Phases = [],  # noqa: B006
-    size: Size = 640,
+    params: EigenfunctionDep, size: Annotated[int, Depends(picture_size)]
 ) -> Response:
     """Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their
     index (+1 red, -1 blue), the cuts dashed (PNG)."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("eigenfunction.png", index=index, phases=tuple(phases), size=size),
-    )
+    return params.render("eigenfunction.png", size=size)
 
 
 @router.get(
@@ -195,24 +198,11 @@ def get_eigenfunction_png(
         **problems(404, 422, 503, 504),
     },
 )
-def get_eigenfunction(
-    request: Request,
-    mesh_id: MeshId,
-    index: Index,
-    settings: SettingsDep,
-    storage: StorageDep,
-    phases: Phases = [],  # noqa: B006
-) -> Response:
+def get_eigenfunction(params: EigenfunctionDep) -> Response:
     """Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
     real and imaginary parts, modulus and phase per vertex, isolated zeros with their indices,
     and the cuts (vertex paths) the phases jump across."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("eigenfunction", index=index, phases=tuple(phases)),
-    )
+    return params.render("eigenfunction")
 
 
 @router.get(

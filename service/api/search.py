@@ -11,6 +11,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 
+from service.api.child_problems import child_problems
 from service.api.deps import (
     SearchLimits,
     SettingsDep,
@@ -27,14 +28,7 @@ from service.api.deps import (
     require_write_access,
     topology_dict,
 )
-from service.api.errors import ApiError
-from service.api.isolated import (
-    ChildCrashed,
-    ChildFailed,
-    ChildTimeout,
-    RunnerBusy,
-    describe_arrays,
-)
+from service.api.isolated import describe_arrays
 from service.api.responses import problems
 from service.api.schemas import (
     COLLECTION_PATTERN,
@@ -87,39 +81,16 @@ def search_by_mesh(
     mesh = loaded.mesh
     config = current_config(settings)
     check_describable(mesh, config)
-    try:
+    with child_problems(
+        "the descriptor computation of the query mesh",
+        "the descriptor of the query mesh",
+        slot="every query computation slot ({slots})",
+        timeout_hint=f"query with a coarser mesh (it has {mesh.n_vertices} vertices) or upload "
+        "it with POST /v1/meshes, which computes in the background",
+    ):
         blob = runner.run(
             describe_arrays, mesh.vertices.copy(), mesh.faces.copy(), config.to_json()
         )
-    except RunnerBusy as exc:
-        raise ApiError(
-            503,
-            "busy",
-            f"every query computation slot ({exc.slots}) stayed busy "
-            f"for {exc.seconds:g} s; retry later",
-            headers={"Retry-After": "10"},
-        ) from exc
-    except ChildTimeout as exc:
-        raise ApiError(
-            504,
-            "compute_timeout",
-            f"the query descriptor took longer than {exc.seconds:g} s and was "
-            f"stopped; query with a coarser mesh (it has {mesh.n_vertices} vertices) "
-            "or upload it with POST /v1/meshes, which computes in the background",
-        ) from exc
-    except ChildFailed as exc:
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"the descriptor of the query mesh could not be computed: {exc.message} ({exc.kind})",
-        ) from exc
-    except ChildCrashed as exc:
-        raise ApiError(
-            422,
-            "compute_failed",
-            "the descriptor computation of the query mesh crashed (exit code "
-            f"{exc.exitcode}); the mesh may be too large for the server's memory",
-        ) from exc
     descriptor = Descriptor.from_bytes(blob)
     found = storage.search(descriptor.vector(kind.value), k, kind.value, collection)
     return SearchOut(

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from service.render import images
 from solver import (
     Cut,
     DescriptorConfig,
@@ -64,17 +65,57 @@ def eigenfunction(
     assert s.eigenvectors is not None
     x = s.eigenvectors[: mesh.n_vertices, index]
     z = isolated_zeros(mesh, x, cuts, b)
+    return vertex_field(
+        index,
+        b,
+        float(s.eigenvalues[index]),
+        x,
+        zeros=zeros_dict(z),
+        cuts=[{"vertices": list(c.vertices), "closed": c.closed} for c in cuts],
+    )
+
+
+def vertex_field(
+    index: int,
+    phases: np.ndarray,
+    eigenvalue: float,
+    values: np.ndarray,
+    *,
+    zeros: dict[str, Any],
+    cuts: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """The JSON of eigenfunction ``index`` with ``values`` (n,) complex at its vertices: real
+    and imaginary parts, modulus and phase per vertex (6 decimals), with its zeros and cuts."""
+    x = np.asarray(values)
     return {
-        "index": index,
-        "phases": b.tolist(),
-        "eigenvalue": float(s.eigenvalues[index]),
-        "n_vertices": mesh.n_vertices,
+        "index": int(index),
+        "phases": np.asarray(phases, dtype=np.float64).tolist(),
+        "eigenvalue": float(eigenvalue),
+        "n_vertices": int(x.size),
         "real": _rounded(x.real),
         "imag": _rounded(x.imag),
         "modulus": _rounded(np.abs(x)),
         "phase": _rounded(np.angle(x)),
-        "zeros": zeros_dict(z),
-        "cuts": [{"vertices": list(c.vertices), "closed": c.closed} for c in cuts],
+        "zeros": zeros,
+        "cuts": cuts,
+    }
+
+
+def no_zeros() -> dict[str, Any]:
+    """The zeros JSON of a field that has none (a solid's)."""
+    return {"points": [], "faces": [], "indices": [], "index_sum": 0, "n_zeros": 0}
+
+
+def geometry(kind: str, vertices: np.ndarray, faces: np.ndarray) -> dict[str, Any]:
+    """Flat vertex (display coordinates, 6 decimals) and face arrays for a 3D view of a
+    ``kind`` (``"surface"`` or ``"solid"``, whose boundary ``vertices``/``faces`` are given)."""
+    v = images.display_vertices(vertices)
+    return {
+        "kind": kind,
+        "n_vertices": int(len(vertices)),
+        "n_faces": int(len(faces)),
+        "vertices": np.round(v, 6).ravel().tolist(),
+        "faces": np.asarray(faces).ravel().tolist(),
     }
 
 

@@ -22,10 +22,6 @@ def _json(value: Any) -> bytes:
     return json.dumps(value, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _no_zeros() -> dict[str, Any]:
-    return {"points": [], "faces": [], "indices": [], "index_sum": 0, "n_zeros": 0}
-
-
 def solid_sweep(mesh: TetMesh, config: DescriptorConfig, steps: int, k: int) -> dict[str, Any]:
     """Families plan over the cocycles at ``steps`` phases, first ``k`` eigenvalues per row."""
     n_cuts = int(mesh.b1)
@@ -71,16 +67,7 @@ def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes
     if surface is None:
         raise ValueError("this solid has no boundary surface to draw")
     if what == "geometry":
-        v = images.display_vertices(surface.vertices)
-        return _json(
-            {
-                "kind": "solid",
-                "n_vertices": surface.n_vertices,
-                "n_faces": surface.n_faces,
-                "vertices": np.round(v, 6).ravel().tolist(),
-                "faces": surface.faces.ravel().tolist(),
-            }
-        )
+        return _json(fields.geometry("solid", surface.vertices, surface.faces))
     if what == "thumbnail.png":
         return images.thumbnail_png(surface.vertices, surface.faces, request.size)
     n_cuts = int(mesh.b1)
@@ -96,18 +83,9 @@ def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes
     )
     assert s.eigenvectors is not None
     x = s.eigenvectors[mesh.boundary_vertices, request.index]
-    field = {
-        "index": request.index,
-        "phases": b.tolist(),
-        "eigenvalue": float(s.eigenvalues[request.index]),
-        "n_vertices": int(x.size),
-        "real": np.round(x.real, 6).tolist(),
-        "imag": np.round(x.imag, 6).tolist(),
-        "modulus": np.round(np.abs(x), 6).tolist(),
-        "phase": np.round(np.angle(x), 6).tolist(),
-        "zeros": _no_zeros(),
-        "cuts": [],
-    }
+    field = fields.vertex_field(
+        request.index, b, float(s.eigenvalues[request.index]), x, zeros=fields.no_zeros(), cuts=[]
+    )
     if what == "eigenfunction":
         return _json(field)
     phase_text = ", ".join(f"{v:.2f}" for v in b) or "none"

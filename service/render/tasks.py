@@ -89,16 +89,7 @@ def render(
     mesh = loaded.mesh
     what = request.what
     if what == "geometry":
-        v = images.display_vertices(mesh.vertices)
-        return _json(
-            {
-                "kind": "surface",
-                "n_vertices": mesh.n_vertices,
-                "n_faces": mesh.n_faces,
-                "vertices": np.round(v, 6).ravel().tolist(),
-                "faces": mesh.faces.ravel().tolist(),
-            }
-        )
+        return _json(fields.geometry("surface", mesh.vertices, mesh.faces))
     if what == "thumbnail.png":
         return images.thumbnail_png(mesh.vertices, mesh.faces, request.size)
     config = load_config(config_json)

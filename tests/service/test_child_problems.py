@@ -1,0 +1,81 @@
+"""The one mapping of a child computation's failures to problem codes, with a real
+:class:`~service.api.isolated.IsolatedRunner` (its children really raise, exit and time out)."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+
+from service.api.child_problems import child_problems
+from service.api.errors import ApiError
+from service.api.isolated import IsolatedRunner
+from service.error_codes import ERRORS
+
+
+def _problems(**kwargs):
+    return child_problems(
+        "the test computation",
+        "the test result",
+        slot="every test slot ({slots})",
+        timeout_hint="ask for less",
+        **kwargs,
+    )
+
+
+def _raised(runner: IsolatedRunner, fn, *args, **kwargs) -> ApiError:
+    with pytest.raises(ApiError) as info, _problems(**kwargs):
+        runner.run(fn, *args)
+    return info.value
+
+
+@pytest.fixture(scope="module")
+def runner() -> IsolatedRunner:
+    # generous: the first call also starts the forkserver, which imports the solver
+    return IsolatedRunner(timeout_seconds=120.0, slots=2, queue_seconds=60.0)
+
+
+def test_an_exception_in_the_child_is_compute_failed_or_invalid_request(runner):
+    failed = _raised(runner, int, "not a number")
+    assert (failed.status, failed.code) == (422, "compute_failed")
+    assert failed.message.startswith("the test result could not be computed")
+    assert "not a number" in failed.message and "(ValueError)" in failed.message
+    bad_input = _raised(runner, int, "not a number", invalid_kinds=frozenset({"ValueError"}))
+    assert (bad_input.status, bad_input.code) == (422, "invalid_request")
+    # another type than the named ones stays a computation failure
+    other = _raised(runner, divmod, 1, 0, invalid_kinds=frozenset({"ValueError"}))
+    assert other.code == "compute_failed" and "ZeroDivisionError" in other.message
+
+
+def test_a_crash_and_a_timeout(runner):
+    crashed = _raised(runner, os._exit, 7)
+    assert (crashed.status, crashed.code) == (422, "compute_failed")
+    assert "the test computation crashed (exit code 7)" in crashed.message
+    slow = IsolatedRunner(timeout_seconds=0.3)
+    timed_out = _raised(slow, time.sleep, 30.0)
+    assert (timed_out.status, timed_out.code) == (504, "compute_timeout")
+    assert timed_out.message.endswith("was stopped; ask for less")
+
+
+def test_a_full_runner_is_busy_with_retry_after():
+    one = IsolatedRunner(timeout_seconds=10.0, slots=1, queue_seconds=0.2)
+    holder = threading.Thread(target=one.run, args=(time.sleep, 2.0))
+    holder.start()
+    time.sleep(0.3)
+    busy = _raised(one, divmod, 1, 1)
+    holder.join()
+    assert (busy.status, busy.code) == (503, "busy")
+    assert busy.message.startswith("every test slot (1) stayed busy for 0.2 s")
+    assert busy.headers == {"Retry-After": "10"}
+
+
+def test_the_codes_are_in_the_table():
+    for code in ("busy", "compute_timeout", "compute_failed", "invalid_request"):
+        assert code in ERRORS
+
+
+def test_a_block_that_succeeds_passes_its_result(runner):
+    with _problems():
+        assert runner.run(divmod, 17, 5) == (3, 2)
