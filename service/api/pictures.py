@@ -130,38 +130,57 @@ def _run(
 
 
 @dataclass(frozen=True)
-class EigenfunctionParams:
-    """The parameters both eigenfunction routes take: the stored mesh (with the request context
-    that renders it), the eigenfunction index and the phases."""
+class MeshRender:
+    """A stored mesh to render, with the request context that renders it."""
 
     request: Request
     settings: Any
     storage: Any
     mesh_id: str
+
+    def render(self, what: RenderRequest) -> Response:
+        """The cached or freshly computed answer to ``what`` (see :func:`rendered`)."""
+        return rendered(self.request, self.settings, self.storage, self.mesh_id, what)
+
+
+def mesh_render(
+    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
+) -> MeshRender:
+    """Dependency of every picture route: the stored mesh it renders."""
+    return MeshRender(request, settings, storage, mesh_id)
+
+
+MeshRenderDep = Annotated[MeshRender, Depends(mesh_render)]
+
+
+@dataclass(frozen=True)
+class EigenfunctionParams:
+    """The parameters both eigenfunction routes take: the mesh, the eigenfunction index and
+    the phases."""
+
+    target: MeshRender
     index: int
     phases: tuple[float, ...]
 
     def render(self, what: str, **options: Any) -> Response:
         """The answer to the render ``what`` of this eigenfunction (``options``: e.g. size)."""
-        return rendered(
-            self.request,
-            self.settings,
-            self.storage,
-            self.mesh_id,
-            RenderRequest(what, index=self.index, phases=self.phases, **options),
+        return self.target.render(
+            RenderRequest(what, index=self.index, phases=self.phases, **options)
         )
 
 
+def eigenfunction_index(index: Index) -> int:
+    """Dependency of the eigenfunction index (a path parameter after the mesh id)."""
+    return index
+
+
 def eigenfunction_params(
-    request: Request,
-    mesh_id: MeshId,
-    index: Index,
-    settings: SettingsDep,
-    storage: StorageDep,
+    target: MeshRenderDep,
+    index: Annotated[int, Depends(eigenfunction_index)],
     phases: Phases = [],  # noqa: B006
 ) -> EigenfunctionParams:
     """Dependency of the eigenfunction routes: their shared path and query parameters."""
-    return EigenfunctionParams(request, settings, storage, mesh_id, index, tuple(phases))
+    return EigenfunctionParams(target, index, tuple(phases))
 
 
 EigenfunctionDep = Annotated[EigenfunctionParams, Depends(eigenfunction_params)]
@@ -216,10 +235,7 @@ def get_eigenfunction(params: EigenfunctionDep) -> Response:
     },
 )
 def get_zeros(
-    request: Request,
-    mesh_id: MeshId,
-    settings: SettingsDep,
-    storage: StorageDep,
+    target: MeshRenderDep,
     index: Annotated[
         int, Query(ge=0, le=MAX_INDEX, description="Eigenfunction index, 0-based.")
     ] = 0,
@@ -227,13 +243,7 @@ def get_zeros(
 ) -> Response:
     """Positions, faces and indices (+1 / -1) of the isolated zeros, and the index sum (0 on a
     closed surface, the boundary winding otherwise)."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("zeros", index=index, phases=tuple(phases)),
-    )
+    return target.render(RenderRequest("zeros", index=index, phases=tuple(phases)))
 
 
 @router.get(
@@ -246,12 +256,10 @@ def get_zeros(
         **problems(404, 422, 503, 504),
     },
 )
-def get_nodal(
-    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
-) -> Response:
+def get_nodal(target: MeshRenderDep) -> Response:
     """For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one cycle
     per homology generator, shortest first, with its Z_2 class (paper §4.4–4.5)."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("nodal"))
+    return target.render(RenderRequest("nodal"))
 
 
 @router.get(
@@ -264,12 +272,10 @@ def get_nodal(
         **problems(404, 503, 504),
     },
 )
-def get_geometry(
-    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
-) -> Response:
+def get_geometry(target: MeshRenderDep) -> Response:
     """The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
     triangle); for a solid, its boundary surface."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("geometry"))
+    return target.render(RenderRequest("geometry"))
 
 
 @router.get(
@@ -280,16 +286,13 @@ def get_geometry(
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
 def get_thumbnail(
-    request: Request,
-    mesh_id: MeshId,
-    settings: SettingsDep,
-    storage: StorageDep,
+    target: MeshRenderDep,
     size: Annotated[
         int, Query(ge=MIN_SIZE, le=512, description="Width and height in pixels.")
     ] = 160,
 ) -> Response:
     """The mesh in grey, shaded by inclination to the viewer (PNG)."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("thumbnail.png", size=size))
+    return target.render(RenderRequest("thumbnail.png", size=size))
 
 
 def sweep_png(
