@@ -17,7 +17,14 @@ from service.batch.edge_collapse import collapse_edges
 from service.ingest.errors import MeshLoadError
 from solver.mesh import MeshError, SurfaceMesh
 
-__all__ = ["accept", "decimate", "quadric_simplify", "topology"]
+__all__ = [
+    "AGGRESSIVENESS",
+    "accept",
+    "decimate",
+    "quadric_decimate",
+    "quadric_simplify",
+    "topology",
+]
 
 
 def topology(mesh: SurfaceMesh) -> tuple[int, int, int]:
@@ -62,7 +69,15 @@ def accept(
     return out if topology(out) == topo else None
 
 
-def quadric_simplify(mesh: SurfaceMesh, max_faces: int) -> tuple[np.ndarray, np.ndarray] | None:
+#: Aggressiveness of the quadric simplifier, tried in turn until a result keeps the topology: the
+#: library's default first; on some meshes it folds two faces onto each other and a gentler
+#: schedule of collapses does not (a few tenths of a second each).
+AGGRESSIVENESS = (7.0, 5.0, 3.0)
+
+
+def quadric_simplify(
+    mesh: SurfaceMesh, max_faces: int, aggressiveness: float = AGGRESSIVENESS[0]
+) -> tuple[np.ndarray, np.ndarray] | None:
     """``fast-simplification``'s quadric decimation of ``mesh`` to ``max_faces`` triangles.
 
     Open boundaries are kept where they are (no edge touching a boundary vertex collapses), so
@@ -77,16 +92,30 @@ def quadric_simplify(mesh: SurfaceMesh, max_faces: int) -> tuple[np.ndarray, np.
         np.array(mesh.vertices, dtype=np.float64),  # writable copies: the library needs them
         np.array(mesh.faces, dtype=np.int32),
         target_count=int(max_faces),
+        agg=float(aggressiveness),
         preserve_border=mesh.n_boundaries > 0,
     )
     return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
 
 
+def quadric_decimate(mesh: SurfaceMesh, max_faces: int) -> SurfaceMesh | None:
+    """The first quadric result over :data:`AGGRESSIVENESS` that :func:`accept` keeps, or None."""
+    topo = topology(mesh)
+    for aggressiveness in AGGRESSIVENESS:
+        fast = quadric_simplify(mesh, max_faces, aggressiveness)
+        if fast is None:
+            return None
+        out = accept(*fast, topo, max_faces)
+        if out is not None:
+            return out
+    return None
+
+
 def decimate(mesh: SurfaceMesh, max_faces: int) -> SurfaceMesh:
     """Reduce a mesh to at most ``max_faces`` triangles without changing its topology.
 
-    The quadric simplifier (:func:`quadric_simplify`) first; when its result changes the
-    topology, breaks the mesh or misses the target, the own edge collapse
+    The quadric simplifier (:func:`quadric_decimate`) first; when each of its results changes
+    the topology, breaks the mesh or misses the target, the own edge collapse
     (:func:`~service.batch.edge_collapse.collapse_edges`). The result is checked again.
 
     Parameters
@@ -111,12 +140,10 @@ def decimate(mesh: SurfaceMesh, max_faces: int) -> SurfaceMesh:
         raise ValueError(f"max_faces must be >= 1, got {max_faces}")
     if mesh.n_faces <= max_faces:
         return mesh
-    topo = topology(mesh)
-    fast = quadric_simplify(mesh, max_faces)
+    fast = quadric_decimate(mesh, max_faces)
     if fast is not None:
-        out = accept(*fast, topo, max_faces)
-        if out is not None:
-            return out
+        return fast
+    topo = topology(mesh)
     v, f = collapse_edges(mesh.vertices, mesh.faces, max_faces)
     what = _describe(topo)
     if f.shape[0] > max_faces:

@@ -3,14 +3,26 @@ edge collapse where it does not, and the check that decides between them."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from service.batch.decimate import accept, decimate, quadric_simplify, topology
+from service.batch.decimate import (
+    AGGRESSIVENESS,
+    accept,
+    decimate,
+    quadric_decimate,
+    quadric_simplify,
+    topology,
+)
 from service.batch.edge_collapse import collapse_edges
 from service.ingest.errors import MeshLoadError
+from service.ingest.loader import parse_mesh
 from solver import shapes
 from solver.mesh import MeshError, SurfaceMesh
+
+DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 @pytest.fixture(scope="module")
@@ -40,12 +52,15 @@ def test_genus2_surface_keeps_its_shape(genus2):
 
 
 def test_a_quadric_result_that_breaks_the_topology_falls_back_to_the_edge_collapse(genus2):
-    # at 40 faces the quadric simplifier glues faces of the two handles onto each other
+    # at 40 faces the default schedule glues faces onto each other; the gentler ones glue
+    # faces too or stop above the target
     fast = quadric_simplify(genus2, 40)
     assert fast is not None and fast[1].shape[0] <= 40
     with pytest.raises(MeshError, match="duplicate|manifold"):
         SurfaceMesh(*fast)
-    assert accept(*fast, (2, 0, 1), 40) is None
+    for aggressiveness in AGGRESSIVENESS:
+        assert accept(*quadric_simplify(genus2, 40, aggressiveness), (2, 0, 1), 40) is None
+    assert quadric_decimate(genus2, 40) is None
     out = decimate(genus2, 40)
     assert out.n_faces <= 40 and topology(out) == (2, 0, 1)
     v, f = collapse_edges(genus2.vertices, genus2.faces, 40)
@@ -98,3 +113,26 @@ def test_the_old_loader_name_still_decimates():
     from service.ingest import loader
 
     assert loader.decimate is decimate
+
+
+@pytest.mark.data
+@pytest.mark.parametrize(
+    "path",
+    [
+        "Hyperspectral-Inverse-Skinning/cheburashka/rest.obj",
+        "Hyperspectral-Inverse-Skinning/horse-poses/rest.obj",
+    ],
+)
+def test_a_gentler_quadric_schedule_where_the_default_folds_faces(path):
+    if not (DATA / path).exists():
+        pytest.skip("shared data folder absent")
+    mesh = parse_mesh((DATA / path).read_bytes()).mesh
+    topo = topology(mesh)
+    # the library's default schedule doubles a face of these real meshes at 2000 faces ...
+    assert accept(*quadric_simplify(mesh, 2000, AGGRESSIVENESS[0]), topo, 2000) is None
+    # ... a gentler one does not, and that is what decimate returns
+    fast = quadric_decimate(mesh, 2000)
+    assert fast is not None and topology(fast) == topo and fast.n_faces <= 2000
+    out = decimate(mesh, 2000)
+    np.testing.assert_array_equal(out.faces, fast.faces)
+    assert out.area == pytest.approx(mesh.area, rel=0.05)
