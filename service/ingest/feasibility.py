@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from service.ingest.loader import MeshLoadError
+from service.ingest.errors import MeshLoadError
 
 __all__ = ["check_describable", "free_nodes", "required_eigenpairs"]
 
@@ -57,7 +57,7 @@ def check_describable(mesh: Any, config: Any) -> None:
     >>> check_describable(tri, load_config(None))  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    service.ingest.loader.MeshLoadError: the mesh has 3 free nodes ...
+    service.ingest.errors.MeshLoadError: the mesh has 3 free nodes ...
     """
     order, boundary = int(config.order), str(config.boundary)
     if boundary == "dirichlet" and int(mesh.n_boundaries) == 0:

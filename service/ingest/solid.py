@@ -3,7 +3,7 @@
 meshio reads these formats only from a file, so the bytes are written to a private temporary file
 named by the sniffed format (never by the user's file name) and removed at once. Only the
 tetrahedra are kept; vertices no tetrahedron uses are dropped. Every failure is a
-:class:`service.ingest.loader.MeshLoadError` with a stable code.
+:class:`service.ingest.errors.MeshLoadError` with a stable code.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from service.ingest.loader import MeshLoadError
+from service.ingest.errors import MeshLoadError
 
 #: Sniffed solid format -> (meshio reader name, temporary file suffix).
 SOLID_FORMATS = {"medit": ("medit", ".mesh"), "gmsh": ("gmsh", ".msh"), "vtk": ("vtk", ".vtk")}

@@ -1,0 +1,55 @@
+"""The layout of service/ingest and the decimation: one module per format and step, none above
+the size limit, no import cycle among the service modules (lazy imports count), and only the
+solver's orientation repair."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import service
+from tests.solver.test_layout import MAX_LINES, imported_modules, reachable
+
+ROOT = Path(service.__file__).resolve().parent
+#: The modules the loader was split into, and the decimation beside batch indexing.
+INGEST = ("sniff", "text", "obj", "ply", "stl", "off", "repair", "write", "errors", "raw", "loader")
+OWNED = [ROOT / "ingest" / f"{m}.py" for m in INGEST] + [
+    ROOT / "batch" / f"{m}.py" for m in ("decimate", "edge_collapse", "progress")
+]
+
+
+def service_modules() -> dict[str, Path]:
+    """Every module of the service package, by dotted name."""
+    out = {}
+    for p in sorted(ROOT.rglob("*.py")):
+        parts = ["service", *p.relative_to(ROOT).with_suffix("").parts]
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    return out
+
+
+def test_service_has_no_import_cycle_through_ingest_or_batch() -> None:
+    modules = service_modules()
+    known = set(modules)
+    graph = {name: imported_modules(name, path, known) for name, path in modules.items()}
+    # the loader's split is a chain: formats below the loader, nothing back up
+    assert {"service.ingest.obj", "service.ingest.repair"} <= graph["service.ingest.loader"]
+    ours = [n for n in graph if n.startswith(("service.ingest", "service.batch"))]
+    back = [n for n in ours if n in reachable(graph, n)]
+    assert back == [], f"import cycles through {back}"
+
+
+@pytest.mark.parametrize("path", OWNED, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_the_split_modules_stay_small(path: Path) -> None:
+    n_lines = len(path.read_text(encoding="utf-8").splitlines())
+    assert n_lines <= MAX_LINES, f"{path.relative_to(ROOT.parent)} has {n_lines} lines"
+
+
+def test_ingest_orients_with_the_solvers_repair_only() -> None:
+    sources = {p: p.read_text(encoding="utf-8") for p in (ROOT / "ingest").glob("*.py")}
+    users = [p.name for p, s in sources.items() if "orientation_flips" in s]
+    assert users == ["repair.py"]
+    # no second doubled-face-graph labelling: merge_vertices' clusters are the one use
+    repair = sources[ROOT / "ingest" / "repair.py"]
+    assert repair.count("connected_components(") == 1
+    assert "connected_components" not in sources[ROOT / "ingest" / "loader.py"]
