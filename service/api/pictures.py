@@ -13,15 +13,17 @@ from __future__ import annotations
 
 import math
 import threading
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import Field
 
+from service.api.child_problems import child_problems
 from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
 from service.api.errors import ApiError
 from service.api.responses import problems
-from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
+from service.jobs.child import ChildPool
 from service.render.cache import RenderCache
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render
@@ -114,41 +116,79 @@ def _run(
     what: RenderRequest,
     settings: Any,
 ) -> bytes:
-    try:
+    with child_problems(
+        f"the {what.what} computation",
+        f"the {what.what} of this mesh",
+        slot="the picture computation slot",
+        timeout_hint="ask for a smaller picture or fewer phases",
+        invalid_kinds=frozenset({"ValueError", "MeshLoadError"}),
+    ):
         out = runner.run(
             render, data, name, config_json, what, settings.max_vertices, settings.max_faces
         )
-    except RunnerBusy as exc:
-        raise ApiError(
-            503,
-            "busy",
-            f"the picture computation slot stayed busy for {exc.seconds:g} s; retry later",
-            headers={"Retry-After": "10"},
-        ) from exc
-    except ChildTimeout as exc:
-        raise ApiError(
-            504,
-            "compute_timeout",
-            f"the {what.what} computation took longer than "
-            f"{exc.seconds:g} s and was stopped; ask for a smaller picture or fewer "
-            "phases",
-        ) from exc
-    except ChildFailed as exc:
-        if exc.kind in ("ValueError", "MeshLoadError"):
-            raise ApiError(422, "invalid_request", exc.message) from exc
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"the {what.what} of this mesh could not be computed: {exc.message} ({exc.kind})",
-        ) from exc
-    except ChildCrashed as exc:
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"the {what.what} computation crashed (exit code "
-            f"{exc.exitcode}); the mesh may be too large for the server's memory",
-        ) from exc
     return bytes(out)
+
+
+@dataclass(frozen=True)
+class MeshRender:
+    """A stored mesh to render, with the request context that renders it."""
+
+    request: Request
+    settings: Any
+    storage: Any
+    mesh_id: str
+
+    def render(self, what: RenderRequest) -> Response:
+        """The cached or freshly computed answer to ``what`` (see :func:`rendered`)."""
+        return rendered(self.request, self.settings, self.storage, self.mesh_id, what)
+
+
+def mesh_render(
+    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
+) -> MeshRender:
+    """Dependency of every picture route: the stored mesh it renders."""
+    return MeshRender(request, settings, storage, mesh_id)
+
+
+MeshRenderDep = Annotated[MeshRender, Depends(mesh_render)]
+
+
+@dataclass(frozen=True)
+class EigenfunctionParams:
+    """The parameters both eigenfunction routes take: the mesh, the eigenfunction index and
+    the phases."""
+
+    target: MeshRender
+    index: int
+    phases: tuple[float, ...]
+
+    def render(self, what: str, **options: Any) -> Response:
+        """The answer to the render ``what`` of this eigenfunction (``options``: e.g. size)."""
+        return self.target.render(
+            RenderRequest(what, index=self.index, phases=self.phases, **options)
+        )
+
+
+def eigenfunction_index(index: Index) -> int:
+    """Dependency of the eigenfunction index (a path parameter after the mesh id)."""
+    return index
+
+
+def eigenfunction_params(
+    target: MeshRenderDep,
+    index: Annotated[int, Depends(eigenfunction_index)],
+    phases: Phases = [],  # noqa: B006
+) -> EigenfunctionParams:
+    """Dependency of the eigenfunction routes: their shared path and query parameters."""
+    return EigenfunctionParams(target, index, tuple(phases))
+
+
+EigenfunctionDep = Annotated[EigenfunctionParams, Depends(eigenfunction_params)]
+
+
+def picture_size(size: Size = 640) -> int:
+    """Dependency of the picture width (after the eigenfunction's own parameters)."""
+    return size
 
 
 # The .png route comes first: ``{index}`` would otherwise also match "3.png".
@@ -160,23 +200,11 @@ def _run(
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
 def get_eigenfunction_png(
-    request: Request,
-    mesh_id: MeshId,
-    index: Index,
-    settings: SettingsDep,
-    storage: StorageDep,
-    phases: Phases = [],  # noqa: B006
-    size: Size = 640,
+    params: EigenfunctionDep, size: Annotated[int, Depends(picture_size)]
 ) -> Response:
     """Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their
     index (+1 red, -1 blue), the cuts dashed (PNG)."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("eigenfunction.png", index=index, phases=tuple(phases), size=size),
-    )
+    return params.render("eigenfunction.png", size=size)
 
 
 @router.get(
@@ -189,24 +217,11 @@ def get_eigenfunction_png(
         **problems(404, 422, 503, 504),
     },
 )
-def get_eigenfunction(
-    request: Request,
-    mesh_id: MeshId,
-    index: Index,
-    settings: SettingsDep,
-    storage: StorageDep,
-    phases: Phases = [],  # noqa: B006
-) -> Response:
+def get_eigenfunction(params: EigenfunctionDep) -> Response:
     """Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
     real and imaginary parts, modulus and phase per vertex, isolated zeros with their indices,
     and the cuts (vertex paths) the phases jump across."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("eigenfunction", index=index, phases=tuple(phases)),
-    )
+    return params.render("eigenfunction")
 
 
 @router.get(
@@ -220,10 +235,7 @@ def get_eigenfunction(
     },
 )
 def get_zeros(
-    request: Request,
-    mesh_id: MeshId,
-    settings: SettingsDep,
-    storage: StorageDep,
+    target: MeshRenderDep,
     index: Annotated[
         int, Query(ge=0, le=MAX_INDEX, description="Eigenfunction index, 0-based.")
     ] = 0,
@@ -231,13 +243,7 @@ def get_zeros(
 ) -> Response:
     """Positions, faces and indices (+1 / -1) of the isolated zeros, and the index sum (0 on a
     closed surface, the boundary winding otherwise)."""
-    return rendered(
-        request,
-        settings,
-        storage,
-        mesh_id,
-        RenderRequest("zeros", index=index, phases=tuple(phases)),
-    )
+    return target.render(RenderRequest("zeros", index=index, phases=tuple(phases)))
 
 
 @router.get(
@@ -250,12 +256,10 @@ def get_zeros(
         **problems(404, 422, 503, 504),
     },
 )
-def get_nodal(
-    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
-) -> Response:
+def get_nodal(target: MeshRenderDep) -> Response:
     """For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one cycle
     per homology generator, shortest first, with its Z_2 class (paper §4.4–4.5)."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("nodal"))
+    return target.render(RenderRequest("nodal"))
 
 
 @router.get(
@@ -268,12 +272,10 @@ def get_nodal(
         **problems(404, 503, 504),
     },
 )
-def get_geometry(
-    request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
-) -> Response:
+def get_geometry(target: MeshRenderDep) -> Response:
     """The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
     triangle); for a solid, its boundary surface."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("geometry"))
+    return target.render(RenderRequest("geometry"))
 
 
 @router.get(
@@ -284,16 +286,13 @@ def get_geometry(
     responses={**_PNG, **problems(404, 422, 503, 504)},
 )
 def get_thumbnail(
-    request: Request,
-    mesh_id: MeshId,
-    settings: SettingsDep,
-    storage: StorageDep,
+    target: MeshRenderDep,
     size: Annotated[
         int, Query(ge=MIN_SIZE, le=512, description="Width and height in pixels.")
     ] = 160,
 ) -> Response:
     """The mesh in grey, shaded by inclination to the viewer (PNG)."""
-    return rendered(request, settings, storage, mesh_id, RenderRequest("thumbnail.png", size=size))
+    return target.render(RenderRequest("thumbnail.png", size=size))
 
 
 def sweep_png(

@@ -183,7 +183,8 @@ def prepare(
         loaded = parse_upload(data, name, max_vertices=max_vertices, max_faces=max_faces)
         if loaded.kind != "surface" or decimate_to is None or loaded.mesh.n_faces <= decimate_to:
             return Prepared(loaded.mesh, loaded.kind, loaded.format)
-        from service.ingest.loader import decimate, mesh_to_bytes
+        from service.batch.decimate import decimate
+        from service.ingest.loader import mesh_to_bytes
 
         before = int(loaded.mesh.n_faces)
         mesh = decimate(loaded.mesh, decimate_to)
