@@ -57,7 +57,7 @@ def prepare(url: str, size: int) -> list[str]:
     real = nn_scale.real_descriptors(16, 3, 2)
     data, _ = nn_scale.synthesize(real, size, 1)
     ids: list[str] = []
-    with Storage(Settings(database_url=url, workers=0)) as st:
+    with Storage(Settings(database_url=url, workers=0), migrate=True) as st:
         for start in range(0, size, 100_000):
             ids += bulk_add_descriptors(st.engine, st.config_hash, "nn", nn_scale.KIND,
                                         data[start:start + 100_000])

@@ -119,7 +119,7 @@ def load_collection(url: str, data: np.ndarray) -> None:
     from service.store.bulk import bulk_add_descriptors
     from service.store.storage import Storage
 
-    with Storage(Settings(database_url=url, workers=0)) as st:
+    with Storage(Settings(database_url=url, workers=0), migrate=True) as st:
         for start in range(0, len(data), 100_000):
             bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
                                  data[start:start + 100_000])

@@ -54,7 +54,10 @@ TAGS = [
 
 
 def create_app(
-    settings: Settings | None = None, *, search_limits: SearchLimits | None = None
+    settings: Settings | None = None,
+    *,
+    search_limits: SearchLimits | None = None,
+    migrate: bool = True,
 ) -> FastAPI:
     """Build the phasedna API.
 
@@ -65,12 +68,16 @@ def create_app(
         app's routes see exactly these settings (``get_settings`` is overridden with them).
     search_limits : SearchLimits, optional
         Caps and timeout of ``POST /v1/search``; default derived from ``settings``.
+    migrate : bool
+        Run the database migrations once at the app's start-up (default). ``phasedna serve``,
+        which migrates before starting its workers, passes False.
 
     Returns
     -------
     FastAPI
-        The app. No database is touched until the first request that needs one (then the
-        migrations run); ``app.state.storage_provider.get()`` gives the ``Storage``.
+        The app. Building it touches no database; its start-up (lifespan) migrates, and the
+        first request that needs the database opens it; ``app.state.storage_provider.get()``
+        gives the ``Storage``.
     """
     settings = settings if settings is not None else get_settings()
     limits = search_limits if search_limits is not None else SearchLimits.from_settings(settings)
@@ -78,6 +85,8 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if migrate:
+            app.state.migration_error = provider.migrate()
         yield
         provider.close()
 
@@ -90,6 +99,7 @@ def create_app(
     )
     app.state.settings = settings
     app.state.storage_provider = provider
+    app.state.migration_error = None  # the start-up migration's failure, if it failed
     app.state.search_limits = limits
     app.state.worker_pool = None  # set by ``phasedna serve`` when it runs workers
     app.state.upload_slots = UploadSlots(settings.upload_slots, settings.upload_queue_seconds)

@@ -22,6 +22,7 @@ from service.commands import CliError
 SUBCOMMANDS: tuple[str, ...] = (
     "service.commands.serve",
     "service.commands.worker",
+    "service.commands.migrate",
     "service.commands.describe",
     "service.commands.query",
     "service.commands.index",

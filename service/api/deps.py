@@ -7,7 +7,6 @@ Routes stay thin: they take what they need from here, call :class:`service.store
 from __future__ import annotations
 
 import hmac
-import re
 import threading
 from dataclasses import dataclass
 from typing import Annotated, Any
@@ -24,11 +23,15 @@ from service.api.schemas import (
     Topology,
 )
 from service.ingest.topology import topology_dict
+from service.limits import COLLECTION_RULE, is_valid_id
 from service.settings import Settings, get_settings
+from service.store.db import SchemaError
+from service.store.storage import JobRecord, MeshRecord, Neighbor, Storage
 
 __all__ = [
     "SearchLimits",
     "SettingsDep",
+    "StorageDep",
     "StorageProvider",
     "check_kind",
     "config_kinds",
@@ -51,8 +54,6 @@ __all__ = [
     "topology_dict",
     "write_access_error",
 ]
-
-_ID_RE = re.compile(r"^[0-9a-f]{32}$")
 
 
 @dataclass(frozen=True)
@@ -97,25 +98,42 @@ class SearchLimits:
 class StorageProvider:
     """Creates the app's :class:`~service.store.storage.Storage` on first use (thread-safe).
 
-    Creating the app therefore touches no database (``openapi_export`` needs none); the first
-    request opens it and runs the migrations.
+    Creating the app therefore touches no database (``openapi_export`` needs none); the app's
+    start-up runs the migrations (:meth:`migrate`) and the first request opens it, never
+    migrating: a database behind the code's schema is 503 ``unavailable`` naming
+    ``phasedna migrate``.
     """
 
     def __init__(self, settings: Settings) -> None:
         self._settings = settings
-        self._storage: Any = None
+        self._storage: Storage | None = None
         self._lock = threading.Lock()
 
-    def get(self) -> Any:
-        """The storage; 503 ``unavailable`` while the database cannot be opened (retried on the
-        next call)."""
+    def migrate(self) -> Exception | None:
+        """Bring the database to the newest schema (the app's start-up); the failure, if any,
+        is returned, and requests then answer 503 ``unavailable`` until it is fixed."""
+        from service.store.db import make_engine, upgrade_database
+
+        try:
+            engine = make_engine(self._settings.database_url)
+            try:
+                upgrade_database(engine)
+            finally:
+                engine.dispose()
+        except Exception as exc:  # noqa: BLE001 - reported by the first request instead
+            return exc
+        return None
+
+    def get(self) -> Storage:
+        """The storage; 503 ``unavailable`` while the database cannot be opened or its schema
+        is behind the code (retried on the next call)."""
         if self._storage is None:
             with self._lock:
                 if self._storage is None:
-                    from service.store.storage import Storage
-
                     try:
                         self._storage = Storage(self._settings)
+                    except SchemaError as exc:
+                        raise ApiError(503, "unavailable", str(exc)) from exc
                     except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"
                         from service.api.health import describe_failure
 
@@ -138,10 +156,14 @@ class StorageProvider:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
-def get_storage(request: Request) -> Any:
+def get_storage(request: Request) -> Storage:
     """The app's :class:`~service.store.storage.Storage` (one per app, sessions per call)."""
     provider: StorageProvider = request.app.state.storage_provider
     return provider.get()
+
+
+#: The storage as a route parameter type.
+StorageDep = Annotated[Storage, Depends(get_storage)]
 
 
 def get_runner(request: Request) -> Any:
@@ -260,8 +282,7 @@ async def require_single_file(request: Request) -> None:
                 422,
                 "invalid_request",
                 "form field 'collection': an empty collection name is not valid; "
-                "leave the field out for the default collection or give 1-64 "
-                "letters, digits, '.', '_' or '-'",
+                f"leave the field out for the default collection or give {COLLECTION_RULE}",
                 errors=[
                     {
                         "loc": ["body", "collection"],
@@ -272,12 +293,7 @@ async def require_single_file(request: Request) -> None:
             )
 
 
-def is_valid_id(value: str) -> bool:
-    """True for a well-formed id (32 lower-case hex digits, a uuid4 hex)."""
-    return bool(_ID_RE.fullmatch(value))
-
-
-def mesh_or_404(storage: Any, mesh_id: str) -> Any:
+def mesh_or_404(storage: Storage, mesh_id: str) -> MeshRecord:
     """The stored mesh record, or 404 ``not_found`` (also for a malformed id)."""
     record = storage.get_mesh(mesh_id) if is_valid_id(mesh_id) else None
     if record is None:
@@ -287,7 +303,7 @@ def mesh_or_404(storage: Any, mesh_id: str) -> Any:
     return record
 
 
-def require_done(record: Any) -> None:
+def require_done(record: MeshRecord) -> None:
     """409 ``not_ready`` unless the mesh's descriptors are computed."""
     if record.status == "done":
         return
@@ -306,7 +322,7 @@ def require_done(record: Any) -> None:
     )
 
 
-def mesh_out(record: Any) -> MeshOut:
+def mesh_out(record: MeshRecord) -> MeshOut:
     """Response model of a ``MeshRecord``."""
     return MeshOut(
         id=record.id,
@@ -328,7 +344,7 @@ def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
     return {k: topology[k] for k in keys if k in topology}
 
 
-def job_out(record: Any) -> JobOut:
+def job_out(record: JobRecord) -> JobOut:
     """Response model of a ``JobRecord``."""
     return JobOut(
         id=record.id,
@@ -342,7 +358,7 @@ def job_out(record: Any) -> JobOut:
     )
 
 
-def neighbor_out(neighbor: Any) -> NeighborOut:
+def neighbor_out(neighbor: Neighbor) -> NeighborOut:
     """Response model of a storage ``Neighbor``."""
     return NeighborOut(
         id=neighbor.id, name=neighbor.name, label=neighbor.label, distance=float(neighbor.distance)

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path
+from fastapi import APIRouter, Path
 
-from service.api.deps import get_storage, is_valid_id, job_out
+from service.api.deps import StorageDep, is_valid_id, job_out
 from service.api.errors import ApiError
 from service.api.responses import problems
 from service.api.schemas import JobOut
@@ -23,7 +23,7 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 )
 def get_job(
     job_id: Annotated[str, Path(description="Job id (32 hex digits); anything else is 404.")],
-    storage: Annotated[Any, Depends(get_storage)],
+    storage: StorageDep,
 ) -> JobOut:
     """queued | running | done | failed, with the error code and message when failed."""
     record = storage.get_job(job_id) if is_valid_id(job_id) else None

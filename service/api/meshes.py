@@ -14,9 +14,9 @@ from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Respon
 
 from service.api.deps import (
     SettingsDep,
+    StorageDep,
     check_kind,
     current_config,
-    get_storage,
     get_upload_slots,
     mesh_or_404,
     mesh_out,
@@ -41,10 +41,10 @@ from service.api.schemas import (
     SpectrumOut,
     UploadOut,
 )
+from service.limits import API_MAX_NEIGHBORS, API_MAX_PAGE, NAME_MAX_LEN
 
 router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
 
-StorageDep = Annotated[Any, Depends(get_storage)]
 MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
 
 # matplotlib's state is not thread-safe; plots are rendered one at a time.
@@ -116,10 +116,11 @@ def upload_mesh(
         ),
     ],
     name: Annotated[
-        str | None, Form(max_length=200, description="Display name (default: the file name).")
+        str | None,
+        Form(max_length=NAME_MAX_LEN, description="Display name (default: the file name)."),
     ] = None,
     label: Annotated[
-        str | None, Form(max_length=100, description="Class label, for benchmarks.")
+        str | None, Form(max_length=NAME_MAX_LEN, description="Class label, for benchmarks.")
     ] = None,
     collection: Annotated[
         str, Form(pattern=COLLECTION_PATTERN, description="Collection the mesh belongs to.")
@@ -169,9 +170,11 @@ def list_meshes(
     collection: Annotated[
         str | None, Query(pattern=COLLECTION_PATTERN, description="Only this collection.")
     ] = None,
-    label: Annotated[str | None, Query(max_length=100, description="Only this label.")] = None,
+    label: Annotated[
+        str | None, Query(max_length=NAME_MAX_LEN, description="Only this label.")
+    ] = None,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
-    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    limit: Annotated[int, Query(ge=1, le=API_MAX_PAGE)] = 50,
 ) -> MeshListOut:
     """One page of meshes matching the filters, with the total count."""
     records, total = storage.list_meshes(
@@ -331,7 +334,7 @@ def get_neighbors(
     mesh_id: MeshId,
     settings: SettingsDep,
     storage: StorageDep,
-    k: Annotated[int, Query(ge=1, le=100, description="Number of neighbours.")] = 10,
+    k: Annotated[int, Query(ge=1, le=API_MAX_NEIGHBORS, description="Number of neighbours.")] = 10,
     kind: Annotated[DescriptorKind, Query(description="Descriptor kind.")] = DEFAULT_KIND,
 ) -> NeighborsOut:
     """The ``k`` nearest meshes of the collection by descriptor distance, ascending; the mesh

@@ -15,10 +15,10 @@ import math
 import threading
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Path, Query, Request, Response
+from fastapi import APIRouter, Path, Query, Request, Response
 from pydantic import Field
 
-from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
+from service.api.deps import SettingsDep, StorageDep, current_config, mesh_or_404
 from service.api.errors import ApiError
 from service.api.isolated import (
     ChildCrashed,
@@ -34,7 +34,6 @@ from service.render.tasks import MEDIA_TYPES, RenderRequest, render
 
 router = APIRouter(prefix="/v1/meshes", tags=["pictures"])
 
-StorageDep = Annotated[Any, Depends(get_storage)]
 MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
 
 #: Wall-clock limit of one render (child start and mesh parsing included), seconds.

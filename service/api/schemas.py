@@ -12,8 +12,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-#: A collection name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit.
-COLLECTION_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+from service import limits
+
+#: A collection name (:data:`service.limits.COLLECTION_RULE`), as the store checks it.
+COLLECTION_PATTERN = limits.COLLECTION_PATTERN
 DEFAULT_COLLECTION = "default"
 
 JobStatus = Literal["queued", "running", "done", "failed"]

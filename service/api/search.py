@@ -14,11 +14,11 @@ from fastapi import APIRouter, Depends, File, Form, UploadFile
 from service.api.deps import (
     SearchLimits,
     SettingsDep,
+    StorageDep,
     check_kind,
     current_config,
     get_runner,
     get_search_limits,
-    get_storage,
     get_upload_slots,
     neighbor_out,
     read_upload,
@@ -44,6 +44,7 @@ from service.api.schemas import (
     SearchOut,
     Topology,
 )
+from service.limits import API_MAX_NEIGHBORS
 
 router = APIRouter(prefix="/v1", tags=["search"])
 
@@ -63,11 +64,11 @@ router = APIRouter(prefix="/v1", tags=["search"])
 def search_by_mesh(
     settings: SettingsDep,
     slots: Annotated[Any, Depends(get_upload_slots)],
-    storage: Annotated[Any, Depends(get_storage)],
+    storage: StorageDep,
     runner: Annotated[Any, Depends(get_runner)],
     limits: Annotated[SearchLimits, Depends(get_search_limits)],
     file: Annotated[UploadFile, File(description="The query mesh: OBJ, PLY, STL or OFF.")],
-    k: Annotated[int, Form(ge=1, le=100, description="Number of neighbours.")] = 10,
+    k: Annotated[int, Form(ge=1, le=API_MAX_NEIGHBORS, description="Number of neighbours.")] = 10,
     kind: Annotated[DescriptorKind, Form(description="Descriptor kind.")] = DEFAULT_KIND,
     collection: Annotated[
         str, Form(pattern=COLLECTION_PATTERN, description="Collection searched.")

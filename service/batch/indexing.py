@@ -885,7 +885,7 @@ def index_collection(
     except StorageError as exc:
         raise IndexingError(exc.message) from exc
     items = discover(source, labels)
-    storage = Storage(settings)
+    storage = Storage(settings, migrate=True)
     summary = IndexSummary(collection=collection, config_hash=storage.config_hash, total=len(items))
     backend = None
     try:

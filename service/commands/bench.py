@@ -38,10 +38,11 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from service.commands.migrate import open_storage
     from service.commands.query import _require_existing_sqlite
     from service.retrieval.benchmark import BenchmarkError, format_table, run_benchmark
     from service.settings import Settings
-    from service.store.storage import Storage, StorageError
+    from service.store.storage import StorageError
 
     try:
         settings = Settings(database_url=args.db, workers=0)
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc), status=2) from exc
     _require_existing_sqlite(args.db)
     out = Path(args.out if args.out else f"bench-{args.collection}")
-    storage = Storage(settings)
+    storage = open_storage(settings)
     try:
         result, paths = run_benchmark(storage, args.collection, args.kinds, out)
     except BenchmarkError as exc:

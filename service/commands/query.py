@@ -1,5 +1,10 @@
 """``phasedna query MESH --db URL [-k N] [--kind KIND]``: nearest neighbours straight from a
-database (no server)."""
+database (no server).
+
+The database is opened read-only (SQLite ``mode=ro``, a PostgreSQL ``READ ONLY`` transaction)
+and never migrated: a read-only file or folder is fine, and a database behind the code's schema
+is refused with a message naming ``phasedna migrate``.
+"""
 
 from __future__ import annotations
 
@@ -57,9 +62,9 @@ def _require_existing_sqlite(url: str) -> None:
 def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
     """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``."""
     from service.api.deps import config_kinds
+    from service.commands.migrate import open_storage
     from service.jobs.compute import describe_mesh, load_config
     from service.settings import Settings
-    from service.store.storage import Storage
 
     if k < 1:
         raise CliError(f"-k {k} must be at least 1", status=2)
@@ -77,9 +82,12 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
             status=2,
         )
     loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
-    vector = describe_mesh(loaded.mesh, config).vector(kind)
-    storage = Storage(settings)
-    found = storage.search(vector, k, kind, collection)
+    storage = open_storage(settings, read_only=True)  # before computing: a stale schema fails fast
+    try:
+        vector = describe_mesh(loaded.mesh, config).vector(kind)
+        found = storage.search(vector, k, kind, collection)
+    finally:
+        storage.close()
     return [
         {"rank": i + 1, "id": n.id, "name": n.name, "label": n.label, "distance": float(n.distance)}
         for i, n in enumerate(found)

@@ -74,20 +74,12 @@ def run(args: argparse.Namespace) -> int:
 
     from service.api.http_server import uvicorn_config
     from service.app import create_app
+    from service.commands.migrate import migrate_database, open_storage
     from service.jobs.worker import start_workers
-    from service.store.storage import Storage
 
     settings = settings_from_args(args)
-    try:
-        Storage(settings).close()  # runs the migrations once, before any worker starts
-    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
-        from service.api.health import describe_failure
-
-        raise CliError(
-            f"cannot open the database {settings.database_url}: "
-            f"{describe_failure(exc)}; check PHASEDNA_DATABASE_URL, the folder's "
-            "permissions and the disk"
-        ) from None
+    migrate_database(settings)  # once, before any worker starts
+    open_storage(settings).close()  # the database opens and its schema is current
 
     # uvicorn handles SIGINT/SIGTERM while serving and re-raises them afterwards with the
     # previous handlers: SIGINT -> KeyboardInterrupt, SIGTERM -> _Terminated, both caught below.
@@ -96,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if settings.workers > 0:
             pool = start_workers(settings, settings.workers)
-        app = create_app(settings)
+        app = create_app(settings, migrate=False)  # migrated above
         app.state.worker_pool = pool  # /healthz reports the workers' liveness
         server = uvicorn.Server(uvicorn_config(app, settings, args.log_level))
         server.run()

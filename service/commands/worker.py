@@ -38,12 +38,12 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from service.commands.migrate import migrate_database
     from service.commands.serve import settings_from_args
     from service.jobs.worker import run_worker, start_workers
-    from service.store.storage import Storage
 
     settings = settings_from_args(args)
-    Storage(settings).close()  # migrations once, before any worker starts
+    migrate_database(settings)  # once, before any worker starts
     if args.once:
         print(f"processed {run_worker(settings, once=True)} job attempts")
         return 0

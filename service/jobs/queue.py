@@ -15,23 +15,23 @@ counts). Every later write of the job checks ``lease_token``, so a worker whose 
 over writes nothing, and descriptor writes are upserts keyed by (mesh, kind, config hash), so a
 job finishing twice cannot leave duplicates.
 
+The queue writes job rows only; the mesh, descriptor and spectrum rows of a claim or a completion
+are written by the store (:mod:`service.store.rows`) inside the queue's one transaction. The row
+helpers once defined here (``write_results``, ``enqueue``, ``new_id``, ...) are still importable
+from this module.
+
 Times are taken from the clock of the process doing the write (UTC); machines sharing one
 database must keep their clocks in sync to well within ``lease_seconds``.
 """
 
 from __future__ import annotations
 
-import json
-import time
-import uuid
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, and_, func, insert, or_, select, update
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy import Engine, and_, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.error_codes import PERMANENT
@@ -42,14 +42,45 @@ from service.store.models import (
     QUEUED,
     RUNNING,
     Blob,
-    CollectionState,
     DescriptorConfigRow,
-    DescriptorRow,
     Job,
     Mesh,
-    SpectrumRow,
     utcnow,
 )
+from service.store.rows import (
+    bump_collection,
+    count_by_status,
+    enqueue,
+    ensure_collection,
+    ensure_config,
+    mesh_collection,
+    new_id,
+    prepare_vectors,
+    retry_conflicts,
+    set_mesh_status,
+    spectrum_text,
+    write_results,
+)
+
+__all__ = [
+    "MAX_ERROR_CHARS",
+    "PERMANENT_ERRORS",
+    "ClaimedJob",
+    "bump_collection",
+    "claim_next",
+    "complete_job",
+    "count_by_status",
+    "enqueue",
+    "ensure_collection",
+    "ensure_config",
+    "extend_lease",
+    "fail_attempt",
+    "fail_exhausted",
+    "new_id",
+    "release_job",
+    "retry_conflicts",
+    "write_results",
+]
 
 #: Error codes of failures that will not go away by retrying (bad input, a solver failure,
 #: deterministic limits): every code of :mod:`service.error_codes` but a crash and a timeout.
@@ -57,128 +88,6 @@ PERMANENT_ERRORS = PERMANENT
 
 #: Longest error message stored.
 MAX_ERROR_CHARS = 4000
-
-T = TypeVar("T")
-
-
-def new_id() -> str:
-    """A new uuid4 hex id."""
-    return uuid.uuid4().hex
-
-
-def retry_conflicts(fn: Callable[[], T], attempts: int = 5) -> T:
-    """Run the transaction ``fn``, retrying a few times when it loses a race.
-
-    A unique-constraint race between two writers (PostgreSQL) or a transient lock error
-    surfaces as ``IntegrityError`` / ``OperationalError``; the transaction is simply run again.
-    """
-    for i in range(attempts):
-        try:
-            return fn()
-        except (IntegrityError, OperationalError):
-            if i == attempts - 1:
-                raise
-            time.sleep(0.05 * (i + 1))
-    raise AssertionError("unreachable")
-
-
-# -- small shared writes ---------------------------------------------------------------------
-def ensure_config(engine: Engine, config_hash: str, version: str, config_json: str) -> None:
-    """Record a descriptor configuration (idempotent)."""
-
-    def tx() -> None:
-        with write_session(engine) as s:
-            if s.get(DescriptorConfigRow, config_hash) is None:
-                s.add(
-                    DescriptorConfigRow(
-                        config_hash=config_hash, version=version, config_json=config_json
-                    )
-                )
-
-    retry_conflicts(tx)
-
-
-def ensure_collection(s: Session, collection: str) -> None:
-    """Create the change-counter row of ``collection`` if missing (inside a write)."""
-    if s.get(CollectionState, collection) is None:
-        s.add(CollectionState(collection=collection, seq=0, generation=0, updated_at=utcnow()))
-        s.flush()
-
-
-def bump_collection(s: Session, collection: str, *, deleted: bool = False) -> int:
-    """Advance ``collection``'s change counters inside a write; returns the new ``seq``.
-
-    The counter row stays locked until the transaction commits, so ``seq`` values are handed out
-    in commit order.
-    """
-    ensure_collection(s, collection)
-    values: dict[str, Any] = {"seq": CollectionState.seq + 1, "updated_at": utcnow()}
-    if deleted:
-        values["generation"] = CollectionState.generation + 1
-    s.execute(
-        update(CollectionState).where(CollectionState.collection == collection).values(**values)
-    )
-    return int(
-        s.execute(
-            select(CollectionState.seq).where(CollectionState.collection == collection)
-        ).scalar_one()
-    )
-
-
-def _upsert(s: Session, model: type, key: dict[str, Any], values: dict[str, Any]) -> None:
-    """Insert ``key | values`` or, when a row with ``key`` exists, update it with ``values``."""
-    table = model.__table__  # type: ignore[attr-defined]
-    dialect = s.get_bind().dialect.name
-    if dialect in ("sqlite", "postgresql"):
-        # both dialects spell the upsert alike: INSERT ... ON CONFLICT (key) DO UPDATE
-        if dialect == "sqlite":
-            from sqlalchemy.dialects import sqlite as dialect_module
-        else:
-            from sqlalchemy.dialects import postgresql as dialect_module  # type: ignore[no-redef]
-        stmt = dialect_module.insert(table).values(**key, **values)
-        s.execute(stmt.on_conflict_do_update(index_elements=list(key), set_=values))
-        return
-    cond = and_(*(table.c[k] == v for k, v in key.items()))
-    if s.execute(update(table).where(cond).values(**values)).rowcount == 0:  # type: ignore[attr-defined]
-        s.execute(insert(table).values(**key, **values))
-
-
-def write_results(
-    s: Session,
-    mesh_id: str,
-    config_hash: str,
-    collection: str,
-    vectors: dict[str, np.ndarray],
-    spectrum_text: str,
-    now: datetime,
-) -> None:
-    """Upsert the descriptors and spectrum of ``mesh_id`` under ``config_hash`` inside a write
-    transaction, stamping the descriptors with a fresh sequence number of ``collection``.
-
-    ``vectors`` maps kind -> contiguous little-endian float32 (dim,) array, already checked;
-    ``spectrum_text`` is the JSON text of ``Descriptor.spectrum_json()``.
-    """
-    seq = bump_collection(s, collection)
-    for kind, v in vectors.items():
-        _upsert(
-            s,
-            DescriptorRow,
-            {"mesh_id": mesh_id, "kind": kind, "config_hash": config_hash},
-            {
-                "collection": collection,
-                "dim": int(v.size),
-                "vector": v.tobytes(),
-                "seq": seq,
-                "created_at": now,
-                "updated_at": now,
-            },
-        )
-    _upsert(
-        s,
-        SpectrumRow,
-        {"mesh_id": mesh_id, "config_hash": config_hash},
-        {"data": spectrum_text, "created_at": now, "updated_at": now},
-    )
 
 
 # -- claiming --------------------------------------------------------------------------------
@@ -250,7 +159,7 @@ def fail_exhausted(engine: Engine, max_attempts: int) -> int:
                     )
                 )
                 if res.rowcount == 1:  # type: ignore[attr-defined]
-                    _set_mesh_status(s, mesh_id, FAILED, now)
+                    set_mesh_status(s, mesh_id, FAILED, now)
             return len(rows)
 
     return retry_conflicts(tx)
@@ -315,7 +224,7 @@ def claim_next(
                     .join(DescriptorConfigRow, DescriptorConfigRow.config_hash == Job.config_hash)
                     .where(Job.id == job_id)
                 ).one()
-                _set_mesh_status(s, row.mesh_id, RUNNING, now)
+                set_mesh_status(s, row.mesh_id, RUNNING, now)
                 return ClaimedJob(
                     id=job_id,
                     mesh_id=row.mesh_id,
@@ -353,10 +262,6 @@ def extend_lease(engine: Engine, job: ClaimedJob, lease_seconds: float) -> bool:
     return retry_conflicts(tx)
 
 
-def _set_mesh_status(s: Session, mesh_id: str, status: str, now: datetime) -> None:
-    s.execute(update(Mesh).where(Mesh.id == mesh_id).values(status=status, updated_at=now))
-
-
 # -- finishing -------------------------------------------------------------------------------
 def _end_lease(s: Session, job: ClaimedJob, now: datetime, **values: Any) -> bool:
     """Clear the lease of ``job`` and set ``values`` on it, if it is still running under our
@@ -390,13 +295,8 @@ def complete_job(
         False, with nothing written, if the lease was lost (another worker took the job over or
         the mesh was deleted).
     """
-    prepared = {}
-    for kind, vec in vectors.items():
-        v = np.ascontiguousarray(np.asarray(vec, dtype="<f4").ravel())
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"descriptor {kind!r} of mesh {job.mesh_id} has non-finite values")
-        prepared[kind] = v
-    spectrum_text = json.dumps(spectrum, separators=(",", ":"), allow_nan=False)
+    prepared = prepare_vectors(vectors, f"mesh {job.mesh_id}")
+    text = spectrum_text(spectrum)
 
     def tx() -> bool:
         now = utcnow()
@@ -405,11 +305,9 @@ def complete_job(
                 s, job, now, status=DONE, error_code=None, error_message=None, finished_at=now
             ):
                 return False
-            collection = s.execute(
-                select(Mesh.collection).where(Mesh.id == job.mesh_id)
-            ).scalar_one()
-            write_results(s, job.mesh_id, job.config_hash, collection, prepared, spectrum_text, now)
-            _set_mesh_status(s, job.mesh_id, DONE, now)
+            collection = mesh_collection(s, job.mesh_id)
+            write_results(s, job.mesh_id, job.config_hash, collection, prepared, text, now)
+            set_mesh_status(s, job.mesh_id, DONE, now)
             return True
 
     return retry_conflicts(tx)
@@ -458,7 +356,7 @@ def fail_attempt(
                     finished_at=now if status == FAILED else None,
                 )
             )
-            _set_mesh_status(s, job.mesh_id, status, now)
+            set_mesh_status(s, job.mesh_id, status, now)
             return status
 
     return retry_conflicts(tx)
@@ -472,35 +370,7 @@ def release_job(engine: Engine, job: ClaimedJob) -> bool:
         with write_session(engine) as s:
             if not _end_lease(s, job, now, status=QUEUED, attempts=Job.attempts - 1):
                 return False
-            _set_mesh_status(s, job.mesh_id, QUEUED, now)
+            set_mesh_status(s, job.mesh_id, QUEUED, now)
             return True
 
     return retry_conflicts(tx)
-
-
-def enqueue(s: Session, mesh_id: str, config_hash: str) -> str:
-    """Add a queued job for ``mesh_id`` inside a write transaction; returns its id."""
-    now = utcnow()
-    job_id = new_id()
-    s.add(
-        Job(
-            id=job_id,
-            mesh_id=mesh_id,
-            config_hash=config_hash,
-            status=QUEUED,
-            attempts=0,
-            created_at=now,
-            updated_at=now,
-        )
-    )
-    return job_id
-
-
-def count_by_status(engine: Engine, mesh_ids: Iterable[str] | None = None) -> dict[str, int]:
-    """Number of jobs per status (all four keys present)."""
-    q = select(Job.status, func.count()).group_by(Job.status)
-    if mesh_ids is not None:
-        q = q.where(Job.mesh_id.in_(list(mesh_ids)))
-    with read_session(engine) as s:
-        counts = {str(k): int(v) for k, v in s.execute(q).all()}
-    return {st: counts.get(st, 0) for st in (QUEUED, RUNNING, DONE, FAILED)}

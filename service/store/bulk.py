@@ -13,9 +13,9 @@ from collections.abc import Sequence
 import numpy as np
 from sqlalchemy import Engine, insert
 
-from service.jobs.queue import bump_collection, new_id
 from service.store.db import write_session
 from service.store.models import DONE, Blob, DescriptorRow, Mesh, utcnow
+from service.store.rows import bump_collection, new_id
 
 #: Rows per ``executemany`` batch.
 BATCH = 5000
@@ -32,8 +32,9 @@ def bulk_add_descriptors(
 ) -> list[str]:
     """Store ``vectors`` (n, dim) as ``n`` finished meshes of ``collection``; returns their ids.
 
-    Each mesh gets a tiny distinct blob (its name), no spectrum and no job. ``config_hash`` must
-    already be recorded (``Storage`` does that on construction).
+    Each mesh gets a tiny distinct blob (its name), no spectrum and no job; the collection's mesh
+    counter grows by ``n`` in the same transaction. ``config_hash`` must already be recorded
+    (``Storage`` does that on construction).
     """
     vecs = np.ascontiguousarray(vectors, dtype="<f4")
     n, dim = vecs.shape
@@ -42,7 +43,7 @@ def bulk_add_descriptors(
     ids = [new_id() for _ in range(n)]
     now = utcnow()
     with write_session(engine) as s:
-        seq = bump_collection(s, collection)
+        seq = bump_collection(s, collection, added_meshes=n)
         for start in range(0, n, BATCH):
             stop = min(start + BATCH, n)
             blobs, meshes, rows = [], [], []

@@ -11,13 +11,20 @@ Any SQLAlchemy URL works. For SQLite the engine is tuned for several processes s
   (SQLite cannot upgrade a stale snapshot, and ``busy_timeout`` does not help there); taking the
   lock first makes concurrent writers queue instead.
 
-The schema is only ever changed by the Alembic migrations shipped in ``service/alembic/``; see
-:func:`upgrade_database`.
+The schema is only ever changed by the Alembic migrations shipped in ``service/store/alembic/``,
+and only at start-up (:func:`upgrade_database`, run by ``phasedna migrate``, ``serve``, ``index`` and
+``worker``); every other open checks the revision (:func:`check_schema`) and refuses a database
+behind the code with :class:`SchemaError`.
+
+A read-only engine (``make_engine(url, read_only=True)``) writes nothing: SQLite opens the file
+with ``mode=ro`` (``immutable=1`` when even the WAL index cannot be opened, e.g. a read-only
+folder), PostgreSQL runs every transaction ``READ ONLY``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -47,7 +54,28 @@ def _sqlite_is_memory(url: URL) -> bool:
     return db in ("", ":memory:") or "mode=memory" in str(url)
 
 
-def make_engine(url: str | URL, **kwargs: Any) -> Engine:
+def _sqlite_read_only_url(u: URL) -> URL:
+    """The ``file:`` URI form of a file SQLite URL, opened read-only.
+
+    ``mode=ro`` when the database can be read that way (WAL readers need its ``-shm`` index);
+    else ``immutable=1``, for a file in a folder nobody can write, where no writer can exist.
+    """
+    path = Path(u.database or "").expanduser().resolve()
+    if not path.exists():
+        raise FileNotFoundError(f"no database at {path}")
+    mode = "ro"
+    try:
+        probe = sqlite3.connect(f"{path.as_uri()}?mode=ro", uri=True)
+        try:
+            probe.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+        finally:
+            probe.close()
+    except sqlite3.OperationalError:
+        mode = "ro&immutable=1"
+    return u.set(database=f"{path.as_uri()}?mode={mode}", query={"uri": "true"})
+
+
+def make_engine(url: str | URL, *, read_only: bool = False, **kwargs: Any) -> Engine:
     """Create an engine for ``url`` (any SQLAlchemy URL).
 
     For a file SQLite URL the parent folder is created if missing. An in-memory SQLite database
@@ -56,12 +84,20 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
     Parameters
     ----------
     url : str or sqlalchemy URL
+    read_only : bool
+        Open the database for reading only (see the module docstring); the file or database
+        must exist.
     **kwargs
         Passed to :func:`sqlalchemy.create_engine`.
     """
     u = make_url(url)
     if u.get_backend_name() != "sqlite":
         kwargs.setdefault("pool_pre_ping", True)
+        if read_only and u.get_backend_name() == "postgresql":
+            connect_args = dict(kwargs.pop("connect_args", {}))
+            options = connect_args.get("options", "")
+            connect_args["options"] = f"{options} -c default_transaction_read_only=on".strip()
+            kwargs["connect_args"] = connect_args
         return create_engine(u, **kwargs)
 
     connect_args = dict(kwargs.pop("connect_args", {}))
@@ -70,6 +106,8 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
     memory = _sqlite_is_memory(u)
     if memory:
         kwargs.setdefault("poolclass", StaticPool)
+    elif read_only:
+        u = _sqlite_read_only_url(u)
     else:
         Path(u.database or "").expanduser().resolve().parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(u, connect_args=connect_args, **kwargs)
@@ -81,7 +119,9 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
         cur = dbapi_conn.cursor()
         try:
             cur.execute(f"PRAGMA busy_timeout = {SQLITE_BUSY_TIMEOUT_MS}")
-            if not memory:
+            if read_only:
+                cur.execute("PRAGMA query_only = ON")
+            elif not memory:
                 cur.execute("PRAGMA journal_mode = WAL")
                 cur.execute("PRAGMA synchronous = NORMAL")
             cur.execute("PRAGMA foreign_keys = ON")
@@ -167,3 +207,44 @@ def current_revision(engine: Engine) -> str | None:
 
     with engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
+
+
+def head_revision() -> str:
+    """The newest migration shipped with the code."""
+    from alembic.script import ScriptDirectory
+
+    head = ScriptDirectory.from_config(alembic_config()).get_current_head()
+    if head is None:
+        raise RuntimeError(f"no migrations under {ALEMBIC_DIR}")
+    return str(head)
+
+
+class SchemaError(RuntimeError):
+    """The database's schema is not the one this code reads and writes (``phasedna migrate``
+    brings it up to date)."""
+
+    def __init__(self, message: str, current: str | None, head: str) -> None:
+        super().__init__(message)
+        self.current = current
+        self.head = head
+
+
+def check_schema(engine: Engine) -> None:
+    """Raise :class:`SchemaError` unless the database is at the newest migration.
+
+    Reads the revision only: never migrates.
+    """
+    current, head = current_revision(engine), head_revision()
+    if current == head:
+        return
+    url = engine.url.render_as_string(hide_password=True)
+    if current is None:
+        state = "has no phasedna schema (empty, or not a phasedna database)"
+    else:
+        state = f"is at schema revision {current}, this code needs {head}"
+    raise SchemaError(
+        f"the database {url} {state}; run `phasedna migrate --db URL` first "
+        "(serve, index and worker also migrate at start-up)",
+        current,
+        head,
+    )

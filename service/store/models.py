@@ -8,7 +8,8 @@ descriptor_configs  every ``DescriptorConfig`` that produced stored data, keyed 
 descriptors         one float32 vector per (mesh, kind, config hash)
 spectra             the spectrum JSON per (mesh, config hash)
 jobs                the work queue: one computation of one mesh under one config
-collection_state    per collection change counters, read by the nearest-neighbour cache
+collection_state    per collection change counters (read by the nearest-neighbour cache) and
+                    mesh count
 
 The schema is created and changed only by the migrations in ``service/alembic/versions``; a test
 checks that these models and the migrations agree.
@@ -37,6 +38,8 @@ from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
+from service import limits
+
 NAMING_CONVENTION = {
     "ix": "ix_%(table_name)s_%(column_0_N_name)s",
     "uq": "uq_%(table_name)s_%(column_0_N_name)s",
@@ -50,10 +53,10 @@ QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
 STATUSES = (QUEUED, RUNNING, DONE, FAILED)
 _STATUS_SQL = "status IN ('queued', 'running', 'done', 'failed')"
 
-ID_LEN = 32  # uuid4 hex
-SHA_LEN = 64  # sha256 hex
-NAME_LEN = 255
-COLLECTION_LEN = 100
+ID_LEN = limits.ID_LEN  # uuid4 hex
+SHA_LEN = limits.SHA_LEN  # sha256 hex
+NAME_LEN = limits.NAME_MAX_LEN
+COLLECTION_LEN = limits.COLLECTION_MAX_LEN
 
 
 def utcnow() -> datetime:
@@ -113,7 +116,8 @@ class CollectionState(Base):
 
     ``seq`` grows by one with every descriptor write (the written rows carry the new value), and
     ``generation`` with every delete, so a cache can fetch only rows newer than what it holds,
-    or rebuild after deletes.
+    or rebuild after deletes. ``n_meshes`` is the number of meshes of the collection, kept in the
+    same transaction as every insert and delete (the total of an unfiltered listing).
     """
 
     __tablename__ = "collection_state"
@@ -121,6 +125,7 @@ class CollectionState(Base):
     collection: Mapped[str] = mapped_column(String(COLLECTION_LEN), primary_key=True)
     seq: Mapped[int] = mapped_column(BigInteger, default=0)
     generation: Mapped[int] = mapped_column(BigInteger, default=0)
+    n_meshes: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 

@@ -1,13 +1,16 @@
 """Storage: meshes, descriptors, spectra, jobs and nearest neighbours behind one object.
 
 >>> from service.settings import Settings
->>> st = Storage(Settings(database_url="sqlite://", workers=0))
+>>> st = Storage(Settings(database_url="sqlite://", workers=0), migrate=True)
 >>> st.list_meshes()
 ([], 0)
 
-:class:`Storage` opens (and migrates) the database named by the settings. Each public method is one
-short transaction, so a ``Storage`` can be shared by the threads of one process; every process
-(API server, each worker) makes its own.
+:class:`Storage` opens the database named by the settings and checks that its schema is current;
+only ``migrate=True`` (the start-up of ``phasedna migrate``, ``serve``, ``index`` and ``worker``)
+runs the migrations, and ``read_only=True`` (``phasedna query``) opens it for reading only. Each
+public method is one short transaction, so a ``Storage`` can be shared by the threads of one
+process; every process (API server, each worker) makes its own. The rows themselves are written
+by :mod:`service.store.rows`.
 
 Errors the API maps to responses are :class:`StorageError` with a stable ``code`` and an HTTP
 ``status``: ``not_found`` (404), ``not_ready`` (409: descriptors not computed yet or the job
@@ -18,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -27,26 +29,29 @@ import numpy as np
 from sqlalchemy import delete, exists, func, select, update
 
 from service.ingest.topology import TOPOLOGY_KEYS, topology_dict
-from service.jobs import compute
-from service.jobs.queue import (
-    bump_collection,
-    count_by_status,
-    enqueue,
-    ensure_collection,
-    ensure_config,
-    new_id,
-    retry_conflicts,
-    write_results,
+from service.limits import (
+    COLLECTION_RULE,
+    MAX_NEIGHBORS,
+    MAX_PAGE,
+    NAME_MAX_LEN,
+    is_valid_collection,
+    is_valid_id,
 )
 from service.retrieval.neighbors import Neighbor, make_neighbor_index
 from service.settings import Settings
-from service.store.db import make_engine, read_session, upgrade_database, write_session
+from service.store.db import (
+    SchemaError,
+    check_schema,
+    make_engine,
+    read_session,
+    upgrade_database,
+    write_session,
+)
 from service.store.models import (
-    COLLECTION_LEN,
     DONE,
     FAILED,
-    NAME_LEN,
     QUEUED,
+    RUNNING,
     Blob,
     DescriptorRow,
     Job,
@@ -54,21 +59,35 @@ from service.store.models import (
     SpectrumRow,
     utcnow,
 )
+from service.store.rows import (
+    bump_collection,
+    count_by_status,
+    count_meshes,
+    enqueue,
+    ensure_config,
+    insert_mesh,
+    new_id,
+    prepare_vectors,
+    retry_conflicts,
+    spectrum_text,
+    write_results,
+)
+from solver import DescriptorConfig
 
 __all__ = [
     "JobRecord",
     "MeshRecord",
     "Neighbor",
+    "SchemaError",
     "Storage",
     "StorageError",
     "TOPOLOGY_KEYS",
 ]
 
-_ID_RE = re.compile(r"^[0-9a-f]{32}$")
-_COLLECTION_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 FORMATS = ("obj", "ply", "stl", "off", "medit", "gmsh", "vtk")
-MAX_K = 1000
-MAX_LIST = 1000
+#: Kept names of :data:`service.limits.MAX_NEIGHBORS` and :data:`service.limits.MAX_PAGE`.
+MAX_K = MAX_NEIGHBORS
+MAX_LIST = MAX_PAGE
 
 
 class StorageError(Exception):
@@ -127,11 +146,6 @@ class JobRecord:
 
 def _iso(t: datetime) -> str:
     return t.isoformat()
-
-
-def is_valid_id(value: Any) -> bool:
-    """True for a uuid4-hex string as used for mesh and job ids."""
-    return isinstance(value, str) and bool(_ID_RE.match(value))
 
 
 def _latest_job_id() -> Any:
@@ -195,19 +209,12 @@ def _check_text(field: str, value: Any, limit: int, optional: bool = False) -> s
 
 
 def check_collection(collection: Any) -> str:
-    """Validate a collection name: 1-100 characters of letters, digits, ``.``, ``_``, ``-``."""
-    if (
-        not isinstance(collection, str)
-        or len(collection) > COLLECTION_LEN
-        or not _COLLECTION_RE.match(collection)
-    ):
+    """Validate a collection name (:data:`service.limits.COLLECTION_RULE`)."""
+    if not is_valid_collection(collection):
         raise StorageError(
-            "invalid_request",
-            f"collection {collection!r} is not valid: use 1-{COLLECTION_LEN} letters, digits, "
-            "'.', '_' or '-', starting with a letter or digit",
-            422,
+            "invalid_request", f"collection {collection!r} is not valid: use {COLLECTION_RULE}", 422
         )
-    return collection
+    return str(collection)
 
 
 def _check_topology(topology: Any) -> dict[str, Any]:
@@ -239,46 +246,11 @@ def _check_mesh_input(
     data = bytes(data)
     if fmt not in FORMATS:
         raise StorageError("invalid_request", f"format {fmt!r} is not one of {FORMATS}", 422)
-    name = _check_text("name", name, NAME_LEN)
-    label = _check_text("label", label, NAME_LEN, optional=True)
+    name = _check_text("name", name, NAME_MAX_LEN)
+    label = _check_text("label", label, NAME_MAX_LEN, optional=True)
     collection = check_collection(collection)
     topo = _check_topology(topology)
     return data, name, label, collection, topo  # type: ignore[return-value]
-
-
-def _new_mesh(
-    s: Any,
-    data: bytes,
-    sha: str,
-    fmt: str,
-    name: str,
-    label: str | None,
-    collection: str,
-    topo: dict[str, Any],
-    status: str,
-    now: datetime,
-) -> Mesh:
-    """Insert a mesh row (and its blob if new, and its collection if new) inside a write
-    transaction ``s``; the row is flushed so its id is usable."""
-    if s.get(Blob, sha) is None:
-        s.add(Blob(sha256=sha, size_bytes=len(data), data=data, created_at=now))
-    ensure_collection(s, collection)
-    mesh = Mesh(
-        id=new_id(),
-        name=name,
-        label=label,
-        collection=collection,
-        sha256=sha,
-        format=fmt,
-        size_bytes=len(data),
-        status=status,
-        created_at=now,
-        updated_at=now,
-        **topo,
-    )
-    s.add(mesh)
-    s.flush()
-    return mesh
 
 
 class Storage:
@@ -289,19 +261,39 @@ class Storage:
     settings : Settings
         ``database_url`` selects the database; ``descriptor_config`` the configuration whose
         descriptors are served (default: ``DescriptorConfig()``); ``max_attempts`` bounds retries.
-
-    The schema is brought to the newest migration on construction.
+    migrate : bool
+        Bring the schema to the newest migration first (start-up only). Without it a database
+        behind the code is refused with :class:`SchemaError`, naming ``phasedna migrate``.
+    read_only : bool
+        Open the database for reading only (no migration, no configuration row written); every
+        write method then fails in the database.
     """
 
-    def __init__(self, settings: Settings) -> None:
+    def __init__(
+        self, settings: Settings, *, migrate: bool = False, read_only: bool = False
+    ) -> None:
+        if migrate and read_only:
+            raise ValueError("a read-only Storage cannot migrate the database")
         self.settings = settings
-        self.engine = make_engine(settings.database_url)
-        upgrade_database(self.engine)
-        self.config = compute.load_config(settings.descriptor_config)
-        self.config_hash: str = self.config.config_hash
-        ensure_config(
-            self.engine, self.config_hash, str(self.config.version), self.config.to_json()
+        self.read_only = read_only
+        self.engine = make_engine(settings.database_url, read_only=read_only)
+        try:
+            if migrate:
+                upgrade_database(self.engine)
+            check_schema(self.engine)
+        except BaseException:
+            self.engine.dispose()
+            raise
+        self.config = (
+            DescriptorConfig()
+            if settings.descriptor_config is None
+            else DescriptorConfig.from_json(settings.descriptor_config)
         )
+        self.config_hash: str = self.config.config_hash
+        if not read_only:
+            ensure_config(
+                self.engine, self.config_hash, str(self.config.version), self.config.to_json()
+            )
         self.index = make_neighbor_index(self.engine, self.config_hash, settings.neighbor_backend)
 
     def close(self) -> None:
@@ -362,7 +354,7 @@ class Storage:
                 if found is not None:
                     mesh, job_id = found
                     return _mesh_record(mesh, job_id), job_id, False
-                mesh = _new_mesh(s, data, sha, fmt, name, label, collection, topo, QUEUED, now)
+                mesh = insert_mesh(s, data, sha, fmt, name, label, collection, topo, QUEUED, now)
                 job_id = enqueue(s, mesh.id, self.config_hash)
                 return _mesh_record(mesh, job_id), job_id, True
 
@@ -393,7 +385,10 @@ class Storage:
         offset: int = 0,
         limit: int = 50,
     ) -> tuple[list[MeshRecord], int]:
-        """A page of meshes (oldest first) and the total count matching the filters."""
+        """A page of meshes (oldest first) and the total count matching the filters.
+
+        Without a label filter the total is read from the collections' mesh counters.
+        """
         if not isinstance(offset, int) or offset < 0:
             raise StorageError("invalid_request", f"offset {offset!r} must be >= 0", 422)
         if not isinstance(limit, int) or not 1 <= limit <= MAX_LIST:
@@ -406,9 +401,12 @@ class Storage:
         if label is not None:
             conds.append(Mesh.label == label)
         with read_session(self.engine) as s:
-            total = int(
-                s.execute(select(func.count()).select_from(Mesh).where(*conds)).scalar_one()
-            )
+            if label is None:
+                total = count_meshes(s, collection)
+            else:
+                total = int(
+                    s.execute(select(func.count()).select_from(Mesh).where(*conds)).scalar_one()
+                )
             rows = s.execute(
                 select(Mesh, _latest_job_id())
                 .where(*conds)
@@ -437,7 +435,7 @@ class Storage:
                 s.execute(
                     delete(Blob).where(Blob.sha256 == sha, ~exists().where(Mesh.sha256 == sha))
                 )
-                bump_collection(s, collection, deleted=True)
+                bump_collection(s, collection, deleted=True, added_meshes=-1)
                 return True
 
         return retry_conflicts(tx)
@@ -653,8 +651,6 @@ class Storage:
         (MeshRecord, created)
             ``created`` is False when the mesh row already existed.
         """
-        from service.store.models import RUNNING
-
         data, name, label, collection, topo = _check_mesh_input(
             data, fmt, name, label, collection, topology
         )
@@ -663,17 +659,11 @@ class Storage:
             raise StorageError(
                 "invalid_request", f"vectors lack the kinds {missing} of the configuration", 422
             )
-        prepared: dict[str, np.ndarray] = {}
-        for kind, vec in vectors.items():
-            v = np.ascontiguousarray(np.asarray(vec, dtype="<f4").ravel())
-            if v.size == 0 or not np.all(np.isfinite(v)):
-                raise StorageError(
-                    "invalid_request",
-                    f"descriptor {kind!r} of {name!r} is empty or not finite",
-                    422,
-                )
-            prepared[str(kind)] = v
-        spectrum_text = json.dumps(spectrum, separators=(",", ":"), allow_nan=False)
+        try:
+            prepared = prepare_vectors(vectors, repr(name))
+        except ValueError as exc:
+            raise StorageError("invalid_request", str(exc), 422) from exc
+        text = spectrum_text(spectrum)
         sha = hashlib.sha256(data).hexdigest()
 
         def tx() -> tuple[MeshRecord, bool]:
@@ -684,7 +674,7 @@ class Storage:
                 ).scalar_one_or_none()
                 created = mesh is None
                 if mesh is None:
-                    mesh = _new_mesh(s, data, sha, fmt, name, label, collection, topo, DONE, now)
+                    mesh = insert_mesh(s, data, sha, fmt, name, label, collection, topo, DONE, now)
                 mesh_id = mesh.id
                 s.execute(
                     update(Job)
@@ -716,9 +706,7 @@ class Storage:
                         finished_at=now,
                     )
                 )
-                write_results(
-                    s, mesh_id, self.config_hash, collection, prepared, spectrum_text, now
-                )
+                write_results(s, mesh_id, self.config_hash, collection, prepared, text, now)
                 if running is None:
                     mesh.status = DONE
                     mesh.updated_at = now

@@ -48,7 +48,7 @@ def test_every_accepted_mesh_of_the_folder_is_described(indexed) -> None:
 
 def test_stored_descriptors_are_finite_and_certified(indexed) -> None:
     settings, summary, _ = indexed
-    with Storage(settings) as st:
+    with Storage(settings, migrate=True) as st:
         records, offset = [], 0
         while True:
             page, count = st.list_meshes(collection="data", offset=offset, limit=100)

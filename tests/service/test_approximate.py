@@ -34,7 +34,7 @@ def clustered(rng: np.random.Generator, n: int, dim: int = 16,
 
 @pytest.fixture(params=["hnswlib", "faiss"])
 def st(request: pytest.FixtureRequest) -> Storage:
-    s = Storage(Settings(database_url="sqlite://"))  # in memory: thousands of writes stay quick
+    s = Storage(Settings(database_url="sqlite://"), migrate=True)  # in memory: thousands of writes stay quick
     # every collection through the graph, however small
     s.index = ApproximateIndex(s.engine, s.config_hash, library=request.param,
                                params=HnswParams(m=8, ef_construction=64, ef_search=32),
@@ -119,7 +119,7 @@ def test_deleted_meshes_never_come_back(st: Storage) -> None:
 
 def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> None:
     with Storage(Settings(database_url=f"sqlite:///{tmp_path / 's.db'}",
-                          neighbor_backend="hnswlib")) as s:
+                          neighbor_backend="hnswlib"), migrate=True) as s:
         assert isinstance(s.index, ApproximateIndex) and s.index.exact_below > 100
         rng = np.random.default_rng(2)
         vectors = clustered(rng, 60)

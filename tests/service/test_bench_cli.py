@@ -63,7 +63,7 @@ def _store(st: Storage, name: str, label: str | None, x: float, collection: str)
 @pytest.fixture
 def db(tmp_path: Path) -> Path:
     path = tmp_path / "bench.db"
-    st = Storage(_settings(path))
+    st = Storage(_settings(path), migrate=True)
     for name, x in {**A, **B}.items():
         _store(st, name, name[0], x, "lab")
     _store(st, "stray", None, 3.0, "lab")  # unlabelled: left out
@@ -138,7 +138,7 @@ def test_bench_refuses_a_missing_database(tmp_path, capsys, monkeypatch) -> None
 
 
 def test_python_api_matches_the_metrics_module(db) -> None:
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         data = load_collection(st, "lab")
         assert data.n_meshes == 6 and data.n_unlabelled == 1 and data.n_incomplete == 0

@@ -108,7 +108,7 @@ def test_describe_missing_file(tmp_path, capsys):
 def test_query_reads_neighbours_from_the_database(tmp_path):
     settings = make_settings(tmp_path)
     tv, tf = shapes.torus(R=1.0, r=0.4, nu=16, nv=8)  # small: the CLI computes in-process
-    storage = Storage(settings)
+    storage = Storage(settings, migrate=True)
     ids = {}
     for name, data in {"torus": obj_bytes(tv, tf), "sphere": sphere_obj(1)}.items():
         loaded = parse_mesh(data)
@@ -197,7 +197,7 @@ def test_serve_environment_and_options(tmp_path, monkeypatch):
 
 def _queue_two(tmp_path: Path) -> tuple[str, list[str]]:
     settings = make_settings(tmp_path)
-    with Storage(settings) as st:
+    with Storage(settings, migrate=True) as st:
         ids = []
         for i, data in enumerate((torus_obj(), sphere_obj(1))):
             loaded = parse_mesh(data)
@@ -207,7 +207,7 @@ def _queue_two(tmp_path: Path) -> tuple[str, list[str]]:
 
 
 def _statuses(db: str, ids: list[str]) -> list[str]:
-    with Storage(make_settings(Path("."), database_url=db)) as st:
+    with Storage(make_settings(Path("."), database_url=db), migrate=True) as st:
         return [st.get_mesh(i).status for i in ids]  # type: ignore[union-attr]
 
 

@@ -95,7 +95,7 @@ def _count(storage: Storage, model: type, *where: object) -> int:
 
 def _vectors(db: Path, collection: str) -> dict[str, dict[str, np.ndarray]]:
     """sha256 -> kind -> vector of every stored descriptor of the collection."""
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         with read_session(st.engine) as s:
             rows = s.execute(
@@ -195,7 +195,7 @@ def test_local_pool_stores_every_descriptor_once(indexed) -> None:
     db, summary, names = indexed
     assert summary.ok and not summary.failed and not summary.skipped
     assert sorted(summary.indexed) == sorted(names)
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         n = len(names)
         assert _count(st, Mesh, Mesh.collection == "shapes") == n
@@ -228,7 +228,7 @@ def test_rerun_indexes_nothing_and_rewrites_nothing(indexed, collection_dir) -> 
     db, _summary, names = indexed
     folder, _ = collection_dir
     before = _vectors(db, "shapes")
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     with read_session(st.engine) as s:
         rows_before = sorted(s.execute(select(DescriptorRow.id, DescriptorRow.seq)).all())
     again = index_collection(folder, _settings(db), collection="shapes", workers=2)
@@ -315,7 +315,7 @@ def test_interrupted_runs_resume_without_loss_or_duplicates(collection_dir, inde
     stdout, stderr = final.communicate(timeout=300)
     assert final.returncode == 0, stderr
     assert f"indexed {total - second}, skipped {second} (already indexed), failed 0" in stdout
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         assert _count(st, Mesh) == total
         assert _count(st, DescriptorRow) == total * len(KINDS)
@@ -361,7 +361,7 @@ def test_broken_and_non_manifold_files_are_reported_and_the_rest_indexed(tmp_pat
     assert "indexed 2, skipped 0 (already indexed), failed 2 of 4 files" in out
     assert "bad/truncated.off: invalid_mesh: " in out
     assert "bad/fin.obj: non_manifold: edge (0, 1) is shared by 3 faces" in out
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         meshes, total = st.list_meshes(collection="mixed")
         assert total == 2 and {m.name for m in meshes} == {"good/torus.obj", "good/cylinder.ply"}
@@ -380,7 +380,7 @@ def test_decimation_keeps_topology_or_is_refused(tmp_path) -> None:
     assert summary.ok and summary.indexed == ["torus.ply"]
     before, after = summary.decimated["torus.ply"]
     assert before == 1280 and after <= 400
-    st = Storage(_settings(db))
+    st = Storage(_settings(db), migrate=True)
     try:
         (mesh,), _ = st.list_meshes(collection="big")
         assert mesh.topology["n_faces"] == after and mesh.topology["genus"] == 1
@@ -458,7 +458,7 @@ def test_dask_cluster_gives_the_same_descriptors_as_the_local_pool(indexed, coll
 def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> None:
     from service.store.storage import StorageError
 
-    st = Storage(_settings(tmp_path / "s.db"))
+    st = Storage(_settings(tmp_path / "s.db"), migrate=True)
     try:
         v, f = shapes.cylinder(nu=8, h=1.0)
         data = mesh_to_bytes(v, f, "obj")

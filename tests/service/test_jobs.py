@@ -23,7 +23,7 @@ from .records import TOPO
 
 @pytest.fixture
 def st(db_url: str) -> Storage:
-    s = Storage(Settings(database_url=db_url, max_attempts=3))
+    s = Storage(Settings(database_url=db_url, max_attempts=3), migrate=True)
     yield s
     s.close()
 

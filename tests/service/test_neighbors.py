@@ -54,7 +54,7 @@ def brute_force(
 
 @pytest.fixture
 def st(tmp_path: Path) -> Storage:
-    s = Storage(_settings(tmp_path / "nn.db"))
+    s = Storage(_settings(tmp_path / "nn.db"), migrate=True)
     yield s
     s.close()
 
@@ -138,7 +138,7 @@ def test_correct_after_delete(st: Storage) -> None:
 def _writer(db: str, vectors: dict[str, list[float]], update_id: str, update: list[float]) -> None:
     from service.store.db import write_session
 
-    with Storage(Settings(database_url=f"sqlite:///{db}")) as other:
+    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as other:
         with write_session(other.engine) as s:  # recompute an existing mesh ...
             jobs.enqueue(s, update_id, other.config_hash)
         job = jobs.claim_next(other.engine, "other", 60.0, 3)

@@ -42,7 +42,7 @@ TABLES = {
 
 @pytest.fixture
 def st(db_url: str) -> Storage:
-    s = Storage(Settings(database_url=db_url))
+    s = Storage(Settings(database_url=db_url), migrate=True)
     yield s
     s.close()
 
@@ -152,7 +152,7 @@ def test_downgrade_to_base_and_back(db_url: str) -> None:
 
 
 def test_sqlite_pragmas(tmp_path: Path) -> None:
-    st = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'pragmas.db'}"))
+    st = Storage(Settings(database_url=f"sqlite:///{tmp_path / 'pragmas.db'}"), migrate=True)
     with st.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
@@ -161,7 +161,7 @@ def test_sqlite_pragmas(tmp_path: Path) -> None:
 
 
 def test_in_memory_database_works_for_one_process() -> None:
-    with Storage(Settings(database_url="sqlite://")) as mem:
+    with Storage(Settings(database_url="sqlite://"), migrate=True) as mem:
         rec, _, created = mem.add_mesh(b"x", "obj", name="x", topology=TOPO)
         assert created and mem.get_mesh(rec.id) == rec
 
@@ -211,7 +211,7 @@ def _race(fn: object, n: int) -> list[object]:
 
 def test_duplicate_uploads_racing_store_one_record_and_one_job(db_url: str) -> None:
     # separate Storage objects (own engines and connections), as separate API processes have
-    stores = [Storage(Settings(database_url=db_url)) for _ in range(8)]
+    stores = [Storage(Settings(database_url=db_url), migrate=True) for _ in range(8)]
     try:
         same = _race(lambda i: stores[i].add_mesh(b"v 1 2 3\n", "obj", name=f"n{i}",
                                                   collection="race", topology=TOPO), 8)
@@ -340,9 +340,9 @@ def test_requeue_missing(st: Storage) -> None:
 
 def test_records_survive_reopening(db_url: str) -> None:
     url = db_url
-    with Storage(Settings(database_url=url)) as first:
+    with Storage(Settings(database_url=url), migrate=True) as first:
         rec, job_id, _ = first.add_mesh(b"keep", "ply", name="k", topology=TOPO)
-    with Storage(Settings(database_url=url)) as second:
+    with Storage(Settings(database_url=url), migrate=True) as second:
         assert second.get_mesh(rec.id) == rec
         assert second.get_job(job_id).status == "queued"  # type: ignore[union-attr]
         assert second.get_mesh_bytes(rec.id) == b"keep"
@@ -394,7 +394,7 @@ def test_listing_pages_are_read_in_index_order(tmp_path: Path, collection: str |
     # the page query of list_meshes, as SQLite plans it: no sort of the whole table
     from sqlalchemy import event
 
-    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 'plan.db'}")) as st:
+    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 'plan.db'}"), migrate=True) as st:
         st.add_mesh(b"x", "obj", name="x", collection="c1", topology=TOPO)
         seen: list[tuple[str, object]] = []
 

@@ -94,7 +94,7 @@ def finished(st: Storage, ids: list[str]) -> Callable[[], bool]:
 
 def test_worker_stores_exactly_what_the_solver_computes(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db")
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         ids = [add_torus(st, 0), add_torus(st, 1)]
         assert run_worker(s, once=True) == 2
         data, mesh = torus_obj(1)
@@ -118,7 +118,7 @@ def test_worker_stores_exactly_what_the_solver_computes(tmp_path: Path) -> None:
 
 def test_deterministic_failures_fail_at_once_and_crashes_are_retried(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db", max_attempts=3)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         always = add_torus(st, 0, ("raise=solver exploded",))  # a solver failure: not retried
         crashing = add_torus(st, 1, ("exit=3",))  # a crash of the computing process: retried
         bad, _, _ = st.add_mesh(
@@ -138,7 +138,7 @@ def test_deterministic_failures_fail_at_once_and_crashes_are_retried(tmp_path: P
 
 def test_timeout_stops_the_computation(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db", job_timeout_seconds=1.0)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         slow = add_torus(st, 0, ("sleep=60",))
         t0 = time.monotonic()
         assert run_worker(s, once=True) == 3
@@ -150,7 +150,7 @@ def test_timeout_stops_the_computation(tmp_path: Path) -> None:
 
 def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db", max_attempts=2)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         segv = add_torus(st, 0, ("segv",))
         dies = add_torus(st, 1, ("exit=3",))
         oom = add_torus(st, 2, ("memory",))
@@ -177,7 +177,7 @@ def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
 
 def test_killed_worker_job_is_finished_by_another_after_lease_expiry(db_url: str) -> None:
     s = settings_for(db_url, lease_seconds=1.0)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         mesh_id = add_torus(st, 0, ("sleep=3",))
         ctx = mp.get_context("spawn")
         a = ctx.Process(target=run_worker, args=(s,))
@@ -213,7 +213,7 @@ def test_killed_worker_job_is_finished_by_another_after_lease_expiry(db_url: str
 
 def test_pool_restarts_a_dead_worker_and_resumes_queued_work(db_url: str) -> None:
     s = settings_for(db_url)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         queued = [add_torus(st, i) for i in range(2)]  # accepted before any worker runs
     pool = start_workers(s, 1)
     try:
@@ -221,7 +221,7 @@ def test_pool_restarts_a_dead_worker_and_resumes_queued_work(db_url: str) -> Non
         os.kill(pid, signal.SIGKILL)
         wait_for(lambda: pool.restarts == 1 and pool.alive() == 1, 30, "the pool to restart")
         assert pool.pids != [pid]
-        with Storage(s) as st:
+        with Storage(s, migrate=True) as st:
             wait_for(finished(st, queued), 90, "queued jobs after the restart")
             assert all(st.get_mesh(i).status == "done" for i in queued)  # type: ignore[union-attr]
     finally:
@@ -230,7 +230,7 @@ def test_pool_restarts_a_dead_worker_and_resumes_queued_work(db_url: str) -> Non
 
 def test_stopping_the_pool_gives_the_running_job_back(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db")
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         mesh_id = add_torus(st, 0, ("sleep=60",))
         pool = start_workers(s, 1)
         try:
@@ -246,7 +246,7 @@ def test_stopping_the_pool_gives_the_running_job_back(tmp_path: Path) -> None:
 
 def test_deleting_a_mesh_abandons_its_running_job(tmp_path: Path) -> None:
     s = settings_for(tmp_path / "w.db", lease_seconds=1.0)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         doomed = add_torus(st, 0, ("sleep=60",))
         stop = threading.Event()
         worker = threading.Thread(target=run_worker, args=(s, stop))
@@ -284,7 +284,7 @@ def test_computing_process_has_single_threaded_blas(tmp_path: Path) -> None:
 
 
 def _add_from_threads(db: str, indices: list[int], barrier, out) -> None:
-    with Storage(settings_for(Path(db))) as st:
+    with Storage(settings_for(Path(db)), migrate=True) as st:
         local = threading.Barrier(len(indices))
         results: list[object] = []
 
@@ -330,7 +330,7 @@ def test_twenty_concurrent_uploads_then_two_workers_finish_all(tmp_path: Path) -
     ids = [r[0] for r in results]  # type: ignore[index]
     assert len(set(ids)) == 20
     s = settings_for(db)
-    with Storage(s) as st:
+    with Storage(s, migrate=True) as st:
         assert st.list_meshes(limit=100)[1] == 20
         assert st.job_counts()["queued"] == 20
         pool = start_workers(s, 2)
@@ -356,7 +356,7 @@ def test_a_worker_waits_out_an_unwritable_database(tmp_path: Path) -> None:
         pytest.skip("chattr is not available")
     db = tmp_path / "w.db"
     settings = settings_for(db)
-    with Storage(settings) as st:
+    with Storage(settings, migrate=True) as st:
         mesh_id = add_torus(st, 0)
     files = [str(p) for p in (db, db.with_name(db.name + "-wal")) if p.exists()]
     if subprocess.run(["chattr", "+i", *files], capture_output=True).returncode != 0:
@@ -371,7 +371,7 @@ def test_a_worker_waits_out_an_unwritable_database(tmp_path: Path) -> None:
     finally:
         subprocess.run(["chattr", "-i", *files], check=True)
     try:
-        with Storage(settings) as st:
+        with Storage(settings, migrate=True) as st:
             wait_for(finished(st, [mesh_id]), 120, "the job after the database is writable")
     finally:
         stop.set()

@@ -1,0 +1,84 @@
+"""``phasedna migrate [--db URL]``: bring the database schema to the newest migration.
+
+Migrations run only at start-up: here, and at the start of ``serve``, ``index`` and ``worker``.
+Reading commands (``phasedna query``) never migrate; on a database behind the code they say to
+run this command.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from service.commands import CliError
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "migrate",
+        help="bring the database schema up to date",
+        description="Apply the database migrations shipped with this version (idempotent; "
+        "safe while other processes use the database). serve, index and worker do this at "
+        "start-up too.",
+    )
+    parser.add_argument(
+        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
+    )
+    parser.set_defaults(run=run)
+
+
+def _database_error(settings: Any, exc: BaseException) -> CliError:
+    from service.api.health import describe_failure
+
+    return CliError(
+        f"cannot open the database {settings.database_url}: {describe_failure(exc)}; check "
+        "PHASEDNA_DATABASE_URL, the folder's permissions and the disk"
+    )
+
+
+def migrate_database(settings: Any) -> tuple[str | None, str]:
+    """Migrate the database of ``settings`` to the newest schema; returns the revisions
+    (before, after). :class:`CliError` with one readable line when it cannot be done."""
+    from service.store.db import current_revision, make_engine, upgrade_database
+
+    try:
+        engine = make_engine(settings.database_url)
+        try:
+            before = current_revision(engine)
+            upgrade_database(engine)
+            after = current_revision(engine)
+        finally:
+            engine.dispose()
+    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
+        raise _database_error(settings, exc) from None
+    return before, str(after)
+
+
+def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = False) -> Any:
+    """A :class:`~service.store.storage.Storage` for a command; a database that cannot be opened
+    or whose schema is behind the code is a :class:`CliError` (the latter naming
+    ``phasedna migrate``)."""
+    from service.store.db import SchemaError
+    from service.store.storage import Storage
+
+    try:
+        return Storage(settings, migrate=migrate, read_only=read_only)
+    except SchemaError as exc:
+        raise CliError(str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
+        raise _database_error(settings, exc) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.settings import Settings
+
+    try:
+        settings = Settings(**({"database_url": args.db} if args.db else {}), workers=0)
+    except ValueError as exc:
+        raise CliError(str(exc), status=2) from exc
+    before, after = migrate_database(settings)
+    if before == after:
+        print(f"the database is up to date (schema revision {after})")
+    else:
+        print(f"migrated the database from schema revision {before or 'none'} to {after}")
+    return 0
