@@ -5,7 +5,7 @@ components:
         collection:
           default: default
           description: Collection searched.
-          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$
           title: Collection
           type: string
         file:
@@ -34,7 +34,7 @@ components:
         collection:
           default: default
           description: Collection the mesh belongs to.
-          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$
           title: Collection
           type: string
         file:
@@ -46,14 +46,14 @@ components:
           type: string
         label:
           anyOf:
-          - maxLength: 100
+          - maxLength: 255
             type: string
           - type: 'null'
           description: Class label, for benchmarks.
           title: Label
         name:
           anyOf:
-          - maxLength: 200
+          - maxLength: 255
             type: string
           - type: 'null'
           description: 'Display name (default: the file name).'
@@ -1016,7 +1016,7 @@ paths:
         required: false
         schema:
           anyOf:
-          - pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$
+          - pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$
             type: string
           - type: 'null'
           description: Only this collection.
@@ -1027,7 +1027,7 @@ paths:
         required: false
         schema:
           anyOf:
-          - maxLength: 100
+          - maxLength: 255
             type: string
           - type: 'null'
           description: Only this label.

@@ -65,9 +65,14 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     from service.commands.migrate import open_storage
     from service.jobs.compute import describe_mesh, load_config
     from service.settings import Settings
+    from service.store.storage import StorageError, check_collection
 
     if k < 1:
         raise CliError(f"-k {k} must be at least 1", status=2)
+    try:
+        check_collection(collection)
+    except StorageError as exc:
+        raise CliError(f"--collection: {exc.message}", status=2) from exc
     try:
         settings = Settings(database_url=db, workers=0)
     except ValueError as exc:
@@ -86,6 +91,8 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     try:
         vector = describe_mesh(loaded.mesh, config).vector(kind)
         found = storage.search(vector, k, kind, collection)
+    except StorageError as exc:
+        raise CliError(f"{exc.code}: {exc.message}") from exc
     finally:
         storage.close()
     return [

@@ -26,6 +26,7 @@ from fastapi.testclient import TestClient
 from service.api.schemas import Problem
 from service.app import create_app
 from service.ingest.loader import mesh_to_bytes
+from service.limits import API_MAX_PAGE, COLLECTION_MAX_LEN, NAME_MAX_LEN
 from solver import shapes
 from tests.service.api_support import (
     API_KEY,
@@ -160,8 +161,9 @@ def test_malformed_multipart(client, route):
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("collection", "has space"), ("collection", "../up"), ("collection", "x" * 65),
-     ("name", "n" * 201), ("label", "l" * 101)],
+    [("collection", "has space"), ("collection", "../up"),
+     ("collection", "x" * (COLLECTION_MAX_LEN + 1)),
+     ("name", "n" * (NAME_MAX_LEN + 1)), ("label", "l" * (NAME_MAX_LEN + 1))],
 )
 def test_invalid_form_fields(client, field, value):
     body = problem(upload(client, _tetra("obj"), **{field: value}), 422, "invalid_request")
@@ -266,8 +268,9 @@ def test_unknown_kind(client, stored_id, kind):
         problem(_search(client, _tetra("obj"), kind=kind), 422, "invalid_request")
 
 
-@pytest.mark.parametrize("params", [{"limit": 0}, {"limit": 501}, {"offset": -1},
-                                    {"collection": "bad name"}, {"label": "l" * 101}])
+@pytest.mark.parametrize("params", [{"limit": 0}, {"limit": API_MAX_PAGE + 1}, {"offset": -1},
+                                    {"collection": "bad name"},
+                                    {"label": "l" * (NAME_MAX_LEN + 1)}])
 def test_bad_list_parameters(client, params):
     problem(client.get("/v1/meshes", params=params), 422, "invalid_request")
 
