@@ -430,8 +430,10 @@ class Storage:
                 if found is None:
                     return False
                 sha, collection = found
-                # descriptors, spectra and jobs go by ON DELETE CASCADE
-                s.execute(delete(Mesh).where(Mesh.id == mesh_id))
+                # descriptors, spectra and jobs go by ON DELETE CASCADE; a racing delete that
+                # committed first (PostgreSQL's READ COMMITTED) leaves nothing to delete here
+                if s.execute(delete(Mesh).where(Mesh.id == mesh_id)).rowcount != 1:  # type: ignore[attr-defined]
+                    return False
                 s.execute(
                     delete(Blob).where(Blob.sha256 == sha, ~exists().where(Mesh.sha256 == sha))
                 )
