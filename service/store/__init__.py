@@ -1,4 +1,5 @@
-"""The store: database engine and sessions (db), tables (models), Alembic migrations, and
-:class:`service.store.storage.Storage`, the one owner of meshes, descriptors, spectra, collections
-and configs rows.
+"""The store: database engine, sessions and schema checks (db), tables (models), Alembic
+migrations, the row writes (rows), and :class:`service.store.storage.Storage`, the one owner of
+meshes, descriptors, spectra, collections and configs rows. Nothing here imports
+:mod:`service.jobs`; the job queue calls :mod:`service.store.rows` for the rows it touches.
 """

@@ -219,6 +219,16 @@ def head_revision() -> str:
     return str(head)
 
 
+def _is_known_revision(revision: str) -> bool:
+    from alembic.script import ScriptDirectory
+    from alembic.util import CommandError
+
+    try:
+        return ScriptDirectory.from_config(alembic_config()).get_revision(revision) is not None
+    except CommandError:
+        return False
+
+
 class SchemaError(RuntimeError):
     """The database's schema is not the one this code reads and writes (``phasedna migrate``
     brings it up to date)."""
@@ -240,6 +250,13 @@ def check_schema(engine: Engine) -> None:
     url = engine.url.render_as_string(hide_password=True)
     if current is None:
         state = "has no phasedna schema (empty, or not a phasedna database)"
+    elif not _is_known_revision(current):
+        raise SchemaError(
+            f"the database {url} is at schema revision {current}, newer than this code knows "
+            f"(its newest is {head}); run a phasedna version that ships that migration",
+            current,
+            head,
+        )
     else:
         state = f"is at schema revision {current}, this code needs {head}"
     raise SchemaError(

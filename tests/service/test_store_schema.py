@@ -9,7 +9,7 @@ import threading
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.exc import DBAPIError
 
 from service.app import create_app
@@ -64,6 +64,14 @@ def test_storage_refuses_an_empty_or_old_schema_and_leaves_it(db_url: str) -> No
     assert _revision(db_url) == head_revision()
     with pytest.raises(ValueError, match="read-only"):
         Storage(settings, migrate=True, read_only=True)
+    engine = make_engine(db_url)  # a database migrated by a newer version of the code
+    try:
+        with engine.begin() as conn:
+            conn.execute(text("UPDATE alembic_version SET version_num = '9999'"))
+    finally:
+        engine.dispose()
+    with pytest.raises(SchemaError, match="9999, newer than this code knows"):
+        Storage(settings, read_only=True)
 
 
 def test_read_only_storage_reads_and_writes_nothing(db_url: str) -> None:
