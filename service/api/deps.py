@@ -9,7 +9,7 @@ from __future__ import annotations
 import hmac
 import threading
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, cast
 
 from fastapi import Depends, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -18,6 +18,7 @@ from service.api.errors import ApiError
 from service.api.schemas import (
     DescriptorKind,
     JobOut,
+    JobStatus,
     MeshOut,
     NeighborOut,
     Topology,
@@ -333,7 +334,7 @@ def mesh_out(record: MeshRecord) -> MeshOut:
         format=record.format,
         size_bytes=record.size_bytes,
         created_at=record.created_at,
-        status=record.status,
+        status=cast(JobStatus, record.status),
         topology=Topology.model_validate(_topology_fields(record.topology)),
         job_id=record.job_id,
     )
@@ -349,7 +350,7 @@ def job_out(record: JobRecord) -> JobOut:
     return JobOut(
         id=record.id,
         mesh_id=record.mesh_id,
-        status=record.status,
+        status=cast(JobStatus, record.status),
         attempts=record.attempts,
         error_code=record.error_code,
         error_message=record.error_message,
