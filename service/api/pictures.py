@@ -20,7 +20,7 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import Field
 
 from service.api.child_problems import child_problems
-from service.api.deps import SettingsDep, current_config, get_storage, mesh_or_404
+from service.api.deps import SettingsDep, StorageDep, current_config, mesh_or_404
 from service.api.errors import ApiError
 from service.api.responses import problems
 from service.jobs.child import ChildPool
@@ -30,7 +30,6 @@ from service.render.tasks import MEDIA_TYPES, RenderRequest, render
 
 router = APIRouter(prefix="/v1/meshes", tags=["pictures"])
 
-StorageDep = Annotated[Any, Depends(get_storage)]
 MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
 
 #: Wall-clock limit of one render (child start and mesh parsing included), seconds.
