@@ -83,6 +83,8 @@ MESH_SUFFIXES = [".obj", ".ply", ".stl", ".off"]
 _NAME_LEN = 255
 _POLL_SECONDS = 0.2
 _START_TIMEOUT = 300.0  # seconds for a worker process to import the solver
+_DASK_RESUBMITS = 3  # times a task the Dask cluster lost is submitted again
+_DASK_WINDOW_SECONDS = 2.0  # how often the in-flight window follows the cluster's size
 
 
 class IndexingError(ValueError):
@@ -564,8 +566,11 @@ class DaskBackend:
     Tasks are submitted with :meth:`distributed.Client.submit` (file bytes travel with the task,
     so the workers need no access to this machine's files); at most two tasks per worker thread
     are in flight, and the results come back to this process, the single database writer. A task
-    whose worker died more often than the cluster allows (``KilledWorker``) fails with code
-    ``worker_crashed``. The workers need phasedna installed (the same version as here). Dask's
+    whose worker dies is computed again by the cluster (its retries); one whose worker died more
+    often than the cluster allows (``KilledWorker``) fails with code ``worker_crashed``. A task
+    the cluster lost (its future cancelled: every worker holding the indexed sha256 set died,
+    the scheduler restarted) is submitted again, up to three times. Results are yielded as
+    they finish, in any order, each once. The workers need phasedna installed (the same version as here). Dask's
     nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1`` etc.) by default;
     use one thread per worker process (``dask worker --nthreads 1``) for the same reason as the
     local pool.
@@ -597,19 +602,67 @@ class DaskBackend:
         threads = sum(self.client.nthreads().values())
         self.window = max(2, 2 * threads)
         self.description = f"Dask cluster {self.client.scheduler.address} ({threads} threads)"
-        self._known = self.client.scatter(_Known(frozenset(known)), broadcast=True, hash=False)
+        self._shas = frozenset(known)
+        self._known: Any = None  # the scattered sha256 set, once a task needs it
         self._pending: dict[Any, ComputeTask] = {}
+        self._lost: dict[int, int] = {}  # task index -> times its future was lost
+        self._window_at = time.monotonic()
+
+    def _known_future(self) -> Any:
+        """The sha256 set on the cluster, scattered again if the workers holding it died."""
+        if self._known is None or self._known.status != "finished":
+            self._known = self.client.scatter(_Known(self._shas), broadcast=True, hash=False)
+        return self._known
+
+    def _submit(self, task: ComputeTask) -> None:
+        # Only a decimated mesh is compared with the indexed ones; other tasks depend on nothing
+        # that a dying worker could take with it.
+        known = self._known_future() if task.max_faces is not None and self._shas else None
+        fut = self.client.submit(_compute_remote, task, known, pure=False)
+        self._pending[fut] = task
+
+    def _refresh_window(self) -> None:
+        """Follow the cluster's size (workers joining or leaving during the batch)."""
+        now = time.monotonic()
+        if now - self._window_at >= _DASK_WINDOW_SECONDS:
+            self._window_at = now
+            with contextlib.suppress(Exception):
+                self.window = max(2, 2 * sum(self.client.nthreads().values()))
+
+    def _outcome(self, fut: Any, task: ComputeTask) -> ComputeResult | None:
+        """The result of a finished future, or None when the task was resubmitted."""
+        try:
+            return fut.result()  # type: ignore[no-any-return]
+        except Exception as exc:
+            name = type(exc).__name__
+            if fut.cancelled() or "Cancelled" in name:
+                # Lost, not failed: the scheduler forgot it (every worker holding the known
+                # set died, or the scheduler restarted). Compute it again, a few times.
+                lost = self._lost[task.index] = self._lost.get(task.index, 0) + 1
+                if lost <= _DASK_RESUBMITS:
+                    self._submit(task)
+                    return None
+                return ComputeResult(
+                    task.index,
+                    "failed",
+                    code="worker_crashed",
+                    message=f"the cluster lost this task {lost} times ({name}: {exc})",
+                )
+            code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
+            return ComputeResult(task.index, "failed", code=code, message=f"{name}: {exc}")
 
     def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
+        """Submit the tasks, at most ``window`` in flight, and yield results as they finish
+        (in any order; each task's result exactly once)."""
         exhausted = False
         while True:
+            self._refresh_window()
             while not exhausted and len(self._pending) < self.window:
                 task = next(tasks, None)
                 if task is None:
                     exhausted = True
                     break
-                fut = self.client.submit(_compute_remote, task, self._known, pure=False)
-                self._pending[fut] = task
+                self._submit(task)
             if not self._pending:
                 return
             done = [f for f in self._pending if f.done()]
@@ -618,18 +671,14 @@ class DaskBackend:
                 continue
             for fut in done:
                 task = self._pending.pop(fut)
-                try:
-                    result = fut.result()
-                except Exception as exc:
-                    name = type(exc).__name__
-                    code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
-                    result = ComputeResult(
-                        task.index, "failed", code=code, message=f"{name}: {exc}"
-                    )
+                result = self._outcome(fut, task)
                 fut.release()
-                yield result
+                if result is not None:
+                    self._lost.pop(task.index, None)
+                    yield result
 
     def close(self) -> None:
+        """Cancel what is still in flight; close the client if this backend opened it."""
         pending, self._pending = list(self._pending), {}
         with contextlib.suppress(Exception):
             if pending:
@@ -646,8 +695,8 @@ class _Known:
     shas: frozenset[str]
 
 
-def _compute_remote(task: ComputeTask, known: _Known) -> ComputeResult:
-    return compute_task(task, known.shas)
+def _compute_remote(task: ComputeTask, known: _Known | None) -> ComputeResult:
+    return compute_task(task, known.shas if known is not None else ())
 
 
 # -- progress ----------------------------------------------------------------------------------
