@@ -16,18 +16,25 @@ Printed per scenario: requests, errors (must be 0), throughput, p50 / p95 / p99 
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/load.py --size 100000
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/load.py --db postgresql+psycopg://...
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/load.py --pgserver
+
+``--pgserver`` starts a throwaway PostgreSQL server (the ``pgserver`` wheel of the dev extras, in
+a temporary folder, deleted at the end) and runs on a new database of it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import random
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -44,6 +51,27 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def throwaway_postgres() -> Iterator[str]:
+    """A new database on a PostgreSQL server started for this run; yields its SQLAlchemy URL."""
+    import pgserver
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    folder = Path(tempfile.mkdtemp(prefix="phasedna-load-pg-"))
+    server = pgserver.get_server(folder / "data", cleanup_mode="delete")
+    try:
+        admin = make_url(server.get_uri("postgres"))
+        with psycopg.connect(admin.set(drivername="postgresql").render_as_string(
+                hide_password=False), autocommit=True) as conn:
+            conn.execute("CREATE DATABASE phasedna_load")
+        yield admin.set(drivername="postgresql+psycopg", database="phasedna_load"
+                        ).render_as_string(hide_password=False)
+    finally:
+        server.cleanup()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def prepare(url: str, size: int) -> list[str]:
@@ -107,12 +135,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=100_000)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
+    ap.add_argument("--pgserver", action="store_true",
+                    help="start a throwaway PostgreSQL server and run on it")
     ap.add_argument("--clients", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--requests", type=int, default=2000, help="per scenario and client count")
     ap.add_argument("--seconds", type=float, default=60.0, help="per scenario and client count")
     ap.add_argument("--search-requests", type=int, default=64)
     args = ap.parse_args(argv)
+    if args.pgserver:
+        with throwaway_postgres() as url:
+            args.db = url
+            return run(args)
+    return run(args)
 
+
+def run(args: argparse.Namespace) -> int:
+    """Load the collection into ``args.db`` (or SQLite), start the server, run the scenarios."""
     from service.ingest.loader import mesh_to_bytes
     from solver import shapes
 
@@ -120,8 +158,6 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     made = REPO / "var" / f"nn_scale_{args.size}.db"  # the same collection, if nn_scale made it
     if args.db is None and made.exists():
-        import shutil
-
         from sqlalchemy import create_engine, text
 
         shutil.copyfile(made, url.removeprefix("sqlite:///"))

@@ -3,11 +3,16 @@
 200 small meshes built here (tori, spheres and ellipsoids of different sizes and resolutions,
 every file distinct) are indexed into real SQLite files through the real command line:
 
-- while the batch runs, one worker process of the cluster is SIGKILLed (its pid read from the
-  scheduler's worker info) while it computes: the batch completes, every mesh is stored exactly
-  once, with the descriptors this process computes for the same bytes;
+- while the batch runs, one worker process of the cluster is SIGKILLed (the workers listed by
+  the scheduler's info, their pids asked through the client) while it computes: the batch
+  completes, every mesh is stored exactly once, with the descriptors this process computes for
+  the same bytes;
 - a run interrupted with SIGINT (as from a terminal) and started again computes only the meshes
-  the first run did not store, and its summary says how many it skipped.
+  the first run did not store (counted on the scheduler), and its summary says how many it
+  skipped;
+- every worker killed at once during a resumed run that decimates (so the tasks depend on the
+  indexed sha256 set scattered to the workers, which dies with them): the lost tasks are
+  submitted again and the batch completes.
 """
 
 from __future__ import annotations
