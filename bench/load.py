@@ -151,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Load the collection into ``args.db`` (or SQLite), start the server, run the scenarios."""
+    import nn_scale
+
     from service.ingest.loader import mesh_to_bytes
     from solver import shapes
 
@@ -184,20 +186,22 @@ def run(args: argparse.Namespace) -> int:
                 pass
             time.sleep(0.2)
         t = time.perf_counter()
-        r = httpx.get(f"{base}/v1/meshes/{ids[0]}/neighbors", params={"k": 10}, timeout=300)
+        kind = nn_scale.KIND  # the kind the collection was loaded with (not the default kind)
+        r = httpx.get(f"{base}/v1/meshes/{ids[0]}/neighbors", params={"k": 10, "kind": kind},
+                      timeout=300)
         assert r.status_code == 200, r.text
         print(f"<!-- first neighbours query (loads the index): {time.perf_counter() - t:.2f} s -->")
         rng = random.Random(0)
         query_mesh = mesh_to_bytes(*shapes.sphere(1), "obj")
         scenarios: dict[str, Callable[[httpx.Client, int], httpx.Response]] = {
             "neighbors": lambda c, i: c.get(f"/v1/meshes/{rng.choice(ids)}/neighbors",
-                                            params={"k": 10}),
+                                            params={"k": 10, "kind": kind}),
             "list (all)": lambda c, i: c.get("/v1/meshes", params={"limit": 50}),
             "list (collection, offset)": lambda c, i: c.get(
                 "/v1/meshes", params={"limit": 50, "collection": "nn",
                                       "offset": rng.randrange(0, len(ids) - 50)}),
             "search": lambda c, i: c.post("/v1/search", files={"file": ("q.obj", query_mesh)},
-                                          data={"k": "10", "collection": "nn"}),
+                                          data={"k": "10", "collection": "nn", "kind": kind}),
             "upload": lambda c, i: c.post("/v1/meshes", files={"file": (
                 "u.obj", mesh_to_bytes(*shapes.torus(R=1.0 + 1e-4 * i, r=0.4, nu=12, nv=8), "obj"))},
                 data={"collection": f"burst{port}"}),
