@@ -570,10 +570,10 @@ class DaskBackend:
     often than the cluster allows (``KilledWorker``) fails with code ``worker_crashed``. A task
     the cluster lost (its future cancelled: every worker holding the indexed sha256 set died,
     the scheduler restarted) is submitted again, up to three times. Results are yielded as
-    they finish, in any order, each once. The workers need phasedna installed (the same version as here). Dask's
-    nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1`` etc.) by default;
-    use one thread per worker process (``dask worker --nthreads 1``) for the same reason as the
-    local pool.
+    they finish, in any order, each once. The workers need phasedna installed (the same version
+    as here). Dask's nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1``
+    etc.) by default; use one thread per worker process (``dask worker --nthreads 1``) for the
+    same reason as the local pool.
 
     Parameters
     ----------
