@@ -13,14 +13,25 @@ A retired label is never answered: candidates are mapped back to mesh ids throug
 labels only, so a deleted mesh cannot come back even where the graph library cannot delete
 (faiss). When retired labels outnumber a fifth of the graph it is rebuilt.
 
+The graph is saved next to the data (``graph_dir``: by default a folder beside an SQLite file)
+after every build and on close, keyed by (collection, kind, config hash) and stamped with the
+``seq`` / ``generation`` it reflects. A new process loads it and applies only the rows written
+after; a file that is stale (a newer stamp than the database, another library or dimension),
+corrupt (its digest differs) or disagrees with the database on a sample of vectors is rebuilt,
+never trusted.
+
 Two graph libraries are supported: ``hnswlib`` (the default, chosen by ``bench/nn_scale.py``)
 and ``faiss`` (``IndexHNSWFlat``). Collections smaller than ``exact_below`` are searched exactly.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -69,6 +80,43 @@ class _Graph:
             self._hnsw.hnsw.efConstruction = params.ef_construction
             self._g = faiss.IndexIDMap2(self._hnsw)
 
+    def save(self, path: Path) -> None:
+        """Write the graph to ``path``."""
+        if self.library == "hnswlib":
+            self._g.save_index(str(path))
+        else:
+            import faiss
+
+            faiss.write_index(self._g, str(path))
+
+    @classmethod
+    def load(cls, library: str, dim: int, params: HnswParams, path: Path, count: int) -> _Graph:
+        """The graph saved at ``path`` (``count`` labels, none retired since the save)."""
+        g = cls.__new__(cls)
+        g.library, g.dim, g.params, g.count = library, dim, params, count
+        if library == "hnswlib":
+            import hnswlib
+
+            g._g = hnswlib.Index(space="l2", dim=dim)
+            g._g.load_index(str(path), max_elements=count + 1024)
+            g._g.set_num_threads(1)
+            if g._g.get_current_count() != count:
+                raise ValueError(f"graph holds {g._g.get_current_count()} labels, not {count}")
+        else:
+            import faiss
+
+            g._g = faiss.read_index(str(path))
+            g._hnsw = faiss.downcast_index(g._g.index)
+            if g._g.ntotal != count or g._g.d != dim:
+                raise ValueError(f"graph holds {g._g.ntotal} vectors of dim {g._g.d}")
+        return g
+
+    def vectors(self, labels: np.ndarray) -> np.ndarray:
+        """The stored vectors of ``labels`` (n, dim)."""
+        if self.library == "hnswlib":
+            return np.asarray(self._g.get_items(labels.astype(np.uint64)), np.float32)
+        return np.stack([self._g.reconstruct(int(lab)) for lab in labels.tolist()])
+
     def add(self, vectors: np.ndarray, labels: np.ndarray) -> None:
         """Insert ``vectors`` (n, dim) under ``labels`` (n,)."""
         if len(labels) == 0:
@@ -87,7 +135,10 @@ class _Graph:
         """Stop answering ``labels`` where the library can (the caller filters them anyway)."""
         if self.library == "hnswlib":
             for label in labels.tolist():
-                self._g.mark_deleted(int(label))
+                try:
+                    self._g.mark_deleted(int(label))
+                except RuntimeError:  # already retired (kept so in a saved graph)
+                    pass
 
     def search(self, q: np.ndarray, k: int) -> np.ndarray:
         """Labels of about the ``k`` nearest stored vectors to ``q`` (fewer if the graph is small)."""
@@ -110,11 +161,16 @@ class _Synced:
     """The graph of one (collection, kind) and the matrix it was last brought up to."""
 
     graph: _Graph
-    matrix: _Matrix
+    matrix: _Matrix | None
     #: mesh id -> its live label; label -> mesh id for every label ever given (live or retired).
     label_of: dict[str, int] = field(default_factory=dict)
     id_of: list[str] = field(default_factory=list)
     retired: int = 0
+    #: Collection counters the graph reflects: every row with ``seq`` above is yet to be added.
+    seq: int = -1
+    generation: int = -1
+    #: Labels added or retired since the graph was last saved.
+    unsaved: int = 0
 
 
 class ApproximateIndex(NeighborIndex):
@@ -128,6 +184,8 @@ class ApproximateIndex(NeighborIndex):
     params : HnswParams, optional
     exact_below : int
         Collections with fewer vectors are searched exactly (no graph is built for them).
+    graph_dir : path, optional
+        Folder the graphs are saved in and loaded from (none: kept in memory only).
     """
 
     def __init__(
@@ -137,6 +195,7 @@ class ApproximateIndex(NeighborIndex):
         library: str = "hnswlib",
         params: HnswParams | None = None,
         exact_below: int = 5000,
+        graph_dir: str | Path | None = None,
     ) -> None:
         super().__init__(engine, config_hash)
         if library not in LIBRARIES:
@@ -154,9 +213,21 @@ class ApproximateIndex(NeighborIndex):
         self.exact_below = int(exact_below)
         self._graphs: dict[tuple[str, str], _Synced] = {}
         self._graph_lock = threading.Lock()
-        #: Counters for tests: graphs built from scratch and incremental graph updates.
+        self.graph_dir = Path(graph_dir) if graph_dir is not None else None
+        #: Counters for tests: graphs built from scratch, loaded from disk, incremental updates.
         self.graph_builds = 0
+        self.graph_loads = 0
         self.graph_updates = 0
+        #: Why the last saved graph found was not used (None: used, or none found).
+        self.graph_rejected: str | None = None
+
+    def close(self) -> None:
+        """Save the graphs changed since their last save, then give back the connection."""
+        with self._graph_lock:
+            for key, synced in self._graphs.items():
+                if synced.unsaved:
+                    self._save(key, synced)
+        super().close()
 
     def invalidate(self) -> None:
         """Drop every cached matrix and graph."""
@@ -188,7 +259,7 @@ class ApproximateIndex(NeighborIndex):
                 if synced.label_of.get(i) == lab and i != exclude and i in m.row_of
             ]
         if len(live) < k:  # the graph missed too much (a tiny or heavily retired graph)
-            return _nearest(m, q, k, exclude)
+            return _nearest(m, q, k, exclude)[0]
         rows = np.fromiter((m.row_of[i] for i in live), dtype=np.int64, count=len(live))
         diff = m.data[rows].astype(np.float64) - q.astype(np.float64)
         d2 = np.einsum("ij,ij->i", diff, diff)
@@ -204,49 +275,117 @@ class ApproximateIndex(NeighborIndex):
         ]
 
     # -- keeping the graph in step with the matrix ---------------------------------------------
-    def _build(self, m: _Matrix) -> _Synced:
+    def _build(self, key: tuple[str, str], m: _Matrix) -> _Synced:
         graph = _Graph(self.library, int(m.dim or 0), self.params, capacity=len(m) + 1024)
         graph.add(m.data, np.arange(len(m), dtype=np.int64))
         self.graph_builds += 1
-        return _Synced(graph, m, {i: n for n, i in enumerate(m.ids)}, list(m.ids))
+        synced = _Synced(graph, m, {i: n for n, i in enumerate(m.ids)}, list(m.ids),
+                         seq=m.seq, generation=m.generation)
+        self._save(key, synced)
+        return synced
 
     def _sync(self, key: tuple[str, str], m: _Matrix) -> _Synced:
         synced = self._graphs.get(key)
+        if synced is None:
+            synced = self._load(key, m)
         if synced is None or synced.graph.dim != m.dim:
-            synced = self._graphs[key] = self._build(m)
+            synced = self._graphs[key] = self._build(key, m)
             return synced
+        self._graphs[key] = synced
         if synced.matrix is m:
             return synced
-        prev = synced.matrix
-        if m.generation == prev.generation and m.ids[: len(prev)] == prev.ids:
-            # appended rows, and rows replaced in place (recomputed descriptors)
-            n_old = len(prev)
-            changed = np.flatnonzero(np.any(m.data[:n_old] != prev.data, axis=1))
-            fresh = [*changed.tolist(), *range(n_old, len(m))]
-            gone: list[str] = [m.ids[r] for r in changed.tolist()]
-        else:  # rebuilt after a delete: compare by mesh id
-            gone = [i for i in prev.ids if i not in m.row_of]
-            fresh = []
-            for r, mesh_id in enumerate(m.ids):
-                old = prev.row_of.get(mesh_id)
-                if old is None or not np.array_equal(prev.data[old], m.data[r]):
-                    fresh.append(r)
-                    if old is not None:
-                        gone.append(mesh_id)
-        retire = np.array(
-            [synced.label_of.pop(i) for i in gone if i in synced.label_of], dtype=np.int64
-        )
+        # rows written after the graph's counters: new meshes, or recomputed (a fresh label)
+        fresh = np.flatnonzero(m.row_seq > synced.seq)
+        gone = [m.ids[r] for r in fresh.tolist() if m.ids[r] in synced.label_of]
+        if m.generation != synced.generation:  # meshes deleted since
+            gone += [i for i in synced.label_of if i not in m.row_of]
+        retire = np.array([synced.label_of.pop(i) for i in gone], dtype=np.int64)
         synced.graph.retire(retire)
         synced.retired += len(retire)
         if synced.retired > 0.2 * max(synced.graph.count, 1):
-            synced = self._graphs[key] = self._build(m)
+            synced = self._graphs[key] = self._build(key, m)
             return synced
-        rows = np.asarray(fresh, dtype=np.int64)
-        labels = np.arange(len(synced.id_of), len(synced.id_of) + len(rows), dtype=np.int64)
-        for r, lab in zip(rows.tolist(), labels.tolist(), strict=True):
+        labels = np.arange(len(synced.id_of), len(synced.id_of) + len(fresh), dtype=np.int64)
+        for r, lab in zip(fresh.tolist(), labels.tolist(), strict=True):
             synced.label_of[m.ids[r]] = lab
             synced.id_of.append(m.ids[r])
-        synced.graph.add(m.data[rows], labels)
-        synced.matrix = m
+        synced.graph.add(m.data[fresh], labels)
+        synced.matrix, synced.seq, synced.generation = m, m.seq, m.generation
+        synced.unsaved += len(fresh) + len(retire)
         self.graph_updates += 1
         return synced
+
+    # -- the saved graph -----------------------------------------------------------------------
+    def _paths(self, key: tuple[str, str]) -> tuple[Path, Path]:
+        assert self.graph_dir is not None
+        name = hashlib.sha256(
+            "\0".join((*key, self.config_hash, self.library)).encode()
+        ).hexdigest()[:24]
+        return self.graph_dir / f"{name}.graph", self.graph_dir / f"{name}.json"
+
+    def _stamp(self, key: tuple[str, str], dim: int) -> dict[str, Any]:
+        return {"collection": key[0], "kind": key[1], "config_hash": self.config_hash,
+                "library": self.library, "dim": dim, "params": asdict(self.params)}
+
+    def _save(self, key: tuple[str, str], synced: _Synced) -> None:
+        """Write graph, label map and stamp (each file replaced whole; the digest ties them)."""
+        if self.graph_dir is None:
+            return
+        self.graph_dir.mkdir(parents=True, exist_ok=True)
+        graph_path, meta_path = self._paths(key)
+        tmp = graph_path.with_suffix(f".tmp{os.getpid()}")
+        synced.graph.save(tmp)
+        with tmp.open("rb") as f:
+            digest = hashlib.file_digest(f, "sha256").hexdigest()
+        live = sorted(synced.label_of.items(), key=lambda t: t[1])
+        meta = self._stamp(key, synced.graph.dim) | {
+            "seq": synced.seq, "generation": synced.generation, "count": synced.graph.count,
+            "retired": synced.retired, "digest": digest, "id_of": synced.id_of,
+            "live": [lab for _, lab in live],
+        }
+        meta_tmp = meta_path.with_suffix(f".tmp{os.getpid()}")
+        meta_tmp.write_text(json.dumps(meta))
+        os.replace(tmp, graph_path)
+        os.replace(meta_tmp, meta_path)
+        synced.unsaved = 0
+
+    def _load(self, key: tuple[str, str], m: _Matrix) -> _Synced | None:
+        """The saved graph of ``key`` if it can be trusted for ``m``, else None (and why)."""
+        if self.graph_dir is None:
+            return None
+        graph_path, meta_path = self._paths(key)
+        if not meta_path.exists() or not graph_path.exists():
+            return None
+        try:
+            meta = json.loads(meta_path.read_text())
+            if {k: meta.get(k) for k in self._stamp(key, 0)} != self._stamp(key, int(m.dim or 0)):
+                raise ValueError("saved for another configuration, library or dimension")
+            if meta["generation"] > m.generation or meta["seq"] > m.seq:
+                raise ValueError("newer than the database (a replaced or restored database)")
+            with graph_path.open("rb") as f:
+                if hashlib.file_digest(f, "sha256").hexdigest() != meta["digest"]:
+                    raise ValueError("graph file does not match its digest")
+            id_of = [str(i) for i in meta["id_of"]]
+            live = np.asarray(meta["live"], dtype=np.int64)
+            graph = _Graph.load(self.library, int(m.dim or 0), self.params, graph_path,
+                                int(meta["count"]))
+            if graph.count != len(id_of) or (live.size and int(live.max()) >= len(id_of)):
+                raise ValueError("label map does not match the graph")
+            graph.retire(np.setdiff1d(np.arange(len(id_of)), live))
+            label_of = {id_of[lab]: int(lab) for lab in live.tolist()}
+            # a sample of vectors the database has not rewritten since must be the same
+            rng = np.random.default_rng(len(id_of))
+            sample = [lab for lab in rng.choice(live, size=min(64, live.size), replace=False)
+                      .tolist() if id_of[lab] in m.row_of
+                      and m.row_seq[m.row_of[id_of[lab]]] <= meta["seq"]]
+            if sample:
+                rows = np.array([m.row_of[id_of[lab]] for lab in sample])
+                if not np.array_equal(graph.vectors(np.array(sample)), m.data[rows]):
+                    raise ValueError("stored vectors differ from the database's")
+        except Exception as exc:  # any doubt: rebuild
+            self.graph_rejected = f"{type(exc).__name__}: {exc}"
+            return None
+        self.graph_loads += 1
+        self.graph_rejected = None
+        return _Synced(graph, None, label_of, id_of, retired=int(meta["retired"]),
+                       seq=int(meta["seq"]), generation=int(meta["generation"]))

@@ -2,7 +2,8 @@
 graph with exact re-rank is :mod:`service.retrieval.approximate`, chosen by :func:`make_neighbor_index`).
 
 One in-memory float32 matrix is kept per (collection, kind, config hash). Before every query the
-cache reads the collection's change counters (one indexed row of ``collection_state``):
+cache reads the collection's change counters (one primary-key row of ``collection_state``, on a
+connection the index keeps open, without a session or ORM):
 
 - ``generation`` changed (a mesh was deleted): the matrix is rebuilt from the database;
 - only ``seq`` grew (descriptors written, by any process): just the rows written since are
@@ -11,25 +12,32 @@ cache reads the collection's change counters (one indexed row of ``collection_st
 
 So a query always reflects every committed write, also those of other processes (workers).
 
-Distances are Euclidean. A query costs one float32 matrix-vector product; the few candidates that
-could be in the top ``k`` given a rigorous bound on float32 rounding are then re-ranked with exact
-float64 distances, so the ranking equals brute force on the stored float32 vectors (ties broken
-by mesh id).
+Distances are Euclidean. A query costs one float32 matrix-vector product against the query
+*centred* on the matrix's mean ``c``: with ``v = fl32(q - c)``,
+
+    |x - q|^2 = |x|^2 - 2 (x.c + x.v + x.r) + |q|^2,    r = q - c - v,
+
+where ``|x|^2`` and ``x.c`` are kept per row in float64. The float32 rounding of ``x.v`` is at most
+``dim u |x| |v|`` and ``|x.r| <= |x| |r|``; since ``|v|`` is the spread of the data around its mean,
+not the size of the vectors, the rigorous bound admits only the few rows that can still be in
+the top ``k``. Those are re-ranked with exact float64 distances, so the ranking equals brute
+force on the stored float32 vectors (ties broken by mesh id).
 """
 
 from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, select
-from sqlalchemy.orm import Session
-
-from service.store.db import read_session
-from service.store.models import CollectionState, DescriptorRow, Mesh
+from sqlalchemy import Engine
 
 _U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
+_U64 = float(np.finfo(np.float64).eps) / 2  # unit roundoff of float64
+
+#: Rows per chunk when row statistics are computed in float64 (bounds the temporary memory).
+_CHUNK = 65536
 
 
 @dataclass(frozen=True)
@@ -44,7 +52,11 @@ class Neighbor:
 
 @dataclass
 class _Matrix:
-    """Cached descriptor vectors of one (collection, kind, config hash)."""
+    """Cached descriptor vectors of one (collection, kind, config hash).
+
+    ``centre`` is the mean the query is centred on (fixed between re-centrings), ``xc`` the
+    float64 product of every row with it, ``row_seq`` the ``seq`` each row was written with.
+    """
 
     seq: int = -1
     generation: int = -1
@@ -55,19 +67,47 @@ class _Matrix:
     data: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
     sq_norms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     row_of: dict[str, int] = field(default_factory=dict)
+    row_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    xc: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Rows the matrix had when ``centre`` was last computed.
+    centred_at: int = 0
 
     def __len__(self) -> int:
         return len(self.ids)
 
 
-def _decode(blob: bytes, dim: int) -> np.ndarray:
-    v = np.frombuffer(blob, dtype="<f4")
-    if v.size != dim:
-        raise RuntimeError(f"stored descriptor has {v.size} values, its row says dim={dim}")
-    return v
+#: One stored descriptor as read for the cache: mesh id, name, label, vector bytes, dim, seq.
+Row = tuple[str, str, "str | None", bytes, int, int]
 
 
-def _merged(m: _Matrix, rows: list[tuple[str, str, str | None, bytes, int, int]]) -> _Matrix:
+def _row_stats(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float64 ``|x|^2`` and ``x . centre`` of every row of ``data``, in bounded chunks."""
+    sq = np.empty(len(data))
+    xc = np.empty(len(data))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64)
+        sq[a : a + _CHUNK] = np.einsum("ij,ij->i", block, block)
+        xc[a : a + _CHUNK] = block @ centre
+    return sq, xc
+
+
+def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
+    """The (n, dim) float32 matrix of ``rows``' blobs, decoded at once from one joined buffer."""
+    dims = {int(r[4]) for r in rows}
+    if len(dims) != 1:
+        raise RuntimeError(
+            f"descriptors of one kind and config have different lengths {sorted(dims)}; "
+            "the database is inconsistent"
+        )
+    dim = dims.pop()
+    buf = b"".join(bytes(r[3]) for r in rows)
+    if len(buf) != 4 * dim * len(rows):
+        raise RuntimeError(f"a stored descriptor's length differs from its row's dim={dim}")
+    return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim
+
+
+def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
     """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones)."""
     out = _Matrix(
         seq=m.seq,
@@ -79,42 +119,53 @@ def _merged(m: _Matrix, rows: list[tuple[str, str, str | None, bytes, int, int]]
         data=m.data,
         sq_norms=m.sq_norms,
         row_of=dict(m.row_of),
+        row_seq=m.row_seq,
+        centre=m.centre,
+        xc=m.xc,
+        centred_at=m.centred_at,
     )
     if not rows:
         return out
-    dims = {int(r[4]) for r in rows} | ({m.dim} if m.dim is not None else set())
-    if len(dims) != 1:
+    vecs, dim = _vectors(rows)
+    if m.dim is not None and dim != m.dim:
         raise RuntimeError(
-            f"descriptors of one kind and config have different lengths {sorted(dims)}; "
+            f"descriptors of one kind and config have different lengths {sorted({dim, m.dim})}; "
             "the database is inconsistent"
         )
-    dim = dims.pop()
-    replaced: dict[int, np.ndarray] = {}
-    new_vecs: list[np.ndarray] = []
-    for mesh_id, name, label, blob, d, _seq in rows:
-        vec = _decode(blob, int(d))
+    n_old = len(m)
+    seqs = np.fromiter((int(r[5]) for r in rows), dtype=np.int64, count=len(rows))
+    target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
+    for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
         row = out.row_of.get(mesh_id)
-        if row is None:
-            out.row_of[mesh_id] = len(out.ids)
+        if row is None:  # a new mesh (the same new mesh twice in one batch lands on one row)
+            row = out.row_of[mesh_id] = len(out.ids)
             out.ids.append(mesh_id)
             out.names.append(name)
             out.labels.append(label)
-            new_vecs.append(vec)
-        elif row < len(m.ids):
-            replaced[row] = vec
-        else:  # the same new mesh twice in one batch: keep the later vector
-            new_vecs[row - len(m.ids)] = vec
-    data = np.zeros((0, dim), np.float32) if m.dim is None else m.data
-    if replaced:
-        data = data.copy()
-        rows_idx = np.fromiter(replaced, dtype=np.int64, count=len(replaced))
-        data[rows_idx] = np.vstack([replaced[int(r)] for r in rows_idx])
-    if new_vecs:
-        data = np.vstack([data, np.vstack(new_vecs).astype(np.float32)])
-    out.dim = dim
-    out.data = np.ascontiguousarray(data, dtype=np.float32)
-    d64 = out.data.astype(np.float64)
-    out.sq_norms = np.einsum("ij,ij->i", d64, d64)
+        target[j] = row
+    n = len(out.ids)
+    data = np.empty((n, dim), np.float32)
+    row_seq = np.empty(n, np.int64)
+    if n_old:
+        data[:n_old] = m.data
+        row_seq[:n_old] = m.row_seq
+    # the same mesh twice in one batch: its later row wins
+    _, last = np.unique(target[::-1], return_index=True)
+    keep = len(target) - 1 - last
+    data[target[keep]] = vecs[keep]
+    row_seq[target[keep]] = seqs[keep]
+    out.dim, out.data, out.row_seq = dim, data, row_seq
+    if n_old == 0 or n >= 2 * max(m.centred_at, 1):  # (re)centre on the mean
+        out.centre = data.mean(axis=0, dtype=np.float64)
+        out.sq_norms, out.xc = _row_stats(data, out.centre)
+        out.centred_at = n
+    else:  # statistics of the touched rows only
+        touched = np.unique(target)
+        sq = np.empty(n)
+        xc = np.empty(n)
+        sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
+        sq[touched], xc[touched] = _row_stats(data[touched], out.centre)
+        out.sq_norms, out.xc = sq, xc
     return out
 
 
@@ -135,9 +186,70 @@ class NeighborIndex:
         self.config_hash = config_hash
         self._cache: dict[tuple[str, str], _Matrix] = {}
         self._lock = threading.Lock()
+        self._conn: Any = None  # DBAPI connection of the freshness checks (under ``_lock``)
+        mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
+        self._state_sql = (
+            f"SELECT seq, generation FROM collection_state WHERE collection = {mark}"
+        )
+        cols = (
+            "d.mesh_id, m.name, m.label, d.vector, d.dim, d.seq FROM descriptors d "
+            "JOIN meshes m ON m.id = d.mesh_id "
+            f"WHERE d.collection = {mark} AND d.kind = {mark} AND d.config_hash = {mark}"
+        )
+        self._rows_sql = f"SELECT {cols} ORDER BY d.seq, d.id"
+        self._rows_after_sql = f"SELECT {cols} AND d.seq > {mark} ORDER BY d.seq, d.id"
         #: Counters for tests and metrics: full rebuilds and incremental updates done.
         self.rebuilds = 0
         self.updates = 0
+        #: Rows the rigorous float32 bound left for the exact re-rank in the last exact query.
+        self.last_candidates = 0
+
+    # -- database reads (raw DBAPI: one statement each, no session) ---------------------------
+    def _fetch(self, sql: str, params: tuple[Any, ...]) -> list[Any]:
+        """Rows of one autocommitted statement on the index's own connection (reopened once)."""
+        for attempt in (0, 1):
+            try:
+                if self._conn is None:
+                    conn = self.engine.raw_connection()
+                    if self.engine.dialect.name != "sqlite":
+                        conn.driver_connection.autocommit = True  # type: ignore[union-attr]
+                    self._conn = conn
+                cur = self._conn.cursor()
+                try:
+                    cur.execute(sql, params)
+                    return list(cur.fetchall())
+                finally:
+                    cur.close()
+            except Exception:
+                self._drop_connection()
+                if attempt:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _drop_connection(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.invalidate() if self.engine.dialect.name != "sqlite" else conn.close()
+            except Exception:  # a connection that is already broken cannot be closed cleanly
+                pass
+
+    def close(self) -> None:
+        """Give back the index's database connection (the caches stay)."""
+        with self._lock:
+            self._drop_connection()
+
+    def state(self, collection: str) -> tuple[int, int]:
+        """``(seq, generation)`` of ``collection`` now (``(0, 0)`` before its first write)."""
+        got = self._fetch(self._state_sql, (collection,))
+        return (int(got[0][0]), int(got[0][1])) if got else (0, 0)
+
+    def _rows(self, collection: str, kind: str, after_seq: int | None) -> list[Row]:
+        if after_seq is None:
+            return self._fetch(self._rows_sql, (collection, kind, self.config_hash))
+        return self._fetch(
+            self._rows_after_sql, (collection, kind, self.config_hash, int(after_seq))
+        )
 
     # -- cache maintenance -------------------------------------------------------------------
     def matrix(self, collection: str, kind: str) -> _Matrix:
@@ -145,50 +257,21 @@ class NeighborIndex:
         key = (collection, kind)
         with self._lock:
             cached = self._cache.get(key)
-            with read_session(self.engine) as s:
-                state = s.execute(
-                    select(CollectionState.seq, CollectionState.generation).where(
-                        CollectionState.collection == collection
-                    )
-                ).first()
-                seq, generation = (int(state[0]), int(state[1])) if state else (0, 0)
-                if cached is not None and (cached.seq, cached.generation) == (seq, generation):
-                    return cached
-                if cached is None or cached.generation != generation:
-                    fresh = _merged(_Matrix(), self._rows(s, collection, kind, None))
-                    self.rebuilds += 1
-                else:
-                    fresh = _merged(cached, self._rows(s, collection, kind, cached.seq))
-                    self.updates += 1
-            # Rows committed after the state was read may already be included; their seq is
-            # larger than ``seq``, so the next refresh fetches them again (an idempotent replace).
+            seq, generation = self.state(collection)
+            if cached is not None and (cached.seq, cached.generation) == (seq, generation):
+                return cached
+            # Rows are read after the counters: rows committed in between may be included;
+            # their seq is larger than ``seq``, so the next refresh fetches them again (an
+            # idempotent replace). A delete in between bumps the generation again: rebuilt then.
+            if cached is None or cached.generation != generation:
+                fresh = _merged(_Matrix(), self._rows(collection, kind, None))
+                self.rebuilds += 1
+            else:
+                fresh = _merged(cached, self._rows(collection, kind, cached.seq))
+                self.updates += 1
             fresh.seq, fresh.generation = seq, generation
             self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
             return fresh
-
-    def _rows(
-        self, s: Session, collection: str, kind: str, after_seq: int | None
-    ) -> list[tuple[str, str, str | None, bytes, int, int]]:
-        q = (
-            select(
-                DescriptorRow.mesh_id,
-                Mesh.name,
-                Mesh.label,
-                DescriptorRow.vector,
-                DescriptorRow.dim,
-                DescriptorRow.seq,
-            )
-            .join(Mesh, Mesh.id == DescriptorRow.mesh_id)
-            .where(
-                DescriptorRow.collection == collection,
-                DescriptorRow.kind == kind,
-                DescriptorRow.config_hash == self.config_hash,
-            )
-            .order_by(DescriptorRow.seq, DescriptorRow.id)
-        )
-        if after_seq is not None:
-            q = q.where(DescriptorRow.seq > after_seq)
-        return [tuple(r) for r in s.execute(q).all()]  # type: ignore[misc]
 
     def invalidate(self) -> None:
         """Drop every cached matrix (they are rebuilt on the next query)."""
@@ -240,41 +323,62 @@ class NeighborIndex:
                 f"query vector has {q.size} values but {kind!r} descriptors in collection "
                 f"{collection!r} have {m.dim}; compute the query with the same configuration"
             )
-        return _nearest(m, q, k, exclude)
+        hits, self.last_candidates = _nearest(m, q, k, exclude)
+        return hits
 
 
-def make_neighbor_index(engine: Engine, config_hash: str, backend: str = "exact") -> NeighborIndex:
-    """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), or ``"hnswlib"`` /
-    ``"faiss"`` (:class:`service.retrieval.approximate.ApproximateIndex`, an HNSW graph with exact
-    re-rank)."""
+def make_neighbor_index(
+    engine: Engine, config_hash: str, backend: str = "exact", graph_dir: str | None = None
+) -> NeighborIndex:
+    """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), ``"hnswlib"`` / ``"faiss"``
+    (:class:`service.retrieval.approximate.ApproximateIndex`, an HNSW graph with exact re-rank,
+    saved in ``graph_dir``, by default a folder beside an SQLite database file) or ``"pgvector"``
+    (:class:`service.retrieval.pgvector.PgvectorIndex`, HNSW inside PostgreSQL)."""
     if backend == "exact":
         return NeighborIndex(engine, config_hash)
+    if backend == "pgvector":
+        from service.retrieval.pgvector import PgvectorIndex
+
+        return PgvectorIndex(engine, config_hash)
     from service.retrieval.approximate import ApproximateIndex
 
-    return ApproximateIndex(engine, config_hash, library=backend)
+    if graph_dir is None and engine.dialect.name == "sqlite":
+        db = engine.url.database or ""
+        if db and db != ":memory:" and "mode=memory" not in str(engine.url):
+            graph_dir = db + ".graphs"
+    return ApproximateIndex(engine, config_hash, library=backend, graph_dir=graph_dir)
 
 
-def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> list[Neighbor]:
+def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> tuple[list[Neighbor], int]:
+    """The exact top ``k`` of ``m`` for ``q`` and how many rows the bound sent to the re-rank."""
     n = len(m)
-    q64 = q.astype(np.float64)
-    qq = float(q64 @ q64)
-    approx = m.sq_norms - 2.0 * (m.data @ q).astype(np.float64) + qq
-    # |fl32(x.q) - x.q| <= dim * u * |x| |q| (with margin); the bound is per row.
-    bound = 4.0 * (m.dim or 1) * _U32 * np.sqrt(m.sq_norms) * np.sqrt(qq) + 1e-300
-    valid = np.ones(n, dtype=bool)
     skip = m.row_of.get(exclude) if exclude is not None else None
-    if skip is not None:
-        valid[skip] = False
-        approx[skip] = np.inf
-    n_valid = int(valid.sum())
-    k = min(int(k), n_valid)
+    k = min(int(k), n - (skip is not None))
     if k <= 0:
-        return []
-    first = np.argpartition(approx, k - 1)[:k] if k < n else np.flatnonzero(valid)
-    exact_first = _exact_sq(m.data[first], q64)
-    # any row whose approximate distance could fall below the k-th exact one is a candidate
-    threshold = float(np.max(exact_first))
-    cand = np.flatnonzero(valid & (approx - 2.0 * bound <= threshold))
+        return [], 0
+    q64 = q.astype(np.float64)
+    v = (q64 - m.centre).astype(np.float32)
+    r = q64 - m.centre - v.astype(np.float64)
+    qq = float(q64 @ q64)
+    approx = m.sq_norms - 2.0 * (m.xc + (m.data @ v).astype(np.float64)) + qq
+    if skip is not None:
+        approx[skip] = np.inf
+    # |fl32(x.v) - x.v| <= dim u |x| |v| and |x.r| <= |x| |r| (with margins); the float64 terms
+    # (|x|^2, x.c, the sum, r itself) are bounded by a few dim u64 of the magnitudes involved.
+    dim = m.dim or 1
+    norms = np.sqrt(m.sq_norms)
+    big = float(np.sqrt(qq)) + float(np.linalg.norm(m.centre))
+    err = 2.0 * norms * (
+        4.0 * dim * _U32 * float(np.linalg.norm(v)) + 1.01 * float(np.linalg.norm(r))
+        + 16.0 * dim * _U64 * big
+    ) + 16.0 * dim * _U64 * (m.sq_norms + qq) + 1e-300
+    if k < n:
+        first = np.argpartition(approx, k - 1)[:k]
+        # any row whose approximate distance could fall below the k-th exact one is a candidate
+        threshold = float(np.max(_exact_sq(m.data[first], q64)))
+        cand = np.flatnonzero(approx - err <= threshold)
+    else:
+        cand = np.flatnonzero(np.isfinite(approx))
     d2 = _exact_sq(m.data[cand], q64)
     ids = np.array([m.ids[int(i)] for i in cand], dtype=str)
     order = np.lexsort((ids, d2))[:k]
@@ -282,7 +386,7 @@ def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> list[Nei
     for j in order:
         row = int(cand[j])
         out.append(Neighbor(m.ids[row], m.names[row], m.labels[row], float(np.sqrt(d2[j]))))
-    return out
+    return out, len(cand)
 
 
 def _exact_sq(rows: np.ndarray, q64: np.ndarray) -> np.ndarray:

@@ -1,8 +1,10 @@
 """Bulk loading of finished descriptors: many meshes with one vector kind in one transaction.
 
 For benchmarks and tests of the neighbour search at scale (10^4 .. 10^6 rows), where storing each
-mesh through the upload and job path would take hours: rows go in with Core ``executemany``
-batches, as ``done`` meshes whose descriptors carry one new sequence number of the collection.
+mesh through the upload and job path would take hours: rows are prepared as plain tuples up front
+and go in with Core ``executemany`` batches (no ORM unit of work) in one transaction, as ``done``
+meshes whose descriptors carry one new sequence number of the collection. On SQLite the load runs
+with a large page cache (the index pages of a big batch stay in memory; restored afterwards).
 """
 
 from __future__ import annotations
@@ -11,14 +13,17 @@ import hashlib
 from collections.abc import Sequence
 
 import numpy as np
-from sqlalchemy import Engine, insert
+from sqlalchemy import Engine
 
 from service.jobs.queue import bump_collection, new_id
 from service.store.db import write_session
 from service.store.models import DONE, Blob, DescriptorRow, Mesh, utcnow
 
 #: Rows per ``executemany`` batch.
-BATCH = 5000
+BATCH = 20000
+
+#: SQLite page cache during a load, KiB (negative ``cache_size``).
+SQLITE_LOAD_CACHE_KIB = 256 * 1024
 
 
 def bulk_add_descriptors(
@@ -41,52 +46,64 @@ def bulk_add_descriptors(
     labels = list(labels) if labels is not None else [None] * n
     ids = [new_id() for _ in range(n)]
     now = utcnow()
+    blob_t, mesh_t, desc_t = Blob.__table__, Mesh.__table__, DescriptorRow.__table__
+    mesh_const = {
+        "collection": collection,
+        "format": "obj",
+        "n_vertices": 0,
+        "n_faces": 0,
+        "genus": 0,
+        "n_boundaries": 0,
+        "n_components": 1,
+        "euler_characteristic": 2,
+        "area": 0.0,
+        "status": DONE,
+        "created_at": now,
+        "updated_at": now,
+    }
+    desc_const = {
+        "collection": collection,
+        "kind": kind,
+        "config_hash": config_hash,
+        "dim": dim,
+        "created_at": now,
+        "updated_at": now,
+    }
     with write_session(engine) as s:
-        seq = bump_collection(s, collection)
-        for start in range(0, n, BATCH):
-            stop = min(start + BATCH, n)
-            blobs, meshes, rows = [], [], []
-            for i in range(start, stop):
-                data = f"{collection}/{names[i]}/{ids[i]}".encode()
-                sha = hashlib.sha256(data).hexdigest()
-                blobs.append(
-                    {"sha256": sha, "size_bytes": len(data), "data": data, "created_at": now}
+        conn = s.connection()
+        sqlite = conn.dialect.name == "sqlite"
+        if sqlite:
+            conn.exec_driver_sql(f"PRAGMA cache_size = -{SQLITE_LOAD_CACHE_KIB}")
+        try:
+            seq = bump_collection(s, collection)
+            for start in range(0, n, BATCH):
+                stop = min(start + BATCH, n)
+                data = [f"{collection}/{names[i]}/{ids[i]}".encode() for i in range(start, stop)]
+                shas = [hashlib.sha256(d).hexdigest() for d in data]
+                conn.execute(
+                    blob_t.insert(),  # type: ignore[attr-defined]
+                    [
+                        {"sha256": h, "size_bytes": len(d), "data": d, "created_at": now}
+                        for h, d in zip(shas, data, strict=True)
+                    ],
                 )
-                meshes.append(
-                    {
-                        "id": ids[i],
-                        "name": names[i],
-                        "label": labels[i],
-                        "collection": collection,
-                        "sha256": sha,
-                        "format": "obj",
-                        "size_bytes": len(data),
-                        "n_vertices": 0,
-                        "n_faces": 0,
-                        "genus": 0,
-                        "n_boundaries": 0,
-                        "n_components": 1,
-                        "euler_characteristic": 2,
-                        "area": 0.0,
-                        "status": DONE,
-                        "created_at": now,
-                        "updated_at": now,
-                    }
+                conn.execute(
+                    mesh_t.insert(),  # type: ignore[attr-defined]
+                    [
+                        mesh_const
+                        | {"id": ids[i], "name": names[i], "label": labels[i], "sha256": h,
+                           "size_bytes": len(d)}
+                        for i, h, d in zip(range(start, stop), shas, data, strict=True)
+                    ],
                 )
-                rows.append(
-                    {
-                        "mesh_id": ids[i],
-                        "collection": collection,
-                        "kind": kind,
-                        "config_hash": config_hash,
-                        "dim": dim,
-                        "vector": vecs[i].tobytes(),
-                        "seq": seq,
-                        "created_at": now,
-                        "updated_at": now,
-                    }
+                conn.execute(
+                    desc_t.insert(),  # type: ignore[attr-defined]
+                    [
+                        desc_const | {"mesh_id": ids[i], "vector": vecs[i].tobytes(), "seq": seq}
+                        for i in range(start, stop)
+                    ],
                 )
-            s.execute(insert(Blob), blobs)
-            s.execute(insert(Mesh), meshes)
-            s.execute(insert(DescriptorRow), rows)
+        finally:
+            if sqlite:
+                conn.exec_driver_sql("PRAGMA cache_size = -2000")
     return ids

@@ -306,6 +306,7 @@ class Storage:
 
     def close(self) -> None:
         """Release the database connections."""
+        self.index.close()
         self.engine.dispose()
 
     def __enter__(self) -> Storage:

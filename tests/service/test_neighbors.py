@@ -229,3 +229,36 @@ def test_queries_from_threads_while_descriptors_are_written(st: Storage) -> None
             t.join()
     assert problems == []
     assert len(st.search(np.zeros(16), 100, "v", "c")) == 80
+
+
+def test_centred_bound_admits_few_candidates_under_a_large_offset(tmp_path: Path) -> None:
+    # Descriptors share a large common part (norm ~ 10^4 against spreads of ~1): the rigorous
+    # float32 bound on the uncentred product would admit the whole collection; centred on the
+    # mean only a few rows are left for the exact re-rank, and the ranking is brute force's.
+    from service.store.bulk import bulk_add_descriptors
+
+    rng = np.random.default_rng(21)
+    n, dim = 4000, 48
+    offset = rng.uniform(1000.0, 3000.0, size=dim)
+    centres = rng.normal(size=(20, dim)) * 3.0
+    X = (offset + centres[np.arange(n) % 20] + rng.normal(size=(n, dim))).astype(np.float32)
+    names = [f"m{i:04d}" for i in range(n)]
+    with Storage(_settings(tmp_path / "offset.db")) as s:
+        ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
+                       strict=True))
+        vectors = dict(zip(names, X, strict=True))
+        name_of = {v: k for k, v in ids.items()}
+        X64 = X.astype(np.float64)
+        for j in range(12):
+            q = (offset + centres[j] + rng.normal(size=dim)).astype(np.float32)
+            got = s.search(q, 10, "v", "c")
+            want = brute_force(vectors, q, ids)[:10]
+            assert [name_of[h.id] for h in got] == [w[0] for w in want]
+            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want],
+                                       rtol=1e-12)
+            assert 10 <= s.index.last_candidates <= 40
+            # the uncentred bound (dim u |x| |q| per row) would have admitted everything
+            norms = np.linalg.norm(X64, axis=1)
+            d2 = ((X64 - q.astype(np.float64)) ** 2).sum(1)
+            uncentred = 4.0 * dim * (np.finfo(np.float32).eps / 2) * norms * np.linalg.norm(q)
+            assert np.sum(d2 - 2 * uncentred <= np.sort(d2)[9]) > n / 2
