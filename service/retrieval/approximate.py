@@ -333,7 +333,7 @@ class ApproximateIndex(NeighborIndex):
             return
         self.graph_dir.mkdir(parents=True, exist_ok=True)
         graph_path, meta_path = self._paths(key)
-        tmp = graph_path.with_suffix(f".tmp{os.getpid()}")
+        tmp = graph_path.with_name(f"{graph_path.name}.tmp{os.getpid()}")
         synced.graph.save(tmp)
         with tmp.open("rb") as f:
             digest = hashlib.file_digest(f, "sha256").hexdigest()
@@ -343,7 +343,7 @@ class ApproximateIndex(NeighborIndex):
             "retired": synced.retired, "digest": digest, "id_of": synced.id_of,
             "live": [lab for _, lab in live],
         }
-        meta_tmp = meta_path.with_suffix(f".tmp{os.getpid()}")
+        meta_tmp = meta_path.with_name(f"{meta_path.name}.tmp{os.getpid()}")
         meta_tmp.write_text(json.dumps(meta))
         os.replace(tmp, graph_path)
         os.replace(meta_tmp, meta_path)
@@ -373,6 +373,8 @@ class ApproximateIndex(NeighborIndex):
                 raise ValueError("label map does not match the graph")
             graph.retire(np.setdiff1d(np.arange(len(id_of)), live))
             label_of = {id_of[lab]: int(lab) for lab in live.tolist()}
+            if meta["generation"] == m.generation and any(i not in m.row_of for i in label_of):
+                raise ValueError("holds meshes the database does not have, and none was deleted")
             # a sample of vectors the database has not rewritten since must be the same
             rng = np.random.default_rng(len(id_of))
             sample = [lab for lab in rng.choice(live, size=min(64, live.size), replace=False)

@@ -129,3 +129,83 @@ def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> N
         name_of = {v: k for k, v in ids.items()}
         assert [name_of[n.id] for n in got] == [w[0] for w in want]
         assert s.index.graph_builds == 0
+
+
+def _file_index(s: Storage, library: str, graph_dir: Path) -> ApproximateIndex:
+    s.index.close()
+    s.index = ApproximateIndex(s.engine, s.config_hash, library=library,
+                               params=HnswParams(m=8, ef_construction=64, ef_search=32),
+                               exact_below=0, graph_dir=graph_dir)
+    return s.index
+
+
+@pytest.mark.parametrize("library", ["hnswlib", "faiss"])
+def test_saved_graph_is_loaded_and_only_later_rows_are_applied(tmp_path: Path,
+                                                               library: str) -> None:
+    db, graphs = tmp_path / "g.db", tmp_path / "graphs"
+    rng = np.random.default_rng(17)
+    vectors = clustered(rng, 300)
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+        idx = _file_index(s, library, graphs)
+        ids = store_vectors(s, vectors)
+        before = [n.id for n in s.search(vectors["m0003"], 10, "v", "c")]
+        assert idx.graph_builds == 1 and len(list(graphs.glob("*.graph"))) == 1
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:  # written after the save
+        new = {"late": (vectors["m0003"] + 1e-4).astype(np.float32)}
+        late = store_vectors(s, new)["late"]
+        assert s.delete_mesh(ids["m0010"])
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+        idx = _file_index(s, library, graphs)
+        got = [n.id for n in s.search(vectors["m0003"], 11, "v", "c")]
+        assert (idx.graph_loads, idx.graph_builds, idx.graph_rejected) == (1, 0, None)
+        assert idx.graph_updates == 1  # the late row and the delete, applied on the loaded graph
+        assert got[0] == ids["m0003"] and got[1] == late
+        assert set(got[2:]) == set(before[1:]) - {ids["m0010"]} or len(set(got) & set(before)) >= 9
+        for name in ("m0010", "m0011", "m0020"):  # the deleted mesh never comes back
+            assert ids["m0010"] not in {n.id for n in s.search(vectors[name], 10, "v", "c")}
+
+
+@pytest.mark.parametrize("damage", ["corrupt", "stale", "other_vectors"])
+def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) -> None:
+    import json
+
+    db, graphs = tmp_path / "g.db", tmp_path / "graphs"
+    rng = np.random.default_rng(23)
+    vectors = clustered(rng, 200)
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+        _file_index(s, "hnswlib", graphs)
+        ids = store_vectors(s, vectors)
+        s.search(vectors["m0001"], 5, "v", "c")
+    graph = next(graphs.glob("*.graph"))
+    meta = graph.with_suffix(".json")
+    if damage == "corrupt":
+        raw = bytearray(graph.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        graph.write_bytes(bytes(raw))
+    elif damage == "stale":  # saved from a database that has seen more writes than this one
+        m = json.loads(meta.read_text())
+        meta.write_text(json.dumps(m | {"seq": m["seq"] + 5}))
+    else:  # a graph over other vectors, with a valid digest and stamp
+        db.unlink()
+        for p in tmp_path.glob("g.db-*"):
+            p.unlink()
+        with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+            ids = store_vectors(s, {n: (v + 1.0).astype(np.float32) for n, v in vectors.items()})
+        vectors = {n: (v + 1.0).astype(np.float32) for n, v in vectors.items()}
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+        idx = _file_index(s, "hnswlib", graphs)
+        got = s.search(vectors["m0001"], 5, "v", "c")
+        assert idx.graph_loads == 0 and idx.graph_builds == 1
+        assert idx.graph_rejected is not None
+        assert got[0].id == ids["m0001"] and got[0].distance == 0.0
+    with Storage(Settings(database_url=f"sqlite:///{db}")) as s:  # the rebuilt one is trusted
+        idx = _file_index(s, "hnswlib", graphs)
+        s.search(vectors["m0001"], 5, "v", "c")
+        assert (idx.graph_loads, idx.graph_builds) == (1, 0)
+
+
+def test_the_setting_saves_graphs_beside_an_sqlite_file(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'd.db'}"
+    with Storage(Settings(database_url=url, neighbor_backend="hnswlib")) as s:
+        assert isinstance(s.index, ApproximateIndex)
+        assert s.index.graph_dir == tmp_path / "d.db.graphs"
