@@ -77,9 +77,11 @@ class Settings(BaseSettings):
         An idle keep-alive connection is closed after this time.
     max_connections : int
         Connections and tasks the HTTP server serves at once; one more is answered 503.
-    neighbor_backend : {"exact", "hnswlib", "faiss"}
+    neighbor_backend : {"exact", "hnswlib", "faiss", "pgvector"}
         Nearest-neighbour search: exact (default), or an HNSW graph with exact re-rank
-        (``service.retrieval.approximate``) for collections of 5000 vectors and more.
+        (``service.retrieval.approximate``) for collections of 5000 vectors and more, saved
+        beside an SQLite database file; or ``pgvector``: HNSW indexes inside PostgreSQL shared by
+        every API process (``service.retrieval.pgvector``; PostgreSQL only).
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -109,7 +111,7 @@ class Settings(BaseSettings):
     header_timeout_seconds: float = 10.0
     keep_alive_seconds: float = 5.0
     max_connections: int = 256
-    neighbor_backend: Literal["exact", "hnswlib", "faiss"] = "exact"
+    neighbor_backend: Literal["exact", "hnswlib", "faiss", "pgvector"] = "exact"
     test_hooks: bool = False
 
     @field_validator("database_url")

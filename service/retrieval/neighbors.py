@@ -213,6 +213,7 @@ class NeighborIndex:
                     conn = self.engine.raw_connection()
                     if self.engine.dialect.name != "sqlite":
                         conn.driver_connection.autocommit = True  # type: ignore[union-attr]
+                    self._prepare(conn)
                     self._conn = conn
                 cur = self._conn.cursor()
                 try:
@@ -225,6 +226,9 @@ class NeighborIndex:
                 if attempt:
                     raise
         raise AssertionError("unreachable")
+
+    def _prepare(self, conn: Any) -> None:
+        """Session settings of a newly opened connection (none here)."""
 
     def _drop_connection(self) -> None:
         conn, self._conn = self._conn, None
