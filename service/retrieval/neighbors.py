@@ -12,8 +12,13 @@ connection the index keeps open, without a session or ORM):
 
 So a query always reflects every committed write, also those of other processes (workers).
 
-Distances are Euclidean. A query costs one float32 matrix-vector product against the query
-*centred* on the matrix's mean ``c``: with ``v = fl32(q - c)``,
+Distances are Euclidean. On a matrix of ``PRUNE_MIN_ROWS`` rows or more a query first computes
+rigorous lower bounds of every row's distance from its projection on the ``PRUNE_AXES`` leading
+principal axes (descriptors keep most of their variance on a few axes), so only the rows whose
+bound is within the distance of the k-th of a few probed rows are compared in full
+(:func:`_pruned`). When the bounds leave too many rows, or on smaller matrices, a query costs one
+float32 matrix-vector product against the query *centred* on the matrix's mean ``c``: with
+``v = fl32(q - c)``,
 
     |x - q|^2 = |x|^2 - 2 (x.c + x.v + x.r) + |q|^2,    r = q - c - v,
 
@@ -38,6 +43,11 @@ _U64 = float(np.finfo(np.float64).eps) / 2  # unit roundoff of float64
 
 #: Rows per chunk when row statistics are computed in float64 (bounds the temporary memory).
 _CHUNK = 65536
+
+#: Principal axes the matrix is projected on for the lower-bound pruning of exact queries.
+PRUNE_AXES = 16
+#: Matrices with fewer rows skip the pruning (one product over the whole matrix is as quick).
+PRUNE_MIN_ROWS = 4096
 
 
 @dataclass(frozen=True)
@@ -72,6 +82,17 @@ class _Matrix:
     xc: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: Rows the matrix had when ``centre`` was last computed.
     centred_at: int = 0
+    #: Principal axes of the centred rows (dim, r) and the rows projected on them (n, r),
+    #: with float32 ``|proj|^2`` and a bound on each projection's rounding (see :func:`_pruned`).
+    basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    proj: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    proj_sq: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    proj_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Upper bounds of ``sqrt(proj_sq)`` and ``proj_err`` over the rows.
+    proj_norm_max: float = 0.0
+    proj_err_max: float = 0.0
+    #: ``|V^T z| <= basis_gain |z|`` for every z (V is orthonormal up to rounding).
+    basis_gain: float = 1.0
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -90,6 +111,43 @@ def _row_stats(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.nda
         sq[a : a + _CHUNK] = np.einsum("ij,ij->i", block, block)
         xc[a : a + _CHUNK] = block @ centre
     return sq, xc
+
+
+def _principal_axes(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, float]:
+    """The ``PRUNE_AXES`` leading principal axes (dim, r) of ``data`` about ``centre`` and the
+    gain bound ``sqrt(1 + |V^T V - I|_F)`` (with a margin for its own rounding)."""
+    dim = data.shape[1]
+    r = min(PRUNE_AXES, dim)
+    cov = np.zeros((dim, dim))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64) - centre
+        cov += block.T @ block
+    _, vecs = np.linalg.eigh(cov)
+    basis = np.ascontiguousarray(vecs[:, ::-1][:, :r])
+    defect = float(np.linalg.norm(basis.T @ basis - np.eye(r))) + 1e-12
+    return basis, float(np.sqrt(1.0 + defect))
+
+
+def _projections(
+    data: np.ndarray, centre: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float32 projections of ``data - centre`` on ``basis``, their float64 ``|.|^2`` and a bound
+    on their distance to the exact projections (float32 rounding, measured, plus the float64
+    rounding of the product)."""
+    dim, r = basis.shape
+    proj = np.empty((len(data), r), np.float32)
+    err = np.empty(len(data))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64)
+        z = (block - centre) @ basis
+        proj[a : a + _CHUNK] = z
+        gap = proj[a : a + _CHUNK].astype(np.float64) - z
+        size = np.sqrt(np.einsum("ij,ij->i", block, block)) + float(np.linalg.norm(centre))
+        err[a : a + _CHUNK] = (
+            1.01 * np.sqrt(np.einsum("ij,ij->i", gap, gap)) + 4.0 * dim * r * _U64 * size
+        )
+    p64 = proj.astype(np.float64)
+    return proj, np.einsum("ij,ij->i", p64, p64).astype(np.float32), err
 
 
 def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
@@ -123,6 +181,13 @@ def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
         centre=m.centre,
         xc=m.xc,
         centred_at=m.centred_at,
+        basis=m.basis,
+        proj=m.proj,
+        proj_sq=m.proj_sq,
+        proj_err=m.proj_err,
+        basis_gain=m.basis_gain,
+        proj_norm_max=m.proj_norm_max,
+        proj_err_max=m.proj_err_max,
     )
     if not rows:
         return out
@@ -159,14 +224,37 @@ def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
         out.centre = data.mean(axis=0, dtype=np.float64)
         out.sq_norms, out.xc = _row_stats(data, out.centre)
         out.centred_at = n
+        if n >= PRUNE_MIN_ROWS:
+            out.basis, out.basis_gain = _principal_axes(data, out.centre)
+            out.proj, out.proj_sq, out.proj_err = _projections(data, out.centre, out.basis)
+        else:
+            out.basis = np.zeros((dim, 0))
+            out.proj = np.zeros((n, 0), np.float32)
+            out.proj_sq, out.proj_err = np.zeros(n, np.float32), sq0(n)
     else:  # statistics of the touched rows only
         touched = np.unique(target)
-        sq = np.empty(n)
-        xc = np.empty(n)
+        sq, xc = sq0(n), sq0(n)
         sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
         sq[touched], xc[touched] = _row_stats(data[touched], out.centre)
         out.sq_norms, out.xc = sq, xc
+        r = out.basis.shape[1]
+        proj = np.zeros((n, r), np.float32)
+        psq, perr = np.zeros(n, np.float32), sq0(n)
+        proj[:n_old], psq[:n_old], perr[:n_old] = m.proj, m.proj_sq, m.proj_err
+        if r:
+            proj[touched], psq[touched], perr[touched] = _projections(
+                data[touched], out.centre, out.basis
+            )
+        out.proj, out.proj_sq, out.proj_err = proj, psq, perr
+    if len(out.proj_sq) and out.proj.shape[1]:
+        out.proj_norm_max = float(np.sqrt(out.proj_sq.max())) * (1 + 4 * _U32)
+        out.proj_err_max = float(out.proj_err.max())
     return out
+
+
+def sq0(n: int) -> np.ndarray:
+    """``n`` float64 zeros."""
+    return np.zeros(n)
 
 
 class NeighborIndex:
@@ -201,8 +289,10 @@ class NeighborIndex:
         #: Counters for tests and metrics: full rebuilds and incremental updates done.
         self.rebuilds = 0
         self.updates = 0
-        #: Rows the rigorous float32 bound left for the exact re-rank in the last exact query.
+        #: Rows the rigorous bounds left for the exact re-rank in the last exact query, and
+        #: whether the projections' lower bounds (not a scan of the whole matrix) chose them.
         self.last_candidates = 0
+        self.last_pruned = False
 
     # -- database reads (raw DBAPI: one statement each, no session) ---------------------------
     def _fetch(self, sql: str, params: tuple[Any, ...]) -> list[Any]:
@@ -327,7 +417,7 @@ class NeighborIndex:
                 f"query vector has {q.size} values but {kind!r} descriptors in collection "
                 f"{collection!r} have {m.dim}; compute the query with the same configuration"
             )
-        hits, self.last_candidates = _nearest(m, q, k, exclude)
+        hits, self.last_candidates, self.last_pruned = _nearest(m, q, k, exclude)
         return hits
 
 
@@ -353,14 +443,21 @@ def make_neighbor_index(
     return ApproximateIndex(engine, config_hash, library=backend, graph_dir=graph_dir)
 
 
-def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> tuple[list[Neighbor], int]:
-    """The exact top ``k`` of ``m`` for ``q`` and how many rows the bound sent to the re-rank."""
+def _nearest(
+    m: _Matrix, q: np.ndarray, k: int, exclude: str | None
+) -> tuple[list[Neighbor], int, bool]:
+    """The exact top ``k`` of ``m`` for ``q``, how many rows the bounds sent to the re-rank and
+    whether the projections' lower bounds chose them."""
     n = len(m)
     skip = m.row_of.get(exclude) if exclude is not None else None
     k = min(int(k), n - (skip is not None))
     if k <= 0:
-        return [], 0
+        return [], 0, False
     q64 = q.astype(np.float64)
+    if m.proj.shape[1] and n >= PRUNE_MIN_ROWS:
+        pruned = _pruned(m, q64, k, skip)
+        if pruned is not None:
+            return (*_ranked(m, pruned, q64, k), True)
     v = (q64 - m.centre).astype(np.float32)
     r = q64 - m.centre - v.astype(np.float64)
     qq = float(q64 @ q64)
@@ -383,14 +480,66 @@ def _nearest(m: _Matrix, q: np.ndarray, k: int, exclude: str | None) -> tuple[li
         cand = np.flatnonzero(approx - err <= threshold)
     else:
         cand = np.flatnonzero(np.isfinite(approx))
+    return (*_ranked(m, cand, q64, k), False)
+
+
+def _ranked(
+    m: _Matrix, cand: np.ndarray, q64: np.ndarray, k: int
+) -> tuple[list[Neighbor], int]:
+    """The top ``k`` of the candidate rows by exact float64 distance, ties by mesh id."""
     d2 = _exact_sq(m.data[cand], q64)
-    ids = np.array([m.ids[int(i)] for i in cand], dtype=str)
-    order = np.lexsort((ids, d2))[:k]
+    kth = float(np.partition(d2, k - 1)[k - 1])
+    sel = np.flatnonzero(d2 <= kth)  # the k nearest and whatever ties the k-th
+    ids = np.array([m.ids[int(cand[j])] for j in sel], dtype=str)
     out = []
-    for j in order:
+    for j in sel[np.lexsort((ids, d2[sel]))][:k]:
         row = int(cand[j])
         out.append(Neighbor(m.ids[row], m.names[row], m.labels[row], float(np.sqrt(d2[j]))))
     return out, len(cand)
+
+
+def _pruned(m: _Matrix, q64: np.ndarray, k: int, skip: int | None) -> np.ndarray | None:
+    """Rows that can be in the top ``k``, from rigorous lower bounds on their distances.
+
+    A projection on orthonormal axes never lengthens a vector, so the distance between the
+    projections (``r`` values instead of ``dim``) bounds ``|x - q|`` from below once the rounding
+    of the stored projections (at most ``proj_err_max``), of the query's, of the float32 product
+    and of the axes' orthonormality (``basis_gain``) is allowed for. The exact distances of the
+    rows with the smallest projected distances give a threshold ``tau``; a row is a candidate
+    only if its projected distance can be within ``tau``. None when that leaves too many rows
+    (data whose variance the axes miss): the caller then scans the whole matrix.
+    """
+    n, r = m.proj.shape
+    dim = m.dim or 1
+    z = (q64 - m.centre) @ m.basis
+    yq = z.astype(np.float32)
+    y64 = yq.astype(np.float64)
+    gap = y64 - z
+    qn = float(np.sqrt(q64 @ q64)) + float(np.linalg.norm(m.centre))
+    e_q = 1.01 * float(np.sqrt(gap @ gap)) + 4.0 * dim * r * _U64 * qn
+    yy = float(y64 @ y64)
+    # a_i = |proj_i - yq|^2, all in float32: the product rounds by at most r u32 |proj| |yq|,
+    # |proj|^2 by u32 |proj|^2 and each of the three sums by u32 of at most ``big``
+    a = m.proj @ yq
+    a *= np.float32(-2.0)
+    a += m.proj_sq
+    a += np.float32(yy)
+    p_max = m.proj_norm_max
+    big = p_max * p_max + 2.0 * p_max * np.sqrt(yy) + yy
+    err_a = (2.0 * r + 8.0) * _U32 * big * 1.01
+    if skip is not None:
+        a[skip] = np.inf
+    probe = min(n, max(4 * k, 32))
+    first = np.argpartition(a, probe - 1)[:probe]
+    first = first[np.isfinite(a[first])]
+    if len(first) < k:
+        return None
+    tau = float(np.partition(_exact_sq(m.data[first], q64), k - 1)[k - 1])
+    # |x - q| >= (|proj - yq| - proj_err - e_q) / gain, and |proj - yq|^2 >= a - err_a
+    reach = np.sqrt(tau) * m.basis_gain + m.proj_err_max + e_q
+    limit = np.nextafter(np.float32(reach * reach + err_a), np.float32(np.inf))  # rounded up
+    cand = np.flatnonzero(a <= limit)
+    return cand if len(cand) <= n // 8 else None
 
 
 def _exact_sq(rows: np.ndarray, q64: np.ndarray) -> np.ndarray:

@@ -256,9 +256,53 @@ def test_centred_bound_admits_few_candidates_under_a_large_offset(tmp_path: Path
             assert [name_of[h.id] for h in got] == [w[0] for w in want]
             np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want],
                                        rtol=1e-12)
-            assert 10 <= s.index.last_candidates <= 40
+            assert 10 <= s.index.last_candidates <= 40 and not s.index.last_pruned
             # the uncentred bound (dim u |x| |q| per row) would have admitted everything
             norms = np.linalg.norm(X64, axis=1)
             d2 = ((X64 - q.astype(np.float64)) ** 2).sum(1)
             uncentred = 4.0 * dim * (np.finfo(np.float32).eps / 2) * norms * np.linalg.norm(q)
             assert np.sum(d2 - 2 * uncentred <= np.sort(d2)[9]) > n / 2
+
+
+def test_pruned_exact_search_matches_brute_force_and_follows_writes(tmp_path: Path) -> None:
+    # Descriptor-like data (most variance on a few axes, a common offset): lower bounds from
+    # the projections on the leading principal axes leave a few hundred rows of 6000 to the
+    # exact re-rank, and the ranking is still brute force's, also for rows added afterwards.
+    from service.retrieval.neighbors import PRUNE_MIN_ROWS
+    from service.store.bulk import bulk_add_descriptors
+
+    rng = np.random.default_rng(31)
+    n, dim = 6000, 64
+    assert n >= PRUNE_MIN_ROWS
+    mix = rng.normal(size=(6, dim))
+    scales = 0.8 ** np.arange(dim)
+    X = (50.0 + rng.normal(size=(n, 6)) @ mix + rng.normal(size=(n, dim)) * scales * 0.05)
+    X = X.astype(np.float32)
+    names = [f"m{i:04d}" for i in range(n)]
+    with Storage(_settings(tmp_path / "pruned.db")) as s:
+        ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
+                       strict=True))
+        vectors = dict(zip(names, X, strict=True))
+        name_of = {v: k for k, v in ids.items()}
+        for j in range(10):
+            probe = names[j * 97]
+            got = s.neighbors(ids[probe], 10, "v")
+            want = brute_force(vectors, vectors[probe], ids, exclude=probe)[:10]
+            assert [name_of[h.id] for h in got] == [w[0] for w in want]
+            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want],
+                                       rtol=1e-12)
+            assert s.index.last_pruned and s.index.last_candidates < n // 10
+        extra = (X[:50] + rng.normal(size=(50, dim)).astype(np.float32) * 1e-3)
+        extra_names = [f"x{i:02d}" for i in range(50)]
+        ids |= dict(zip(extra_names,
+                        bulk_add_descriptors(s.engine, s.config_hash, "c", "v", extra,
+                                             extra_names), strict=True))
+        vectors |= dict(zip(extra_names, extra, strict=True))
+        name_of = {v: k for k, v in ids.items()}
+        rebuilds = s.index.rebuilds
+        for j in range(5):
+            q = X[j] + np.float32(2e-4)
+            got = s.search(q, 8, "v", "c")
+            assert [name_of[h.id] for h in got] == [w[0] for w in brute_force(vectors, q, ids)[:8]]
+            assert s.index.last_pruned and s.index.last_candidates < n // 10
+        assert s.index.rebuilds == rebuilds  # the new rows were projected, not the whole matrix
