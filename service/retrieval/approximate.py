@@ -126,7 +126,9 @@ class _Graph:
             need = self.count + len(labels)
             if need > self._g.get_max_elements():
                 self._g.resize_index(max(need, 2 * self._g.get_max_elements()))
-            self._g.add_items(vectors, labels.astype(np.uint64), num_threads=1)
+            # a build (many rows at once) uses every core; incremental adds stay on one
+            threads = (os.cpu_count() or 1) if len(labels) >= 10_000 else 1
+            self._g.add_items(vectors, labels.astype(np.uint64), num_threads=threads)
         else:
             self._g.add_with_ids(vectors, labels.astype(np.int64))
         self.count += len(labels)

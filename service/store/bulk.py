@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine
+from sqlalchemy import Connection, Engine
+from sqlalchemy.types import TypeDecorator
 
 from service.jobs.queue import bump_collection, new_id
 from service.store.db import write_session
@@ -76,34 +78,56 @@ def bulk_add_descriptors(
             conn.exec_driver_sql(f"PRAGMA cache_size = -{SQLITE_LOAD_CACHE_KIB}")
         try:
             seq = bump_collection(s, collection)
+            blobs = _Insert(conn, blob_t, ["sha256", "size_bytes", "data"], {"created_at": now})
+            meshes = _Insert(conn, mesh_t, ["id", "name", "label", "sha256", "size_bytes"],
+                             mesh_const)
+            rows = _Insert(conn, desc_t, ["mesh_id", "vector"], desc_const | {"seq": seq})
             for start in range(0, n, BATCH):
                 stop = min(start + BATCH, n)
                 data = [f"{collection}/{names[i]}/{ids[i]}".encode() for i in range(start, stop)]
                 shas = [hashlib.sha256(d).hexdigest() for d in data]
-                conn.execute(
-                    blob_t.insert(),  # type: ignore[attr-defined]
-                    [
-                        {"sha256": h, "size_bytes": len(d), "data": d, "created_at": now}
-                        for h, d in zip(shas, data, strict=True)
-                    ],
-                )
-                conn.execute(
-                    mesh_t.insert(),  # type: ignore[attr-defined]
-                    [
-                        mesh_const
-                        | {"id": ids[i], "name": names[i], "label": labels[i], "sha256": h,
-                           "size_bytes": len(d)}
-                        for i, h, d in zip(range(start, stop), shas, data, strict=True)
-                    ],
-                )
-                conn.execute(
-                    desc_t.insert(),  # type: ignore[attr-defined]
-                    [
-                        desc_const | {"mesh_id": ids[i], "vector": vecs[i].tobytes(), "seq": seq}
-                        for i in range(start, stop)
-                    ],
-                )
+                blobs.run([(h, len(d), d) for h, d in zip(shas, data, strict=True)])
+                meshes.run([
+                    (ids[i], names[i], labels[i], h, len(d))
+                    for i, h, d in zip(range(start, stop), shas, data, strict=True)
+                ])
+                rows.run([(ids[i], vecs[i].tobytes()) for i in range(start, stop)])
         finally:
             if sqlite:
                 conn.exec_driver_sql("PRAGMA cache_size = -2000")
     return ids
+
+
+class _Insert:
+    """One prepared ``INSERT`` of ``table``: per-row ``columns`` passed as they are (ids, names,
+    bytes, integers: the driver takes them directly) and ``constants`` converted once through
+    their columns' bind processors (timestamps), then ``executemany`` on the driver."""
+
+    def __init__(
+        self, conn: Connection, table: Any, columns: list[str], constants: dict[str, Any]
+    ) -> None:
+        dialect = conn.dialect
+        self.conn = conn
+        self.constants = tuple(
+            _bound(table.c[name].type, dialect, value) for name, value in constants.items()
+        )
+        names = [*columns, *constants]
+        mark = "?" if dialect.paramstyle == "qmark" else "%s"
+        self.sql = (
+            f"INSERT INTO {table.name} ({', '.join(names)}) "
+            f"VALUES ({', '.join([mark] * len(names))})"
+        )
+
+    def run(self, rows: list[tuple[Any, ...]]) -> None:
+        """Insert ``rows`` (values of the per-row columns, in order)."""
+        c = self.constants
+        self.conn.exec_driver_sql(self.sql, [r + c for r in rows])
+
+
+def _bound(type_: Any, dialect: Any, value: Any) -> Any:
+    process = type_.dialect_impl(dialect).bind_processor(dialect)
+    if isinstance(type_, TypeDecorator):
+        value = type_.process_bind_param(value, dialect)
+        impl = type_.impl_instance
+        process = impl.dialect_impl(dialect).bind_processor(dialect)
+    return process(value) if process is not None else value
