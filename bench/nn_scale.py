@@ -1,4 +1,4 @@
-"""Nearest-neighbour search at 10^4 .. 10^6 descriptors: exact against HNSW (hnswlib, faiss).
+"""Nearest-neighbour search at 10^4 .. 10^6 descriptors: exact against HNSW (hnswlib, faiss, pgvector).
 
 Data, not uniform noise: real meshes of the shared data folder (closed, one component, 500 to
 6000 vertices) are described with the default configuration, each also as ``--variants``
@@ -9,21 +9,27 @@ small isotropic noise, so the clusters have the shape real perturbations give th
 descriptors of held-back perturbed meshes (one more variant of each mesh, never in the
 collection), each also perturbed the same way to give ``--queries`` distinct queries.
 
-Per backend and size: build (exact: the matrix from the database; HNSW: matrix + graph), memory
-(resident growth while building), cold start (a new process-local index answering its first
-query from the database), p50 / p99 latency of one k=10 query, and recall@10 against exact.
+Per backend and size: build (exact: the matrix from the database; hnswlib / faiss: matrix + graph,
+saved beside the database; pgvector: the vectors copied into PostgreSQL + its HNSW index),
+memory (resident growth of the process while a new index answers its first query), cold start
+(a new ``Storage`` answering its first query from the database: exact reads the matrix, the
+graph backends also load the saved graph, pgvector has nothing to load), p50 / p99 latency of
+one k=10 query, and recall@10 against exact (by mesh name, so databases can differ).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/nn_scale.py --sizes 10000 100000 1000000
 
-The collection is bulk-loaded into an SQLite file under ``var/`` (or ``--db URL``).
+The collection is bulk-loaded into an SQLite file under ``var/`` (or ``--db URL``); the pgvector
+backend needs PostgreSQL: ``--pg URL``, or a server started with ``pgserver`` in ``var/``.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import gc
 import os
 import resource
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -114,78 +120,138 @@ def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
     return data, members(held, qcls)
 
 
-def load_collection(url: str, data: np.ndarray) -> None:
+def load_collection(url: str, data: np.ndarray) -> list[str]:
+    """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of 100k."""
     from service.settings import Settings
     from service.store.bulk import bulk_add_descriptors
     from service.store.storage import Storage
 
+    names = [f"v{i}" for i in range(len(data))]
     with Storage(Settings(database_url=url, workers=0)) as st:
         for start in range(0, len(data), 100_000):
             bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
-                                 data[start:start + 100_000])
+                                 data[start:start + 100_000], names[start:start + 100_000])
+    return names
+
+
+def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
+    from service.settings import Settings
+    from service.store.storage import Storage
+
+    return Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
 
 
 def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
             k: int = 10) -> tuple[dict[str, float], list[list[str]]]:
-    from service.settings import Settings
-    from service.store.storage import Storage
-
-    st = Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
+    """Build, cold start, memory, latency and recall of ``backend`` on the collection at ``url``."""
+    st = _storage(url, backend)
+    t0 = time.perf_counter()
+    assert len(st.index.query("nn", KIND, queries[0], k)) == k  # builds (and saves) the index
+    build = time.perf_counter() - t0
+    st.close()
+    del st
+    gc.collect()
     rss0 = _rss_mb()
     t0 = time.perf_counter()
-    first = st.index.query("nn", KIND, queries[0], k)  # cold: matrix from the DB (+ graph)
+    st = _storage(url, backend)
+    first = st.index.query("nn", KIND, queries[0], k)  # cold: from the database (+ saved graph)
     cold = time.perf_counter() - t0
     mem = _rss_mb() - rss0
     assert len(first) == k
+    loaded = getattr(st.index, "graph_loads", None)
     lat, answers = [], []
     for q in queries:
         t = time.perf_counter()
         got = st.index.query("nn", KIND, q, k)
         lat.append(time.perf_counter() - t)
-        answers.append([g.id for g in got])
+        answers.append([g.name for g in got])
     st.close()
     recall = 1.0 if truth is None else float(np.mean(
         [len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
     ms = np.array(lat) * 1000
-    return {"cold_s": cold, "mem_mb": mem, "p50_ms": float(np.percentile(ms, 50)),
-            "p99_ms": float(np.percentile(ms, 99)), "recall": recall}, answers
+    return {"build_s": build, "cold_s": cold, "mem_mb": mem, "loaded": loaded,
+            "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "recall": recall}, answers
+
+
+def _postgres(url: str | None):  # type: ignore[no-untyped-def]
+    """(admin URL, server handle or None): ``url`` itself, or a pgserver started under var/."""
+    if url:
+        return url, None
+    import pgserver
+
+    server = pgserver.get_server(REPO / "var" / "nn_scale_pg", cleanup_mode="stop")
+    return server.get_uri("postgres").replace("postgresql://", "postgresql+psycopg://"), server
+
+
+def _fresh_pg_database(admin: str, name: str) -> str:
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    u = make_url(admin)
+    conninfo = u.set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(conninfo, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')  # type: ignore[arg-type]
+        conn.execute(f'CREATE DATABASE "{name}"')  # type: ignore[arg-type]
+    return u.set(database=name).render_as_string(hide_password=False)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
-    ap.add_argument("--backends", nargs="+", default=["exact", "hnswlib", "faiss"])
+    ap.add_argument("--backends", nargs="+", default=["exact", "hnswlib", "faiss", "pgvector"])
     ap.add_argument("--meshes", type=int, default=16)
     ap.add_argument("--variants", type=int, default=3)
     ap.add_argument("--queries", type=int, default=300)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
+    ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
+                    "(default: a pgserver under var/)")
     args = ap.parse_args(argv)
 
     args.backends = ["exact"] + [b for b in args.backends if b != "exact"]  # exact gives truth
     real = real_descriptors(args.meshes, args.variants, args.jobs)
     dim = next(iter(real.values())).shape[1]
-    print(f"{len(real)} real meshes, {KIND} dim {dim}", flush=True)
-    print("| N | backend | build + cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
-    print("|---:|---|---:|---:|---:|---:|---:|")
-    for n in args.sizes:
-        data, queries = synthesize(real, n, args.queries)
-        url = args.db or f"sqlite:///{REPO / 'var' / f'nn_scale_{n}.db'}"
-        if args.db is None:
-            Path(url.removeprefix("sqlite:///")).unlink(missing_ok=True)
-        t = time.perf_counter()
-        load_collection(url, data)
-        print(f"<!-- N={n}: bulk load {time.perf_counter() - t:.1f} s -->", flush=True)
-        truth = None
-        for backend in args.backends:
-            row, answers = measure(url, backend, queries, truth)
-            if backend == "exact":
-                truth = answers
-            print(f"| {n:,} | {backend} | {row['cold_s']:.2f} | {row['mem_mb']:.0f} | "
-                  f"{row['p50_ms']:.2f} | {row['p99_ms']:.2f} | {row['recall']:.3f} |",
-                  flush=True)
+    print(f"{len(real)} real meshes, {KIND} dim {dim}; load average "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
+    print("| N | backend | build s | cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|")
+    pg = _postgres(args.pg) if "pgvector" in args.backends else None
+    try:
+        for n in args.sizes:
+            data, queries = synthesize(real, n, args.queries)
+            url = args.db or f"sqlite:///{REPO / 'var' / f'nn_scale_{n}.db'}"
+            if args.db is None:
+                for p in (REPO / "var").glob(f"nn_scale_{n}.db*"):
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+            t = time.perf_counter()
+            load_collection(url, data)
+            print(f"<!-- N={n}: bulk load {time.perf_counter() - t:.1f} s -->", flush=True)
+            truth = None
+            for backend in args.backends:
+                at = url
+                if backend == "pgvector":
+                    assert pg is not None
+                    at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
+                    t = time.perf_counter()
+                    load_collection(at, data)
+                    print(f"<!-- N={n}: bulk load into PostgreSQL "
+                          f"{time.perf_counter() - t:.1f} s -->", flush=True)
+                row, answers = measure(at, backend, queries, truth)
+                if backend == "exact":
+                    truth = answers
+                print(f"| {n:,} | {backend} | {row['build_s']:.2f} | {row['cold_s']:.2f} | "
+                      f"{row['mem_mb']:.0f} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} | "
+                      f"{row['recall']:.3f} |", flush=True)
+                if row["loaded"] is not None:
+                    print(f"<!-- {backend}: saved graphs loaded at cold start: {row['loaded']};"
+                          f" load average {os.getloadavg()[0]:.1f} -->", flush=True)
+    finally:
+        if pg is not None and pg[1] is not None:
+            pg[1].cleanup()
     ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"<!-- peak RSS {ru:.0f} MB -->")
+    print(f"<!-- peak RSS {ru:.0f} MB; load average "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} -->")
     return 0
 
 

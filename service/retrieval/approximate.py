@@ -76,6 +76,7 @@ class _Graph:
         else:
             import faiss
 
+            faiss.omp_set_num_threads(1)
             self._hnsw = faiss.IndexHNSWFlat(dim, params.m)
             self._hnsw.hnsw.efConstruction = params.ef_construction
             self._g = faiss.IndexIDMap2(self._hnsw)
@@ -105,6 +106,7 @@ class _Graph:
         else:
             import faiss
 
+            faiss.omp_set_num_threads(1)
             g._g = faiss.read_index(str(path))
             g._hnsw = faiss.downcast_index(g._g.index)
             if g._g.ntotal != count or g._g.d != dim:
@@ -130,7 +132,13 @@ class _Graph:
             threads = (os.cpu_count() or 1) if len(labels) >= 10_000 else 1
             self._g.add_items(vectors, labels.astype(np.uint64), num_threads=threads)
         else:
-            self._g.add_with_ids(vectors, labels.astype(np.int64))
+            import faiss
+
+            faiss.omp_set_num_threads((os.cpu_count() or 1) if len(labels) >= 10_000 else 1)
+            try:
+                self._g.add_with_ids(vectors, labels.astype(np.int64))
+            finally:
+                faiss.omp_set_num_threads(1)  # queries: one thread each
         self.count += len(labels)
 
     def retire(self, labels: np.ndarray) -> None:
