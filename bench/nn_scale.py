@@ -180,7 +180,9 @@ def _postgres(url: str | None):  # type: ignore[no-untyped-def]
         return url, None
     import pgserver
 
-    server = pgserver.get_server(REPO / "var" / "nn_scale_pg", cleanup_mode="stop")
+    # a folder of this run's own: a server shared with another run would be stopped by it
+    server = pgserver.get_server(REPO / "var" / f"nn_scale_pg_{os.getpid()}",
+                                 cleanup_mode="delete")
     return server.get_uri("postgres").replace("postgresql://", "postgresql+psycopg://"), server
 
 
