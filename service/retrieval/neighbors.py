@@ -152,17 +152,17 @@ def _projections(
 
 def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
     """The (n, dim) float32 matrix of ``rows``' blobs, decoded at once from one joined buffer."""
-    dims = {int(r[4]) for r in rows}
+    dims = set(map(int, {r[4] for r in rows}))
     if len(dims) != 1:
         raise RuntimeError(
             f"descriptors of one kind and config have different lengths {sorted(dims)}; "
             "the database is inconsistent"
         )
     dim = dims.pop()
-    buf = b"".join(bytes(r[3]) for r in rows)
+    buf = b"".join([r[3] for r in rows])
     if len(buf) != 4 * dim * len(rows):
         raise RuntimeError(f"a stored descriptor's length differs from its row's dim={dim}")
-    return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim
+    return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim  # a copy
 
 
 def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
@@ -198,27 +198,36 @@ def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
             "the database is inconsistent"
         )
     n_old = len(m)
-    seqs = np.fromiter((int(r[5]) for r in rows), dtype=np.int64, count=len(rows))
-    target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
-    for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
-        row = out.row_of.get(mesh_id)
-        if row is None:  # a new mesh (the same new mesh twice in one batch lands on one row)
-            row = out.row_of[mesh_id] = len(out.ids)
-            out.ids.append(mesh_id)
-            out.names.append(name)
-            out.labels.append(label)
-        target[j] = row
+    seqs = np.array([r[5] for r in rows], dtype=np.int64)
+    fetched = [r[0] for r in rows]
+    if n_old == 0 and len(set(fetched)) == len(fetched):  # a full read: every mesh once
+        out.ids, out.names, out.labels = fetched, [r[1] for r in rows], [r[2] for r in rows]
+        out.row_of = dict(zip(fetched, range(len(fetched)), strict=True))
+        target = np.arange(len(rows), dtype=np.int64)
+    else:
+        target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
+        for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
+            row = out.row_of.get(mesh_id)
+            if row is None:  # a new mesh (the same mesh twice in one batch lands on one row)
+                row = out.row_of[mesh_id] = len(out.ids)
+                out.ids.append(mesh_id)
+                out.names.append(name)
+                out.labels.append(label)
+            target[j] = row
     n = len(out.ids)
-    data = np.empty((n, dim), np.float32)
-    row_seq = np.empty(n, np.int64)
-    if n_old:
-        data[:n_old] = m.data
-        row_seq[:n_old] = m.row_seq
-    # the same mesh twice in one batch: its later row wins
-    _, last = np.unique(target[::-1], return_index=True)
-    keep = len(target) - 1 - last
-    data[target[keep]] = vecs[keep]
-    row_seq[target[keep]] = seqs[keep]
+    if n_old == 0 and n == len(rows):  # rows in matrix order
+        data, row_seq = vecs, seqs
+    else:
+        data = np.empty((n, dim), np.float32)
+        row_seq = np.empty(n, np.int64)
+        if n_old:
+            data[:n_old] = m.data
+            row_seq[:n_old] = m.row_seq
+        # the same mesh twice in one batch: its later row wins
+        _, last = np.unique(target[::-1], return_index=True)
+        keep = len(target) - 1 - last
+        data[target[keep]] = vecs[keep]
+        row_seq[target[keep]] = seqs[keep]
     out.dim, out.data, out.row_seq = dim, data, row_seq
     if n_old == 0 or n >= 2 * max(m.centred_at, 1):  # (re)centre on the mean
         out.centre = data.mean(axis=0, dtype=np.float64)
