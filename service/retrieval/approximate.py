@@ -17,7 +17,7 @@ The graph is saved next to the data (``graph_dir``: by default a folder beside a
 after every build and on close, keyed by (collection, kind, config hash) and stamped with the
 ``seq`` / ``generation`` it reflects. A new process loads it and applies only the rows written
 after; a file that is stale (a newer stamp than the database, another library or dimension),
-corrupt (its digest differs) or disagrees with the database on a sample of vectors is rebuilt,
+corrupt (its checksum differs) or disagrees with the database on a sample of vectors is rebuilt,
 never trusted.
 
 Two graph libraries are supported: ``hnswlib`` (the default, chosen by ``bench/nn_scale.py``)
@@ -30,6 +30,7 @@ import hashlib
 import json
 import os
 import threading
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -345,8 +346,7 @@ class ApproximateIndex(NeighborIndex):
         graph_path, meta_path = self._paths(key)
         tmp = graph_path.with_name(f"{graph_path.name}.tmp{os.getpid()}")
         synced.graph.save(tmp)
-        with tmp.open("rb") as f:
-            digest = hashlib.file_digest(f, "sha256").hexdigest()
+        digest = _checksum(tmp)
         live = sorted(synced.label_of.items(), key=lambda t: t[1])
         meta = self._stamp(key, synced.graph.dim) | {
             "seq": synced.seq, "generation": synced.generation, "count": synced.graph.count,
@@ -372,16 +372,17 @@ class ApproximateIndex(NeighborIndex):
                 raise ValueError("saved for another configuration, library or dimension")
             if meta["generation"] > m.generation or meta["seq"] > m.seq:
                 raise ValueError("newer than the database (a replaced or restored database)")
-            with graph_path.open("rb") as f:
-                if hashlib.file_digest(f, "sha256").hexdigest() != meta["digest"]:
-                    raise ValueError("graph file does not match its digest")
+            if _checksum(graph_path) != meta["digest"]:
+                raise ValueError("graph file does not match its checksum")
             id_of = [str(i) for i in meta["id_of"]]
             live = np.asarray(meta["live"], dtype=np.int64)
             graph = _Graph.load(self.library, int(m.dim or 0), self.params, graph_path,
                                 int(meta["count"]))
             if graph.count != len(id_of) or (live.size and int(live.max()) >= len(id_of)):
                 raise ValueError("label map does not match the graph")
-            graph.retire(np.setdiff1d(np.arange(len(id_of)), live))
+            retired = np.ones(len(id_of), dtype=bool)
+            retired[live] = False
+            graph.retire(np.flatnonzero(retired))
             label_of = {id_of[lab]: int(lab) for lab in live.tolist()}
             if meta["generation"] == m.generation and any(i not in m.row_of for i in label_of):
                 raise ValueError("holds meshes the database does not have, and none was deleted")
@@ -401,3 +402,13 @@ class ApproximateIndex(NeighborIndex):
         self.graph_rejected = None
         return _Synced(graph, None, label_of, id_of, retired=int(meta["retired"]),
                        seq=int(meta["seq"]), generation=int(meta["generation"]))
+
+
+def _checksum(path: Path) -> str:
+    """CRC-32 and length of the file at ``path`` (catches a damaged or truncated graph file)."""
+    crc, size = 0, 0
+    with path.open("rb") as f:
+        while chunk := f.read(1 << 23):
+            crc = zlib.crc32(chunk, crc)
+            size += len(chunk)
+    return f"crc32:{crc:08x}:{size}"
