@@ -109,7 +109,7 @@ class _Graph:
 
             faiss.omp_set_num_threads(1)
             g._g = faiss.read_index(str(path))
-            g._hnsw = faiss.downcast_index(g._g.index)
+            g._hnsw = faiss.downcast_index(g._g.index)  # type: ignore[assignment]
             if g._g.ntotal != count or g._g.d != dim:
                 raise ValueError(f"graph holds {g._g.ntotal} vectors of dim {g._g.d}")
         return g
@@ -290,8 +290,14 @@ class ApproximateIndex(NeighborIndex):
         graph = _Graph(self.library, int(m.dim or 0), self.params, capacity=len(m) + 1024)
         graph.add(m.data, np.arange(len(m), dtype=np.int64))
         self.graph_builds += 1
-        synced = _Synced(graph, m, {i: n for n, i in enumerate(m.ids)}, list(m.ids),
-                         seq=m.seq, generation=m.generation)
+        synced = _Synced(
+            graph,
+            m,
+            {i: n for n, i in enumerate(m.ids)},
+            list(m.ids),
+            seq=m.seq,
+            generation=m.generation,
+        )
         self._save(key, synced)
         return synced
 
@@ -335,8 +341,14 @@ class ApproximateIndex(NeighborIndex):
         return self.graph_dir / f"{name}.graph", self.graph_dir / f"{name}.json"
 
     def _stamp(self, key: tuple[str, str], dim: int) -> dict[str, Any]:
-        return {"collection": key[0], "kind": key[1], "config_hash": self.config_hash,
-                "library": self.library, "dim": dim, "params": asdict(self.params)}
+        return {
+            "collection": key[0],
+            "kind": key[1],
+            "config_hash": self.config_hash,
+            "library": self.library,
+            "dim": dim,
+            "params": asdict(self.params),
+        }
 
     def _save(self, key: tuple[str, str], synced: _Synced) -> None:
         """Write graph, label map and stamp (each file replaced whole; the digest ties them)."""
@@ -349,8 +361,12 @@ class ApproximateIndex(NeighborIndex):
         digest = _checksum(tmp)
         live = sorted(synced.label_of.items(), key=lambda t: t[1])
         meta = self._stamp(key, synced.graph.dim) | {
-            "seq": synced.seq, "generation": synced.generation, "count": synced.graph.count,
-            "retired": synced.retired, "digest": digest, "id_of": synced.id_of,
+            "seq": synced.seq,
+            "generation": synced.generation,
+            "count": synced.graph.count,
+            "retired": synced.retired,
+            "digest": digest,
+            "id_of": synced.id_of,
             "live": [lab for _, lab in live],
         }
         meta_tmp = meta_path.with_name(f"{meta_path.name}.tmp{os.getpid()}")
@@ -376,8 +392,9 @@ class ApproximateIndex(NeighborIndex):
                 raise ValueError("graph file does not match its checksum")
             id_of = [str(i) for i in meta["id_of"]]
             live = np.asarray(meta["live"], dtype=np.int64)
-            graph = _Graph.load(self.library, int(m.dim or 0), self.params, graph_path,
-                                int(meta["count"]))
+            graph = _Graph.load(
+                self.library, int(m.dim or 0), self.params, graph_path, int(meta["count"])
+            )
             if graph.count != len(id_of) or (live.size and int(live.max()) >= len(id_of)):
                 raise ValueError("label map does not match the graph")
             retired = np.ones(len(id_of), dtype=bool)
@@ -388,9 +405,11 @@ class ApproximateIndex(NeighborIndex):
                 raise ValueError("holds meshes the database does not have, and none was deleted")
             # a sample of vectors the database has not rewritten since must be the same
             rng = np.random.default_rng(len(id_of))
-            sample = [lab for lab in rng.choice(live, size=min(64, live.size), replace=False)
-                      .tolist() if id_of[lab] in m.row_of
-                      and m.row_seq[m.row_of[id_of[lab]]] <= meta["seq"]]
+            sample = [
+                lab
+                for lab in rng.choice(live, size=min(64, live.size), replace=False).tolist()
+                if id_of[lab] in m.row_of and m.row_seq[m.row_of[id_of[lab]]] <= meta["seq"]
+            ]
             if sample:
                 rows = np.array([m.row_of[id_of[lab]] for lab in sample])
                 if not np.array_equal(graph.vectors(np.array(sample)), m.data[rows]):
@@ -400,8 +419,15 @@ class ApproximateIndex(NeighborIndex):
             return None
         self.graph_loads += 1
         self.graph_rejected = None
-        return _Synced(graph, None, label_of, id_of, retired=int(meta["retired"]),
-                       seq=int(meta["seq"]), generation=int(meta["generation"]))
+        return _Synced(
+            graph,
+            None,
+            label_of,
+            id_of,
+            retired=int(meta["retired"]),
+            seq=int(meta["seq"]),
+            generation=int(meta["generation"]),
+        )
 
 
 def _checksum(path: Path) -> str:

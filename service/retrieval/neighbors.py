@@ -285,9 +285,7 @@ class NeighborIndex:
         self._lock = threading.Lock()
         self._conn: Any = None  # DBAPI connection of the freshness checks (under ``_lock``)
         mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
-        self._state_sql = (
-            f"SELECT seq, generation FROM collection_state WHERE collection = {mark}"
-        )
+        self._state_sql = f"SELECT seq, generation FROM collection_state WHERE collection = {mark}"
         cols = (
             "d.mesh_id, m.name, m.label, d.vector, d.dim, d.seq FROM descriptors d "
             "JOIN meshes m ON m.id = d.mesh_id "
@@ -478,10 +476,17 @@ def _nearest(
     dim = m.dim or 1
     norms = np.sqrt(m.sq_norms)
     big = float(np.sqrt(qq)) + float(np.linalg.norm(m.centre))
-    err = 2.0 * norms * (
-        4.0 * dim * _U32 * float(np.linalg.norm(v)) + 1.01 * float(np.linalg.norm(r))
-        + 16.0 * dim * _U64 * big
-    ) + 16.0 * dim * _U64 * (m.sq_norms + qq) + 1e-300
+    err = (
+        2.0
+        * norms
+        * (
+            4.0 * dim * _U32 * float(np.linalg.norm(v))
+            + 1.01 * float(np.linalg.norm(r))
+            + 16.0 * dim * _U64 * big
+        )
+        + 16.0 * dim * _U64 * (m.sq_norms + qq)
+        + 1e-300
+    )
     if k < n:
         first = np.argpartition(approx, k - 1)[:k]
         # any row whose approximate distance could fall below the k-th exact one is a candidate
@@ -492,9 +497,7 @@ def _nearest(
     return (*_ranked(m, cand, q64, k), False)
 
 
-def _ranked(
-    m: _Matrix, cand: np.ndarray, q64: np.ndarray, k: int
-) -> tuple[list[Neighbor], int]:
+def _ranked(m: _Matrix, cand: np.ndarray, q64: np.ndarray, k: int) -> tuple[list[Neighbor], int]:
     """The top ``k`` of the candidate rows by exact float64 distance, ties by mesh id."""
     d2 = _exact_sq(m.data[cand], q64)
     kth = float(np.partition(d2, k - 1)[k - 1])

@@ -19,6 +19,7 @@ from the stored float32 descriptors, ties broken by mesh id.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -123,7 +124,9 @@ class PgvectorIndex(NeighborIndex):
                 "AND kind = %s AND config_hash = %s FOR UPDATE",
                 key,
             )
-            space_id, dim, done, indexed = cur.fetchone()
+            locked = cur.fetchone()
+            assert locked is not None  # inserted just above, never deleted here
+            space_id, dim, done, indexed = locked
             if done < seq:  # not copied by another process while this one waited for the lock
                 cur.execute(
                     "SELECT id, vector, dim FROM descriptors WHERE collection = %s AND kind = %s "
@@ -160,7 +163,7 @@ class PgvectorIndex(NeighborIndex):
             raw.close()
 
     @staticmethod
-    def _copy(cur: Any, rows: list[Any], space_id: int, dim: int, fresh: bool) -> None:
+    def _copy(cur: Any, rows: Sequence[Any], space_id: int, dim: int, fresh: bool) -> None:
         """Write ``rows`` (descriptor id, float32 blob, dim) as embeddings of ``space_id``."""
         if not rows:
             return
@@ -171,11 +174,19 @@ class PgvectorIndex(NeighborIndex):
                 "(LIKE vectors.embeddings) ON COMMIT DELETE ROWS"
             )
             target = "new_embeddings"
-        tuple_t = np.dtype([
-            ("fields", ">i2"), ("l_id", ">i4"), ("id", ">i4"), ("l_space", ">i4"),
-            ("space", ">i4"), ("l_vec", ">i4"), ("dim", ">i2"), ("unused", ">i2"),
-            ("v", ">f4", (dim,)),
-        ])
+        tuple_t = np.dtype(
+            [
+                ("fields", ">i2"),
+                ("l_id", ">i4"),
+                ("id", ">i4"),
+                ("l_space", ">i4"),
+                ("space", ">i4"),
+                ("l_vec", ">i4"),
+                ("dim", ">i2"),
+                ("unused", ">i2"),
+                ("v", ">f4", (dim,)),
+            ]
+        )
         with cur.copy(
             f"COPY {target} (descriptor_id, space_id, embedding) FROM STDIN (FORMAT BINARY)"
         ) as copy:

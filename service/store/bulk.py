@@ -79,18 +79,21 @@ def bulk_add_descriptors(
         try:
             seq = bump_collection(s, collection)
             blobs = _Insert(conn, blob_t, ["sha256", "size_bytes", "data"], {"created_at": now})
-            meshes = _Insert(conn, mesh_t, ["id", "name", "label", "sha256", "size_bytes"],
-                             mesh_const)
+            meshes = _Insert(
+                conn, mesh_t, ["id", "name", "label", "sha256", "size_bytes"], mesh_const
+            )
             rows = _Insert(conn, desc_t, ["mesh_id", "vector"], desc_const | {"seq": seq})
             for start in range(0, n, BATCH):
                 stop = min(start + BATCH, n)
                 data = [f"{collection}/{names[i]}/{ids[i]}".encode() for i in range(start, stop)]
                 shas = [hashlib.sha256(d).hexdigest() for d in data]
                 blobs.run([(h, len(d), d) for h, d in zip(shas, data, strict=True)])
-                meshes.run([
-                    (ids[i], names[i], labels[i], h, len(d))
-                    for i, h, d in zip(range(start, stop), shas, data, strict=True)
-                ])
+                meshes.run(
+                    [
+                        (ids[i], names[i], labels[i], h, len(d))
+                        for i, h, d in zip(range(start, stop), shas, data, strict=True)
+                    ]
+                )
                 rows.run([(ids[i], vecs[i].tobytes()) for i in range(start, stop)])
         finally:
             if sqlite:
