@@ -1,5 +1,6 @@
 """Exact nearest-neighbour search over stored descriptor vectors (the default backend; an HNSW
-graph with exact re-rank is :mod:`service.retrieval.approximate`, chosen by :func:`make_neighbor_index`).
+graph with exact re-rank is :mod:`service.retrieval.approximate`, chosen by
+:func:`service.retrieval.backends.make_neighbor_index`).
 
 One in-memory float32 matrix is kept per (collection, kind, config hash). Before every query the
 cache reads the collection's change counters (one primary-key row of ``collection_state``, on a
@@ -426,28 +427,6 @@ class NeighborIndex:
             )
         hits, self.last_candidates, self.last_pruned = _nearest(m, q, k, exclude)
         return hits
-
-
-def make_neighbor_index(
-    engine: Engine, config_hash: str, backend: str = "exact", graph_dir: str | None = None
-) -> NeighborIndex:
-    """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), ``"hnswlib"`` / ``"faiss"``
-    (:class:`service.retrieval.approximate.ApproximateIndex`, an HNSW graph with exact re-rank,
-    saved in ``graph_dir``, by default a folder beside an SQLite database file) or ``"pgvector"``
-    (:class:`service.retrieval.pgvector.PgvectorIndex`, HNSW inside PostgreSQL)."""
-    if backend == "exact":
-        return NeighborIndex(engine, config_hash)
-    if backend == "pgvector":
-        from service.retrieval.pgvector import PgvectorIndex
-
-        return PgvectorIndex(engine, config_hash)
-    from service.retrieval.approximate import ApproximateIndex
-
-    if graph_dir is None and engine.dialect.name == "sqlite":
-        db = engine.url.database or ""
-        if db and db != ":memory:" and "mode=memory" not in str(engine.url):
-            graph_dir = db + ".graphs"
-    return ApproximateIndex(engine, config_hash, library=backend, graph_dir=graph_dir)
 
 
 def _nearest(

@@ -37,7 +37,8 @@ from service.limits import (
     is_valid_collection,
     is_valid_id,
 )
-from service.retrieval.neighbors import Neighbor, make_neighbor_index
+from service.retrieval.backends import make_neighbor_index
+from service.retrieval.neighbors import Neighbor
 from service.settings import Settings
 from service.store.db import (
     SchemaError,

@@ -1,6 +1,6 @@
-"""The layout of service/ingest and the decimation: one module per format and step, none above
-the size limit, no import cycle among the service modules (lazy imports count), and only the
-solver's orientation repair."""
+"""The layout of service/: no import cycle among its modules (lazy imports count), the store
+never imports the queue, modules stay small unless they are one concept, one module per format
+and step in ingest/, and only the solver's orientation repair."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import service
-from tests.solver.test_layout import MAX_LINES, imported_modules, reachable
+from tests.solver.test_layout import MAX_LINES, find_cycle, imported_modules, reachable
 
 ROOT = Path(service.__file__).resolve().parent
 #: The modules the loader was split into, and the decimation beside batch indexing.
@@ -26,6 +26,42 @@ def service_modules() -> dict[str, Path]:
         parts = ["service", *p.relative_to(ROOT).with_suffix("").parts]
         out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
     return out
+
+
+#: Modules above MAX_LINES, each a single concept.
+ONE_CONCEPT = {
+    "service.store.storage": "Storage: the store's API, one class over the row functions",
+}
+
+
+def service_graph() -> dict[str, set[str]]:
+    """Module -> the service modules it imports."""
+    modules = service_modules()
+    known = set(modules)
+    return {name: imported_modules(name, path, known) for name, path in modules.items()}
+
+
+def test_service_has_no_import_cycle() -> None:
+    graph = service_graph()
+    assert "service.retrieval.approximate" in graph["service.retrieval.backends"]
+    assert find_cycle(graph) is None, " -> ".join(find_cycle(graph) or [])
+
+
+def test_the_store_never_imports_the_queue_or_the_api() -> None:
+    graph = service_graph()
+    for name in graph:
+        if name.startswith("service.store"):
+            up = {m for m in reachable(graph, name) if m.startswith(("service.jobs", "service.api"))}
+            assert not up, f"{name} imports {sorted(up)}"
+
+
+@pytest.mark.parametrize("name", sorted(service_modules()))
+def test_service_modules_stay_small_unless_one_concept(name: str) -> None:
+    path = service_modules()[name]
+    n_lines = len(path.read_text(encoding="utf-8").splitlines())
+    if name in ONE_CONCEPT:
+        return
+    assert n_lines <= MAX_LINES, f"{path.relative_to(ROOT.parent)} has {n_lines} lines"
 
 
 def test_service_has_no_import_cycle_through_ingest_or_batch() -> None:

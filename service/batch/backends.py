@@ -1,0 +1,306 @@
+"""Where a batch computes: in this process (:class:`InlineBackend`), a local pool of supervised
+child processes (:class:`LocalBackend`) or the workers of a Dask cluster (:class:`DaskBackend`).
+Each yields :class:`service.batch.tasks.ComputeResult` s as they complete."""
+
+import contextlib
+import itertools
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from multiprocessing.connection import wait as wait_connections
+from typing import Any, Protocol
+
+from service.batch.discover import IndexingError
+from service.batch.tasks import ComputeResult, ComputeTask, compute_task
+
+# Environment of local worker processes (the job worker's computing process uses the same): one
+# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
+from service.jobs.child import (
+    COMPUTE_MODULES,
+    ChildCrashed,
+    ChildFailed,
+    ChildProcess,
+    ChildStartError,
+)
+
+_POLL_SECONDS = 0.2
+_DASK_RESUBMITS = 3  # times a task the Dask cluster lost is submitted again
+_DASK_WINDOW_SECONDS = 2.0  # how often the in-flight window follows the cluster's size
+
+
+# -- backends ----------------------------------------------------------------------------------
+class Backend(Protocol):
+    """Computes tasks somewhere and yields their results as they complete."""
+
+    description: str
+
+    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]: ...
+
+    def close(self) -> None: ...
+
+
+class InlineBackend:
+    """Computes the tasks one by one in this process (``--workers 0``; for debugging)."""
+
+    def __init__(self, known: Iterable[str] = ()) -> None:
+        self.known = frozenset(known)
+        self.description = "in this process"
+
+    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
+        for task in tasks:
+            yield compute_task(task, self.known)
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class _Slot:
+    child: ChildProcess
+    task: ComputeTask | None = None
+
+    @property
+    def proc(self) -> Any:
+        """The slot's current worker process."""
+        return self.child.process
+
+
+class LocalBackend:
+    """A pool of ``n`` worker processes on this machine, one task in flight per process.
+
+    Each is a :class:`service.jobs.child.ChildProcess`, spawned (not forked) with one BLAS
+    thread. A worker that dies while computing (segfault, out-of-memory killer) fails exactly its
+    own task with code ``worker_crashed`` and is replaced; the other tasks are not affected.
+    """
+
+    def __init__(self, n: int, known: Iterable[str] = ()) -> None:
+        if n < 1:
+            raise ValueError(f"a local pool needs at least 1 worker, got {n}")
+        self.n = int(n)
+        self.known = frozenset(known)
+        self.description = f"{self.n} local worker process{'es' if self.n != 1 else ''}"
+        self._slots: list[_Slot] = []
+
+    def _spawn(self, count: int = 1) -> list[_Slot]:
+        """Start ``count`` workers and wait until each has imported the solver."""
+        children = [
+            ChildProcess(start_method="spawn", name="phasedna-index", preload=COMPUTE_MODULES)
+            for _ in range(count)
+        ]
+        for child in children:
+            child.launch()
+        try:
+            for child in children:
+                child.wait_ready()
+        except ChildStartError as exc:
+            for child in children:
+                child.kill()
+            raise IndexingError(
+                f"a local worker process could not start: {exc}; it failed before "
+                "importing the solver (see its error output above); when calling "
+                "index_collection from a script, guard the call with "
+                "`if __name__ == '__main__':`"
+            ) from exc
+        return [_Slot(child) for child in children]
+
+    def _submit(self, i: int, task: ComputeTask) -> None:
+        try:
+            self._slots[i].child.submit(compute_task, task, self.known)
+        except ChildCrashed:  # died while idle: replace, retry
+            self._replace(i)
+            self._slots[i].child.submit(compute_task, task, self.known)
+        self._slots[i].task = task
+
+    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
+        first = next(tasks, None)
+        if first is None:
+            return
+        tasks = itertools.chain([first], tasks)
+        if not self._slots:
+            self._slots = self._spawn(self.n)
+        exhausted = False
+        while True:
+            for i, slot in enumerate(self._slots):
+                if slot.task is None and not exhausted:
+                    task = next(tasks, None)
+                    if task is None:
+                        exhausted = True
+                        break
+                    self._submit(i, task)
+            busy = [s for s in self._slots if s.task is not None]
+            if not busy:
+                return
+            waitables = [s.child.connection for s in busy] + [s.child.sentinel for s in busy]
+            ready = set(wait_connections(waitables, timeout=_POLL_SECONDS))
+            for slot in busy:
+                task = slot.task
+                assert task is not None
+                if slot.child.connection not in ready and slot.child.sentinel not in ready:
+                    continue
+                if slot.child.connection not in ready and slot.child.answered():
+                    continue  # its result arrived before the exit: read it next round
+                try:
+                    result = slot.child.receive()
+                except ChildCrashed as exc:
+                    result = ComputeResult(
+                        task.index,
+                        "failed",
+                        code="worker_crashed",
+                        message=f"the worker process {exc.description} while computing this mesh",
+                    )
+                    self._replace(self._slots.index(slot))
+                except ChildFailed as exc:  # the answer could not be sent back
+                    result = ComputeResult(
+                        task.index, "failed", code="compute_failed", message=str(exc)
+                    )
+                slot.task = None
+                yield result
+
+    def _replace(self, i: int) -> None:
+        self._slots[i].child.kill()
+        self._slots[i] = self._spawn()[0]
+
+    def close(self) -> None:
+        """Stop the workers: idle ones are asked to exit, busy ones are killed at once."""
+        slots, self._slots = self._slots, []
+        for s in slots:
+            s.child.close(timeout=5.0)
+
+
+class DaskBackend:
+    """The workers of an existing Dask distributed cluster.
+
+    Tasks are submitted with :meth:`distributed.Client.submit` (file bytes travel with the task,
+    so the workers need no access to this machine's files); at most two tasks per worker thread
+    are in flight, and the results come back to this process, the single database writer. A task
+    whose worker dies is computed again by the cluster (its retries); one whose worker died more
+    often than the cluster allows (``KilledWorker``) fails with code ``worker_crashed``. A task
+    the cluster lost (its future cancelled: every worker holding the indexed sha256 set died,
+    the scheduler restarted) is submitted again, up to three times. Results are yielded as
+    they finish, in any order, each once. The workers need phasedna installed (the same version
+    as here). Dask's nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1``
+    etc.) by default; use one thread per worker process (``dask worker --nthreads 1``) for the
+    same reason as the local pool.
+
+    Parameters
+    ----------
+    address : str or distributed.Client
+        Scheduler address (``tcp://host:8786``) or an existing client (not closed by
+        :meth:`close`).
+    """
+
+    def __init__(self, address: Any, known: Iterable[str] = ()) -> None:
+        try:
+            from distributed import Client
+        except ImportError as exc:  # pragma: no cover - optional extra
+            raise IndexingError(
+                "--dask needs the 'distributed' package: pip install 'phasedna[dask]'"
+            ) from exc
+        if isinstance(address, Client):
+            self.client, self._own = address, False
+        else:
+            try:
+                self.client, self._own = Client(address, timeout=30), True
+            except (OSError, TimeoutError) as exc:
+                raise IndexingError(
+                    f"cannot reach the Dask scheduler at {address}: {exc}; start it "
+                    "(dask scheduler / dask worker) or fix the address"
+                ) from exc
+        threads = sum(self.client.nthreads().values())
+        self.window = max(2, 2 * threads)
+        self.description = f"Dask cluster {self.client.scheduler.address} ({threads} threads)"
+        self._shas = frozenset(known)
+        self._known: Any = None  # the scattered sha256 set, once a task needs it
+        self._pending: dict[Any, ComputeTask] = {}
+        self._lost: dict[int, int] = {}  # task index -> times its future was lost
+        self._window_at = time.monotonic()
+
+    def _known_future(self) -> Any:
+        """The sha256 set on the cluster, scattered again if the workers holding it died."""
+        if self._known is None or self._known.status != "finished":
+            self._known = self.client.scatter(_Known(self._shas), broadcast=True, hash=False)
+        return self._known
+
+    def _submit(self, task: ComputeTask) -> None:
+        # Only a decimated mesh is compared with the indexed ones; other tasks depend on nothing
+        # that a dying worker could take with it.
+        known = self._known_future() if task.max_faces is not None and self._shas else None
+        fut = self.client.submit(_compute_remote, task, known, pure=False)
+        self._pending[fut] = task
+
+    def _refresh_window(self) -> None:
+        """Follow the cluster's size (workers joining or leaving during the batch)."""
+        now = time.monotonic()
+        if now - self._window_at >= _DASK_WINDOW_SECONDS:
+            self._window_at = now
+            with contextlib.suppress(Exception):
+                self.window = max(2, 2 * sum(self.client.nthreads().values()))
+
+    def _outcome(self, fut: Any, task: ComputeTask) -> ComputeResult | None:
+        """The result of a finished future, or None when the task was resubmitted."""
+        try:
+            return fut.result()  # type: ignore[no-any-return]
+        except Exception as exc:
+            name = type(exc).__name__
+            if fut.cancelled() or "Cancelled" in name:
+                # Lost, not failed: the scheduler forgot it (every worker holding the known
+                # set died, or the scheduler restarted). Compute it again, a few times.
+                lost = self._lost[task.index] = self._lost.get(task.index, 0) + 1
+                if lost <= _DASK_RESUBMITS:
+                    self._submit(task)
+                    return None
+                return ComputeResult(
+                    task.index,
+                    "failed",
+                    code="worker_crashed",
+                    message=f"the cluster lost this task {lost} times ({name}: {exc})",
+                )
+            code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
+            return ComputeResult(task.index, "failed", code=code, message=f"{name}: {exc}")
+
+    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
+        """Submit the tasks, at most ``window`` in flight, and yield results as they finish
+        (in any order; each task's result exactly once)."""
+        exhausted = False
+        while True:
+            self._refresh_window()
+            while not exhausted and len(self._pending) < self.window:
+                task = next(tasks, None)
+                if task is None:
+                    exhausted = True
+                    break
+                self._submit(task)
+            if not self._pending:
+                return
+            done = [f for f in self._pending if f.done()]
+            if not done:
+                time.sleep(0.05)
+                continue
+            for fut in done:
+                task = self._pending.pop(fut)
+                result = self._outcome(fut, task)
+                fut.release()
+                if result is not None:
+                    self._lost.pop(task.index, None)
+                    yield result
+
+    def close(self) -> None:
+        """Cancel what is still in flight; close the client if this backend opened it."""
+        pending, self._pending = list(self._pending), {}
+        with contextlib.suppress(Exception):
+            if pending:
+                self.client.cancel(pending)
+        if self._own:
+            with contextlib.suppress(Exception):
+                self.client.close()
+
+
+@dataclass(frozen=True)
+class _Known:
+    """sha256 set shipped once to every Dask worker."""
+
+    shas: frozenset[str]
+
+
+def _compute_remote(task: ComputeTask, known: _Known | None) -> ComputeResult:
+    return compute_task(task, known.shas if known is not None else ())
