@@ -168,7 +168,13 @@ def _finish(
             f"(valid indices 0..{v.shape[0] - 1})"
         )
     check_caps(0, f.shape[0], None, max_faces, f"the {fmt.upper()} file")
-    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        diag = float(np.sqrt(np.sum(np.square(v.max(axis=0) - v.min(axis=0)))))
+    if not np.isfinite(diag):
+        raise invalid(
+            f"the coordinates span more than double precision can measure (up to "
+            f"{float(np.abs(v).max()):.3g}; the bounding-box diagonal overflows): rescale the mesh"
+        )
     merged, inv = merge_vertices(v, merge_tol * diag)
     n_merged = v.shape[0] - merged.shape[0]
     what = "the STL file (after merging corners)" if fmt == "stl" else f"the {fmt.upper()} file"

@@ -662,3 +662,11 @@ def test_decimate_real_meshes_keeps_topology(path):
         mesh.n_boundaries,
         mesh.n_components,
     )
+
+
+@pytest.mark.parametrize("scale", [1e160, 1e300])
+def test_an_extent_beyond_double_precision_is_invalid_not_a_crash(scale):
+    text = f"v 0 0 0\nv {scale} 0 0\nv 0 {scale} 0\nv 0 0 {scale}\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n"
+    with pytest.raises(MeshLoadError) as err:
+        parse_mesh(text.encode())
+    assert err.value.code == "invalid_mesh" and "rescale" in err.value.message

@@ -24,11 +24,11 @@ from tests.service.api_support import REPO, make_settings, upload
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
-def _huge_sphere() -> bytes:
+def _huge_sphere(scale: float = 1e150) -> bytes:
     """A closed sphere whose coordinates (1e150) make its area overflow: the loader reads it,
-    nothing can compute with it."""
+    nothing can compute with it; at 1e160 even its extent overflows, which the loader refuses."""
     v, f = shapes.sphere(subdivisions=1)
-    return mesh_to_bytes(v * 1e150, f, "ply", binary=True)
+    return mesh_to_bytes(v * scale, f, "ply", binary=True)
 
 
 #: name -> (file name, bytes, the code every path must give)
@@ -46,6 +46,7 @@ BAD = {
         "too_few_nodes",
     ),
     "overflowing": ("huge.ply", _huge_sphere(), "invalid_mesh"),
+    "overflowing_extent": ("huger.ply", _huge_sphere(1e160), "invalid_mesh"),
 }
 
 
