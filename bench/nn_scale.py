@@ -134,6 +134,24 @@ def load_collection(url: str, data: np.ndarray) -> list[str]:
     return names
 
 
+def _holds(url: str, n: int) -> bool:
+    """Whether the database at ``url`` already holds the ``n`` descriptors of collection "nn"."""
+    from sqlalchemy import create_engine, text
+
+    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
+        return False
+    engine = create_engine(url)
+    try:
+        with engine.connect() as c:
+            got = c.execute(text("SELECT COUNT(*) FROM descriptors WHERE collection = 'nn' "
+                                 "AND kind = :k"), {"k": KIND}).scalar()
+        return int(got or 0) == n
+    except Exception:
+        return False
+    finally:
+        engine.dispose()
+
+
 def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
     from service.settings import Settings
     from service.store.storage import Storage
@@ -207,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, default=300)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
+    ap.add_argument("--keep", action="store_true",
+                    help="reuse var/nn_scale_N.db when it holds N descriptors (and keep it)")
     ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
                     "(default: a pgserver under var/)")
     args = ap.parse_args(argv)
@@ -223,12 +243,13 @@ def main(argv: list[str] | None = None) -> int:
         for n in args.sizes:
             data, queries = synthesize(real, n, args.queries)
             url = args.db or f"sqlite:///{REPO / 'var' / f'nn_scale_{n}.db'}"
-            if args.db is None:
+            if args.db is None and not (args.keep and _holds(url, n)):
                 for p in (REPO / "var").glob(f"nn_scale_{n}.db*"):
                     shutil.rmtree(p) if p.is_dir() else p.unlink()
-            t = time.perf_counter()
-            load_collection(url, data)
-            print(f"<!-- N={n}: bulk load {time.perf_counter() - t:.1f} s -->", flush=True)
+            if not (args.keep and _holds(url, n)):
+                t = time.perf_counter()
+                load_collection(url, data)
+                print(f"<!-- N={n}: bulk load {time.perf_counter() - t:.1f} s -->", flush=True)
             truth = None
             for backend in args.backends:
                 at = url

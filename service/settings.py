@@ -82,6 +82,10 @@ class Settings(BaseSettings):
         (``service.retrieval.approximate``) for collections of 5000 vectors and more, saved
         beside an SQLite database file; or ``pgvector``: HNSW indexes inside PostgreSQL shared by
         every API process (``service.retrieval.pgvector``; PostgreSQL only).
+    index_dir : str or None
+        Folder for saved neighbour-index files (HNSW graphs, snapshots of the exact search's
+        matrices) that make a cold start fast; default: beside an SQLite database file
+        (``<db>.graphs``, ``<db>.matrices``), none for PostgreSQL. Deleting it is always safe.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -112,6 +116,7 @@ class Settings(BaseSettings):
     keep_alive_seconds: float = 5.0
     max_connections: int = 256
     neighbor_backend: Literal["exact", "hnswlib", "faiss", "pgvector"] = "exact"
+    index_dir: str | None = None
     test_hooks: bool = False
 
     @field_validator("database_url")

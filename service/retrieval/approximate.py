@@ -31,14 +31,15 @@ import json
 import os
 import threading
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine
 
-from service.retrieval.neighbors import Neighbor, NeighborIndex, _Matrix, _nearest
+from service.retrieval.matrix import Matrix
+from service.retrieval.neighbors import Neighbor, NeighborIndex, _nearest
 
 #: Graph libraries this module can drive.
 LIBRARIES = ("hnswlib", "faiss")
@@ -172,7 +173,7 @@ class _Synced:
     """The graph of one (collection, kind) and the matrix it was last brought up to."""
 
     graph: _Graph
-    matrix: _Matrix | None
+    matrix: Matrix | None
     #: mesh id -> its live label; label -> mesh id for every label ever given (live or retired).
     label_of: dict[str, int] = field(default_factory=dict)
     id_of: list[str] = field(default_factory=list)
@@ -197,6 +198,9 @@ class ApproximateIndex(NeighborIndex):
         Collections with fewer vectors are searched exactly (no graph is built for them).
     graph_dir : path, optional
         Folder the graphs are saved in and loaded from (none: kept in memory only).
+    snapshot_dir : path, optional
+        Folder of the matrix snapshots the exact re-rank's vectors start from
+        (:class:`NeighborIndex`).
     """
 
     def __init__(
@@ -207,8 +211,9 @@ class ApproximateIndex(NeighborIndex):
         params: HnswParams | None = None,
         exact_below: int = 5000,
         graph_dir: str | Path | None = None,
+        snapshot_dir: str | Path | None = None,
     ) -> None:
-        super().__init__(engine, config_hash)
+        super().__init__(engine, config_hash, snapshot_dir=snapshot_dir)
         if library not in LIBRARIES:
             raise ValueError(f"unknown graph library {library!r}; use one of {LIBRARIES}")
         import importlib.util
@@ -286,7 +291,7 @@ class ApproximateIndex(NeighborIndex):
         ]
 
     # -- keeping the graph in step with the matrix ---------------------------------------------
-    def _build(self, key: tuple[str, str], m: _Matrix) -> _Synced:
+    def _build(self, key: tuple[str, str], m: Matrix) -> _Synced:
         graph = _Graph(self.library, int(m.dim or 0), self.params, capacity=len(m) + 1024)
         graph.add(m.data, np.arange(len(m), dtype=np.int64))
         self.graph_builds += 1
@@ -301,7 +306,7 @@ class ApproximateIndex(NeighborIndex):
         self._save(key, synced)
         return synced
 
-    def _sync(self, key: tuple[str, str], m: _Matrix) -> _Synced:
+    def _sync(self, key: tuple[str, str], m: Matrix) -> _Synced:
         synced = self._graphs.get(key)
         if synced is None:
             synced = self._load(key, m)
@@ -347,7 +352,8 @@ class ApproximateIndex(NeighborIndex):
             "config_hash": self.config_hash,
             "library": self.library,
             "dim": dim,
-            "params": asdict(self.params),
+            # the graph's own parameters; ef_search and overfetch are chosen per query
+            "params": {"m": self.params.m, "ef_construction": self.params.ef_construction},
         }
 
     def _save(self, key: tuple[str, str], synced: _Synced) -> None:
@@ -375,7 +381,7 @@ class ApproximateIndex(NeighborIndex):
         os.replace(meta_tmp, meta_path)
         synced.unsaved = 0
 
-    def _load(self, key: tuple[str, str], m: _Matrix) -> _Synced | None:
+    def _load(self, key: tuple[str, str], m: Matrix) -> _Synced | None:
         """The saved graph of ``key`` if it can be trusted for ``m``, else None (and why)."""
         if self.graph_dir is None:
             return None

@@ -12,6 +12,10 @@ connection the index keeps open, without a session or ORM):
 - neither changed: the cached matrix is used as is.
 
 So a query always reflects every committed write, also those of other processes (workers).
+The matrix and its maintenance are :mod:`service.retrieval.matrix`. A large matrix is also saved
+as a snapshot (:mod:`service.retrieval.snapshot`) after a full read and on :meth:`close`; the
+first query of a new process starts from a snapshot it can trust and fetches only the rows
+written since, instead of reading and decoding the whole collection.
 
 Distances are Euclidean. On a matrix of ``PRUNE_MIN_ROWS`` rows or more a query first computes
 rigorous lower bounds of every row's distance from its projection on the ``PRUNE_AXES`` leading
@@ -33,22 +37,20 @@ force on the stored float32 vectors (ties broken by mesh id).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine
 
-_U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
-_U64 = float(np.finfo(np.float64).eps) / 2  # unit roundoff of float64
-
-#: Rows per chunk when row statistics are computed in float64 (bounds the temporary memory).
-_CHUNK = 65536
-
-#: Principal axes the matrix is projected on for the lower-bound pruning of exact queries.
-PRUNE_AXES = 16
-#: Matrices with fewer rows skip the pruning (one product over the whole matrix is as quick).
-PRUNE_MIN_ROWS = 4096
+from service.retrieval.matrix import _U32, _U64, PRUNE_MIN_ROWS, Matrix, Row, merged
+from service.retrieval.snapshot import (
+    MATRIX_ARRAYS,
+    SNAPSHOT_MIN_ROWS,
+    read_snapshot,
+    save_matrix,
+)
 
 
 @dataclass(frozen=True)
@@ -61,212 +63,6 @@ class Neighbor:
     distance: float
 
 
-@dataclass
-class _Matrix:
-    """Cached descriptor vectors of one (collection, kind, config hash).
-
-    ``centre`` is the mean the query is centred on (fixed between re-centrings), ``xc`` the
-    float64 product of every row with it, ``row_seq`` the ``seq`` each row was written with.
-    """
-
-    seq: int = -1
-    generation: int = -1
-    dim: int | None = None
-    ids: list[str] = field(default_factory=list)
-    names: list[str] = field(default_factory=list)
-    labels: list[str | None] = field(default_factory=list)
-    data: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
-    sq_norms: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    row_of: dict[str, int] = field(default_factory=dict)
-    row_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    centre: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    xc: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    #: Rows the matrix had when ``centre`` was last computed.
-    centred_at: int = 0
-    #: Principal axes of the centred rows (dim, r) and the rows projected on them (n, r),
-    #: with float32 ``|proj|^2`` and a bound on each projection's rounding (see :func:`_pruned`).
-    basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    proj: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
-    proj_sq: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    proj_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    #: Upper bounds of ``sqrt(proj_sq)`` and ``proj_err`` over the rows.
-    proj_norm_max: float = 0.0
-    proj_err_max: float = 0.0
-    #: ``|V^T z| <= basis_gain |z|`` for every z (V is orthonormal up to rounding).
-    basis_gain: float = 1.0
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-
-#: One stored descriptor as read for the cache: mesh id, name, label, vector bytes, dim, seq.
-Row = tuple[str, str, "str | None", bytes, int, int]
-
-
-def _row_stats(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Float64 ``|x|^2`` and ``x . centre`` of every row of ``data``, in bounded chunks."""
-    sq = np.empty(len(data))
-    xc = np.empty(len(data))
-    for a in range(0, len(data), _CHUNK):
-        block = data[a : a + _CHUNK].astype(np.float64)
-        sq[a : a + _CHUNK] = np.einsum("ij,ij->i", block, block)
-        xc[a : a + _CHUNK] = block @ centre
-    return sq, xc
-
-
-def _principal_axes(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, float]:
-    """The ``PRUNE_AXES`` leading principal axes (dim, r) of ``data`` about ``centre`` and the
-    gain bound ``sqrt(1 + |V^T V - I|_F)`` (with a margin for its own rounding)."""
-    dim = data.shape[1]
-    r = min(PRUNE_AXES, dim)
-    cov = np.zeros((dim, dim))
-    for a in range(0, len(data), _CHUNK):
-        block = data[a : a + _CHUNK].astype(np.float64) - centre
-        cov += block.T @ block
-    _, vecs = np.linalg.eigh(cov)
-    basis = np.ascontiguousarray(vecs[:, ::-1][:, :r])
-    defect = float(np.linalg.norm(basis.T @ basis - np.eye(r))) + 1e-12
-    return basis, float(np.sqrt(1.0 + defect))
-
-
-def _projections(
-    data: np.ndarray, centre: np.ndarray, basis: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """float32 projections of ``data - centre`` on ``basis``, their float64 ``|.|^2`` and a bound
-    on their distance to the exact projections (float32 rounding, measured, plus the float64
-    rounding of the product)."""
-    dim, r = basis.shape
-    proj = np.empty((len(data), r), np.float32)
-    err = np.empty(len(data))
-    for a in range(0, len(data), _CHUNK):
-        block = data[a : a + _CHUNK].astype(np.float64)
-        z = (block - centre) @ basis
-        proj[a : a + _CHUNK] = z
-        gap = proj[a : a + _CHUNK].astype(np.float64) - z
-        size = np.sqrt(np.einsum("ij,ij->i", block, block)) + float(np.linalg.norm(centre))
-        err[a : a + _CHUNK] = (
-            1.01 * np.sqrt(np.einsum("ij,ij->i", gap, gap)) + 4.0 * dim * r * _U64 * size
-        )
-    p64 = proj.astype(np.float64)
-    return proj, np.einsum("ij,ij->i", p64, p64).astype(np.float32), err
-
-
-def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
-    """The (n, dim) float32 matrix of ``rows``' blobs, decoded at once from one joined buffer."""
-    dims = set(map(int, {r[4] for r in rows}))
-    if len(dims) != 1:
-        raise RuntimeError(
-            f"descriptors of one kind and config have different lengths {sorted(dims)}; "
-            "the database is inconsistent"
-        )
-    dim = dims.pop()
-    buf = b"".join([r[3] for r in rows])
-    if len(buf) != 4 * dim * len(rows):
-        raise RuntimeError(f"a stored descriptor's length differs from its row's dim={dim}")
-    return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim  # a copy
-
-
-def _merged(m: _Matrix, rows: list[Row]) -> _Matrix:
-    """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones)."""
-    out = _Matrix(
-        seq=m.seq,
-        generation=m.generation,
-        dim=m.dim,
-        ids=list(m.ids),
-        names=list(m.names),
-        labels=list(m.labels),
-        data=m.data,
-        sq_norms=m.sq_norms,
-        row_of=dict(m.row_of),
-        row_seq=m.row_seq,
-        centre=m.centre,
-        xc=m.xc,
-        centred_at=m.centred_at,
-        basis=m.basis,
-        proj=m.proj,
-        proj_sq=m.proj_sq,
-        proj_err=m.proj_err,
-        basis_gain=m.basis_gain,
-        proj_norm_max=m.proj_norm_max,
-        proj_err_max=m.proj_err_max,
-    )
-    if not rows:
-        return out
-    vecs, dim = _vectors(rows)
-    if m.dim is not None and dim != m.dim:
-        raise RuntimeError(
-            f"descriptors of one kind and config have different lengths {sorted({dim, m.dim})}; "
-            "the database is inconsistent"
-        )
-    n_old = len(m)
-    seqs = np.array([r[5] for r in rows], dtype=np.int64)
-    fetched = [r[0] for r in rows]
-    if n_old == 0 and len(set(fetched)) == len(fetched):  # a full read: every mesh once
-        out.ids, out.names, out.labels = fetched, [r[1] for r in rows], [r[2] for r in rows]
-        out.row_of = dict(zip(fetched, range(len(fetched)), strict=True))
-        target = np.arange(len(rows), dtype=np.int64)
-    else:
-        target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
-        for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
-            row = out.row_of.get(mesh_id)
-            if row is None:  # a new mesh (the same mesh twice in one batch lands on one row)
-                row = out.row_of[mesh_id] = len(out.ids)
-                out.ids.append(mesh_id)
-                out.names.append(name)
-                out.labels.append(label)
-            target[j] = row
-    n = len(out.ids)
-    if n_old == 0 and n == len(rows):  # rows in matrix order
-        data, row_seq = vecs, seqs
-    else:
-        data = np.empty((n, dim), np.float32)
-        row_seq = np.empty(n, np.int64)
-        if n_old:
-            data[:n_old] = m.data
-            row_seq[:n_old] = m.row_seq
-        # the same mesh twice in one batch: its later row wins
-        _, last = np.unique(target[::-1], return_index=True)
-        keep = len(target) - 1 - last
-        data[target[keep]] = vecs[keep]
-        row_seq[target[keep]] = seqs[keep]
-    out.dim, out.data, out.row_seq = dim, data, row_seq
-    if n_old == 0 or n >= 2 * max(m.centred_at, 1):  # (re)centre on the mean
-        out.centre = data.mean(axis=0, dtype=np.float64)
-        out.sq_norms, out.xc = _row_stats(data, out.centre)
-        out.centred_at = n
-        if n >= PRUNE_MIN_ROWS:
-            out.basis, out.basis_gain = _principal_axes(data, out.centre)
-            out.proj, out.proj_sq, out.proj_err = _projections(data, out.centre, out.basis)
-        else:
-            out.basis = np.zeros((dim, 0))
-            out.proj = np.zeros((n, 0), np.float32)
-            out.proj_sq, out.proj_err = np.zeros(n, np.float32), sq0(n)
-    else:  # statistics of the touched rows only
-        touched = np.unique(target)
-        sq, xc = sq0(n), sq0(n)
-        sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
-        sq[touched], xc[touched] = _row_stats(data[touched], out.centre)
-        out.sq_norms, out.xc = sq, xc
-        r = out.basis.shape[1]
-        proj = np.zeros((n, r), np.float32)
-        psq, perr = np.zeros(n, np.float32), sq0(n)
-        proj[:n_old], psq[:n_old], perr[:n_old] = m.proj, m.proj_sq, m.proj_err
-        if r:
-            proj[touched], psq[touched], perr[touched] = _projections(
-                data[touched], out.centre, out.basis
-            )
-        out.proj, out.proj_sq, out.proj_err = proj, psq, perr
-    if len(out.proj_sq) and out.proj.shape[1]:
-        out.proj_norm_max = float(np.sqrt(out.proj_sq.max())) * (1 + 4 * _U32)
-        out.proj_err_max = float(out.proj_err.max())
-    return out
-
-
-def sq0(n: int) -> np.ndarray:
-    """``n`` float64 zeros."""
-    return np.zeros(n)
-
-
 class NeighborIndex:
     """Per-process cache of descriptor matrices with exact Euclidean k-NN queries.
 
@@ -275,14 +71,28 @@ class NeighborIndex:
     engine : sqlalchemy Engine
     config_hash : str
         Only descriptors made by this configuration are searched.
+    snapshot_dir : path, optional
+        Folder where matrices of ``snapshot_min_rows`` rows or more are saved after a full read
+        and on :meth:`close`, and loaded from by the next process's first query
+        (:mod:`service.retrieval.snapshot`); none: every cold start reads the database.
 
     Thread-safe: queries from several threads share one cache.
     """
 
-    def __init__(self, engine: Engine, config_hash: str) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        config_hash: str,
+        snapshot_dir: str | Path | None = None,
+        snapshot_min_rows: int = SNAPSHOT_MIN_ROWS,
+    ) -> None:
         self.engine = engine
         self.config_hash = config_hash
-        self._cache: dict[tuple[str, str], _Matrix] = {}
+        self.snapshot_dir = Path(snapshot_dir) if snapshot_dir is not None else None
+        self.snapshot_min_rows = int(snapshot_min_rows)
+        #: ``seq`` and ``generation`` of the snapshot last saved or loaded per key.
+        self._snapshot_at: dict[tuple[str, str], tuple[int, int]] = {}
+        self._cache: dict[tuple[str, str], Matrix] = {}
         self._lock = threading.Lock()
         self._conn: Any = None  # DBAPI connection of the freshness checks (under ``_lock``)
         mark = "?" if engine.dialect.paramstyle == "qmark" else "%s"
@@ -294,9 +104,19 @@ class NeighborIndex:
         )
         self._rows_sql = f"SELECT {cols} ORDER BY d.seq, d.id"
         self._rows_after_sql = f"SELECT {cols} AND d.seq > {mark} ORDER BY d.seq, d.id"
+        where = f"collection = {mark} AND kind = {mark} AND config_hash = {mark}"
+        self._count_sql = f"SELECT COUNT(*) FROM descriptors WHERE {where}"
+        self._sample_sql = (  # by the unique (mesh_id, kind, config_hash) index
+            "SELECT mesh_id, vector, seq, collection FROM descriptors "
+            f"WHERE kind = {mark} AND config_hash = {mark} AND mesh_id IN "
+        )
         #: Counters for tests and metrics: full rebuilds and incremental updates done.
         self.rebuilds = 0
         self.updates = 0
+        #: Snapshots saved and loaded, and why the last one found was not used (None: used).
+        self.snapshot_saves = 0
+        self.snapshot_loads = 0
+        self.snapshot_rejected: str | None = None
         #: Rows the rigorous bounds left for the exact re-rank in the last exact query, and
         #: whether the projections' lower bounds (not a scan of the whole matrix) chose them.
         self.last_candidates = 0
@@ -337,8 +157,12 @@ class NeighborIndex:
                 pass
 
     def close(self) -> None:
-        """Give back the index's database connection (the caches stay)."""
+        """Save the snapshots of matrices changed since their last one, then give back the
+        index's database connection (the caches stay)."""
         with self._lock:
+            for key, m in self._cache.items():
+                if self._snapshot_at.get(key) != (m.seq, m.generation):
+                    self._save_snapshot(key, m)
             self._drop_connection()
 
     def state(self, collection: str) -> tuple[int, int]:
@@ -354,7 +178,7 @@ class NeighborIndex:
         )
 
     # -- cache maintenance -------------------------------------------------------------------
-    def matrix(self, collection: str, kind: str) -> _Matrix:
+    def matrix(self, collection: str, kind: str) -> Matrix:
         """The up-to-date matrix of ``collection`` and ``kind`` (refreshed if the DB changed)."""
         key = (collection, kind)
         with self._lock:
@@ -365,11 +189,16 @@ class NeighborIndex:
             # Rows are read after the counters: rows committed in between may be included;
             # their seq is larger than ``seq``, so the next refresh fetches them again (an
             # idempotent replace). A delete in between bumps the generation again: rebuilt then.
-            if cached is None or cached.generation != generation:
-                fresh = _merged(_Matrix(), self._rows(collection, kind, None))
+            snap = self._load_snapshot(key, seq, generation) if cached is None else None
+            if snap is not None:
+                fresh = snap
+            elif cached is None or cached.generation != generation:
+                fresh = merged(Matrix(), self._rows(collection, kind, None))
                 self.rebuilds += 1
+                fresh.seq, fresh.generation = seq, generation
+                self._save_snapshot(key, fresh)
             else:
-                fresh = _merged(cached, self._rows(collection, kind, cached.seq))
+                fresh = merged(cached, self._rows(collection, kind, cached.seq))
                 self.updates += 1
             fresh.seq, fresh.generation = seq, generation
             self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
@@ -379,6 +208,73 @@ class NeighborIndex:
         """Drop every cached matrix (they are rebuilt on the next query)."""
         with self._lock:
             self._cache.clear()
+
+    # -- snapshots (service.retrieval.snapshot) ------------------------------------------------
+    def _save_snapshot(self, key: tuple[str, str], m: Matrix) -> None:
+        if self.snapshot_dir is None or len(m) < self.snapshot_min_rows:
+            return
+        if save_matrix(self.snapshot_dir, key, self.config_hash, m):
+            self.snapshot_saves += 1
+            self._snapshot_at[key] = (m.seq, m.generation)
+
+    def _load_snapshot(self, key: tuple[str, str], seq: int, generation: int) -> Matrix | None:
+        """The saved matrix of ``key`` brought up to the database, if it can be trusted."""
+        if self.snapshot_dir is None:
+            return None
+        try:
+            got = read_snapshot(self.snapshot_dir, key, self.config_hash)
+            if got is None:
+                return None
+            stamp, f = got
+            if stamp["generation"] != generation:
+                raise ValueError("meshes were deleted since it was saved")
+            if stamp["seq"] > seq:
+                raise ValueError("newer than the database (a replaced or restored database)")
+            m = Matrix(
+                seq=int(stamp["seq"]),
+                generation=generation,
+                dim=stamp["dim"],
+                ids=f["ids"],
+                names=f["names"],
+                labels=f["labels"],
+                row_of=dict(zip(f["ids"], range(len(f["ids"])), strict=True)),
+                centred_at=int(stamp["centred_at"]),
+                basis_gain=float(stamp["basis_gain"]),
+                proj_norm_max=float(stamp["proj_norm_max"]),
+                proj_err_max=float(stamp["proj_err_max"]),
+                **{name: f[name] for name in MATRIX_ARRAYS},
+            )
+            self._check_sample(key, m)
+            fresh = merged(m, self._rows(key[0], key[1], m.seq))
+            (count,) = self._fetch(self._count_sql, (key[0], key[1], self.config_hash))[0]
+            if int(count) != len(fresh):
+                raise ValueError(f"holds {len(fresh)} rows, the database {int(count)}")
+        except Exception as exc:  # any doubt: read the database
+            self.snapshot_rejected = f"{type(exc).__name__}: {exc}"
+            return None
+        self.snapshot_rejected = None
+        self.snapshot_loads += 1
+        self._snapshot_at[key] = (m.seq, m.generation)
+        fresh.seq, fresh.generation = seq, generation
+        return fresh
+
+    def _check_sample(self, key: tuple[str, str], m: Matrix, size: int = 64) -> None:
+        """Raise ValueError unless a random sample of ``m``'s rows equals the stored vectors
+        (rows rewritten since the snapshot are skipped: they are fetched anyway)."""
+        if len(m) == 0:
+            return
+        rng = np.random.default_rng()
+        rows = rng.choice(len(m), size=min(size, len(m)), replace=False)
+        ids = [m.ids[int(r)] for r in rows]
+        mark = "?" if self.engine.dialect.paramstyle == "qmark" else "%s"
+        sql = self._sample_sql + "(" + ", ".join([mark] * len(ids)) + ")"
+        stored = {r[0]: r for r in self._fetch(sql, (key[1], self.config_hash, *ids))}
+        for r, mesh_id in zip(rows.tolist(), ids, strict=True):
+            got = stored.get(mesh_id)
+            if got is None or got[3] != key[0]:
+                raise ValueError(f"holds mesh {mesh_id} the database does not have")
+            if int(got[2]) <= m.seq and bytes(got[1]) != m.data[r].astype("<f4").tobytes():
+                raise ValueError(f"the vector of mesh {mesh_id} differs from the database's")
 
     # -- queries ----------------------------------------------------------------------------
     def vector_of(self, collection: str, kind: str, mesh_id: str) -> np.ndarray | None:
@@ -430,7 +326,7 @@ class NeighborIndex:
 
 
 def _nearest(
-    m: _Matrix, q: np.ndarray, k: int, exclude: str | None
+    m: Matrix, q: np.ndarray, k: int, exclude: str | None
 ) -> tuple[list[Neighbor], int, bool]:
     """The exact top ``k`` of ``m`` for ``q``, how many rows the bounds sent to the re-rank and
     whether the projections' lower bounds chose them."""
@@ -476,7 +372,7 @@ def _nearest(
     return (*_ranked(m, cand, q64, k), False)
 
 
-def _ranked(m: _Matrix, cand: np.ndarray, q64: np.ndarray, k: int) -> tuple[list[Neighbor], int]:
+def _ranked(m: Matrix, cand: np.ndarray, q64: np.ndarray, k: int) -> tuple[list[Neighbor], int]:
     """The top ``k`` of the candidate rows by exact float64 distance, ties by mesh id."""
     d2 = _exact_sq(m.data[cand], q64)
     kth = float(np.partition(d2, k - 1)[k - 1])
@@ -489,7 +385,7 @@ def _ranked(m: _Matrix, cand: np.ndarray, q64: np.ndarray, k: int) -> tuple[list
     return out, len(cand)
 
 
-def _pruned(m: _Matrix, q64: np.ndarray, k: int, skip: int | None) -> np.ndarray | None:
+def _pruned(m: Matrix, q64: np.ndarray, k: int, skip: int | None) -> np.ndarray | None:
     """Rows that can be in the top ``k``, from rigorous lower bounds on their distances.
 
     A projection on orthonormal axes never lengthens a vector, so the distance between the

@@ -295,7 +295,12 @@ class Storage:
             ensure_config(
                 self.engine, self.config_hash, str(self.config.version), self.config.to_json()
             )
-        self.index = make_neighbor_index(self.engine, self.config_hash, settings.neighbor_backend)
+        self.index = make_neighbor_index(
+            self.engine,
+            self.config_hash,
+            settings.neighbor_backend,
+            index_dir=settings.index_dir,
+        )
 
     def close(self) -> None:
         """Release the database connections."""

@@ -131,12 +131,34 @@ def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> N
         assert s.index.graph_builds == 0
 
 
-def _file_index(s: Storage, library: str, graph_dir: Path) -> ApproximateIndex:
+def _file_index(s: Storage, library: str, graph_dir: Path,
+                params: HnswParams | None = None) -> ApproximateIndex:
     s.index.close()
     s.index = ApproximateIndex(s.engine, s.config_hash, library=library,
-                               params=HnswParams(m=8, ef_construction=64, ef_search=32),
+                               params=params or HnswParams(m=8, ef_construction=64, ef_search=32),
                                exact_below=0, graph_dir=graph_dir)
     return s.index
+
+
+def test_search_parameters_do_not_invalidate_a_saved_graph(tmp_path: Path) -> None:
+    # ef_search and overfetch are per query: a saved graph is reused when they change, and
+    # rebuilt only when a parameter of the graph itself (degree, build beam) differs
+    db, graphs = tmp_path / "g.db", tmp_path / "graphs"
+    vectors = clustered(np.random.default_rng(3), 200)
+    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+        _file_index(s, "hnswlib", graphs)
+        ids = store_vectors(s, vectors)
+        s.search(vectors["m0001"], 5, "v", "c")
+    wider = HnswParams(m=8, ef_construction=64, ef_search=150, overfetch=40)
+    other = HnswParams(m=12, ef_construction=64, ef_search=150)
+    for params, loads in ((wider, 1), (other, 0)):
+        with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+            idx = _file_index(s, "hnswlib", graphs, params)
+            got = s.search(vectors["m0001"], 5, "v", "c")
+            assert (idx.graph_loads, idx.graph_builds) == (loads, 1 - loads)
+            assert got[0].id == ids["m0001"]
+            if not loads:
+                assert "another configuration" in (idx.graph_rejected or "")
 
 
 @pytest.mark.parametrize("library", ["hnswlib", "faiss"])

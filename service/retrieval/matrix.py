@@ -1,0 +1,227 @@
+"""The cached descriptor matrix of one (collection, kind, config hash) and its maintenance:
+vectors decoded from stored blobs, rows appended or replaced as descriptors are written, the
+centre, row statistics, principal axes and projections the exact search
+(:mod:`service.retrieval.neighbors`) bounds its distances with."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
+_U64 = float(np.finfo(np.float64).eps) / 2  # unit roundoff of float64
+
+#: Rows per chunk when row statistics are computed in float64 (bounds the temporary memory).
+_CHUNK = 65536
+
+#: Principal axes the matrix is projected on for the lower-bound pruning of exact queries.
+PRUNE_AXES = 16
+#: Matrices with fewer rows skip the pruning (one product over the whole matrix is as quick).
+PRUNE_MIN_ROWS = 4096
+
+
+@dataclass
+class Matrix:
+    """Cached descriptor vectors of one (collection, kind, config hash).
+
+    ``centre`` is the mean the query is centred on (fixed between re-centrings), ``xc`` the
+    float64 product of every row with it, ``row_seq`` the ``seq`` each row was written with.
+    """
+
+    seq: int = -1
+    generation: int = -1
+    dim: int | None = None
+    ids: list[str] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+    labels: list[str | None] = field(default_factory=list)
+    data: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    sq_norms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    row_of: dict[str, int] = field(default_factory=dict)
+    row_seq: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    xc: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Rows the matrix had when ``centre`` was last computed.
+    centred_at: int = 0
+    #: Principal axes of the centred rows (dim, r) and the rows projected on them (n, r),
+    #: with float32 ``|proj|^2`` and a bound on each projection's rounding (see :func:`_pruned`).
+    basis: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    proj: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.float32))
+    proj_sq: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    proj_err: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Upper bounds of ``sqrt(proj_sq)`` and ``proj_err`` over the rows.
+    proj_norm_max: float = 0.0
+    proj_err_max: float = 0.0
+    #: ``|V^T z| <= basis_gain |z|`` for every z (V is orthonormal up to rounding).
+    basis_gain: float = 1.0
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+#: One stored descriptor as read for the cache: mesh id, name, label, vector bytes, dim, seq.
+Row = tuple[str, str, "str | None", bytes, int, int]
+
+
+def _row_stats(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float64 ``|x|^2`` and ``x . centre`` of every row of ``data``, in bounded chunks."""
+    sq = np.empty(len(data))
+    xc = np.empty(len(data))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64)
+        sq[a : a + _CHUNK] = np.einsum("ij,ij->i", block, block)
+        xc[a : a + _CHUNK] = block @ centre
+    return sq, xc
+
+
+def _principal_axes(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, float]:
+    """The ``PRUNE_AXES`` leading principal axes (dim, r) of ``data`` about ``centre`` and the
+    gain bound ``sqrt(1 + |V^T V - I|_F)`` (with a margin for its own rounding)."""
+    dim = data.shape[1]
+    r = min(PRUNE_AXES, dim)
+    cov = np.zeros((dim, dim))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64) - centre
+        cov += block.T @ block
+    _, vecs = np.linalg.eigh(cov)
+    basis = np.ascontiguousarray(vecs[:, ::-1][:, :r])
+    defect = float(np.linalg.norm(basis.T @ basis - np.eye(r))) + 1e-12
+    return basis, float(np.sqrt(1.0 + defect))
+
+
+def _projections(
+    data: np.ndarray, centre: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float32 projections of ``data - centre`` on ``basis``, their float64 ``|.|^2`` and a bound
+    on their distance to the exact projections (float32 rounding, measured, plus the float64
+    rounding of the product)."""
+    dim, r = basis.shape
+    proj = np.empty((len(data), r), np.float32)
+    err = np.empty(len(data))
+    for a in range(0, len(data), _CHUNK):
+        block = data[a : a + _CHUNK].astype(np.float64)
+        z = (block - centre) @ basis
+        proj[a : a + _CHUNK] = z
+        gap = proj[a : a + _CHUNK].astype(np.float64) - z
+        size = np.sqrt(np.einsum("ij,ij->i", block, block)) + float(np.linalg.norm(centre))
+        err[a : a + _CHUNK] = (
+            1.01 * np.sqrt(np.einsum("ij,ij->i", gap, gap)) + 4.0 * dim * r * _U64 * size
+        )
+    p64 = proj.astype(np.float64)
+    return proj, np.einsum("ij,ij->i", p64, p64).astype(np.float32), err
+
+
+def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
+    """The (n, dim) float32 matrix of ``rows``' blobs, decoded at once from one joined buffer."""
+    dims = set(map(int, {r[4] for r in rows}))
+    if len(dims) != 1:
+        raise RuntimeError(
+            f"descriptors of one kind and config have different lengths {sorted(dims)}; "
+            "the database is inconsistent"
+        )
+    dim = dims.pop()
+    buf = b"".join([r[3] for r in rows])
+    if len(buf) != 4 * dim * len(rows):
+        raise RuntimeError(f"a stored descriptor's length differs from its row's dim={dim}")
+    return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim  # a copy
+
+
+def merged(m: Matrix, rows: list[Row]) -> Matrix:
+    """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones)."""
+    out = Matrix(
+        seq=m.seq,
+        generation=m.generation,
+        dim=m.dim,
+        ids=list(m.ids),
+        names=list(m.names),
+        labels=list(m.labels),
+        data=m.data,
+        sq_norms=m.sq_norms,
+        row_of=dict(m.row_of),
+        row_seq=m.row_seq,
+        centre=m.centre,
+        xc=m.xc,
+        centred_at=m.centred_at,
+        basis=m.basis,
+        proj=m.proj,
+        proj_sq=m.proj_sq,
+        proj_err=m.proj_err,
+        basis_gain=m.basis_gain,
+        proj_norm_max=m.proj_norm_max,
+        proj_err_max=m.proj_err_max,
+    )
+    if not rows:
+        return out
+    vecs, dim = _vectors(rows)
+    if m.dim is not None and dim != m.dim:
+        raise RuntimeError(
+            f"descriptors of one kind and config have different lengths {sorted({dim, m.dim})}; "
+            "the database is inconsistent"
+        )
+    n_old = len(m)
+    seqs = np.array([r[5] for r in rows], dtype=np.int64)
+    fetched = [r[0] for r in rows]
+    if n_old == 0 and len(set(fetched)) == len(fetched):  # a full read: every mesh once
+        out.ids, out.names, out.labels = fetched, [r[1] for r in rows], [r[2] for r in rows]
+        out.row_of = dict(zip(fetched, range(len(fetched)), strict=True))
+        target = np.arange(len(rows), dtype=np.int64)
+    else:
+        target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
+        for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
+            row = out.row_of.get(mesh_id)
+            if row is None:  # a new mesh (the same mesh twice in one batch lands on one row)
+                row = out.row_of[mesh_id] = len(out.ids)
+                out.ids.append(mesh_id)
+                out.names.append(name)
+                out.labels.append(label)
+            target[j] = row
+    n = len(out.ids)
+    if n_old == 0 and n == len(rows):  # rows in matrix order
+        data, row_seq = vecs, seqs
+    else:
+        data = np.empty((n, dim), np.float32)
+        row_seq = np.empty(n, np.int64)
+        if n_old:
+            data[:n_old] = m.data
+            row_seq[:n_old] = m.row_seq
+        # the same mesh twice in one batch: its later row wins
+        _, last = np.unique(target[::-1], return_index=True)
+        keep = len(target) - 1 - last
+        data[target[keep]] = vecs[keep]
+        row_seq[target[keep]] = seqs[keep]
+    out.dim, out.data, out.row_seq = dim, data, row_seq
+    if n_old == 0 or n >= 2 * max(m.centred_at, 1):  # (re)centre on the mean
+        out.centre = data.mean(axis=0, dtype=np.float64)
+        out.sq_norms, out.xc = _row_stats(data, out.centre)
+        out.centred_at = n
+        if n >= PRUNE_MIN_ROWS:
+            out.basis, out.basis_gain = _principal_axes(data, out.centre)
+            out.proj, out.proj_sq, out.proj_err = _projections(data, out.centre, out.basis)
+        else:
+            out.basis = np.zeros((dim, 0))
+            out.proj = np.zeros((n, 0), np.float32)
+            out.proj_sq, out.proj_err = np.zeros(n, np.float32), sq0(n)
+    else:  # statistics of the touched rows only
+        touched = np.unique(target)
+        sq, xc = sq0(n), sq0(n)
+        sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
+        sq[touched], xc[touched] = _row_stats(data[touched], out.centre)
+        out.sq_norms, out.xc = sq, xc
+        r = out.basis.shape[1]
+        proj = np.zeros((n, r), np.float32)
+        psq, perr = np.zeros(n, np.float32), sq0(n)
+        proj[:n_old], psq[:n_old], perr[:n_old] = m.proj, m.proj_sq, m.proj_err
+        if r:
+            proj[touched], psq[touched], perr[touched] = _projections(
+                data[touched], out.centre, out.basis
+            )
+        out.proj, out.proj_sq, out.proj_err = proj, psq, perr
+    if len(out.proj_sq) and out.proj.shape[1]:
+        out.proj_norm_max = float(np.sqrt(out.proj_sq.max())) * (1 + 4 * _U32)
+        out.proj_err_max = float(out.proj_err.max())
+    return out
+
+
+def sq0(n: int) -> np.ndarray:
+    """``n`` float64 zeros."""
+    return np.zeros(n)
