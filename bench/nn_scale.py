@@ -162,6 +162,10 @@ def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
 def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
             k: int = 10) -> tuple[dict[str, float], list[list[str]]]:
     """Build, cold start, memory, latency and recall of ``backend`` on the collection at ``url``."""
+    if url.startswith("sqlite:///"):  # build from scratch: no graph or snapshot of earlier runs
+        db = url[len("sqlite:///"):]
+        for folder in (Path(db + ".graphs"), Path(db + ".matrices")):
+            shutil.rmtree(folder, ignore_errors=True)
     st = _storage(url, backend)
     t0 = time.perf_counter()
     assert len(st.index.query("nn", KIND, queries[0], k)) == k  # builds (and saves) the index
@@ -234,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
     args.backends = ["exact"] + [b for b in args.backends if b != "exact"]  # exact gives truth
     real = real_descriptors(args.meshes, args.variants, args.jobs)
     dim = next(iter(real.values())).shape[1]
+    from service.retrieval.approximate import HnswParams
+
+    print(f"<!-- graph parameters {HnswParams()} -->")
     print(f"{len(real)} real meshes, {KIND} dim {dim}; load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
     print("| N | backend | build s | cold start s | memory MB | p50 ms | p99 ms | recall@10 |")

@@ -47,11 +47,17 @@ LIBRARIES = ("hnswlib", "faiss")
 
 @dataclass
 class HnswParams:
-    """HNSW parameters: graph degree ``m``, build and search beam widths, extra candidates."""
+    """HNSW parameters: graph degree ``m``, build and search beam widths, extra candidates.
 
-    m: int = 16
-    ef_construction: int = 100
-    ef_search: int = 64
+    The defaults are chosen by ``bench/nn_scale.py`` on real descriptors: at 10^6 vectors a
+    graph of degree 16 built with beam 100 stalls at recall@10 0.98 whatever the search beam,
+    degree 32 with beam 200 reaches 0.994 at ``ef_search`` 100 and 0.996 at 150, at about
+    1.5 ms per query.
+    """
+
+    m: int = 32
+    ef_construction: int = 200
+    ef_search: int = 128
     #: Candidates fetched beyond ``k`` before the exact re-rank.
     overfetch: int = 16
 
