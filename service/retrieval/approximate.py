@@ -402,7 +402,9 @@ class ApproximateIndex(NeighborIndex):
                 raise ValueError("newer than the database (a replaced or restored database)")
             if _checksum(graph_path) != meta["digest"]:
                 raise ValueError("graph file does not match its checksum")
-            id_of = [str(i) for i in meta["id_of"]]
+            id_of = meta["id_of"]
+            if not all(isinstance(i, str) for i in id_of[:1]):
+                raise ValueError("label map does not hold mesh ids")
             live = np.asarray(meta["live"], dtype=np.int64)
             graph = _Graph.load(
                 self.library, int(m.dim or 0), self.params, graph_path, int(meta["count"])
@@ -412,8 +414,9 @@ class ApproximateIndex(NeighborIndex):
             retired = np.ones(len(id_of), dtype=bool)
             retired[live] = False
             graph.retire(np.flatnonzero(retired))
-            label_of = {id_of[lab]: int(lab) for lab in live.tolist()}
-            if meta["generation"] == m.generation and any(i not in m.row_of for i in label_of):
+            live_labels = live.tolist()
+            label_of = dict(zip([id_of[lab] for lab in live_labels], live_labels, strict=True))
+            if meta["generation"] == m.generation and not m.row_of.keys() >= label_of.keys():
                 raise ValueError("holds meshes the database does not have, and none was deleted")
             # a sample of vectors the database has not rewritten since must be the same
             rng = np.random.default_rng(len(id_of))
