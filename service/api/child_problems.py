@@ -1,5 +1,5 @@
 """How the routes that compute in a child process answer its failures: one mapping from
-:mod:`service.api.isolated`'s exceptions to problem+json errors.
+:mod:`service.jobs.child`'s exceptions to problem+json errors.
 
 A full slot is ``busy`` (503, ``Retry-After``), a timeout ``compute_timeout`` (504), an
 exception in the child or its crash ``compute_failed`` (422); exception types the caller names
@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from service.api.errors import ApiError
-from service.api.isolated import ChildCrashed, ChildFailed, ChildTimeout, RunnerBusy
+from service.jobs.child import ChildCrashed, ChildFailed, ChildTimeout, RunnerBusy
 
 __all__ = ["child_problems"]
 

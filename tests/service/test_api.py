@@ -12,14 +12,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.deps import SearchLimits
-from service.api.isolated import (
-    ChildCrashed,
-    ChildFailed,
-    ChildTimeout,
-    IsolatedRunner,
-    RunnerBusy,
-)
 from service.app import create_app
+from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
 from service.jobs.compute import load_config
 from service.jobs.worker import run_worker
 from solver import shapes
@@ -268,9 +262,9 @@ def test_search_busy_answers_503_when_every_slot_is_taken(tmp_path):
     holder.join()
 
 
-# -- the isolated runner -----------------------------------------------------------------------
-def test_isolated_runner_results_errors_crashes_and_timeouts():
-    runner = IsolatedRunner(timeout_seconds=5.0, slots=2, queue_seconds=1.0)
+# -- the pool of computing children -------------------------------------------------------------
+def test_child_pool_results_errors_crashes_and_timeouts():
+    runner = ChildPool(timeout_seconds=5.0, slots=2, queue_seconds=1.0)
     assert runner.run(divmod, 17, 5) == (3, 2)
     with pytest.raises(ChildFailed) as failed:
         runner.run(int, "not a number")
@@ -280,15 +274,15 @@ def test_isolated_runner_results_errors_crashes_and_timeouts():
     with pytest.raises(ChildCrashed) as crashed:
         runner.run(os._exit, 7)
     assert crashed.value.exitcode == 7
-    slow = IsolatedRunner(timeout_seconds=0.5)
+    slow = ChildPool(timeout_seconds=0.5)
     start = time.monotonic()
     with pytest.raises(ChildTimeout):
         slow.run(time.sleep, 30.0)
     assert time.monotonic() - start < 10  # killed, not waited for
 
 
-def test_isolated_runner_refuses_when_busy():
-    runner = IsolatedRunner(timeout_seconds=10.0, slots=1, queue_seconds=0.2)
+def test_child_pool_refuses_when_busy():
+    runner = ChildPool(timeout_seconds=10.0, slots=1, queue_seconds=0.2)
     holder = threading.Thread(target=runner.run, args=(time.sleep, 2.0))
     holder.start()
     time.sleep(0.3)

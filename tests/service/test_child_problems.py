@@ -1,5 +1,5 @@
 """The one mapping of a child computation's failures to problem codes, with a real
-:class:`~service.api.isolated.IsolatedRunner` (its children really raise, exit and time out)."""
+:class:`~service.jobs.child.ChildPool` (its children really raise, exit and time out)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 from service.api.child_problems import child_problems
 from service.api.errors import ApiError
-from service.api.isolated import IsolatedRunner
 from service.error_codes import ERRORS
+from service.jobs.child import ChildPool
 
 
 def _problems(**kwargs):
@@ -25,16 +25,16 @@ def _problems(**kwargs):
     )
 
 
-def _raised(runner: IsolatedRunner, fn, *args, **kwargs) -> ApiError:
+def _raised(runner: ChildPool, fn, *args, **kwargs) -> ApiError:
     with pytest.raises(ApiError) as info, _problems(**kwargs):
         runner.run(fn, *args)
     return info.value
 
 
 @pytest.fixture(scope="module")
-def runner() -> IsolatedRunner:
+def runner() -> ChildPool:
     # generous: the first call also starts the forkserver, which imports the solver
-    return IsolatedRunner(timeout_seconds=120.0, slots=2, queue_seconds=60.0)
+    return ChildPool(timeout_seconds=120.0, slots=2, queue_seconds=60.0)
 
 
 def test_an_exception_in_the_child_is_compute_failed_or_invalid_request(runner):
@@ -53,14 +53,14 @@ def test_a_crash_and_a_timeout(runner):
     crashed = _raised(runner, os._exit, 7)
     assert (crashed.status, crashed.code) == (422, "compute_failed")
     assert "the test computation crashed (exit code 7)" in crashed.message
-    slow = IsolatedRunner(timeout_seconds=0.3)
+    slow = ChildPool(timeout_seconds=0.3)
     timed_out = _raised(slow, time.sleep, 30.0)
     assert (timed_out.status, timed_out.code) == (504, "compute_timeout")
     assert timed_out.message.endswith("was stopped; ask for less")
 
 
 def test_a_full_runner_is_busy_with_retry_after():
-    one = IsolatedRunner(timeout_seconds=10.0, slots=1, queue_seconds=0.2)
+    one = ChildPool(timeout_seconds=10.0, slots=1, queue_seconds=0.2)
     holder = threading.Thread(target=one.run, args=(time.sleep, 2.0))
     holder.start()
     time.sleep(0.3)

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from service.api.deps import topology_dict
-from service.api.isolated import CHILD_ENV
 from service.cli import SUBCOMMANDS, build_parser, main
 from service.ingest.loader import mesh_to_bytes, parse_mesh
+from service.jobs.child import CHILD_ENV
 from service.jobs.compute import load_config
 from service.jobs.worker import run_worker
 from service.store.storage import Storage

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from service.api.isolated import CHILD_ENV
 from service.app import create_app
 from service.cli import main
+from service.jobs.child import CHILD_ENV
 from service.limits import COLLECTION_MAX_LEN
 from service.settings import Settings
 from service.store.db import current_revision, head_revision, make_engine, upgrade_database
