@@ -12,9 +12,6 @@ from typing import Any, Protocol
 
 from service.batch.discover import IndexingError
 from service.batch.tasks import ComputeResult, ComputeTask, compute_task
-
-# Environment of local worker processes (the job worker's computing process uses the same): one
-# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
 from service.jobs.child import (
     COMPUTE_MODULES,
     ChildCrashed,

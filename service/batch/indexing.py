@@ -48,12 +48,7 @@ from service.batch.discover import MESH_SUFFIXES, IndexingError, IndexItem, disc
 from service.batch.progress import Progress
 from service.batch.tasks import ComputeResult, ComputeTask, compute_task
 
-# Environment of local worker processes (the job worker's computing process uses the same): one
-# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
-from service.jobs.child import CHILD_ENV as BLAS_ENV
-
 __all__ = [
-    "BLAS_ENV",
     "ComputeResult",
     "ComputeTask",
     "DaskBackend",

@@ -46,7 +46,6 @@ from typing import Any, Protocol
 
 from sqlalchemy.exc import SQLAlchemyError
 
-from service.jobs.child import CHILD_ENV as BLAS_ENV
 from service.jobs.child import (
     COMPUTE_MODULES,
     ChildAborted,
@@ -59,7 +58,6 @@ from service.jobs.child import (
 from service.settings import Settings
 
 __all__ = [
-    "BLAS_ENV",
     "ComputeProcess",
     "Outcome",
     "WorkerPool",

@@ -23,7 +23,8 @@ from sqlalchemy import func, select
 
 from service.jobs import compute
 from service.jobs import queue as jobs
-from service.jobs.worker import BLAS_ENV, ComputeProcess, run_worker, start_workers
+from service.jobs.child import CHILD_ENV
+from service.jobs.worker import ComputeProcess, run_worker, start_workers
 from service.settings import Settings
 from service.store.db import read_session
 from service.store.models import DescriptorRow, Job, SpectrumRow
@@ -274,7 +275,7 @@ def test_computing_process_has_single_threaded_blas(tmp_path: Path) -> None:
         if not environ.exists():
             pytest.skip("needs /proc")
         env = dict(item.split("=", 1) for item in environ.read_text().split("\0") if "=" in item)
-        for name, value in BLAS_ENV.items():
+        for name, value in CHILD_ENV.items():
             assert env.get(name) == value
         # numpy and scipy are imported in it; with one BLAS thread it runs on one thread
         assert len(os.listdir(f"/proc/{proc.pid}/task")) == 1
