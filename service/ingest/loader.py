@@ -51,7 +51,6 @@ from __future__ import annotations
 import codecs
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -272,12 +271,3 @@ def parse_mesh(
             f"the {fmt.upper()} file could not be parsed ({type(exc).__name__}: {exc})"
         ) from None
     return _finish(raw, fmt, max_vertices, max_faces, tol, orient)
-
-
-def __getattr__(name: str) -> Any:
-    """``decimate`` moved to :mod:`service.batch.decimate`; the old name still resolves here."""
-    if name == "decimate":
-        from service.batch.decimate import decimate
-
-        return decimate
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

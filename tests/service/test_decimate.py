@@ -109,12 +109,6 @@ def test_unreferenced_vertices_of_a_result_are_dropped():
     assert out is not None and out.n_vertices == len(v)
 
 
-def test_the_old_loader_name_still_decimates():
-    from service.ingest import loader
-
-    assert loader.decimate is decimate
-
-
 @pytest.mark.data
 @pytest.mark.parametrize(
     "path",
