@@ -26,6 +26,7 @@ from service.store.models import Base, Blob, DescriptorRow, Job, SpectrumRow
 from service.store.storage import Storage, StorageError
 
 from . import records
+from .records import race
 
 TOPO = {**records.TOPO, "area": 1.5}
 TABLES = {
@@ -187,48 +188,22 @@ def test_add_mesh_dedups_per_collection(st: Storage) -> None:
     assert job is not None and (job.mesh_id, job.status, job.attempts) == (rec.id, "queued", 0)
 
 
-def _race(fn: object, n: int) -> list[object]:
-    """Run ``fn(i)`` in ``n`` threads released together; returns results (or raised errors)."""
-    import threading
-
-    barrier = threading.Barrier(n)
-    out: list[object] = [None] * n
-
-    def run(i: int) -> None:
-        barrier.wait()
-        try:
-            out[i] = fn(i)  # type: ignore[operator]
-        except BaseException as exc:  # reported by the caller's assertions
-            out[i] = exc
-
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(120)
-    return out
-
-
-def test_duplicate_uploads_racing_store_one_record_and_one_job(db_url: str) -> None:
+def test_duplicate_uploads_racing_store_one_record_and_one_job(open_stores) -> None:
     # separate Storage objects (own engines and connections), as separate API processes have
-    stores = [Storage(Settings(database_url=db_url), migrate=True) for _ in range(8)]
-    try:
-        same = _race(lambda i: stores[i].add_mesh(b"v 1 2 3\n", "obj", name=f"n{i}",
-                                                  collection="race", topology=TOPO), 8)
-        assert not [r for r in same if isinstance(r, BaseException)], same
-        assert sorted(r[2] for r in same) == [False] * 7 + [True]  # type: ignore[index]
-        assert len({r[0].id for r in same}) == 1 and len({r[1] for r in same}) == 1  # type: ignore[index]
-        # equal bytes into eight collections: eight records sharing one blob
-        spread = _race(lambda i: stores[i].add_mesh(b"v 4 5 6\n", "obj", name="s",
-                                                    collection=f"c{i}", topology=TOPO), 8)
-        assert not [r for r in spread if isinstance(r, BaseException)], spread
-        assert all(r[2] for r in spread)  # type: ignore[index]
-        st = stores[0]
-        assert _count(st, Job) == 9 and _count(st, Blob) == 2
-        assert st.list_meshes(collection="race")[1] == 1
-    finally:
-        for s in stores:
-            s.close()
+    stores = open_stores(8)
+    same = race(lambda i: stores[i].add_mesh(b"v 1 2 3\n", "obj", name=f"n{i}",
+                                             collection="race", topology=TOPO), 8)
+    assert not [r for r in same if isinstance(r, BaseException)], same
+    assert sorted(r[2] for r in same) == [False] * 7 + [True]  # type: ignore[index]
+    assert len({r[0].id for r in same}) == 1 and len({r[1] for r in same}) == 1  # type: ignore[index]
+    # equal bytes into eight collections: eight records sharing one blob
+    spread = race(lambda i: stores[i].add_mesh(b"v 4 5 6\n", "obj", name="s",
+                                               collection=f"c{i}", topology=TOPO), 8)
+    assert not [r for r in spread if isinstance(r, BaseException)], spread
+    assert all(r[2] for r in spread)  # type: ignore[index]
+    st = stores[0]
+    assert _count(st, Job) == 9 and _count(st, Blob) == 2
+    assert st.list_meshes(collection="race")[1] == 1
 
 
 def test_get_mesh_and_job_with_bad_ids(st: Storage) -> None:

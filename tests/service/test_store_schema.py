@@ -4,8 +4,6 @@
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -28,6 +26,7 @@ from service.store.rows import count_meshes
 from service.store.storage import Storage
 
 from . import records
+from .records import race
 
 TOPO = {**records.TOPO, "area": 1.5}
 
@@ -134,65 +133,42 @@ def _check_counters(st: Storage) -> None:
         assert count_meshes(s) == sum(truth.values())
 
 
-def _race(fn: object, n: int) -> list[object]:
-    barrier = threading.Barrier(n)
-    out: list[object] = [None] * n
-
-    def run(i: int) -> None:
-        barrier.wait()
-        try:
-            out[i] = fn(i)  # type: ignore[operator]
-        except BaseException as exc:  # reported by the caller's assertions
-            out[i] = exc
-
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(120)
-    return out
-
-
-def test_mesh_counter_equals_count_after_races_deletes_and_bulk_loads(db_url: str) -> None:
-    stores = [Storage(Settings(database_url=db_url, workers=0), migrate=True) for _ in range(6)]
-    try:
-        st = stores[0]
-        distinct = _race(lambda i: [stores[i].add_mesh(f"v {i} {j} 0\n".encode(), "obj",
-                                                      name=f"m{i}.{j}", topology=TOPO,
-                                                      collection="ab"[j % 2])
-                                    for j in range(4)], 6)
-        assert not [r for r in distinct if isinstance(r, BaseException)], distinct
-        dupes = _race(lambda i: stores[i].add_mesh(b"v 9 9 9\n", "obj", name=f"d{i}",
-                                                   topology=TOPO, collection="a"), 6)
-        assert not [r for r in dupes if isinstance(r, BaseException)], dupes
-        assert sum(bool(r[2]) for r in dupes) == 1  # type: ignore[index]
-        _check_counters(st)
-        assert _true_counts(st) == {"a": 13, "b": 12}
-        # racing deletes, each mesh deleted by two stores at once
-        victims = [r[0].id for row in distinct[:3] for r in row]  # type: ignore[union-attr]
-        gone = _race(lambda i: [stores[i].delete_mesh(v) for v in victims[i % 3::3]], 6)
-        assert not [r for r in gone if isinstance(r, BaseException)], gone
-        assert sum(sum(r) for r in gone) == len(victims)  # type: ignore[arg-type]
-        _check_counters(st)
-        vectors = {kind: np.ones(4) for kind in st.config.kinds}
-        for _ in range(2):  # the second call finds the row and does not count it again
-            st.store_computed(b"v 7 7 7\n", "obj", name="batch", collection="b",
-                              topology=TOPO, vectors=vectors, spectrum={"eigenvalues": []})
-        ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "ext_shapedna",
-                                   np.ones((7, 3)))
-        bulk_add_descriptors(st.engine, st.config_hash, "a", "ext_shapedna", np.ones((2, 3)))
-        _check_counters(st)
-        assert _true_counts(st) == {"a": 9, "b": 7, "c": 7}
-        for mesh_id in ids[:3]:
-            assert st.delete_mesh(mesh_id)
-        _check_counters(st)
-        assert st.list_meshes(collection="c")[1] == 4
-        assert st.list_meshes(collection="none-such")[1] == 0
-        # a label filter counts the rows themselves
-        assert st.list_meshes(collection="a", label="x")[1] == 0
-    finally:
-        for s in stores:
-            s.close()
+def test_mesh_counter_equals_count_after_races_deletes_and_bulk_loads(open_stores) -> None:
+    stores = open_stores(6)
+    st = stores[0]
+    distinct = race(lambda i: [stores[i].add_mesh(f"v {i} {j} 0\n".encode(), "obj",
+                                                 name=f"m{i}.{j}", topology=TOPO,
+                                                 collection="ab"[j % 2])
+                               for j in range(4)], 6)
+    assert not [r for r in distinct if isinstance(r, BaseException)], distinct
+    dupes = race(lambda i: stores[i].add_mesh(b"v 9 9 9\n", "obj", name=f"d{i}",
+                                              topology=TOPO, collection="a"), 6)
+    assert not [r for r in dupes if isinstance(r, BaseException)], dupes
+    assert sum(bool(r[2]) for r in dupes) == 1  # type: ignore[index]
+    _check_counters(st)
+    assert _true_counts(st) == {"a": 13, "b": 12}
+    # racing deletes, each mesh deleted by two stores at once
+    victims = [r[0].id for row in distinct[:3] for r in row]  # type: ignore[union-attr]
+    gone = race(lambda i: [stores[i].delete_mesh(v) for v in victims[i % 3::3]], 6)
+    assert not [r for r in gone if isinstance(r, BaseException)], gone
+    assert sum(sum(r) for r in gone) == len(victims)  # type: ignore[arg-type]
+    _check_counters(st)
+    vectors = {kind: np.ones(4) for kind in st.config.kinds}
+    for _ in range(2):  # the second call finds the row and does not count it again
+        st.store_computed(b"v 7 7 7\n", "obj", name="batch", collection="b",
+                          topology=TOPO, vectors=vectors, spectrum={"eigenvalues": []})
+    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "ext_shapedna",
+                               np.ones((7, 3)))
+    bulk_add_descriptors(st.engine, st.config_hash, "a", "ext_shapedna", np.ones((2, 3)))
+    _check_counters(st)
+    assert _true_counts(st) == {"a": 9, "b": 7, "c": 7}
+    for mesh_id in ids[:3]:
+        assert st.delete_mesh(mesh_id)
+    _check_counters(st)
+    assert st.list_meshes(collection="c")[1] == 4
+    assert st.list_meshes(collection="none-such")[1] == 0
+    # a label filter counts the rows themselves
+    assert st.list_meshes(collection="a", label="x")[1] == 0
 
 
 def test_migration_0003_counts_the_existing_meshes(db_url: str) -> None:
