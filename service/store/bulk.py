@@ -5,6 +5,9 @@ mesh through the upload and job path would take hours: rows are prepared as plai
 and go in with Core ``executemany`` batches (no ORM unit of work) in one transaction, as ``done``
 meshes whose descriptors carry one new sequence number of the collection. On SQLite the load runs
 with a large page cache (the index pages of a big batch stay in memory; restored afterwards).
+Where the database keeps pgvector embeddings (PostgreSQL, migration ``0004``) they are written
+in the same transaction by binary ``COPY``, and a space the load creates gets its HNSW index
+built after its rows (:func:`service.store.embeddings.copy_embeddings`).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from sqlalchemy import Connection, Engine
 from sqlalchemy.types import TypeDecorator
 
 from service.store.db import write_session
+from service.store.embeddings import copy_embeddings, has_embeddings
 from service.store.models import DONE, Blob, DescriptorRow, Mesh, utcnow
 from service.store.rows import bump_collection, new_id
 
@@ -96,10 +100,40 @@ def bulk_add_descriptors(
                     ]
                 )
                 rows.run([(ids[i], vecs[i].tobytes()) for i in range(start, stop)])
+            if has_embeddings(conn):
+                _copy_embeddings(conn, config_hash, collection, kind, seq, ids, vecs)
         finally:
             if sqlite:
                 conn.exec_driver_sql("PRAGMA cache_size = -2000")
     return ids
+
+
+def _copy_embeddings(
+    conn: Connection,
+    config_hash: str,
+    collection: str,
+    kind: str,
+    seq: int,
+    mesh_ids: list[str],
+    vecs: np.ndarray,
+) -> None:
+    """The embeddings of the descriptors just loaded (those stamped ``seq``), in ``mesh_ids``
+    order."""
+    row_of = {m: i for i, m in enumerate(mesh_ids)}
+    found = conn.exec_driver_sql(
+        "SELECT mesh_id, id FROM descriptors WHERE collection = %s AND kind = %s "
+        "AND config_hash = %s AND seq = %s",
+        (collection, kind, config_hash, seq),
+    ).all()
+    desc_ids = np.zeros(len(mesh_ids), np.int64)
+    for mesh_id, desc_id in found:
+        desc_ids[row_of[mesh_id]] = desc_id
+    if len(found) != len(mesh_ids):
+        raise RuntimeError(
+            f"bulk load of {collection!r}: {len(found)} descriptor rows of "
+            f"{len(mesh_ids)} found; the database is inconsistent"
+        )
+    copy_embeddings(conn, collection, kind, config_hash, desc_ids.tolist(), vecs)
 
 
 class _Insert:

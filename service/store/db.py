@@ -14,7 +14,8 @@ Any SQLAlchemy URL works. For SQLite the engine is tuned for several processes s
 The schema is only ever changed by the Alembic migrations shipped in ``service/store/alembic/``,
 and only at start-up (:func:`upgrade_database`, run by ``phasedna migrate``, ``serve``, ``index`` and
 ``worker``); every other open checks the revision (:func:`check_schema`) and refuses a database
-behind the code with :class:`SchemaError`.
+behind the code with :class:`SchemaError`. After the migrations the pgvector embeddings of
+descriptors written without them are backfilled (PostgreSQL with the ``0004`` migration only).
 
 A read-only engine (``make_engine(url, read_only=True)``) writes nothing: SQLite opens the file
 with ``mode=ro`` (``immutable=1`` when even the WAL index cannot be opened, e.g. a read-only
@@ -33,6 +34,8 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
+
+from service.store.embeddings import backfill_embeddings, forget
 
 #: Directory holding ``env.py`` and ``versions/``; found from this file, never from the CWD.
 ALEMBIC_DIR = Path(__file__).resolve().parent / "alembic"
@@ -195,10 +198,14 @@ def upgrade_database(engine: Engine, revision: str = "head") -> None:
 
     Safe to call from several processes at once on SQLite: the migration runs in one
     ``BEGIN IMMEDIATE`` transaction, so a second process waits and then finds nothing to do.
+    Then, where the database keeps pgvector embeddings, the descriptors without one are copied
+    and missing space indexes built (:func:`service.store.embeddings.backfill_embeddings`).
     """
     from alembic import command
 
     command.upgrade(alembic_config(engine), revision)
+    forget(engine)
+    backfill_embeddings(engine)
 
 
 def current_revision(engine: Engine) -> str | None:

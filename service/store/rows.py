@@ -8,6 +8,9 @@ upload is still one transaction.
 Each collection's row in ``collection_state`` carries change counters (``seq``, ``generation``)
 and ``n_meshes``, the number of its meshes, kept in the same transaction as every insert and
 delete of a mesh.
+
+On PostgreSQL with pgvector (migration ``0004``) :func:`write_results` also writes the
+descriptors' embeddings in the same transaction (:mod:`service.store.embeddings`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from service.store.db import read_session, write_session
+from service.store.embeddings import write_embeddings
 from service.store.models import (
     DONE,
     FAILED,
@@ -225,7 +229,9 @@ def write_results(
 
     ``vectors`` maps kind -> contiguous little-endian float32 (dim,) array, already checked
     (:func:`prepare_vectors`); ``spectrum_text`` is the JSON text of
-    ``Descriptor.spectrum_json()`` (:func:`spectrum_text`).
+    ``Descriptor.spectrum_json()`` (:func:`spectrum_text`). Where the database keeps pgvector
+    embeddings, those of the descriptors written are upserted too (a recomputed descriptor's
+    embedding is replaced; a new space is created with its HNSW index).
     """
     seq = bump_collection(s, collection)
     for kind, v in vectors.items():
@@ -242,6 +248,7 @@ def write_results(
                 "updated_at": now,
             },
         )
+    write_embeddings(s.connection(), mesh_id, config_hash, collection, vectors)
     upsert(
         s,
         SpectrumRow,

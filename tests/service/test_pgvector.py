@@ -1,5 +1,8 @@
 """pgvector backend on a real PostgreSQL server: recall and exact distances against brute force,
-writes of another process visible at once, deleted meshes never answered, clear errors."""
+embeddings written in the descriptors' own transaction (bulk load, job completion, two processes
+creating a space at once, the backfill of ``migrate``), queries answered on read-only
+connections, writes of another process visible at once, deleted meshes never answered, clear
+errors."""
 
 from __future__ import annotations
 
@@ -31,6 +34,23 @@ def _storage(url: str) -> Storage:
     return Storage(Settings(database_url=url, neighbor_backend="pgvector"), migrate=True)
 
 
+def _reader(url: str) -> Storage:
+    """The read-only open of ``phasedna query``: every transaction READ ONLY."""
+    return Storage(Settings(database_url=url, neighbor_backend="pgvector"), read_only=True)
+
+
+def _hnsw_indexes(st: Storage) -> list[str]:
+    with st.engine.connect() as conn:
+        return sorted(r[0] for r in conn.exec_driver_sql(
+            "SELECT indexname FROM pg_indexes WHERE schemaname = 'vectors' "
+            "AND indexname LIKE 'ix_embeddings_hnsw_%%'"))
+
+
+def _count(st: Storage, sql: str) -> int:
+    with st.engine.connect() as conn:
+        return int(conn.exec_driver_sql(sql).scalar_one())
+
+
 def _add(st: Storage, vectors: dict[str, np.ndarray]) -> dict[str, str]:
     names = list(vectors)
     ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "v",
@@ -44,7 +64,12 @@ def test_recall_and_exact_distances_against_brute_force(pg_url: str) -> None:
     with _storage(pg_url) as st:
         assert isinstance(st.index, PgvectorIndex)
         ids = _add(st, vectors)
-        name_of = {v: k for k, v in ids.items()}
+        # the load wrote the embeddings and built the space's index, before any query
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 2000
+        assert _hnsw_indexes(st) == ["ix_embeddings_hnsw_1"]
+    name_of = {v: k for k, v in ids.items()}
+    with _reader(pg_url) as st:
+        assert isinstance(st.index, PgvectorIndex)
         hits, probes = 0, [f"m{i:04d}" for i in range(0, 2000, 50)]
         for probe in probes:
             got = st.neighbors(ids[probe], 10, "v")
@@ -56,7 +81,6 @@ def test_recall_and_exact_distances_against_brute_force(pg_url: str) -> None:
                                        [exact[name_of[n.id]] for n in got], rtol=1e-12)
             assert [n.distance for n in got] == sorted(n.distance for n in got)
         assert hits / (10 * len(probes)) >= 0.99
-        assert st.index.index_builds == 1 and st.index.syncs == 1  # type: ignore[attr-defined]
         with st.engine.connect() as conn:  # the query is answered by the space's HNSW index
             text = "[" + ",".join(map(repr, vectors["m0001"].astype(float).tolist())) + "]"
             plan = "\n".join(r[0] for r in conn.exec_driver_sql(
@@ -94,11 +118,10 @@ def test_writes_of_another_process_are_seen_and_deletes_never_answered(pg_url: s
         with st.engine.connect() as conn:  # the embedding went with the descriptor
             n = conn.exec_driver_sql("SELECT count(*) FROM vectors.embeddings").scalar()
         assert n == 600
-        assert st.index.index_builds == 1  # type: ignore[attr-defined]
-    with _storage(pg_url) as again:  # a second API process shares the index: nothing to build
+        assert _hnsw_indexes(st) == ["ix_embeddings_hnsw_1"]  # the late row joined that index
+    with _reader(pg_url) as again:  # a second, read-only process shares the index
         got = again.search(q, 5, "v", "c")
         assert got[0].name == "late" and ids["m0004"] not in {n.id for n in got}
-        assert again.index.index_builds == 0 and again.index.syncs == 0  # type: ignore[attr-defined]
 
 
 def test_recomputed_vector_answers_with_its_new_value(pg_url: str) -> None:
@@ -119,6 +142,17 @@ def test_recomputed_vector_answers_with_its_new_value(pg_url: str) -> None:
         assert ids["m0007"] not in {n.id for n in st.search(old, 10, "v", "c")}
         hit = st.search(moved, 1, "v", "c")[0]
         assert (hit.id, hit.distance) == (ids["m0007"], 0.0)
+        # replaced in place: one embedding per descriptor, holding the new value
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 300
+        with st.engine.connect() as conn:
+            stored = conn.exec_driver_sql(
+                "SELECT e.embedding::text FROM vectors.embeddings e JOIN descriptors d "
+                "ON d.id = e.descriptor_id WHERE d.mesh_id = %s", (ids["m0007"],)).scalar_one()
+        assert np.array_equal(np.array(stored.strip("[]").split(","), np.float32), moved)
+    with _reader(pg_url) as ro:
+        hit = ro.search(moved, 1, "v", "c")[0]
+        assert (hit.id, hit.distance) == (ids["m0007"], 0.0)
+        assert ids["m0007"] not in {n.id for n in ro.search(old, 10, "v", "c")}
 
 
 def test_errors_and_the_sqlite_refusal(pg_url: str, tmp_path) -> None:  # type: ignore[no-untyped-def]

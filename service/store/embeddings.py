@@ -1,0 +1,304 @@
+"""pgvector embeddings of the descriptors, written in the descriptors' own transaction.
+
+PostgreSQL with migration ``0004`` only: ``vectors.spaces`` holds one row per (collection, kind,
+config hash) with its vector length, ``vectors.embeddings`` one ``vector`` per descriptor row
+(``ON DELETE CASCADE`` from ``descriptors``), and every space has its own partial HNSW index
+``ix_embeddings_hnsw_<space id>`` on ``embedding::vector(dim) WHERE space_id = <space id>``.
+On SQLite, and on PostgreSQL without the extension or the migration, every function here is a
+no-op (:func:`has_embeddings`, checked once per engine).
+
+The store writes the embeddings with the descriptors, so a committed descriptor is searchable and
+a query only reads (:mod:`service.retrieval.pgvector`, also on a read-only connection):
+
+- :func:`write_embeddings` (from :func:`service.store.rows.write_results`, one mesh) upserts the
+  embedding of each descriptor just written, replacing that of a recomputed descriptor;
+- :func:`copy_embeddings` (from :mod:`service.store.bulk`) writes many new rows by binary
+  ``COPY``; a space that is new gets its HNSW index built after its rows (faster than
+  inserting into a graph row by row);
+- :func:`backfill_embeddings` (after the migrations, :func:`service.store.db.upgrade_database`)
+  copies the descriptors that have no embedding (written before this code, or by code without
+  the extension) and builds any missing space index.
+
+A space that does not exist yet is created in the transaction that writes its first rows
+(:func:`ensure_space`): it takes the ``SHARE ROW EXCLUSIVE`` lock of ``vectors.embeddings``
+(which conflicts with itself and with row writes), inserts the space with ``ON CONFLICT DO
+NOTHING`` and creates the index under its deterministic name with ``IF NOT EXISTS``. Two writers
+creating spaces at once therefore queue, and the second finds the space of the first. The lock
+is held to the end of that one transaction; a rare crossing with another writer's locks (e.g. a
+delete in the same collection at that moment) is a deadlock PostgreSQL breaks by aborting one
+transaction, which the store's writes run again (``retry_conflicts``).
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Connection, Engine
+
+#: HNSW graph degree and build beam width of the space indexes.
+HNSW_M = 16
+HNSW_EF_CONSTRUCTION = 100
+
+#: Rows per binary ``COPY`` chunk (bulk loads and the backfill).
+COPY_CHUNK = 50_000
+
+#: Whether the database of a connection pool has ``vectors.embeddings``.
+_present: weakref.WeakKeyDictionary[Any, bool] = weakref.WeakKeyDictionary()
+
+
+def has_embeddings(conn: Connection) -> bool:
+    """True when ``conn``'s database keeps pgvector embeddings (PostgreSQL with the ``0004``
+    migration applied on a server with the extension); checked once per engine."""
+    if conn.dialect.name != "postgresql":
+        return False
+    pool = conn.engine.pool
+    found = _present.get(pool)
+    if found is None:
+        found = (
+            conn.exec_driver_sql("SELECT to_regclass('vectors.embeddings')").scalar() is not None
+        )
+        _present[pool] = found
+    return found
+
+
+def forget(engine: Engine) -> None:
+    """Check again on the next write whether ``engine``'s database keeps embeddings (after a
+    migration changed the schema)."""
+    _present.pop(engine.pool, None)
+
+
+def index_name(space_id: int) -> str:
+    """Name of the partial HNSW index of space ``space_id``."""
+    return f"ix_embeddings_hnsw_{int(space_id)}"
+
+
+def vector_text(v: np.ndarray) -> str:
+    """pgvector's text form of a float32 vector (exact: each value round-trips to float32)."""
+    return "[" + ",".join(map(repr, np.asarray(v, np.float32).astype(np.float64).tolist())) + "]"
+
+
+def _space_row(conn: Connection, key: tuple[str, str, str]) -> tuple[int, int] | None:
+    got = conn.exec_driver_sql(
+        "SELECT id, dim FROM vectors.spaces WHERE collection = %s AND kind = %s "
+        "AND config_hash = %s",
+        key,
+    ).first()
+    return None if got is None else (int(got[0]), int(got[1]))
+
+
+def _check_dim(key: tuple[str, str, str], dim: int, stored: int) -> None:
+    if dim != stored:
+        raise RuntimeError(
+            f"descriptors of {key[1]!r} in collection {key[0]!r} have {dim} values but the "
+            f"pgvector space of that kind holds vectors of {stored}; the database is "
+            "inconsistent: delete the meshes of one length or recompute them"
+        )
+
+
+def ensure_space(
+    conn: Connection,
+    collection: str,
+    kind: str,
+    config_hash: str,
+    dim: int,
+    *,
+    build_index: bool = True,
+) -> tuple[int, bool]:
+    """The space of (``collection``, ``kind``, ``config_hash``) inside the caller's
+    transaction, created with its HNSW index when missing; returns ``(space id, created)``.
+
+    ``build_index=False`` leaves a new space without its index: the caller writes its rows and
+    then calls :func:`build_index` in the same transaction. ``RuntimeError`` when the space
+    holds vectors of another length.
+    """
+    key = (collection, kind, config_hash)
+    found = _space_row(conn, key)
+    if found is None:
+        conn.exec_driver_sql("LOCK TABLE vectors.embeddings IN SHARE ROW EXCLUSIVE MODE")
+        new = conn.exec_driver_sql(
+            "INSERT INTO vectors.spaces (collection, kind, config_hash, dim) "
+            "VALUES (%s, %s, %s, %s) ON CONFLICT DO NOTHING RETURNING id",
+            (*key, int(dim)),
+        ).first()
+        if new is not None:
+            if build_index:
+                create_index(conn, int(new[0]), int(dim))
+            return int(new[0]), True
+        found = _space_row(conn, key)  # committed by another writer while this one waited
+        assert found is not None  # spaces are never deleted but with their collection's rows
+    _check_dim(key, int(dim), found[1])
+    return found[0], False
+
+
+def create_index(conn: Connection, space_id: int, dim: int, *, after_rows: bool = False) -> None:
+    """Build the HNSW index of ``space_id`` and mark the space indexed. ``after_rows``: its rows
+    are already written (a bulk load, the backfill): the planner's statistics are refreshed
+    and the build gets more memory."""
+    if after_rows:
+        conn.exec_driver_sql("ANALYZE vectors.embeddings")
+        conn.exec_driver_sql("SET LOCAL maintenance_work_mem = '2GB'")
+        conn.exec_driver_sql("SET LOCAL max_parallel_maintenance_workers = 1")
+    conn.exec_driver_sql(
+        f"CREATE INDEX IF NOT EXISTS {index_name(space_id)} ON vectors.embeddings "
+        f"USING hnsw ((embedding::vector({int(dim)})) vector_l2_ops) "
+        f"WITH (m = {HNSW_M}, ef_construction = {HNSW_EF_CONSTRUCTION}) "
+        f"WHERE space_id = {int(space_id)}"
+    )
+    conn.exec_driver_sql(
+        "UPDATE vectors.spaces SET indexed = true WHERE id = %s AND NOT indexed", (space_id,)
+    )
+
+
+def write_embeddings(
+    conn: Connection,
+    mesh_id: str,
+    config_hash: str,
+    collection: str,
+    vectors: dict[str, np.ndarray],
+) -> None:
+    """Upsert the embeddings of the descriptors of ``mesh_id`` just written (kind -> float32
+    vector), in the caller's transaction; nothing without :func:`has_embeddings`."""
+    if not vectors or not has_embeddings(conn):
+        return
+    for kind, v in vectors.items():
+        space_id, _created = ensure_space(conn, collection, kind, config_hash, int(v.size))
+        conn.exec_driver_sql(
+            "INSERT INTO vectors.embeddings (descriptor_id, space_id, embedding) "
+            "SELECT d.id, %s, %s::vector FROM descriptors d "
+            "WHERE d.mesh_id = %s AND d.kind = %s AND d.config_hash = %s "
+            "ON CONFLICT (descriptor_id) DO UPDATE "
+            "SET space_id = EXCLUDED.space_id, embedding = EXCLUDED.embedding",
+            (space_id, vector_text(v), mesh_id, kind, config_hash),
+        )
+
+
+def _copy_rows(conn: Connection, space_id: int, ids: np.ndarray, X: np.ndarray) -> None:
+    """Binary ``COPY`` of new embeddings: descriptor ``ids`` (n,) with rows of ``X`` (n, dim)."""
+    n, dim = X.shape
+    if n == 0:
+        return
+    tuple_t = np.dtype(
+        [
+            ("fields", ">i2"),
+            ("l_id", ">i4"),
+            ("id", ">i4"),
+            ("l_space", ">i4"),
+            ("space", ">i4"),
+            ("l_vec", ">i4"),
+            ("dim", ">i2"),
+            ("unused", ">i2"),
+            ("v", ">f4", (dim,)),
+        ]
+    )
+    cur = conn.connection.cursor()
+    try:
+        with cur.copy(  # type: ignore[attr-defined]
+            "COPY vectors.embeddings (descriptor_id, space_id, embedding) "
+            "FROM STDIN (FORMAT BINARY)"
+        ) as copy:
+            copy.write(b"PGCOPY\n\xff\r\n\x00" + bytes(8))
+            for a in range(0, n, COPY_CHUNK):
+                t = np.zeros(min(COPY_CHUNK, n - a), tuple_t)
+                t["fields"], t["l_id"], t["l_space"], t["space"] = 3, 4, 4, space_id
+                t["l_vec"], t["dim"] = 4 + 4 * dim, dim
+                t["id"] = ids[a : a + COPY_CHUNK]
+                t["v"] = X[a : a + COPY_CHUNK]
+                copy.write(t.tobytes())
+            copy.write(b"\xff\xff")
+    finally:
+        cur.close()
+
+
+def copy_embeddings(
+    conn: Connection,
+    collection: str,
+    kind: str,
+    config_hash: str,
+    descriptor_ids: Iterable[int],
+    vectors: np.ndarray,
+) -> None:
+    """Write the embeddings of new descriptor rows (``descriptor_ids``, with ``vectors``
+    (n, dim) float32) by binary ``COPY`` in the caller's transaction; a new space gets its HNSW
+    index after the rows. Nothing without :func:`has_embeddings`."""
+    if not has_embeddings(conn):
+        return
+    X = np.asarray(vectors, np.float32)
+    ids = np.fromiter(descriptor_ids, np.int64, len(X))
+    space_id, created = ensure_space(
+        conn, collection, kind, config_hash, int(X.shape[1]), build_index=False
+    )
+    _copy_rows(conn, space_id, ids, X)
+    if created:
+        create_index(conn, space_id, int(X.shape[1]), after_rows=True)
+
+
+_MISSING = (
+    "FROM descriptors d WHERE NOT EXISTS "
+    "(SELECT 1 FROM vectors.embeddings e WHERE e.descriptor_id = d.id)"
+)
+
+
+def _missing_groups(conn: Connection) -> list[Any]:
+    """(collection, kind, config hash, min dim, max dim) of the descriptors lacking an
+    embedding."""
+    return list(
+        conn.exec_driver_sql(
+            f"SELECT d.collection, d.kind, d.config_hash, min(d.dim), max(d.dim) {_MISSING} "
+            "GROUP BY d.collection, d.kind, d.config_hash"
+        ).all()
+    )
+
+
+def _unindexed(conn: Connection) -> list[Any]:
+    """(space id, dim) of the spaces lacking their HNSW index."""
+    return list(
+        conn.exec_driver_sql(
+            "SELECT id, dim FROM vectors.spaces WHERE NOT indexed OR to_regclass("
+            "'vectors.ix_embeddings_hnsw_' || id) IS NULL ORDER BY id"
+        ).all()
+    )
+
+
+def backfill_embeddings(engine: Engine) -> int:
+    """Copy every descriptor without an embedding into ``vectors.embeddings`` and build the
+    missing space indexes, in one transaction (run after the migrations); returns the number of
+    rows copied. A no-op (one query) when nothing is missing or the database keeps none."""
+    with engine.connect() as conn:
+        if not has_embeddings(conn):
+            return 0
+        if not _missing_groups(conn) and not _unindexed(conn):
+            return 0
+    copied = 0
+    with engine.begin() as conn:
+        # writers and other migrating processes queue behind this lock (as for a new space)
+        conn.exec_driver_sql("LOCK TABLE vectors.embeddings IN SHARE ROW EXCLUSIVE MODE")
+        for collection, kind, config_hash, lo, hi in _missing_groups(conn):
+            if lo != hi:
+                raise RuntimeError(
+                    f"descriptors of {kind!r} in collection {collection!r} have lengths {lo} "
+                    f"and {hi}; the database is inconsistent: delete the meshes of one length "
+                    "or recompute them"
+                )
+            space_id, _created = ensure_space(
+                conn, collection, kind, config_hash, int(lo), build_index=False
+            )
+            last = -1
+            while True:
+                rows = conn.exec_driver_sql(
+                    f"SELECT d.id, d.vector {_MISSING} AND d.collection = %s AND d.kind = %s "
+                    f"AND d.config_hash = %s AND d.id > %s ORDER BY d.id LIMIT {COPY_CHUNK}",
+                    (collection, kind, config_hash, last),
+                ).all()
+                if not rows:
+                    break
+                ids = np.fromiter((int(r[0]) for r in rows), np.int64, len(rows))
+                X = np.frombuffer(b"".join(bytes(r[1]) for r in rows), "<f4").reshape(len(rows), lo)
+                _copy_rows(conn, space_id, ids, X)
+                copied += len(rows)
+                last = int(ids[-1])
+        for space_id, dim in _unindexed(conn):
+            create_index(conn, int(space_id), int(dim), after_rows=True)
+    return copied
