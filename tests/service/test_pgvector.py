@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
 from service.store.storage import Storage, StorageError
 
+from .records import TOPO
 from .test_approximate import clustered
 from .test_neighbors import brute_force
 
@@ -165,3 +167,185 @@ def test_errors_and_the_sqlite_refusal(pg_url: str, tmp_path) -> None:  # type: 
         assert [n.name for n in st.search(np.zeros(3), 5, "v", "c")] == ["a", "b"]
     with pytest.raises(RuntimeError, match="needs a PostgreSQL database"):
         _storage(f"sqlite:///{tmp_path / 'x.db'}")
+
+
+def _queue_meshes(st: Storage, collections: list[str]) -> list[str]:
+    """One queued mesh per entry of ``collections`` (placeholder bytes); their ids."""
+    return [st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection=c,
+                        topology=TOPO)[0].id for i, c in enumerate(collections)]
+
+
+def test_a_completed_job_is_answered_on_a_read_only_connection(pg_url: str) -> None:
+    from service.jobs import queue as jobs
+
+    rng = np.random.default_rng(11)
+    with _storage(pg_url) as st:
+        mesh_ids = _queue_meshes(st, ["c"] * 3)
+        vecs = {}
+        for _ in mesh_ids:
+            job = jobs.claim_next(st.engine, "w", 60.0, 3)
+            assert job is not None
+            vecs[job.mesh_id] = rng.standard_normal(6).astype(np.float32)
+            assert jobs.complete_job(st.engine, job, {"v": vecs[job.mesh_id]}, {})
+        # the completion wrote the embeddings and created the space with its index
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 3
+        assert len(_hnsw_indexes(st)) == 1
+        with _reader(pg_url) as ro:
+            with pytest.raises(Exception, match="read-only transaction"):
+                ro.delete_mesh(mesh_ids[0])  # the reader really cannot write
+            for mesh_id, v in vecs.items():
+                got = ro.search(v, 3, "v", "c")
+                assert (got[0].id, got[0].distance) == (mesh_id, 0.0) and len(got) == 3
+            assert st.delete_mesh(mesh_ids[0])
+            got = ro.search(vecs[mesh_ids[0]], 3, "v", "c")
+            assert mesh_ids[0] not in {n.id for n in got} and len(got) == 2
+            assert [n.id for n in ro.neighbors(mesh_ids[1], 5, "v")] == [mesh_ids[2]]
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 2
+
+
+def _complete_two(url: str, vectors: dict[str, list[float]], barrier: Any) -> None:
+    from service.jobs import queue as jobs
+
+    with Storage(Settings(database_url=url)) as st:
+        claimed = [jobs.claim_next(st.engine, f"p{mp.current_process().pid}", 60.0, 3)
+                   for _ in range(2)]
+        barrier.wait(60)
+        for job in claimed:
+            assert job is not None
+            assert jobs.complete_job(st.engine, job, {"v": np.asarray(vectors[job.mesh_id])}, {})
+
+
+def test_two_processes_creating_the_first_spaces_at_once_both_succeed(pg_url: str) -> None:
+    rng = np.random.default_rng(13)
+    with _storage(pg_url) as st:
+        collections = ["c", "d", "c", "d"]
+        mesh_ids = _queue_meshes(st, collections)
+        vectors = {m: rng.standard_normal(5).astype(np.float32) for m in mesh_ids}
+        ctx = mp.get_context("spawn")
+        barrier = ctx.Barrier(2)
+        procs = [ctx.Process(target=_complete_two,
+                             args=(pg_url, {m: v.tolist() for m, v in vectors.items()}, barrier))
+                 for _ in range(2)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(120)
+        assert [p.exitcode for p in procs] == [0, 0]
+        # the space creators queued on the table lock instead of deadlocking and retrying
+        assert _count(st, "SELECT deadlocks FROM pg_stat_database "
+                          "WHERE datname = current_database()") == 0
+        with st.engine.connect() as conn:
+            spaces = dict(conn.exec_driver_sql(
+                "SELECT collection, id FROM vectors.spaces WHERE kind = 'v'").all())
+        assert sorted(spaces) == ["c", "d"]  # one space each, one index each
+        assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}" for i in spaces.values())
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 4
+    with _reader(pg_url) as ro:
+        for m, c in zip(mesh_ids, collections, strict=True):
+            got = ro.search(vectors[m], 2, "v", c)
+            assert (got[0].id, got[0].distance) == (m, 0.0) and len(got) == 2
+
+
+def test_migrate_backfills_embeddings_written_before_and_queries_stay_read_only(
+        pg_url: str) -> None:
+    from service.cli import main
+    from service.store.embeddings import backfill_embeddings
+
+    rng = np.random.default_rng(17)
+    data = {c: clustered(rng, 400, dim=12) for c in ("c", "d")}
+    with _storage(pg_url) as st:
+        ids = {c: dict(zip(list(v), bulk_add_descriptors(
+            st.engine, st.config_hash, c, "v", np.stack(list(v.values())), list(v)),
+            strict=True)) for c, v in data.items()}
+        old_d = _count(st, "SELECT id FROM vectors.spaces WHERE collection = 'd'")
+        # as a database populated before the store wrote embeddings: none of them, c without
+        # its space (and index), d with its space and index but no rows
+        with st.engine.begin() as conn:
+            conn.exec_driver_sql("DELETE FROM vectors.embeddings")
+            conn.exec_driver_sql("DELETE FROM vectors.spaces WHERE collection = 'c'")
+            conn.exec_driver_sql("DROP INDEX IF EXISTS vectors.ix_embeddings_hnsw_1")
+        assert _hnsw_indexes(st) == [f"ix_embeddings_hnsw_{old_d}"]
+    with _reader(pg_url) as ro:  # a query copies nothing: it only reads
+        assert ro.search(data["c"]["m0001"], 3, "v", "c") == []
+        assert ro.search(data["d"]["m0001"], 3, "v", "d") == []
+    assert main(["migrate", "--db", pg_url]) == 0
+    with _reader(pg_url) as ro:
+        assert _count(ro, "SELECT count(*) FROM vectors.embeddings") == 800
+        new_c = _count(ro, "SELECT id FROM vectors.spaces WHERE collection = 'c'")
+        assert _hnsw_indexes(ro) == sorted(f"ix_embeddings_hnsw_{i}" for i in (new_c, old_d))
+        for c, vectors in data.items():
+            name_of = {v: k for k, v in ids[c].items()}
+            hits, probes = 0, [f"m{i:04d}" for i in range(0, 400, 20)]
+            for probe in probes:
+                got = ro.neighbors(ids[c][probe], 10, "v")
+                want = brute_force(vectors, vectors[probe], ids[c], exclude=probe)
+                hits += len({name_of[n.id] for n in got} & {w[0] for w in want[:10]})
+                exact = dict(want)
+                np.testing.assert_allclose([n.distance for n in got],
+                                           [exact[name_of[n.id]] for n in got], rtol=1e-12)
+            assert hits / (10 * len(probes)) >= 0.99
+    with _storage(pg_url) as st:  # migrated again: nothing left to copy
+        assert backfill_embeddings(st.engine) == 0
+
+
+def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(
+        pg_url: str) -> None:
+    from service.jobs import queue as jobs
+    from service.store.embeddings import backfill_embeddings
+
+    with _storage(pg_url) as st:
+        with st.engine.begin() as conn:  # as a server without the extension: 0004 did nothing
+            conn.exec_driver_sql("DROP SCHEMA vectors CASCADE")
+    with Storage(Settings(database_url=pg_url), migrate=True) as st:
+        (mesh_id,) = _queue_meshes(st, ["c"])
+        job = jobs.claim_next(st.engine, "w", 60.0, 3)
+        assert job is not None and jobs.complete_job(st.engine, job, {"v": np.ones(3)}, {})
+        _add(st, {"a": np.zeros(3, np.float32)})
+        assert [n.name for n in st.search(np.ones(3), 2, "v", "c")] == ["n0", "a"]
+        assert backfill_embeddings(st.engine) == 0
+        with pytest.raises(RuntimeError, match="CREATE EXTENSION vector"):
+            PgvectorIndex(st.engine, st.config_hash)
+
+
+def test_space_creators_queue_and_share_one_space(pg_url: str) -> None:
+    import threading
+    import time
+
+    from service.store.embeddings import ensure_space
+
+    with _storage(pg_url) as st:
+        a, b, watch = st.engine.connect(), st.engine.connect(), st.engine.connect()
+        try:
+            b_pid = b.exec_driver_sql("SELECT pg_backend_pid()").scalar_one()
+            b.rollback()
+            space_c, created = ensure_space(a, "c", "v", st.config_hash, 4)  # not committed
+            assert created
+            got: dict[str, tuple[int, bool]] = {}
+
+            def second_writer() -> None:  # another space first, then the first writer's
+                got["d"] = ensure_space(b, "d", "v", st.config_hash, 4)
+                got["c"] = ensure_space(b, "c", "v", st.config_hash, 4)
+                b.commit()
+
+            t = threading.Thread(target=second_writer)
+            t.start()
+            deadline, waiting = time.monotonic() + 30, None
+            while waiting != "Lock" and time.monotonic() < deadline:
+                time.sleep(0.05)
+                waiting = watch.exec_driver_sql(
+                    "SELECT wait_event_type FROM pg_stat_activity WHERE pid = %s",
+                    (b_pid,)).scalar_one()
+                watch.rollback()
+            # the second creator waits for the first's transaction before creating any space
+            # (two index builds holding SHARE locks, then row writes, would deadlock)
+            assert waiting == "Lock" and got == {}
+            a.commit()
+            t.join(30)
+            assert got["c"] == (space_c, False)  # it found the first writer's space
+            assert got["d"][1] and got["d"][0] != space_c
+        finally:
+            for conn in (a, b, watch):
+                conn.close()
+        assert _count(st, "SELECT count(*) FROM vectors.spaces") == 2
+        assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}"
+                                           for i in (space_c, got["d"][0]))
