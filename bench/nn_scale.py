@@ -10,7 +10,8 @@ descriptors of held-back perturbed meshes (one more variant of each mesh, never 
 collection), each also perturbed the same way to give ``--queries`` distinct queries.
 
 Per backend and size: build (exact: the matrix from the database; hnswlib / faiss: matrix + graph,
-saved beside the database; pgvector: the vectors copied into PostgreSQL + its HNSW index),
+saved beside the database; pgvector: only the first query, since the bulk load into PostgreSQL
+writes the embeddings and builds the HNSW index, timed with that load),
 memory (resident growth of the process while a new index answers its first query), cold start
 (a new ``Storage`` answering its first query from the database: exact reads the matrix, the
 graph backends also load the saved graph, pgvector has nothing to load), p50 / p99 latency of

@@ -128,7 +128,7 @@ def ensure_space(
                 create_index(conn, int(new[0]), int(dim))
             return int(new[0]), True
         found = _space_row(conn, key)  # committed by another writer while this one waited
-        assert found is not None  # spaces are never deleted but with their collection's rows
+        assert found is not None  # the store never deletes a space
     _check_dim(key, int(dim), found[1])
     return found[0], False
 

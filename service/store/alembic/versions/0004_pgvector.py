@@ -3,12 +3,16 @@ on SQLite, and on a server without the ``vector`` extension).
 
 Schema ``vectors``, apart from the portable tables of the models:
 
-- ``vectors.spaces``: one row per (collection, kind, config hash) with its vector length and the
-  highest descriptor ``seq`` copied into ``vectors.embeddings``;
+- ``vectors.spaces``: one row per (collection, kind, config hash) with its vector length and
+  whether its index is built (``seq``, the highest descriptor ``seq`` copied when the
+  embeddings were synced at query time, is no longer read or written);
 - ``vectors.embeddings``: one ``vector`` per descriptor row (no fixed dimension in the column),
   deleted with it (``ON DELETE CASCADE``). Each space gets its own partial HNSW index on the
-  expression ``embedding::vector(dim)``, created on demand by
-  :mod:`service.retrieval.pgvector` once the space's first rows are in.
+  expression ``embedding::vector(dim)``.
+
+The rows and indexes are written by the store with the descriptors
+(:mod:`service.store.embeddings`), and backfilled after the migrations for descriptors written
+before.
 
 Revision ID: 0004
 Revises: 0003
