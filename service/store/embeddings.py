@@ -111,7 +111,7 @@ def ensure_space(
     transaction, created with its HNSW index when missing; returns ``(space id, created)``.
 
     ``build_index=False`` leaves a new space without its index: the caller writes its rows and
-    then calls :func:`build_index` in the same transaction. ``RuntimeError`` when the space
+    then calls :func:`create_index` in the same transaction. ``RuntimeError`` when the space
     holds vectors of another length.
     """
     key = (collection, kind, config_hash)
