@@ -38,9 +38,11 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Connection, Engine
 
-#: HNSW graph degree and build beam width of the space indexes.
-HNSW_M = 16
-HNSW_EF_CONSTRUCTION = 100
+#: HNSW graph degree and build beam width of the space indexes. Measured by bench/nn_scale.py on
+#: 100k real descriptors: degree 16 with beam 100 stalls at recall@10 0.985 whatever
+#: hnsw.ef_search is, degree 32 with beam 200 reaches 0.992 (the index build takes twice as long).
+HNSW_M = 32
+HNSW_EF_CONSTRUCTION = 200
 
 #: Rows per binary ``COPY`` chunk (bulk loads and the backfill).
 COPY_CHUNK = 50_000
