@@ -341,7 +341,7 @@ def get_neighbors(
     check_kind(settings, kind)
     record = mesh_or_404(storage, mesh_id)
     require_done(record)
-    found = storage.neighbors(record.id, k, kind.value)
+    found = storage.neighbors(record.id, k, kind.value, record=record)
     return NeighborsOut(
         mesh_id=record.id,
         kind=kind,

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, exists, func, select, update
+from sqlalchemy.orm import Session
 
 from service.ingest.topology import TOPOLOGY_KEYS, topology_dict
 from service.limits import (
@@ -158,6 +159,21 @@ def _latest_job_id() -> Any:
         .correlate(Mesh)
         .scalar_subquery()
     )
+
+
+def _latest_job_ids(s: Session, mesh_ids: list[str]) -> dict[str, str]:
+    """Mesh id -> id of its latest job, for the meshes of one page (one indexed query)."""
+    if not mesh_ids:
+        return {}
+    got = s.execute(
+        select(Job.mesh_id, Job.id)
+        .where(Job.mesh_id.in_(mesh_ids))
+        .order_by(Job.mesh_id, Job.created_at.desc(), Job.id.desc())
+    ).all()
+    latest: dict[str, str] = {}
+    for mesh_id, job_id in got:
+        latest.setdefault(mesh_id, job_id)
+    return latest
 
 
 def _mesh_record(m: Mesh, job_id: str | None) -> MeshRecord:
@@ -414,14 +430,21 @@ class Storage:
                 total = int(
                     s.execute(select(func.count()).select_from(Mesh).where(*conds)).scalar_one()
                 )
-            rows = s.execute(
-                select(Mesh, _latest_job_id())
-                .where(*conds)
-                .order_by(Mesh.created_at, Mesh.id)
-                .offset(offset)
-                .limit(limit)
-            ).all()
-        return [_mesh_record(m, j) for m, j in rows], total
+            # the page alone first: a per-row subquery here would also run for every row the
+            # offset skips (PostgreSQL computes the select list below the limit)
+            page = (
+                s.execute(
+                    select(Mesh)
+                    .where(*conds)
+                    .order_by(Mesh.created_at, Mesh.id)
+                    .offset(offset)
+                    .limit(limit)
+                )
+                .scalars()
+                .all()
+            )
+            latest = _latest_job_ids(s, [m.id for m in page])
+        return [_mesh_record(m, latest.get(m.id)) for m in page], total
 
     def delete_mesh(self, mesh_id: str) -> bool:
         """Delete a mesh with its descriptors, spectra and jobs, and its bytes when no other
@@ -541,9 +564,12 @@ class Storage:
             raise StorageError("invalid_request", f"k={k!r} must be between 1 and {MAX_K}", 422)
         return int(k)
 
-    def neighbors(self, mesh_id: str, k: int, kind: str) -> list[Neighbor]:
+    def neighbors(
+        self, mesh_id: str, k: int, kind: str, record: MeshRecord | None = None
+    ) -> list[Neighbor]:
         """The ``k`` meshes of the same collection nearest to ``mesh_id`` by ``kind`` descriptor
-        (Euclidean), nearest first, the mesh itself excluded.
+        (Euclidean), nearest first, the mesh itself excluded. ``record``: the mesh's record when
+        the caller has just read it (saves reading it again; ignored if it is another mesh's).
 
         Raises
         ------
@@ -552,7 +578,7 @@ class Storage:
             its job failed), ``unknown_kind``, ``invalid_request`` (bad k).
         """
         k = self._check_k(k)
-        mesh = self.get_mesh(mesh_id)
+        mesh = record if record is not None and record.id == mesh_id else self.get_mesh(mesh_id)
         if mesh is None:
             raise StorageError("not_found", f"no mesh with id {mesh_id!r}", 404)
         vec = self.index.vector_of(mesh.collection, kind, mesh.id)

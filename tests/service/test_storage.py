@@ -374,7 +374,7 @@ def test_listing_pages_are_read_in_index_order(tmp_path: Path, collection: str |
         seen: list[tuple[str, object]] = []
 
         def capture(conn, cursor, statement, params, context, executemany):  # noqa: ANN001
-            if "ORDER BY" in statement:
+            if "ORDER BY" in statement and "FROM meshes" in statement:
                 seen.append((statement, params))
 
         event.listen(st.engine, "before_cursor_execute", capture)
