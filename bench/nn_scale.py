@@ -121,17 +121,20 @@ def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
     return data, members(held, qcls)
 
 
-def load_collection(url: str, data: np.ndarray) -> list[str]:
-    """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of 100k."""
+def load_collection(url: str, data: np.ndarray, batch: int = 100_000) -> list[str]:
+    """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of ``batch`` rows.
+
+    Into PostgreSQL the whole collection is one batch: the first batch of a new space builds its
+    HNSW index after the rows, later batches would insert into that index row by row."""
     from service.settings import Settings
     from service.store.bulk import bulk_add_descriptors
     from service.store.storage import Storage
 
     names = [f"v{i}" for i in range(len(data))]
     with Storage(Settings(database_url=url, workers=0), migrate=True) as st:
-        for start in range(0, len(data), 100_000):
+        for start in range(0, len(data), batch):
             bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
-                                 data[start:start + 100_000], names[start:start + 100_000])
+                                 data[start:start + batch], names[start:start + batch])
     return names
 
 
@@ -265,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                     assert pg is not None
                     at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
                     t = time.perf_counter()
-                    load_collection(at, data)
+                    load_collection(at, data, batch=len(data))
                     print(f"<!-- N={n}: bulk load into PostgreSQL "
                           f"{time.perf_counter() - t:.1f} s -->", flush=True)
                 row, answers = measure(at, backend, queries, truth)
