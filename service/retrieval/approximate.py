@@ -14,8 +14,9 @@ labels only, so a deleted mesh cannot come back even where the graph library can
 (faiss). When retired labels outnumber a fifth of the graph it is rebuilt.
 
 The graph is saved next to the data (``graph_dir``: by default a folder beside an SQLite file)
-after every build and on close, keyed by (collection, kind, config hash) and stamped with the
-``seq`` / ``generation`` it reflects. A new process loads it and applies only the rows written
+after every build and on close, keyed by (collection, kind, config hash): the library's graph
+file, the label map (mesh id of every label, the live labels) as a binary file, and a JSON stamp
+with the ``seq`` / ``generation`` it reflects and the checksums of both. A new process loads it and applies only the rows written
 after; a file that is stale (a newer stamp than the database, another library or dimension),
 corrupt (its checksum differs) or disagrees with the database on a sample of vectors is rebuilt,
 never trusted.
@@ -30,7 +31,6 @@ import hashlib
 import json
 import os
 import threading
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,9 +40,20 @@ from sqlalchemy import Engine
 
 from service.retrieval.matrix import Matrix
 from service.retrieval.neighbors import Neighbor, NeighborIndex, _nearest
+from service.retrieval.snapshot import (
+    file_checksum,
+    read_arrays,
+    temporary,
+    text_array,
+    texts_of,
+    write_arrays,
+)
 
 #: Graph libraries this module can drive.
 LIBRARIES = ("hnswlib", "faiss")
+#: Version of the saved-graph layout (graph file, binary label map, JSON stamp); a graph saved
+#: in another layout is rebuilt.
+GRAPH_FORMAT = 2
 
 
 @dataclass
@@ -351,8 +362,12 @@ class ApproximateIndex(NeighborIndex):
         ).hexdigest()[:24]
         return self.graph_dir / f"{name}.graph", self.graph_dir / f"{name}.json"
 
+    def _labels_path(self, key: tuple[str, str]) -> Path:
+        return self._paths(key)[0].with_suffix(".labels")
+
     def _stamp(self, key: tuple[str, str], dim: int) -> dict[str, Any]:
         return {
+            "format": GRAPH_FORMAT,
             "collection": key[0],
             "kind": key[1],
             "config_hash": self.config_hash,
@@ -363,28 +378,34 @@ class ApproximateIndex(NeighborIndex):
         }
 
     def _save(self, key: tuple[str, str], synced: _Synced) -> None:
-        """Write graph, label map and stamp (each file replaced whole; the digest ties them)."""
+        """Write graph, label map and stamp (each file replaced whole, the stamp last; its
+        checksums tie the three together)."""
         if self.graph_dir is None:
             return
-        self.graph_dir.mkdir(parents=True, exist_ok=True)
+        ids = text_array(synced.id_of)
+        if ids is None:  # a mesh id holding a NUL: the next cold start rebuilds
+            return
+        live = np.array(sorted(synced.label_of.values()), dtype=np.int64)
         graph_path, meta_path = self._paths(key)
-        tmp = graph_path.with_name(f"{graph_path.name}.tmp{os.getpid()}")
-        synced.graph.save(tmp)
-        digest = _checksum(tmp)
-        live = sorted(synced.label_of.items(), key=lambda t: t[1])
-        meta = self._stamp(key, synced.graph.dim) | {
-            "seq": synced.seq,
-            "generation": synced.generation,
-            "count": synced.graph.count,
-            "retired": synced.retired,
-            "digest": digest,
-            "id_of": synced.id_of,
-            "live": [lab for _, lab in live],
-        }
-        meta_tmp = meta_path.with_name(f"{meta_path.name}.tmp{os.getpid()}")
-        meta_tmp.write_text(json.dumps(meta))
-        os.replace(tmp, graph_path)
-        os.replace(meta_tmp, meta_path)
+        labels_path = self._labels_path(key)
+        try:
+            self.graph_dir.mkdir(parents=True, exist_ok=True)
+            tmp, labels_tmp, meta_tmp = (temporary(p) for p in (graph_path, labels_path, meta_path))
+            synced.graph.save(tmp)
+            meta = self._stamp(key, synced.graph.dim) | {
+                "seq": synced.seq,
+                "generation": synced.generation,
+                "count": synced.graph.count,
+                "retired": synced.retired,
+                "digest": file_checksum(tmp),
+                "labels": write_arrays(labels_tmp, {"id_of": ids, "live": live}),
+            }
+            meta_tmp.write_text(json.dumps(meta))
+            os.replace(tmp, graph_path)
+            os.replace(labels_tmp, labels_path)
+            os.replace(meta_tmp, meta_path)
+        except OSError:  # a read-only or full disk: only the next cold start is slower
+            return
         synced.unsaved = 0
 
     def _load(self, key: tuple[str, str], m: Matrix) -> _Synced | None:
@@ -396,16 +417,17 @@ class ApproximateIndex(NeighborIndex):
             return None
         try:
             meta = json.loads(meta_path.read_text())
+            if meta.get("format") != GRAPH_FORMAT:
+                raise ValueError("saved by another version")
             if {k: meta.get(k) for k in self._stamp(key, 0)} != self._stamp(key, int(m.dim or 0)):
                 raise ValueError("saved for another configuration, library or dimension")
             if meta["generation"] > m.generation or meta["seq"] > m.seq:
                 raise ValueError("newer than the database (a replaced or restored database)")
-            if _checksum(graph_path) != meta["digest"]:
+            if file_checksum(graph_path) != meta["digest"]:
                 raise ValueError("graph file does not match its checksum")
-            id_of = meta["id_of"]
-            if not all(isinstance(i, str) for i in id_of[:1]):
-                raise ValueError("label map does not hold mesh ids")
-            live = np.asarray(meta["live"], dtype=np.int64)
+            saved = read_arrays(self._labels_path(key), meta["labels"])
+            id_of = texts_of(saved["id_of"], int(meta["count"]))
+            live = saved["live"].astype(np.int64)
             graph = _Graph.load(
                 self.library, int(m.dim or 0), self.params, graph_path, int(meta["count"])
             )
@@ -443,13 +465,3 @@ class ApproximateIndex(NeighborIndex):
             seq=int(meta["seq"]),
             generation=int(meta["generation"]),
         )
-
-
-def _checksum(path: Path) -> str:
-    """CRC-32 and length of the file at ``path`` (catches a damaged or truncated graph file)."""
-    crc, size = 0, 0
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 23):
-            crc = zlib.crc32(chunk, crc)
-            size += len(chunk)
-    return f"crc32:{crc:08x}:{size}"

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import zlib
 from pathlib import Path
 from typing import Any
@@ -75,38 +76,94 @@ def _split(buf: bytes, n: int) -> list[str]:
     return out
 
 
+def temporary(path: Path) -> Path:
+    """A temporary name beside ``path``, distinct for every process and thread that writes."""
+    return path.with_name(f"{path.name}.tmp{os.getpid()}.{threading.get_ident()}")
+
+
+def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Write ``arrays`` to ``path``, each at a 64-byte aligned offset; the layout to pass to
+    :func:`read_arrays`: ``{"size", "crc32", "arrays": {name: dtype, shape, offset}}``."""
+    layout: dict[str, Any] = {}
+    crc, offset = 0, 0
+    with path.open("wb") as f:
+        for name, arr in arrays.items():
+            arr = np.ascontiguousarray(arr)
+            pad = (-offset) % _ALIGN
+            if pad:
+                f.write(b"\0" * pad)
+                crc = zlib.crc32(b"\0" * pad, crc)
+                offset += pad
+            raw = arr.reshape(-1).view(np.uint8).data
+            f.write(raw)
+            crc = zlib.crc32(raw, crc)
+            layout[name] = {"dtype": arr.dtype.str, "shape": list(arr.shape), "offset": offset}
+            offset += arr.nbytes
+    return {"size": offset, "crc32": crc, "arrays": layout}
+
+
+def read_arrays(path: Path, layout: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The arrays :func:`write_arrays` wrote to ``path`` (read-only views of one buffer).
+    Raises ValueError when the file's size or checksum is not the layout's."""
+    size = path.stat().st_size
+    if size != layout["size"]:
+        raise ValueError(f"{path.name} has {size} bytes, its stamp says {layout['size']}")
+    buf = bytearray(size)
+    with path.open("rb") as f:
+        if f.readinto(buf) != size:
+            raise ValueError(f"{path.name} is shorter than it was a moment ago")
+    if zlib.crc32(buf) != layout["crc32"]:
+        raise ValueError(f"{path.name} does not match its checksum")
+    out: dict[str, np.ndarray] = {}
+    for name, spec in layout["arrays"].items():
+        dtype = np.dtype(spec["dtype"])
+        count = int(np.prod(spec["shape"], dtype=np.int64))
+        arr = np.frombuffer(buf, dtype=dtype, count=count, offset=int(spec["offset"]))
+        out[name] = arr.reshape(spec["shape"])
+    return out
+
+
+def file_checksum(path: Path) -> str:
+    """``crc32:<hex>:<bytes>`` of the file at ``path``, read in chunks (a file written by a
+    library, such as a saved HNSW graph)."""
+    crc, size = 0, 0
+    with path.open("rb") as f:
+        while chunk := f.read(1 << 23):
+            crc = zlib.crc32(chunk, crc)
+            size += len(chunk)
+    return f"crc32:{crc:08x}:{size}"
+
+
+def text_array(values: list[str]) -> np.ndarray | None:
+    """``values`` as one uint8 array (NUL-separated UTF-8; see :func:`texts_of`), or None if
+    one of them holds a NUL."""
+    buf = _texts(values)
+    return None if buf is None else np.frombuffer(buf, dtype=np.uint8)
+
+
+def texts_of(arr: np.ndarray, n: int) -> list[str]:
+    """The ``n`` strings of a :func:`text_array`; ValueError if it holds another number."""
+    return _split(arr.tobytes(), n)
+
+
 def save_matrix(folder: Path, key: tuple[str, str], config_hash: str, m: Any) -> bool:
     """Write the snapshot of matrix ``m`` of ``key``; False when it cannot be (a read-only
     folder, a name holding a NUL), which only means the next cold start reads the database."""
     labels = [lab if lab is not None else "" for lab in m.labels]
     has_label = np.fromiter((lab is not None for lab in m.labels), dtype=bool, count=len(m))
-    texts = [_texts(list(m.ids)), _texts(list(m.names)), _texts(labels)]
+    texts = [text_array(list(m.ids)), text_array(list(m.names)), text_array(labels)]
     if any(t is None for t in texts):
         return False
-    arrays: dict[str, np.ndarray] = {
-        name: np.ascontiguousarray(getattr(m, name)) for name in MATRIX_ARRAYS
-    }
+    arrays: dict[str, np.ndarray] = {name: getattr(m, name) for name in MATRIX_ARRAYS}
     arrays["has_label"] = has_label
-    for name, buf in zip(("ids", "names", "labels"), texts, strict=True):
-        arrays[name] = np.frombuffer(buf or b"", dtype=np.uint8)
+    for name, arr in zip(("ids", "names", "labels"), texts, strict=True):
+        assert arr is not None
+        arrays[name] = arr
     data_path, stamp_path = snapshot_paths(folder, key, config_hash)
-    layout: dict[str, Any] = {}
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        tmp = data_path.with_name(f"{data_path.name}.tmp{os.getpid()}")
-        crc, offset = 0, 0
-        with tmp.open("wb") as f:
-            for name, arr in arrays.items():
-                pad = (-offset) % _ALIGN
-                if pad:
-                    f.write(b"\0" * pad)
-                    crc = zlib.crc32(b"\0" * pad, crc)
-                    offset += pad
-                raw = arr.reshape(-1).view(np.uint8).data
-                f.write(raw)
-                crc = zlib.crc32(raw, crc)
-                layout[name] = {"dtype": arr.dtype.str, "shape": list(arr.shape), "offset": offset}
-                offset += arr.nbytes
+        tmp = temporary(data_path)
+        layout = write_arrays(tmp, arrays)
         stamp = {
             "format": FORMAT,
             "collection": key[0],
@@ -120,11 +177,9 @@ def save_matrix(folder: Path, key: tuple[str, str], config_hash: str, m: Any) ->
             "basis_gain": float(m.basis_gain),
             "proj_norm_max": float(m.proj_norm_max),
             "proj_err_max": float(m.proj_err_max),
-            "size": offset,
-            "crc32": crc,
-            "arrays": layout,
+            **layout,
         }
-        stamp_tmp = stamp_path.with_name(f"{stamp_path.name}.tmp{os.getpid()}")
+        stamp_tmp = temporary(stamp_path)
         stamp_tmp.write_text(json.dumps(stamp))
         os.replace(tmp, data_path)
         os.replace(stamp_tmp, stamp_path)
@@ -146,25 +201,11 @@ def read_snapshot(
     want = {"format": FORMAT, "collection": key[0], "kind": key[1], "config_hash": config_hash}
     if {k: stamp.get(k) for k in want} != want:
         raise ValueError("saved by another version or for another configuration")
-    size = data_path.stat().st_size
-    if size != stamp["size"]:
-        raise ValueError(f"data file has {size} bytes, its stamp says {stamp['size']}")
-    buf = bytearray(size)
-    with data_path.open("rb") as f:
-        if f.readinto(buf) != size:
-            raise ValueError("data file is shorter than it was a moment ago")
-    if zlib.crc32(buf) != stamp["crc32"]:
-        raise ValueError("data file does not match its checksum")
-    fields: dict[str, Any] = {}
-    for name, spec in stamp["arrays"].items():
-        dtype = np.dtype(spec["dtype"])
-        count = int(np.prod(spec["shape"], dtype=np.int64))
-        arr = np.frombuffer(buf, dtype=dtype, count=count, offset=int(spec["offset"]))
-        fields[name] = arr.reshape(spec["shape"])
+    fields: dict[str, Any] = dict(read_arrays(data_path, stamp))
     n = int(stamp["rows"])
-    fields["ids"] = _split(fields["ids"].tobytes(), n)
-    fields["names"] = _split(fields["names"].tobytes(), n)
-    labels = _split(fields["labels"].tobytes(), n)
+    fields["ids"] = texts_of(fields["ids"], n)
+    fields["names"] = texts_of(fields["names"], n)
+    labels = texts_of(fields["labels"], n)
     fields["labels"] = [
         lab if has else None for lab, has in zip(labels, fields["has_label"].tolist(), strict=True)
     ]

@@ -187,7 +187,7 @@ def test_saved_graph_is_loaded_and_only_later_rows_are_applied(tmp_path: Path,
             assert ids["m0010"] not in {n.id for n in s.search(vectors[name], 10, "v", "c")}
 
 
-@pytest.mark.parametrize("damage", ["corrupt", "stale", "other_vectors"])
+@pytest.mark.parametrize("damage", ["corrupt", "labels", "stale", "other_vectors"])
 def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) -> None:
     import json
 
@@ -204,6 +204,11 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
         raw = bytearray(graph.read_bytes())
         raw[len(raw) // 2] ^= 0xFF
         graph.write_bytes(bytes(raw))
+    elif damage == "labels":  # the label map of another save: its checksum differs
+        labels = graph.with_suffix(".labels")
+        raw = bytearray(labels.read_bytes())
+        raw[3] ^= 0x01
+        labels.write_bytes(bytes(raw))
     elif damage == "stale":  # saved from a database that has seen more writes than this one
         m = json.loads(meta.read_text())
         meta.write_text(json.dumps(m | {"seq": m["seq"] + 5}))
@@ -219,6 +224,8 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
         got = s.search(vectors["m0001"], 5, "v", "c")
         assert idx.graph_loads == 0 and idx.graph_builds == 1
         assert idx.graph_rejected is not None
+        if damage == "labels":
+            assert "checksum" in idx.graph_rejected
         assert got[0].id == ids["m0001"] and got[0].distance == 0.0
     with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # the rebuilt one is trusted
         idx = _file_index(s, "hnswlib", graphs)
