@@ -73,8 +73,9 @@ class NeighborIndex:
         Only descriptors made by this configuration are searched.
     snapshot_dir : path, optional
         Folder where matrices of ``snapshot_min_rows`` rows or more are saved after a full read
-        and on :meth:`close`, and loaded from by the next process's first query
-        (:mod:`service.retrieval.snapshot`); none: every cold start reads the database.
+        (by a background thread, off the query that read them) and on :meth:`close`, and
+        loaded from by the next process's first query (:mod:`service.retrieval.snapshot`);
+        none: every cold start reads the database.
 
     Thread-safe: queries from several threads share one cache.
     """
@@ -92,6 +93,10 @@ class NeighborIndex:
         self.snapshot_min_rows = int(snapshot_min_rows)
         #: ``seq`` and ``generation`` of the snapshot last saved or loaded per key.
         self._snapshot_at: dict[tuple[str, str], tuple[int, int]] = {}
+        #: Matrices waiting for the background saver, and the saver thread (None: idle).
+        self._to_save: dict[tuple[str, str], Matrix] = {}
+        self._saver: threading.Thread | None = None
+        self._save_lock = threading.Lock()
         self._cache: dict[tuple[str, str], Matrix] = {}
         self._lock = threading.Lock()
         self._conn: Any = None  # DBAPI connection of the freshness checks (under ``_lock``)
@@ -159,11 +164,21 @@ class NeighborIndex:
     def close(self) -> None:
         """Save the snapshots of matrices changed since their last one, then give back the
         index's database connection (the caches stay)."""
+        self.flush_snapshots()
         with self._lock:
             for key, m in self._cache.items():
                 if self._snapshot_at.get(key) != (m.seq, m.generation):
                     self._save_snapshot(key, m)
             self._drop_connection()
+
+    def flush_snapshots(self) -> None:
+        """Wait until the snapshots scheduled by full reads are written."""
+        while True:
+            with self._save_lock:
+                saver = self._saver
+            if saver is None:
+                return
+            saver.join()
 
     def state(self, collection: str) -> tuple[int, int]:
         """``(seq, generation)`` of ``collection`` now (``(0, 0)`` before its first write)."""
@@ -195,12 +210,12 @@ class NeighborIndex:
             elif cached is None or cached.generation != generation:
                 fresh = merged(Matrix(), self._rows(collection, kind, None))
                 self.rebuilds += 1
-                fresh.seq, fresh.generation = seq, generation
-                self._save_snapshot(key, fresh)
             else:
                 fresh = merged(cached, self._rows(collection, kind, cached.seq))
                 self.updates += 1
             fresh.seq, fresh.generation = seq, generation
+            if snap is None and (cached is None or cached.generation != generation):
+                self._schedule_snapshot(key, fresh)  # a full read: worth keeping
             self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
             return fresh
 
@@ -210,6 +225,29 @@ class NeighborIndex:
             self._cache.clear()
 
     # -- snapshots (service.retrieval.snapshot) ------------------------------------------------
+    def _schedule_snapshot(self, key: tuple[str, str], m: Matrix) -> None:
+        """Have the background saver write ``m`` (matrices are never changed once made, so it
+        can be written while queries use it); a later matrix of ``key`` replaces a waiting one."""
+        if self.snapshot_dir is None or len(m) < self.snapshot_min_rows:
+            return
+        with self._save_lock:
+            self._to_save[key] = m
+            if self._saver is None:
+                self._saver = threading.Thread(
+                    target=self._save_waiting, name="phasedna-snapshot", daemon=True
+                )
+                self._saver.start()
+
+    def _save_waiting(self) -> None:
+        while True:
+            with self._save_lock:
+                if not self._to_save:
+                    self._saver = None
+                    return
+                key = next(iter(self._to_save))
+                m = self._to_save.pop(key)
+            self._save_snapshot(key, m)
+
     def _save_snapshot(self, key: tuple[str, str], m: Matrix) -> None:
         if self.snapshot_dir is None or len(m) < self.snapshot_min_rows:
             return

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -40,18 +41,43 @@ def _index(s: Storage, folder: Path | None) -> NeighborIndex:
     return NeighborIndex(s.engine, s.config_hash, snapshot_dir=folder, snapshot_min_rows=1000)
 
 
-@pytest.fixture
-def saved(tmp_path: Path) -> tuple[Path, Path, np.ndarray]:
-    """A database of N vectors and the snapshot its first query saved."""
+def _saved_by_first_query(tmp_path: Path) -> tuple[Path, Path, np.ndarray]:
     db, folder = tmp_path / "s.db", tmp_path / "matrices"
     x, names, labels = _data(5)
     with _storage(db) as s:
         bulk_add_descriptors(s.engine, s.config_hash, *KEY, x, names, labels)
         idx = _index(s, folder)
         assert len(idx.query(*KEY, x[0], 10)) == 10
+        idx.flush_snapshots()
         assert (idx.rebuilds, idx.snapshot_saves) == (1, 1)
-        idx.close()
+        idx.close()  # nothing changed since the full read: not written again
+        assert idx.snapshot_saves == 1
     return db, folder, x
+
+
+@pytest.fixture
+def saved(tmp_path: Path) -> tuple[Path, Path, np.ndarray]:
+    """A database of N vectors and the snapshot its first query saved."""
+    return _saved_by_first_query(tmp_path)
+
+
+def test_the_snapshot_of_a_full_read_is_written_off_the_query_thread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import service.retrieval.neighbors as neighbors
+
+    writers: list[str] = []
+    real = neighbors.save_matrix
+
+    def recording(*args: object) -> bool:
+        writers.append(threading.current_thread().name)
+        return real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(neighbors, "save_matrix", recording)
+    _, folder, _ = _saved_by_first_query(tmp_path)
+    assert writers == ["phasedna-snapshot"]
+    with _storage(tmp_path / "s.db") as s:
+        assert read_snapshot(folder, KEY, s.config_hash)[0]["rows"] == N  # type: ignore[index]
 
 
 def _same_matrix(a: object, b: object, centred_alike: bool = True) -> None:
@@ -175,12 +201,14 @@ def test_small_matrices_and_unwritable_folders_are_not_saved(tmp_path: Path) -> 
         bulk_add_descriptors(s.engine, s.config_hash, *KEY, x[:500], names[:500], labels[:500])
         idx = _index(s, tmp_path / "m")
         idx.query(*KEY, x[0], 5)
+        idx.flush_snapshots()
         assert idx.snapshot_saves == 0 and not (tmp_path / "m").exists()
         blocker = tmp_path / "file"
         blocker.write_text("a file where the folder would be")
         bulk_add_descriptors(s.engine, s.config_hash, *KEY, x[500:], names[500:], labels[500:])
         idx = _index(s, blocker / "m")
         assert len(idx.query(*KEY, x[0], 5)) == 5  # saving failed, the query did not
+        idx.flush_snapshots()
         assert idx.snapshot_saves == 0
 
 
