@@ -163,9 +163,43 @@ def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
     return Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
 
 
+def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[str]]]:  # type: ignore[no-untyped-def]
+    lat, answers = [], []
+    for q in queries:
+        t = time.perf_counter()
+        got = index.query("nn", KIND, q, k)
+        lat.append(time.perf_counter() - t)
+        answers.append([g.name for g in got])
+    return lat, answers
+
+
+def _row(lat: list[float], answers: list[list[str]], truth: list[list[str]] | None,
+         k: int) -> dict[str, float]:
+    recall = 1.0 if truth is None else float(np.mean(
+        [len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
+    ms = np.array(lat) * 1000
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
+            "recall": recall}
+
+
+def _set_ef(index, ef: int) -> None:  # type: ignore[no-untyped-def]
+    """Search beam ``ef`` for the graph backends (no rebuild: a search-time parameter)."""
+    import dataclasses
+
+    if hasattr(index, "params"):
+        index.params = dataclasses.replace(index.params, ef_search=ef)
+        for graph in getattr(index, "_graphs", {}).values():
+            graph.graph.params = index.params
+    else:  # pgvector: a session setting, made when the index's connection opens
+        index.ef_search = ef
+        index._drop_connection()
+
+
 def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
-            k: int = 10) -> tuple[dict[str, float], list[list[str]]]:
-    """Build, cold start, memory, latency and recall of ``backend`` on the collection at ``url``."""
+            k: int = 10, sweep: list[int] | None = None
+            ) -> tuple[dict[str, float], list[list[str]], list[tuple[int, dict[str, float]]]]:
+    """Build, cold start, memory, latency and recall of ``backend`` on the collection at ``url``;
+    then latency and recall at each search beam of ``sweep`` on the same (warm) index."""
     if url.startswith("sqlite:///"):  # build from scratch: no graph or snapshot of earlier runs
         db = url[len("sqlite:///"):]
         for folder in (Path(db + ".graphs"), Path(db + ".matrices")):
@@ -185,31 +219,36 @@ def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] 
     mem = _rss_mb() - rss0
     assert len(first) == k
     loaded = getattr(st.index, "graph_loads", None)
-    lat, answers = [], []
-    for q in queries:
-        t = time.perf_counter()
-        got = st.index.query("nn", KIND, q, k)
-        lat.append(time.perf_counter() - t)
-        answers.append([g.name for g in got])
+    lat, answers = _search(st.index, queries, k)
+    swept = []
+    if backend != "exact":
+        for ef in sweep or []:
+            _set_ef(st.index, ef)
+            swept.append((ef, _row(*_search(st.index, queries, k), truth, k)))
     st.close()
-    recall = 1.0 if truth is None else float(np.mean(
-        [len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
-    ms = np.array(lat) * 1000
     return {"build_s": build, "cold_s": cold, "mem_mb": mem, "loaded": loaded,
-            "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-            "recall": recall}, answers
+            **_row(lat, answers, truth, k)}, answers, swept
 
 
-def _postgres(url: str | None):  # type: ignore[no-untyped-def]
-    """(admin URL, server handle or None): ``url`` itself, or a pgserver started under var/."""
+def _postgres(url: str | None, keep: bool):  # type: ignore[no-untyped-def]
+    """(admin URL, server handle or None): ``url`` itself, or a pgserver started under var/
+    (``var/nn_scale_pg``, stopped but kept at the end, with ``keep``)."""
     if url:
         return url, None
     import pgserver
 
-    # a folder of this run's own: a server shared with another run would be stopped by it
-    server = pgserver.get_server(REPO / "var" / f"nn_scale_pg_{os.getpid()}",
-                                 cleanup_mode="delete")
+    if keep:
+        server = pgserver.get_server(REPO / "var" / "nn_scale_pg", cleanup_mode="stop")
+    else:  # a folder of this run's own: a server shared with another run would be stopped by it
+        server = pgserver.get_server(REPO / "var" / f"nn_scale_pg_{os.getpid()}",
+                                     cleanup_mode="delete")
     return server.get_uri("postgres").replace("postgresql://", "postgresql+psycopg://"), server
+
+
+def _pg_database(admin: str, name: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(admin).set(database=name).render_as_string(hide_password=False)
 
 
 def _fresh_pg_database(admin: str, name: str) -> str:
@@ -234,7 +273,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
     ap.add_argument("--keep", action="store_true",
-                    help="reuse var/nn_scale_N.db when it holds N descriptors (and keep it)")
+                    help="reuse var/nn_scale_N.db (and the PostgreSQL database nn_scale_N of "
+                    "a server kept in var/nn_scale_pg) when it holds N descriptors")
+    ap.add_argument("--ef-search", type=int, nargs="*", default=[],
+                    help="search beams to measure again on each graph backend's warm index")
     ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
                     "(default: a pgserver under var/)")
     args = ap.parse_args(argv)
@@ -249,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
     print("| N | backend | build s | cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
     print("|---:|---|---:|---:|---:|---:|---:|---:|")
-    pg = _postgres(args.pg) if "pgvector" in args.backends else None
+    pg = _postgres(args.pg, args.keep) if "pgvector" in args.backends else None
     try:
         for n in args.sizes:
             data, queries = synthesize(real, n, args.queries)
@@ -266,17 +308,22 @@ def main(argv: list[str] | None = None) -> int:
                 at = url
                 if backend == "pgvector":
                     assert pg is not None
-                    at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
-                    t = time.perf_counter()
-                    load_collection(at, data, batch=len(data))
-                    print(f"<!-- N={n}: bulk load into PostgreSQL "
-                          f"{time.perf_counter() - t:.1f} s -->", flush=True)
-                row, answers = measure(at, backend, queries, truth)
+                    at = _pg_database(pg[0], f"nn_scale_{n}")
+                    if not (args.keep and _holds(at, n)):
+                        at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
+                        t = time.perf_counter()
+                        load_collection(at, data, batch=len(data))
+                        print(f"<!-- N={n}: bulk load into PostgreSQL "
+                              f"{time.perf_counter() - t:.1f} s -->", flush=True)
+                row, answers, swept = measure(at, backend, queries, truth, sweep=args.ef_search)
                 if backend == "exact":
                     truth = answers
                 print(f"| {n:,} | {backend} | {row['build_s']:.2f} | {row['cold_s']:.2f} | "
                       f"{row['mem_mb']:.0f} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} | "
                       f"{row['recall']:.3f} |", flush=True)
+                for ef, r in swept:
+                    print(f"| {n:,} | {backend}, ef_search {ef} | | | | {r['p50_ms']:.2f} | "
+                          f"{r['p99_ms']:.2f} | {r['recall']:.3f} |", flush=True)
                 if row["loaded"] is not None:
                     print(f"<!-- {backend}: saved graphs loaded at cold start: {row['loaded']};"
                           f" load average {os.getloadavg()[0]:.1f} -->", flush=True)

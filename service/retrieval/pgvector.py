@@ -23,6 +23,7 @@ import numpy as np
 from sqlalchemy import Engine
 
 from service.retrieval.neighbors import Neighbor, NeighborIndex
+from service.store.embeddings import SPACE_SQL, vector_text
 
 
 class PgvectorIndex(NeighborIndex):
@@ -70,11 +71,7 @@ class PgvectorIndex(NeighborIndex):
     def _space(self, collection: str, kind: str) -> tuple[int, int] | None:
         """``(space id, dim)`` of ``collection`` / ``kind``, None before its first vectors."""
         with self._lock:
-            got = self._fetch(
-                "SELECT id, dim FROM vectors.spaces "
-                "WHERE collection = %s AND kind = %s AND config_hash = %s",
-                (collection, kind, self.config_hash),
-            )
+            got = self._fetch(SPACE_SQL, (collection, kind, self.config_hash))
         return (int(got[0][0]), int(got[0][1])) if got else None
 
     # -- queries ----------------------------------------------------------------------------
@@ -118,7 +115,6 @@ class PgvectorIndex(NeighborIndex):
                 f"query vector has {q.size} values but {kind!r} descriptors in collection "
                 f"{collection!r} have {dim}; compute the query with the same configuration"
             )
-        text = "[" + ",".join(repr(x) for x in q.astype(np.float64).tolist()) + "]"
         limit = int(k) + 1 + self.overfetch
         with self._lock:
             got = self._fetch(
@@ -127,7 +123,7 @@ class PgvectorIndex(NeighborIndex):
                 f"FROM vectors.embeddings WHERE space_id = {space_id} "
                 f"ORDER BY dist LIMIT {limit}) c "
                 "JOIN descriptors d ON d.id = c.descriptor_id JOIN meshes m ON m.id = d.mesh_id",
-                (text,),
+                (vector_text(q),),
             )
         got = [r for r in got if r[0] != exclude]
         if not got:

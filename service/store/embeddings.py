@@ -82,12 +82,14 @@ def vector_text(v: np.ndarray) -> str:
     return "[" + ",".join(map(repr, np.asarray(v, np.float32).astype(np.float64).tolist())) + "]"
 
 
+#: ``(id, dim)`` of the space of (collection, kind, config hash); psycopg parameters.
+SPACE_SQL = (
+    "SELECT id, dim FROM vectors.spaces WHERE collection = %s AND kind = %s AND config_hash = %s"
+)
+
+
 def _space_row(conn: Connection, key: tuple[str, str, str]) -> tuple[int, int] | None:
-    got = conn.exec_driver_sql(
-        "SELECT id, dim FROM vectors.spaces WHERE collection = %s AND kind = %s "
-        "AND config_hash = %s",
-        key,
-    ).first()
+    got = conn.exec_driver_sql(SPACE_SQL, key).first()
     return None if got is None else (int(got[0]), int(got[1]))
 
 
