@@ -238,6 +238,11 @@ def test_two_processes_creating_the_first_spaces_at_once_both_succeed(pg_url: st
             spaces = dict(conn.exec_driver_sql(
                 "SELECT collection, id FROM vectors.spaces WHERE kind = 'v'").all())
         assert sorted(spaces) == ["c", "d"]  # one space each, one index each
+        with st.engine.connect() as conn:  # 0005 dropped the sync counter of an earlier design
+            columns = {r[0] for r in conn.exec_driver_sql(
+                "SELECT column_name FROM information_schema.columns "
+                "WHERE table_schema = 'vectors' AND table_name = 'spaces'")}
+        assert columns == {"id", "collection", "kind", "config_hash", "dim", "indexed"}
         assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}" for i in spaces.values())
         assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 4
     with _reader(pg_url) as ro:

@@ -4,8 +4,8 @@ on SQLite, and on a server without the ``vector`` extension).
 Schema ``vectors``, apart from the portable tables of the models:
 
 - ``vectors.spaces``: one row per (collection, kind, config hash) with its vector length and
-  whether its index is built (``seq``, the highest descriptor ``seq`` copied when the
-  embeddings were synced at query time, is no longer read or written);
+  whether its index is built (its ``seq`` column, a sync counter of an earlier design, is
+  dropped by ``0005``);
 - ``vectors.embeddings``: one ``vector`` per descriptor row (no fixed dimension in the column),
   deleted with it (``ON DELETE CASCADE``). Each space gets its own partial HNSW index on the
   expression ``embedding::vector(dim)``.
