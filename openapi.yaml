@@ -326,6 +326,13 @@ components:
           description: The database took a (rolled back) write just now.
           title: Database Writable
           type: boolean
+        process:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: Process id of the HTTP process that answered (one of several with `phasedna serve
+            --processes N`).
+          title: Process
         queued:
           default: 0
           description: Jobs waiting for a worker.

@@ -47,6 +47,9 @@ class Settings(BaseSettings):
         Largest accepted mesh after parsing.
     workers : int
         Number of worker processes the server starts (0: none, run ``phasedna worker`` apart).
+    http_processes : int
+        HTTP processes ``phasedna serve`` answers requests from, on one port (1: the server's
+        own process; more: :mod:`service.api.processes`).
     api_key : str or None
         When set, write endpoints require it. At least 16 characters, no whitespace.
     lease_seconds : float
@@ -100,6 +103,7 @@ class Settings(BaseSettings):
     max_vertices: int = 500_000
     max_faces: int = 1_000_000
     workers: int = 2
+    http_processes: int = 1
     api_key: str | None = Field(default=None, repr=False)
     lease_seconds: float = 60.0
     max_attempts: int = 3
@@ -164,6 +168,16 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"PHASEDNA_WORKERS={v} is outside 0 .. {MAX_WORKERS}; "
                 "use 0 to run workers separately with `phasedna worker`"
+            )
+        return v
+
+    @field_validator("http_processes")
+    @classmethod
+    def _check_http_processes(cls, v: int) -> int:
+        if not 1 <= v <= MAX_WORKERS:
+            raise ValueError(
+                f"PHASEDNA_HTTP_PROCESSES={v} is outside 1 .. {MAX_WORKERS}; about one per core "
+                "is where throughput stops growing"
             )
         return v
 

@@ -240,3 +240,8 @@ class HealthOut(_Model):
     )
     queued: int = Field(default=0, ge=0, description="Jobs waiting for a worker.")
     running: int = Field(default=0, ge=0, description="Jobs being computed.")
+    process: int | None = Field(
+        default=None,
+        description="Process id of the HTTP process that answered (one of several with "
+        "`phasedna serve --processes N`).",
+    )

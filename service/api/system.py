@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 from fastapi import APIRouter, Request
 
@@ -69,6 +70,7 @@ def healthz(request: Request) -> HealthOut:
         workers_alive=found.workers_alive,
         queued=found.queued or 0,
         running=found.running or 0,
+        process=os.getpid(),
     )
 
 

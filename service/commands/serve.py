@@ -40,6 +40,12 @@ def register(subparsers: Any) -> None:
         help="descriptor worker processes (default PHASEDNA_WORKERS or 2)",
     )
     parser.add_argument(
+        "--processes",
+        type=int,
+        metavar="N",
+        help="HTTP processes answering on the one port (default PHASEDNA_HTTP_PROCESSES or 1)",
+    )
+    parser.add_argument(
         "--log-level",
         default="info",
         choices=["critical", "error", "warning", "info", "debug"],
@@ -58,6 +64,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         "port": getattr(args, "port", None),
         "database_url": args.db,
         "workers": args.workers,
+        "http_processes": getattr(args, "processes", None),
     }
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})
@@ -67,6 +74,26 @@ def settings_from_args(args: argparse.Namespace) -> Any:
 
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise _Terminated
+
+
+def _serve_processes(settings: Any, log_level: str, pool: Any) -> None:
+    """``settings.http_processes`` HTTP processes until SIGINT or SIGTERM."""
+    import threading
+
+    from service.api.processes import serve_processes
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        serve_processes(settings, settings.http_processes, log_level, pool, stop)
+    except OSError as exc:
+        raise CliError(
+            f"the server could not start on {settings.host}:{settings.port} ({exc.strerror}); "
+            "choose another --port or stop the process using it"
+        ) from exc
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,6 +115,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         if settings.workers > 0:
             pool = start_workers(settings, settings.workers)
+        if settings.http_processes > 1:
+            _serve_processes(settings, args.log_level, pool)
+            return 0
         app = create_app(settings, migrate=False)  # migrated above
         app.state.worker_pool = pool  # /healthz reports the workers' liveness
         server = uvicorn.Server(uvicorn_config(app, settings, args.log_level))

@@ -360,16 +360,30 @@ def _worker_main(settings_dump: dict[str, Any], stop_event: Any, parent_pid: int
 
 
 class WorkerPool:
-    """``n`` worker processes, restarted when one dies.
+    """``n`` worker processes, restarted when one dies (job workers by default; ``phasedna
+    serve --processes`` runs its HTTP processes in one too).
 
     Use :func:`start_workers`; stop with :meth:`stop` (or as a context manager).
     """
 
-    def __init__(self, settings: Settings, n: int, monitor_seconds: float = 0.5) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        n: int,
+        monitor_seconds: float = 0.5,
+        *,
+        target: Callable[..., None] | None = None,
+        name: str = "phasedna-worker",
+        extra_args: tuple[Any, ...] = (),
+    ) -> None:
         if n < 1:
             raise ValueError(f"a worker pool needs at least one worker, got n={n}")
         self.settings = settings
         self.n = n
+        #: What each process runs: ``target(settings_dump, stop_event, parent_pid, *extra_args)``
+        #: (default: a job worker); it must return soon after ``stop_event`` is set.
+        self._target = target if target is not None else _worker_main
+        self._name, self._extra_args = name, extra_args
         self._ctx = mp.get_context("spawn")
         self._stop = self._ctx.Event()
         self._procs: list[Any] = [None] * n
@@ -388,9 +402,9 @@ class WorkerPool:
 
     def _spawn(self, i: int) -> None:
         p = self._ctx.Process(
-            target=_worker_main,
-            args=(self.settings.model_dump(), self._stop, os.getpid()),
-            name=f"phasedna-worker-{i}",
+            target=self._target,
+            args=(self.settings.model_dump(), self._stop, os.getpid(), *self._extra_args),
+            name=f"{self._name}-{i}",
         )
         p.start()
         self._procs[i] = p
