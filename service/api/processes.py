@@ -16,12 +16,14 @@ process reports how many of them are alive (a shared counter the parent keeps cu
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from service.settings import Settings
@@ -75,12 +77,20 @@ def _http_main(
     from service.api.http_server import uvicorn_config
     from service.app import create_app
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    # The parent decides when to stop: a Ctrl-C reaching the whole process group must not end
+    # the children before the parent knows (it would restart them).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    class Server(uvicorn.Server):
+        @contextlib.contextmanager
+        def capture_signals(self) -> Iterator[None]:  # keep SIGINT ignored, SIGTERM default
+            yield
+
     settings = Settings(**settings_dump)
     app = create_app(settings, migrate=False)  # the parent migrated before starting us
     if workers_expected:
         app.state.worker_pool = WorkersSeen(workers_expected, workers_alive)
-    server = uvicorn.Server(uvicorn_config(app, settings, log_level))
+    server = Server(uvicorn_config(app, settings, log_level))
 
     def watch() -> None:
         while not (stop_event.is_set() or os.getppid() != parent_pid):
@@ -96,10 +106,11 @@ def serve_processes(
     n: int,
     log_level: str = "info",
     pool: Any | None = None,
-    stop: threading.Event | None = None,
+    should_stop: Callable[[], bool] = lambda: False,
 ) -> None:
-    """Serve the API from ``n`` processes until ``stop`` is set (or SIGINT / SIGTERM reach the
-    caller, which then sets it); job workers of ``pool`` are reported by every process.
+    """Serve the API from ``n`` processes until ``should_stop()`` (polled every 0.2 s; a plain
+    flag a signal handler may set: no lock is taken there); job workers of ``pool`` are
+    reported by every process.
 
     Raises
     ------
@@ -110,7 +121,6 @@ def serve_processes(
 
     from service.jobs.worker import WorkerPool
 
-    stop = stop if stop is not None else threading.Event()
     sock = bind_socket(settings.host, settings.port)
     alive = mp.get_context("spawn").Value("i", pool.alive() if pool is not None else 0)
     expected = int(pool.n) if pool is not None else 0
@@ -124,9 +134,10 @@ def serve_processes(
     http.start()
     log.info("serving on http://%s:%d from %d processes", settings.host, settings.port, n)
     try:
-        while not stop.wait(0.5):
+        while not should_stop():
             if pool is not None:
                 alive.value = pool.alive()
+            time.sleep(0.2)
     finally:
         http.stop()
         sock.close()

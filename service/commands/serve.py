@@ -78,15 +78,13 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 
 def _serve_processes(settings: Any, log_level: str, pool: Any) -> None:
     """``settings.http_processes`` HTTP processes until SIGINT or SIGTERM."""
-    import threading
-
     from service.api.processes import serve_processes
 
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signalled: list[int] = []  # a handler only appends: taking a lock there could deadlock
+    signal.signal(signal.SIGTERM, lambda signum, _: signalled.append(signum))
+    previous = signal.signal(signal.SIGINT, lambda signum, _: signalled.append(signum))
     try:
-        serve_processes(settings, settings.http_processes, log_level, pool, stop)
+        serve_processes(settings, settings.http_processes, log_level, pool, lambda: bool(signalled))
     except OSError as exc:
         raise CliError(
             f"the server could not start on {settings.host}:{settings.port} ({exc.strerror}); "

@@ -67,7 +67,13 @@ def test_processes_share_the_port_and_a_killed_one_is_replaced(tmp_path: Path) -
             return {pid} - {victim, other}
 
         (new,) = wait_for(replaced, 60, interval=0.05, what="a replacement process")
-    for pid in (other, new):  # SIGTERM to the parent stops every HTTP process (status 0 above)
+        # Ctrl-C in a terminal reaches the whole process group: the parent stops everything,
+        # the children do not end on their own (and are not restarted), the status is 0
+        for pid in (server.process.pid, other, new):
+            os.kill(pid, signal.SIGINT)
+        assert server.process.wait(60) == 0, server.log()
+        assert server.log().count("restarting") == 1  # only the killed one
+    for pid in (other, new):
         assert wait_for(lambda p=pid: _gone(p), 10, what=f"process {pid} to stop")
 
 
