@@ -141,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--requests", type=int, default=2000, help="per scenario and client count")
     ap.add_argument("--seconds", type=float, default=60.0, help="per scenario and client count")
     ap.add_argument("--search-requests", type=int, default=64)
+    ap.add_argument("--processes", type=int, default=1,
+                    help="HTTP processes of the server (phasedna serve --processes)")
+    ap.add_argument("--scenarios", nargs="+", default=None,
+                    help="run only the scenarios whose names start with these words")
     args = ap.parse_args(argv)
     if args.pgserver:
         with throwaway_postgres() as url:
@@ -175,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
     env = dict(os.environ)
     server = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--db", url, "--workers", "0", "--log-level", "warning"],
+         str(port), "--db", url, "--workers", "0", "--processes", str(args.processes),
+         "--log-level", "warning"],
         cwd=REPO, env=env)
     try:
         for _ in range(600):
@@ -187,10 +192,12 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
         t = time.perf_counter()
         kind = nn_scale.KIND  # the kind the collection was loaded with (not the default kind)
-        r = httpx.get(f"{base}/v1/meshes/{ids[0]}/neighbors", params={"k": 10, "kind": kind},
-                      timeout=300)
-        assert r.status_code == 200, r.text
-        print(f"<!-- first neighbours query (loads the index): {time.perf_counter() - t:.2f} s -->")
+        for _ in range(8 * args.processes):  # new connections: each process loads its index
+            r = httpx.get(f"{base}/v1/meshes/{ids[0]}/neighbors", params={"k": 10, "kind": kind},
+                          timeout=300, headers={"connection": "close"})
+            assert r.status_code == 200, r.text
+        print(f"<!-- first neighbours queries (load the index in {args.processes} process(es)): "
+              f"{time.perf_counter() - t:.2f} s -->")
         rng = random.Random(0)
         query_mesh = mesh_to_bytes(*shapes.sphere(1), "obj")
         scenarios: dict[str, Callable[[httpx.Client, int], httpx.Response]] = {
@@ -209,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
         print("| scenario | clients | requests | errors | req/s | p50 ms | p95 ms | p99 ms |")
         print("|---|---:|---:|---:|---:|---:|---:|---:|")
         for name, make in scenarios.items():
+            if args.scenarios and not any(name.startswith(w) for w in args.scenarios):
+                continue
             for clients in args.clients:
                 n = args.search_requests if name == "search" else args.requests
                 row = run_clients(base, clients, n, args.seconds, make)

@@ -160,7 +160,8 @@ def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
     from service.settings import Settings
     from service.store.storage import Storage
 
-    return Storage(Settings(database_url=url, workers=0, neighbor_backend=backend))  # type: ignore[arg-type]
+    return Storage(Settings(database_url=url, workers=0, neighbor_backend=backend),  # type: ignore[arg-type]
+                   migrate=True)
 
 
 def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[str]]]:  # type: ignore[no-untyped-def]
@@ -230,18 +231,26 @@ def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] 
             **_row(lat, answers, truth, k)}, answers, swept
 
 
-def _postgres(url: str | None, keep: bool):  # type: ignore[no-untyped-def]
+def _postgres(url: str | None, keep: bool, shared_buffers: str):  # type: ignore[no-untyped-def]
     """(admin URL, server handle or None): ``url`` itself, or a pgserver started under var/
-    (``var/nn_scale_pg``, stopped but kept at the end, with ``keep``)."""
+    (``var/nn_scale_pg``, stopped but kept at the end, with ``keep``) with ``shared_buffers``
+    set (restarted once if it differs): a deployment sizes it to hold the HNSW index."""
     if url:
         return url, None
     import pgserver
+    import psycopg
 
-    if keep:
-        server = pgserver.get_server(REPO / "var" / "nn_scale_pg", cleanup_mode="stop")
-    else:  # a folder of this run's own: a server shared with another run would be stopped by it
-        server = pgserver.get_server(REPO / "var" / f"nn_scale_pg_{os.getpid()}",
-                                     cleanup_mode="delete")
+    # without ``keep`` a folder of this run's own (a server shared with another run would be
+    # stopped by it), deleted by main() at the end
+    folder = REPO / "var" / ("nn_scale_pg" if keep else f"nn_scale_pg_{os.getpid()}")
+    server = pgserver.get_server(folder, cleanup_mode="stop")
+    with psycopg.connect(server.get_uri("postgres"), autocommit=True) as conn:
+        now = conn.execute("SHOW shared_buffers").fetchone()[0]  # type: ignore[index]
+        if now != shared_buffers:
+            conn.execute(f"ALTER SYSTEM SET shared_buffers = '{shared_buffers}'")  # type: ignore[arg-type]
+    if now != shared_buffers:
+        server.cleanup()  # stopped, started again with the setting
+        server = pgserver.get_server(folder, cleanup_mode="stop")
     return server.get_uri("postgres").replace("postgresql://", "postgresql+psycopg://"), server
 
 
@@ -275,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", action="store_true",
                     help="reuse var/nn_scale_N.db (and the PostgreSQL database nn_scale_N of "
                     "a server kept in var/nn_scale_pg) when it holds N descriptors")
+    ap.add_argument("--shared-buffers", default="2GB",
+                    help="shared_buffers of the pgserver started for pgvector (default 2GB)")
     ap.add_argument("--ef-search", type=int, nargs="*", default=[],
                     help="search beams to measure again on each graph backend's warm index")
     ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
@@ -291,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
     print("| N | backend | build s | cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
     print("|---:|---|---:|---:|---:|---:|---:|---:|")
-    pg = _postgres(args.pg, args.keep) if "pgvector" in args.backends else None
+    pg = (_postgres(args.pg, args.keep, args.shared_buffers) if "pgvector" in args.backends
+          else None)
     try:
         for n in args.sizes:
             data, queries = synthesize(real, n, args.queries)
@@ -330,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if pg is not None and pg[1] is not None:
             pg[1].cleanup()
+            if not args.keep:
+                shutil.rmtree(pg[1].pgdata, ignore_errors=True)
     ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"<!-- peak RSS {ru:.0f} MB; load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} -->")
