@@ -85,6 +85,10 @@ class Settings(BaseSettings):
         (``service.retrieval.approximate``) for collections of 5000 vectors and more, saved
         beside an SQLite database file; or ``pgvector``: HNSW indexes inside PostgreSQL shared by
         every API process (``service.retrieval.pgvector``; PostgreSQL only).
+    hnsw_ef_search : int or None
+        Search beam of the HNSW backends (``hnswlib`` / ``faiss`` / ``pgvector``): larger is
+        slower with a higher recall before the exact re-rank; a search-time parameter (no
+        rebuild). None: the backend's default (128 for the graphs, 150 for pgvector).
     index_dir : str or None
         Folder for saved neighbour-index files (HNSW graphs, snapshots of the exact search's
         matrices) that make a cold start fast; default: beside an SQLite database file
@@ -120,6 +124,7 @@ class Settings(BaseSettings):
     keep_alive_seconds: float = 5.0
     max_connections: int = 256
     neighbor_backend: Literal["exact", "hnswlib", "faiss", "pgvector"] = "exact"
+    hnsw_ef_search: int | None = None
     index_dir: str | None = None
     test_hooks: bool = False
 
@@ -178,6 +183,16 @@ class Settings(BaseSettings):
             raise ValueError(
                 f"PHASEDNA_HTTP_PROCESSES={v} is outside 1 .. {MAX_WORKERS}; about one per core "
                 "is where throughput stops growing"
+            )
+        return v
+
+    @field_validator("hnsw_ef_search")
+    @classmethod
+    def _check_ef_search(cls, v: int | None) -> int | None:
+        if v is not None and not 10 <= v <= 1000:
+            raise ValueError(
+                f"PHASEDNA_HNSW_EF_SEARCH={v} is outside 10 .. 1000 (pgvector's own limits); "
+                "unset it for the backend's default"
             )
         return v
 

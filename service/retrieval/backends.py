@@ -29,25 +29,30 @@ def make_neighbor_index(
     config_hash: str,
     backend: str = "exact",
     index_dir: str | None = None,
+    ef_search: int | None = None,
 ) -> NeighborIndex:
     """The index of ``backend``: ``"exact"`` (:class:`NeighborIndex`), ``"hnswlib"`` / ``"faiss"``
     (:class:`service.retrieval.approximate.ApproximateIndex`, an HNSW graph with exact re-rank)
     or ``"pgvector"`` (:class:`service.retrieval.pgvector.PgvectorIndex`, HNSW inside
     PostgreSQL). Graphs and exact-matrix snapshots are saved in the folders of
-    :func:`index_folders`."""
+    :func:`index_folders`. ``ef_search`` is the search beam of the HNSW backends (None: each
+    backend's default, chosen by ``bench/nn_scale.py``)."""
     graphs, snapshots = index_folders(engine, index_dir)
     if backend == "exact":
         return NeighborIndex(engine, config_hash, snapshot_dir=snapshots)
     if backend == "pgvector":
         from service.retrieval.pgvector import PgvectorIndex
 
-        return PgvectorIndex(engine, config_hash)
-    from service.retrieval.approximate import ApproximateIndex
+        if ef_search is None:
+            return PgvectorIndex(engine, config_hash)
+        return PgvectorIndex(engine, config_hash, ef_search=ef_search)
+    from service.retrieval.approximate import ApproximateIndex, HnswParams
 
     return ApproximateIndex(
         engine,
         config_hash,
         library=backend,
+        params=HnswParams() if ef_search is None else HnswParams(ef_search=ef_search),
         graph_dir=graphs,
         snapshot_dir=snapshots,
     )

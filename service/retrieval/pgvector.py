@@ -25,6 +25,11 @@ from sqlalchemy import Engine
 from service.retrieval.neighbors import Neighbor, NeighborIndex
 from service.store.embeddings import SPACE_SQL, vector_text
 
+#: Default ``hnsw.ef_search``: at 10^6 real descriptors (dim 100, the space index of degree 32,
+#: build beam 200) recall@10 is 0.987 at 100 and 0.993 at 150, for about 1 ms more per query
+#: (``bench/nn_scale.py --ef-search``).
+EF_SEARCH = 150
+
 
 class PgvectorIndex(NeighborIndex):
     """Nearest neighbours through pgvector HNSW indexes in the PostgreSQL database.
@@ -44,7 +49,7 @@ class PgvectorIndex(NeighborIndex):
         self,
         engine: Engine,
         config_hash: str,
-        ef_search: int = 100,
+        ef_search: int = EF_SEARCH,
         overfetch: int = 16,
     ) -> None:
         if engine.dialect.name != "postgresql":

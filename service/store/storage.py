@@ -316,6 +316,7 @@ class Storage:
             self.config_hash,
             settings.neighbor_backend,
             index_dir=settings.index_dir,
+            ef_search=settings.hnsw_ef_search,
         )
 
     def close(self) -> None:

@@ -238,3 +238,13 @@ def test_the_setting_saves_graphs_beside_an_sqlite_file(tmp_path: Path) -> None:
     with Storage(Settings(database_url=url, neighbor_backend="hnswlib"), migrate=True) as s:
         assert isinstance(s.index, ApproximateIndex)
         assert s.index.graph_dir == tmp_path / "d.db.graphs"
+
+
+def test_the_search_beam_setting_reaches_the_graph_and_is_checked(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'd.db'}"
+    settings = Settings(database_url=url, neighbor_backend="hnswlib", hnsw_ef_search=64)
+    with Storage(settings, migrate=True) as s:
+        assert isinstance(s.index, ApproximateIndex) and s.index.params.ef_search == 64
+        assert s.index.params.m == HnswParams().m  # the graph's own parameters stay
+    with pytest.raises(ValueError, match="PHASEDNA_HNSW_EF_SEARCH=5 is outside 10 .. 1000"):
+        Settings(database_url=url, hnsw_ef_search=5)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.retrieval.pgvector import PgvectorIndex
+from service.retrieval.pgvector import EF_SEARCH, PgvectorIndex
 from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
 from service.store.storage import Storage, StorageError
@@ -354,3 +354,14 @@ def test_space_creators_queue_and_share_one_space(pg_url: str) -> None:
         assert _count(st, "SELECT count(*) FROM vectors.spaces") == 2
         assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}"
                                            for i in (space_c, got["d"][0]))
+
+
+def test_the_search_beam_setting_reaches_the_session(pg_url: str) -> None:
+    vectors = clustered(np.random.default_rng(5), 200, dim=8)
+    with _storage(pg_url) as st:
+        ids = _add(st, vectors)
+    for ef, want in ((None, EF_SEARCH), (40, 40)):
+        settings = Settings(database_url=pg_url, neighbor_backend="pgvector", hnsw_ef_search=ef)
+        with Storage(settings, read_only=True) as st:
+            assert st.neighbors(ids["m0003"], 5, "v")[0].distance >= 0
+            assert st.index._fetch("SHOW hnsw.ef_search", ())[0][0] == str(want)
