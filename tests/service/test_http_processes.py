@@ -83,3 +83,21 @@ def test_a_process_count_out_of_range_is_refused(tmp_path: Path,
     assert main(["serve", "--processes", "0", "--db", f"sqlite:///{tmp_path / 'x.db'}"]) == 2
     assert "PHASEDNA_HTTP_PROCESSES=0 is outside 1 .." in capsys.readouterr().err
     assert time.monotonic() - start < 30
+
+
+def test_the_shared_socket_says_it_is_tcp() -> None:
+    # asyncio turns on TCP_NODELAY only for sockets whose proto is IPPROTO_TCP; on one created
+    # with proto 0 every small response waited for the client's delayed ACK (~40 ms a request)
+    import socket
+
+    from service.api.processes import bind_socket
+
+    sock = bind_socket("127.0.0.1", 0)
+    try:
+        assert sock.proto == socket.IPPROTO_TCP and sock.get_inheritable()
+        with socket.create_connection(sock.getsockname(), timeout=5):
+            conn, _ = sock.accept()
+            with conn:
+                assert conn.proto == socket.IPPROTO_TCP
+    finally:
+        sock.close()
