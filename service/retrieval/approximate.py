@@ -417,17 +417,23 @@ class ApproximateIndex(NeighborIndex):
             return None
         try:
             meta = json.loads(meta_path.read_text())
-            if meta.get("format") != GRAPH_FORMAT:
-                raise ValueError("saved by another version")
-            if {k: meta.get(k) for k in self._stamp(key, 0)} != self._stamp(key, int(m.dim or 0)):
+            version = meta.get("format", 1)
+            if version not in (1, GRAPH_FORMAT):
+                raise ValueError(f"saved in layout {version!r}, this version reads 1 and 2")
+            want = self._stamp(key, int(m.dim or 0)) | {"format": version}
+            if {k: meta.get(k, 1 if k == "format" else None) for k in want} != want:
                 raise ValueError("saved for another configuration, library or dimension")
             if meta["generation"] > m.generation or meta["seq"] > m.seq:
                 raise ValueError("newer than the database (a replaced or restored database)")
             if file_checksum(graph_path) != meta["digest"]:
                 raise ValueError("graph file does not match its checksum")
-            saved = read_arrays(self._labels_path(key), meta["labels"])
-            id_of = texts_of(saved["id_of"], int(meta["count"]))
-            live = saved["live"].astype(np.int64)
+            if version == 1:  # the label map inside the stamp (rewritten as 2 at the next save)
+                id_of = [str(i) for i in meta["id_of"]]
+                live = np.asarray(meta["live"], dtype=np.int64)
+            else:
+                saved = read_arrays(self._labels_path(key), meta["labels"])
+                id_of = texts_of(saved["id_of"], int(meta["count"]))
+                live = saved["live"].astype(np.int64)
             graph = _Graph.load(
                 self.library, int(m.dim or 0), self.params, graph_path, int(meta["count"])
             )

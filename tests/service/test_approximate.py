@@ -248,3 +248,36 @@ def test_the_search_beam_setting_reaches_the_graph_and_is_checked(tmp_path: Path
         assert s.index.params.m == HnswParams().m  # the graph's own parameters stay
     with pytest.raises(ValueError, match="PHASEDNA_HNSW_EF_SEARCH=5 is outside 10 .. 1000"):
         Settings(database_url=url, hnsw_ef_search=5)
+
+
+def test_a_graph_saved_with_its_label_map_in_the_stamp_is_still_loaded(tmp_path: Path) -> None:
+    # layout 1 kept the label map as JSON lists in the stamp; rebuilding a 10^6 graph on upgrade
+    # would cost a quarter of an hour, so it is read as it is
+    import json
+
+    from service.retrieval.snapshot import read_arrays, texts_of
+
+    db, graphs = tmp_path / "g.db", tmp_path / "graphs"
+    vectors = clustered(np.random.default_rng(29), 200)
+    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+        _file_index(s, "hnswlib", graphs)
+        ids = store_vectors(s, vectors)
+        s.search(vectors["m0001"], 5, "v", "c")
+    graph = next(graphs.glob("*.graph"))
+    meta_path, labels = graph.with_suffix(".json"), graph.with_suffix(".labels")
+    meta = json.loads(meta_path.read_text())
+    fields = read_arrays(labels, meta["labels"])
+    old = {k: v for k, v in meta.items() if k not in ("format", "labels")}
+    old |= {"id_of": texts_of(fields["id_of"], meta["count"]), "live": fields["live"].tolist()}
+    meta_path.write_text(json.dumps(old))
+    labels.unlink()
+    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+        idx = _file_index(s, "hnswlib", graphs)
+        got = s.search(vectors["m0001"], 5, "v", "c")
+        assert (idx.graph_loads, idx.graph_builds, idx.graph_rejected) == (1, 0, None)
+        assert got[0].id == ids["m0001"] and got[0].distance == 0.0
+    meta_path.write_text(json.dumps(old | {"format": 7}))  # a later layout is not guessed at
+    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+        idx = _file_index(s, "hnswlib", graphs)
+        s.search(vectors["m0001"], 5, "v", "c")
+        assert idx.graph_builds == 1 and "layout 7" in (idx.graph_rejected or "")
