@@ -205,17 +205,19 @@ class NeighborIndex:
             # their seq is larger than ``seq``, so the next refresh fetches them again (an
             # idempotent replace). A delete in between bumps the generation again: rebuilt then.
             snap = self._load_snapshot(key, seq, generation) if cached is None else None
+            full_read = False
             if snap is not None:
                 fresh = snap
             elif cached is None or cached.generation != generation:
                 fresh = merged(Matrix(), self._rows(collection, kind, None))
                 self.rebuilds += 1
+                full_read = True
             else:
                 fresh = merged(cached, self._rows(collection, kind, cached.seq))
                 self.updates += 1
             fresh.seq, fresh.generation = seq, generation
-            if snap is None and (cached is None or cached.generation != generation):
-                self._schedule_snapshot(key, fresh)  # a full read: worth keeping
+            if full_read:  # worth keeping: the next cold start need not repeat it
+                self._schedule_snapshot(key, fresh)
             self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
             return fresh
 
