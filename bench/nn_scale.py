@@ -185,12 +185,8 @@ def _row(lat: list[float], answers: list[list[str]], truth: list[list[str]] | No
 
 def _set_ef(index, ef: int) -> None:  # type: ignore[no-untyped-def]
     """Search beam ``ef`` for the graph backends (no rebuild: a search-time parameter)."""
-    import dataclasses
-
-    if hasattr(index, "params"):
-        index.params = dataclasses.replace(index.params, ef_search=ef)
-        for graph in getattr(index, "_graphs", {}).values():
-            graph.graph.params = index.params
+    if hasattr(index, "params"):  # the HnswParams the index's graphs search with
+        index.params.ef_search = ef
     else:  # pgvector: a session setting, made when the index's connection opens
         index.ef_search = ef
         index._drop_connection()

@@ -16,8 +16,8 @@ labels only, so a deleted mesh cannot come back even where the graph library can
 The graph is saved next to the data (``graph_dir``: by default a folder beside an SQLite file)
 after every build and on close, keyed by (collection, kind, config hash): the library's graph
 file, the label map (mesh id of every label, the live labels) as a binary file, and a JSON stamp
-with the ``seq`` / ``generation`` it reflects and the checksums of both. A new process loads it and applies only the rows written
-after; a file that is stale (a newer stamp than the database, another library or dimension),
+with the ``seq`` / ``generation`` it reflects and the checksums of both. A new process loads it
+and applies only the rows written after; a file that is stale (a newer stamp than the database, another library or dimension),
 corrupt (its checksum differs) or disagrees with the database on a sample of vectors is rebuilt,
 never trusted.
 
@@ -51,8 +51,8 @@ from service.retrieval.snapshot import (
 
 #: Graph libraries this module can drive.
 LIBRARIES = ("hnswlib", "faiss")
-#: Version of the saved-graph layout (graph file, binary label map, JSON stamp); a graph saved
-#: in another layout is rebuilt.
+#: Version of the saved-graph layout (graph file, binary label map, JSON stamp). Layout 1 (the
+#: label map inside the stamp, no ``format`` key) is still read; any other is rebuilt.
 GRAPH_FORMAT = 2
 
 
@@ -367,7 +367,6 @@ class ApproximateIndex(NeighborIndex):
 
     def _stamp(self, key: tuple[str, str], dim: int) -> dict[str, Any]:
         return {
-            "format": GRAPH_FORMAT,
             "collection": key[0],
             "kind": key[1],
             "config_hash": self.config_hash,
@@ -393,6 +392,7 @@ class ApproximateIndex(NeighborIndex):
             tmp, labels_tmp, meta_tmp = (temporary(p) for p in (graph_path, labels_path, meta_path))
             synced.graph.save(tmp)
             meta = self._stamp(key, synced.graph.dim) | {
+                "format": GRAPH_FORMAT,
                 "seq": synced.seq,
                 "generation": synced.generation,
                 "count": synced.graph.count,
@@ -420,8 +420,8 @@ class ApproximateIndex(NeighborIndex):
             version = meta.get("format", 1)
             if version not in (1, GRAPH_FORMAT):
                 raise ValueError(f"saved in layout {version!r}, this version reads 1 and 2")
-            want = self._stamp(key, int(m.dim or 0)) | {"format": version}
-            if {k: meta.get(k, 1 if k == "format" else None) for k in want} != want:
+            want = self._stamp(key, int(m.dim or 0))
+            if {k: meta.get(k) for k in want} != want:
                 raise ValueError("saved for another configuration, library or dimension")
             if meta["generation"] > m.generation or meta["seq"] > m.seq:
                 raise ValueError("newer than the database (a replaced or restored database)")

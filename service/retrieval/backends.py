@@ -41,11 +41,11 @@ def make_neighbor_index(
     if backend == "exact":
         return NeighborIndex(engine, config_hash, snapshot_dir=snapshots)
     if backend == "pgvector":
-        from service.retrieval.pgvector import PgvectorIndex
+        from service.retrieval.pgvector import EF_SEARCH, PgvectorIndex
 
-        if ef_search is None:
-            return PgvectorIndex(engine, config_hash)
-        return PgvectorIndex(engine, config_hash, ef_search=ef_search)
+        return PgvectorIndex(
+            engine, config_hash, ef_search=EF_SEARCH if ef_search is None else ef_search
+        )
     from service.retrieval.approximate import ApproximateIndex, HnswParams
 
     return ApproximateIndex(

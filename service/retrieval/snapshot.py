@@ -3,7 +3,7 @@ process answers its first query without reading and decoding every descriptor ro
 
 A snapshot is two files per (collection, kind, config hash) in the index folder:
 
-- ``<key>.matrix``: the arrays of a :class:`service.retrieval.neighbors._Matrix` (vectors, row
+- ``<key>.matrix``: the arrays of a :class:`service.retrieval.matrix.Matrix` (vectors, row
   seqs, row statistics, principal axes and projections, mesh ids, names and labels as UTF-8
   buffers), each at a 64-byte aligned offset;
 - ``<key>.json``: what the arrays are (dtype, shape, offset), the collection's ``seq`` and
@@ -13,7 +13,7 @@ Both are written to temporary names and renamed, the stamp last; a stamp whose c
 match its data file (a torn pair from two writers, a damaged disk) is refused.
 
 A snapshot is *trusted* only against the database it is loaded for
-(:func:`load_matrix`): same configuration and dimension, the same ``generation`` (no mesh deleted
+(``NeighborIndex._load_snapshot``): same configuration and dimension, the same ``generation`` (no mesh deleted
 since; a delete means a full read), a ``seq`` not beyond the database's, and a sample of its
 vectors equal to the stored descriptors. The caller then fetches only the rows written after
 the snapshot's ``seq`` and checks the row count against the database. Any doubt means the
@@ -57,23 +57,6 @@ def snapshot_paths(folder: Path, key: tuple[str, str], config_hash: str) -> tupl
     """(data file, stamp file) of ``key`` = (collection, kind) under ``folder``."""
     name = hashlib.sha256("\0".join((*key, config_hash, "exact")).encode()).hexdigest()[:24]
     return folder / f"{name}.matrix", folder / f"{name}.json"
-
-
-def _texts(values: list[str]) -> bytes | None:
-    """``values`` joined by NUL as UTF-8, or None if one of them holds a NUL."""
-    joined = "\0".join(values)
-    if joined.count("\0") != max(len(values) - 1, 0):
-        return None
-    return joined.encode("utf-8", "surrogatepass")
-
-
-def _split(buf: bytes, n: int) -> list[str]:
-    if n == 0:
-        return []
-    out = buf.decode("utf-8", "surrogatepass").split("\0")
-    if len(out) != n:
-        raise ValueError(f"{len(out)} texts for {n} rows")
-    return out
 
 
 def temporary(path: Path) -> Path:
@@ -137,13 +120,20 @@ def file_checksum(path: Path) -> str:
 def text_array(values: list[str]) -> np.ndarray | None:
     """``values`` as one uint8 array (NUL-separated UTF-8; see :func:`texts_of`), or None if
     one of them holds a NUL."""
-    buf = _texts(values)
-    return None if buf is None else np.frombuffer(buf, dtype=np.uint8)
+    joined = "\0".join(values)
+    if joined.count("\0") != max(len(values) - 1, 0):
+        return None
+    return np.frombuffer(joined.encode("utf-8", "surrogatepass"), dtype=np.uint8)
 
 
 def texts_of(arr: np.ndarray, n: int) -> list[str]:
     """The ``n`` strings of a :func:`text_array`; ValueError if it holds another number."""
-    return _split(arr.tobytes(), n)
+    if n == 0:
+        return []
+    out = arr.tobytes().decode("utf-8", "surrogatepass").split("\0")
+    if len(out) != n:
+        raise ValueError(f"{len(out)} texts for {n} rows")
+    return out
 
 
 def save_matrix(folder: Path, key: tuple[str, str], config_hash: str, m: Any) -> bool:
