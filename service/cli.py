@@ -17,6 +17,7 @@ import sys
 from collections.abc import Sequence
 
 from service.commands import CliError
+from service.store.pgvector_probe import PgvectorUnavailable
 
 #: Modules defining ``register(subparsers)``, one per subcommand.
 SUBCOMMANDS: tuple[str, ...] = (
@@ -54,6 +55,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"phasedna {args.command}: error: {exc}", file=sys.stderr)
         return exc.status
+    except PgvectorUnavailable as exc:  # wherever a command opens the pgvector backend
+        print(f"phasedna {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from service.ingest.topology import topology_dict
 from service.limits import COLLECTION_RULE, is_valid_id
 from service.settings import Settings, get_settings
 from service.store.db import SchemaError
+from service.store.pgvector_probe import PgvectorUnavailable
 from service.store.storage import JobRecord, MeshRecord, Neighbor, Storage
 
 __all__ = [
@@ -118,7 +119,7 @@ class StorageProvider:
         try:
             engine = make_engine(self._settings.database_url)
             try:
-                upgrade_database(engine)
+                upgrade_database(engine, neighbor_backend=self._settings.neighbor_backend)
             finally:
                 engine.dispose()
         except Exception as exc:  # noqa: BLE001 - reported by the first request instead
@@ -133,7 +134,7 @@ class StorageProvider:
                 if self._storage is None:
                     try:
                         self._storage = Storage(self._settings)
-                    except SchemaError as exc:
+                    except (SchemaError, PgvectorUnavailable) as exc:
                         raise ApiError(503, "unavailable", str(exc)) from exc
                     except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"
                         from service.api.health import describe_failure

@@ -2,7 +2,8 @@
 
 Migrations run only at start-up: here, and at the start of ``serve``, ``index`` and ``worker``.
 Reading commands (``phasedna query``) never migrate; on a database behind the code they say to
-run this command.
+run this command. With ``PHASEDNA_NEIGHBOR_BACKEND=pgvector`` every start checks first that the
+server's pgvector runs and refuses in one line when it cannot (:mod:`service.store.pgvector_probe`).
 """
 
 from __future__ import annotations
@@ -40,15 +41,18 @@ def migrate_database(settings: Any) -> tuple[str | None, str]:
     """Migrate the database of ``settings`` to the newest schema; returns the revisions
     (before, after). :class:`CliError` with one readable line when it cannot be done."""
     from service.store.db import current_revision, make_engine, upgrade_database
+    from service.store.pgvector_probe import PgvectorUnavailable
 
     try:
         engine = make_engine(settings.database_url)
         try:
             before = current_revision(engine)
-            upgrade_database(engine)
+            upgrade_database(engine, neighbor_backend=settings.neighbor_backend)
             after = current_revision(engine)
         finally:
             engine.dispose()
+    except PgvectorUnavailable as exc:
+        raise CliError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
         raise _database_error(settings, exc) from None
     return before, str(after)
@@ -59,11 +63,12 @@ def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = Fals
     or whose schema is behind the code is a :class:`CliError` (the latter naming
     ``phasedna migrate``)."""
     from service.store.db import SchemaError
+    from service.store.pgvector_probe import PgvectorUnavailable
     from service.store.storage import Storage
 
     try:
         return Storage(settings, migrate=migrate, read_only=read_only)
-    except SchemaError as exc:
+    except (SchemaError, PgvectorUnavailable) as exc:
         raise CliError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
         raise _database_error(settings, exc) from None

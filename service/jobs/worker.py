@@ -206,7 +206,7 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
 
     owner = _owner_name()
     engine = make_engine(settings.database_url)
-    upgrade_database(engine)
+    upgrade_database(engine, neighbor_backend=settings.neighbor_backend)
     executor = ComputeProcess(settings)
     lease = settings.lease_seconds
     heartbeat = max(0.05, lease / 3.0)

@@ -1,7 +1,8 @@
 """Nearest neighbours inside PostgreSQL: pgvector HNSW indexes that every API process shares.
 
-The vectors live in ``vectors.embeddings`` (migration ``0004``), one row per descriptor row,
-written by the store in the descriptors' own transaction (:mod:`service.store.embeddings`: the
+The vectors live in ``vectors.embeddings`` (created by the start-up of this backend, after the
+check that the server's pgvector runs: :mod:`service.store.pgvector_probe`), one row per
+descriptor row, written by the store in the descriptors' own transaction (:mod:`service.store.embeddings`: the
 job completion, batch indexing and bulk loads; a backfill after the migrations for rows written
 before) and deleted with it by ``ON DELETE CASCADE``. So a committed descriptor is searchable at
 once, a deleted mesh is gone from the index in its own transaction and is never answered, and a
@@ -24,6 +25,7 @@ from sqlalchemy import Engine
 
 from service.retrieval.neighbors import Neighbor, NeighborIndex
 from service.store.embeddings import SPACE_SQL, vector_text
+from service.store.pgvector_probe import PgvectorUnavailable
 
 #: Default ``hnsw.ef_search``: at 10^6 real descriptors (dim 100, the space index of degree 32,
 #: build beam 200) recall@10 is 0.987 at 100 and 0.993 at 150, for about 1 ms more per query
@@ -37,7 +39,8 @@ class PgvectorIndex(NeighborIndex):
     Parameters
     ----------
     engine : sqlalchemy Engine
-        A PostgreSQL engine whose database has the ``0004`` migration.
+        A PostgreSQL engine whose database has the ``vectors`` schema (a migration with this
+        backend creates it).
     config_hash : str
     ef_search : int
         Search beam width (``hnsw.ef_search``).
@@ -53,16 +56,17 @@ class PgvectorIndex(NeighborIndex):
         overfetch: int = 16,
     ) -> None:
         if engine.dialect.name != "postgresql":
-            raise RuntimeError(
+            raise PgvectorUnavailable(
                 "neighbour backend 'pgvector' needs a PostgreSQL database; "
                 f"PHASEDNA_DATABASE_URL names {engine.dialect.name}"
             )
         super().__init__(engine, config_hash)
         self.ef_search, self.overfetch = int(ef_search), int(overfetch)
         if self._fetch("SELECT to_regclass('vectors.embeddings')", ())[0][0] is None:
-            raise RuntimeError(
-                "neighbour backend 'pgvector' needs the pgvector extension on the server "
-                "(CREATE EXTENSION vector) and the 0004 migration"
+            raise PgvectorUnavailable(
+                "neighbour backend 'pgvector' needs the vectors schema, which this database "
+                "does not have yet: run `phasedna migrate` with PHASEDNA_NEIGHBOR_BACKEND=pgvector "
+                "(it creates the schema with CREATE EXTENSION vector and copies the embeddings)"
             )
 
     def _prepare(self, conn: Any) -> None:

@@ -14,8 +14,10 @@ Any SQLAlchemy URL works. For SQLite the engine is tuned for several processes s
 The schema is only ever changed by the Alembic migrations shipped in ``service/store/alembic/``,
 and only at start-up (:func:`upgrade_database`, run by ``phasedna migrate``, ``serve``, ``index`` and
 ``worker``); every other open checks the revision (:func:`check_schema`) and refuses a database
-behind the code with :class:`SchemaError`. After the migrations the pgvector embeddings of
-descriptors written without them are backfilled (PostgreSQL with the ``0004`` migration only).
+behind the code with :class:`SchemaError`. A start-up with the pgvector neighbour backend then
+checks that the server's extension runs, creates the ``vectors`` schema where it is missing and
+backfills the embeddings of descriptors written without them; with any other backend nothing
+touches the ``vector`` extension.
 
 A read-only engine (``make_engine(url, read_only=True)``) writes nothing: SQLite opens the file
 with ``mode=ro`` (``immutable=1`` when even the WAL index cannot be opened, e.g. a read-only
@@ -35,7 +37,7 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
-from service.store.embeddings import backfill_embeddings, forget
+from service.store.embeddings import backfill_embeddings, create_schema, enable, forget
 
 #: Directory holding ``env.py`` and ``versions/``; found from this file, never from the CWD.
 ALEMBIC_DIR = Path(__file__).resolve().parent / "alembic"
@@ -193,19 +195,39 @@ def alembic_config(engine: Engine | None = None) -> Any:
     return cfg
 
 
-def upgrade_database(engine: Engine, revision: str = "head") -> None:
+def open_pgvector(engine: Engine) -> None:
+    """Prepare ``engine`` for the pgvector backend without migrating: check that the server's
+    extension runs (:func:`service.store.pgvector_probe.check_pgvector`, which raises
+    ``PgvectorUnavailable``) and let the engine write embeddings."""
+    from service.store.pgvector_probe import check_pgvector
+
+    check_pgvector(engine)
+    enable(engine)
+
+
+def upgrade_database(
+    engine: Engine, revision: str = "head", *, neighbor_backend: str = "exact"
+) -> None:
     """Bring the schema of ``engine``'s database to ``revision`` (default: the newest).
 
     Safe to call from several processes at once on SQLite: the migration runs in one
     ``BEGIN IMMEDIATE`` transaction, so a second process waits and then finds nothing to do.
-    Then, where the database keeps pgvector embeddings, the descriptors without one are copied
-    and missing space indexes built (:func:`service.store.embeddings.backfill_embeddings`).
+    With ``neighbor_backend="pgvector"`` the server's extension is checked first
+    (:func:`open_pgvector`; ``PgvectorUnavailable`` before anything is changed), then the
+    ``vectors`` schema is created where missing, the descriptors without an embedding are
+    copied and missing space indexes built (:func:`service.store.embeddings.backfill_embeddings`).
+    Any other backend runs the migrations only, none of which uses the ``vector`` type.
     """
     from alembic import command
 
+    pgvector = neighbor_backend == "pgvector"
+    if pgvector:
+        open_pgvector(engine)
     command.upgrade(alembic_config(engine), revision)
     forget(engine)
-    backfill_embeddings(engine)
+    if pgvector and revision == "head":
+        create_schema(engine)
+        backfill_embeddings(engine)
 
 
 def current_revision(engine: Engine) -> str | None:

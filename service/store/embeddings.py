@@ -1,23 +1,33 @@
 """pgvector embeddings of the descriptors, written in the descriptors' own transaction.
 
-PostgreSQL with migration ``0004`` only: ``vectors.spaces`` holds one row per (collection, kind,
-config hash) with its vector length, ``vectors.embeddings`` one ``vector`` per descriptor row
-(``ON DELETE CASCADE`` from ``descriptors``), and every space has its own partial HNSW index
-``ix_embeddings_hnsw_<space id>`` on ``embedding::vector(dim) WHERE space_id = <space id>``.
-On SQLite, and on PostgreSQL without the extension or the migration, every function here is a
-no-op (:func:`has_embeddings`, checked once per engine).
+Only a process whose neighbour backend is ``pgvector`` touches the ``vector`` type: its start-up
+(:func:`service.store.db.upgrade_database` with ``neighbor_backend="pgvector"``) checks that the
+server's extension runs (:mod:`service.store.pgvector_probe`), creates the ``vector`` extension
+and the ``vectors`` schema when missing (:func:`create_schema`), marks its engine
+(:func:`enable`) and backfills. With any other backend no statement here uses the type, so a
+server whose pgvector cannot run on its CPU (or has none) serves the exact and graph backends.
+
+``vectors.spaces`` holds one row per (collection, kind, config hash) with its vector length,
+``vectors.embeddings`` one ``vector`` per descriptor row (``ON DELETE CASCADE`` from
+``descriptors``), and every space has its own partial HNSW index ``ix_embeddings_hnsw_<space id>``
+on ``embedding::vector(dim) WHERE space_id = <space id>``. On SQLite, on PostgreSQL without the
+schema, and for an engine not marked, every writing function here is a no-op
+(:func:`has_embeddings`); the schema's shape is that of migrations ``0004`` + ``0005`` (a later
+migration that changes it must, like those, apply only where the schema exists).
 
 The store writes the embeddings with the descriptors, so a committed descriptor is searchable and
 a query only reads (:mod:`service.retrieval.pgvector`, also on a read-only connection):
 
 - :func:`write_embeddings` (from :func:`service.store.rows.write_results`, one mesh) upserts the
-  embedding of each descriptor just written, replacing that of a recomputed descriptor;
+  embedding of each descriptor just written, replacing that of a recomputed descriptor; a
+  process with another backend writing to a database that has the schema deletes those
+  embeddings instead (a plain row delete, no pgvector code), so none is ever stale;
 - :func:`copy_embeddings` (from :mod:`service.store.bulk`) writes many new rows by binary
   ``COPY``; a space that is new gets its HNSW index built after its rows (faster than
   inserting into a graph row by row);
-- :func:`backfill_embeddings` (after the migrations, :func:`service.store.db.upgrade_database`)
-  copies the descriptors that have no embedding (written before this code, or by code without
-  the extension) and builds any missing space index.
+- :func:`backfill_embeddings` (after the migrations of a pgvector start-up) copies the
+  descriptors that have no embedding (written before this code, or by a process with another
+  backend) and builds any missing space index.
 
 A space that does not exist yet is created in the transaction that writes its first rows
 (:func:`ensure_space`): it takes the ``SHARE ROW EXCLUSIVE`` lock of ``vectors.embeddings``
@@ -50,10 +60,21 @@ COPY_CHUNK = 50_000
 #: Whether the database of a connection pool has ``vectors.embeddings``.
 _present: weakref.WeakKeyDictionary[Any, bool] = weakref.WeakKeyDictionary()
 
+#: Connection pools of engines whose process selected the pgvector backend (:func:`enable`).
+_enabled: weakref.WeakSet[Any] = weakref.WeakSet()
 
-def has_embeddings(conn: Connection) -> bool:
-    """True when ``conn``'s database keeps pgvector embeddings (PostgreSQL with the ``0004``
-    migration applied on a server with the extension); checked once per engine."""
+#: Key of the advisory lock that serialises :func:`create_schema` (the migrations' key).
+SCHEMA_LOCK_KEY = 0x70686173
+
+
+def enable(engine: Engine) -> None:
+    """Let ``engine`` write pgvector embeddings (its process uses the pgvector backend, whose
+    start-up check passed); without this no statement of this module uses the vector type."""
+    _enabled.add(engine.pool)
+
+
+def has_schema(conn: Connection) -> bool:
+    """True when ``conn``'s database has ``vectors.embeddings`` (checked once per engine)."""
     if conn.dialect.name != "postgresql":
         return False
     pool = conn.engine.pool
@@ -66,10 +87,44 @@ def has_embeddings(conn: Connection) -> bool:
     return found
 
 
+def has_embeddings(conn: Connection) -> bool:
+    """True when writes on ``conn`` keep pgvector embeddings: its engine was marked by
+    :func:`enable` and its database has the ``vectors`` schema."""
+    return conn.engine.pool in _enabled and has_schema(conn)
+
+
 def forget(engine: Engine) -> None:
     """Check again on the next write whether ``engine``'s database keeps embeddings (after a
     migration changed the schema)."""
     _present.pop(engine.pool, None)
+
+
+def create_schema(engine: Engine) -> bool:
+    """Create the ``vector`` extension and the ``vectors`` schema where they are missing (the
+    start-up of the pgvector backend, after its check); True when created. Concurrent start-ups
+    queue on an advisory lock and the later ones find the schema."""
+    with engine.begin() as conn:
+        conn.exec_driver_sql("SELECT pg_advisory_xact_lock(%s)", (SCHEMA_LOCK_KEY,))
+        if conn.exec_driver_sql("SELECT to_regclass('vectors.embeddings')").scalar() is not None:
+            return False
+        conn.exec_driver_sql("CREATE EXTENSION IF NOT EXISTS vector")
+        conn.exec_driver_sql("CREATE SCHEMA IF NOT EXISTS vectors")
+        conn.exec_driver_sql(
+            "CREATE TABLE IF NOT EXISTS vectors.spaces ("
+            "id serial PRIMARY KEY, collection varchar(100) NOT NULL, "
+            "kind varchar(32) NOT NULL, config_hash varchar(64) NOT NULL, "
+            "dim integer NOT NULL, indexed boolean NOT NULL DEFAULT false, "
+            "CONSTRAINT uq_spaces_collection_kind_config_hash "
+            "UNIQUE (collection, kind, config_hash))"
+        )
+        conn.exec_driver_sql(
+            "CREATE TABLE vectors.embeddings ("
+            "descriptor_id integer PRIMARY KEY REFERENCES descriptors (id) ON DELETE CASCADE, "
+            "space_id integer NOT NULL REFERENCES vectors.spaces (id) ON DELETE CASCADE, "
+            "embedding vector NOT NULL)"
+        )
+    forget(engine)
+    return True
 
 
 def index_name(space_id: int) -> str:
@@ -164,8 +219,17 @@ def write_embeddings(
     vectors: dict[str, np.ndarray],
 ) -> None:
     """Upsert the embeddings of the descriptors of ``mesh_id`` just written (kind -> float32
-    vector), in the caller's transaction; nothing without :func:`has_embeddings`."""
-    if not vectors or not has_embeddings(conn):
+    vector), in the caller's transaction. An engine not marked by :func:`enable` deletes them
+    where the schema exists (the backfill of the next pgvector start-up writes them anew);
+    nothing on a database without it."""
+    if not vectors or not has_schema(conn):
+        return
+    if not has_embeddings(conn):
+        conn.exec_driver_sql(
+            "DELETE FROM vectors.embeddings e USING descriptors d WHERE e.descriptor_id = d.id "
+            "AND d.mesh_id = %s AND d.config_hash = %s AND d.kind = ANY(%s)",
+            (mesh_id, config_hash, list(vectors)),
+        )
         return
     for kind, v in vectors.items():
         space_id, _created = ensure_space(conn, collection, kind, config_hash, int(v.size))
@@ -268,8 +332,9 @@ def _unindexed(conn: Connection) -> list[Any]:
 
 def backfill_embeddings(engine: Engine) -> int:
     """Copy every descriptor without an embedding into ``vectors.embeddings`` and build the
-    missing space indexes, in one transaction (run after the migrations); returns the number of
-    rows copied. A no-op (one query) when nothing is missing or the database keeps none."""
+    missing space indexes, in one transaction (run after the migrations of a pgvector
+    start-up); returns the number of rows copied. A no-op (one query) when nothing is missing,
+    and without :func:`has_embeddings`."""
     with engine.connect() as conn:
         if not has_embeddings(conn):
             return 0

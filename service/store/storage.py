@@ -7,7 +7,9 @@
 
 :class:`Storage` opens the database named by the settings and checks that its schema is current;
 only ``migrate=True`` (the start-up of ``phasedna migrate``, ``serve``, ``index`` and ``worker``)
-runs the migrations, and ``read_only=True`` (``phasedna query``) opens it for reading only. Each
+runs the migrations, and ``read_only=True`` (``phasedna query``) opens it for reading only. With
+the pgvector backend every open first checks that the server's extension runs
+(:class:`~service.store.pgvector_probe.PgvectorUnavailable` otherwise, one line). Each
 public method is one short transaction, so a ``Storage`` can be shared by the threads of one
 process; every process (API server, each worker) makes its own. The rows themselves are written
 by :mod:`service.store.rows`.
@@ -45,6 +47,7 @@ from service.store.db import (
     SchemaError,
     check_schema,
     make_engine,
+    open_pgvector,
     read_session,
     upgrade_database,
     write_session,
@@ -296,7 +299,9 @@ class Storage:
         self.engine = make_engine(settings.database_url, read_only=read_only)
         try:
             if migrate:
-                upgrade_database(self.engine)
+                upgrade_database(self.engine, neighbor_backend=settings.neighbor_backend)
+            elif settings.neighbor_backend == "pgvector":
+                open_pgvector(self.engine)  # the check, without migrating
             check_schema(self.engine)
         except BaseException:
             self.engine.dispose()

@@ -16,6 +16,7 @@ import pytest
 from service.retrieval.pgvector import EF_SEARCH, PgvectorIndex
 from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
+from service.store.pgvector_probe import PgvectorUnavailable
 from service.store.storage import Storage, StorageError
 
 from .records import TOPO
@@ -92,7 +93,7 @@ def test_recall_and_exact_distances_against_brute_force(pg_url: str) -> None:
 
 
 def _other_process(url: str, vector: list[float], gone: str) -> None:
-    with Storage(Settings(database_url=url), migrate=True) as other:  # another backend setting, same data
+    with _storage(url) as other:  # another process of the deployment, same data
         bulk_add_descriptors(other.engine, other.config_hash, "c", "v",
                              np.asarray([vector], np.float32), ["late"])
         assert other.delete_mesh(gone)
@@ -206,7 +207,7 @@ def test_a_completed_job_is_answered_on_a_read_only_connection(pg_url: str) -> N
 def _complete_two(url: str, vectors: dict[str, list[float]], barrier: Any) -> None:
     from service.jobs import queue as jobs
 
-    with Storage(Settings(database_url=url)) as st:
+    with Storage(Settings(database_url=url, neighbor_backend="pgvector")) as st:
         claimed = [jobs.claim_next(st.engine, f"p{mp.current_process().pid}", 60.0, 3)
                    for _ in range(2)]
         barrier.wait(60)
@@ -252,7 +253,7 @@ def test_two_processes_creating_the_first_spaces_at_once_both_succeed(pg_url: st
 
 
 def test_migrate_backfills_embeddings_written_before_and_queries_stay_read_only(
-        pg_url: str) -> None:
+        pg_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
     from service.cli import main
     from service.store.embeddings import backfill_embeddings
 
@@ -273,6 +274,11 @@ def test_migrate_backfills_embeddings_written_before_and_queries_stay_read_only(
     with _reader(pg_url) as ro:  # a query copies nothing: it only reads
         assert ro.search(data["c"]["m0001"], 3, "v", "c") == []
         assert ro.search(data["d"]["m0001"], 3, "v", "d") == []
+    monkeypatch.setenv("PHASEDNA_NEIGHBOR_BACKEND", "exact")
+    assert main(["migrate", "--db", pg_url]) == 0  # another backend copies nothing
+    with _reader(pg_url) as ro:
+        assert _count(ro, "SELECT count(*) FROM vectors.embeddings") == 0
+    monkeypatch.setenv("PHASEDNA_NEIGHBOR_BACKEND", "pgvector")
     assert main(["migrate", "--db", pg_url]) == 0
     with _reader(pg_url) as ro:
         assert _count(ro, "SELECT count(*) FROM vectors.embeddings") == 800
@@ -308,7 +314,8 @@ def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(
         _add(st, {"a": np.zeros(3, np.float32)})
         assert [n.name for n in st.search(np.ones(3), 2, "v", "c")] == ["n0", "a"]
         assert backfill_embeddings(st.engine) == 0
-        with pytest.raises(RuntimeError, match="CREATE EXTENSION vector"):
+        with pytest.raises(PgvectorUnavailable, match="run `phasedna migrate` with "
+                           "PHASEDNA_NEIGHBOR_BACKEND=pgvector"):
             PgvectorIndex(st.engine, st.config_hash)
 
 

@@ -1,18 +1,14 @@
-"""pgvector: descriptor vectors in PostgreSQL for a shared HNSW index (PostgreSQL only; a no-op
-on SQLite, and on a server without the ``vector`` extension).
+"""pgvector: descriptor vectors in PostgreSQL for a shared HNSW index (a no-op as a migration).
 
-Schema ``vectors``, apart from the portable tables of the models:
-
-- ``vectors.spaces``: one row per (collection, kind, config hash) with its vector length and
-  whether its index is built (its ``seq`` column, a sync counter of an earlier design, is
-  dropped by ``0005``);
-- ``vectors.embeddings``: one ``vector`` per descriptor row (no fixed dimension in the column),
-  deleted with it (``ON DELETE CASCADE``). Each space gets its own partial HNSW index on the
-  expression ``embedding::vector(dim)``.
-
-The rows and indexes are written by the store with the descriptors
-(:mod:`service.store.embeddings`), and backfilled after the migrations for descriptors written
-before.
+The ``vectors`` schema (``vectors.spaces``, ``vectors.embeddings`` with one ``vector`` per
+descriptor row, a partial HNSW index per space) is created by the start-up of the pgvector
+neighbour backend (:func:`service.store.embeddings.create_schema`, after the check that the
+server's extension runs) and only then: a migration run for the exact or graph backends never
+needs the ``vector`` extension, so a server without it, or with a pgvector library that cannot
+run on its CPU, migrates and serves them. Choosing pgvector later creates the schema and
+backfills the embeddings. Databases upgraded by an earlier version of this revision, which
+created the schema wherever the extension was available, keep it (``0005`` brings it to the
+current shape).
 
 Revision ID: 0004
 Revises: 0003
@@ -29,45 +25,8 @@ branch_labels = None
 depends_on = None
 
 
-def _has_vector_extension() -> bool:
-    bind = op.get_bind()
-    if bind.dialect.name != "postgresql":
-        return False
-    found = bind.exec_driver_sql(
-        "SELECT 1 FROM pg_available_extensions WHERE name = 'vector'"
-    ).first()
-    return found is not None
-
-
 def upgrade() -> None:
-    if not _has_vector_extension():
-        return
-    op.execute("CREATE EXTENSION IF NOT EXISTS vector")
-    op.execute("CREATE SCHEMA IF NOT EXISTS vectors")
-    op.execute(
-        """
-        CREATE TABLE vectors.spaces (
-            id serial PRIMARY KEY,
-            collection varchar(100) NOT NULL,
-            kind varchar(32) NOT NULL,
-            config_hash varchar(64) NOT NULL,
-            dim integer NOT NULL,
-            seq bigint NOT NULL DEFAULT -1,
-            indexed boolean NOT NULL DEFAULT false,
-            CONSTRAINT uq_spaces_collection_kind_config_hash UNIQUE (collection, kind, config_hash)
-        )
-        """
-    )
-    op.execute(
-        """
-        CREATE TABLE vectors.embeddings (
-            descriptor_id integer PRIMARY KEY
-                REFERENCES descriptors (id) ON DELETE CASCADE,
-            space_id integer NOT NULL REFERENCES vectors.spaces (id) ON DELETE CASCADE,
-            embedding vector NOT NULL
-        )
-        """
-    )
+    pass
 
 
 def downgrade() -> None:
