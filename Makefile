@@ -19,11 +19,16 @@ $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(VENV)/.installed $@
 
+# pgvector for any x86-64 in the venv's pgserver tree (once per venv; a failure is one line and
+# the suite still runs: the pgvector tests then check the refusal of the wheel's library)
+$(VENV)/.pgvector-portable: $(VENV)/.installed-dev .ci/pgvector-portable.sh
+	bash .ci/pgvector-portable.sh $(BIN)/python && touch $@ || true
+
 run: $(VENV)/.installed
 	mkdir -p var
 	$(BIN)/phasedna serve --host $(HOST) --port $(PORT) --db $(DB)
 
-test: lint
+test: lint $(VENV)/.pgvector-portable
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python -m pytest -n auto --dist loadfile
 
 lint: $(VENV)/.installed-dev

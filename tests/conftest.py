@@ -5,7 +5,10 @@
 - ``db_url``: a fresh, empty database for one test, parametrised over SQLite (a file under
   ``tmp_path``) and PostgreSQL (a new database on one real server per test session, started from
   Python by ``pgserver``; ``PHASEDNA_TEST_POSTGRES_URL`` points the suite at an existing server
-  instead). Test ids end in ``[sqlite]`` / ``[postgresql]``.
+  instead). Test ids end in ``[sqlite]`` / ``[postgresql]``. ``PHASEDNA_TEST_PGVECTOR=ud2``,
+  ``wheel`` or ``absent`` runs that server from a private copy of pgserver's installation whose
+  pgvector crashes or is missing (:mod:`tests.pg_scratch`): the PostgreSQL suites then show the
+  exact backend unaffected and the pgvector suite the backend's refusal.
 """
 
 from __future__ import annotations
@@ -68,6 +71,16 @@ def postgres() -> Iterator[PostgresAdmin]:
     external = os.environ.get("PHASEDNA_TEST_POSTGRES_URL")
     if external:
         yield PostgresAdmin(external)
+        return
+    mode = os.environ.get("PHASEDNA_TEST_PGVECTOR")
+    if mode:
+        from tests.pg_scratch import ScratchServer
+
+        scratch = ScratchServer(mode)
+        try:
+            yield PostgresAdmin(scratch.url(), scratch)
+        finally:
+            scratch.stop()
         return
     import pgserver
 

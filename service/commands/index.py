@@ -90,6 +90,7 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from service.batch.indexing import IndexingError, Progress, discover, index_collection
+    from service.commands.migrate import check_neighbor_backend
     from service.settings import Settings
 
     try:
@@ -102,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         total = len(discover(args.path, args.labels))
     except IndexingError as exc:
         raise CliError(str(exc), status=2) from exc
+    check_neighbor_backend(settings)  # a pgvector that cannot run is refused before the header
     print(
         f"indexing {total} mesh files from {args.path} into collection {args.collection!r}",
         file=sys.stderr,

@@ -58,6 +58,27 @@ def migrate_database(settings: Any) -> tuple[str | None, str]:
     return before, str(after)
 
 
+def check_neighbor_backend(settings: Any) -> None:
+    """With the pgvector backend, the check that the server's pgvector runs
+    (:func:`service.store.db.open_pgvector`), before a command says or starts anything; its
+    refusal is a :class:`CliError` of one line. Nothing for the other backends."""
+    if settings.neighbor_backend != "pgvector":
+        return
+    from service.store.db import make_engine, open_pgvector
+    from service.store.pgvector_probe import PgvectorUnavailable
+
+    try:
+        engine = make_engine(settings.database_url)
+        try:
+            open_pgvector(engine)
+        finally:
+            engine.dispose()
+    except PgvectorUnavailable as exc:
+        raise CliError(str(exc)) from None
+    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
+        raise _database_error(settings, exc) from None
+
+
 def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = False) -> Any:
     """A :class:`~service.store.storage.Storage` for a command; a database that cannot be opened
     or whose schema is behind the code is a :class:`CliError` (the latter naming

@@ -16,7 +16,8 @@ import pytest
 from service.retrieval.pgvector import EF_SEARCH, PgvectorIndex
 from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
-from service.store.pgvector_probe import PgvectorUnavailable
+from service.store.db import make_engine
+from service.store.pgvector_probe import PgvectorUnavailable, check_pgvector
 from service.store.storage import Storage, StorageError
 
 from .records import TOPO
@@ -24,8 +25,26 @@ from .test_approximate import clustered
 from .test_neighbors import brute_force
 
 
+@pytest.fixture(scope="module")
+def refusal(postgres) -> str | None:  # type: ignore[no-untyped-def]
+    """None when the session server's pgvector runs on this CPU (the portable build of
+    ``make test``), else the service's refusal of it."""
+    url = postgres.create_database()
+    engine = make_engine(url)
+    try:
+        check_pgvector(engine)
+        return None
+    except PgvectorUnavailable as exc:
+        return str(exc)
+    finally:
+        engine.dispose()
+        postgres.drop_database(url)
+
+
 @pytest.fixture
-def pg_url(postgres) -> Iterator[str]:  # type: ignore[no-untyped-def]
+def pg_url(postgres, refusal: str | None) -> Iterator[str]:  # type: ignore[no-untyped-def]
+    if refusal is not None:
+        pytest.skip(f"the server's pgvector cannot run here (the refusal test checks it): {refusal}")
     url = postgres.create_database()
     try:
         yield url
@@ -372,3 +391,91 @@ def test_the_search_beam_setting_reaches_the_session(pg_url: str) -> None:
         with Storage(settings, read_only=True) as st:
             assert st.neighbors(ids["m0003"], 5, "v")[0].distance >= 0
             assert st.index._fetch("SHOW hnsw.ef_search", ())[0][0] == str(want)
+
+
+def _server_started(url: str) -> Any:
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            return conn.exec_driver_sql("SELECT pg_postmaster_start_time()").scalar_one()
+    finally:
+        engine.dispose()
+
+
+def _vector_objects(url: str) -> tuple[int, Any]:
+    """(``vector`` rows in pg_extension, ``vectors.embeddings`` or None) of ``url``."""
+    engine = make_engine(url)
+    try:
+        with engine.connect() as conn:
+            ext = conn.exec_driver_sql(
+                "SELECT count(*) FROM pg_extension WHERE extname = 'vector'").scalar_one()
+            return int(ext), conn.exec_driver_sql(
+                "SELECT to_regclass('vectors.embeddings')").scalar()
+    finally:
+        engine.dispose()
+
+
+def test_the_session_server_serves_pgvector_or_refuses_it_in_one_line(
+        postgres, refusal: str | None) -> None:  # type: ignore[no-untyped-def]
+    import os
+    import subprocess
+    import sys
+
+    url = postgres.create_database()
+    try:
+        started = _server_started(url)
+        env = dict(os.environ, PHASEDNA_NEIGHBOR_BACKEND="pgvector")
+        out = subprocess.run([sys.executable, "-m", "service.cli", "migrate", "--db", url],
+                             capture_output=True, text=True, env=env, timeout=300)
+        if refusal is None:  # the portable build: the start-up creates the schema
+            assert out.returncode == 0, out.stderr
+            assert _vector_objects(url)[0] == 1 and _vector_objects(url)[1] is not None
+        else:  # the wheel's library on a CPU it cannot run on: refused, nothing created
+            assert out.returncode == 1
+            assert out.stderr.strip().splitlines() == [f"phasedna migrate: error: {refusal}"]
+            assert "PHASEDNA_NEIGHBOR_BACKEND=exact" in refusal
+            assert _vector_objects(url) == (0, None)
+        assert _server_started(url) == started  # the server never went through recovery
+    finally:
+        postgres.drop_database(url)
+
+
+def test_a_database_migrated_for_another_backend_gets_pgvector_later(pg_url: str) -> None:
+    vectors = clustered(np.random.default_rng(21), 300, dim=10)
+    with Storage(Settings(database_url=pg_url), migrate=True) as st:  # exact
+        ids = _add(st, vectors)
+        # no statement used the vector type: neither the extension nor the schema exists
+        assert _vector_objects(pg_url) == (0, None)
+    with _storage(pg_url) as st:  # switching the backend creates the schema and backfills
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 300
+        assert len(_hnsw_indexes(st)) == 1
+        got = st.neighbors(ids["m0003"], 5, "v")
+        want = brute_force(vectors, vectors["m0003"], ids, exclude="m0003")
+        assert [n.name for n in got][:3] == [w[0] for w in want[:3]]
+
+
+def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
+        pg_url: str) -> None:
+    from service.jobs import queue as jobs
+    from service.store.db import write_session
+
+    vectors = clustered(np.random.default_rng(23), 200, dim=8)
+    with _storage(pg_url) as st:
+        ids = _add(st, vectors)
+    old = vectors["m0005"]
+    moved = (old + 40.0).astype(np.float32)
+    with Storage(Settings(database_url=pg_url), migrate=True) as ex:  # exact, same database
+        with write_session(ex.engine) as s:
+            jobs.enqueue(s, ids["m0005"], ex.config_hash)
+        job = jobs.claim_next(ex.engine, "x", 60.0, 3)
+        assert job is not None and jobs.complete_job(ex.engine, job, {"v": moved}, {})
+        late = bulk_add_descriptors(ex.engine, ex.config_hash, "c", "v",
+                                    (moved + 1e-3)[None, :], ["late"])
+        # the recomputed descriptor's embedding went with its old value; the new row has none
+        assert _count(ex, "SELECT count(*) FROM vectors.embeddings") == 199
+    with _reader(pg_url) as ro:  # until a pgvector start-up: never the stale value
+        assert ids["m0005"] not in {n.id for n in ro.search(old, 10, "v", "c")}
+    with _storage(pg_url) as st:  # the next start-up backfills both
+        assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 201
+        got = st.search(moved, 2, "v", "c")
+        assert [(n.id, n.distance == 0.0) for n in got] == [(ids["m0005"], True), (late[0], False)]
