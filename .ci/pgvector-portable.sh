@@ -36,8 +36,13 @@ command -v gcc >/dev/null && command -v make >/dev/null || fail "gcc and make ar
 
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-curl -fsL --retry 2 --connect-timeout 20 --max-time 300 -o "$work/src.tar.gz" "$URL" \
-    || fail "download of $URL failed"
+if command -v curl >/dev/null; then
+    curl -fsL --retry 2 --connect-timeout 20 --max-time 300 -o "$work/src.tar.gz" "$URL"
+else
+    "$py" -c 'import sys, urllib.request
+with urllib.request.urlopen(sys.argv[1], timeout=60) as r, open(sys.argv[2], "wb") as f:
+    f.write(r.read())' "$URL" "$work/src.tar.gz" 2>/dev/null
+fi || fail "download of $URL failed"
 echo "$SHA256  $work/src.tar.gz" | sha256sum -c --status || fail "checksum mismatch for $URL"
 tar -xzf "$work/src.tar.gz" -C "$work"
 src="$work/pgvector-$VERSION"

@@ -121,17 +121,21 @@ def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
     return data, members(held, qcls)
 
 
-def load_collection(url: str, data: np.ndarray, batch: int = 100_000) -> list[str]:
-    """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of ``batch`` rows.
+def load_collection(url: str, data: np.ndarray, batch: int = 100_000,
+                    backend: str = "exact") -> list[str]:
+    """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of ``batch`` rows,
+    by a process with neighbour ``backend``.
 
-    Into PostgreSQL the whole collection is one batch: the first batch of a new space builds its
+    Into PostgreSQL for pgvector (``backend="pgvector"``: only such a process writes
+    embeddings) the whole collection is one batch: the first batch of a new space builds its
     HNSW index after the rows, later batches would insert into that index row by row."""
     from service.settings import Settings
     from service.store.bulk import bulk_add_descriptors
     from service.store.storage import Storage
 
     names = [f"v{i}" for i in range(len(data))]
-    with Storage(Settings(database_url=url, workers=0), migrate=True) as st:
+    settings = Settings(database_url=url, workers=0, neighbor_backend=backend)  # type: ignore[arg-type]
+    with Storage(settings, migrate=True) as st:
         for start in range(0, len(data), batch):
             bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
                                  data[start:start + batch], names[start:start + batch])
@@ -320,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
                     if not (args.keep and _holds(at, n)):
                         at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
                         t = time.perf_counter()
-                        load_collection(at, data, batch=len(data))
+                        load_collection(at, data, batch=len(data), backend="pgvector")
                         print(f"<!-- N={n}: bulk load into PostgreSQL "
                               f"{time.perf_counter() - t:.1f} s -->", flush=True)
                 row, answers, swept = measure(at, backend, queries, truth, sweep=args.ef_search)

@@ -84,7 +84,9 @@ class Settings(BaseSettings):
         Nearest-neighbour search: exact (default), or an HNSW graph with exact re-rank
         (``service.retrieval.approximate``) for collections of 5000 vectors and more, saved
         beside an SQLite database file; or ``pgvector``: HNSW indexes inside PostgreSQL shared by
-        every API process (``service.retrieval.pgvector``; PostgreSQL only).
+        every API process (``service.retrieval.pgvector``; PostgreSQL only). Only ``pgvector``
+        touches the server's ``vector`` extension: its start-up checks that the extension runs
+        on the server's CPU (``service.store.pgvector_probe``) and refuses in one line if not.
     hnsw_ef_search : int or None
         Search beam of the HNSW backends (``hnswlib`` / ``faiss`` / ``pgvector``): larger is
         slower with a higher recall before the exact re-rank; a search-time parameter (no
