@@ -27,6 +27,7 @@ folder), PostgreSQL runs every transaction ``READ ONLY``.
 from __future__ import annotations
 
 import contextlib
+import logging
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -38,6 +39,8 @@ from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
 from service.store.embeddings import backfill_embeddings, create_schema, enable, forget
+
+log = logging.getLogger(__name__)
 
 #: Directory holding ``env.py`` and ``versions/``; found from this file, never from the CWD.
 ALEMBIC_DIR = Path(__file__).resolve().parent / "alembic"
@@ -227,7 +230,13 @@ def upgrade_database(
     forget(engine)
     if pgvector and revision == "head":
         create_schema(engine)
-        backfill_embeddings(engine)
+        copied = backfill_embeddings(engine)
+        if copied:
+            log.info(
+                "pgvector: copied %d descriptors written without an embedding (before this "
+                "backend was chosen, or by a process with another backend)",
+                copied,
+            )
 
 
 def current_revision(engine: Engine) -> str | None:

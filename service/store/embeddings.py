@@ -74,16 +74,17 @@ def enable(engine: Engine) -> None:
 
 
 def has_schema(conn: Connection) -> bool:
-    """True when ``conn``'s database has ``vectors.embeddings`` (checked once per engine)."""
+    """True when ``conn``'s database has ``vectors.embeddings``: once found, remembered per
+    engine; while absent, asked on every call (a pgvector start-up of another process may
+    create it while this one runs, and its writes must then keep it free of stale rows)."""
     if conn.dialect.name != "postgresql":
         return False
     pool = conn.engine.pool
-    found = _present.get(pool)
-    if found is None:
-        found = (
-            conn.exec_driver_sql("SELECT to_regclass('vectors.embeddings')").scalar() is not None
-        )
-        _present[pool] = found
+    if _present.get(pool):
+        return True
+    found = conn.exec_driver_sql("SELECT to_regclass('vectors.embeddings')").scalar() is not None
+    if found:
+        _present[pool] = True
     return found
 
 

@@ -219,8 +219,9 @@ def _version_matches(bindir: Path, server_version: str) -> bool:
         )
     except (OSError, subprocess.SubprocessError):
         return False
-    words = out.stdout.split()
-    return out.returncode == 0 and bool(words) and words[-1] == server_version.split()[0]
+    # "postgres (PostgreSQL) 16.4 (Debian 16.4-1)" against server_version "16.4 (Debian 16.4-1)"
+    found = next((w for w in out.stdout.split() if w[:1].isdigit()), None)
+    return out.returncode == 0 and found is not None and found == server_version.split()[0]
 
 
 def local_server(dbapi_conn: Any) -> LocalServer | None:
@@ -238,7 +239,8 @@ def local_server(dbapi_conn: Any) -> LocalServer | None:
             cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
         except OSError:
             cmdline = b""
-        if cmdline.startswith(b"postgres"):
+        is_backend = b"postgres" in cmdline.split(b"\0")[0]  # its title, or the argv it kept
+        if is_backend:
             exe = _postgres_of_pid(int(pid))
             bindir = exe.parent if exe is not None else None
         if bindir is None:  # the pg_config view: superusers (or where granted)
@@ -256,7 +258,7 @@ def local_server(dbapi_conn: Any) -> LocalServer | None:
         return None
     if not _version_matches(bindir, str(version)):
         return None
-    owner = _proc_owner(int(pid)) if cmdline.startswith(b"postgres") else None
+    owner = _proc_owner(int(pid)) if is_backend else None
     if owner is None:
         st = (bindir / "postgres").stat()
         owner = (st.st_uid, st.st_gid)
