@@ -139,10 +139,14 @@ class ScratchServer:
         if self.user is not None:
             for p in (self.socket, self.data, self.folder):
                 shutil.chown(p, self.user)
-        self._pg("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "-E", "UTF8",
-                 "--locale=C", "--no-sync", "--no-instructions")
-        self._pg("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-w", "-t", "60",
-                 "-o", f"-k {self.socket} -c listen_addresses='' -c fsync=off", "start")
+        try:
+            self._pg("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "-E",
+                     "UTF8", "--locale=C", "--no-sync", "--no-instructions")
+            self._pg("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-w", "-t", "60",
+                     "-o", f"-k {self.socket} -c listen_addresses='' -c fsync=off", "start")
+        except BaseException:
+            self.stop()
+            raise
 
     def _pg(self, exe: str, *args: str) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("PG")}

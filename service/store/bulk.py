@@ -5,8 +5,8 @@ mesh through the upload and job path would take hours: rows are prepared as plai
 and go in with Core ``executemany`` batches (no ORM unit of work) in one transaction, as ``done``
 meshes whose descriptors carry one new sequence number of the collection. On SQLite the load runs
 with a large page cache (the index pages of a big batch stay in memory; restored afterwards).
-Where the database keeps pgvector embeddings (PostgreSQL, migration ``0004``) they are written
-in the same transaction by binary ``COPY``, and a space the load creates gets its HNSW index
+In a process with the pgvector backend (PostgreSQL, the ``vectors`` schema) the embeddings are
+written in the same transaction by binary ``COPY``, and a space the load creates gets its HNSW index
 built after its rows (:func:`service.store.embeddings.copy_embeddings`).
 """
 

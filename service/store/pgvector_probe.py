@@ -228,7 +228,11 @@ def local_server(dbapi_conn: Any) -> LocalServer | None:
     """The installation of the server behind the psycopg connection ``dbapi_conn`` when it runs
     on this machine (its binaries found and of the server's version), else None."""
     info = dbapi_conn.info
-    if not _is_local_host(info.host) and not _is_local_host(getattr(info, "hostaddr", None)):
+    try:
+        hostaddr = info.hostaddr or None  # the address connected to, when over TCP
+    except Exception:  # noqa: BLE001 - a libpq too old to tell
+        hostaddr = None
+    if not _is_local_host(info.host) and not (hostaddr and _is_local_host(hostaddr)):
         return None
     cur = dbapi_conn.cursor()
     try:

@@ -9,8 +9,9 @@ Each collection's row in ``collection_state`` carries change counters (``seq``, 
 and ``n_meshes``, the number of its meshes, kept in the same transaction as every insert and
 delete of a mesh.
 
-On PostgreSQL with pgvector (migration ``0004``) :func:`write_results` also writes the
-descriptors' embeddings in the same transaction (:mod:`service.store.embeddings`).
+In a process with the pgvector backend, on PostgreSQL with the ``vectors`` schema,
+:func:`write_results` also writes the descriptors' embeddings in the same transaction
+(:mod:`service.store.embeddings`; a process with another backend deletes them instead).
 """
 
 from __future__ import annotations

@@ -247,6 +247,15 @@ def test_local_and_remote_servers(monkeypatch: pytest.MonkeyPatch, caplog: pytes
         assert probe._is_local_host(host)
     for host in ("db.example.org", "192.0.2.10", "2001:db8::1"):
         assert not probe._is_local_host(host)
+
+    class Remote:  # a connection to another machine: local_server asks it nothing
+        class info:  # noqa: N801 - psycopg's attribute
+            host, hostaddr = "db.example.org", "192.0.2.10"
+
+        def cursor(self) -> Any:
+            raise AssertionError("a remote server was asked")
+
+    assert probe.local_server(Remote()) is None
     # a server that cannot be probed from here: the catalogue is read, nothing is run, a warning
     monkeypatch.setattr(probe, "local_server", lambda _conn: None)
     url = postgres.create_database()
