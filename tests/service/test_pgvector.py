@@ -479,3 +479,24 @@ def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
         assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 201
         got = st.search(moved, 2, "v", "c")
         assert [(n.id, n.distance == 0.0) for n in got] == [(ids["m0005"], True), (late[0], False)]
+
+
+def test_a_running_process_of_another_backend_sees_a_schema_created_meanwhile(
+        pg_url: str) -> None:
+    from service.jobs import queue as jobs
+    from service.store.db import write_session
+
+    with Storage(Settings(database_url=pg_url), migrate=True) as ex:  # exact, keeps running
+        (mesh_id,) = _queue_meshes(ex, ["c"])
+        job = jobs.claim_next(ex.engine, "x", 60.0, 3)
+        assert job is not None and jobs.complete_job(ex.engine, job, {"v": np.zeros(4)}, {})
+        with _storage(pg_url) as st:  # another process starts with pgvector: schema, backfill
+            assert [n.id for n in st.search(np.zeros(4), 1, "v", "c")] == [mesh_id]
+        with write_session(ex.engine) as s:  # the exact process recomputes the mesh
+            jobs.enqueue(s, mesh_id, ex.config_hash)
+        job = jobs.claim_next(ex.engine, "x", 60.0, 3)
+        assert job is not None and jobs.complete_job(ex.engine, job, {"v": np.ones(4)}, {})
+        assert _count(ex, "SELECT count(*) FROM vectors.embeddings") == 0  # not left stale
+    with _storage(pg_url) as st:
+        hit = st.search(np.ones(4), 1, "v", "c")[0]
+        assert (hit.id, hit.distance) == (mesh_id, 0.0)
