@@ -14,6 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
+from service.api import collections as collection_routes
 from service.api import jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
@@ -113,12 +114,12 @@ def create_app(
     )
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
-    for module in (system, meshes, pictures, jobs, search, page):
+    for module in (system, collection_routes, meshes, pictures, jobs, search, page):
         app.include_router(module.router)
     page.mount_static(app)
     app.state.route_methods = [
         (route.path_regex, frozenset(route.methods or ()))
-        for module in (system, meshes, pictures, jobs, search, page)
+        for module in (system, collection_routes, meshes, pictures, jobs, search, page)
         for route in module.router.routes
         if hasattr(route, "path_regex")
     ]

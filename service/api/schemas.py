@@ -127,6 +127,20 @@ class MeshListOut(_Model):
     limit: int = Field(ge=1)
 
 
+class CollectionOut(_Model):
+    """A collection that holds meshes."""
+
+    name: str
+    n_meshes: int = Field(ge=1, description="Number of meshes in it.")
+
+
+class CollectionListOut(_Model):
+    """Every collection that holds meshes, by name."""
+
+    collections: list[CollectionOut]
+    total: int = Field(ge=0, description="Number of meshes over all collections.")
+
+
 class JobOut(_Model):
     """A descriptor-computation job."""
 
@@ -219,6 +233,9 @@ class ConfigOut(_Model):
     config_hash: str
     config: dict[str, Any] = Field(description="The DescriptorConfig as JSON.")
     kinds: list[DescriptorKind]
+    default_kind: DescriptorKind = Field(
+        description="The kind the routes use when none is given (listed first by the page)."
+    )
 
 
 class HealthOut(_Model):

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Request
 from service.api.deps import SettingsDep, config_kinds, get_storage
 from service.api.errors import ApiError
 from service.api.responses import problems
-from service.api.schemas import ConfigOut, HealthOut
+from service.api.schemas import DEFAULT_KIND, ConfigOut, HealthOut
 
 router = APIRouter(tags=["system"])
 
@@ -90,4 +90,5 @@ def get_config(settings: SettingsDep) -> ConfigOut:
         config_hash=str(config.config_hash),
         config=json.loads(config.to_json()),
         kinds=config_kinds(config),
+        default_kind=DEFAULT_KIND,
     )

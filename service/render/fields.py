@@ -29,6 +29,9 @@ from solver import (
 #: (2^n - 1 eigensolves).
 MAX_NODAL_CUTS = 6
 
+#: A phase within this many radians of a multiple of 2π counts as trivial (zero modes).
+TRIVIAL_PHASE = 1e-3
+
 
 def canonical_cuts(mesh: SurfaceMesh, config: DescriptorConfig) -> list[Cut]:
     """The homology generators in the descriptors' order (shortest first, ties by vertices)."""
@@ -65,14 +68,42 @@ def eigenfunction(
     assert s.eigenvectors is not None
     x = s.eigenvectors[: mesh.n_vertices, index]
     z = isolated_zeros(mesh, x, cuts, b)
-    return vertex_field(
+    components = cut_components(mesh, cuts)
+    field = vertex_field(
         index,
         b,
         float(s.eigenvalues[index]),
         x,
         zeros=zeros_dict(z),
-        cuts=[{"vertices": list(c.vertices), "closed": c.closed} for c in cuts],
+        cuts=[
+            {"vertices": list(c.vertices), "closed": c.closed, "component": int(k)}
+            for c, k in zip(cuts, components, strict=True)
+        ],
     )
+    field["n_components"] = int(mesh.n_components)
+    field["zero_modes"] = zero_mode_count(mesh.n_components, components, b)
+    return field
+
+
+def cut_components(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:
+    """(n_cuts,) int64: the connected component each cut lies on."""
+    first = np.array([c.vertices[0] for c in cuts], dtype=np.int64)
+    return np.asarray(mesh.vertex_component, dtype=np.int64)[first]
+
+
+def zero_mode_count(n_components: int, components: Any, phases: Any) -> int:
+    """How many eigenvalues of the flat bundle Laplacian (Neumann) vanish at ``phases``.
+
+    The kernel has one dimension per connected component on which the bundle is trivial: a
+    component without generators, or one where every generator's phase is a multiple of 2π
+    (to :data:`TRIVIAL_PHASE` rad, the precision the page sends). Those modes are constants
+    on their components; where several vanish together any mix of them is an eigenvector, so
+    none of them is a picture worth drawing.
+    """
+    comp = np.asarray(components, dtype=np.int64).reshape(-1)
+    b = np.asarray(phases, dtype=np.float64).reshape(-1)
+    twisted = np.abs(np.angle(np.exp(1j * b))) > TRIVIAL_PHASE
+    return int(n_components - np.unique(comp[twisted]).size)
 
 
 def vertex_field(
@@ -130,29 +161,90 @@ def zeros_dict(z: Any) -> dict[str, Any]:
     }
 
 
+def component_submesh(
+    mesh: SurfaceMesh, component: int, cuts: Sequence[Cut]
+) -> tuple[SurfaceMesh, list[Cut]]:
+    """Component ``component`` of ``mesh`` as a mesh of its own, with ``cuts`` (which must lie
+    on it) renumbered to its vertices."""
+    faces = mesh.faces[mesh.face_component == component]
+    used = np.unique(faces)
+    renumber = np.full(mesh.n_vertices, -1, dtype=np.int64)
+    renumber[used] = np.arange(used.size)
+    sub = SurfaceMesh(mesh.vertices[used], renumber[faces])
+    return sub, [Cut(tuple(renumber[list(c.vertices)].tolist()), c.closed) for c in cuts]
+
+
+def _cycle_dict(c: Any, generators: np.ndarray, n_cuts: int, component: int) -> dict[str, Any]:
+    """JSON of a :class:`solver.CharacteristicCycle` of one component, its per-generator
+    arrays spread over all ``n_cuts`` generators of the mesh (0 on other components)."""
+
+    def spread(values: Any) -> list[Any]:
+        out = np.zeros(n_cuts, dtype=np.asarray(values).dtype)
+        out[generators] = values
+        return out.tolist()
+
+    return {
+        "component": component,
+        "phases": spread(c.phases),
+        "homology_class": spread(c.homology_class),
+        "parity": spread(c.parity),
+        "eigenvalue": float(c.eigenvalue),
+        "length": float(c.length),
+        "curves": [{"points": _rounded(cv.points), "closed": cv.closed} for cv in c.curves],
+    }
+
+
 def nodal(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> dict[str, Any]:
-    """Characteristic cycles (paper §4.5): for every real bundle (phases 0 or pi), the zero set
-    of its first eigenfunction; one cycle per generator, shortest first."""
-    if len(cuts) > MAX_NODAL_CUTS:
+    """Characteristic cycles (paper §4.5) of every component that has homology generators:
+    for every real bundle of the component (phases 0 or pi), the zero set of its first
+    eigenfunction; one cycle per generator, shortest first within a component, components
+    largest first.
+
+    A component with more than :data:`MAX_NODAL_CUTS` generators is listed in
+    ``components`` without cycles (``skipped`` says why); when that is the only component with
+    generators, it is an error instead (``ValueError``, a 422).
+    """
+    cuts = list(cuts)
+    where = cut_components(mesh, cuts) if cuts else np.zeros(0, dtype=np.int64)
+    areas = np.bincount(mesh.face_component, weights=mesh.face_areas, minlength=mesh.n_components)
+    with_cuts = sorted(set(where.tolist()), key=lambda k: (-areas[k], k))
+    if len(with_cuts) == 1 and len(cuts) > MAX_NODAL_CUTS:
         raise ValueError(
             f"the mesh has {len(cuts)} homology generators; characteristic cycles "
             f"are computed here for at most {MAX_NODAL_CUTS} "
             f"(2^{len(cuts)} - 1 eigensolves)"
         )
-    cycles = characteristic_cycles(mesh, list(cuts)) if cuts else []
+    cycles: list[dict[str, Any]] = []
+    components: list[dict[str, Any]] = []
+    for k in with_cuts:
+        generators = np.flatnonzero(where == k)
+        entry: dict[str, Any] = {
+            "component": int(k),
+            "n_vertices": int(np.count_nonzero(mesh.vertex_component == k)),
+            "area": float(areas[k]),
+            "generators": generators.tolist(),
+            "skipped": None,
+        }
+        components.append(entry)
+        if generators.size > MAX_NODAL_CUTS:
+            entry["skipped"] = (
+                f"{generators.size} homology generators; characteristic cycles are computed "
+                f"here for at most {MAX_NODAL_CUTS} per component"
+            )
+            continue
+        if mesh.n_components == 1:
+            sub, sub_cuts = mesh, cuts
+        else:
+            sub, sub_cuts = component_submesh(mesh, int(k), [cuts[j] for j in generators])
+        cycles += [
+            _cycle_dict(c, generators, len(cuts), int(k))
+            for c in characteristic_cycles(sub, sub_cuts)
+        ]
     return {
         "n_generators": len(cuts),
-        "cycles": [
-            {
-                "phases": c.phases.tolist(),
-                "homology_class": c.homology_class.tolist(),
-                "parity": c.parity.tolist(),
-                "eigenvalue": float(c.eigenvalue),
-                "length": float(c.length),
-                "curves": [{"points": _rounded(cv.points), "closed": cv.closed} for cv in c.curves],
-            }
-            for c in cycles
-        ],
+        "n_components": int(mesh.n_components),
+        "components": components,
+        "cycles": cycles,
     }
 
 

@@ -15,6 +15,7 @@ class CutOut(_Model):
 
     vertices: list[int]
     closed: bool = Field(description="A closed loop (True) or a boundary-to-boundary arc.")
+    component: int | None = Field(None, description="The connected component it lies on.")
 
 
 class ZerosOut(_Model):
@@ -43,6 +44,13 @@ class EigenfunctionOut(_Model):
     phase: list[float] = Field(description="arg f per vertex, in (-π, π].")
     zeros: ZerosOut
     cuts: list[CutOut]
+    n_components: int | None = Field(None, description="Connected components of the mesh.")
+    zero_modes: int | None = Field(
+        None,
+        description="How many of the lowest eigenvalues vanish at these phases: one per "
+        "component on which the bundle is trivial (eigenfunctions 0 .. zero_modes - 1 are "
+        "constants on their components, and any mix of them is one).",
+    )
 
 
 class CurveOut(_Model):
@@ -55,6 +63,7 @@ class CurveOut(_Model):
 class CycleOut(_Model):
     """Zero set of the first eigenfunction of one real bundle (paper §4.5)."""
 
+    component: int | None = Field(None, description="The connected component it lies on.")
     phases: list[float] = Field(description="0 or π per generator.")
     homology_class: list[int] = Field(description="The Z_2 class in the basis of the cuts.")
     parity: list[int] = Field(description="Measured intersection parity with each cut.")
@@ -63,10 +72,25 @@ class CycleOut(_Model):
     curves: list[CurveOut]
 
 
+class NodalComponentOut(_Model):
+    """A connected component that has homology generators."""
+
+    component: int
+    n_vertices: int
+    area: float
+    generators: list[int] = Field(description="Indices of its generators among the mesh's.")
+    skipped: str | None = Field(
+        None, description="Why its cycles were not computed (too many generators), or null."
+    )
+
+
 class NodalOut(_Model):
-    """Characteristic cycles: one per homology generator, shortest first."""
+    """Characteristic cycles: one per homology generator, computed on each connected component
+    that has generators (largest first), shortest first within a component."""
 
     n_generators: int
+    n_components: int | None = None
+    components: list[NodalComponentOut] = Field(default_factory=list)
     cycles: list[CycleOut]
 
 

@@ -51,6 +51,20 @@ def solid_sweep(mesh: TetMesh, config: DescriptorConfig, steps: int, k: int) -> 
     }
 
 
+def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> int:
+    """Vanishing eigenvalues of the solid's Neumann bundle Laplacian at ``phases``: one per
+    component on which no cocycle with a non-trivial phase is supported."""
+    if not mesh.b1:
+        return int(mesh.n_components)
+    edge_component = np.asarray(mesh.vertex_component)[mesh.edges[:, 0]]
+    twisted = np.abs(np.angle(np.exp(1j * np.asarray(phases, dtype=np.float64)))) > (
+        fields.TRIVIAL_PHASE
+    )
+    support = np.asarray(mesh.cocycles)[twisted] != 0
+    touched = np.unique(edge_component[support.any(axis=0)])
+    return int(mesh.n_components - touched.size)
+
+
 def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes:
     """The answer to a :class:`service.render.tasks.RenderRequest` for a solid."""
     surface = mesh.boundary_surface
@@ -86,6 +100,8 @@ def render_solid(mesh: TetMesh, config: DescriptorConfig, request: Any) -> bytes
     field = fields.vertex_field(
         request.index, b, float(s.eigenvalues[request.index]), x, zeros=fields.no_zeros(), cuts=[]
     )
+    field["n_components"] = int(mesh.n_components)
+    field["zero_modes"] = solid_zero_modes(mesh, b) if config.boundary == "neumann" else 0
     if what == "eigenfunction":
         return _json(field)
     phase_text = ", ".join(f"{v:.2f}" for v in b) or "none"

@@ -234,6 +234,11 @@ def project(
     return np.column_stack([p @ right, p @ up]), p @ eye
 
 
+#: Below this fraction of its largest modulus a function counts as zero (no phase, drawn grey),
+#: as on the web page's 3D view.
+OFF_MODULUS = 1e-6
+
+
 def eigenfunction_figure(
     vertices: Any,
     faces: Any,
@@ -267,8 +272,9 @@ def eigenfunction_figure(
     Returns
     -------
     Figure
-        Faces are coloured by the phase of the mean of ``f`` over their corners (``twilight``,
-        cyclic over [-pi, pi]) and shaded by their inclination to the viewer.
+        Faces are coloured by the phase of the mean of ``f`` over their corners (the cyclic
+        map of :mod:`service.render.colours`, ``twilight_shifted`` over [-pi, pi], which the
+        web page's 3D view shares) and shaded by their inclination to the viewer.
     """
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] not in (2, 3):
@@ -294,14 +300,20 @@ def eigenfunction_figure(
     facing = np.abs(normal @ eye_depth) / np.where(norm > 0, norm, 1.0)
     shade = 0.55 + 0.45 * facing
 
-    cmap = matplotlib.colormaps["twilight"]
+    from service.render.colours import phase_colormap
+
+    cmap = cast(Any, phase_colormap())  # the page's 3D view uses the same table
     phase_norm = Normalize(-np.pi, np.pi)
     face_phase = np.angle(z[f].mean(axis=1))
     rgba = cmap(phase_norm(face_phase))
+    # where f vanishes to rounding (other components of the mesh) it has no phase: grey, and
+    # the iso-lines span the range where it lives
+    modulus = np.abs(z)
+    on = modulus > OFF_MODULUS * float(modulus.max())
+    rgba[~on[f].any(axis=1), :3] = 0.82
     rgba[:, :3] *= shade[:, None]
 
-    modulus = np.abs(z)
-    lo, hi = float(modulus.min()), float(modulus.max())
+    lo, hi = float(modulus[on].min()) if on.any() else 0.0, float(modulus.max())
     levels = np.linspace(lo, hi, n_levels + 2)[1:-1] if hi > lo and n_levels > 0 else np.zeros(0)
     segs, seg_face, _ = iso_segments(v, f, modulus, levels)
     seg_xy = project(segs.reshape(-1, 3), view)[0].reshape(-1, 2, 2)

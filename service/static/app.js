@@ -39,6 +39,26 @@ const getJSON = async (path) => (await api(path)).json();
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 const errorText = (err) => (err instanceof Problem ? err.text : String(err));
 
+// the service's descriptor config, read once: its kinds, the default kind first
+let configPromise = null;
+function serviceConfig() {
+  if (!configPromise) {
+    configPromise = getJSON("/v1/config").then((config) => ({
+      ...config,
+      kinds: [config.default_kind, ...config.kinds.filter((k) => k !== config.default_kind)],
+    }));
+    configPromise.catch(() => { configPromise = null; });
+  }
+  return configPromise;
+}
+
+function fillKindMenu(select, config) {
+  const chosen = select.value;
+  select.replaceChildren(...config.kinds.map((k) => el("option", { value: k },
+    k === config.default_kind ? `${k} (default)` : k)));
+  select.value = chosen && config.kinds.includes(chosen) ? chosen : config.default_kind;
+}
+
 function el(tag, attrs = {}, ...children) {
   const node = document.createElement(tag);
   for (const [k, v] of Object.entries(attrs)) {
@@ -58,12 +78,36 @@ function topologyText(t) {
   return parts.join(", ");
 }
 
+// A thumbnail with a note while the server draws it (a busy server can take a while), and
+// a few retries when it answered with an error.
+function thumbnail(mesh) {
+  const note = el("span", { class: "thumb-note" }, "drawing…");
+  const box = el("div", { class: "thumb", dataset: { state: "loading" } }, note);
+  const src = `/v1/meshes/${mesh.id}/thumbnail.png?size=160`;
+  const img = el("img", { src, alt: mesh.name, loading: "lazy" });
+  let tries = 0;
+  img.addEventListener("load", () => { box.dataset.state = "ready"; });
+  img.addEventListener("error", () => {
+    if (++tries <= 3) {
+      note.textContent = "drawing… (the server is busy)";
+      setTimeout(() => { img.src = `${src}&try=${tries}`; }, 2000 * tries);
+    } else {
+      box.dataset.state = "error";
+      note.textContent = "no picture";
+    }
+  });
+  box.prepend(img);
+  return box;
+}
+
 function meshCard(mesh, extra) {
   const card = el("a", { class: "mesh-card", href: `#/mesh/${mesh.id}`,
-                         dataset: { meshId: mesh.id } },
-    el("img", { src: `/v1/meshes/${mesh.id}/thumbnail.png?size=160`, alt: mesh.name,
-                loading: "lazy" }),
+                         dataset: { meshId: mesh.id, collection: mesh.collection || "" } },
+    thumbnail(mesh),
     el("div", { class: "name", title: mesh.name }, mesh.name));
+  if (mesh.collection) {
+    card.append(el("div", { class: "meta collection" }, `collection: ${mesh.collection}`));
+  }
   if (mesh.label) card.append(el("div", { class: "meta" }, `label: ${mesh.label}`));
   if (mesh.topology) card.append(el("div", { class: "meta" }, topologyText(mesh.topology)));
   if (mesh.status) {
@@ -102,18 +146,20 @@ async function uploadOne(file) {
     const response = await api("/v1/meshes", { method: "POST", body: form });
     const body = await response.json();
     item.dataset.meshId = body.mesh.id;
-    const link = () => el("a", { href: `#/mesh/${body.mesh.id}` }, " open");
+    const link = () => [" · ", el("a", { href: `#/mesh/${body.mesh.id}` }, "open")];
     if (!body.created) {
-      show(body.mesh.status, `already stored (${body.mesh.status})`, "ok");
-      item.append(link());
+      show(body.mesh.status, `already stored in ${body.mesh.collection} (${body.mesh.status})`,
+           "ok");
+      item.append(...link());
       return;
     }
+    refreshCollections();
     refreshGrid();
     const job = await waitForJob(body.job_id, (j) =>
       show(j.status, `${j.status}${j.attempts ? ` (attempt ${j.attempts})` : ""}…`));
     if (job.status === "done") {
       show("done", `done — ${topologyText(body.mesh.topology)}`, "ok");
-      item.append(link());
+      item.append(...link());
     } else {
       show("failed", `failed: ${job.error_message} (${job.error_code})`, "error");
     }
@@ -139,15 +185,41 @@ function setUpUpload() {
 // ------------------------------------------------------------------------- collection
 let pageOffset = 0;
 
+// The collection menu (and the upload field's suggestions) from /v1/collections; the chosen
+// collection stays chosen while it exists.
+async function refreshCollections() {
+  const select = $("filter-collection");
+  try {
+    const found = await getJSON("/v1/collections");
+    const chosen = select.value;
+    select.replaceChildren(
+      el("option", { value: "" }, `all collections (${found.total})`),
+      ...found.collections.map((c) => el("option", { value: c.name },
+        `${c.name} (${c.n_meshes})`)));
+    select.value = found.collections.some((c) => c.name === chosen) ? chosen : "";
+    $("collection-names").replaceChildren(
+      ...found.collections.map((c) => el("option", { value: c.name })));
+    select.dataset.loaded = String(found.collections.length);
+  } catch (err) {
+    select.title = errorText(err);
+  }
+}
+
 async function refreshGrid() {
   const params = new URLSearchParams({ offset: pageOffset, limit: PAGE_SIZE });
   const label = $("filter-label").value.trim();
   if (label) params.set("label", label);
+  const collection = $("filter-collection").value;
+  if (collection) params.set("collection", collection);
   const grid = $("mesh-grid");
   try {
     const page = await getJSON(`/v1/meshes?${params}`);
     grid.replaceChildren(...page.items.map((m) => meshCard(m)));
-    if (!page.items.length) grid.append(el("p", { class: "legend" }, "no meshes yet"));
+    if (!page.items.length) {
+      grid.append(el("p", { class: "legend" }, label || collection
+        ? "no meshes match" : "no meshes yet: drop some above"));
+    }
+    grid.dataset.collection = collection;
     const last = Math.min(page.offset + page.items.length, page.total);
     $("page-info").textContent = page.total
       ? `${page.offset + 1}–${last} of ${page.total}` : "0 meshes";
@@ -164,7 +236,8 @@ function setUpGrid() {
     clearTimeout(timer);
     timer = setTimeout(() => { pageOffset = 0; refreshGrid(); }, 250);
   });
-  $("refresh").addEventListener("click", refreshGrid);
+  $("filter-collection").addEventListener("change", () => { pageOffset = 0; refreshGrid(); });
+  $("refresh").addEventListener("click", () => { refreshCollections(); refreshGrid(); });
   $("prev-page").addEventListener("click", () => {
     pageOffset = Math.max(0, pageOffset - PAGE_SIZE); refreshGrid();
   });
@@ -172,6 +245,9 @@ function setUpGrid() {
 }
 
 // ---------------------------------------------------------------------------- 3D view
+// below this fraction of its largest modulus a function counts as zero (it has no phase):
+// the pictures' rule too (service/retrieval/plots.py)
+const OFF_MODULUS = 1e-6;
 const VERTEX_SHADER = `
 attribute vec2 phaseVec;
 attribute float modulus;
@@ -184,15 +260,19 @@ void main() {
   vNormal = normalize(normalMatrix * normal);
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
 }`;
+// the phase colour is looked up in the server's one cyclic table (/static/phase-colours.json,
+// the PNG pictures' map too): entry i is the colour of the phase -pi + 2 pi i / N
 const FRAGMENT_SHADER = `
 uniform float levels;
 uniform float contours;
+uniform sampler2D phaseColours;
 varying vec2 vPhase;
 varying float vModulus;
 varying vec3 vNormal;
 void main() {
-  float t = atan(vPhase.y, vPhase.x) / 6.28318530718;
-  vec3 colour = 0.5 + 0.45 * cos(6.28318530718 * (t + vec3(0.0, 0.333, 0.667)));
+  float t = atan(vPhase.y, vPhase.x) / 6.28318530718 + 0.5;
+  vec3 colour = texture2D(phaseColours, vec2(fract(t), 0.5)).rgb;
+  colour = mix(vec3(0.82), colour, step(0.5, length(vPhase)));  // grey where f vanishes
   float f = vModulus * (levels + 1.0);
   float d = abs(fract(f - 0.5) - 0.5) / max(fwidth(f), 1e-6);
   float inside = step(0.5, f) * step(f, levels + 0.5);
@@ -201,8 +281,26 @@ void main() {
   gl_FragColor = vec4(colour * light * (1.0 - 0.75 * line), 1.0);
 }`;
 
+let phaseTexture = null;
+async function phaseColourTexture() {
+  if (!phaseTexture) {
+    const table = await getJSON("/static/phase-colours.json");
+    const n = table.rgb.length;
+    const data = new Uint8Array(4 * n);
+    table.rgb.forEach((c, i) => data.set([c[0], c[1], c[2], 255], 4 * i));
+    const texture = new THREE.DataTexture(data, n, 1, THREE.RGBAFormat);
+    texture.wrapS = THREE.RepeatWrapping;
+    texture.magFilter = texture.minFilter = THREE.NearestFilter;
+    texture.colorSpace = THREE.NoColorSpace;
+    texture.needsUpdate = true;
+    phaseTexture = texture;
+  }
+  return phaseTexture;
+}
+
 class Viewer {
-  constructor(container) {
+  constructor(container, colours) {
+    this.colours = colours;
     this.container = container;
     this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
     this.renderer.setPixelRatio(window.devicePixelRatio || 1);
@@ -240,7 +338,9 @@ class Viewer {
     this.positions = positions;
     this.material = new THREE.ShaderMaterial({
       vertexShader: VERTEX_SHADER, fragmentShader: FRAGMENT_SHADER,
-      uniforms: { levels: { value: 8.0 }, contours: { value: 1.0 } }, side: THREE.DoubleSide,
+      uniforms: { levels: { value: 8.0 }, contours: { value: 1.0 },
+                  phaseColours: { value: this.colours } },
+      side: THREE.DoubleSide,
       polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
     });
     this.scene.add(new THREE.Mesh(g, this.material));
@@ -261,13 +361,20 @@ class Viewer {
   setField(field) {
     const phaseVec = this.geometry.getAttribute("phaseVec");
     const modulus = this.geometry.getAttribute("modulus");
-    let lo = Infinity, hi = -Infinity;
-    for (const m of field.modulus) { lo = Math.min(lo, m); hi = Math.max(hi, m); }
+    // where the function vanishes to rounding (other components of the mesh) it has no
+    // phase: grey there, and the contours span the range where it lives
+    let hi = 0;
+    for (const m of field.modulus) hi = Math.max(hi, m);
+    const off = OFF_MODULUS * hi;
+    let lo = Infinity;
+    for (const m of field.modulus) if (m > off) lo = Math.min(lo, m);
     const flat = !(hi - lo > 1e-6 * hi);
     this.material.uniforms.contours.value = flat ? 0.0 : 1.0;
     for (let i = 0; i < field.n_vertices; i++) {
-      phaseVec.setXY(i, Math.cos(field.phase[i]), Math.sin(field.phase[i]));
-      modulus.setX(i, flat ? 0.5 : (field.modulus[i] - lo) / (hi - lo));
+      const m = field.modulus[i];
+      if (m > off) phaseVec.setXY(i, Math.cos(field.phase[i]), Math.sin(field.phase[i]));
+      else phaseVec.setXY(i, 0, 0);
+      modulus.setX(i, m <= off ? 0.0 : flat ? 0.5 : (m - lo) / (hi - lo));
     }
     phaseVec.needsUpdate = true;
     modulus.needsUpdate = true;
@@ -305,6 +412,36 @@ class Viewer {
 
 // -------------------------------------------------------------------------- mesh page
 let current = null; // { id, mesh, viewer, phases, seq }
+
+const MAX_INDEX = 31; // the server's largest eigenfunction index
+const MENU_MODES = 12; // modes offered past the zero modes
+
+// How many eigenvalues vanish at `phases`: one per component on which the bundle is trivial
+// (no generator there, or every phase there a multiple of 2 pi); the server says the same in
+// `zero_modes`, this predicts it before the first picture at new phases.
+function predictZeroModes(field, phases) {
+  const twisted = new Set();
+  field.cuts.forEach((c, j) => {
+    const b = phases[j] || 0;
+    if (Math.abs(Math.atan2(Math.sin(b), Math.cos(b))) > 1e-3) twisted.add(c.component);
+  });
+  return (field.n_components || 1) - twisted.size;
+}
+
+// The eigenfunction menu: zero modes marked (their pictures are any mix of constants on the
+// components), then MENU_MODES more.
+function buildModeMenu(zeroModes, selected) {
+  const select = $("eig-index");
+  const n = Math.min(MAX_INDEX + 1, zeroModes + MENU_MODES);
+  select.replaceChildren(...Array.from({ length: n }, (_, i) => {
+    let text = String(i);
+    if (i < zeroModes) text = `${i} · zero mode (λ = 0)`;
+    else if (i === zeroModes) text = zeroModes ? `${i} · first non-zero` : `${i} (lowest)`;
+    return el("option", { value: i, dataset: { zeroMode: i < zeroModes ? "1" : "0" } }, text);
+  }));
+  select.value = String(Math.min(selected, n - 1));
+  select.dataset.zeroModes = String(zeroModes);
+}
 
 function formatPhase(b) {
   return `${(b / Math.PI).toFixed(2)}π`;
@@ -360,22 +497,35 @@ async function loadEigenfunction() {
     if (!state.slidersBuilt) {
       state.phases = field.phases.slice();
       state.slidersBuilt = true;
-      if (state.phases.length) {
-        // open on a complex eigenfunction: a quarter turn across the shortest generator
-        state.phases[0] = Math.PI / 2;
-        buildSliders(state.phases.length);
+      // open on a complex eigenfunction (a quarter turn across the shortest generator), at
+      // the first mode that is not a zero mode
+      if (state.phases.length) state.phases[0] = Math.PI / 2;
+      buildSliders(state.phases.length);
+      const zeroModes = field.zero_modes === undefined ? 0
+        : state.phases.length ? predictZeroModes(field, state.phases) : field.zero_modes;
+      buildModeMenu(zeroModes, zeroModes);
+      if (state.phases.length || zeroModes !== index) {
         loadEigenfunction();
         return;
       }
-      buildSliders(0);
+    }
+    const zeroModes = field.zero_modes ?? 0;
+    if (String(zeroModes) !== $("eig-index").dataset.zeroModes) {
+      buildModeMenu(zeroModes, index);
     }
     if (state.viewer) state.viewer.setField(field);
+    const isZero = index < zeroModes;
     info.dataset.state = "ready";
+    info.dataset.index = String(index);
     info.dataset.phases = field.phases.map((b) => b.toFixed(4)).join(",");
     info.dataset.eigenvalue = String(field.eigenvalue);
     info.dataset.zeros = String(field.zeros.n_zeros);
+    info.dataset.zeroModes = String(zeroModes);
+    info.dataset.zeroMode = isZero ? "1" : "0";
     info.textContent = `λ = ${field.eigenvalue.toPrecision(5)} · ${field.zeros.n_zeros} zeros, `
-      + `index sum ${field.zeros.index_sum}`;
+      + `index sum ${field.zeros.index_sum}`
+      + (isZero ? ` · a zero mode: constant on its component${zeroModes > 1
+        ? `, any mix of the ${zeroModes} zero modes is one` : ""}` : "");
   } catch (err) {
     if (state !== current || seq !== state.seq) return;
     info.dataset.state = "error";
@@ -398,12 +548,20 @@ async function loadImage(img, path, message) {
 
 async function loadNeighbors(state) {
   const box = $("neighbors");
-  box.replaceChildren(el("p", { class: "legend" }, "loading…"));
-  const config = await getJSON("/v1/config");
+  box.replaceChildren(el("p", { class: "legend" }, "loading the neighbours…"));
+  let config;
+  try {
+    config = await serviceConfig();
+  } catch (err) {
+    box.replaceChildren(el("p", { class: "error" }, errorText(err)));
+    return;
+  }
   const blocks = [];
   for (const kind of config.kinds) {
     const list = el("div", { class: "neighbor-list" });
-    const block = el("div", { class: "kind-block", dataset: { kind } }, el("h4", {}, kind), list);
+    const title = kind === config.default_kind ? `${kind} (the default kind)` : kind;
+    const block = el("div", { class: "kind-block", dataset: { kind } }, el("h4", {}, title),
+                     list);
     blocks.push(block);
     try {
       const found = await getJSON(`/v1/meshes/${state.id}/neighbors?k=6&kind=${kind}`);
@@ -417,8 +575,6 @@ async function loadNeighbors(state) {
     }
   }
   if (state === current) box.replaceChildren(...blocks);
-  const select = $("query-kind");
-  select.replaceChildren(...config.kinds.map((k) => el("option", { value: k }, k)));
 }
 
 async function loadNodal() {
@@ -428,12 +584,32 @@ async function loadNodal() {
   try {
     const nodal = await getJSON(`/v1/meshes/${state.id}/nodal`);
     if (state !== current) return;
-    if (!nodal.cycles.length) list.replaceChildren(el("li", {}, "no generators"));
-    else {
-      list.replaceChildren(...nodal.cycles.map((c) => el("li", {},
-        `class [${c.homology_class.join(" ")}], length ${c.length.toPrecision(4)}, `
-        + `${c.curves.length} curve(s), λ = ${c.eigenvalue.toPrecision(4)}`)));
+    const parts = nodal.components || [];
+    const several = (nodal.n_components || 1) > 1;
+    const items = [];
+    if (several) {
+      const none = nodal.n_components - parts.length;
+      items.push(el("li", { class: "legend", dataset: { note: "components" } },
+        `${nodal.n_components} components: cycles of ${parts.length === 1
+          ? "the one" : `each of the ${parts.length}`} with homology generators`
+        + (parts.length ? ` (${parts.map((p) => `component ${p.component}, `
+          + `${p.n_vertices} vertices`).join("; ")})` : "")
+        + (none ? `; ${none === 1 ? "one has" : `${none} have`} none` : "")));
     }
+    for (const p of parts) {
+      if (p.skipped) {
+        items.push(el("li", { class: "legend" }, `component ${p.component}: ${p.skipped}`));
+      }
+    }
+    for (const c of nodal.cycles) {
+      items.push(el("li", { class: "cycle", dataset: { component: c.component ?? 0 } },
+        (several ? `component ${c.component}: ` : "")
+        + `class [${c.homology_class.join(" ")}], length ${c.length.toPrecision(4)}, `
+        + `${c.curves.length} curve(s), λ = ${c.eigenvalue.toPrecision(4)}`));
+    }
+    if (!nodal.cycles.length && !items.length) items.push(el("li", {}, "no generators"));
+    list.replaceChildren(...items);
+    list.dataset.cycles = String(nodal.cycles.length);
   } catch (err) {
     list.replaceChildren(el("li", { class: "error" }, errorText(err)));
   }
@@ -442,6 +618,10 @@ async function loadNodal() {
 async function search() {
   const file = $("query-file").files[0];
   const message = $("query-message");
+  const results = $("query-results");
+  results.replaceChildren(); // a new search: the previous results go
+  delete results.dataset.state;
+  message.className = "";
   if (!file) { message.textContent = "choose a query mesh first"; return; }
   const form = new FormData();
   form.append("file", file, file.name);
@@ -454,11 +634,13 @@ async function search() {
     const found = await (await api("/v1/search", { method: "POST", body: form })).json();
     message.textContent = `${found.neighbors.length} nearest (${found.kind}), query `
       + topologyText(found.topology);
-    $("query-results").replaceChildren(...found.neighbors.map((n) => meshCard(n,
+    results.replaceChildren(...found.neighbors.map((n) => meshCard(n,
       el("div", { class: "meta distance" }, `distance ${n.distance.toPrecision(4)}`))));
+    results.dataset.state = "done";
   } catch (err) {
     message.textContent = errorText(err);
     message.className = "error";
+    results.dataset.state = "error";
   }
 }
 
@@ -471,8 +653,12 @@ async function showMesh(id) {
   $("neighbors").replaceChildren();
   $("nodal-list").replaceChildren();
   $("query-results").replaceChildren();
+  $("query-message").textContent = "";
   $("eig-info").textContent = "";
   $("eig-info").dataset.state = "idle";
+  $("viewer").replaceChildren(el("p", { class: "placeholder" }, "loading the mesh…"));
+  $("viewer").dataset.state = "loading";
+  serviceConfig().then((config) => fillKindMenu($("query-kind"), config)).catch(() => {});
   let mesh;
   try {
     mesh = await getJSON(`/v1/meshes/${id}`);
@@ -489,15 +675,21 @@ async function showMesh(id) {
     ["Euler characteristic", t.euler_characteristic], ["area", t.area.toPrecision(5)],
     ["format", mesh.format], ["collection", mesh.collection],
   ].map(([k, v]) => el("tr", {}, el("td", {}, k), el("td", {}, String(v)))));
-  const select = $("eig-index");
-  select.replaceChildren(...Array.from({ length: 12 }, (_, i) =>
-    el("option", { value: i }, i === 0 ? "0 (lowest)" : String(i))));
-  select.value = "2";
+  buildModeMenu(0, 0);
+  delete $("eig-index").dataset.zeroModes; // not known until the first eigenfunction
+  $("viewer").replaceChildren(el("p", { class: "placeholder" },
+    `loading the 3D view (${t.n_vertices} vertices)…`));
   try {
-    state.viewer = new Viewer($("viewer"));
-    state.viewer.setGeometry(await getJSON(`/v1/meshes/${id}/geometry`));
+    const [geometry, colours] = await Promise.all([
+      getJSON(`/v1/meshes/${id}/geometry`), phaseColourTexture()]);
+    if (state !== current) return;
+    state.viewer = new Viewer($("viewer"), colours);
+    state.viewer.setGeometry(geometry);
+    $("viewer").dataset.state = "ready";
   } catch (err) {
+    if (state !== current) return;
     state.viewer = null;
+    $("viewer").dataset.state = "error";
     $("viewer").replaceChildren(el("p", { class: "error" },
       `3D view unavailable: ${errorText(err)}`));
   }
@@ -528,6 +720,7 @@ function route() {
   current = null;
   $("mesh-view").hidden = true;
   $("home").hidden = false;
+  refreshCollections();
   refreshGrid();
 }
 

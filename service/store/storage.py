@@ -55,6 +55,7 @@ from service.store.models import (
     QUEUED,
     RUNNING,
     Blob,
+    CollectionState,
     DescriptorRow,
     Job,
     Mesh,
@@ -446,6 +447,16 @@ class Storage:
             )
             latest = _latest_job_ids(s, [m.id for m in page])
         return [_mesh_record(m, latest.get(m.id)) for m in page], total
+
+    def collections(self) -> list[tuple[str, int]]:
+        """Every collection that holds meshes, with its number of meshes, by name."""
+        with read_session(self.engine) as s:
+            rows = s.execute(
+                select(CollectionState.collection, CollectionState.n_meshes)
+                .where(CollectionState.n_meshes > 0)
+                .order_by(CollectionState.collection)
+            ).all()
+        return [(str(name), int(n)) for name, n in rows]
 
     def delete_mesh(self, mesh_id: str) -> bool:
         """Delete a mesh with its descriptors, spectra and jobs, and its bytes when no other

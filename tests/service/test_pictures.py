@@ -109,7 +109,7 @@ def test_nodal_gives_one_characteristic_cycle_per_generator(client):
     for cycle in body["cycles"]:
         assert cycle["curves"] and all(len(cv["points"]) >= 3 for cv in cycle["curves"])
     sphere = client.get(f"/v1/meshes/{client.ids['sphere']}/nodal").json()
-    assert sphere == {"n_generators": 0, "cycles": []}
+    assert sphere == {"n_generators": 0, "n_components": 1, "components": [], "cycles": []}
 
 
 def test_geometry_and_thumbnail(client):
