@@ -46,13 +46,14 @@ def build_parser(modules: Sequence[str] = SUBCOMMANDS) -> argparse.ArgumentParse
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0 success, 1 failure, 2 usage)."""
+    """Run the command line; returns the exit status (0 success, 1 failure, 2 usage, 3 a
+    query that found nothing)."""
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)
     try:
         return int(args.run(args) or 0)
     except CliError as exc:
-        print(f"phasedna {args.command}: error: {exc}", file=sys.stderr)
+        print(f"phasedna {args.command}: {exc.what}: {exc}", file=sys.stderr)
         return exc.status
 
 

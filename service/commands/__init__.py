@@ -12,23 +12,42 @@ from typing import Any
 
 
 class CliError(Exception):
-    """A failure reported as ``phasedna COMMAND: error: <message>`` with exit ``status``."""
+    """A failure reported as ``phasedna COMMAND: <what>: <message>`` with exit ``status``
+    (``what`` is ``error`` unless a subclass says otherwise)."""
+
+    what = "error"
 
     def __init__(self, message: str, status: int = 1) -> None:
         super().__init__(message)
         self.status = status
 
 
+def accepted_formats() -> str:
+    """The mesh formats every command reads, for help texts: the surface formats of
+    :data:`service.ingest.sniff.FORMATS` and the solid formats of
+    :data:`service.ingest.solid.SOLID_FORMATS` (the format is sniffed from the content)."""
+    from service.ingest.sniff import FORMATS
+
+    surfaces = [f.upper() for f in FORMATS]
+    return (
+        f"{', '.join(surfaces[:-1])} or {surfaces[-1]} surfaces, or Medit .mesh, Gmsh .msh "
+        "or legacy VTK .vtk tetrahedral solids"
+    )
+
+
 def load_mesh_file(
     path: str, *, max_vertices: int | None = None, max_faces: int | None = None
 ) -> Any:
-    """Read and parse a local mesh file; :class:`CliError` with the loader's code on failure.
+    """Read and parse a local mesh file (a surface or a tetrahedral solid, sniffed from the
+    content); :class:`CliError` with the loader's code on failure.
 
     Returns
     -------
-    service.ingest.loader.LoadedMesh
+    service.ingest.Loaded
+        ``kind`` ``"surface"`` or ``"solid"``, the parsed ``mesh`` and its ``format``.
     """
-    from service.ingest.loader import MeshLoadError, parse_mesh
+    from service.ingest import parse_upload
+    from service.ingest.loader import MeshLoadError
 
     file = Path(path)
     try:
@@ -36,7 +55,7 @@ def load_mesh_file(
     except OSError as exc:
         raise CliError(f"cannot read {path}: {exc.strerror or exc}") from exc
     try:
-        return parse_mesh(data, file.name, max_vertices=max_vertices, max_faces=max_faces)
+        return parse_upload(data, file.name, max_vertices=max_vertices, max_faces=max_faces)
     except MeshLoadError as exc:
         raise CliError(f"{path}: {exc.code}: {exc.message}") from exc
 

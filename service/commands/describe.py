@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from service.commands import CliError, load_mesh_file, topology_line
+from service.commands import CliError, accepted_formats, load_mesh_file, topology_line
 
 _PREVIEW = 6
 
@@ -19,7 +19,7 @@ def register(subparsers: Any) -> None:
         description="Parse a mesh file, print its topology and compute its descriptors with the "
         "configured DescriptorConfig (PHASEDNA_DESCRIPTOR_CONFIG or the default).",
     )
-    parser.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, STL or OFF)")
+    parser.add_argument("mesh", metavar="MESH", help=f"mesh file: {accepted_formats()}")
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object with the full descriptor vectors"
     )
@@ -28,7 +28,7 @@ def register(subparsers: Any) -> None:
 
 def describe_file(path: str) -> dict[str, Any]:
     """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
-    from service.api.deps import topology_dict
+    from service.ingest import upload_topology
     from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
 
@@ -42,7 +42,8 @@ def describe_file(path: str) -> dict[str, Any]:
     return {
         "file": path,
         "format": loaded.format,
-        "topology": topology_dict(loaded.mesh),
+        "kind": loaded.kind,
+        "topology": upload_topology(loaded),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
@@ -56,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
-    print(f"{result['file']}: {result['format']}, {topology_line(result['topology'])}")
+    solid = " solid" if result["kind"] == "solid" else ""
+    print(f"{result['file']}: {result['format']}{solid}, {topology_line(result['topology'])}")
     cfg = result["config"]
     print(f"descriptor config {cfg['config_hash'][:12]} (version {cfg['version']})")
     for kind, values in result["descriptors"].items():

@@ -13,7 +13,8 @@ import sys
 from types import FrameType
 from typing import Any
 
-from service.commands import CliError
+from service.batch.discover import MESH_SUFFIXES
+from service.commands import CliError, accepted_formats
 
 EXIT_FAILED = 1
 EXIT_SIGINT = 130
@@ -28,9 +29,9 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "index",
         help="index a folder or CSV manifest of meshes into a database",
-        description="Compute the descriptors of every mesh file under PATH (recursively: .obj, "
-        ".ply, .stl, .off) or listed in a CSV manifest (path,label[,name]) and store "
-        "them in the database. Resumable: meshes already indexed with the current "
+        description="Compute the descriptors of every mesh file under PATH (recursively: "
+        f"{', '.join(MESH_SUFFIXES)}; {accepted_formats()}) or listed in a CSV manifest "
+        "(path,label[,name]) and store them in the database. Resumable: meshes already indexed with the current "
         "descriptor configuration (PHASEDNA_DESCRIPTOR_CONFIG or the default) are "
         "skipped by content hash. Failing files are reported and the batch goes on.",
     )

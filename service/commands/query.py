@@ -1,9 +1,14 @@
-"""``phasedna query MESH --db URL [-k N] [--kind KIND]``: nearest neighbours straight from a
-database (no server).
+"""``phasedna query MESH --db URL [-k N] [--kind KIND] [--collection NAME]``: nearest
+neighbours straight from a database (no server).
 
 The database is opened read-only (SQLite ``mode=ro``, a PostgreSQL ``READ ONLY`` transaction)
 and never migrated: a read-only file or folder is fine, and a database behind the code's schema
-is refused with a message naming ``phasedna migrate``.
+is refused with a message naming ``phasedna migrate``. The collection is checked before the
+query mesh is computed: one without meshes of the kind asked for is "nothing found" at once.
+
+Exit status: 0 when neighbours were found, 3 (:data:`EXIT_NOTHING_FOUND`) when the collection
+has no mesh with a descriptor of that kind (the message lists the collections that exist, with
+their counts), 1 on a failure (unreadable file, bad mesh, database), 2 on a usage error.
 """
 
 from __future__ import annotations
@@ -15,7 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from service.api.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
-from service.commands import CliError, load_mesh_file
+from service.commands import CliError, accepted_formats, load_mesh_file
+
+#: Exit status of a query that found nothing: no mesh of the collection has the kind asked for.
+EXIT_NOTHING_FOUND = 3
 
 
 def register(subparsers: Any) -> None:
@@ -23,9 +31,11 @@ def register(subparsers: Any) -> None:
         "query",
         help="nearest stored meshes of a mesh file, read from a database",
         description="Compute the descriptor of MESH and rank the meshes of a collection in the "
-        "database by descriptor distance.",
+        "database by descriptor distance. Exit status 0: neighbours found; 3: nothing found "
+        "(the collection has no mesh of that kind; the collections that exist are listed); "
+        "1: failure; 2: usage error.",
     )
-    parser.add_argument("mesh", metavar="MESH", help="query mesh file (OBJ, PLY, STL or OFF)")
+    parser.add_argument("mesh", metavar="MESH", help=f"query mesh file: {accepted_formats()}")
     parser.add_argument(
         "--db",
         required=True,
@@ -42,6 +52,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--collection",
         default=DEFAULT_COLLECTION,
+        metavar="NAME",
         help=f"collection searched (default {DEFAULT_COLLECTION!r})",
     )
     parser.add_argument("--json", action="store_true", help="print the neighbours as JSON")
@@ -85,8 +96,41 @@ def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
     return result
 
 
+def nothing_found(storage: Any, collection: str, kind: str) -> str:
+    """Why a search of ``collection`` finds nothing, and where to look instead: the
+    collections of the database with their mesh counts."""
+    found = storage.collections()
+    sizes = dict(found)
+    if not found:
+        return (
+            "the database holds no meshes yet; index some first "
+            "(phasedna index FOLDER --db URL --collection NAME)"
+        )
+    listing = ", ".join(f"{name} ({n} mesh{'es' if n != 1 else ''})" for name, n in found)
+    if collection not in sizes:
+        head = f"no collection {collection!r} in the database"
+    else:
+        n = sizes[collection]
+        head = (
+            f"collection {collection!r} has {n} mesh{'es' if n != 1 else ''} but none with a "
+            f"{kind} descriptor yet (their computation is queued, running or failed)"
+        )
+    return f"{head}; collections: {listing}; choose one with --collection NAME"
+
+
+class NothingFound(CliError):
+    """A query that found nothing (exit :data:`EXIT_NOTHING_FOUND`)."""
+
+    what = "nothing found"
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, status=EXIT_NOTHING_FOUND)
+
+
 def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[dict[str, Any]]:
-    """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``."""
+    """Nearest meshes of the file at ``path`` in ``collection`` of the database ``db``;
+    :class:`NothingFound` when the collection has no mesh with a ``kind`` descriptor (checked
+    before the query mesh is computed)."""
     from service.api.deps import config_kinds
     from service.commands.migrate import open_storage
     from service.jobs.compute import load_config
@@ -115,8 +159,12 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
     storage = open_storage(settings, read_only=True)  # before computing: a stale schema fails fast
     try:
+        if storage.count_descriptors(collection, kind) == 0:
+            raise NothingFound(nothing_found(storage, collection, kind))
         vector = describe_in_child(path, loaded.mesh, config, settings).vectors[kind]
         found = storage.search(vector, k, kind, collection)
+        if not found:  # the last ones were deleted while the query was computed
+            raise NothingFound(nothing_found(storage, collection, kind))
     except StorageError as exc:
         raise CliError(f"{exc.code}: {exc.message}") from exc
     finally:
@@ -132,9 +180,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
         sys.stdout.write("\n")
-        return 0
-    if not rows:
-        print(f"no meshes with a {args.kind} descriptor in collection {args.collection!r}")
         return 0
     print(f"{'rank':>4}  {'distance':>12}  {'id':<32}  name  [label]")
     for row in rows:

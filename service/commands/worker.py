@@ -21,7 +21,7 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "worker",
         help="run descriptor workers on the job queue (no HTTP server)",
-        description="Compute the descriptors of queued uploads with N worker processes until "
+        description="Compute the descriptors of queued meshes with N worker processes until "
         "stopped (SIGINT / SIGTERM), or drain the queue once with --once. Options "
         "override the PHASEDNA_* environment.",
     )

@@ -51,11 +51,11 @@ def check_caps(
         raise MeshLoadError(
             "too_large",
             f"{what} has {n_vertices} vertices, more than the limit of {max_vertices}; "
-            "simplify the mesh before uploading",
+            "simplify the mesh first",
         )
     if max_faces is not None and n_faces > max_faces:
         raise MeshLoadError(
             "too_large",
             f"{what} has {n_faces} faces, more than the limit of {max_faces}; "
-            "simplify the mesh before uploading",
+            "simplify the mesh first",
         )

@@ -64,7 +64,7 @@ def check_describable(mesh: Any, config: Any) -> None:
         raise MeshLoadError(
             "too_few_nodes",
             "the mesh is closed, but this server's descriptor config uses Dirichlet boundary "
-            "conditions, which need a boundary; upload a surface with a boundary",
+            "conditions, which need a boundary; use a surface with a boundary",
         )
     n_free = free_nodes(mesh, order, boundary)
     needed = required_eigenpairs(mesh, config)
@@ -75,5 +75,5 @@ def check_describable(mesh: Any, config: Any) -> None:
             "too_few_nodes",
             f"the mesh has {n_free} free nodes ({elements}{fixed}), but this server's descriptor "
             f"config needs more than {needed} (k={config.k} eigenpairs plus one per each of "
-            f"{mesh.n_components} components); upload a finer mesh with at least {needed + 1}",
+            f"{mesh.n_components} components); use a finer mesh with at least {needed + 1}",
         )

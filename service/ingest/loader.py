@@ -249,8 +249,8 @@ def parse_mesh(
     if not (tol >= 0 and np.isfinite(tol)):
         raise ValueError(f"merge_tol must be a finite number >= 0, got {merge_tol!r}")
     if not data.strip():
-        who = f"'{filename}'" if filename else "the upload"
-        raise MeshLoadError("empty_mesh", f"{who} is empty ({len(data)} bytes); upload a mesh file")
+        who = f"'{filename}'" if filename else "the file"
+        raise MeshLoadError("empty_mesh", f"{who} is empty ({len(data)} bytes); give a mesh file")
     fmt = sniff_format(data)
     if fmt is None:
         damaged = damaged_binary_stl(data)

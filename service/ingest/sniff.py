@@ -140,19 +140,22 @@ def sniff_format(data: bytes) -> str | None:
 
 def unsupported(data: bytes, filename: str | None) -> MeshLoadError:
     """The ``unsupported_format`` error for an upload that is not a mesh this service reads."""
-    who = f"'{filename}'" if filename else "the upload"
-    supported = "a single OBJ, PLY, STL or OFF mesh file"
+    who = f"'{filename}'" if filename else "the file"
+    supported = (
+        "a single OBJ, PLY, STL or OFF surface or Medit .mesh, Gmsh .msh or legacy VTK "
+        "tetrahedral solid file"
+    )
     kind = archive_kind(data)
     if kind is not None:
         return MeshLoadError(
             "unsupported_format",
-            f"{who} is {kind}; archives and compressed files are not accepted: upload {supported} "
+            f"{who} is {kind}; archives and compressed files are not accepted: use {supported} "
             "itself, uncompressed",
         )
     for magic, what in _OTHER_FORMATS:
         if data.startswith(magic):
             return MeshLoadError(
-                "unsupported_format", f"{who} is {what}, not a mesh; upload {supported}"
+                "unsupported_format", f"{who} is {what}, not a mesh; use {supported}"
             )
     token = first_text_token(data)
     if token.upper().endswith(b"OFF") and b"\x00" not in data[:4096]:
@@ -164,7 +167,7 @@ def unsupported(data: bytes, filename: str | None) -> MeshLoadError:
     head = data[:16]
     return MeshLoadError(
         "unsupported_format",
-        f"{who} is not a mesh format this service reads (it starts with {head!r}); upload "
+        f"{who} is not a mesh format this service reads (it starts with {head!r}); use "
         f"{supported} (the format is recognised from the content, not the file name)",
     )
 

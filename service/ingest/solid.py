@@ -62,7 +62,7 @@ def parse_solid(
     """
     from solver.solid import TetMesh
 
-    who = f"'{filename}'" if filename else "the upload"
+    who = f"'{filename}'" if filename else "the file"
     try:
         parsed = _read(data, fmt)
     except MemoryError:
@@ -79,7 +79,7 @@ def parse_solid(
             "invalid_mesh",
             f"{who} has no tetrahedra (found: "
             f"{', '.join(found)}); a solid needs 'tetra' cells, a surface "
-            "can be uploaded as OBJ, PLY, STL or OFF",
+            "can be given as OBJ, PLY, STL or OFF",
         )
     tets = np.concatenate(blocks).astype(np.int64)
     points = np.asarray(parsed.points, dtype=np.float64)

@@ -644,6 +644,23 @@ class Storage:
         except ValueError as exc:
             raise StorageError("dimension_mismatch", str(exc), 422) from exc
 
+    def count_descriptors(self, collection: str, kind: str) -> int:
+        """How many meshes of ``collection`` have a ``kind`` descriptor of the current
+        configuration (what a search there can find)."""
+        check_collection(collection)
+        with read_session(self.engine) as s:
+            return int(
+                s.execute(
+                    select(func.count())
+                    .select_from(DescriptorRow)
+                    .where(
+                        DescriptorRow.collection == collection,
+                        DescriptorRow.kind == kind,
+                        DescriptorRow.config_hash == self.config_hash,
+                    )
+                ).scalar_one()
+            )
+
     # -- batch indexing: results computed outside the queue -----------------------------------
     def indexed_sha256s(self, collection: str) -> set[str]:
         """sha256 of the meshes of ``collection`` whose descriptors of every kind of the current
