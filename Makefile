@@ -7,16 +7,21 @@ DB ?= sqlite:///var/phasedna.db
 
 .PHONY: run test lint bench clean openapi
 
+# pip shows what it collects and installs (the first install takes a few minutes)
+PIP := $(BIN)/python -m pip install --progress-bar on --no-input
+
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(PIP) --quiet --upgrade pip
 
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e .
+	@echo "installing phasedna and its dependencies into $(VENV)"
+	$(PIP) -e .
 	touch $@
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@echo "installing phasedna with the dev extras into $(VENV)"
+	$(PIP) -e '.[dev]'
 	touch $(VENV)/.installed $@
 
 run: $(VENV)/.installed

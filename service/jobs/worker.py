@@ -243,6 +243,7 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
                 _sleep_unless(should_stop, settings.poll_seconds)
                 continue
             log.info("job %s (mesh %s) attempt %d", job.id, job.mesh_id, job.attempts)
+            started = time.monotonic()
             state = {"lost": False, "stopping": False}
             beat = {"last": time.monotonic()}
 
@@ -266,9 +267,11 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
             except RuntimeError as exc:  # the computing process could not be restarted
                 log.error("job %s: %s; giving it back to the queue", job.id, exc)
                 jobs.release_job(engine, job)
+                log_job_end(job, "given back to the queue", time.monotonic() - started, settings)
                 continue
             processed += 1
-            _finish(engine, job, outcome, state, settings)
+            end = _finish(engine, job, outcome, state, settings)
+            log_job_end(job, end, time.monotonic() - started, settings)
     finally:
         executor.close()
         engine.dispose()
@@ -276,38 +279,64 @@ def _run(settings: Settings, should_stop: Callable[[], bool], once: bool) -> int
     return processed
 
 
+def log_job_end(job: Any, outcome: str, seconds: float, settings: Settings) -> None:
+    """The one line that ends every claimed job: mesh name and id, outcome (``done``,
+    ``failed (code: message)``, ``queued again (code: message)`` ...), duration in seconds and
+    attempts; a warning unless the job is done."""
+    level = logging.INFO if outcome == "done" else logging.WARNING
+    log.log(
+        level,
+        "job %s end: mesh %r (%s) %s after %.1f s, attempt %d of %d",
+        job.id,
+        job.name,
+        job.mesh_id,
+        outcome,
+        seconds,
+        job.attempts,
+        settings.max_attempts,
+    )
+
+
 def _finish(
     engine: Any, job: Any, outcome: Outcome, state: dict[str, bool], settings: Settings
-) -> None:
+) -> str:
+    """Record ``outcome`` of ``job``; returns what became of it, for :func:`log_job_end`."""
     from service.jobs import queue as jobs
+
+    def after(status: str | None, code: str, message: str) -> str:
+        if status is None:
+            return f"abandoned: the lease was lost ({code}: {message})"
+        what = "failed" if status == "failed" else "queued again"
+        return f"{what} ({code}: {message})"
 
     if outcome.kind == "ok":
         assert outcome.vectors is not None and outcome.spectrum is not None
         try:
             stored = jobs.complete_job(engine, job, outcome.vectors, outcome.spectrum)
         except ValueError as exc:  # non-finite descriptor values
-            jobs.fail_attempt(engine, job, "compute_failed", str(exc), settings.max_attempts)
-            return
+            status = jobs.fail_attempt(
+                engine, job, "compute_failed", str(exc), settings.max_attempts
+            )
+            return after(status, "compute_failed", str(exc))
         if not stored:
             log.warning("job %s: lease lost before completion; result discarded", job.id)
-    elif outcome.kind == "aborted":
+            return "abandoned: the lease was lost before completion, result discarded"
+        return "done"
+    if outcome.kind == "aborted":
         if state["stopping"]:
             jobs.release_job(engine, job)
-        else:
-            log.warning("job %s: lease lost (job deleted or taken over); abandoned", job.id)
-    elif outcome.kind == "crashed":
+            return "given back to the queue (the worker is stopping)"
+        log.warning("job %s: lease lost (job deleted or taken over); abandoned", job.id)
+        return "abandoned: the lease was lost (the mesh was deleted or the job taken over)"
+    if outcome.kind == "crashed":
         msg = f"{outcome.message} while computing mesh {job.mesh_id} (attempt {job.attempts})"
         log.error("job %s: %s", job.id, msg)
-        jobs.fail_attempt(engine, job, "worker_crashed", msg, settings.max_attempts)
-    else:  # "error" or "timeout"
-        status = jobs.fail_attempt(
-            engine,
-            job,
-            outcome.code or "compute_failed",
-            outcome.message or "",
-            settings.max_attempts,
-        )
-        log.warning("job %s: %s: %s -> %s", job.id, outcome.code, outcome.message, status)
+        status = jobs.fail_attempt(engine, job, "worker_crashed", msg, settings.max_attempts)
+        return after(status, "worker_crashed", str(outcome.message))
+    # "error" or "timeout"
+    code = outcome.code or "compute_failed"
+    status = jobs.fail_attempt(engine, job, code, outcome.message or "", settings.max_attempts)
+    return after(status, code, outcome.message or "")
 
 
 def _sleep_unless(should_stop: Callable[[], bool], seconds: float) -> None:
@@ -342,11 +371,19 @@ def run_worker(settings: Settings, stop_event: StopEvent | None = None, once: bo
     return _run(settings, should_stop, once)
 
 
+def quiet_libraries() -> None:
+    """Keep the libraries' routine INFO lines (alembic's plugin set-up and migration context at
+    every start) out of the log; their warnings and errors still show."""
+    for name in ("alembic",):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
 def _worker_main(settings_dump: dict[str, Any], stop_event: Any, parent_pid: int) -> None:
     """Entry point of a pool worker process."""
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s [%(name)s %(process)d] %(message)s"
     )
+    quiet_libraries()
     terminated = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: terminated.set())
     signal.signal(signal.SIGINT, lambda *_: terminated.set())

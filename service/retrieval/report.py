@@ -286,19 +286,31 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[str]], n_text: int = 1
     return lines
 
 
+def _strict_best(values: Sequence[float | None]) -> int | None:
+    """Index of the one largest value as printed (3 decimals), or None when no value is
+    larger than every other (a tie, a single value or none): only a strict best is bold."""
+    shown = [round(v, 3) if v is not None else None for v in values]
+    known = [v for v in shown if v is not None]
+    if len(known) < 2:
+        return None
+    best = max(known)
+    return shown.index(best) if known.count(best) == 1 else None
+
+
 def _numbers(values: Sequence[float], bold_best: bool) -> list[str]:
-    best = max(values)
+    best = _strict_best(values) if bold_best else None
     cells = []
-    for v in values:
+    for i, v in enumerate(values):
         text = f"{v:.3f}"
-        cells.append(f"**{text}**" if bold_best and len(values) > 1 and v == best else text)
+        cells.append(f"**{text}**" if i == best else text)
     return cells
 
 
 def render_markdown(report: Mapping[str, Any]) -> str:
     """report.md for a report dict from :func:`build_report`.
 
-    Tables: overall metrics (rows = metrics, columns = kinds, best of each row in bold), the
+    Tables: overall metrics (rows = metrics, columns = kinds, a row's strict best in bold: none
+    when the best is tied as printed), the
     class-averaged variant, mean average precision per class across kinds, and one per-class table
     of all metrics for each kind.
 
@@ -352,15 +364,14 @@ def render_markdown(report: Mapping[str, Any]) -> str:
     rows = []
     for label in labels:
         values = [report["kinds"][k]["per_class"].get(label, {}).get("map") for k in kinds]
-        known = [v for v in values if v is not None]
-        best = max(known) if known else None
+        best = _strict_best(values)
         cells = []
-        for v in values:
+        for i, v in enumerate(values):
             if v is None:
                 cells.append("-")
             else:
                 text = f"{v:.3f}"
-                cells.append(f"**{text}**" if len(kinds) > 1 and v == best else text)
+                cells.append(f"**{text}**" if i == best else text)
         rows.append([_cell(label), str(sizes.get(label, "")), *cells])
     lines += [*_table(["class", "size", *kinds], rows, n_text=1), ""]
 
