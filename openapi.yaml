@@ -62,6 +62,42 @@ components:
       - file
       title: Body_uploadMesh
       type: object
+    CollectionListOut:
+      additionalProperties: false
+      description: Every collection that holds meshes, by name.
+      properties:
+        collections:
+          items:
+            $ref: '#/components/schemas/CollectionOut'
+          title: Collections
+          type: array
+        total:
+          description: Number of meshes over all collections.
+          minimum: 0.0
+          title: Total
+          type: integer
+      required:
+      - collections
+      - total
+      title: CollectionListOut
+      type: object
+    CollectionOut:
+      additionalProperties: false
+      description: A collection that holds meshes.
+      properties:
+        n_meshes:
+          description: Number of meshes in it.
+          minimum: 1.0
+          title: N Meshes
+          type: integer
+        name:
+          title: Name
+          type: string
+      required:
+      - name
+      - n_meshes
+      title: CollectionOut
+      type: object
     ConfigOut:
       additionalProperties: false
       description: The descriptor configuration the service computes with.
@@ -74,6 +110,9 @@ components:
         config_hash:
           title: Config Hash
           type: string
+        default_kind:
+          $ref: '#/components/schemas/DescriptorKind'
+          description: The kind the routes use when none is given (listed first by the page).
         kinds:
           items:
             $ref: '#/components/schemas/DescriptorKind'
@@ -88,6 +127,7 @@ components:
       - config_hash
       - config
       - kinds
+      - default_kind
       title: ConfigOut
       type: object
     CurveOut:
@@ -117,6 +157,12 @@ components:
           description: A closed loop (True) or a boundary-to-boundary arc.
           title: Closed
           type: boolean
+        component:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: The connected component it lies on.
+          title: Component
         vertices:
           items:
             type: integer
@@ -131,6 +177,12 @@ components:
       additionalProperties: false
       description: Zero set of the first eigenfunction of one real bundle (paper §4.5).
       properties:
+        component:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: The connected component it lies on.
+          title: Component
         curves:
           items:
             $ref: '#/components/schemas/CurveOut'
@@ -248,6 +300,12 @@ components:
             type: number
           title: Modulus
           type: array
+        n_components:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: Connected components of the mesh.
+          title: N Components
         n_vertices:
           title: N Vertices
           type: integer
@@ -268,6 +326,14 @@ components:
             type: number
           title: Real
           type: array
+        zero_modes:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: 'How many of the lowest eigenvalues vanish at these phases: one per component on
+            which the bundle is trivial (eigenfunctions 0 .. zero_modes - 1 are constants on their components,
+            and any mix of them is one).'
+          title: Zero Modes
         zeros:
           $ref: '#/components/schemas/ZerosOut'
       required:
@@ -579,15 +645,59 @@ components:
       - neighbors
       title: NeighborsOut
       type: object
+    NodalComponentOut:
+      additionalProperties: false
+      description: A connected component that has homology generators.
+      properties:
+        area:
+          title: Area
+          type: number
+        component:
+          title: Component
+          type: integer
+        generators:
+          description: Indices of its generators among the mesh's.
+          items:
+            type: integer
+          title: Generators
+          type: array
+        n_vertices:
+          title: N Vertices
+          type: integer
+        skipped:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Why its cycles were not computed (too many generators), or null.
+          title: Skipped
+      required:
+      - component
+      - n_vertices
+      - area
+      - generators
+      title: NodalComponentOut
+      type: object
     NodalOut:
       additionalProperties: false
-      description: 'Characteristic cycles: one per homology generator, shortest first.'
+      description: 'Characteristic cycles: one per homology generator, computed on each connected component
+
+        that has generators (largest first), shortest first within a component.'
       properties:
+        components:
+          items:
+            $ref: '#/components/schemas/NodalComponentOut'
+          title: Components
+          type: array
         cycles:
           items:
             $ref: '#/components/schemas/CycleOut'
           title: Cycles
           type: array
+        n_components:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: N Components
         n_generators:
           title: N Generators
           type: integer
@@ -969,6 +1079,20 @@ paths:
       summary: 'Can the service accept uploads: database reads and writes, workers, queue'
       tags:
       - system
+  /v1/collections:
+    get:
+      description: Every collection with at least one mesh, by name, read from the collection counters.
+      operationId: listCollections
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CollectionListOut'
+          description: Successful Response
+      summary: List the collections that hold meshes, with their counts
+      tags:
+      - meshes
   /v1/config:
     get:
       description: Descriptor config (JSON), its version and hash, and the descriptor kinds it produces.
