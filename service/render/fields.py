@@ -18,6 +18,7 @@ from solver import (
     DescriptorConfig,
     PhasePlan,
     SurfaceMesh,
+    Zeros,
     characteristic_cycles,
     homology_basis,
     isolated_zeros,
@@ -67,7 +68,7 @@ def eigenfunction(
     s = spectrum(mesh, index + 1, cuts, b, vectors=True)
     assert s.eigenvectors is not None
     x = s.eigenvectors[: mesh.n_vertices, index]
-    z = isolated_zeros(mesh, x, cuts, b)
+    z = live_zeros(mesh, x, isolated_zeros(mesh, x, cuts, b))
     components = cut_components(mesh, cuts)
     field = vertex_field(
         index,
@@ -83,6 +84,28 @@ def eigenfunction(
     field["n_components"] = int(mesh.n_components)
     field["zero_modes"] = zero_mode_count(mesh.n_components, components, b)
     return field
+
+
+def live_zeros(mesh: SurfaceMesh, values: np.ndarray, zeros: Zeros) -> Zeros:
+    """``zeros`` without those on components where ``values`` vanish to rounding (below
+    :data:`service.retrieval.plots.OFF_MODULUS` of its largest modulus): an eigenfunction that
+    lives on one component is ~1e-17 with a random phase on the others, whose "zeros" are
+    noise."""
+    from service.retrieval.plots import OFF_MODULUS
+
+    if mesh.n_components == 1 or zeros.n_zeros == 0:
+        return zeros
+    modulus = np.abs(np.asarray(values))
+    largest = np.zeros(mesh.n_components)
+    np.maximum.at(largest, mesh.vertex_component, modulus)
+    live = largest > OFF_MODULUS * float(modulus.max())
+    keep = live[mesh.face_component[zeros.faces]]
+    return Zeros(
+        faces=zeros.faces[keep],
+        points=zeros.points[keep],
+        barycentric=zeros.barycentric[keep],
+        indices=zeros.indices[keep],
+    )
 
 
 def cut_components(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:

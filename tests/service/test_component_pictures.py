@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.ingest.loader import parse_mesh
 from service.render.colours import phase_colours
-from service.render.fields import component_submesh, cut_components
-from solver import Cut, characteristic_cycles, shapes
+from service.render.fields import component_submesh, cut_components, live_zeros
+from solver import Cut, characteristic_cycles, isolated_zeros, shapes
 from solver import spectrum as solve_spectrum
 from tests.service.api_support import make_settings, obj_bytes, upload
 
@@ -137,3 +137,32 @@ def test_one_phase_colour_table_for_the_page_and_the_pictures(client):
     np.testing.assert_allclose(centre, expected, atol=2 / 255)
     js = client.get("/static/app.js").text
     assert "/static/phase-colours.json" in js  # the 3D view samples the same table
+
+
+def test_no_zeros_where_the_eigenfunction_vanishes(client):
+    """An eigenfunction living on one component is solver noise on the others (on the shared
+    kitten ~2e-11 of its largest value, random phases): the "zeros" of the noise are dropped,
+    those where it lives are the solver's and sum to 0."""
+    mesh = parse_mesh(TORUS_SPHERE).mesh
+    phases = [np.pi / 2, 0.0]
+    body = client.get(f"/v1/meshes/{client.ids['torus_sphere']}/eigenfunctions/4",
+                      params={"phases": phases}).json()
+    cuts = _cuts(body)
+    x = np.asarray(body["real"]) + 1j * np.asarray(body["imag"])
+    on_sphere = mesh.vertex_component == 1
+    assert np.abs(x[on_sphere]).max() > 0.1  # mode 4 lives on the sphere
+    rng = np.random.default_rng(5)
+    # the sphere's mode, and solver noise on the torus (above the zeros' exact-zero tolerance,
+    # below the pictures' OFF_MODULUS)
+    noisy = np.where(on_sphere, x, 2e-11 * (rng.standard_normal(x.size)
+                                            + 1j * rng.standard_normal(x.size)))
+    raw = isolated_zeros(mesh, noisy, cuts, phases)
+    where = mesh.face_component[raw.faces]
+    assert np.any(where == 0) and np.any(where == 1)  # noise zeros on the torus too
+    kept = live_zeros(mesh, noisy, raw)
+    assert kept.faces.tolist() == raw.faces[where == 1].tolist()
+    assert kept.indices.tolist() == raw.indices[where == 1].tolist()
+    assert kept.index_sum == 0  # the sphere's zeros: a closed surface
+    # and the endpoint reports the sphere's zeros only
+    faces = np.asarray(body["zeros"]["faces"], dtype=np.int64)
+    assert faces.size > 0 and np.all(mesh.face_component[faces] == 1)
