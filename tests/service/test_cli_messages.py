@@ -131,3 +131,16 @@ def test_refusals_do_not_speak_of_uploads(tmp_path, capsys, data):
     err = capsys.readouterr().err
     assert err.startswith("phasedna describe: error:")
     assert "upload" not in err.lower(), err
+
+
+def test_index_finds_solids_in_a_folder(tmp_path):
+    from service.batch.discover import discover
+
+    (tmp_path / "shapes").mkdir()
+    (tmp_path / "shapes" / "ring.obj").write_bytes(TORUS)
+    vertices, tets = solid_torus(cells=(2, 8, 2))
+    for fmt, name in (("medit", "ring.mesh"), ("gmsh", "ring.msh"), ("vtk", "ring.vtk")):
+        (tmp_path / "shapes" / name).write_bytes(solid_bytes(vertices, tets, fmt))
+    (tmp_path / "shapes" / "notes.txt").write_text("not a mesh")
+    found = sorted(Path(item.path).name for item in discover(tmp_path))
+    assert found == ["ring.mesh", "ring.msh", "ring.obj", "ring.vtk"]
