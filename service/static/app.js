@@ -453,7 +453,7 @@ function eigenfunctionQuery() {
   return params;
 }
 
-function buildSliders(n) {
+function buildSliders(n, field) {
   const box = $("phase-sliders");
   box.replaceChildren();
   if (!n) {
@@ -461,6 +461,9 @@ function buildSliders(n) {
       "no homology generators: the bundle is trivial, the eigenfunctions are real"));
     return;
   }
+  // on a mesh of several components, say where each generator lies
+  const where = (field.n_components || 1) > 1
+    ? (j) => ` (component ${field.cuts[j].component})` : () => "";
   for (let j = 0; j < n; j++) {
     const value = el("span", { class: "phase-value" }, formatPhase(current.phases[j]));
     const input = el("input", { type: "range", min: "0", max: (2 * Math.PI).toFixed(4),
@@ -471,7 +474,7 @@ function buildSliders(n) {
       value.textContent = formatPhase(current.phases[j]);
       scheduleEigenfunction();
     });
-    box.append(el("label", {}, `phase across generator ${j}`, input, value));
+    box.append(el("label", {}, `phase across generator ${j}${where(j)}`, input, value));
   }
 }
 
@@ -500,7 +503,7 @@ async function loadEigenfunction() {
       // open on a complex eigenfunction (a quarter turn across the shortest generator), at
       // the first mode that is not a zero mode
       if (state.phases.length) state.phases[0] = Math.PI / 2;
-      buildSliders(state.phases.length);
+      buildSliders(state.phases.length, field);
       const zeroModes = field.zero_modes === undefined ? 0
         : state.phases.length ? predictZeroModes(field, state.phases) : field.zero_modes;
       buildModeMenu(zeroModes, zeroModes);
@@ -510,6 +513,14 @@ async function loadEigenfunction() {
       }
     }
     const zeroModes = field.zero_modes ?? 0;
+    // until a mode is picked, show the first that is not a zero mode at the current phases
+    // (a solid's count is only known from the server's answer)
+    const first = Math.min(zeroModes, MAX_INDEX);
+    if (state.autoIndex && index !== first) {
+      buildModeMenu(zeroModes, first);
+      loadEigenfunction();
+      return;
+    }
     if (String(zeroModes) !== $("eig-index").dataset.zeroModes) {
       buildModeMenu(zeroModes, index);
     }
@@ -647,7 +658,7 @@ async function search() {
 async function showMesh(id) {
   $("home").hidden = true;
   $("mesh-view").hidden = false;
-  const state = { id, seq: 0, phases: [], slidersBuilt: false };
+  const state = { id, seq: 0, phases: [], slidersBuilt: false, autoIndex: true };
   current = state;
   $("phase-sliders").replaceChildren();
   $("neighbors").replaceChildren();
@@ -725,7 +736,10 @@ function route() {
 }
 
 function setUpMeshPage() {
-  $("eig-index").addEventListener("change", loadEigenfunction);
+  $("eig-index").addEventListener("change", () => {
+    if (current) current.autoIndex = false; // a mode picked by hand stays picked
+    loadEigenfunction();
+  });
   $("nodal-button").addEventListener("click", loadNodal);
   $("query-button").addEventListener("click", search);
   $("delete-mesh").addEventListener("click", async () => {

@@ -214,6 +214,10 @@ def test_collections_side_by_side(tmp_path):
         cards = page.eval_on_selector_all("#mesh-grid .mesh-card",
                                           "cs => cs.map(c => c.dataset.collection)")
         assert sorted(cards) == ["alpha", "beta", "beta"]
+        # each thumbnail has its "drawing…" note until the picture is there, then only that
+        page.wait_for_function("[...document.querySelectorAll('#mesh-grid .thumb')]"
+                               ".every(t => t.dataset.state === 'ready')", timeout=TIMEOUT_MS)
+        assert not page.locator("#mesh-grid .thumb-note").first.is_visible()
 
         page.select_option("#filter-collection", "beta")
         page.wait_for_function("document.getElementById('mesh-grid').dataset.collection"
@@ -294,6 +298,9 @@ def test_the_five_component_kitten(tmp_path):
         page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
                                timeout=TIMEOUT_MS)
         assert "components\t5" in page.inner_text("#mesh-topology")
+        assert page.get_attribute("#viewer", "data-state") == "ready"  # the 3D view is drawn
+        assert page.locator("#viewer canvas").count() == 1
+        assert "generator 0 (component 0)" in page.inner_text("#phase-sliders")
         info = page.eval_on_selector("#eig-info", "e => ({...e.dataset, text: e.textContent})")
         # a quarter turn on the kitten's shortest loop: the four stray tetrahedra keep their
         # constants, so modes 0-3 vanish and the picker opens on mode 4
