@@ -166,3 +166,26 @@ def test_no_zeros_where_the_eigenfunction_vanishes(client):
     # and the endpoint reports the sphere's zeros only
     faces = np.asarray(body["zeros"]["faces"], dtype=np.int64)
     assert faces.size > 0 and np.all(mesh.face_component[faces] == 1)
+
+
+def test_zero_modes_of_a_solid_of_two_components(tmp_path):
+    """Two disjoint solid tori: one zero mode per component whose cocycle phase is trivial,
+    as the solver's spectrum shows."""
+    from solver.solid import TetMesh, solid_spectrum, solid_torus
+    from tests.service.test_solids import solid_bytes
+
+    va, ta = solid_torus(cells=(2, 8, 2))
+    vb, tb = solid_torus(inner=0.5, outer=1.2, cells=(2, 8, 2))
+    vertices = np.vstack([va, vb + [4.0, 0.0, 0.0]])
+    tets = np.vstack([ta, tb + len(va)])
+    mesh = TetMesh(vertices, tets)
+    assert mesh.n_components == 2 and mesh.b1 == 2
+    with TestClient(create_app(make_settings(tmp_path))) as c:
+        mesh_id = upload(c, solid_bytes(vertices, tets, "medit"), "rings.mesh").json()["mesh"]["id"]
+        for phases, want in (([], 2), ([np.pi / 2], 1), ([np.pi / 2, np.pi], 0)):
+            body = c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0",
+                         params={"phases": phases}).json()
+            assert (body["n_components"], body["zero_modes"]) == (2, want), (phases, body)
+            full = np.concatenate([phases, np.zeros(2 - len(phases))])
+            lam = solid_spectrum(mesh, 3, mesh.cocycles, full).eigenvalues
+            assert np.all(np.abs(lam[:want]) < 1e-9 * lam[want]) and lam[want] > 1e-3, lam
