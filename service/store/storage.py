@@ -58,6 +58,7 @@ from service.store.models import (
     QUEUED,
     RUNNING,
     Blob,
+    CollectionState,
     DescriptorRow,
     Job,
     Mesh,
@@ -452,6 +453,16 @@ class Storage:
             latest = _latest_job_ids(s, [m.id for m in page])
         return [_mesh_record(m, latest.get(m.id)) for m in page], total
 
+    def collections(self) -> list[tuple[str, int]]:
+        """Every collection that holds meshes, with its number of meshes, by name."""
+        with read_session(self.engine) as s:
+            rows = s.execute(
+                select(CollectionState.collection, CollectionState.n_meshes)
+                .where(CollectionState.n_meshes > 0)
+                .order_by(CollectionState.collection)
+            ).all()
+        return [(str(name), int(n)) for name, n in rows]
+
     def delete_mesh(self, mesh_id: str) -> bool:
         """Delete a mesh with its descriptors, spectra and jobs, and its bytes when no other
         mesh uses them. False if there was no such mesh."""
@@ -637,6 +648,23 @@ class Storage:
             return self.index.query(collection, kind, q.astype(np.float32), k)
         except ValueError as exc:
             raise StorageError("dimension_mismatch", str(exc), 422) from exc
+
+    def count_descriptors(self, collection: str, kind: str) -> int:
+        """How many meshes of ``collection`` have a ``kind`` descriptor of the current
+        configuration (what a search there can find)."""
+        check_collection(collection)
+        with read_session(self.engine) as s:
+            return int(
+                s.execute(
+                    select(func.count())
+                    .select_from(DescriptorRow)
+                    .where(
+                        DescriptorRow.collection == collection,
+                        DescriptorRow.kind == kind,
+                        DescriptorRow.config_hash == self.config_hash,
+                    )
+                ).scalar_one()
+            )
 
     # -- batch indexing: results computed outside the queue -----------------------------------
     def indexed_sha256s(self, collection: str) -> set[str]:
