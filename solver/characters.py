@@ -107,7 +107,7 @@ def heat_features(lam: np.ndarray, times: Sequence[float]) -> np.ndarray:
 # canonical torus coordinates: the lattice of harmonic 1-forms
 
 
-def harmonic_gram(op) -> np.ndarray:
+def harmonic_gram(op, base_factor=None) -> np.ndarray:
     """Gram matrix Q (n_cuts, n_cuts) of the harmonic 1-forms dual to the generators.
 
     The energy of the section ``exp(i theta . u)`` of the bundle theta, minimised over the
@@ -116,6 +116,10 @@ def harmonic_gram(op) -> np.ndarray:
     A(beta) = A_0 + sum_t e^{i beta . d_t} A_t, entry (a, b) of term t carries the phase
     difference g = d_t + u_b - u_a and Q = -1/2 sum A_ab g g^T; u_c solves A u_c = -r_c with
     r_c = sum_t d_tc A_t 1 (shifted factorisation; constants are irrelevant).
+
+    ``base_factor``: a :class:`solver.phase_grid.ShiftedFactor` of ``op``'s phase-0 matrices
+    (e.g. from the phase-0 spectrum, :func:`solver.phase_grid.phase_zero`) to reuse; factored
+    here otherwise.
     """
     from . import eigen
 
@@ -127,9 +131,12 @@ def harmonic_gram(op) -> np.ndarray:
     for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
         at1 = np.bincount(rows[pos], weights=vals, minlength=n_nodes)
         R += at1[:, None] * d[None, :]
-    A0, B0 = op.matrices(np.zeros(n_cuts))
-    sigma = eigen.default_shift(A0, B0)
-    factor = eigen.factorize((A0 - sigma * B0).tocsr())
+    if base_factor is None:
+        A0, B0 = op.matrices(np.zeros(n_cuts))
+        sigma = eigen.default_shift(A0, B0)
+        factor = eigen.factorize((A0 - sigma * B0).tocsr())
+    else:
+        factor = base_factor.factor
     U = np.zeros((n_nodes, n_cuts))
     U[op.free] = np.asarray(factor.solve(-R[op.free])).reshape(op.free.size, n_cuts)
     Q = np.zeros((n_cuts, n_cuts))

@@ -96,7 +96,8 @@ from .cuts import Cut
 from .discretize import BundleOperator
 from .homology import homology_basis
 from .mesh import SurfaceMesh
-from .phase_grid import PhasePlan, phase_grid
+from .phase_grid import PhasePlan, ShiftedFactor, phase_grid, phase_zero
+from .profiling import stage
 
 DESCRIPTOR_VERSION = "2"
 #: Cuts whose length is within this fraction of the G-th shortest one are swept too.
@@ -104,9 +105,14 @@ TIE_MARGIN = 0.1
 #: At most this many such extra phase families.
 MAX_TIED_EXTRA = 2
 CANON_KINDS = ("canon_shapedna", "canon_hks")
-BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks") + CANON_KINDS
+#: The per-generator phase-grid kinds, computed only with ``DescriptorConfig(ext_kinds=True)``.
+EXT_KINDS = ("ext_shapedna", "ext_hks")
+BASE_KINDS = ("shapedna", "hks") + CANON_KINDS
 TORUS_KINDS = ("torus_shapedna", "torus_hks")
 LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: Extra phase-0 eigenpairs solved for when no grid is computed: the (k+1)-th Ritz value is the
+#: neighbour that the certified error bound of the k-th eigenvalue needs.
+PHASE_ZERO_BUFFER = 1
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,10 @@ class DescriptorConfig:
     homology : {"shortest", "tree-cotree"}
         Generator method.
     seed : int
+    ext_kinds : bool
+        Also compute the per-generator kinds ``ext_shapedna`` / ``ext_hks`` and the phase grid
+        they need (default False: kept for comparison, they cost a grid of G (steps - 1) more
+        spectra, several times the rest of a describe on a surface with handles).
     torus_points : int
         Characters sampled on the whole character torus for the kinds ``torus_shapedna`` /
         ``torus_hks`` (0, the default: those kinds are not computed). They cost a reduced-basis
@@ -178,6 +188,7 @@ class DescriptorConfig:
     si_frequencies: int = 8
     homology: str = "shortest"
     seed: int = 0
+    ext_kinds: bool = False
     torus_points: int = 0
     torus_bands: int = 10
     torus_weight: float = 1.0
@@ -232,8 +243,18 @@ class DescriptorConfig:
 
     @property
     def kinds(self) -> tuple[str, ...]:
+        """The kinds computed under this config: shapedna, [ext_shapedna,] hks, [ext_hks,]
+        canon_shapedna, canon_hks, [torus_shapedna, torus_hks,] [si_hks]."""
+        base: tuple[str, ...] = BASE_KINDS
+        if self.ext_kinds:
+            base = ("shapedna", "ext_shapedna", "hks", "ext_hks") + CANON_KINDS
         torus = TORUS_KINDS if self.torus_points else ()
-        return BASE_KINDS + torus + (("si_hks",) if self.si_hks else ())
+        return base + torus + (("si_hks",) if self.si_hks else ())
+
+    @property
+    def needs_grid(self) -> bool:
+        """Whether the phase grid of :attr:`phase_plan` is solved (the ext kinds need it)."""
+        return self.ext_kinds
 
     @property
     def canon_band_count(self) -> int:
@@ -282,7 +303,9 @@ class DescriptorConfig:
             ext, ext_h = rows * k, rows * hks
         else:
             ext, ext_h = len(LATTICE_STATS) * k, len(LATTICE_STATS) * hks
-        out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
+        out = {"shapedna": k, "hks": hks}
+        if self.ext_kinds:
+            out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
         out["canon_shapedna"] = k + self.canon_slots + self.canon_twists * self.canon_band_count
         out["canon_hks"] = hks + self.canon_slots + self.canon_twists * nt
         if self.torus_points:
@@ -499,12 +522,13 @@ def _torus_kinds(
     hks: np.ndarray,
     lam0: np.ndarray,
     op: BundleOperator | None = None,
+    base_factor: ShiftedFactor | None = None,
 ) -> dict[str, np.ndarray]:
     """torus_shapedna and torus_hks (see the module docs): spectra at ``cfg.torus_points``
     characters on all generators, certified to ``cfg.torus_tol`` by the reduced-basis grid.
     The extra blocks are the band statistics and averaged heat trace minus their values at the
     trivial character, weighted by ``cfg.torus_weight``. ``op``: a prepared operator over
-    exactly ``cuts``, if one exists."""
+    exactly ``cuts``, if one exists, and ``base_factor`` its phase-0 factorisation."""
     kb = cfg.torus_bands  # bands 0 .. kb - 1, band 0 the lifted zero mode
     lam_0 = np.asarray(lam0)[None, :kb]
     lam = lam_0  # the one-point torus of a shape without generators: the phase-0 spectrum
@@ -512,7 +536,10 @@ def _torus_kinds(
         # the trivial character first: a real anchor of the reduced basis (phase-0 factor)
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
         pts = np.vstack(
-            [np.zeros(len(cuts)), canonical_points(harmonic_gram(op), cfg.torus_points)]
+            [
+                np.zeros(len(cuts)),
+                canonical_points(harmonic_gram(op, base_factor), cfg.torus_points),
+            ]
         )
         plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
         grid = phase_grid(
@@ -525,6 +552,7 @@ def _torus_kinds(
             seed=cfg.seed,
             tol=cfg.torus_tol,
             operator=op,
+            base_factor=base_factor,
         )
         lam = grid.eigenvalues[1:, :kb]
     w = cfg.torus_weight
@@ -601,10 +629,12 @@ def _canon_kinds(
     hks: np.ndarray,
     lam0: np.ndarray,
     op: BundleOperator | None = None,
+    base_factor: ShiftedFactor | None = None,
 ) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
     over every generator in ``cuts``. ``lam0``: the phase-0 eigenvalues (>= canon_bands, zero
-    modes included); ``op``: a prepared operator over exactly ``cuts``.
+    modes included); ``op``: a prepared operator over exactly ``cuts``; ``base_factor``: its
+    phase-0 factorisation, if one was made.
 
     The twisted characters move the phase on many generators at once, so a reduced basis from
     phase 0 rarely certifies them: each is one direct certified solve, real (phases 0 or pi)."""
@@ -613,23 +643,25 @@ def _canon_kinds(
     lam = np.asarray(lam0, dtype=np.float64)[None, :kb] * scale
     if cuts:
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
-        norms, M = lattice_minima(harmonic_gram(op))
+        with stage("harmonic gram"):
+            norms, M = lattice_minima(harmonic_gram(op, base_factor))
         keep = cheap_count(len(cuts), mesh.genus)
         slots = conductance_features(norms, cfg.canon_slots, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         if twists.size:
             pts = np.mod(np.pi * twists, 2.0 * np.pi)
-            grid = phase_grid(
-                mesh,
-                kb,
-                cuts,
-                PhasePlan("explicit", phases=tuple(map(tuple, pts))),
-                order=cfg.order,
-                boundary=cfg.boundary,
-                seed=cfg.seed,
-                operator=op,
-                method="full",
-            )
+            with stage("twists"):
+                grid = phase_grid(
+                    mesh,
+                    kb,
+                    cuts,
+                    PhasePlan("explicit", phases=tuple(map(tuple, pts))),
+                    order=cfg.order,
+                    boundary=cfg.boundary,
+                    seed=cfg.seed,
+                    operator=op,
+                    method="full",
+                )
             lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
     return canon_vectors(cfg, shapedna, hks, slots, lam)
 
@@ -637,7 +669,7 @@ def _canon_kinds(
 def describe(
     mesh: SurfaceMesh, config: DescriptorConfig | None = None, cuts: Sequence[Cut] | None = None
 ) -> Descriptor:
-    """Compute every descriptor kind of ``mesh`` under ``config``.
+    """Compute every descriptor kind of ``mesh`` under ``config`` (:attr:`DescriptorConfig.kinds`).
 
     Parameters
     ----------
@@ -647,52 +679,78 @@ def describe(
         Homology generators to use (default: ``homology_basis(mesh, config.homology)``). They are
         put in canonical shortest-first order, so passing the same cuts in another order changes
         nothing.
+
+    Notes
+    -----
+    Only what the configured kinds need is computed: without ``ext_kinds`` no phase grid, only
+    the phase-0 spectrum (:func:`solver.phase_grid.phase_zero`), whose factorisation of
+    ``A_0 - sigma B_0`` the harmonic Gram reuses. The stages are timed under
+    :func:`solver.profiling.profiling`.
     """
     cfg = config or DescriptorConfig()
     if cuts is None:
-        cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
-    ranked = sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])
+        with stage("homology"):
+            cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
+    with stage("cuts"):
+        ranked = sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])
     lengths = [t[0] for t in ranked]
     cuts = [t[2] for t in ranked]
     all_cuts = list(cuts)
-    plan = cfg.phase_plan
-    if cfg.plan == "families":
-        n_fam = _family_count(lengths, cfg.generators)
-        cuts, lengths = cuts[:n_fam], lengths[:n_fam]
-        plan = PhasePlan("families", steps=cfg.steps, generators=n_fam)
     area = mesh.area
     scale = area if cfg.normalisation == "area" else 1.0
     # Extra eigenpairs cover the dropped zero modes.
     k_raw = cfg.k + mesh.n_components
-    op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
-    grid = phase_grid(
-        mesh,
-        k_raw,
-        cuts,
-        plan,
-        order=cfg.order,
-        boundary=cfg.boundary,
-        vectors=True,
-        seed=cfg.seed,
-        operator=op,
-    )
-    zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
-    nv = mesh.n_vertices
-    vecs = grid.eigenvectors[:, :nv, :]  # vertex values (P2 edge nodes are not needed here)
-    node_w = np.bincount(
-        mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3), minlength=nv
-    )
-    spectra, hks = [], []
-    for s in range(grid.n_points):  # loops over grid points
-        z = int(zeros[s])
-        spectra.append(_normalised(grid.eigenvalues[s], z, cfg.k, scale))
-        sel = slice(z, z + cfg.k)
-        hks.append(
-            _hks_features(grid.eigenvalues[s, sel], vecs[s][:, sel], node_w, area, cfg, area)
+    with stage("operator assembly"):
+        op_all = BundleOperator(mesh, all_cuts, order=cfg.order, boundary=cfg.boundary)
+    base_factor: ShiftedFactor | None = None
+    if cfg.needs_grid:
+        plan = cfg.phase_plan
+        if cfg.plan == "families":
+            n_fam = _family_count(lengths, cfg.generators)
+            cuts, lengths = cuts[:n_fam], lengths[:n_fam]
+            plan = PhasePlan("families", steps=cfg.steps, generators=n_fam)
+        op = op_all
+        if len(cuts) != len(all_cuts):
+            with stage("operator assembly"):
+                op = BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
+        with stage("phase grid"):
+            grid = phase_grid(
+                mesh,
+                k_raw,
+                cuts,
+                plan,
+                order=cfg.order,
+                boundary=cfg.boundary,
+                vectors=True,
+                seed=cfg.seed,
+                operator=op,
+            )
+    else:
+        with stage("phase-0 spectrum"):
+            # one pair beyond the wanted ones bounds the gap of the last (certification);
+            # the buffer of a grid anchor only serves the reduced basis
+            grid, base_factor = phase_zero(
+                op_all, k_raw, vectors=True, seed=cfg.seed, buffer=PHASE_ZERO_BUFFER
+            )
+    with stage("hks"):
+        zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
+        nv = mesh.n_vertices
+        vecs = grid.eigenvectors[:, :nv, :]  # vertex values (P2 edge nodes are not needed here)
+        node_w = np.bincount(
+            mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3), minlength=nv
         )
-    spectra_a, hks_a = np.array(spectra), np.array(hks)
+        spectra, hks = [], []
+        for s in range(grid.n_points):  # loops over grid points
+            z = int(zeros[s])
+            spectra.append(_normalised(grid.eigenvalues[s], z, cfg.k, scale))
+            sel = slice(z, z + cfg.k)
+            hks.append(
+                _hks_features(grid.eigenvalues[s, sel], vecs[s][:, sel], node_w, area, cfg, area)
+            )
+        spectra_a, hks_a = np.array(spectra), np.array(hks)
     vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
-    vectors.update(ext_vectors(cfg, spectra_a, hks_a, [fam.rows[1:] for fam in grid.families]))
+    if cfg.ext_kinds:
+        vectors.update(ext_vectors(cfg, spectra_a, hks_a, [fam.rows[1:] for fam in grid.families]))
     vectors.update(
         _canon_kinds(
             mesh,
@@ -702,38 +760,43 @@ def describe(
             vectors["shapedna"],
             vectors["hks"],
             grid.eigenvalues[0],
-            op if len(cuts) == len(all_cuts) else None,
+            op_all,
+            base_factor,
         )
     )
     if cfg.torus_points:
-        vectors.update(
-            _torus_kinds(
-                mesh,
-                all_cuts,
-                cfg,
-                scale,
-                vectors["shapedna"],
-                vectors["hks"],
-                grid.eigenvalues[0],
-                op if len(cuts) == len(all_cuts) else None,
+        with stage("torus grid"):
+            vectors.update(
+                _torus_kinds(
+                    mesh,
+                    all_cuts,
+                    cfg,
+                    scale,
+                    vectors["shapedna"],
+                    vectors["hks"],
+                    grid.eigenvalues[0],
+                    op_all,
+                    base_factor,
+                )
             )
-        )
     if cfg.si_hks:
-        sel = slice(0, int(zeros[0]) + cfg.k)
-        vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)
-    vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
-    families = [
-        {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
-        for f in grid.families
-    ]
-    return Descriptor(
-        config=cfg,
-        vectors=vectors,
-        topology=mesh.topology(),
-        phases=grid.phases,
-        eigenvalues=grid.eigenvalues,
-        error_bounds=grid.error_bounds,
-        families=families,
-        cut_lengths=lengths,
-        solve_paths=list(grid.solve_paths),
-    )
+        with stage("si_hks"):
+            sel = slice(0, int(zeros[0]) + cfg.k)
+            vectors["si_hks"] = _si_hks(grid.eigenvalues[0, sel], vecs[0][:, sel], node_w, cfg)
+    with stage("packing"):
+        vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
+        families = [
+            {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)}
+            for f in grid.families
+        ]
+        return Descriptor(
+            config=cfg,
+            vectors=vectors,
+            topology=mesh.topology(),
+            phases=grid.phases,
+            eigenvalues=grid.eigenvalues,
+            error_bounds=grid.error_bounds,
+            families=families,
+            cut_lengths=lengths,
+            solve_paths=list(grid.solve_paths),
+        )

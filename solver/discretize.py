@@ -137,6 +137,28 @@ class BundleOperator:
         b = check_phases(phases, self.n_cuts)
         return self._restrict(self.stiffness.matrix(b)), self._restrict(self.mass.matrix(b))
 
+    def flat_sections(self, phases: Any = ()) -> np.ndarray:
+        """The kernel of A(phases): (n_free, q) float64, column c the indicator of one connected
+        component on which the bundle is trivial (every cut of the component at a multiple of
+        2 pi, so the constant is a section) and no node is fixed (Dirichlet). Components with a
+        non-trivial phase or a fixed node have no zero eigenvalue. q may be 0."""
+        b = check_phases(phases, self.n_cuts)
+        mesh = self.mesh
+        comp = mesh.vertex_component
+        if self.order == 2:
+            comp = np.concatenate([comp, comp[mesh.edges[:, 0]]])
+        flat = np.ones(mesh.n_components, dtype=bool)
+        twisted = ~np.isclose(np.cos(b), 1.0, atol=1e-12)
+        for cut, tw in zip(self.cuts, twisted, strict=True):  # loops over the few cuts
+            if tw:
+                flat[comp[cut.vertices[0]]] = False
+        if self.free.size < self.n_nodes:
+            fixed = np.ones(self.n_nodes, dtype=bool)
+            fixed[self.free] = False
+            flat[np.unique(comp[fixed])] = False
+        ids = np.flatnonzero(flat)
+        return (comp[self.free][:, None] == ids[None, :]).astype(np.float64)
+
     def lift(self, x: np.ndarray) -> np.ndarray:
         """Values on free nodes (n_free, ...) -> all nodes (n_nodes, ...), zero on fixed ones."""
         return lift_free(x, self.free, self.n_nodes)

@@ -7,7 +7,8 @@ under one config), so solids and surfaces share the stored tables; eigenvalues a
 ``volume^(2/3)`` (Weyl's law in three dimensions) instead of the area.
 
 >>> from solver.solid import TetMesh, solid_torus
->>> d = describe_solid(TetMesh(*solid_torus(cells=(10, 3, 2))), DescriptorConfig(k=4))
+>>> mesh = TetMesh(*solid_torus(cells=(10, 3, 2)))
+>>> d = describe_solid(mesh, DescriptorConfig(k=4, ext_kinds=True))
 >>> d.vector("ext_shapedna").shape == (4 * (1 + 2 * 2),), len(d.families)
 (True, 1)
 """
@@ -125,6 +126,8 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     else:
         plan = cfg.phase_plan
     grid, fams = plan.grid(n_cuts)
+    if not cfg.needs_grid:  # only the phase-0 row: the kinds without ext_* need no grid
+        grid, fams = grid[:1], []
     volume = float(mesh.volume)
     scale = volume ** (2.0 / 3.0) if cfg.normalisation == "area" else 1.0
     k_raw = cfg.k + mesh.n_components
@@ -160,7 +163,8 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
             first_vecs = sp.eigenvectors
     spectra_a, hks_a = np.array(spectra), np.array(hks)
     vectors: dict[str, np.ndarray] = {"shapedna": spectra_a[0], "hks": hks_a[0]}
-    vectors.update(ext_vectors(cfg, spectra_a, hks_a, [f.rows[1:] for f in fams]))
+    if cfg.ext_kinds:
+        vectors.update(ext_vectors(cfg, spectra_a, hks_a, [f.rows[1:] for f in fams]))
     vectors.update(_solid_canon(mesh, cfg, scale, vectors["shapedna"], vectors["hks"]))
     if cfg.si_hks:
         assert first_vecs is not None

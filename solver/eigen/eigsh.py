@@ -14,6 +14,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..checks import check_positive_int
+from ..profiling import stage
 from .factor import Backend, Factor, factorize
 from .lanczos import _lanczos
 from .pencil import (
@@ -100,6 +101,7 @@ def shift_invert_eigsh(
     method: Method = "auto",
     backend: Backend = "auto",
     block_size: int | None = None,
+    null_space: np.ndarray | None = None,
 ) -> EigenResult:
     """The ``k`` smallest eigenpairs of A x = lambda B x.
 
@@ -141,6 +143,13 @@ def shift_invert_eigsh(
         converged vectors are locked and the iteration continues with a fresh random block of
         size multiplicity + 1, so copies beyond p are not missed (symmetric meshes: spheres,
         flat tori).
+    null_space : (n, q) array, optional
+        Known exact solutions of A x = 0 (q < k), e.g. the constants on each connected
+        component of a trivial bundle (:meth:`solver.BundleOperator.flat_sections`). They are
+        B-orthonormalised and locked from the start, so the iteration only looks for the other
+        k - q pairs and q >= block_size copies of the eigenvalue 0 do not force the
+        multiplicity restart described under ``block_size``. They are the first q returned
+        pairs. Ignored on the dense path.
 
     Returns
     -------
@@ -161,6 +170,14 @@ def shift_invert_eigsh(
     if B.shape != A.shape:
         raise ValueError(f"A has shape {A.shape} but B has shape {B.shape}; they must match")
     k = _check_k(k, n)
+    if null_space is not None and (
+        np.ndim(null_space) != 2
+        or np.shape(null_space)[0] != n
+        or not 0 < np.shape(null_space)[1] < k
+    ):
+        raise ValueError(
+            f"null_space must have shape ({n}, q) with 0 < q < k={k}, got {np.shape(null_space)}"
+        )
     if method not in ("auto", "lanczos", "dense"):
         raise ValueError(f"method must be 'auto', 'lanczos' or 'dense', got {method!r}")
     if backend not in ("auto", "cholmod", "superlu"):
@@ -220,8 +237,16 @@ def shift_invert_eigsh(
         )
     rng = np.random.default_rng(seed)
     start = _start_block(v0, n, p, dtype, rng)
-    with one_blas_thread():
-        res = _lanczos(A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale)
+    known = _null_block(null_space, B, k, n, dtype, sigma)
+    q = 0 if known is None else known[0].shape[0]
+    if q and (ncv - q) % p:  # the blocks after the locked rows fill the basis exactly
+        ncv = q + p * -(-(ncv - q) // p)
+        if ncv + p > n:
+            ncv -= p
+    with one_blas_thread(), stage("lanczos"):
+        res = _lanczos(
+            A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale, locked=known
+        )
     # A Krylov method with block size p sees at most p copies of an exactly (or very nearly)
     # degenerate eigenvalue; further copies come only from rounding. When a cluster of p or more
     # found copies is followed by larger found eigenvalues, copies may be missing below them:
@@ -229,7 +254,8 @@ def shift_invert_eigsh(
     # cluster, asking for one pair more, until no such cluster is left.
     solves, iterations = res.n_solves, res.iterations
     for _ in range(4):
-        c = _inner_cluster_size(res.values, scale)
+        # the known null vectors are exact: no copy of theirs can be missing
+        c = _inner_cluster_size(res.values[q:], scale)
         if c < max(p, 2):
             break
         p = c + 1
@@ -239,7 +265,7 @@ def shift_invert_eigsh(
         start = _start_block(None, n, p, dtype, rng)
         theta = 1.0 / (res.values - sigma)
         locked = (np.ascontiguousarray(res.vectors.T), theta)
-        with one_blas_thread():
+        with one_blas_thread(), stage("lanczos (multiplicity)"):
             more = _lanczos(
                 A,
                 B,
@@ -269,6 +295,20 @@ def shift_invert_eigsh(
             path="lanczos",
         )
     return res
+
+
+def _null_block(
+    null_space: np.ndarray | None, B: sp.csr_matrix, k: int, n: int, dtype: Any, sigma: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``null_space`` B-orthonormalised, as locked Lanczos rows with theta = 1 / (0 - sigma)."""
+    if null_space is None:
+        return None
+    X = np.asarray(null_space).astype(dtype)  # shape checked by the caller
+    G = np.conj(X.T) @ (B @ X)
+    L = np.linalg.cholesky(0.5 * (G + np.conj(G.T)))
+    # rows of X L^-H: B-orthonormal columns, stored as the Lanczos basis stores them
+    rows = np.ascontiguousarray(np.conj(np.linalg.solve(L, np.conj(X.T))))
+    return rows, np.full(X.shape[1], 1.0 / (0.0 - sigma))
 
 
 #: Found eigenvalues closer than this (relative) count as one cluster for the multiplicity check.

@@ -17,6 +17,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ..profiling import staged
 from .pencil import _as_csr, _part, _real_if_possible
 
 try:  # CHOLMOD through cholespy; SciPy's SuperLU is the fallback.
@@ -243,6 +244,7 @@ def _touched_rows(D: sp.csr_matrix) -> np.ndarray:
     return np.unique(np.concatenate([D.row, D.col])).astype(np.int64)
 
 
+@staged("factorize")
 def factorize(
     M: sp.spmatrix,
     *,

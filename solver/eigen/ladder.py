@@ -36,6 +36,7 @@ from dataclasses import replace
 import numpy as np
 import scipy.sparse as sp
 
+from ..profiling import staged
 from .eigsh import shift_invert_eigsh
 from .factor import Factor
 from .pencil import DEFAULT_TOL, typical_eigenvalue
@@ -52,6 +53,7 @@ def _short(exc: BaseException) -> str:
     return text if len(text) <= 160 else text[:157] + "..."
 
 
+@staged("eigensolve")
 def eigenpairs(
     A: sp.spmatrix,
     B: sp.spmatrix,
@@ -65,11 +67,12 @@ def eigenpairs(
     ncv: int | None = None,
     block_size: int | None = None,
     usable: float = USABLE_RESIDUAL,
+    null_space: np.ndarray | None = None,
 ) -> EigenResult:
     """The ``k`` smallest eigenpairs of A x = lambda B x; never fails on a solvable pencil.
 
-    Parameters are those of :func:`solver.eigen.shift_invert_eigsh` (``factor`` needs ``sigma``),
-    plus ``usable``: the largest worst relative residual accepted when no step reaches ``tol``.
+    Parameters are those of :func:`solver.eigen.shift_invert_eigsh` (``factor`` needs ``sigma``;
+    ``null_space`` is passed to every Lanczos step), plus ``usable``: the largest worst relative residual accepted when no step reaches ``tol``.
 
     Returns
     -------
@@ -118,7 +121,7 @@ def eigenpairs(
             return None
         return replace(res, path=">".join(steps), converged=True)
 
-    common = {"ncv": ncv, "block_size": block_size}
+    common = {"ncv": ncv, "block_size": block_size, "null_space": null_space}
 
     def usable_yet() -> bool:
         return best is not None and float(best.residuals.max()) <= usable
@@ -141,6 +144,7 @@ def eigenpairs(
             ncv=wide,
             maxiter=600,
             block_size=block_size,
+            null_space=null_space,
         )
         if out is not None:
             return out

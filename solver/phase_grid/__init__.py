@@ -33,14 +33,23 @@ rounding level alone exceeds it (sliver triangles), below twice that level: no s
 
 Modules: :mod:`.plan` (plans and results), :mod:`.matrices` (A(beta) x from the Fourier terms),
 :mod:`.certify` (error bounds), :mod:`.reduced` (the reduced basis and projections) and
-:mod:`.sweep` (:func:`phase_grid`).
+:mod:`.sweep` (:func:`phase_grid`), :mod:`.zero` (:func:`phase_zero`: the phase-0 row alone, with
+its factorisation for reuse).
 """
 
 from __future__ import annotations
 
 from .certify import ZERO_SCALE, rounding_floors
 from .plan import LATTICE_CAP, PLAN_KINDS, Family, PhaseGrid, PhasePlan
-from .sweep import ENRICH_RATE, GRID_TOL, MAX_ENRICH, phase_grid
+from .sweep import (
+    ENRICH_RATE,
+    GRID_TOL,
+    MAX_ENRICH,
+    ShiftedFactor,
+    phase_grid,
+    phase_zero_factor,
+)
+from .zero import phase_zero
 
 __all__ = [
     "ENRICH_RATE",
@@ -52,6 +61,9 @@ __all__ = [
     "Family",
     "PhaseGrid",
     "PhasePlan",
+    "ShiftedFactor",
     "phase_grid",
+    "phase_zero",
+    "phase_zero_factor",
     "rounding_floors",
 ]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -41,6 +41,102 @@ def _nearest_rows(grid: np.ndarray, targets: np.ndarray) -> list[int]:
     return out
 
 
+@dataclass(frozen=True)
+class ShiftedFactor:
+    """A factorisation of the phase-0 matrix ``A_0 - sigma B_0`` with its shift: shared by the
+    phase-0 spectrum, the enrichments of a grid and the harmonic Gram
+    (:func:`solver.characters.harmonic_gram`)."""
+
+    sigma: float
+    factor: eigen.Factor
+
+
+def phase_zero_factor(A0, B0) -> ShiftedFactor:
+    """Factor ``A_0 - sigma B_0`` at the default shift (:func:`solver.eigen.default_shift`)."""
+    sigma = eigen.default_shift(A0, B0)
+    return ShiftedFactor(sigma, eigen.factorize((A0 - sigma * B0).tocsr()))
+
+
+def excess_over_target(
+    bnd: np.ndarray, theta: np.ndarray, nxt: float, floor: np.ndarray, tol: float
+) -> float:
+    """How far a point's bounds are above their targets (<= 1: certified). The target of
+    an eigenvalue is ``tol``, or twice the part of its bound that its rounding level alone
+    gives where that is larger (a near-zero eigenvalue of a badly scaled or sliver-ridden
+    mesh): no solve can certify below that, so a point is not refined past it."""
+    target = np.maximum(tol, 2.0 * _error_bounds(theta, np.zeros_like(theta), nxt, floor))
+    return float(np.max(bnd / target, initial=0.0))
+
+
+def certified_solve(
+    op: BundleOperator,
+    phases: np.ndarray,
+    k: int,
+    kk: int,
+    *,
+    tol: float,
+    seed: int,
+    abs_a0,
+    v0=None,
+    factor: eigen.Factor | None = None,
+    sigma: float | None = None,
+):
+    """A full solve of ``kk >= k`` pairs at ``phases`` with certified bounds of the first k:
+    returns (EigenResult, relative residuals (kk,), bounds (k,)).
+
+    To the eigensolver's residual tolerance (or tol, if tighter); the quadratic bounds then
+    lie far below tol. Should the certified bound of the k wanted pairs still exceed tol
+    (tight clusters), once more at a tenth of the residual tolerance from a fresh start
+    (a start block of converged eigenvectors spans an invariant subspace: the Krylov space
+    breaks down). The tighter solve is kept only where it certifies better; at the rounding
+    floor the first result stands, with its achieved bounds."""
+    A, B = op.matrices(phases)
+
+    def certify(res):
+        """Relative residuals, bounds of the k wanted pairs, and their excess."""
+        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        nxt = res.values[k] if res.values.size > k else np.inf
+        floor = rounding_floors(abs_a0, res.vectors[:, :k])
+        bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+        return rel, bnd, excess_over_target(bnd, res.values[:k], nxt, floor, tol)
+
+    res_tol = min(eigen.DEFAULT_TOL, tol)
+    # Several zero modes (one per component with a trivial bundle) are known exactly: locked
+    # from the start, they do not cost a multiplicity restart of the Lanczos iteration. A
+    # single one is found at no extra cost.
+    flat = getattr(op, "flat_sections", None)  # a solid's operator does not know them
+    null = flat(phases) if flat is not None else np.zeros((op.n_free, 0))
+    null_space = null if 2 <= null.shape[1] < kk else None
+    res = eigenpairs(
+        A, B, kk, seed=seed, v0=v0, tol=res_tol, factor=factor, sigma=sigma, null_space=null_space
+    )
+    rel, bnd, excess = certify(res)
+    if excess > 1.0 and res.converged:
+        try:
+            res2 = eigenpairs(
+                A,
+                B,
+                kk,
+                seed=seed + 1,
+                tol=0.1 * res_tol,
+                factor=factor,
+                sigma=sigma,
+                null_space=null_space,
+            )
+        except eigen.EigenNoConvergence:
+            res2 = None
+        if res2 is not None:
+            rel2, bnd2, _ = certify(res2)
+            if bnd2.max() < bnd.max():
+                res, rel, bnd = replace(res2, path=res.path + ">tighter"), rel2, bnd2
+    return res, rel, bnd
+
+
+def anchor_size(k: int, n_free: int, buffer: int | None = None) -> int:
+    """Pairs of an anchor solve: k plus a buffer (default max(10, k // 4)), below n_free."""
+    return min(k + (buffer if buffer is not None else max(10, k // 4)), n_free - 1)
+
+
 def _one_blas_thread(fn):
     """Run ``fn`` with BLAS on one thread: the grid's dense steps (small projected pencils,
     (n, m) x (m, k) products with m ~ 100) lose more to thread start-up and, on a busy machine,
@@ -69,6 +165,7 @@ def phase_grid(
     seed: int = 0,
     buffer: int | None = None,
     operator: BundleOperator | None = None,
+    base_factor: ShiftedFactor | None = None,
 ) -> PhaseGrid:
     """Eigenvalues (and optionally eigenvectors) at every phase vector of ``plan``.
 
@@ -86,6 +183,9 @@ def phase_grid(
         Extra eigenvectors per anchor solve (default max(10, k // 4)); more buffer, fewer anchors.
     operator : BundleOperator, optional
         A prepared operator for (mesh, cuts, order, boundary), to share across calls.
+    base_factor : ShiftedFactor, optional
+        The factorisation of A_0 - sigma B_0 (:func:`phase_zero_factor`) to reuse for the
+        phase-0 anchor and the enrichments (reduced method), e.g. from :func:`phase_zero`.
     """
     plan = plan or PhasePlan()
     op = operator or BundleOperator(mesh, cuts, order=order, boundary=boundary)
@@ -105,45 +205,21 @@ def phase_grid(
     abs_a0 = abs(A0).tocsr()
 
     def _excess(bnd: np.ndarray, theta: np.ndarray, nxt: float, floor: np.ndarray) -> float:
-        """How far a point's bounds are above their targets (<= 1: certified). The target of
-        an eigenvalue is ``tol``, or twice the part of its bound that its rounding level alone
-        gives where that is larger (a near-zero eigenvalue of a badly scaled or sliver-ridden
-        mesh): no solve can certify below that, so a point is not refined past it."""
-        target = np.maximum(tol, 2.0 * _error_bounds(theta, np.zeros_like(theta), nxt, floor))
-        return float(np.max(bnd / target, initial=0.0))
+        return excess_over_target(bnd, theta, nxt, floor, tol)
 
     def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
-        A, B = op.matrices(grid[row])
-
-        # To the eigensolver's residual tolerance (or tol, if tighter); the quadratic bounds then
-        # lie far below tol. Should the certified bound of the k wanted pairs still exceed tol
-        # (tight clusters), once more at a tenth of the residual tolerance from a fresh start
-        # (a start block of converged eigenvectors spans an invariant subspace: the Krylov space
-        # breaks down). The tighter solve is kept only where it certifies better; at the rounding
-        # floor the first result stands, with its achieved bounds.
-        def certify(res):
-            """Relative residuals, bounds of the k wanted pairs, and their excess."""
-            rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
-            nxt = res.values[k] if res.values.size > k else np.inf
-            floor = rounding_floors(abs_a0, res.vectors[:, :k])
-            bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
-            return rel, bnd, _excess(bnd, res.values[:k], nxt, floor)
-
-        res_tol = min(eigen.DEFAULT_TOL, tol)
-        res = eigenpairs(A, B, kk, seed=seed, v0=v0, tol=res_tol, factor=factor, sigma=sigma)
-        rel, bnd, excess = certify(res)
-        if excess > 1.0 and res.converged:
-            try:
-                res2 = eigenpairs(
-                    A, B, kk, seed=seed + 1, tol=0.1 * res_tol, factor=factor, sigma=sigma
-                )
-            except eigen.EigenNoConvergence:
-                res2 = None
-            if res2 is not None:
-                rel2, bnd2, _ = certify(res2)
-                if bnd2.max() < bnd.max():
-                    res, rel, bnd = replace(res2, path=res.path + ">tighter"), rel2, bnd2
-        return res, rel, bnd
+        return certified_solve(
+            op,
+            grid[row],
+            k,
+            kk,
+            tol=tol,
+            seed=seed,
+            abs_a0=abs_a0,
+            v0=v0,
+            factor=factor,
+            sigma=sigma,
+        )
 
     def store_full(row: int, res, rel, bnd) -> None:
         paths[row] = res.path
@@ -162,13 +238,14 @@ def phase_grid(
             prev = res.vectors[:, 0]
         return _finish(grid, vals, vecs, bounds, resid, full, fams, op, paths=paths)
 
-    kk = min(k + (buffer if buffer is not None else max(10, k // 4)), op.n_free - 1)
+    kk = anchor_size(k, op.n_free, buffer)
     groups = [f.rows for f in fams] if fams else [list(range(S))]
     # anchor eigenvectors by grid row: the phase-0 row is shared by every family
     basis_cache: dict[int, np.ndarray] = {}
     # The phase-0 factorisation: anchor solve at phase 0 and preconditioner of every enrichment.
-    sigma = eigen.default_shift(A0, B0)
-    base = eigen.factorize((A0 - sigma * B0).tocsr())
+    if base_factor is None:
+        base_factor = phase_zero_factor(A0, B0)
+    sigma, base = base_factor.sigma, base_factor.factor
     enriched: dict[int, int] = {}
     certified: set[int] = set()
     last_bound: dict[int, float] = {}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -196,8 +198,9 @@ def test_a_thin_strap_keeps_the_canon_kinds_near_the_shape_without_it() -> None:
     base = ellipsoid(1.3, 0.8)
     strapped = SurfaceMesh(*shapes.add_strap(*base, seed=1))
     assert strapped.genus == 1
-    a, s, b = (describe(m, CANON) for m in (SurfaceMesh(*base), strapped,
-                                            SurfaceMesh(*ellipsoid(1.25, 0.85))))
+    cfg = replace(CANON, ext_kinds=True)
+    a, s, b = (describe(m, cfg) for m in (SurfaceMesh(*base), strapped,
+                                          SurfaceMesh(*ellipsoid(1.25, 0.85))))
     k = CANON.k
     assert 0 < s.vector("canon_shapedna")[k] < 0.05 * CANON.canon_lattice_weight
 

@@ -7,8 +7,9 @@ import pytest
 
 import solver
 from solver import DescriptorConfig, SurfaceMesh, shapes
+from solver.phase_grid import GRID_TOL
 
-CFG = DescriptorConfig(k=12, steps=4, generators=2)
+CFG = DescriptorConfig(k=12, steps=4, generators=2, ext_kinds=True)
 
 
 def tor(R=1.0, r=0.4, nu=48, nv=18, diagonal="same"):
@@ -73,7 +74,7 @@ def test_remeshing_is_far_closer_than_other_aspect_ratio(base):
 
 def test_lattice_plan_independent_of_basis():
     mesh = tor()
-    cfg = DescriptorConfig(k=10, plan="lattice", roots=2)
+    cfg = DescriptorConfig(k=10, plan="lattice", roots=2, ext_kinds=True)
     a = solver.describe(mesh, cfg, cuts=solver.homology_basis(mesh, method="tree-cotree"))
     b = solver.describe(mesh, cfg, cuts=solver.homology_basis(mesh, method="shortest"))
     for kind in ("ext_shapedna", "ext_hks"):
@@ -92,7 +93,7 @@ def test_extended_kinds_continuous_when_loop_lengths_tie():
     long, and which one is shortest flips between R = 0.98 and 0.985. With one phase family
     the extended vectors must still move only as much as the plain spectrum does (a sweep of
     whichever loop happens to be shortest would jump by about 100x the plain distance here)."""
-    cfg = DescriptorConfig(k=12, steps=3, generators=1)
+    cfg = DescriptorConfig(k=12, steps=3, generators=1, ext_kinds=True)
     a = SurfaceMesh(*shapes.torus(R=0.98, r=0.5, nu=96, nv=48))
     b = SurfaceMesh(*shapes.torus(R=0.985, r=0.5, nu=96, nv=48))
     first = [len(solver.homology_basis(m)[0].vertices) for m in (a, b)]
@@ -157,3 +158,26 @@ def test_si_hks_scale_invariant():
     same = solver.descriptor_distance(a, b, "si_hks")
     diff = solver.descriptor_distance(a, other, "si_hks")
     assert same < diff / 3
+
+
+def test_default_kinds_need_no_grid_and_match_the_grid_path():
+    """Without ext_kinds only the phase-0 spectrum is solved (one row, no families), and every
+    kind both configs share agrees with the descriptor computed beside the grid: the phase-0
+    solve is the grid's phase-0 anchor, up to the pairs solved beyond the wanted ones."""
+    mesh = tor()
+    plain = DescriptorConfig(k=12)
+    ext = DescriptorConfig(k=12, ext_kinds=True)
+    assert plain.kinds == ("shapedna", "hks", "canon_shapedna", "canon_hks")
+    assert ext.kinds == (
+        "shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna", "canon_hks"
+    )
+    assert set(plain.lengths()) == set(plain.kinds) and set(ext.lengths()) == set(ext.kinds)
+    a, b = solver.describe(mesh, plain), solver.describe(mesh, ext)
+    assert set(a.kinds) == set(plain.kinds) and set(b.kinds) == set(ext.kinds)
+    assert a.eigenvalues.shape[0] == 1 and a.families == [] and len(a.solve_paths) == 1
+    assert b.eigenvalues.shape[0] > 1
+    np.testing.assert_allclose(a.eigenvalues[0], b.eigenvalues[0], rtol=1e-10, atol=1e-12)
+    for kind in plain.kinds:
+        assert a.vector(kind).shape == (plain.lengths()[kind],)
+        np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-5, atol=1e-6)
+    assert a.error_bounds.max() <= GRID_TOL * 2

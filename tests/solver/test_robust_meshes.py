@@ -15,6 +15,8 @@ from solver import SurfaceMesh, describe, shapes, spectrum
 from solver.descriptors import DescriptorConfig
 
 KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks")
+#: The grid kinds too: these meshes exercise the phase grid as well as the phase-0 solve.
+EXT = DescriptorConfig(ext_kinds=True)
 
 
 def _check(d, max_bound: float = 1e-6) -> None:
@@ -47,7 +49,7 @@ def test_marching_output_with_slivers_is_described_like_a_well_shaped_mesh() -> 
     assert sliver.genus == 2 and areas.min() / np.median(areas) < 1e-5  # really has slivers
     clean = SurfaceMesh(*_lemniscate_genus2(clamp=0.2))
     assert clean.face_areas.min() / np.median(clean.face_areas) > 1e-3
-    a, b = describe(sliver), describe(clean)
+    a, b = describe(sliver, EXT), describe(clean, EXT)
     _check(a)
     _check(b)
     # the same surface up to O(h) geometry: the descriptors agree to discretisation accuracy
@@ -67,7 +69,7 @@ def test_several_components_of_different_topology() -> None:
         off += len(v)
     mesh = SurfaceMesh(np.vstack(verts), np.vstack(faces))
     assert mesh.n_components == 3 and mesh.n_boundaries == 2
-    d = describe(mesh)
+    d = describe(mesh, EXT)
     _check(d)
     # one zero mode per component at phase 0 is dropped: the descriptor starts above zero
     assert d.vector("shapedna")[0] > 1e-3
@@ -77,8 +79,8 @@ def test_several_components_of_different_topology() -> None:
 @pytest.mark.parametrize("scale", [1e-4, 1e5])
 def test_coordinates_far_from_unit_size(scale: float) -> None:
     v, f = shapes.torus(R=1.0, r=0.35, nu=48, nv=24)
-    ref = describe(SurfaceMesh(v, f))
-    d = describe(SurfaceMesh(v * scale, f))
+    ref = describe(SurfaceMesh(v, f), EXT)
+    d = describe(SurfaceMesh(v * scale, f), EXT)
     _check(d)
     for kind in KINDS:
         assert _rel(d, ref, kind) < 1e-5, kind
@@ -86,8 +88,8 @@ def test_coordinates_far_from_unit_size(scale: float) -> None:
 
 def test_a_unit_shape_far_from_the_origin() -> None:
     v, f = shapes.torus(R=1.0, r=0.35, nu=48, nv=24)
-    ref = describe(SurfaceMesh(v, f))
-    d = describe(SurfaceMesh(v + 1e5, f))
+    ref = describe(SurfaceMesh(v, f), EXT)
+    d = describe(SurfaceMesh(v + 1e5, f), EXT)
     _check(d)
     for kind in KINDS:
         assert _rel(d, ref, kind) < 1e-4, kind
@@ -102,14 +104,14 @@ def test_surfaces_with_boundaries(shape: str) -> None:
     }[shape]()
     mesh = SurfaceMesh(v, f)
     assert mesh.n_boundaries >= 2
-    _check(describe(mesh))
+    _check(describe(mesh, EXT))
 
 
 @pytest.mark.slow
 def test_genus_twenty() -> None:
     mesh = SurfaceMesh(*shapes.genus_surface(20, resolution=3))
     assert mesh.genus == 20
-    d = describe(mesh, DescriptorConfig())
+    d = describe(mesh, EXT)
     _check(d)
     assert len(d.cut_lengths) >= 2
 
@@ -118,7 +120,7 @@ def test_genus_twenty() -> None:
 def test_a_fine_torus_of_revolution() -> None:
     """45,000 vertices (300 x 150): failed in the eigensolver before the fallback ladder."""
     mesh = SurfaceMesh(*shapes.torus(R=1.0, r=0.35, nu=300, nv=150))
-    _check(describe(mesh))
+    _check(describe(mesh, EXT))
 
 
 @pytest.mark.slow
