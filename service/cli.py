@@ -32,7 +32,7 @@ SUBCOMMANDS: tuple[str, ...] = (
 
 def build_parser(modules: Sequence[str] = SUBCOMMANDS) -> argparse.ArgumentParser:
     """The top-level parser with one subparser per module in ``modules``."""
-    from service.api.system import package_version
+    from service.version import package_version
 
     parser = argparse.ArgumentParser(
         prog="phasedna",

@@ -17,8 +17,6 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
-from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError
 
 MIB = 1024 * 1024
 
@@ -28,6 +26,10 @@ MAX_VERTICES_CEILING = 20_000_000
 MAX_FACES_CEILING = 40_000_000
 MAX_WORKERS = 64
 MIN_API_KEY_LENGTH = 16
+
+
+#: The database of a service started without ``PHASEDNA_DATABASE_URL``.
+DEFAULT_DATABASE_URL = "sqlite:///var/phasedna.db"
 
 
 class Settings(BaseSettings):
@@ -102,7 +104,7 @@ class Settings(BaseSettings):
         env_prefix="PHASEDNA_", extra="ignore", frozen=True, hide_input_in_errors=True
     )
 
-    database_url: str = "sqlite:///var/phasedna.db"
+    database_url: str = DEFAULT_DATABASE_URL
     max_upload_bytes: int = 32 * MIB
     max_vertices: int = 500_000
     max_faces: int = 1_000_000
@@ -131,6 +133,13 @@ class Settings(BaseSettings):
     @field_validator("database_url")
     @classmethod
     def _check_url(cls, v: str) -> str:
+        if v == DEFAULT_DATABASE_URL:
+            return v
+        # imported here: a command that never opens the database (and leaves the default URL)
+        # starts without SQLAlchemy
+        from sqlalchemy.engine import make_url
+        from sqlalchemy.exc import ArgumentError
+
         try:
             url = make_url(v)
         except ArgumentError as exc:

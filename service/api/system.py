@@ -11,18 +11,9 @@ from service.api.deps import SettingsDep, config_kinds, get_storage
 from service.api.errors import ApiError
 from service.api.responses import problems
 from service.api.schemas import ConfigOut, HealthOut
+from service.version import package_version
 
 router = APIRouter(tags=["system"])
-
-
-def package_version() -> str:
-    """Installed version of the phasedna distribution ("0+unknown" from a bare checkout)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("phasedna")
-    except PackageNotFoundError:
-        return "0+unknown"
 
 
 @router.get(

@@ -28,7 +28,7 @@ def register(subparsers: Any) -> None:
 
 def describe_file(path: str) -> dict[str, Any]:
     """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
-    from service.api.deps import topology_dict
+    from service.ingest.topology import topology_dict
     from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
 

@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from service.api.schemas import DEFAULT_COLLECTION, DEFAULT_KIND, DescriptorKind
 from service.commands import CliError, load_mesh_file
 
 
@@ -35,17 +34,33 @@ def register(subparsers: Any) -> None:
     parser.add_argument("-k", type=int, default=10, help="number of neighbours (default 10)")
     parser.add_argument(
         "--kind",
-        default=DEFAULT_KIND.value,
-        choices=[k.value for k in DescriptorKind],
-        help=f"descriptor kind (default {DEFAULT_KIND.value})",
+        default=None,
+        type=_kind,
+        metavar="KIND",
+        help="descriptor kind (default: the service's default kind; an unknown kind is "
+        "answered with the list of kinds)",
     )
     parser.add_argument(
         "--collection",
-        default=DEFAULT_COLLECTION,
-        help=f"collection searched (default {DEFAULT_COLLECTION!r})",
+        default=None,
+        help="collection searched (default 'default')",
     )
     parser.add_argument("--json", action="store_true", help="print the neighbours as JSON")
     parser.set_defaults(run=run)
+
+
+def _kind(value: str) -> str:
+    """``--kind``: a :class:`DescriptorKind` value, else a usage error naming the choices. The
+    API schemas (pydantic) are imported only when the option is parsed, so that the command
+    line starts fast."""
+    from service.api.schemas import DescriptorKind
+
+    names = [k.value for k in DescriptorKind]
+    if value not in names:
+        raise argparse.ArgumentTypeError(
+            f"invalid choice: {value!r} (choose from {', '.join(names)})"
+        )
+    return value
 
 
 def _require_existing_sqlite(url: str) -> None:
@@ -128,6 +143,10 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
 
 
 def run(args: argparse.Namespace) -> int:
+    from service.api.schemas import DEFAULT_COLLECTION, DEFAULT_KIND
+
+    args.kind = args.kind or DEFAULT_KIND.value
+    args.collection = args.collection or DEFAULT_COLLECTION
     rows = query_file(args.mesh, args.db, args.k, args.kind, args.collection)
     if args.json:
         json.dump(rows, sys.stdout, indent=2)
