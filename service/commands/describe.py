@@ -1,4 +1,5 @@
-"""``phasedna describe MESH [--json]``: topology and descriptor summary of one file, no database."""
+"""``phasedna describe MESH [--json] [--profile]``: topology and descriptor summary of one file, no
+database; ``--profile`` adds the wall time of every stage (:mod:`solver.profiling`)."""
 
 from __future__ import annotations
 
@@ -23,17 +24,30 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object with the full descriptor vectors"
     )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also print the wall time of each stage (parse, checks, homology, cuts, operator "
+        "assembly, factorisations, eigensolves, grid, harmonic Gram, twists, HKS, packing)",
+    )
     parser.set_defaults(run=run)
 
 
-def describe_file(path: str) -> dict[str, Any]:
-    """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
+def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
+    """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types).
+
+    ``profile``: a :class:`solver.profiling.Profile` being collected (stages "parse", "checks"
+    and those of :func:`solver.describe` are recorded into it)."""
     from service.ingest.topology import topology_dict
     from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
+    from solver.profiling import stage
 
     settings = Settings(workers=0)
-    loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
+    with stage("parse"):
+        loaded = load_mesh_file(
+            path, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+        )
     config = load_config(settings.descriptor_config)
     result = compute(loaded.mesh, config)
     if isinstance(result, ComputeError):
@@ -50,8 +64,32 @@ def describe_file(path: str) -> dict[str, Any]:
     }
 
 
+def _profiled(path: str) -> tuple[dict[str, Any], Any]:
+    from solver.profiling import profiling
+
+    with profiling() as prof:
+        result = describe_file(path, prof)
+    return result, prof
+
+
 def run(args: argparse.Namespace) -> int:
-    result = describe_file(args.mesh)
+    prof = None
+    if args.profile:
+        result, prof = _profiled(args.mesh)
+        result["profile"] = {
+            "total_seconds": prof.total,
+            "stages": [
+                {
+                    "stage": "/".join(r.path),
+                    "calls": r.calls,
+                    "seconds": r.seconds,
+                    "self_seconds": r.self_seconds,
+                }
+                for r in prof.rows()
+            ],
+        }
+    else:
+        result = describe_file(args.mesh)
     if args.json:
         json.dump(result, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -63,4 +101,7 @@ def run(args: argparse.Namespace) -> int:
         head = ", ".join(f"{v:.5g}" for v in values[:_PREVIEW])
         more = ", ..." if len(values) > _PREVIEW else ""
         print(f"  {kind:<14} {len(values):4d} values  [{head}{more}]")
+    if prof is not None:
+        print("stages (wall clock):")
+        print(prof.table())
     return 0

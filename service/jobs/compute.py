@@ -27,6 +27,7 @@ from typing import Any
 
 from service.error_codes import classify
 from solver import Descriptor, DescriptorConfig, describe
+from solver.profiling import stage
 
 __all__ = [
     "ComputeError",
@@ -236,7 +237,8 @@ def compute(
             kind = "solid" if isinstance(mesh, TetMesh) else "surface"
             prepared = Prepared(mesh, kind, "")
         cfg = config if isinstance(config, DescriptorConfig) else load_config(config)
-        check_computable(prepared.mesh, cfg)
+        with stage("checks"):
+            check_computable(prepared.mesh, cfg)
         import numpy as np
 
         d = describe_mesh(prepared.mesh, cfg)

@@ -120,8 +120,7 @@ class SplitMatrix:
             )
             return FourierExpansion(self.pattern, const, np.zeros((0, k), dtype=np.int64), (), ())
         diff = (w[:, :, None, :] - w[:, None, :, :]).reshape(-1, k).astype(np.int64)
-        expo, group = np.unique(diff, axis=0, return_inverse=True)
-        group = group.ravel()
+        expo, group = unique_int_rows(diff)
         vals = self.cut_values.ravel()
         zero = np.flatnonzero(~expo.any(axis=1))
         const = self.constant_data.copy()
@@ -207,6 +206,30 @@ class FourierExpansion:
     def matrix(self, phases: Any) -> sp.csr_matrix:
         """``A(beta)`` in the shared pattern: O(nnz) copy plus O(#cut entries) arithmetic."""
         return self.pattern.csr(self.data(phases))
+
+
+def unique_int_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(a, axis=0, return_inverse=True)`` for an (N, k) integer array, fast.
+
+    The rows are encoded as one int64 each (mixed radix over the per-column ranges, the first
+    column most significant), so the sort is of plain integers, not of rows; the order and the
+    result are those of ``np.unique``. Falls back to it when the codes would not fit.
+    Returns (unique rows (u, k), inverse (N,)).
+    """
+    a = np.asarray(a, dtype=np.int64)
+    if a.ndim != 2 or a.shape[0] == 0 or a.shape[1] == 0:
+        u, inv = np.unique(a, axis=0, return_inverse=True)
+        return u, inv.ravel()
+    lo = a.min(axis=0)
+    span = a.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        u, inv = np.unique(a, axis=0, return_inverse=True)
+        return u, inv.ravel()
+    stride = np.ones(a.shape[1], dtype=np.int64)
+    stride[:-1] = np.cumprod(span[::-1])[::-1][1:]
+    code = (a - lo) @ stride
+    _, first, inv = np.unique(code, return_index=True, return_inverse=True)
+    return a[first], inv.ravel()
 
 
 def _unit_phase(theta: np.ndarray) -> np.ndarray:

@@ -81,8 +81,14 @@ class _LoopPool:
             np.concatenate(c) for c in zip(*self._parts, strict=True)
         )
         order = np.lexsort((ce, rnd, length))
-        # only the shortest candidate of each distinct class can be chosen
-        _, first = np.unique(cls[order], axis=0, return_index=True)
+        # only the shortest candidate of each distinct class can be chosen (first occurrences:
+        # a stable sort; one word of classes, up to 64 loops, sorts as plain integers, far
+        # faster than rows)
+        ordered = cls[order]
+        if ordered.shape[1] == 1:
+            _, first = np.unique(ordered[:, 0], return_index=True)
+        else:
+            _, first = np.unique(ordered, axis=0, return_index=True)
         basis: dict[int, int] = {}
         chosen: list[tuple[float, int, int, int, int]] = []
         for i in order[np.sort(first)]:
