@@ -3,12 +3,21 @@
 from __future__ import annotations
 
 import contextlib
+from functools import lru_cache
 from typing import Any
 
 try:  # BLAS thread control (a declared dependency; optional for library users)
-    from threadpoolctl import threadpool_limits as _threadpool_limits
+    from threadpoolctl import ThreadpoolController as _ThreadpoolController
 except ImportError:  # pragma: no cover
-    _threadpool_limits = None
+    _ThreadpoolController = None
+
+
+@lru_cache(maxsize=1)
+def _controller() -> Any:
+    """One controller for the process: building one scans the loaded libraries (milliseconds,
+    several times per describe otherwise). The BLAS libraries are those numpy and scipy load at
+    import, before any solve."""
+    return _ThreadpoolController() if _ThreadpoolController is not None else None
 
 
 def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
@@ -20,6 +29,7 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
     LaPy": with the default threads of a busy machine the eigensolver used to lose a third of
     its speed; pinned to one thread inside, it runs as with OPENBLAS_NUM_THREADS=1).
     """
-    if _threadpool_limits is None:
+    controller = _controller()
+    if controller is None:
         return contextlib.nullcontext()
-    return _threadpool_limits(limits=1, user_api="blas")
+    return controller.limit(limits=1, user_api="blas")

@@ -17,6 +17,7 @@ from service.batch.indexing import discover, index_collection
 from service.error_codes import MESH_CODES
 from service.settings import Settings
 from service.store.storage import Storage
+from solver import DescriptorConfig
 from tests.service.api_support import running_server, wait_jobs_done
 
 pytestmark = pytest.mark.slow
@@ -60,8 +61,7 @@ def test_stored_descriptors_are_finite_and_certified(indexed) -> None:
         worst = 0.0
         for rec in records:
             kinds = st.descriptor_kinds(rec.id)
-            assert {"shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna",
-                    "canon_hks"} <= set(kinds)
+            assert set(DescriptorConfig().kinds) <= set(kinds)
             for kind in kinds:
                 vec, _ = st.get_descriptor(rec.id, kind)
                 assert np.all(np.isfinite(vec)), (rec.name, kind)
@@ -91,5 +91,5 @@ def test_the_libigl_tutorial_meshes_are_described_after_http_upload(data_dir: Pa
             assert job["status"] == "done" and job["attempts"] == 1, (name, job)
             spec = c.get(f"/v1/meshes/{mesh_id}/spectrum").json()
             assert spec["max_error_bound"] <= 1e-5 and len(spec["solve_paths"]) > 0
-            r = c.get(f"/v1/meshes/{mesh_id}/neighbors", params={"kind": "ext_shapedna", "k": 4})
+            r = c.get(f"/v1/meshes/{mesh_id}/neighbors", params={"kind": "canon_shapedna", "k": 4})
             assert r.status_code == 200 and len(r.json()["neighbors"]) == len(TUTORIAL) - 1

@@ -33,7 +33,7 @@ from .records import TOPO
 ROOT = Path(__file__).resolve().parents[2]
 # One eigenvalue, one phase step, one heat time, no quantiles: every kind has 1 or 2 values.
 CONFIG = json.dumps({"k": 1, "steps": 2, "generators": 1, "hks_times": [0.1],
-                     "hks_quantiles": []})
+                     "hks_quantiles": [], "ext_kinds": True})
 # 1-D positions on a line. "shapedna" mixes the classes (a3 sits next to b1 and b2);
 # "hks" separates them perfectly.
 A = {"a1": 0.0, "a2": 1.0, "a3": 5.2}

@@ -43,7 +43,7 @@ distributed = pytest.importorskip("distributed")
 from distributed.diagnostics.plugin import SchedulerPlugin  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2})
+CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2, "ext_kinds": True})
 KINDS = DescriptorConfig.from_json(CONFIG).kinds
 N_MESHES = 200
 FORMATS = [("obj", False), ("ply", True), ("off", False), ("stl", True)]

@@ -39,7 +39,7 @@ from service.store.storage import Storage
 from solver import DescriptorConfig, shapes
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2})
+CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2, "ext_kinds": True})
 KINDS = DescriptorConfig.from_json(CONFIG).kinds
 GENUS = {"torus_thin": 1, "torus_fat": 1, "cylinder": 0, "sphere": 0, "genus2": 2}
 BOUNDARIES = {"cylinder": 2}

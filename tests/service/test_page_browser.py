@@ -118,7 +118,7 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
                                timeout=TIMEOUT_MS)
         assert "genus" in page.inner_text("#mesh-topology")
         page.wait_for_selector(".kind-block .mesh-card", timeout=TIMEOUT_MS)
-        first = page.inner_text(".kind-block[data-kind='ext_shapedna'] .mesh-card >> nth=0")
+        first = page.inner_text(".kind-block[data-kind='canon_shapedna'] .mesh-card >> nth=0")
         assert "torus_b.obj" in first and "distance" in first
         assert page.locator(".kind-block").count() >= 2
         page.wait_for_selector("#spectrum-img[data-loaded]", timeout=TIMEOUT_MS)
@@ -141,7 +141,7 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
 
         # search by an uploaded query mesh: the tori come first
         page.set_input_files("#query-file", str(files["torus_b.obj"]))
-        page.select_option("#query-kind", "ext_shapedna")
+        page.select_option("#query-kind", "canon_shapedna")
         page.click("#query-button")
         page.wait_for_selector("#query-results .mesh-card", timeout=TIMEOUT_MS)
         top = page.inner_text("#query-results .mesh-card >> nth=0")
