@@ -144,6 +144,12 @@ THICKNESS = 0.25
 #: from the loop, smooth decay over FALLOFF more.
 PLATEAU, FALLOFF = 1.0, 2.0
 
+def ext_default() -> str:
+    """The default configuration with the ext_* kinds (opt-in) that the tables compare."""
+    from solver import DescriptorConfig
+
+    return DescriptorConfig(ext_kinds=True).to_json()
+
 #: Alternative configurations compared with the default (``DescriptorConfig()``: k=20, steps=3,
 #: G=2) by ``--configs``, and the sets each one is run on: the former default (k=30, 5 phases),
 #: fewer eigenvalues, one or three phase families, finer sampling with three families.
@@ -984,13 +990,15 @@ def main(argv: list[str] | None = None) -> int:
               + "".join(f"\n  left out: {s}" for s in thickness_skipped))
     results = []
     for name, manifest in manifests.items():
-        results.append(run_set(name, manifest, db, "default", None, args.workers,
+        # the default config with the per-generator kinds that this benchmark compares
+        results.append(run_set(name, manifest, db, "default", ext_default(), args.workers,
                                args.max_faces, args.out))
     if args.configs:
         for cname, (cfg, on) in ALTERNATIVES.items():
             for name in on:
                 if name in manifests:
-                    results.append(run_set(name, manifests[name], db, cname, json.dumps(cfg),
+                    results.append(run_set(name, manifests[name], db, cname,
+                                           json.dumps({**cfg, "ext_kinds": True}),
                                            args.workers, args.max_faces, args.out))
     costs, cost_note = None, ""
     if args.configs or args.costs:
