@@ -106,7 +106,11 @@ def solve(
     k = check_k(k, op.n_free)
     b = check_phases(phases, op.n_cuts)
     A, B = op.matrices(b)
-    res = eigenpairs(A, B, k, seed=seed, v0=v0)
+    # the zero modes of several components with a trivial bundle are known: locked from the
+    # start, they cost no multiplicity restart (a single one is found at no extra cost)
+    null = op.flat_sections(b)
+    null_space = null if 2 <= null.shape[1] < k else None
+    res = eigenpairs(A, B, k, seed=seed, v0=v0, null_space=null_space)
     vecs = None
     if vectors:
         vecs = rotate_to_reference(op.lift(res.vectors))

@@ -92,6 +92,8 @@ def test_phase_zero_of_a_multi_component_mesh_is_the_union_of_the_spectra():
     union = np.sort(np.concatenate(per))[:k]
     np.testing.assert_allclose(grid.eigenvalues[0], union, rtol=1e-8, atol=1e-10)
     assert grid.error_bounds.max() <= 2 * GRID_TOL
+    # solver.spectrum locks the same zero modes
+    np.testing.assert_allclose(solver.spectrum(mesh, k).eigenvalues, union, rtol=1e-8, atol=1e-10)
     # the same factorisation serves the harmonic Gram: equal to the Gram's own
     np.testing.assert_allclose(harmonic_gram(op, factor), harmonic_gram(op), rtol=1e-12)
     # and the phase-0 anchor of a grid: same eigenvalues with and without reuse
