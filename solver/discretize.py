@@ -115,7 +115,7 @@ class BundleOperator:
         the smallest eigenvalue of each element mass matrix over the node's elements. Gives
         rigorous ||r||_{B^-1} bounds without a factorisation of B."""
         el = self._elements
-        lam_min = np.linalg.eigvalsh(self._element_mass).min(axis=1).clip(min=0.0)
+        lam_min = _element_min_eigenvalues(self._element_mass)
         d = np.bincount(el.ravel(), weights=np.repeat(lam_min, el.shape[1]), minlength=self.n_nodes)
         return d[self.free]
 
@@ -162,6 +162,23 @@ class BundleOperator:
     def lift(self, x: np.ndarray) -> np.ndarray:
         """Values on free nodes (n_free, ...) -> all nodes (n_nodes, ...), zero on fixed ones."""
         return lift_free(x, self.free, self.n_nodes)
+
+
+def _element_min_eigenvalues(M: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of each element mass matrix (m, q, q), clipped at 0.
+
+    Lagrange mass matrices of flat triangles are the element's size times one reference matrix
+    (P1: area / 12 (1 + delta_ab)): when every element is proportional to the first (checked),
+    the reference matrix's smallest eigenvalue times that factor, without m small eigensolves;
+    else one eigensolve per element. Lowered by a relative 1e-12 so that rounding in the
+    factor cannot raise it above the exact value."""
+    size = M.sum(axis=(1, 2))
+    if M.shape[0] and np.all(size > 0):
+        ref = M[0] / size[0]
+        if np.allclose(M, size[:, None, None] * ref[None], rtol=1e-12, atol=0.0):
+            lam = float(np.linalg.eigvalsh(ref).min())
+            return np.clip(size * lam * (1.0 - 1e-12), 0.0, None)
+    return np.linalg.eigvalsh(M).min(axis=1).clip(min=0.0)
 
 
 def lift_free(x: np.ndarray, free: np.ndarray, n_nodes: int) -> np.ndarray:
