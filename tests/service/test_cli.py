@@ -91,6 +91,41 @@ def test_describe_text(tmp_path, capsys):
     assert load_config(None).config_hash[:12] in out
 
 
+def test_describe_profile_times_every_stage(tmp_path, capsys):
+    data = torus_obj(nu=24, nv=10)
+    path = _write(tmp_path, "ring.obj", data)
+    assert main(["describe", path, "--json", "--profile"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    prof = out["profile"]
+    stages = {s["stage"]: s for s in prof["stages"]}
+    for name in ("parse", "checks", "homology", "operator assembly", "phase-0 spectrum",
+                 "phase-0 spectrum/factorize", "phase-0 spectrum/eigensolve", "hks",
+                 "harmonic gram", "twists", "packing"):
+        assert name in stages, (name, sorted(stages))
+    top = [s for s in prof["stages"] if "/" not in s["stage"]]
+    assert 0 < sum(s["seconds"] for s in top) <= prof["total_seconds"]
+    for s in prof["stages"]:
+        assert s["calls"] >= 1 and 0 <= s["self_seconds"] <= s["seconds"] + 1e-12
+    # the profile does not change the descriptor
+    expected = reference_descriptor(data)
+    for kind in expected.kinds:
+        np.testing.assert_allclose(out["descriptors"][kind], expected.vector(kind), rtol=1e-6)
+    assert main(["describe", path, "--profile"]) == 0
+    text = capsys.readouterr().out
+    assert "stages (wall clock):" in text and "phase-0 spectrum" in text
+
+
+def test_version_does_not_import_the_web_stack():
+    code = ("import sys; from service.cli import main\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('fastapi', 'sqlalchemy', 'pydantic', 'solver', 'scipy') "
+            "if m in sys.modules))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=REPO, timeout=120, env={**os.environ, **CHILD_ENV})
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip().splitlines()[-1] == "[]"
+
+
 @pytest.mark.parametrize(("data", "code"), [(b"\x00\x01garbage" * 10, "unsupported_format"),
                                             (b"", "empty_mesh")])
 def test_describe_refuses_bad_files_with_the_loader_code(tmp_path, capsys, data, code):
