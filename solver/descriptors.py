@@ -630,11 +630,13 @@ def _canon_kinds(
     lam0: np.ndarray,
     op: BundleOperator | None = None,
     base_factor: ShiftedFactor | None = None,
+    vecs0: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """canon_shapedna and canon_hks (see the module docs) from the lattice of harmonic 1-forms
     over every generator in ``cuts``. ``lam0``: the phase-0 eigenvalues (>= canon_bands, zero
     modes included); ``op``: a prepared operator over exactly ``cuts``; ``base_factor``: its
-    phase-0 factorisation, if one was made.
+    phase-0 factorisation, if one was made; ``vecs0``: phase-0 eigenvectors on all nodes
+    (n_nodes, >= 1), the start block of the twisted solves.
 
     The twisted characters move the phase on many generators at once, so a reduced basis from
     phase 0 rarely certifies them: each is one direct certified solve, real (phases 0 or pi)."""
@@ -661,6 +663,7 @@ def _canon_kinds(
                     seed=cfg.seed,
                     operator=op,
                     method="full",
+                    start=None if vecs0 is None else vecs0[op.free, :kb].real,
                 )
             lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
     return canon_vectors(cfg, shapedna, hks, slots, lam)
@@ -762,6 +765,7 @@ def describe(
             grid.eigenvalues[0],
             op_all,
             base_factor,
+            None if grid.eigenvectors is None else grid.eigenvectors[0],
         )
     )
     if cfg.torus_points:

@@ -166,6 +166,7 @@ def phase_grid(
     buffer: int | None = None,
     operator: BundleOperator | None = None,
     base_factor: ShiftedFactor | None = None,
+    start: np.ndarray | None = None,
 ) -> PhaseGrid:
     """Eigenvalues (and optionally eigenvectors) at every phase vector of ``plan``.
 
@@ -186,6 +187,10 @@ def phase_grid(
     base_factor : ShiftedFactor, optional
         The factorisation of A_0 - sigma B_0 (:func:`phase_zero_factor`) to reuse for the
         phase-0 anchor and the enrichments (reduced method), e.g. from :func:`phase_zero`.
+    start : (n_free, j) array, optional
+        Start block of the first full solve of the full method (each later point starts from
+        the previous point's lowest eigenvector), e.g. the phase-0 eigenvectors for bundles
+        twisted away from it: fewer Lanczos steps than a random start.
     """
     plan = plan or PhasePlan()
     op = operator or BundleOperator(mesh, cuts, order=order, boundary=boundary)
@@ -231,7 +236,7 @@ def phase_grid(
             vecs[row] = res.vectors[:, :k]
 
     if method == "full" or S <= 2:
-        prev = None
+        prev = start
         for row in range(S):
             res, rel, bnd = full_solve(row, k, v0=prev)
             store_full(row, res, rel, bnd)
