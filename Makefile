@@ -37,6 +37,7 @@ openapi: $(VENV)/.installed
 bench: $(VENV)/.installed-dev
 	$(BIN)/python bench/spectrum_vs_lapy.py
 	$(BIN)/python bench/phase_grid.py
+	$(BIN)/python bench/describe_cost.py
 
 clean:
 	rm -rf $(VENV) var .pytest_cache
