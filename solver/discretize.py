@@ -115,7 +115,7 @@ class BundleOperator:
         the smallest eigenvalue of each element mass matrix over the node's elements. Gives
         rigorous ||r||_{B^-1} bounds without a factorisation of B."""
         el = self._elements
-        lam_min = np.linalg.eigvalsh(self._element_mass).min(axis=1).clip(min=0.0)
+        lam_min = _element_min_eigenvalues(self._element_mass)
         d = np.bincount(el.ravel(), weights=np.repeat(lam_min, el.shape[1]), minlength=self.n_nodes)
         return d[self.free]
 
@@ -137,9 +137,48 @@ class BundleOperator:
         b = check_phases(phases, self.n_cuts)
         return self._restrict(self.stiffness.matrix(b)), self._restrict(self.mass.matrix(b))
 
+    def flat_sections(self, phases: Any = ()) -> np.ndarray:
+        """The kernel of A(phases): (n_free, q) float64, column c the indicator of one connected
+        component on which the bundle is trivial (every cut of the component at a multiple of
+        2 pi, so the constant is a section) and no node is fixed (Dirichlet). Components with a
+        non-trivial phase or a fixed node have no zero eigenvalue. q may be 0."""
+        b = check_phases(phases, self.n_cuts)
+        mesh = self.mesh
+        comp = mesh.vertex_component
+        if self.order == 2:
+            comp = np.concatenate([comp, comp[mesh.edges[:, 0]]])
+        flat = np.ones(mesh.n_components, dtype=bool)
+        twisted = ~np.isclose(np.cos(b), 1.0, atol=1e-12)
+        for cut, tw in zip(self.cuts, twisted, strict=True):  # loops over the few cuts
+            if tw:
+                flat[comp[cut.vertices[0]]] = False
+        if self.free.size < self.n_nodes:
+            fixed = np.ones(self.n_nodes, dtype=bool)
+            fixed[self.free] = False
+            flat[np.unique(comp[fixed])] = False
+        ids = np.flatnonzero(flat)
+        return (comp[self.free][:, None] == ids[None, :]).astype(np.float64)
+
     def lift(self, x: np.ndarray) -> np.ndarray:
         """Values on free nodes (n_free, ...) -> all nodes (n_nodes, ...), zero on fixed ones."""
         return lift_free(x, self.free, self.n_nodes)
+
+
+def _element_min_eigenvalues(M: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of each element mass matrix (m, q, q), clipped at 0.
+
+    Lagrange mass matrices of flat triangles are the element's size times one reference matrix
+    (P1: area / 12 (1 + delta_ab)): when every element is proportional to the first (checked),
+    the reference matrix's smallest eigenvalue times that factor, without m small eigensolves;
+    else one eigensolve per element. Lowered by a relative 1e-12 so that rounding in the
+    factor cannot raise it above the exact value."""
+    size = M.sum(axis=(1, 2))
+    if M.shape[0] and np.all(size > 0):
+        ref = M[0] / size[0]
+        if np.allclose(M, size[:, None, None] * ref[None], rtol=1e-12, atol=0.0):
+            lam = float(np.linalg.eigvalsh(ref).min())
+            return np.clip(size * lam * (1.0 - 1e-12), 0.0, None)
+    return np.linalg.eigvalsh(M).min(axis=1).clip(min=0.0)
 
 
 def lift_free(x: np.ndarray, free: np.ndarray, n_nodes: int) -> np.ndarray:
