@@ -97,6 +97,7 @@ from .discretize import BundleOperator
 from .homology import homology_basis
 from .mesh import SurfaceMesh
 from .phase_grid import PhasePlan, phase_grid
+from .refine import refine_mesh
 
 DESCRIPTOR_VERSION = "2"
 #: Cuts whose length is within this fraction of the G-th shortest one are swept too.
@@ -158,6 +159,13 @@ class DescriptorConfig:
         Handle conductances kept (the largest of the cheap half).
     canon_lattice_weight, canon_twist_weight : float
         Weights of the conductance block and of the twisted-spectra block against the plain one.
+    refine_min_vertices : int
+        A mesh with fewer vertices is refined by midpoint subdivision (:mod:`solver.refine`, the
+        shape kept exactly) until it has at least this many; 0: no minimum.
+    refine_max_edge : float
+        Likewise until no edge is longer than this fraction of the bounding-box diagonal; 0: no
+        maximum. Both 0 switch refinement off (and leave the config JSON as it was before these
+        fields existed).
     """
 
     # Default chosen by the retrieval benchmark (bench/README.md, "Retrieval"): k=20 with the
@@ -189,6 +197,11 @@ class DescriptorConfig:
     canon_slots: int = 8
     canon_lattice_weight: float = 8.0
     canon_twist_weight: float = 1.0
+    # Refinement to a minimum resolution: 1000 vertices put the first 12 eigenvalues of a cube of
+    # 12 triangles within 1 % of the converged ones (tests/solver/test_refine.py); every mesh of
+    # the shared data with at least 1000 vertices is left as it is.
+    refine_min_vertices: int = 1000
+    refine_max_edge: float = 0.25
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hks_times", tuple(float(t) for t in self.hks_times))
@@ -225,6 +238,12 @@ class DescriptorConfig:
             w = getattr(self, name)
             if not (w >= 0 and np.isfinite(w)):
                 raise ValueError(f"{name} must be a finite number >= 0, got {w}")
+        if self.refine_min_vertices < 0:
+            raise ValueError(f"refine_min_vertices must be >= 0, got {self.refine_min_vertices}")
+        if not (0 <= self.refine_max_edge < np.inf):
+            raise ValueError(
+                f"refine_max_edge must be a finite number >= 0, got {self.refine_max_edge}"
+            )
 
     @property
     def version(self) -> str:
@@ -248,6 +267,8 @@ class DescriptorConfig:
         d = asdict(self)
         d["hks_times"] = list(self.hks_times)
         d["hks_quantiles"] = list(self.hks_quantiles)
+        if not (self.refine_min_vertices or self.refine_max_edge):
+            del d["refine_min_vertices"], d["refine_max_edge"]  # the JSON of configs before them
         return d
 
     def to_json(self) -> str:
@@ -266,6 +287,8 @@ class DescriptorConfig:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown descriptor config fields: {sorted(unknown)}")
+        d.setdefault("refine_min_vertices", 0)  # stored before refinement existed: none
+        d.setdefault("refine_max_edge", 0.0)
         return cls(**d)
 
     @property
@@ -649,6 +672,7 @@ def describe(
         nothing.
     """
     cfg = config or DescriptorConfig()
+    mesh, cuts = refine_mesh(mesh, cfg.refine_min_vertices, cfg.refine_max_edge, cuts)
     if cuts is None:
         cuts = homology_basis(mesh, method=cfg.homology, seed=cfg.seed)
     ranked = sorted(((c.length(mesh), c.vertices, c) for c in cuts), key=lambda t: t[:2])

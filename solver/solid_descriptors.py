@@ -27,9 +27,10 @@ from .descriptors import (
     ext_vectors,
 )
 from .phase_grid import PhasePlan
+from .refine import refine_tetrahedra
 from .solid import TetMesh, solid_spectrum
 
-__all__ = ["describe_solid", "solid_zero_modes"]
+__all__ = ["describe_solid", "refine_solid", "solid_zero_modes"]
 
 
 #: Phase of the finite differences that give the harmonic-form lattice of a solid.
@@ -103,6 +104,17 @@ def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> np.ndarray:
     return out
 
 
+def refine_solid(mesh: TetMesh, min_vertices: int, max_edge: float) -> TetMesh:
+    """``mesh`` subdivided to the resolution of :func:`solver.refine.refine_tetrahedra` (the
+    mesh itself when it is already there)."""
+    if not (min_vertices or max_edge):
+        return mesh
+    v, t, levels = refine_tetrahedra(
+        mesh.vertices, mesh.tets, min_vertices=min_vertices, max_edge=max_edge
+    )
+    return TetMesh(v, t) if levels else mesh
+
+
 def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Descriptor:
     """Every descriptor kind of the solid ``mesh`` under ``config`` (P1 elements).
 
@@ -118,6 +130,7 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
         )
     if cfg.order != 1:
         raise ValueError(f"solids use P1 elements; the config asks for order {cfg.order}")
+    mesh = refine_solid(mesh, cfg.refine_min_vertices, cfg.refine_max_edge)
     n_cuts = int(mesh.b1)
     if cfg.plan == "families":
         n_fam = min(cfg.generators, n_cuts)
