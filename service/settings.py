@@ -93,6 +93,9 @@ class Settings(BaseSettings):
         Folder for saved neighbour-index files (HNSW graphs, snapshots of the exact search's
         matrices) that make a cold start fast; default: beside an SQLite database file
         (``<db>.graphs``, ``<db>.matrices``), none for PostgreSQL. Deleting it is always safe.
+    repair : {"on", "strict"}
+        ``on``: a mesh that is invalid as stored is repaired where one repair is sound, and the
+        repairs are stored with it and shown; ``strict``: such a mesh is refused instead.
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -127,6 +130,7 @@ class Settings(BaseSettings):
     hnsw_ef_search: int | None = None
     index_dir: str | None = None
     test_hooks: bool = False
+    repair: Literal["on", "strict"] = "on"
 
     @field_validator("database_url")
     @classmethod

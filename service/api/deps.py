@@ -337,6 +337,7 @@ def mesh_out(record: MeshRecord) -> MeshOut:
         status=cast(JobStatus, record.status),
         topology=Topology.model_validate(_topology_fields(record.topology)),
         job_id=record.job_id,
+        repairs=dict(record.repairs),
     )
 
 

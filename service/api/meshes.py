@@ -129,9 +129,11 @@ def upload_mesh(
     """Parse and validate the mesh, store its bytes and a queued job in one transaction.
 
     Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
-    in the collection. Invalid meshes are refused here (422 with the reason), and so are meshes
-    the descriptor config cannot describe (too few free nodes); only the spectral computation is
-    deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
+    in the collection. A mesh that is invalid as stored but has one sound repair (duplicate or
+    degenerate faces, bow-tie vertices, ...) is repaired and the record lists its ``repairs``
+    (``PHASEDNA_REPAIR=strict`` refuses it instead); other invalid meshes are refused here (422
+    with the reason), and so are meshes the descriptor config cannot describe (too few free
+    nodes); only the spectral computation is deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
     the wait).
     """
     from service.ingest import parse_upload, upload_topology
@@ -140,7 +142,11 @@ def upload_mesh(
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)
         loaded = parse_upload(
-            data, file.filename, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+            data,
+            file.filename,
+            max_vertices=settings.max_vertices,
+            max_faces=settings.max_faces,
+            repair=settings.repair,
         )
     check_computable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))

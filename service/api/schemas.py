@@ -106,6 +106,13 @@ class MeshOut(_Model):
     status: JobStatus = Field(description="State of the descriptor computation.")
     topology: Topology
     job_id: str | None = Field(description="Id of the job computing the descriptors.")
+    repairs: dict[str, int] = Field(
+        default_factory=dict,
+        description="What the loader repaired in the file's mesh, name -> count "
+        "(merged_vertices, unreferenced_vertices, repeated_vertex_faces, duplicate_faces, "
+        "opposite_face_pairs, split_vertices, flipped_faces, zero_area_faces, small_components); "
+        "empty when the mesh is used as stored.",
+    )
 
 
 class UploadOut(_Model):

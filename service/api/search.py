@@ -78,7 +78,11 @@ def search_by_mesh(
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
         data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
         loaded = parse_mesh(
-            data, file.filename, max_vertices=limits.max_vertices, max_faces=limits.max_faces
+            data,
+            file.filename,
+            max_vertices=limits.max_vertices,
+            max_faces=limits.max_faces,
+            repair=settings.repair,
         )
     mesh = loaded.mesh
     config = current_config(settings)

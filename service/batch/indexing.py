@@ -263,6 +263,7 @@ def index_collection(
                     max_faces,
                     int(settings.max_vertices),
                     int(settings.max_faces),
+                    str(settings.repair),
                 )
 
         def fail(i: int, code: str, message: str) -> None:

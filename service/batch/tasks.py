@@ -30,6 +30,8 @@ class ComputeTask:
         Decimate meshes with more faces to this many (None: never decimate).
     load_max_vertices, load_max_faces : int
         Loader caps (``Settings.max_vertices``, ``Settings.max_faces``).
+    repair : {"on", "strict"}
+        ``Settings.repair``.
     """
 
     index: int
@@ -39,6 +41,7 @@ class ComputeTask:
     max_faces: int | None
     load_max_vertices: int
     load_max_faces: int
+    repair: str = "on"
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,7 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
         max_vertices=task.load_max_vertices,
         max_faces=task.load_max_faces,
         decimate_to=task.max_faces,
+        repair=task.repair,
     )
     if isinstance(prepared, ComputeError):
         result: Computed | ComputeError = prepared

@@ -20,7 +20,11 @@ class CliError(Exception):
 
 
 def load_mesh_file(
-    path: str, *, max_vertices: int | None = None, max_faces: int | None = None
+    path: str,
+    *,
+    max_vertices: int | None = None,
+    max_faces: int | None = None,
+    repair: str = "on",
 ) -> Any:
     """Read and parse a local mesh file; :class:`CliError` with the loader's code on failure.
 
@@ -36,9 +40,18 @@ def load_mesh_file(
     except OSError as exc:
         raise CliError(f"cannot read {path}: {exc.strerror or exc}") from exc
     try:
-        return parse_mesh(data, file.name, max_vertices=max_vertices, max_faces=max_faces)
+        return parse_mesh(
+            data, file.name, max_vertices=max_vertices, max_faces=max_faces, repair=repair
+        )
     except MeshLoadError as exc:
         raise CliError(f"{path}: {exc.code}: {exc.message}") from exc
+
+
+def repairs_line(repairs: dict[str, int]) -> str:
+    """The loader's repairs in words (``"none"`` when the mesh is used as stored)."""
+    from service.ingest.topology_repair import describe_repairs
+
+    return describe_repairs(repairs) if repairs else "none"
 
 
 def topology_line(topology: dict[str, Any]) -> str:

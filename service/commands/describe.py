@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from service.commands import CliError, load_mesh_file, topology_line
+from service.commands import CliError, load_mesh_file, repairs_line, topology_line
 
 _PREVIEW = 6
 
@@ -33,7 +33,12 @@ def describe_file(path: str) -> dict[str, Any]:
     from service.settings import Settings
 
     settings = Settings(workers=0)
-    loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
+    loaded = load_mesh_file(
+        path,
+        max_vertices=settings.max_vertices,
+        max_faces=settings.max_faces,
+        repair=settings.repair,
+    )
     config = load_config(settings.descriptor_config)
     result = compute(loaded.mesh, config)
     if isinstance(result, ComputeError):
@@ -43,6 +48,7 @@ def describe_file(path: str) -> dict[str, Any]:
         "file": path,
         "format": loaded.format,
         "topology": topology_dict(loaded.mesh),
+        "repairs": dict(loaded.repairs),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
@@ -57,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
         return 0
     print(f"{result['file']}: {result['format']}, {topology_line(result['topology'])}")
+    print(f"repairs: {repairs_line(result['repairs'])}")
     cfg = result["config"]
     print(f"descriptor config {cfg['config_hash'][:12]} (version {cfg['version']})")
     for kind, values in result["descriptors"].items():

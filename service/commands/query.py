@@ -112,7 +112,12 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
             f"use one of: {', '.join(available)}",
             status=2,
         )
-    loaded = load_mesh_file(path, max_vertices=settings.max_vertices, max_faces=settings.max_faces)
+    loaded = load_mesh_file(
+        path,
+        max_vertices=settings.max_vertices,
+        max_faces=settings.max_faces,
+        repair=settings.repair,
+    )
     storage = open_storage(settings, read_only=True)  # before computing: a stale schema fails fast
     try:
         vector = describe_in_child(path, loaded.mesh, config, settings).vectors[kind]

@@ -7,7 +7,7 @@ solid, everything else goes to :func:`service.ingest.loader.parse_mesh` unchange
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["Loaded", "parse_upload", "sniff_solid", "upload_topology"]
@@ -16,11 +16,13 @@ __all__ = ["Loaded", "parse_upload", "sniff_solid", "upload_topology"]
 @dataclass(frozen=True)
 class Loaded:
     """A parsed upload: ``kind`` is ``"surface"`` (``mesh`` a ``SurfaceMesh``) or ``"solid"``
-    (``mesh`` a ``solver.solid.TetMesh``); ``format`` names the file format."""
+    (``mesh`` a ``solver.solid.TetMesh``); ``format`` names the file format; ``repairs`` what the
+    loader changed in the file's mesh (name -> count, empty when used as stored)."""
 
     kind: str
     mesh: Any
     format: str
+    repairs: dict[str, int] = field(default_factory=dict)
 
 
 def sniff_solid(data: bytes) -> str | None:
@@ -36,8 +38,10 @@ def parse_upload(
     *,
     max_vertices: int | None = None,
     max_faces: int | None = None,
+    repair: str = "on",
 ) -> Loaded:
-    """Parse an upload into a validated surface or solid (errors are ``MeshLoadError``)."""
+    """Parse an upload into a validated surface or solid (errors are ``MeshLoadError``);
+    ``repair`` as :func:`service.ingest.loader.parse_mesh` takes it (surfaces only)."""
     from service.ingest.solid import parse_solid, sniff
 
     fmt = sniff(bytes(data))
@@ -49,17 +53,19 @@ def parse_upload(
         )
     from service.ingest.loader import parse_mesh
 
-    loaded = parse_mesh(data, filename, max_vertices=max_vertices, max_faces=max_faces)
-    return Loaded("surface", loaded.mesh, loaded.format)
+    loaded = parse_mesh(
+        data, filename, max_vertices=max_vertices, max_faces=max_faces, repair=repair
+    )
+    return Loaded("surface", loaded.mesh, loaded.format, dict(loaded.repairs))
 
 
 def upload_topology(loaded: Loaded) -> dict[str, Any]:
-    """The topology stored with the mesh record (for a solid: see
-    :func:`service.ingest.solid.solid_topology`)."""
+    """The topology stored with the mesh record, with the loader's ``repairs`` (for a solid:
+    see :func:`service.ingest.solid.solid_topology`)."""
     if loaded.kind == "solid":
         from service.ingest.solid import solid_topology
 
-        return solid_topology(loaded.mesh)
+        return {**solid_topology(loaded.mesh), "repairs": dict(loaded.repairs)}
     from service.ingest.topology import topology_dict
 
-    return topology_dict(loaded.mesh)
+    return {**topology_dict(loaded.mesh), "repairs": dict(loaded.repairs)}

@@ -4,7 +4,9 @@ the computation must refuse is refused with 422 before a job is queued for it.
 The computation solves for ``k + n_components`` eigenpairs (the zero modes of each component are
 dropped), and for ``torus_bands + n_components - 1`` on the character torus; an eigensolve needs
 more free nodes than eigenpairs. Free nodes are the P1 vertices (P2: vertices and edges), less the
-boundary nodes under Dirichlet conditions, which also need a boundary to exist.
+boundary nodes under Dirichlet conditions, which also need a boundary to exist. They are counted
+on the mesh the computation uses: refined to the config's minimum resolution first
+(:mod:`solver.refine`), so a coarse but valid mesh (a cube of 12 triangles) is accepted.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 
 from service.ingest.errors import MeshLoadError
 
-__all__ = ["check_describable", "free_nodes", "required_eigenpairs"]
+__all__ = ["check_describable", "free_nodes", "refinement_levels_of", "required_eigenpairs"]
 
 
 def _boundary_nodes(faces: np.ndarray, n_vertices: int, order: int) -> int:
@@ -28,13 +30,41 @@ def _boundary_nodes(faces: np.ndarray, n_vertices: int, order: int) -> int:
     return int(n_vertices_on + (boundary.size if order == 2 else 0))
 
 
-def free_nodes(mesh: Any, order: int, boundary: str) -> int:
-    """Free nodes of the discretisation of ``mesh`` with elements of ``order`` (1 or 2)."""
+def free_nodes(mesh: Any, order: int, boundary: str, levels: int = 0) -> int:
+    """Free nodes of the discretisation of ``mesh`` with elements of ``order`` (1 or 2), after
+    ``levels`` midpoint subdivisions (each: V + E vertices, 2E + 3F edges, 4F faces, and every
+    boundary edge in two)."""
     faces = np.asarray(mesh.faces, dtype=np.int64)
-    n = int(mesh.n_vertices) + (int(mesh.n_edges) if order == 2 else 0)
+    v, e, f = int(mesh.n_vertices), int(mesh.n_edges), int(mesh.n_faces)
+    for _ in range(levels):
+        v, e, f = v + e, 2 * e + 3 * f, 4 * f
+    n = v + (e if order == 2 else 0)
     if boundary == "dirichlet":
-        n -= _boundary_nodes(faces, int(mesh.n_vertices), order)
+        on = _boundary_nodes(faces, int(mesh.n_vertices), order)
+        if levels:  # a boundary loop has as many vertices as edges; P2 adds one node per edge
+            b_edges = int(sum(len(loop) for loop in mesh.boundary_loops))
+            b_vertices = b_edges * 2**levels
+            on = b_vertices * (2 if order == 2 else 1)
+        n -= on
     return n
+
+
+def refinement_levels_of(mesh: Any, config: Any) -> int:
+    """Subdivision levels the computation applies to ``mesh`` under ``config``
+    (:func:`solver.refine.refinement_levels`)."""
+    from solver.refine import refinement_levels
+
+    min_vertices = int(getattr(config, "refine_min_vertices", 0))
+    max_edge = float(getattr(config, "refine_max_edge", 0.0))
+    if not (min_vertices or max_edge):
+        return 0
+    v = np.asarray(mesh.vertices)
+    diameter = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    longest = float(np.max(mesh.edge_lengths))
+    return refinement_levels(
+        int(mesh.n_vertices), int(mesh.n_edges), int(mesh.n_faces), longest, diameter,
+        min_vertices=min_vertices, max_edge=max_edge,
+    )  # fmt: skip
 
 
 def required_eigenpairs(mesh: Any, config: Any) -> int:
@@ -54,7 +84,9 @@ def check_describable(mesh: Any, config: Any) -> None:
     >>> from solver.mesh import SurfaceMesh
     >>> from service.jobs.compute import load_config
     >>> tri = SurfaceMesh(np.eye(3), np.array([[0, 1, 2]]))
-    >>> check_describable(tri, load_config(None))  # doctest: +ELLIPSIS
+    >>> check_describable(tri, load_config(None))  # refined to 2145 vertices: accepted
+    >>> unrefined = load_config('{"k": 20}')  # a stored config from before refinement
+    >>> check_describable(tri, unrefined)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
     service.ingest.errors.MeshLoadError: the mesh has 3 free nodes ...
@@ -66,7 +98,7 @@ def check_describable(mesh: Any, config: Any) -> None:
             "the mesh is closed, but this server's descriptor config uses Dirichlet boundary "
             "conditions, which need a boundary; upload a surface with a boundary",
         )
-    n_free = free_nodes(mesh, order, boundary)
+    n_free = free_nodes(mesh, order, boundary, refinement_levels_of(mesh, config))
     needed = required_eigenpairs(mesh, config)
     if n_free <= needed:
         elements = "P2 nodes (vertices and edges)" if order == 2 else "vertices"
@@ -75,5 +107,6 @@ def check_describable(mesh: Any, config: Any) -> None:
             "too_few_nodes",
             f"the mesh has {n_free} free nodes ({elements}{fixed}), but this server's descriptor "
             f"config needs more than {needed} (k={config.k} eigenpairs plus one per each of "
-            f"{mesh.n_components} components); upload a finer mesh with at least {needed + 1}",
+            f"{mesh.n_components} components), also after refining it to the config's minimum "
+            f"resolution; upload a finer mesh with at least {needed + 1}",
         )

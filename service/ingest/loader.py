@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import codecs
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,7 +59,12 @@ from service.ingest.obj import parse_obj
 from service.ingest.off import parse_off
 from service.ingest.ply import parse_ply
 from service.ingest.raw import RawMesh
-from service.ingest.repair import build_mesh, merge_vertices
+from service.ingest.repair import (
+    build_mesh,
+    drop_stray_components,
+    merge_vertices,
+    repaired_mesh,
+)
 from service.ingest.sniff import (
     FORMATS,
     damaged_binary_stl,
@@ -74,6 +79,7 @@ from service.ingest.text import (
     PADDING_CHECK_BYTES,
     check_line_structure,
 )
+from service.ingest.topology_repair import REPAIR_NAMES, describe_repairs
 from service.ingest.write import mesh_to_bytes
 from solver.mesh import SurfaceMesh
 
@@ -84,6 +90,7 @@ __all__ = [
     "FREE_PADDING_LINES",
     "MAX_LINE_BYTES",
     "PADDING_CHECK_BYTES",
+    "REPAIR_MODES",
     "LoadedMesh",
     "MeshLoadError",
     "check_line_structure",
@@ -98,6 +105,11 @@ __all__ = [
 #: always merge. 1e-9 is far below any meaningful feature size yet above float64 round-off of
 #: coordinates written with 10+ significant digits.
 DEFAULT_MERGE_TOL = 1e-9
+
+#: Repair modes: ``"on"`` repairs what has one sound repair and records it, ``"strict"`` refuses
+#: every mesh that needs a repair (``PHASEDNA_REPAIR``).
+REPAIR_MODES = ("on", "strict")
+STRICT_NOTE = "this server refuses meshes that need repairs (PHASEDNA_REPAIR=strict)"
 
 _PARSERS: dict[str, Callable[[bytes, int | None, int | None], RawMesh]] = {
     "obj": parse_obj,
@@ -126,6 +138,9 @@ class LoadedMesh:
         Vertices removed because no face used them.
     n_flipped_faces : int
         Faces reversed to make the orientation consistent (0 unless ``orient`` found a problem).
+    repairs : dict of str to int
+        Every change made to the file's mesh, by name (:data:`REPAIR_NAMES`) -> how many; empty
+        when the mesh is used as stored.
     """
 
     mesh: SurfaceMesh
@@ -135,6 +150,7 @@ class LoadedMesh:
     n_merged_vertices: int
     n_removed_unreferenced: int
     n_flipped_faces: int = 0
+    repairs: dict[str, int] = field(default_factory=dict)
 
 
 def _finish(
@@ -144,6 +160,7 @@ def _finish(
     max_faces: int | None,
     merge_tol: float,
     orient: bool,
+    repair: str,
 ) -> LoadedMesh:
     v, f = raw.vertices, raw.faces
     if v.shape[0] == 0:
@@ -178,20 +195,57 @@ def _finish(
     n_merged = v.shape[0] - merged.shape[0]
     what = "the STL file (after merging corners)" if fmt == "stl" else f"the {fmt.upper()} file"
     check_caps(int(np.unique(inv[f]).size), 0, max_vertices, None, what)
+    repairs: dict[str, int] = {}
     try:
         mesh, n_unref, n_flipped = build_mesh(merged, inv[f], f, orient)
     except MeshLoadError as merged_error:
+        if merged_error.code == "too_large":
+            raise
+        found = None
         # An indexed file states its own connectivity. When merging coincident vertices breaks a
         # mesh that is valid as stored (e.g. two sheets touching at a point), keep the file's.
-        if n_merged == 0 or fmt == "stl" or merged_error.code == "too_large":
-            raise
-        try:
-            mesh, n_unref, n_flipped = build_mesh(v, f, f, orient)
-        except MeshLoadError:
-            raise merged_error from None
-        n_merged = 0
+        if n_merged and fmt != "stl":
+            try:
+                found = build_mesh(v, f, f, orient)
+                n_merged = 0
+            except MeshLoadError:
+                pass
+        if found is None:
+            if repair == "strict":
+                raise MeshLoadError(
+                    merged_error.code, f"{merged_error.message} ({STRICT_NOTE})"
+                ) from None
+            try:
+                mesh, n_unref, n_flipped, repairs = repaired_mesh(merged, inv[f], orient)
+            except MeshLoadError as repaired_error:
+                if repaired_error.code == merged_error.code == "degenerate_faces":
+                    raise merged_error from None  # as the file has it, not after the repairs
+                raise
+        else:
+            mesh, n_unref, n_flipped = found
+    record = {
+        "merged_vertices": 0 if fmt == "stl" else n_merged,  # STL stores corners, not vertices
+        "unreferenced_vertices": n_unref,
+        **repairs,
+    }
+    record["flipped_faces"] = record.get("flipped_faces", 0) + n_flipped
+    mesh, n_stray = drop_stray_components(mesh)
+    record["small_components"] = n_stray
+    record = {k: int(record[k]) for k in REPAIR_NAMES if record.get(k)}
+    if repair == "strict" and record:
+        raise MeshLoadError(
+            "invalid_mesh",
+            f"the {fmt.upper()} file needs repairs ({describe_repairs(record)}); {STRICT_NOTE}",
+        )
     return LoadedMesh(
-        mesh, fmt, raw.n_input_vertices, raw.n_input_faces, n_merged, n_unref, n_flipped
+        mesh,
+        fmt,
+        raw.n_input_vertices,
+        raw.n_input_faces,
+        n_merged,
+        n_unref,
+        record.get("flipped_faces", 0),
+        record,
     )
 
 
@@ -203,6 +257,7 @@ def parse_mesh(
     max_faces: int | None = None,
     merge_tol: float | None = None,
     orient: bool = True,
+    repair: str = "on",
 ) -> LoadedMesh:
     """Parse an uploaded mesh into a validated :class:`~solver.mesh.SurfaceMesh`.
 
@@ -223,6 +278,11 @@ def parse_mesh(
     orient : bool
         Reverse faces where needed so that the orientation is consistent (per component, the
         majority orientation is kept). With False, inconsistent orientation is an error.
+    repair : {"on", "strict"}
+        ``"on"``: a mesh that is invalid as stored is repaired where the repair is sound
+        (:mod:`service.ingest.topology_repair`) and components of less than
+        :data:`~service.ingest.repair.STRAY_AREA_SHARE` of the area are dropped, all recorded in
+        ``LoadedMesh.repairs``; ``"strict"``: a mesh that needs any change is refused.
 
     Returns
     -------
@@ -246,6 +306,8 @@ def parse_mesh(
     if data.startswith(codecs.BOM_UTF8) and not is_binary_stl(data):
         data = data[len(codecs.BOM_UTF8) :]  # text saved "with BOM" by some editors
     tol = DEFAULT_MERGE_TOL if merge_tol is None else float(merge_tol)
+    if repair not in REPAIR_MODES:
+        raise ValueError(f"repair must be one of {REPAIR_MODES}, got {repair!r}")
     if not (tol >= 0 and np.isfinite(tol)):
         raise ValueError(f"merge_tol must be a finite number >= 0, got {merge_tol!r}")
     if not data.strip():
@@ -270,4 +332,4 @@ def parse_mesh(
         raise invalid(
             f"the {fmt.upper()} file could not be parsed ({type(exc).__name__}: {exc})"
         ) from None
-    return _finish(raw, fmt, max_vertices, max_faces, tol, orient)
+    return _finish(raw, fmt, max_vertices, max_faces, tol, orient, repair)

@@ -1,6 +1,8 @@
-"""Clean-up after parsing: merge duplicate vertices, drop unreferenced ones, refuse faces that use
-a vertex twice, make the orientation consistent, and validate as a
-:class:`~solver.mesh.SurfaceMesh`. Degenerate faces are refused, never patched."""
+"""Clean-up after parsing: merge duplicate vertices, drop unreferenced ones, make the orientation
+consistent, and validate as a :class:`~solver.mesh.SurfaceMesh` (:func:`build_mesh`, which
+repairs nothing else); :func:`repaired_mesh` applies the repairs of
+:mod:`service.ingest.topology_repair` to a mesh that fails, and :func:`drop_stray_components`
+the one rule on components (:data:`STRAY_AREA_SHARE`)."""
 
 from __future__ import annotations
 
@@ -13,7 +15,19 @@ from service.ingest.errors import MeshLoadError
 from solver.mesh import MeshError, SurfaceMesh
 from solver.orientation import orientation_flips
 
-__all__ = ["build_mesh", "merge_vertices", "orient_consistently"]
+__all__ = [
+    "STRAY_AREA_SHARE",
+    "build_mesh",
+    "drop_stray_components",
+    "merge_vertices",
+    "orient_consistently",
+    "repaired_mesh",
+]
+
+#: A connected component with less than this share of the total area is a stray part (a speck of
+#: scan noise, a marker solid left in the file) and is dropped with a record: its zero mode would
+#: take a place at the bottom of every spectrum and its shape says nothing about the object.
+STRAY_AREA_SHARE = 0.05
 
 
 def merge_vertices(v: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
@@ -87,3 +101,39 @@ def build_mesh(
         return SurfaceMesh(v, f), n_unref, n_flipped
     except MeshError as exc:
         raise MeshLoadError(getattr(exc, "code", "invalid_mesh"), str(exc)) from None
+
+
+def repaired_mesh(
+    v: np.ndarray, f: np.ndarray, orient: bool
+) -> tuple[SurfaceMesh, int, int, dict[str, int]]:
+    """Repair (:func:`service.ingest.topology_repair.repair_faces`) and validate ->
+    ``(mesh, n_unreferenced, n_flipped, record)``; raises the coded error of what is left."""
+    from service.ingest.topology_repair import repair_faces
+
+    rv, rf, record = repair_faces(v, f, orient)
+    if rf.shape[0] == 0:
+        raise MeshLoadError(
+            "degenerate_faces",
+            f"every one of the {f.shape[0]} faces is degenerate or cancelled by its duplicate "
+            f"({', '.join(f'{n} {k}' for k, n in record.items())}): nothing of the surface is left",
+        )
+    mesh, n_unref, n_flipped = build_mesh(rv, rf, rf, orient)
+    return mesh, n_unref, n_flipped, record
+
+
+def drop_stray_components(mesh: SurfaceMesh) -> tuple[SurfaceMesh, int]:
+    """Drop the components of less than :data:`STRAY_AREA_SHARE` of the area ->
+    ``(mesh, n_dropped)``; the mesh itself when there are none."""
+    if mesh.n_components < 2:
+        return mesh, 0
+    comp = mesh.face_component
+    area = np.bincount(comp, weights=mesh.face_areas, minlength=mesh.n_components)
+    stray = area < STRAY_AREA_SHARE * area.sum()
+    if not stray.any():
+        return mesh, 0
+    keep = ~stray[comp]
+    f = mesh.faces[keep]
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[f.ravel()] = True
+    out = SurfaceMesh(mesh.vertices[used], (np.cumsum(used) - 1)[f])
+    return out, int(stray.sum())

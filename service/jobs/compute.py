@@ -89,7 +89,7 @@ class Prepared:
 
     ``kind`` is ``"surface"`` or ``"solid"``; ``data`` is the bytes to store when they differ
     from the input (a decimated surface, binary PLY), else None; ``decimated_from`` the face
-    count before decimation.
+    count before decimation; ``repairs`` the loader's record (None: a mesh not parsed here).
     """
 
     mesh: Any
@@ -97,14 +97,20 @@ class Prepared:
     format: str
     data: bytes | None = None
     decimated_from: int | None = None
+    repairs: dict[str, int] | None = None
 
     def topology(self) -> dict[str, Any]:
-        """The topology stored with the mesh (surface: ``SurfaceMesh.topology()``)."""
+        """The topology stored with the mesh (surface: ``SurfaceMesh.topology()``), with the
+        loader's ``repairs`` when it is known."""
         if self.kind == "solid":
             from service.ingest.solid import solid_topology
 
-            return dict(solid_topology(self.mesh))
-        return dict(self.mesh.topology())
+            out = dict(solid_topology(self.mesh))
+        else:
+            out = dict(self.mesh.topology())
+        if self.repairs is not None:
+            out["repairs"] = dict(self.repairs)
+        return out
 
 
 @dataclass(frozen=True)
@@ -173,23 +179,28 @@ def prepare(
     max_vertices: int | None = None,
     max_faces: int | None = None,
     decimate_to: int | None = None,
+    repair: str = "on",
 ) -> Prepared | ComputeError:
-    """Parse upload bytes as an upload is parsed (surface or solid, same caps and checks) and
-    decimate a surface with more than ``decimate_to`` faces (refused when that would change the
-    topology: ``decimation_changes_topology``)."""
+    """Parse upload bytes as an upload is parsed (surface or solid, same caps and checks, the
+    ``repair`` mode of ``Settings.repair``) and decimate a surface with more than
+    ``decimate_to`` faces (refused when that would change the topology:
+    ``decimation_changes_topology``)."""
     try:
         from service.ingest import parse_upload
 
-        loaded = parse_upload(data, name, max_vertices=max_vertices, max_faces=max_faces)
+        loaded = parse_upload(
+            data, name, max_vertices=max_vertices, max_faces=max_faces, repair=repair
+        )
+        repairs = dict(loaded.repairs)
         if loaded.kind != "surface" or decimate_to is None or loaded.mesh.n_faces <= decimate_to:
-            return Prepared(loaded.mesh, loaded.kind, loaded.format)
+            return Prepared(loaded.mesh, loaded.kind, loaded.format, repairs=repairs)
         from service.batch.decimate import decimate
         from service.ingest.loader import mesh_to_bytes
 
         before = int(loaded.mesh.n_faces)
         mesh = decimate(loaded.mesh, decimate_to)
         out = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True)
-        return Prepared(mesh, "surface", "ply", data=out, decimated_from=before)
+        return Prepared(mesh, "surface", "ply", data=out, decimated_from=before, repairs=repairs)
     except Exception as exc:  # every failure is a coded answer
         return coded(exc)
 

@@ -78,15 +78,21 @@ def render(
     max_vertices: int | None = None,
     max_faces: int | None = None,
 ) -> bytes:
-    """Parse the stored mesh bytes and compute ``request`` (PNG or JSON bytes)."""
+    """Parse the stored mesh bytes and compute ``request`` (PNG or JSON bytes) on the mesh the
+    descriptors are computed on: refined to the config's minimum resolution
+    (:mod:`solver.refine`), so a coarse mesh shows the eigenfunctions its descriptor has."""
     from service.jobs.compute import load_config
+    from solver.refine import refine_mesh
+    from solver.solid_descriptors import refine_solid
 
     loaded = parse_upload(data, filename, max_vertices=max_vertices, max_faces=max_faces)
+    cfg = load_config(config_json)
     if loaded.kind == "solid":
         from service.render import solid_views
 
-        return solid_views.render_solid(loaded.mesh, load_config(config_json), request)
-    mesh = loaded.mesh
+        solid = refine_solid(loaded.mesh, cfg.refine_min_vertices, cfg.refine_max_edge)
+        return solid_views.render_solid(solid, cfg, request)
+    mesh, _ = refine_mesh(loaded.mesh, cfg.refine_min_vertices, cfg.refine_max_edge)
     what = request.what
     if what == "geometry":
         return _json(fields.geometry("surface", mesh.vertices, mesh.faces))

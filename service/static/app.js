@@ -50,6 +50,12 @@ function el(tag, attrs = {}, ...children) {
   return node;
 }
 
+// what the loader repaired in the file's mesh: {"duplicate_faces": 2} -> "2 duplicate faces"
+function repairsText(repairs) {
+  const parts = Object.entries(repairs || {}).map(([k, n]) => `${n} ${k.replaceAll("_", " ")}`);
+  return parts.length ? parts.join(", ") : "none";
+}
+
 function topologyText(t) {
   const parts = [`genus ${t.genus}`];
   if (t.n_boundaries) parts.push(`${t.n_boundaries} boundary loops`);
@@ -488,6 +494,7 @@ async function showMesh(id) {
     ["boundary loops", t.n_boundaries], ["components", t.n_components],
     ["Euler characteristic", t.euler_characteristic], ["area", t.area.toPrecision(5)],
     ["format", mesh.format], ["collection", mesh.collection],
+    ["repairs", repairsText(mesh.repairs)],
   ].map(([k, v]) => el("tr", {}, el("td", {}, k), el("td", {}, String(v)))));
   const select = $("eig-index");
   select.replaceChildren(...Array.from({ length: 12 }, (_, i) =>

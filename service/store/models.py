@@ -155,6 +155,8 @@ class Mesh(Base):
     n_components: Mapped[int] = mapped_column(Integer)
     euler_characteristic: Mapped[int] = mapped_column(Integer)
     area: Mapped[float] = mapped_column(Float)
+    #: What the loader repaired in the file's mesh: JSON object name -> count (NULL: not kept).
+    repairs: Mapped[str | None] = mapped_column(Text)
     status: Mapped[str] = mapped_column(String(16), default=QUEUED)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

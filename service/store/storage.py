@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
@@ -130,6 +130,8 @@ class MeshRecord:
     status: str
     topology: dict[str, Any]
     job_id: str | None
+    #: What the loader repaired (name -> count, :data:`service.ingest.topology_repair.REPAIR_NAMES`).
+    repairs: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -189,6 +191,7 @@ def _mesh_record(m: Mesh, job_id: str | None) -> MeshRecord:
         status=m.status,
         topology=topology_dict(m),
         job_id=job_id,
+        repairs=json.loads(m.repairs) if m.repairs else {},
     )
 
 
@@ -247,6 +250,15 @@ def _check_topology(topology: Any) -> dict[str, Any]:
     if not np.isfinite(area) or area <= 0:
         raise StorageError("invalid_request", f"topology area {area} must be positive", 422)
     out["area"] = area
+    repairs = topology.get("repairs") or {}
+    if not isinstance(repairs, dict) or not all(
+        isinstance(k, str) and isinstance(n, int) and n >= 0 for k, n in repairs.items()
+    ):
+        raise StorageError(
+            "invalid_request", f"topology repairs must map names to counts, got {repairs!r}", 422
+        )
+    if "repairs" in topology:
+        out["repairs"] = json.dumps(repairs)
     return out
 
 

@@ -315,13 +315,19 @@ def test_non_manifold_edge():
 
 def test_bow_tie():
     data = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv -1 0 0\nv 0 -1 0\nf 1 2 3\nf 1 4 5\n"
-    expect_error(data, "non_manifold", "vertex 0", "bow-tie")
+    expect_error(data, "non_manifold", "vertex 0", "bow-tie", repair="strict")
+    loaded = parse_mesh(data)  # repaired: the vertex is split, one copy per fan
+    assert loaded.repairs == {"split_vertices": 1}
+    assert (loaded.mesh.n_vertices, loaded.mesh.n_components) == (6, 2)
 
 
 def test_degenerate_faces():
     # a collinear (zero-area) face closing two good triangles
     collinear = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nv 1 1 0\nf 1 2 4\nf 2 3 4\nf 2 1 3\n"
-    expect_error(collinear, "degenerate_faces", "zero area")
+    expect_error(collinear, "degenerate_faces", "zero area", repair="strict")
+    loaded = parse_mesh(collinear)  # on the boundary: dropped, the surface is unchanged
+    assert loaded.repairs == {"zero_area_faces": 1} and loaded.mesh.area == pytest.approx(1.0)
+    # nothing left after the repair: refused as the file has it
     expect_error(TRI_OBJ.replace(b"f 1 2 3", b"f 1 2 2"), "degenerate_faces", "same vertex twice")
 
 
@@ -462,7 +468,8 @@ def test_merging_that_would_break_the_mesh_keeps_the_file_connectivity():
     assert loaded.mesh.n_vertices == 6 and loaded.mesh.n_components == 2
     # STL has no connectivity of its own, so there the merge is final
     stl = mesh_to_bytes(loaded.mesh.vertices, loaded.mesh.faces, "stl")
-    expect_error(stl, "non_manifold", "bow-tie")
+    expect_error(stl, "non_manifold", "bow-tie", repair="strict")
+    assert parse_mesh(stl).repairs == {"split_vertices": 1}  # repaired: split again
 
 
 def test_utf8_byte_order_mark_is_skipped():

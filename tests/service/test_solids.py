@@ -75,7 +75,7 @@ def test_bad_solids_have_stable_codes():
 
 def test_solid_descriptor_sweeps_the_cocycle_phase():
     mesh = TetMesh(*TORUS)
-    cfg = DescriptorConfig(k=4, steps=3)
+    cfg = DescriptorConfig(k=4, steps=3, refine_min_vertices=0, refine_max_edge=0.0)
     d = describe_solid(mesh, cfg)
     assert {k: v.shape for k, v in d.vectors.items()} == {
         k: (n,) for k, n in cfg.lengths().items() if k in d.vectors}
@@ -99,7 +99,11 @@ def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
         mesh_id = mesh["id"]
         assert c.get(f"/v1/meshes/{mesh_id}").json()["status"] == "done"
         spectrum = c.get(f"/v1/meshes/{mesh_id}/spectrum").json()
-        solid = TetMesh(*TORUS)
+        from solver.solid_descriptors import refine_solid
+
+        cfg = DescriptorConfig()  # the server's: the coarse torus is refined first
+        solid = refine_solid(TetMesh(*TORUS), cfg.refine_min_vertices, cfg.refine_max_edge)
+        assert solid.n_vertices >= cfg.refine_min_vertices
         ref = solid_spectrum(solid, 3, solid.cocycles, [np.pi])
         row = spectrum["families"][0]["rows"][-1]
         np.testing.assert_allclose(spectrum["eigenvalues"][row][:3], ref.eigenvalues, rtol=1e-6)
@@ -132,7 +136,7 @@ def test_solid_gram_of_a_solid_torus_and_its_canon_kinds():
     exact = h * np.log(b / a) / (2 * np.pi) / volume ** (1 / 3)
     Q = solid_gram(mesh, volume ** (2 / 3))
     assert Q.shape == (1, 1) and Q[0, 0] == pytest.approx(exact, rel=0.03)
-    cfg = DescriptorConfig(k=4, steps=3, canon_bands=4)
+    cfg = DescriptorConfig(k=4, steps=3, canon_bands=4, refine_min_vertices=0, refine_max_edge=0.0)
     d = describe_solid(mesh, cfg)
     for kind in ("canon_shapedna", "canon_hks"):
         assert d.vector(kind).shape == (cfg.lengths()[kind],)

@@ -142,7 +142,10 @@ def test_descriptor_bytes_round_trip(base):
 
 
 def test_shapedna_drops_flat_sections_and_is_weyl_normalised(base):
+    from solver.refine import refine_mesh
+
     mesh, d = base
+    mesh, _ = refine_mesh(mesh, CFG.refine_min_vertices, CFG.refine_max_edge)  # as describe does
     raw = solver.spectrum(mesh, CFG.k + 1).eigenvalues
     expected = raw[1:] * mesh.area / (4 * np.pi * np.arange(1, CFG.k + 1))
     np.testing.assert_allclose(d.vector("shapedna"), expected, rtol=1e-5)
