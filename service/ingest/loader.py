@@ -68,6 +68,7 @@ from service.ingest.repair import (
 from service.ingest.sniff import (
     FORMATS,
     damaged_binary_stl,
+    first_text_token,
     is_binary_stl,
     sniff_format,
     unsupported,
@@ -78,6 +79,7 @@ from service.ingest.text import (
     MAX_LINE_BYTES,
     PADDING_CHECK_BYTES,
     check_line_structure,
+    text_lines,
 )
 from service.ingest.topology_repair import REPAIR_NAMES, describe_repairs
 from service.ingest.write import mesh_to_bytes
@@ -249,6 +251,16 @@ def _finish(
     )
 
 
+def _only_comments(data: bytes) -> bool:
+    """True for text whose every non-blank line is a ``#`` comment (an OBJ or OFF file with
+    nothing in it); the line checks bound the work on a long one."""
+    if b"\x00" in data[:4096] or first_text_token(data) != b"" or b"#" not in data[:4096]:
+        return False
+    check_line_structure(data, "obj")
+    lines = text_lines(data.decode("utf-8", errors="replace"), comments=True)
+    return not bool((np.strings.str_len(lines) > 0).any())
+
+
 def parse_mesh(
     data: bytes,
     filename: str | None = None,
@@ -318,6 +330,11 @@ def parse_mesh(
         damaged = damaged_binary_stl(data)
         if damaged is not None:
             raise invalid(damaged)
+        if _only_comments(data):
+            who = f"'{filename}'" if filename else "the upload"
+            raise MeshLoadError(
+                "empty_mesh", f"{who} has only comments and blank lines, no vertices or faces"
+            )
         raise unsupported(data, filename)
     check_line_structure(data, fmt)
     try:

@@ -1,12 +1,11 @@
 """Polygon File Format: the header is parsed and checked against the byte size here; ASCII data
-goes through the strict tokenizer, binary data through trimesh's reader (no resolver, materials
-skipped, so a ``TextureFile`` is never opened)."""
+goes through the strict tokenizer, binary data (little or big endian) through the structured
+reader below: every element and property the header declares, any number of list properties per
+element, polygons of mixed sizes. Nothing the file names (a ``TextureFile``) is ever opened."""
 
 from __future__ import annotations
 
-import io
 import re
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -191,7 +190,16 @@ def parse_ply(data: bytes, max_vertices: int | None, max_faces: int | None) -> R
         )
     if is_ascii:
         return _parse_ply_ascii(data[offset:], elements, vertex, face, face_list, max_faces)
-    return _parse_ply_binary(data, vertex, face, max_faces)
+    return _parse_ply_binary(
+        data,
+        offset,
+        elements,
+        vertex,
+        face,
+        face_list,
+        encoding == "binary_big_endian",
+        max_faces,
+    )
 
 
 def _parse_ply_ascii(
@@ -232,36 +240,137 @@ def _parse_ply_ascii(
     return RawMesh(vertices, faces, vertex.count, face.count)
 
 
-def _parse_ply_binary(
-    data: bytes, vertex: _PlyElement, face: _PlyElement, max_faces: int | None
-) -> RawMesh:
-    from trimesh.exchange.ply import load_ply
+#: Records of a list-carrying binary element checked per step of :func:`_binary_records`; the
+#: window doubles while the records keep the layout of the first one.
+_FIRST_WINDOW = 1024
 
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            kwargs = load_ply(
-                io.BytesIO(data), resolver=None, skip_materials=True, fix_texture=False
-            )
-    except Exception as exc:
-        if "unexpected length" in str(exc):
+
+def _record_dtype(element: _PlyElement, lengths: tuple[int, ...], end: str) -> np.dtype:
+    """Structured dtype of one record of ``element`` whose lists have ``lengths``."""
+    fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
+    lists = iter(lengths)
+    for i, p in enumerate(element.properties):
+        if p.count_dtype is None:
+            fields.append((f"s{i}", end + p.dtype))
+        else:
+            fields.append((f"n{i}", end + p.count_dtype))
+            fields.append((f"l{i}", end + p.dtype, (next(lists),)))
+    return np.dtype(fields)
+
+
+def _list_lengths_at(
+    data: bytes, offset: int, element: _PlyElement, end: str
+) -> tuple[int, ...] | None:
+    """The list lengths of the record of ``element`` at ``offset`` (None past the data)."""
+    lengths = []
+    at = offset
+    for p in element.properties:
+        if p.count_dtype is None:
+            at += np.dtype(p.dtype).itemsize
+            continue
+        size = np.dtype(p.count_dtype).itemsize
+        if at + size > len(data):
+            return None
+        k = int(np.frombuffer(data, dtype=end + p.count_dtype, count=1, offset=at)[0])
+        if k < 0:
+            raise invalid(f"a PLY {element.name} record at byte {at} has a negative list length")
+        lengths.append(k)
+        at += size + k * np.dtype(p.dtype).itemsize
+    return tuple(lengths)
+
+
+def _binary_records(
+    data: bytes, offset: int, element: _PlyElement, end: str
+) -> tuple[list[tuple[tuple[int, ...], np.ndarray]], int]:
+    """The records of a binary ``element`` from ``offset``: runs of records with equal list
+    lengths, each one structured array, and the offset after the element.
+
+    A file whose records all have one layout (all triangles) is one run read at once; a mixed
+    one costs a step per run of equal polygon sizes.
+    """
+    runs: list[tuple[tuple[int, ...], np.ndarray]] = []
+    left, at = element.count, offset
+    window = _FIRST_WINDOW
+    while left > 0:  # loops over runs of equal record layout
+        lengths = _list_lengths_at(data, at, element, end)
+        if lengths is None:
             raise invalid(
-                "the binary PLY data does not match the layout its header declares: the file is "
-                "truncated or has extra bytes, or its faces mix polygon sizes (faces of a binary "
-                "PLY must all have the same number of vertices here; triangulate it or use ASCII)"
-            ) from None
-        raise invalid(f"the binary PLY file could not be read: {exc}") from None
-    v = np.asarray(kwargs.get("vertices", np.zeros((0, 3))), dtype=np.float64)
-    f = kwargs.get("faces")
-    if f is None:
-        raise invalid("the binary PLY face records could not be read")
-    f = np.asarray(f)
-    if f.ndim == 2 and f.shape[0] == face.count and f.shape[1] > 3:  # quads or larger polygons
-        f = fan_triangulate(f.ravel(), np.full(f.shape[0], f.shape[1]))
-    if v.shape != (vertex.count, 3) or f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < face.count:
+                f"the binary PLY data ends inside the {element.name} records "
+                f"({element.count - left} of {element.count} read): the file is truncated"
+            )
+        dtype = _record_dtype(element, lengths, end)
+        n = min(left, window, (len(data) - at) // dtype.itemsize)
+        if n == 0:
+            raise invalid(
+                f"the binary PLY data ends inside the {element.name} records "
+                f"({element.count - left} of {element.count} read): the file is truncated"
+            )
+        block = np.frombuffer(data, dtype=dtype, count=n, offset=at)
+        same = np.ones(n, dtype=bool)
+        for slot, k in zip(_list_slots(element), lengths, strict=True):
+            same &= block[f"n{slot}"] == k
+        run = n if same.all() else int(np.argmin(same))
+        runs.append((lengths, block[:run]))
+        at += run * dtype.itemsize
+        left -= run
+        window = window * 2 if run == n else _FIRST_WINDOW
+    return runs, at
+
+
+def _list_slots(element: _PlyElement) -> list[int]:
+    """Indices of the list properties of ``element``."""
+    return [i for i, p in enumerate(element.properties) if p.count_dtype is not None]
+
+
+def _parse_ply_binary(
+    data: bytes,
+    offset: int,
+    elements: list[_PlyElement],
+    vertex: _PlyElement,
+    face: _PlyElement,
+    face_list: _PlyProperty,
+    big_endian: bool,
+    max_faces: int | None,
+) -> RawMesh:
+    """Every element in file order, vectorised per run of records of one layout; only the
+    vertex coordinates and the face vertex lists are kept."""
+    end = ">" if big_endian else "<"
+    vertices = faces = None
+    at = offset
+    for e in elements:
+        if not _list_slots(e):
+            dtype = _record_dtype(e, (), end)
+            size = e.count * dtype.itemsize
+            if at + size > len(data):
+                raise invalid(
+                    f"the binary PLY data ends inside the {e.name} records: the file is truncated"
+                )
+            if e is vertex:
+                rec = np.frombuffer(data, dtype=dtype, count=e.count, offset=at)
+                names = [p.name for p in e.properties]
+                vertices = np.column_stack(
+                    [rec[f"s{names.index(c)}"].astype(np.float64) for c in "xyz"]
+                )
+            at += size
+            continue
+        runs, at = _binary_records(data, at, e, end)
+        if e is face:
+            slot = e.properties.index(face_list)
+            which = _list_slots(e).index(slot)
+            parts, counts = [], []
+            for lengths, rec in runs:
+                k = lengths[which]
+                if k < 3:
+                    raise invalid(f"a PLY face has {k} vertices; a face needs at least 3")
+                parts.append(rec[f"l{slot}"].astype(np.int64).reshape(-1))
+                counts.append(np.full(rec.shape[0], k, dtype=np.int64))
+            flat, k_all = np.concatenate(parts), np.concatenate(counts)
+            check_caps(0, int((k_all - 2).sum()), None, max_faces, "the PLY file (triangulated)")
+            faces = fan_triangulate(flat, k_all)
+    if at != len(data):
         raise invalid(
-            f"the binary PLY data gives {v.shape[0]} vertices and {f.shape[0]} triangles, but "
-            f"the header declares {vertex.count} vertices and {face.count} faces"
+            f"the binary PLY data has {len(data) - at} bytes after the records its header "
+            "declares: the file is truncated, has extra bytes or its header is wrong"
         )
-    check_caps(0, f.shape[0], None, max_faces, "the PLY file (triangulated)")
-    return RawMesh(v, f.astype(np.int64), vertex.count, face.count)
+    assert vertices is not None and faces is not None
+    return RawMesh(vertices, faces, vertex.count, face.count)

@@ -99,7 +99,10 @@ OBJ_NAN = b"v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2
 OBJ_OUT_OF_RANGE = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"
 # three triangles on the edge (1, 2): not a 2-manifold
 OBJ_NON_MANIFOLD = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n"
-OBJ_DEGENERATE = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 4\n"
+# a collinear face beside a good one: dropped as a repair (it lies on the boundary)
+OBJ_REPAIRABLE_DEGENERATE = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 4\n"
+# nothing but a collinear face: no repair leaves a surface
+OBJ_DEGENERATE = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"
 
 BAD_FILES = [
     ("empty file", b"", 422, "empty_mesh"),
@@ -124,6 +127,18 @@ def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, sta
     assert body["instance"] == "/v1/meshes"
     problem(_search(client, data), status, code)
     assert client.get("/v1/meshes").json()["total"] == before  # nothing stored
+
+
+def test_a_degenerate_face_with_one_sound_repair_is_repaired_or_refused_when_strict(client,
+                                                                                   tmp_path):
+    r = upload(client, OBJ_REPAIRABLE_DEGENERATE, "sliver.obj", collection="repairs")
+    assert r.status_code == 202, r.text
+    assert r.json()["mesh"]["repairs"]["zero_area_faces"] == 1
+    strict = make_settings(tmp_path, repair="strict")
+    with TestClient(create_app(strict), raise_server_exceptions=False) as c:
+        body = problem(upload(c, OBJ_REPAIRABLE_DEGENERATE, "sliver.obj"), 422,
+                       "degenerate_faces")
+        assert "PHASEDNA_REPAIR=strict" in body["detail"]
 
 
 def test_the_file_name_does_not_choose_the_format(client):
@@ -386,12 +401,22 @@ SMALL = [
 
 
 @pytest.mark.parametrize(("name", "data", "says"), SMALL, ids=[case[0] for case in SMALL])
-def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(client, name, data,
+def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(tmp_path, name, data,
                                                                           says):
-    before = client.get("/v1/meshes").json()["total"]
-    body = problem(upload(client, data), 422, "too_few_nodes")
-    assert says in body["detail"] and "k=20" in body["detail"]
-    assert client.get("/v1/meshes").json()["total"] == before  # no job queued to fail later
+    """Under a config without refinement (as stored before it existed) a coarse mesh is
+    refused before a job is queued; the default config refines it and accepts it."""
+    from service.jobs.compute import load_config
+
+    unrefined = type(load_config(None))(refine_min_vertices=0, refine_max_edge=0.0)
+    settings = make_settings(tmp_path, descriptor_config=unrefined.to_json())
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        body = problem(upload(c, data), 422, "too_few_nodes")
+        assert says in body["detail"] and "k=20" in body["detail"]
+        assert c.get("/v1/meshes").json()["total"] == 0  # no job queued to fail later
+    (tmp_path / "default").mkdir()
+    with TestClient(create_app(make_settings(tmp_path / "default")),
+                    raise_server_exceptions=False) as c:
+        assert upload(c, data).status_code == 202
 
 
 def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):

@@ -40,11 +40,8 @@ BAD = {
         b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n",
         "non_manifold",
     ),
-    "too_few_nodes": (
-        "tet.obj",
-        b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n",
-        "too_few_nodes",
-    ),
+    # (a mesh too coarse for the default config is refined, not refused: no too_few_nodes here;
+    # tests/service/test_hostile.py refuses one under a config without refinement)
     "overflowing": ("huge.ply", _huge_sphere(), "invalid_mesh"),
     "overflowing_extent": ("huger.ply", _huge_sphere(1e160), "invalid_mesh"),
 }
