@@ -489,6 +489,14 @@ components:
         name:
           title: Name
           type: string
+        repairs:
+          additionalProperties:
+            type: integer
+          description: What the loader repaired in the file's mesh, name -> count (merged_vertices, unreferenced_vertices,
+            repeated_vertex_faces, duplicate_faces, opposite_face_pairs, split_vertices, flipped_faces,
+            zero_area_faces, small_components); empty when the mesh is used as stored.
+          title: Repairs
+          type: object
         sha256:
           description: SHA-256 of the uploaded bytes (hex).
           title: Sha256
@@ -1081,11 +1089,16 @@ paths:
 
         Answers 202 for a new mesh and 200 with the existing record when the same bytes are already
 
-        in the collection. Invalid meshes are refused here (422 with the reason), and so are meshes
+        in the collection. A mesh that is invalid as stored but has one sound repair (duplicate or
 
-        the descriptor config cannot describe (too few free nodes); only the spectral computation is
+        degenerate faces, bow-tie vertices, ...) is repaired and the record lists its ``repairs``
 
-        deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
+        (``PHASEDNA_REPAIR=strict`` refuses it instead); other invalid meshes are refused here (422
+
+        with the reason), and so are meshes the descriptor config cannot describe (too few free
+
+        nodes); only the spectral computation is deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are
+        read and parsed at once (429 past
 
         the wait).'
       operationId: uploadMesh
