@@ -21,6 +21,16 @@ SPHERE = obj_bytes(*shapes.sphere(subdivisions=1))
 DISK = obj_bytes(*shapes.disk(n=6))
 
 
+def described(data: bytes):
+    """The mesh the server's descriptors and pictures are computed on: the upload refined to
+    the default config's minimum resolution."""
+    from solver import DescriptorConfig
+    from solver.refine import refine_mesh
+
+    cfg = DescriptorConfig()
+    return refine_mesh(parse_mesh(data).mesh, cfg.refine_min_vertices, cfg.refine_max_edge)[0]
+
+
 def png_size(data: bytes) -> tuple[int, int]:
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     width, height = struct.unpack(">II", data[16:24])
@@ -42,7 +52,7 @@ def _cuts(body: dict) -> list[Cut]:
 
 
 def test_eigenfunction_json_is_the_solvers_eigenpair_with_its_zeros(client):
-    mesh = parse_mesh(TORUS).mesh
+    mesh = described(TORUS)
     r = client.get(f"/v1/meshes/{client.ids['torus']}/eigenfunctions/3",
                    params={"phases": [1.2]})
     assert r.status_code == 200, r.text
@@ -68,7 +78,7 @@ def test_eigenfunction_json_is_the_solvers_eigenpair_with_its_zeros(client):
 
 
 def test_zeros_endpoint_matches_the_eigenfunctions_zeros(client):
-    mesh = parse_mesh(DISK).mesh
+    mesh = described(DISK)
     mesh_id = client.ids["disk"]
     r = client.get(f"/v1/meshes/{mesh_id}/zeros", params={"index": 2})
     assert r.status_code == 200, r.text
@@ -96,7 +106,7 @@ def test_eigenfunction_png_changes_with_the_phase_and_is_cached(client):
 
 
 def test_nodal_gives_one_characteristic_cycle_per_generator(client):
-    mesh = parse_mesh(TORUS).mesh
+    mesh = described(TORUS)
     r = client.get(f"/v1/meshes/{client.ids['torus']}/nodal")
     assert r.status_code == 200, r.text
     body = r.json()
@@ -113,7 +123,7 @@ def test_nodal_gives_one_characteristic_cycle_per_generator(client):
 
 
 def test_geometry_and_thumbnail(client):
-    mesh = parse_mesh(TORUS).mesh
+    mesh = described(TORUS)
     geo = client.get(f"/v1/meshes/{client.ids['torus']}/geometry").json()
     assert (geo["kind"], geo["n_vertices"], geo["n_faces"]) == ("surface", mesh.n_vertices,
                                                                  mesh.n_faces)
