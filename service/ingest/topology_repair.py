@@ -96,7 +96,12 @@ def _drop_duplicates(f: np.ndarray) -> tuple[np.ndarray, int, int]:
         | np.all(f == np.roll(s, -1, axis=1), axis=1)
         | np.all(f == np.roll(s, 1, axis=1), axis=1)
     )
-    _, group, counts = np.unique(s, axis=0, return_inverse=True, return_counts=True)
+    n = int(s.max()) + 1
+    if n < 2_000_000:  # one int64 key per face: n**3 < 2**63
+        key = (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+        _, group, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:
+        _, group, counts = np.unique(s, axis=0, return_inverse=True, return_counts=True)
     group = group.ravel()
     if counts.max(initial=1) == 1:
         return f, 0, 0

@@ -269,3 +269,17 @@ def test_the_cases_through_the_cli(tmp_path):
         env={**os.environ, **CHILD_ENV, "PHASEDNA_REPAIR": "strict"},
     )
     assert strict.returncode != 0 and "degenerate_faces" in strict.stderr + strict.stdout
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("boundary", ["neumann", "dirichlet"])
+def test_the_upload_gate_counts_the_nodes_of_the_refined_mesh(order, boundary):
+    from service.ingest.feasibility import free_nodes
+    from solver.refine import subdivide_triangles
+
+    disk = SurfaceMesh(*shapes.disk(n=3))
+    v, f = disk.vertices, disk.faces
+    for levels in (1, 2):
+        v, f = subdivide_triangles(v, f)
+        assert free_nodes(disk, order, boundary, levels) == free_nodes(
+            SurfaceMesh(v, f), order, boundary)
