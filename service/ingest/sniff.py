@@ -3,6 +3,7 @@ other formats are named in the refusal."""
 
 from __future__ import annotations
 
+import re
 import struct
 
 import numpy as np
@@ -121,7 +122,7 @@ def sniff_format(data: bytes) -> str | None:
     """
     if not data or archive_kind(data) is not None:
         return None
-    if data.startswith((b"ply\n", b"ply\r\n", b"ply\r")):
+    if re.match(rb"ply[ \t]*(\r\n|\r|\n)", data[:64]):
         return "ply"
     if is_binary_stl(data):
         return "stl"

@@ -198,6 +198,8 @@ def _ply_variants() -> list[tuple[str, str, bytes]]:
                     _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, tris,
                          extra_elements="element edge 2\nproperty int vertex1\n"
                                         "property int vertex2\n")))
+    plain = _ply("ascii", xyz, [("uchar", "int", "vertex_indices")], v, quads)
+    out.append(("ply first line with a trailing blank", "ply", plain.replace(b"ply\n", b"ply \n", 1)))
     return out
 
 
