@@ -10,7 +10,8 @@
     extra copies of a face with the same orientation are dropped (one is kept).
 ``opposite_face_pairs``
     a face listed once in each orientation closes a zero-volume pocket (two solids glued on a
-    face): both copies are dropped, the pocket opens into one surface.
+    face): both copies are dropped, the pocket opens into one surface. (A mesh whose every face
+    comes in both orientations is a double-sided sheet: one side is kept, as duplicates.)
 ``split_vertices``
     a vertex whose faces form several fans joined only at the vertex (a bow-tie) or through an
     edge of three or more faces (sheets meeting at an edge) gets one copy per fan; an edge still
@@ -118,6 +119,10 @@ def _drop_duplicates(f: np.ndarray) -> tuple[np.ndarray, int, int]:
     keep[order[first]] = True
     n_pairs = int(pairs.sum())
     n_dupes = int(np.maximum(surplus - 1, 0).sum())
+    if not keep.any():  # a double-sided sheet, every face in both orientations: keep one side
+        _, first = np.unique(group, return_index=True)
+        keep[first] = True
+        return f[keep], f.shape[0] - first.size, 0
     return f[keep], n_dupes, n_pairs
 
 

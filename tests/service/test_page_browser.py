@@ -117,6 +117,8 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
         page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
                                timeout=TIMEOUT_MS)
         assert "genus" in page.inner_text("#mesh-topology")
+        row = page.inner_text("#mesh-topology tr:has-text('repairs')")
+        assert "none" in row  # used as stored
         page.wait_for_selector(".kind-block .mesh-card", timeout=TIMEOUT_MS)
         first = page.inner_text(".kind-block[data-kind='ext_shapedna'] .mesh-card >> nth=0")
         assert "torus_b.obj" in first and "distance" in first

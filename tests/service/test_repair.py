@@ -283,3 +283,10 @@ def test_the_upload_gate_counts_the_nodes_of_the_refined_mesh(order, boundary):
         v, f = subdivide_triangles(v, f)
         assert free_nodes(disk, order, boundary, levels) == free_nodes(
             SurfaceMesh(v, f), order, boundary)
+
+
+def test_a_double_sided_sheet_keeps_one_side():
+    v, f = shapes.disk(n=4)
+    loaded = parse_mesh(obj(v, np.vstack([f, f[:, ::-1]]).tolist()))
+    assert loaded.repairs == {"duplicate_faces": len(f)}
+    assert (loaded.mesh.n_faces, loaded.mesh.n_boundaries) == (len(f), 1)
