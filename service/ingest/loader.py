@@ -21,8 +21,13 @@ After parsing, every format goes through the same steps: non-finite coordinates 
 indices are rejected, polygons are fan-triangulated, duplicate vertices are merged (see
 :data:`DEFAULT_MERGE_TOL`; an OBJ/PLY/OFF file keeps its own connectivity when merging would make
 it invalid), unreferenced vertices are dropped, an inconsistent orientation is repaired by
-reversing faces (optional) and the mesh is validated by :class:`~solver.mesh.SurfaceMesh`, whose
-:class:`~solver.mesh.MeshError` code is passed on. Degenerate faces are refused, never patched.
+reversing faces (optional) and the mesh is validated by :class:`~solver.mesh.SurfaceMesh`. A mesh
+that fails validation is repaired where one repair is sound
+(:mod:`service.ingest.topology_repair`: faces using a vertex twice, duplicate and opposite faces,
+bow-ties and sheets meeting at an edge, zero-area faces flipped away) and validated again; what is
+left is refused with the :class:`~solver.mesh.MeshError` code. Components of less than
+:data:`~service.ingest.repair.STRAY_AREA_SHARE` of the area are dropped. Every change is counted
+in ``LoadedMesh.repairs``; ``repair="strict"`` (``PHASEDNA_REPAIR=strict``) refuses instead.
 
 Error codes and HTTP statuses
 -----------------------------
