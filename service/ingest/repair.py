@@ -21,6 +21,7 @@ __all__ = [
     "drop_stray_components",
     "merge_vertices",
     "orient_consistently",
+    "orientation_mask",
     "repaired_mesh",
 ]
 
@@ -56,21 +57,30 @@ def merge_vertices(v: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     return v[reps], inv
 
 
-def orient_consistently(f: np.ndarray) -> tuple[np.ndarray, int]:
-    """Flip faces so that every interior edge is traversed once in each direction.
-
-    Per connected component the orientation of the majority of faces is kept
-    (:func:`solver.orientation.orientation_flips`). Meshes with non-manifold edges or
-    non-orientable components are returned unchanged (validation reports them). Returns
-    ``(faces, n_flipped)``.
-    """
+def orientation_mask(f: np.ndarray) -> np.ndarray:
+    """(m,) bool: the faces to reverse so that every interior edge is traversed once in each
+    direction (:func:`solver.orientation.orientation_flips`); none for meshes with non-manifold
+    edges or non-orientable components (validation reports them)."""
+    none = np.zeros(f.shape[0], dtype=bool)
+    if f.shape[0] == 0:
+        return none
     tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
     n = int(f.max()) + 1
     _, counts = np.unique(np.minimum(tail, head) * n + np.maximum(tail, head), return_counts=True)
     if (counts > 2).any():
-        return f, 0
+        return none
     flip = orientation_flips(f)
-    if flip is None or not flip.any():
+    return none if flip is None else flip
+
+
+def orient_consistently(f: np.ndarray) -> tuple[np.ndarray, int]:
+    """Flip faces so that every interior edge is traversed once in each direction.
+
+    Per connected component the orientation of the majority of faces is kept
+    (:func:`orientation_mask`). Returns ``(faces, n_flipped)``.
+    """
+    flip = orientation_mask(f)
+    if not flip.any():
         return f, 0
     out = f.copy()
     out[flip] = out[flip][:, ::-1]
@@ -108,9 +118,18 @@ def repaired_mesh(
 ) -> tuple[SurfaceMesh, int, int, dict[str, int]]:
     """Repair (:func:`service.ingest.topology_repair.repair_faces`) and validate ->
     ``(mesh, n_unreferenced, n_flipped, record)``; raises the coded error of what is left."""
-    from service.ingest.topology_repair import repair_faces
+    from service.ingest.topology_repair import flip_zero_area, repair_faces
 
-    rv, rf, record = repair_faces(v, f, orient)
+    rv, rf, record = repair_faces(v, f)
+    flip = orientation_mask(rf) if orient else np.zeros(rf.shape[0], dtype=bool)
+    if flip.any():
+        rf = rf.copy()
+        rf[flip] = rf[flip][:, ::-1]
+    # the faces of an edge flip carry the mark of the face they split: only reversed faces that
+    # are left count
+    rf, flip, n_zero = flip_zero_area(rv, rf, flip)
+    record.update(flipped_faces=int(flip.sum()), zero_area_faces=n_zero)
+    record = {k: n for k, n in record.items() if n}
     if rf.shape[0] == 0:
         raise MeshLoadError(
             "degenerate_faces",

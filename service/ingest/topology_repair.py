@@ -1,7 +1,8 @@
 """Repairs of a triangle list that have one sound answer, each counted in a record.
 
-:func:`repair_faces` runs, in this order, on vertex coordinates ``v (n, 3)`` and faces
-``f (m, 3)`` (indices already range-checked):
+On vertex coordinates ``v (n, 3)`` and faces ``f (m, 3)`` (indices already range-checked),
+:func:`repair_faces` runs the first four in this order, then
+:func:`service.ingest.repair.repaired_mesh` orients and calls :func:`flip_zero_area`:
 
 ``repeated_vertex_faces``
     faces that use one vertex twice (the poles of a UV sphere, corners merged into one) are
@@ -34,10 +35,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from service.ingest.errors import MeshLoadError
-from solver.orientation import orientation_flips
 from solver.tolerances import tol
 
-__all__ = ["REPAIR_NAMES", "describe_repairs", "repair_faces", "zero_area"]
+__all__ = ["REPAIR_NAMES", "describe_repairs", "flip_zero_area", "repair_faces", "zero_area"]
 
 #: What :func:`repair_faces` may record, in pipeline order, with the words the page shows.
 REPAIR_NAMES = {
@@ -196,7 +196,7 @@ def _refuse_ambiguous_edges(before: np.ndarray, after: np.ndarray, n: int, n_new
     )
 
 
-def _flip_zero_area(
+def flip_zero_area(
     v: np.ndarray, f: np.ndarray, mark: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Remove zero-area faces by flipping their longest edge (or dropping them on a boundary).
@@ -265,11 +265,10 @@ def _flip_zero_area(
     return f, mark, removed
 
 
-def repair_faces(
-    v: np.ndarray, f: np.ndarray, orient: bool = True
-) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    """Repair ``(v, f)`` as the module docstring says (``orient=False``: the orientation is
-    left as it is, for validation to judge).
+def repair_faces(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """The topological repairs of the module docstring, up to the vertex splits (orientation and
+    the zero-area flips follow in :func:`service.ingest.repair.repaired_mesh`, through
+    :func:`flip_zero_area`).
 
     Returns ``(vertices, faces, record)``: vertices gain the copies of split vertices (unused
     vertices are left for the caller to drop); ``record`` maps the names of
@@ -292,13 +291,4 @@ def repair_faces(
         _refuse_ambiguous_edges(f, split, v.shape[0], source.size)
         f, v = split, np.vstack([v, v[source]])
         record["split_vertices"] = n_split
-        flip = orientation_flips(f) if orient else None
-        if flip is None:
-            flip = np.zeros(f.shape[0], dtype=bool)
-        elif flip.any():
-            f = f.copy()
-            f[flip] = f[flip][:, ::-1]
-        f, flip, n_zero = _flip_zero_area(v, f, flip)
-        record["zero_area_faces"] = n_zero
-        record["flipped_faces"] = int(flip.sum())  # of the faces that are left
     return v, f, {k: int(x) for k, x in record.items() if x}
