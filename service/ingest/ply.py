@@ -261,7 +261,8 @@ def _record_dtype(element: _PlyElement, lengths: tuple[int, ...], end: str) -> n
 def _list_lengths_at(
     data: bytes, offset: int, element: _PlyElement, end: str
 ) -> tuple[int, ...] | None:
-    """The list lengths of the record of ``element`` at ``offset`` (None past the data)."""
+    """The list lengths of the record of ``element`` at ``offset`` (None when the record does not
+    fit in the data)."""
     lengths = []
     at = offset
     for p in element.properties:
@@ -276,6 +277,8 @@ def _list_lengths_at(
             raise invalid(f"a PLY {element.name} record at byte {at} has a negative list length")
         lengths.append(k)
         at += size + k * np.dtype(p.dtype).itemsize
+    if at > len(data):  # the record runs past the data (a list length of billions, say)
+        return None
     return tuple(lengths)
 
 

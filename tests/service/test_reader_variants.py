@@ -91,3 +91,19 @@ def test_binary_ply_mixed_polygons_are_read_per_run_of_one_size():
 
 def _vf(loaded):
     return loaded.mesh.vertices, loaded.mesh.faces
+
+
+def test_binary_ply_list_lengths_beyond_the_data_are_refused_at_once():
+    import struct
+    import time
+
+    head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 2\n"
+            b"property list uint int vertex_indices\nend_header\n")
+    body = struct.pack("<9f", 0, 0, 0, 1, 0, 0, 0, 1, 0)
+    body += struct.pack("<I3i", 3, 0, 1, 2) + struct.pack("<I", 4_000_000_000) + b"\x00" * 16
+    start = time.process_time()
+    with pytest.raises(MeshLoadError) as info:
+        parse_mesh(head + body)
+    assert info.value.code == "invalid_mesh" and "truncated" in info.value.message
+    assert time.process_time() - start < 1.0
