@@ -357,6 +357,14 @@ def _parse_ply_binary(
             at += size
             continue
         runs, at = _binary_records(data, at, e, end)
+        if e is vertex:  # a vertex element that carries lists too
+            names = [p.name for p in e.properties]
+            vertices = np.concatenate(
+                [
+                    np.column_stack([rec[f"s{names.index(c)}"].astype(np.float64) for c in "xyz"])
+                    for _, rec in runs
+                ]
+            )
         if e is face:
             slot = e.properties.index(face_list)
             which = _list_slots(e).index(slot)

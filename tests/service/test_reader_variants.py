@@ -107,3 +107,24 @@ def test_binary_ply_list_lengths_beyond_the_data_are_refused_at_once():
         parse_mesh(head + body)
     assert info.value.code == "invalid_mesh" and "truncated" in info.value.message
     assert time.process_time() - start < 1.0
+
+
+def test_binary_ply_vertices_with_a_list_property_of_varying_length():
+    import struct
+
+    head = (b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty float x\n"
+            b"property list uchar int tags\nproperty float y\nproperty float z\n"
+            b"element face 4\nproperty list uchar int vertex_indices\nend_header\n")
+    body = b"".join(
+        struct.pack(">f", x) + struct.pack(">B", i % 2) + struct.pack(">" + "i" * (i % 2),
+                                                                       *([7] * (i % 2)))
+        + struct.pack(">2f", y, z) for i, (x, y, z) in enumerate(TET.tolist()))
+    for f in TET_FACES:
+        body += struct.pack(">B3i", 3, *f)
+    mesh = parse_mesh(head + body).mesh
+    np.testing.assert_array_equal(mesh.vertices, TET)
+    assert mesh.n_faces == 4 and mesh.n_boundaries == 0
+
+
+TET = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+TET_FACES = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]
