@@ -8,7 +8,13 @@ import json
 import sys
 from typing import Any
 
-from service.commands import CliError, accepted_formats, load_mesh_file, topology_line
+from service.commands import (
+    CliError,
+    accepted_formats,
+    load_mesh_file,
+    repairs_line,
+    topology_line,
+)
 
 _PREVIEW = 6
 
@@ -46,7 +52,10 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     settings = Settings(workers=0)
     with stage("parse"):
         loaded = load_mesh_file(
-            path, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+            path,
+            max_vertices=settings.max_vertices,
+            max_faces=settings.max_faces,
+            repair=settings.repair,
         )
     config = load_config(settings.descriptor_config)
     result = compute(loaded.mesh, config)
@@ -58,6 +67,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
         "format": loaded.format,
         "kind": loaded.kind,
         "topology": upload_topology(loaded),
+        "repairs": dict(loaded.repairs),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
@@ -97,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     solid = " solid" if result["kind"] == "solid" else ""
     print(f"{result['file']}: {result['format']}{solid}, {topology_line(result['topology'])}")
+    print(f"repairs: {repairs_line(result['repairs'])}")
     cfg = result["config"]
     print(f"descriptor config {cfg['config_hash'][:12]} (version {cfg['version']})")
     for kind, values in result["descriptors"].items():

@@ -1,6 +1,8 @@
-"""Clean-up after parsing: merge duplicate vertices, drop unreferenced ones, refuse faces that use
-a vertex twice, make the orientation consistent, and validate as a
-:class:`~solver.mesh.SurfaceMesh`. Degenerate faces are refused, never patched."""
+"""Clean-up after parsing: merge duplicate vertices, drop unreferenced ones, make the orientation
+consistent, and validate as a :class:`~solver.mesh.SurfaceMesh` (:func:`build_mesh`, which
+repairs nothing else); :func:`repaired_mesh` applies the repairs of
+:mod:`service.ingest.topology_repair` to a mesh that fails, and :func:`drop_stray_components`
+the one rule on components (:data:`STRAY_AREA_SHARE`)."""
 
 from __future__ import annotations
 
@@ -13,7 +15,20 @@ from service.ingest.errors import MeshLoadError
 from solver.mesh import MeshError, SurfaceMesh
 from solver.orientation import orientation_flips
 
-__all__ = ["build_mesh", "merge_vertices", "orient_consistently"]
+__all__ = [
+    "STRAY_AREA_SHARE",
+    "build_mesh",
+    "drop_stray_components",
+    "merge_vertices",
+    "orient_consistently",
+    "orientation_mask",
+    "repaired_mesh",
+]
+
+#: A connected component with less than this share of the total area is a stray part (a speck of
+#: scan noise, a marker solid left in the file) and is dropped with a record: its zero mode would
+#: take a place at the bottom of every spectrum and its shape says nothing about the object.
+STRAY_AREA_SHARE = 0.05
 
 
 def merge_vertices(v: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
@@ -42,21 +57,30 @@ def merge_vertices(v: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
     return v[reps], inv
 
 
-def orient_consistently(f: np.ndarray) -> tuple[np.ndarray, int]:
-    """Flip faces so that every interior edge is traversed once in each direction.
-
-    Per connected component the orientation of the majority of faces is kept
-    (:func:`solver.orientation.orientation_flips`). Meshes with non-manifold edges or
-    non-orientable components are returned unchanged (validation reports them). Returns
-    ``(faces, n_flipped)``.
-    """
+def orientation_mask(f: np.ndarray) -> np.ndarray:
+    """(m,) bool: the faces to reverse so that every interior edge is traversed once in each
+    direction (:func:`solver.orientation.orientation_flips`); none for meshes with non-manifold
+    edges or non-orientable components (validation reports them)."""
+    none = np.zeros(f.shape[0], dtype=bool)
+    if f.shape[0] == 0:
+        return none
     tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
     n = int(f.max()) + 1
     _, counts = np.unique(np.minimum(tail, head) * n + np.maximum(tail, head), return_counts=True)
     if (counts > 2).any():
-        return f, 0
+        return none
     flip = orientation_flips(f)
-    if flip is None or not flip.any():
+    return none if flip is None else flip
+
+
+def orient_consistently(f: np.ndarray) -> tuple[np.ndarray, int]:
+    """Flip faces so that every interior edge is traversed once in each direction.
+
+    Per connected component the orientation of the majority of faces is kept
+    (:func:`orientation_mask`). Returns ``(faces, n_flipped)``.
+    """
+    flip = orientation_mask(f)
+    if not flip.any():
         return f, 0
     out = f.copy()
     out[flip] = out[flip][:, ::-1]
@@ -87,3 +111,48 @@ def build_mesh(
         return SurfaceMesh(v, f), n_unref, n_flipped
     except MeshError as exc:
         raise MeshLoadError(getattr(exc, "code", "invalid_mesh"), str(exc)) from None
+
+
+def repaired_mesh(
+    v: np.ndarray, f: np.ndarray, orient: bool
+) -> tuple[SurfaceMesh, int, int, dict[str, int]]:
+    """Repair (:func:`service.ingest.topology_repair.repair_faces`) and validate ->
+    ``(mesh, n_unreferenced, n_flipped, record)``; raises the coded error of what is left."""
+    from service.ingest.topology_repair import flip_zero_area, repair_faces
+
+    rv, rf, record = repair_faces(v, f)
+    flip = orientation_mask(rf) if orient else np.zeros(rf.shape[0], dtype=bool)
+    if flip.any():
+        rf = rf.copy()
+        rf[flip] = rf[flip][:, ::-1]
+    # the faces of an edge flip carry the mark of the face they split: only reversed faces that
+    # are left count
+    rf, flip, n_zero = flip_zero_area(rv, rf, flip)
+    record.update(flipped_faces=int(flip.sum()), zero_area_faces=n_zero)
+    record = {k: n for k, n in record.items() if n}
+    if rf.shape[0] == 0:
+        raise MeshLoadError(
+            "degenerate_faces",
+            f"every one of the {f.shape[0]} faces is degenerate or cancelled by its duplicate "
+            f"({', '.join(f'{n} {k}' for k, n in record.items())}): nothing of the surface is left",
+        )
+    mesh, n_unref, n_flipped = build_mesh(rv, rf, rf, orient)
+    return mesh, n_unref, n_flipped, record
+
+
+def drop_stray_components(mesh: SurfaceMesh) -> tuple[SurfaceMesh, int]:
+    """Drop the components of less than :data:`STRAY_AREA_SHARE` of the area ->
+    ``(mesh, n_dropped)``; the mesh itself when there are none."""
+    if mesh.n_components < 2:
+        return mesh, 0
+    comp = mesh.face_component
+    area = np.bincount(comp, weights=mesh.face_areas, minlength=mesh.n_components)
+    stray = area < STRAY_AREA_SHARE * area.sum()
+    if not stray.any():
+        return mesh, 0
+    keep = ~stray[comp]
+    f = mesh.faces[keep]
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[f.ravel()] = True
+    out = SurfaceMesh(mesh.vertices[used], (np.cumsum(used) - 1)[f])
+    return out, int(stray.sum())
