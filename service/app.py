@@ -18,10 +18,12 @@ from service.api import jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
+from service.api.solid_upload import solid_runner
 from service.api.system import package_version
 from service.api.upload_slots import UploadSlots
 from service.api.write_auth import WriteAuthMiddleware
 from service.jobs.child import ChildPool
+from service.render.cache import RenderCache
 from service.settings import Settings, get_settings
 
 DESCRIPTION = """\
@@ -90,8 +92,9 @@ def create_app(
         yield
         provider.close()
         app.state.search_runner.close()
-        for runner in (getattr(app.state, "render_runners", None) or {}).values():
-            runner.close()
+        app.state.solid_runner.close()
+        app.state.renders.shutdown()
+        app.state.renders.close()
 
     app = FastAPI(
         title="phasedna",
@@ -111,6 +114,9 @@ def create_app(
         slots=limits.slots,
         queue_seconds=limits.queue_seconds,
     )
+    app.state.solid_runner = solid_runner(settings)
+    app.state.renders = pictures.render_scheduler(settings)
+    app.state.render_cache = RenderCache()
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
     for module in (system, meshes, pictures, jobs, search, page):

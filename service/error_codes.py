@@ -87,6 +87,15 @@ _TABLE = (
         "every upload parsing slot is taken; retry after the Retry-After seconds",
     ),
     ErrorCode("unavailable", 503, False, "a dependency (database) is unavailable"),
+    ErrorCode(
+        "too_many_renders",
+        429,
+        False,
+        "the render queue, or this client's share of it, is full; retry after Retry-After",
+    ),
+    ErrorCode("request_timeout", 408, False, "the request body did not arrive in time"),
+    ErrorCode("shutting_down", 503, False, "the server is stopping; retry on another one"),
+    ErrorCode("too_many_connections", 503, False, "this client holds too many connections"),
 )
 
 #: code -> ErrorCode

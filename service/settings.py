@@ -93,6 +93,25 @@ class Settings(BaseSettings):
         Folder for saved neighbour-index files (HNSW graphs, snapshots of the exact search's
         matrices) that make a cold start fast; default: beside an SQLite database file
         (``<db>.graphs``, ``<db>.matrices``), none for PostgreSQL. Deleting it is always safe.
+    solid_parse_memory_mb : int
+        Address-space limit of the child process that reads a solid upload (Medit, Gmsh, legacy
+        VTK) with meshio, MiB; a solid that needs more is refused with 413 ``too_large``.
+    max_connections_per_peer : int
+        Connections one client address may hold open at once; one more is answered 503 and
+        closed, so one flooding client cannot take the server's ``max_connections`` from others.
+    body_timeout_seconds : float
+        A request body must arrive complete within this time of its head; otherwise the request
+        is answered 408 ``request_timeout`` and the connection closed.
+    render_queue : int
+        Picture renders waiting for each of the two render slots (quick, heavy); one more is
+        refused with 429 ``too_many_renders`` (``Retry-After`` set). Waiting holds no request
+        thread.
+    render_client_share : int
+        Renders one client (its API key, else its address) may have waiting or running at once;
+        one more is 429 ``too_many_renders``.
+    render_key_required : bool
+        On a server with ``api_key``, the expensive renders (spectral-flow sweeps, characteristic
+        cycles, pictures wider than 1024 pixels) need the key too (401 without it).
     test_hooks : bool
         Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
         the computation). For the test-suite only; never enable in production.
@@ -126,6 +145,12 @@ class Settings(BaseSettings):
     neighbor_backend: Literal["exact", "hnswlib", "faiss", "pgvector"] = "exact"
     hnsw_ef_search: int | None = None
     index_dir: str | None = None
+    solid_parse_memory_mb: int = 1024
+    max_connections_per_peer: int = 32
+    body_timeout_seconds: float = 60.0
+    render_queue: int = 16
+    render_client_share: int = 4
+    render_key_required: bool = False
     test_hooks: bool = False
 
     @field_validator("database_url")
@@ -298,6 +323,40 @@ class Settings(BaseSettings):
     def _check_max_connections(cls, v: int) -> int:
         if not 8 <= v <= 100_000:
             raise ValueError(f"PHASEDNA_MAX_CONNECTIONS={v} is outside 8 .. 100000")
+        return v
+
+    @field_validator("solid_parse_memory_mb")
+    @classmethod
+    def _check_solid_memory(cls, v: int) -> int:
+        if not 512 <= v <= 1_048_576:
+            raise ValueError(
+                f"PHASEDNA_SOLID_PARSE_MEMORY_MB={v} is outside 512 .. 1048576 MiB (the parsing "
+                "process needs about 300 MiB of address space before it reads a byte)"
+            )
+        return v
+
+    @field_validator("max_connections_per_peer")
+    @classmethod
+    def _check_per_peer(cls, v: int) -> int:
+        if not 2 <= v <= 100_000:
+            raise ValueError(f"PHASEDNA_MAX_CONNECTIONS_PER_PEER={v} is outside 2 .. 100000")
+        return v
+
+    @field_validator("body_timeout_seconds")
+    @classmethod
+    def _check_body_timeout(cls, v: float) -> float:
+        if not 0.1 <= v <= 3600:
+            raise ValueError(f"PHASEDNA_BODY_TIMEOUT_SECONDS={v} is outside 0.1 .. 3600 seconds")
+        return v
+
+    @field_validator("render_queue", "render_client_share")
+    @classmethod
+    def _check_render_queue(cls, v: int) -> int:
+        if not 1 <= v <= 10_000:
+            raise ValueError(
+                f"render limit {v} is outside 1 .. 10000; set PHASEDNA_RENDER_QUEUE / "
+                "PHASEDNA_RENDER_CLIENT_SHARE within that range"
+            )
         return v
 
     @field_validator("descriptor_config")

@@ -41,6 +41,7 @@ __all__ = [
     "get_search_limits",
     "get_settings",
     "get_storage",
+    "get_solid_runner",
     "get_upload_slots",
     "is_valid_id",
     "job_out",
@@ -170,6 +171,11 @@ StorageDep = Annotated[Storage, Depends(get_storage)]
 def get_runner(request: Request) -> Any:
     """The app's :class:`service.jobs.child.ChildPool` for query computations."""
     return request.app.state.search_runner
+
+
+def get_solid_runner(request: Request) -> Any:
+    """The app's :class:`service.jobs.child.ChildPool` that reads solid uploads."""
+    return request.app.state.solid_runner
 
 
 def get_upload_slots(request: Request) -> Any:

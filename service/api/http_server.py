@@ -5,32 +5,94 @@
   keep-alive connection; otherwise the connection is closed. uvicorn's own keep-alive timer
   stops at the first byte, so a client trickling an endless head would otherwise hold the
   connection forever.
-- An idle keep-alive connection is closed after ``PHASEDNA_KEEP_ALIVE_SECONDS``.
+- A request head is at most :data:`MAX_HEAD_BYTES`, however it arrives (in one read or many):
+  400 ``bad_request`` past it.
+- A request body must arrive complete within ``PHASEDNA_BODY_TIMEOUT_SECONDS`` of its head:
+  408 ``request_timeout`` (or a close, once the answer has started) past it, so a body sent at
+  one byte a second does not hold the connection.
+- One client address holds at most ``PHASEDNA_MAX_CONNECTIONS_PER_PEER`` connections: one more
+  is answered 503 ``too_many_connections`` and closed at once, so a client that floods the
+  server with idle connections is refused alone.
 - At most ``PHASEDNA_MAX_CONNECTIONS`` connections or requests are served at once (503 past it).
-- A request head is at most :data:`MAX_HEAD_BYTES` (h11's limit: 400 past it).
+- An answer sent before the request body is in (a 401 from the head, a 404) closes the
+  connection instead of reading the rest of the body.
+- An idle keep-alive connection is closed after ``PHASEDNA_KEEP_ALIVE_SECONDS``.
+
+:class:`PhasednaServer` runs the app's ``on_shutdown`` hook as soon as a shutdown begins (before
+uvicorn waits for in-flight requests), which is how queued renders are cancelled on SIGTERM.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
+import logging
+import re
+from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import h11
+import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-__all__ = ["MAX_HEAD_BYTES", "guarded_h11_protocol", "uvicorn_config"]
+__all__ = [
+    "MAX_HEAD_BYTES",
+    "PhasednaServer",
+    "guarded_h11_protocol",
+    "raw_problem",
+    "shutdown_hook",
+    "uvicorn_config",
+]
 
 #: Largest request head (request line and headers), bytes.
 MAX_HEAD_BYTES = 16 * 1024
 
+_HEAD_END = re.compile(rb"\r?\n\r?\n")
+_REASONS = {400: "Bad Request", 408: "Request Timeout", 503: "Service Unavailable"}
 
-def guarded_h11_protocol(header_timeout: float) -> type[H11Protocol]:
-    """An h11 protocol class that closes a connection whose request head is not complete within
-    ``header_timeout`` seconds."""
 
-    class HeadTimeoutH11Protocol(H11Protocol):
+def raw_problem(
+    status: int, code: str, detail: str, headers: dict[str, str] | None = None
+) -> bytes:
+    """A complete ``application/problem+json`` HTTP/1.1 response that closes the connection, as
+    bytes (for answers the protocol writes itself, outside any request cycle)."""
+    body = json.dumps(
+        {
+            "type": "about:blank",
+            "title": _REASONS[status],
+            "status": status,
+            "code": code,
+            "detail": detail,
+        },
+        separators=(",", ":"),
+    ).encode()
+    lines = [
+        f"HTTP/1.1 {status} {_REASONS[status]}",
+        "content-type: application/problem+json",
+        f"content-length: {len(body)}",
+        "connection: close",
+        *(f"{k}: {v}" for k, v in (headers or {}).items()),
+    ]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
+
+
+def guarded_h11_protocol(
+    header_timeout: float, body_timeout: float = 60.0, per_peer: int | None = None
+) -> type[H11Protocol]:
+    """An h11 protocol class with the limits of the module docstring: ``header_timeout`` and
+    ``body_timeout`` seconds, at most ``per_peer`` connections per client address (None: no
+    cap)."""
+    peers: Counter[str] = Counter()
+
+    class GuardedH11Protocol(H11Protocol):
         _head_timer: asyncio.TimerHandle | None = None
+        _body_timer: asyncio.TimerHandle | None = None
+        _peer: str | None = None
+        _head_seen = 0
+        _head_tail = b""
 
+        # -- the head timer ------------------------------------------------------------------
         def _arm_head_timer(self) -> None:
             self._cancel_head_timer()
             self._head_timer = self.loop.call_later(header_timeout, self._head_timed_out)
@@ -52,39 +114,162 @@ def guarded_h11_protocol(header_timeout: float) -> type[H11Protocol]:
                 )
                 self.transport.close()
 
+        # -- the body timer ------------------------------------------------------------------
+        def _cancel_body_timer(self) -> None:
+            if self._body_timer is not None:
+                self._body_timer.cancel()
+                self._body_timer = None
+
+        def _body_timed_out(self) -> None:
+            self._body_timer = None
+            if self.conn.their_state is not h11.SEND_BODY or self.transport.is_closing():
+                return
+            self.logger.info(
+                "closing a request whose body did not arrive within %g s", body_timeout
+            )
+            cycle = self.cycle
+            if cycle is not None and not cycle.response_started:
+                self.transport.write(
+                    raw_problem(
+                        408,
+                        "request_timeout",
+                        f"the request body did not arrive within {body_timeout:g} s of its head "
+                        "(setting PHASEDNA_BODY_TIMEOUT_SECONDS); send it faster or smaller",
+                    )
+                )
+            if cycle is not None:  # the app's reads end, its answer goes nowhere
+                cycle.response_started = cycle.response_complete = cycle.disconnected = True
+                cycle.message_event.set()
+            self.transport.close()
+
+        # -- the head size, however it arrives -----------------------------------------------
+        def _head_too_large(self, data: bytes) -> bool:
+            if self.conn.their_state is not h11.IDLE:
+                return False
+            seen = self._head_tail + data
+            end = _HEAD_END.search(seen)
+            size = self._head_seen + (end.end() - len(self._head_tail) if end else len(data))
+            if size > MAX_HEAD_BYTES:
+                return True
+            if end:
+                self._head_seen, self._head_tail = 0, b""
+            else:
+                self._head_seen, self._head_tail = size, seen[-3:]
+            return False
+
+        # -- uvicorn's protocol --------------------------------------------------------------
         def connection_made(self, transport: Any) -> None:  # type: ignore[override]
             super().connection_made(transport)
+            peer = self.client[0] if self.client else None
+            if per_peer is not None and peer is not None and peers[peer] >= per_peer:
+                self.logger.info("refusing a connection of %s: it holds %d already", peer, per_peer)
+                transport.write(
+                    raw_problem(
+                        503,
+                        "too_many_connections",
+                        f"this client holds {per_peer} connections to the server already "
+                        "(setting PHASEDNA_MAX_CONNECTIONS_PER_PEER); reuse or close them",
+                        {"Retry-After": "1"},
+                    )
+                )
+                transport.close()
+                return
+            if peer is not None:
+                peers[peer] += 1
+                self._peer = peer
             self._arm_head_timer()
+
+        def data_received(self, data: bytes) -> None:
+            if self._head_too_large(data):
+                self._cancel_head_timer()
+                self.transport.write(
+                    raw_problem(
+                        400,
+                        "bad_request",
+                        f"the request head (request line and headers) is longer than "
+                        f"{MAX_HEAD_BYTES} bytes",
+                    )
+                )
+                self.transport.close()
+                return
+            super().data_received(data)
 
         def handle_events(self) -> None:
             super().handle_events()
-            if self.conn.their_state is not h11.IDLE:
+            state = self.conn.their_state
+            if state is not h11.IDLE:
                 self._cancel_head_timer()  # a complete head arrived
+            if state is h11.SEND_BODY:
+                if self._body_timer is None and not self.transport.is_closing():
+                    self._body_timer = self.loop.call_later(body_timeout, self._body_timed_out)
+            else:
+                self._cancel_body_timer()
 
         def on_response_complete(self) -> None:
+            if self.conn.their_state is h11.SEND_BODY and not self.transport.is_closing():
+                # answered before the body is in: close rather than read the rest of it
+                self._cancel_body_timer()
+                self.transport.close()
+                return
             super().on_response_complete()
             if not self.transport.is_closing() and self.conn.their_state is h11.IDLE:
                 self._arm_head_timer()
 
         def connection_lost(self, exc: Exception | None) -> None:
             self._cancel_head_timer()
+            self._cancel_body_timer()
+            if self._peer is not None:
+                peers[self._peer] -= 1
+                if peers[self._peer] <= 0:
+                    del peers[self._peer]
+                self._peer = None
             super().connection_lost(exc)
 
-    return HeadTimeoutH11Protocol
+    return GuardedH11Protocol
+
+
+class PhasednaServer(uvicorn.Server):
+    """A uvicorn server that calls ``on_shutdown()`` when its shutdown begins, before it waits
+    for in-flight requests (queued renders are cancelled there)."""
+
+    def __init__(self, config: Any, on_shutdown: Callable[[], None] | None = None) -> None:
+        super().__init__(config)
+        self.on_shutdown = on_shutdown
+
+    async def shutdown(self, sockets: Any = None) -> None:
+        if self.on_shutdown is not None:
+            try:
+                self.on_shutdown()
+            except Exception:  # noqa: BLE001 - the shutdown itself must go on
+                logging.getLogger("uvicorn.error").exception("the shutdown hook failed")
+        await super().shutdown(sockets=sockets)
 
 
 def uvicorn_config(app: Any, settings: Any, log_level: str = "info") -> Any:
     """The ``uvicorn.Config`` serving ``app`` with the connection limits of ``settings``."""
-    import uvicorn
-
     return uvicorn.Config(
         app,
         host=settings.host,
         port=settings.port,
         log_level=log_level,
         lifespan="on",
-        http=guarded_h11_protocol(settings.header_timeout_seconds),
+        http=guarded_h11_protocol(
+            settings.header_timeout_seconds,
+            settings.body_timeout_seconds,
+            settings.max_connections_per_peer,
+        ),
         timeout_keep_alive=max(1, round(settings.keep_alive_seconds)),
         limit_concurrency=settings.max_connections,
         h11_max_incomplete_event_size=MAX_HEAD_BYTES,
     )
+
+
+def shutdown_hook(app: Any) -> Callable[[], None]:
+    """What :class:`PhasednaServer` calls for ``app`` when a shutdown begins: cancel its renders."""
+
+    def hook() -> None:
+        renders = getattr(app.state, "renders", None)
+        if renders is not None:
+            renders.shutdown()
+
+    return hook

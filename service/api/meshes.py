@@ -1,7 +1,9 @@
 """Routes under ``/v1/meshes``: upload, list, read, delete, descriptor, spectrum, neighbours.
 
 Routes are plain ``def`` functions, so FastAPI runs them in its thread pool: parsing a mesh,
-SQLite calls and plotting never block the event loop.
+SQLite calls and plotting never block the event loop. The spectrum plot is ``async``: its fine
+sweep is a render that waits for a slot on the event loop (its stored-grid plot runs in the
+thread pool).
 """
 
 from __future__ import annotations
@@ -11,12 +13,14 @@ import threading
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Response, UploadFile
+from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import (
     SettingsDep,
     StorageDep,
     check_kind,
     current_config,
+    get_solid_runner,
     get_upload_slots,
     mesh_or_404,
     mesh_out,
@@ -106,6 +110,7 @@ def upload_mesh(
     settings: SettingsDep,
     storage: StorageDep,
     slots: Annotated[Any, Depends(get_upload_slots)],
+    solids: Annotated[Any, Depends(get_solid_runner)],
     file: Annotated[
         UploadFile,
         File(
@@ -134,13 +139,19 @@ def upload_mesh(
     deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
     the wait).
     """
-    from service.ingest import parse_upload, upload_topology
+    from service.api.solid_upload import parse_upload_bounded
+    from service.ingest import upload_topology
     from service.jobs.compute import check_computable
 
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)
-        loaded = parse_upload(
-            data, file.filename, max_vertices=settings.max_vertices, max_faces=settings.max_faces
+        loaded = parse_upload_bounded(
+            solids,
+            data,
+            file.filename,
+            max_vertices=settings.max_vertices,
+            max_faces=settings.max_faces,
+            memory_mb=settings.solid_parse_memory_mb,
         )
     check_computable(loaded.mesh, current_config(settings))
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
@@ -287,10 +298,10 @@ def get_spectrum(mesh_id: MeshId, storage: StorageDep) -> SpectrumOut:
             "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
             "description": "PNG image.",
         },
-        **problems(404, 409, 422, 503, 504),
+        **problems(401, 404, 409, 422, 429, 503, 504),
     },
 )
-def get_spectrum_png(
+async def get_spectrum_png(
     request: Request,
     mesh_id: MeshId,
     settings: SettingsDep,
@@ -309,11 +320,17 @@ def get_spectrum_png(
         int, Query(ge=1, le=24, description="Eigenvalues per phase of the fine sweep.")
     ] = 8,
 ) -> Response:
-    """Eigenvalues against the phase of each swept generator (PNG)."""
+    """Eigenvalues against the phase of each swept generator (PNG). A sweep (``steps``) is a
+    render: it waits for its slot without holding a request thread (see
+    :mod:`service.api.pictures`)."""
     if steps is not None:
         from service.api.pictures import sweep_png
 
-        return sweep_png(request, settings, storage, mesh_id, steps, k)
+        return await sweep_png(request, settings, storage, mesh_id, steps, k)
+    return await run_in_threadpool(_stored_spectrum_png, storage, mesh_id)
+
+
+def _stored_spectrum_png(storage: Any, mesh_id: str) -> Response:
     _, spectrum = _spectrum_or_409(storage, mesh_id)
     from service.retrieval.plots import spectrum_png
 

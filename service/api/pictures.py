@@ -2,29 +2,39 @@
 (JSON and PNG), isolated zeros, nodal sets and characteristic cycles, a fine spectral-flow sweep,
 the mesh geometry for a 3D view and a thumbnail.
 
-Each answer is computed from the stored mesh bytes in a killable child process
-(:class:`service.jobs.child.ChildPool` with a wall-clock limit; one slot for the quick
-renders and one for the sweeps) and cached by
-(mesh content, descriptor config, request) in :class:`service.render.cache.RenderCache`. None of
+Each answer is computed from the stored mesh bytes in a killable child process with a wall-clock
+limit, admitted by the app's :class:`service.render.scheduler.RenderScheduler` (one slot for
+the quick renders, one for the heavy ones), and cached by (mesh content, descriptor config,
+request) in :class:`service.render.cache.RenderCache`. The routes are ``async``: a render that
+waits for its slot holds no request thread; the queue is bounded (429 ``too_many_renders`` with
+``Retry-After``), each client has a share of it, identical concurrent requests are computed once
+(``X-Render-Cache: shared``), and a shutdown refuses what waits (503 ``shutting_down``). With
+``PHASEDNA_RENDER_KEY_REQUIRED`` on a keyed server the expensive renders need the key. None of
 them needs the descriptor job to be done.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from pydantic import Field
+from starlette.concurrency import run_in_threadpool
 
 from service.api.child_problems import child_problems
-from service.api.deps import SettingsDep, StorageDep, current_config, mesh_or_404
+from service.api.deps import (
+    SettingsDep,
+    StorageDep,
+    current_config,
+    mesh_or_404,
+    write_access_error,
+)
 from service.api.errors import ApiError
 from service.api.responses import problems
-from service.jobs.child import ChildPool
 from service.render.cache import RenderCache
+from service.render.scheduler import RenderRefused, RenderScheduler, RenderShutdown
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render
 
@@ -36,7 +46,11 @@ MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else
 RENDER_TIMEOUT_SECONDS = 120.0
 #: Largest eigenfunction index; largest picture width; sweep limits.
 MAX_INDEX, MIN_SIZE, MAX_SIZE, MAX_STEPS, MAX_SWEEP_K = 31, 64, 1600, 65, 24
+#: Pictures wider than this are expensive renders (``PHASEDNA_RENDER_KEY_REQUIRED``), pixels.
+LARGE_PICTURE = 1024
 PHASE_LIMIT = 2 * math.pi
+#: The statuses every picture route may answer besides its own (401: the expensive ones).
+RENDER_PROBLEMS = (404, 422, 429, 503, 504)
 
 Phases = Annotated[
     list[Annotated[float, Field(ge=-PHASE_LIMIT, le=PHASE_LIMIT)]],
@@ -59,45 +73,76 @@ _PNG: dict[int | str, dict[str, Any]] = {
         "description": "PNG image.",
     }
 }
-_STATE_LOCK = threading.Lock()
-
 
 #: Renders that solve many eigenproblems; they get a slot of their own so that they never hold up
 #: the interactive ones (an eigenfunction at a new phase, a thumbnail).
 HEAVY = frozenset({"spectrum.png", "nodal"})
 
 
-def _runner_and_cache(request: Request, what: str) -> tuple[ChildPool, RenderCache]:
-    state = request.app.state
-    with _STATE_LOCK:
-        if getattr(state, "render_cache", None) is None:
-            state.render_runners = {
-                heavy: ChildPool(
-                    timeout_seconds=RENDER_TIMEOUT_SECONDS, slots=1, queue_seconds=60.0
-                )
-                for heavy in (False, True)
-            }
-            state.render_cache = RenderCache()
-    return state.render_runners[what in HEAVY], state.render_cache
+def render_scheduler(settings: Any) -> RenderScheduler:
+    """The app's render admission: one quick and one heavy slot, the queue and share limits of
+    ``settings``."""
+    return RenderScheduler(
+        {"quick": 1, "heavy": 1},
+        queue=int(settings.render_queue),
+        share=int(settings.render_client_share),
+        timeout_seconds=RENDER_TIMEOUT_SECONDS,
+    )
 
 
-def rendered(
+def is_expensive(what: RenderRequest) -> bool:
+    """Sweeps, characteristic cycles and pictures wider than :data:`LARGE_PICTURE`."""
+    large = what.what.endswith(".png") and what.size > LARGE_PICTURE
+    return what.what == "nodal" or (what.what == "spectrum.png" and what.steps > 0) or large
+
+
+def _require_key(request: Request, settings: Any, what: RenderRequest) -> None:
+    if not (settings.render_key_required and settings.api_key and is_expensive(what)):
+        return
+    error = write_access_error(settings.api_key, request.headers.get("authorization"))
+    if error is not None:
+        raise ApiError(
+            401,
+            "unauthorized",
+            "this server requires its API key for expensive renders (spectral-flow sweeps, "
+            f"characteristic cycles, pictures wider than {LARGE_PICTURE} pixels; setting "
+            "PHASEDNA_RENDER_KEY_REQUIRED): send the header 'Authorization: Bearer <key>'",
+            headers=error.headers,
+        )
+
+
+async def rendered(
     request: Request, settings: Any, storage: Any, mesh_id: str, what: RenderRequest
 ) -> Response:
     """The cached or freshly computed answer to ``what`` for the stored mesh ``mesh_id``."""
-    record = mesh_or_404(storage, mesh_id)
+    _require_key(request, settings, what)
+    record = await run_in_threadpool(mesh_or_404, storage, mesh_id)
     config = current_config(settings)
-    runner, cache = _runner_and_cache(request, what.what)
+    state = request.app.state
+    renders: RenderScheduler = state.renders
+    cache: RenderCache = state.render_cache
     key = (record.sha256, str(config.config_hash), what.key())
     media_type = MEDIA_TYPES[what.what]
     body = cache.get(key)
     if body is None:
-        data = storage.get_mesh_bytes(record.id)
-        if data is None:
-            raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}")
-        body = _run(runner, data, record.name, config.to_json(), what, settings)
+
+        def prepare() -> tuple[Any, ...]:  # in the render thread, once the slot is taken
+            data = storage.get_mesh_bytes(record.id)
+            if data is None:
+                raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}")
+            return (
+                data,
+                record.name,
+                config.to_json(),
+                what,
+                settings.max_vertices,
+                settings.max_faces,
+            )
+
+        client = request.client.host if request.client else "unknown"
+        body, shared = await _run(renders, key, client, what, prepare)
         cache.put(key, body)
-        cached = "miss"
+        cached = "shared" if shared else "miss"
     else:
         cached = "hit"
     return Response(
@@ -107,25 +152,31 @@ def rendered(
     )
 
 
-def _run(
-    runner: ChildPool,
-    data: bytes,
-    name: str,
-    config_json: str,
-    what: RenderRequest,
-    settings: Any,
-) -> bytes:
-    with child_problems(
-        f"the {what.what} computation",
-        f"the {what.what} of this mesh",
-        slot="the picture computation slot",
-        timeout_hint="ask for a smaller picture or fewer phases",
-        invalid_kinds=frozenset({"ValueError", "MeshLoadError"}),
-    ):
-        out = runner.run(
-            render, data, name, config_json, what, settings.max_vertices, settings.max_faces
-        )
-    return bytes(out)
+async def _run(
+    renders: RenderScheduler, key: Any, client: str, what: RenderRequest, prepare: Any
+) -> tuple[bytes, bool]:
+    lane = "heavy" if what.what in HEAVY else "quick"
+    try:
+        with child_problems(
+            f"the {what.what} computation",
+            f"the {what.what} of this mesh",
+            slot="the picture computation slot",
+            timeout_hint="ask for a smaller picture or fewer phases",
+            invalid_kinds=frozenset({"ValueError", "MeshLoadError"}),
+        ):
+            out, shared = await renders.run(lane, key, client, render, prepare)
+    except RenderRefused as exc:
+        raise ApiError(
+            429, "too_many_renders", exc.message, headers={"Retry-After": str(exc.retry_after)}
+        ) from exc
+    except RenderShutdown as exc:
+        raise ApiError(
+            503,
+            "shutting_down",
+            f"{exc}; the render was not computed, retry in a moment",
+            headers={"Retry-After": "5"},
+        ) from exc
+    return bytes(out), shared
 
 
 @dataclass(frozen=True)
@@ -137,12 +188,12 @@ class MeshRender:
     storage: Any
     mesh_id: str
 
-    def render(self, what: RenderRequest) -> Response:
+    async def render(self, what: RenderRequest) -> Response:
         """The cached or freshly computed answer to ``what`` (see :func:`rendered`)."""
-        return rendered(self.request, self.settings, self.storage, self.mesh_id, what)
+        return await rendered(self.request, self.settings, self.storage, self.mesh_id, what)
 
 
-def mesh_render(
+async def mesh_render(
     request: Request, mesh_id: MeshId, settings: SettingsDep, storage: StorageDep
 ) -> MeshRender:
     """Dependency of every picture route: the stored mesh it renders."""
@@ -161,19 +212,19 @@ class EigenfunctionParams:
     index: int
     phases: tuple[float, ...]
 
-    def render(self, what: str, **options: Any) -> Response:
+    async def render(self, what: str, **options: Any) -> Response:
         """The answer to the render ``what`` of this eigenfunction (``options``: e.g. size)."""
-        return self.target.render(
+        return await self.target.render(
             RenderRequest(what, index=self.index, phases=self.phases, **options)
         )
 
 
-def eigenfunction_index(index: Index) -> int:
+async def eigenfunction_index(index: Index) -> int:
     """Dependency of the eigenfunction index (a path parameter after the mesh id)."""
     return index
 
 
-def eigenfunction_params(
+async def eigenfunction_params(
     target: MeshRenderDep,
     index: Annotated[int, Depends(eigenfunction_index)],
     phases: Phases = [],  # noqa: B006
@@ -185,7 +236,7 @@ def eigenfunction_params(
 EigenfunctionDep = Annotated[EigenfunctionParams, Depends(eigenfunction_params)]
 
 
-def picture_size(size: Size = 640) -> int:
+async def picture_size(size: Size = 640) -> int:
     """Dependency of the picture width (after the eigenfunction's own parameters)."""
     return size
 
@@ -196,14 +247,14 @@ def picture_size(size: Size = 640) -> int:
     operation_id="getEigenfunctionPlot",
     summary="Picture of a complex eigenfunction at a phase vector",
     response_class=Response,
-    responses={**_PNG, **problems(404, 422, 503, 504)},
+    responses={**_PNG, **problems(401, *RENDER_PROBLEMS)},
 )
-def get_eigenfunction_png(
+async def get_eigenfunction_png(
     params: EigenfunctionDep, size: Annotated[int, Depends(picture_size)]
 ) -> Response:
     """Phase as a cyclic colour, modulus as contour lines, isolated zeros marked with their
     index (+1 red, -1 blue), the cuts dashed (PNG)."""
-    return params.render("eigenfunction.png", size=size)
+    return await params.render("eigenfunction.png", size=size)
 
 
 @router.get(
@@ -213,14 +264,14 @@ def get_eigenfunction_png(
     response_class=Response,
     responses={
         200: {"model": EigenfunctionOut, "description": "The eigenfunction."},
-        **problems(404, 422, 503, 504),
+        **problems(*RENDER_PROBLEMS),
     },
 )
-def get_eigenfunction(params: EigenfunctionDep) -> Response:
+async def get_eigenfunction(params: EigenfunctionDep) -> Response:
     """Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
     real and imaginary parts, modulus and phase per vertex, isolated zeros with their indices,
     and the cuts (vertex paths) the phases jump across."""
-    return params.render("eigenfunction")
+    return await params.render("eigenfunction")
 
 
 @router.get(
@@ -230,10 +281,10 @@ def get_eigenfunction(params: EigenfunctionDep) -> Response:
     response_class=Response,
     responses={
         200: {"model": ZerosOut, "description": "The zeros."},
-        **problems(404, 422, 503, 504),
+        **problems(*RENDER_PROBLEMS),
     },
 )
-def get_zeros(
+async def get_zeros(
     target: MeshRenderDep,
     index: Annotated[
         int, Query(ge=0, le=MAX_INDEX, description="Eigenfunction index, 0-based.")
@@ -242,7 +293,7 @@ def get_zeros(
 ) -> Response:
     """Positions, faces and indices (+1 / -1) of the isolated zeros, and the index sum (0 on a
     closed surface, the boundary winding otherwise)."""
-    return target.render(RenderRequest("zeros", index=index, phases=tuple(phases)))
+    return await target.render(RenderRequest("zeros", index=index, phases=tuple(phases)))
 
 
 @router.get(
@@ -252,13 +303,13 @@ def get_zeros(
     response_class=Response,
     responses={
         200: {"model": NodalOut, "description": "The characteristic cycles."},
-        **problems(404, 422, 503, 504),
+        **problems(401, *RENDER_PROBLEMS),
     },
 )
-def get_nodal(target: MeshRenderDep) -> Response:
+async def get_nodal(target: MeshRenderDep) -> Response:
     """For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one cycle
     per homology generator, shortest first, with its Z_2 class (paper §4.4–4.5)."""
-    return target.render(RenderRequest("nodal"))
+    return await target.render(RenderRequest("nodal"))
 
 
 @router.get(
@@ -268,13 +319,13 @@ def get_nodal(target: MeshRenderDep) -> Response:
     response_class=Response,
     responses={
         200: {"model": GeometryOut, "description": "Flat vertex and face arrays."},
-        **problems(404, 503, 504),
+        **problems(404, 429, 503, 504),
     },
 )
-def get_geometry(target: MeshRenderDep) -> Response:
+async def get_geometry(target: MeshRenderDep) -> Response:
     """The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
     triangle); for a solid, its boundary surface."""
-    return target.render(RenderRequest("geometry"))
+    return await target.render(RenderRequest("geometry"))
 
 
 @router.get(
@@ -282,22 +333,22 @@ def get_geometry(target: MeshRenderDep) -> Response:
     operation_id="getThumbnail",
     summary="A small shaded picture of the mesh",
     response_class=Response,
-    responses={**_PNG, **problems(404, 422, 503, 504)},
+    responses={**_PNG, **problems(*RENDER_PROBLEMS)},
 )
-def get_thumbnail(
+async def get_thumbnail(
     target: MeshRenderDep,
     size: Annotated[
         int, Query(ge=MIN_SIZE, le=512, description="Width and height in pixels.")
     ] = 160,
 ) -> Response:
     """The mesh in grey, shaded by inclination to the viewer (PNG)."""
-    return target.render(RenderRequest("thumbnail.png", size=size))
+    return await target.render(RenderRequest("thumbnail.png", size=size))
 
 
-def sweep_png(
+async def sweep_png(
     request: Request, settings: Any, storage: Any, mesh_id: str, steps: int, k: int
 ) -> Response:
     """``spectrum.png`` with ``steps`` phases per generator, computed on demand (cached)."""
-    return rendered(
+    return await rendered(
         request, settings, storage, mesh_id, RenderRequest("spectrum.png", steps=steps, k=k)
     )

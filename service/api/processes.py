@@ -74,16 +74,14 @@ def _http_main(
 ) -> None:
     """Entry point of one HTTP process: the app and a uvicorn server on the parent's socket;
     returns after the parent asks it to stop (or dies), once in-flight requests are done."""
-    import uvicorn
-
-    from service.api.http_server import uvicorn_config
+    from service.api.http_server import PhasednaServer, shutdown_hook, uvicorn_config
     from service.app import create_app
 
     # The parent decides when to stop: a Ctrl-C reaching the whole process group must not end
     # the children before the parent knows (it would restart them).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    class Server(uvicorn.Server):
+    class Server(PhasednaServer):
         @contextlib.contextmanager
         def capture_signals(self) -> Iterator[None]:  # keep SIGINT ignored, SIGTERM default
             yield
@@ -92,7 +90,7 @@ def _http_main(
     app = create_app(settings, migrate=False)  # the parent migrated before starting us
     if workers_expected:
         app.state.worker_pool = WorkersSeen(workers_expected, workers_alive)
-    server = Server(uvicorn_config(app, settings, log_level))
+    server = Server(uvicorn_config(app, settings, log_level), shutdown_hook(app))
 
     def watch() -> None:
         while not (stop_event.is_set() or os.getppid() != parent_pid):

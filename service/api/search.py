@@ -21,13 +21,13 @@ from service.api.deps import (
     current_config,
     get_runner,
     get_search_limits,
+    get_solid_runner,
     get_upload_slots,
     neighbor_out,
     read_upload,
     require_multipart,
     require_single_file,
     require_write_access,
-    topology_dict,
 )
 from service.api.errors import ApiError
 from service.api.responses import problems
@@ -62,8 +62,15 @@ def search_by_mesh(
     slots: Annotated[Any, Depends(get_upload_slots)],
     storage: StorageDep,
     runner: Annotated[Any, Depends(get_runner)],
+    solids: Annotated[Any, Depends(get_solid_runner)],
     limits: Annotated[SearchLimits, Depends(get_search_limits)],
-    file: Annotated[UploadFile, File(description="The query mesh: OBJ, PLY, STL or OFF.")],
+    file: Annotated[
+        UploadFile,
+        File(
+            description="The query mesh: an OBJ, PLY, STL or OFF surface, or a Medit, Gmsh or "
+            "legacy VTK tetrahedral solid."
+        ),
+    ],
     k: Annotated[int, Form(ge=1, le=API_MAX_NEIGHBORS, description="Number of neighbours.")] = 10,
     kind: Annotated[DescriptorKind, Form(description="Descriptor kind.")] = DEFAULT_KIND,
     collection: Annotated[
@@ -71,14 +78,20 @@ def search_by_mesh(
     ] = DEFAULT_COLLECTION,
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
-    from service.ingest.loader import parse_mesh
+    from service.api.solid_upload import parse_upload_bounded
+    from service.ingest import upload_topology
     from service.jobs.compute import ComputeError, check_computable, compute
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
         data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
-        loaded = parse_mesh(
-            data, file.filename, max_vertices=limits.max_vertices, max_faces=limits.max_faces
+        loaded = parse_upload_bounded(
+            solids,
+            data,
+            file.filename,
+            max_vertices=limits.max_vertices,
+            max_faces=limits.max_faces,
+            memory_mb=settings.solid_parse_memory_mb,
         )
     mesh = loaded.mesh
     config = current_config(settings)
@@ -103,6 +116,6 @@ def search_by_mesh(
         k=k,
         collection=collection,
         config_hash=str(config.config_hash),
-        topology=Topology.model_validate(topology_dict(mesh)),
+        topology=Topology.model_validate(upload_topology(loaded)),
         neighbors=[neighbor_out(n) for n in found],
     )

@@ -1,10 +1,13 @@
 """Authentication from the request head (pure ASGI middleware).
 
-With ``PHASEDNA_API_KEY`` set, a write (a POST, PUT, PATCH or DELETE that a route of the app
-serves) without the right ``Authorization: Bearer <key>`` is answered 401 before a single body
-byte is read, with ``Connection: close``: the server closes the connection instead of taking in
-the rest of an unauthenticated upload. The routes keep their own dependency
-(:func:`service.api.deps.require_write_access`), which applies the same rule.
+With ``PHASEDNA_API_KEY`` set, every POST (routed or not: ``POST /nonexistent`` too) and every
+PUT, PATCH or DELETE that a route of the app serves, without the right
+``Authorization: Bearer <key>``, is answered 401 before a single body byte is read, with
+``Connection: close``: the server closes the connection instead of taking in the rest of an
+unauthenticated body. Other unrouted writes are answered 404 / 405 by the app, and the server
+closes the connection rather than read their bodies (:mod:`service.api.http_server`). The
+routes keep their own dependency (:func:`service.api.deps.require_write_access`), which
+applies the same rule.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ class WriteAuthMiddleware:
             self.api_key is None
             or scope["type"] != "http"
             or scope.get("method") not in WRITE_METHODS
-            or not _is_routed(scope)
+            or (scope.get("method") != "POST" and not _is_routed(scope))
         ):
             await self.app(scope, receive, send)
             return

@@ -9,7 +9,7 @@ from pathlib import Path
 # thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
 
 #: File name endings picked up when indexing a folder (case-insensitive).
-MESH_SUFFIXES = [".obj", ".ply", ".stl", ".off"]
+MESH_SUFFIXES = [".obj", ".ply", ".stl", ".off", ".mesh", ".msh", ".vtk"]
 
 #: Longest mesh name stored (``meshes.name``); longer relative paths keep their tail.
 _NAME_LEN = 255

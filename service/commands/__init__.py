@@ -22,13 +22,16 @@ class CliError(Exception):
 def load_mesh_file(
     path: str, *, max_vertices: int | None = None, max_faces: int | None = None
 ) -> Any:
-    """Read and parse a local mesh file; :class:`CliError` with the loader's code on failure.
+    """Read and parse a local mesh file, a surface or a tetrahedral solid, as an upload is parsed;
+    :class:`CliError` with the loader's code on failure.
 
     Returns
     -------
-    service.ingest.loader.LoadedMesh
+    service.ingest.Loaded
+        ``kind`` (surface or solid), ``mesh`` and ``format``.
     """
-    from service.ingest.loader import MeshLoadError, parse_mesh
+    from service.ingest import parse_upload
+    from service.ingest.loader import MeshLoadError
 
     file = Path(path)
     try:
@@ -36,7 +39,7 @@ def load_mesh_file(
     except OSError as exc:
         raise CliError(f"cannot read {path}: {exc.strerror or exc}") from exc
     try:
-        return parse_mesh(data, file.name, max_vertices=max_vertices, max_faces=max_faces)
+        return parse_upload(data, file.name, max_vertices=max_vertices, max_faces=max_faces)
     except MeshLoadError as exc:
         raise CliError(f"{path}: {exc.code}: {exc.message}") from exc
 

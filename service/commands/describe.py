@@ -19,7 +19,11 @@ def register(subparsers: Any) -> None:
         description="Parse a mesh file, print its topology and compute its descriptors with the "
         "configured DescriptorConfig (PHASEDNA_DESCRIPTOR_CONFIG or the default).",
     )
-    parser.add_argument("mesh", metavar="MESH", help="mesh file (OBJ, PLY, STL or OFF)")
+    parser.add_argument(
+        "mesh",
+        metavar="MESH",
+        help="mesh file: an OBJ, PLY, STL or OFF surface, or a Medit, Gmsh or legacy VTK solid",
+    )
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object with the full descriptor vectors"
     )
@@ -28,7 +32,7 @@ def register(subparsers: Any) -> None:
 
 def describe_file(path: str) -> dict[str, Any]:
     """Topology, config and descriptor vectors of the mesh file at ``path`` (JSON types)."""
-    from service.api.deps import topology_dict
+    from service.ingest import upload_topology
     from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
 
@@ -42,7 +46,7 @@ def describe_file(path: str) -> dict[str, Any]:
     return {
         "file": path,
         "format": loaded.format,
-        "topology": topology_dict(loaded.mesh),
+        "topology": upload_topology(loaded),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds

@@ -25,7 +25,12 @@ def register(subparsers: Any) -> None:
         description="Compute the descriptor of MESH and rank the meshes of a collection in the "
         "database by descriptor distance.",
     )
-    parser.add_argument("mesh", metavar="MESH", help="query mesh file (OBJ, PLY, STL or OFF)")
+    parser.add_argument(
+        "mesh",
+        metavar="MESH",
+        help="query mesh file: an OBJ, PLY, STL or OFF surface, or a Medit, Gmsh or legacy VTK "
+        "solid",
+    )
     parser.add_argument(
         "--db",
         required=True,

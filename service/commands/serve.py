@@ -95,9 +95,7 @@ def _serve_processes(settings: Any, log_level: str, pool: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from service.api.http_server import uvicorn_config
+    from service.api.http_server import PhasednaServer, shutdown_hook, uvicorn_config
     from service.app import create_app
     from service.commands.migrate import migrate_database, open_storage
     from service.jobs.worker import start_workers
@@ -118,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             return 0
         app = create_app(settings, migrate=False)  # migrated above
         app.state.worker_pool = pool  # /healthz reports the workers' liveness
-        server = uvicorn.Server(uvicorn_config(app, settings, args.log_level))
+        server = PhasednaServer(uvicorn_config(app, settings, args.log_level), shutdown_hook(app))
         server.run()
         if not server.started:
             raise CliError(f"the server could not start on {settings.host}:{settings.port}")

@@ -4,7 +4,8 @@ the computation must refuse is refused with 422 before a job is queued for it.
 The computation solves for ``k + n_components`` eigenpairs (the zero modes of each component are
 dropped), and for ``torus_bands + n_components - 1`` on the character torus; an eigensolve needs
 more free nodes than eigenpairs. Free nodes are the P1 vertices (P2: vertices and edges), less the
-boundary nodes under Dirichlet conditions, which also need a boundary to exist.
+boundary nodes under Dirichlet conditions, which also need a boundary to exist. A tetrahedral
+solid (P1 only) has its vertices as nodes, less its boundary vertices under Dirichlet conditions.
 """
 
 from __future__ import annotations
@@ -28,8 +29,18 @@ def _boundary_nodes(faces: np.ndarray, n_vertices: int, order: int) -> int:
     return int(n_vertices_on + (boundary.size if order == 2 else 0))
 
 
+def _is_solid(mesh: Any) -> bool:
+    from solver.solid import TetMesh
+
+    return isinstance(mesh, TetMesh)
+
+
 def free_nodes(mesh: Any, order: int, boundary: str) -> int:
-    """Free nodes of the discretisation of ``mesh`` with elements of ``order`` (1 or 2)."""
+    """Free nodes of the discretisation of ``mesh`` with elements of ``order`` (1 or 2); a
+    solid's P1 vertices."""
+    if _is_solid(mesh):
+        fixed = int(mesh.boundary_vertices.size) if boundary == "dirichlet" else 0
+        return int(mesh.n_vertices) - fixed
     faces = np.asarray(mesh.faces, dtype=np.int64)
     n = int(mesh.n_vertices) + (int(mesh.n_edges) if order == 2 else 0)
     if boundary == "dirichlet":
@@ -41,7 +52,7 @@ def required_eigenpairs(mesh: Any, config: Any) -> int:
     """Eigenpairs the descriptor computation asks of one solve of ``mesh`` under ``config``."""
     n_comp = int(mesh.n_components)
     needed = int(config.k) + n_comp
-    if int(getattr(config, "torus_points", 0)) > 0:
+    if int(getattr(config, "torus_points", 0)) > 0 and not _is_solid(mesh):
         needed = max(needed, int(config.torus_bands) + n_comp - 1)
     return needed
 
@@ -60,7 +71,10 @@ def check_describable(mesh: Any, config: Any) -> None:
     service.ingest.errors.MeshLoadError: the mesh has 3 free nodes ...
     """
     order, boundary = int(config.order), str(config.boundary)
-    if boundary == "dirichlet" and int(mesh.n_boundaries) == 0:
+    solid = _is_solid(mesh)
+    if solid:
+        order = 1
+    elif boundary == "dirichlet" and int(mesh.n_boundaries) == 0:
         raise MeshLoadError(
             "too_few_nodes",
             "the mesh is closed, but this server's descriptor config uses Dirichlet boundary "
@@ -71,9 +85,10 @@ def check_describable(mesh: Any, config: Any) -> None:
     if n_free <= needed:
         elements = "P2 nodes (vertices and edges)" if order == 2 else "vertices"
         fixed = ", less the Dirichlet boundary nodes" if boundary == "dirichlet" else ""
+        what = "solid" if solid else "mesh"
         raise MeshLoadError(
             "too_few_nodes",
-            f"the mesh has {n_free} free nodes ({elements}{fixed}), but this server's descriptor "
+            f"the {what} has {n_free} free nodes ({elements}{fixed}), but this server's descriptor "
             f"config needs more than {needed} (k={config.k} eigenpairs plus one per each of "
             f"{mesh.n_components} components); upload a finer mesh with at least {needed + 1}",
         )

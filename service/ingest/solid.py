@@ -1,9 +1,13 @@
 """Tetrahedral solids from upload bytes (Medit ``.mesh``, Gmsh ``.msh``, legacy VTK) via meshio.
 
 meshio reads these formats only from a file, so the bytes are written to a private temporary file
-named by the sniffed format (never by the user's file name) and removed at once. Only the
-tetrahedra are kept; vertices no tetrahedron uses are dropped. Every failure is a
-:class:`service.ingest.errors.MeshLoadError` with a stable code.
+named by the sniffed format (never by the user's file name) and removed at once. Before that,
+:func:`service.ingest.solid_header.check_solid_header` refuses what meshio must not read (VTK
+datasets that cannot hold tetrahedra, declared counts above the caps or beyond the bytes, padded
+text). Only the tetrahedra are kept; vertices no tetrahedron uses are dropped. Every failure,
+including the ``sys.exit`` some meshio readers call on a bad file, is a
+:class:`service.ingest.errors.MeshLoadError` with a stable code and the reader's reason.
+:func:`parse_solid_outcome` is the same for a child process (a picklable answer).
 """
 
 from __future__ import annotations
@@ -11,11 +15,13 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from service.ingest.errors import MeshLoadError
+from service.ingest.solid_header import check_solid_header
 
 #: Sniffed solid format -> (meshio reader name, temporary file suffix).
 SOLID_FORMATS = {"medit": ("medit", ".mesh"), "gmsh": ("gmsh", ".msh"), "vtk": ("vtk", ".vtk")}
@@ -34,14 +40,19 @@ def sniff(data: bytes) -> str | None:
 
 
 def _read(data: bytes, fmt: str) -> Any:
-    import meshio
+    # the format's own reader: meshio.read prints a ReadError and calls sys.exit(1)
+    import meshio.gmsh
+    import meshio.medit
+    import meshio.vtk
 
-    reader, suffix = SOLID_FORMATS[fmt]
+    readers = {"medit": meshio.medit.read, "gmsh": meshio.gmsh.read, "vtk": meshio.vtk.read}
+    _, suffix = SOLID_FORMATS[fmt]
     fd, path = tempfile.mkstemp(prefix="phasedna-solid-", suffix=suffix)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-        return meshio.read(path, file_format=reader)
+        with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet):
+            return readers[fmt](path)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(path)
@@ -63,18 +74,21 @@ def parse_solid(
     from solver.solid import TetMesh
 
     who = f"'{filename}'" if filename else "the upload"
+    check_solid_header(data, fmt, filename, max_vertices=max_vertices, max_cells=max_cells)
     try:
         parsed = _read(data, fmt)
     except MemoryError:
-        raise MeshLoadError("too_large", f"{who} is too large to read") from None
-    except Exception as exc:  # meshio raises many types; each is a bad file here
         raise MeshLoadError(
-            "invalid_mesh",
-            f"{who} could not be read as a {fmt} solid ({type(exc).__name__}: {exc})",
+            "too_large", f"{who} declares more data than the parsing memory allows"
         ) from None
-    blocks = [np.asarray(c.data) for c in parsed.cells if c.type == "tetra"]
+    except (Exception, SystemExit) as exc:  # meshio raises many types, or exits; a bad file
+        reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise MeshLoadError(
+            "invalid_mesh", f"{who} could not be read as a {fmt} solid ({reason})"
+        ) from None
+    blocks = [np.asarray(c.data) for c in parsed.cells if c.type == "tetra" and len(c.data)]
     if not blocks:
-        found = sorted({c.type for c in parsed.cells}) or ["no cells"]
+        found = sorted({c.type for c in parsed.cells if len(c.data)}) or ["no cells"]
         raise MeshLoadError(
             "invalid_mesh",
             f"{who} has no tetrahedra (found: "
@@ -108,6 +122,32 @@ def parse_solid(
         return TetMesh(points[used, :3], tets)
     except ValueError as exc:
         raise MeshLoadError("invalid_mesh", f"{who} is not a valid solid: {exc}") from None
+
+
+@dataclass(frozen=True)
+class SolidRefusal:
+    """A :class:`MeshLoadError` as plain data, to cross a process boundary."""
+
+    code: str
+    message: str
+
+    def error(self) -> MeshLoadError:
+        """The error again."""
+        return MeshLoadError(self.code, self.message)
+
+
+def parse_solid_outcome(
+    data: bytes,
+    fmt: str,
+    filename: str | None,
+    max_vertices: int | None,
+    max_cells: int | None,
+) -> Any:
+    """:func:`parse_solid` for a child process: the ``TetMesh``, or a :class:`SolidRefusal`."""
+    try:
+        return parse_solid(data, fmt, filename, max_vertices=max_vertices, max_cells=max_cells)
+    except MeshLoadError as exc:
+        return SolidRefusal(exc.code, exc.message)
 
 
 def solid_topology(mesh: Any) -> dict[str, Any]:

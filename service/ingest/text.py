@@ -54,7 +54,14 @@ _NEWLINE, _HASH, _SPACE = 10, ord("#"), 32
 _CONTENT_BYTE = re.compile(rb"[^\x00-\x20]")
 
 
+#: Text formats whose writers put a whole array on one line (legacy VTK): no line-length limit,
+#: their readers take a line's numbers without splitting it into tokens first.
+LONG_LINE_FORMATS = frozenset({"vtk"})
+
+
 def _is_text(data: bytes, fmt: str) -> bool:
+    if fmt in ("medit", "gmsh", "vtk"):  # the solid checks call this only for their text files
+        return True
     if fmt in ("obj", "off"):
         return True
     if fmt == "stl":
@@ -110,7 +117,9 @@ def check_line_structure(data: bytes, fmt: str) -> None:
 
     Reads the bytes in blocks of whole lines with a few vectorised passes each: time linear in
     ``len(data)`` and memory bounded by the block size, never one object per line. A line whose
-    first non-blank byte is ``#`` is a comment line. Binary PLY and STL pass unchecked.
+    first non-blank byte is ``#`` is a comment line. Binary PLY and STL pass unchecked; the text
+    solids (``medit``, ``gmsh``, ``vtk``) are checked alike, legacy VTK without the line-length
+    limit (:data:`LONG_LINE_FORMATS`).
 
     Raises
     ------
@@ -161,7 +170,7 @@ def check_line_structure(data: bytes, fmt: str) -> None:
             f"only {tally.content_bytes} of the {size} bytes of the {name} file are mesh "
             "content, the rest blank lines or comments; remove the padding",
         )
-    if tally.longest > MAX_LINE_BYTES:
+    if tally.longest > MAX_LINE_BYTES and fmt not in LONG_LINE_FORMATS:
         raise MeshLoadError(
             "bad_line_structure",
             f"the {name} file has a line of {tally.longest} bytes, more than the "

@@ -414,6 +414,8 @@ class ChildPool:
         How long a call waits for a free slot before :class:`RunnerBusy`.
     start_method : str
         ``"forkserver"`` (default, warm children) or ``"spawn"``.
+    memory_mb : int, optional
+        Address-space limit of each child, MiB (see :class:`ChildProcess`).
     """
 
     def __init__(
@@ -422,6 +424,7 @@ class ChildPool:
         slots: int = 2,
         queue_seconds: float = 30.0,
         start_method: str = "forkserver",
+        memory_mb: int | None = None,
     ) -> None:
         if not timeout_seconds > 0:
             raise ValueError(f"timeout_seconds={timeout_seconds} must be positive")
@@ -431,6 +434,7 @@ class ChildPool:
         self.slots = int(slots)
         self.queue_seconds = float(queue_seconds)
         self.start_method = start_method
+        self.memory_mb = memory_mb
         self._semaphore = threading.BoundedSemaphore(self.slots)
         self._lock = threading.Lock()
         self._idle: list[ChildProcess] = []
@@ -448,7 +452,7 @@ class ChildPool:
             with self._lock:
                 child = self._idle.pop() if self._idle else None
             if child is None:
-                child = ChildProcess(start_method=self.start_method)
+                child = ChildProcess(start_method=self.start_method, memory_mb=self.memory_mb)
             try:
                 return child.call(fn, *args, timeout=self.timeout_seconds)
             except ChildStartError as exc:

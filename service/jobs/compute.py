@@ -148,12 +148,13 @@ def check_computable(mesh: Any, config: DescriptorConfig) -> None:
     itself all check through here."""
     import numpy as np
 
+    from service.ingest.feasibility import check_describable
+    from service.ingest.loader import MeshLoadError
     from solver.solid import TetMesh
 
     if isinstance(mesh, TetMesh):
+        check_describable(mesh, config)
         return
-    from service.ingest.feasibility import check_describable
-    from service.ingest.loader import MeshLoadError
 
     area = float(mesh.area)
     if not np.isfinite(area):
