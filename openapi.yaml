@@ -10,7 +10,8 @@ components:
           type: string
         file:
           contentMediaType: application/octet-stream
-          description: 'The query mesh: OBJ, PLY, STL or OFF.'
+          description: 'The query mesh: an OBJ, PLY, STL or OFF surface, or a Medit, Gmsh or legacy VTK
+            tetrahedral solid.'
           format: binary
           title: File
           type: string
@@ -1397,6 +1398,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1473,6 +1481,12 @@ paths:
                 format: binary
                 type: string
           description: PNG image.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1487,6 +1501,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1531,6 +1552,13 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: No such mesh or job; also for a malformed id (code not_found).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1635,6 +1663,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/NodalOut'
           description: The characteristic cycles.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1649,6 +1683,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1702,7 +1743,12 @@ paths:
       - meshes
   /v1/meshes/{mesh_id}/spectrum.png:
     get:
-      description: Eigenvalues against the phase of each swept generator (PNG).
+      description: 'Eigenvalues against the phase of each swept generator (PNG). A sweep (``steps``) is
+        a
+
+        render: it waits for its slot without holding a request thread (see
+
+        :mod:`service.api.pictures`).'
       operationId: getSpectrumPlot
       parameters:
       - description: Mesh id (32 hex digits); anything else is 404.
@@ -1746,6 +1792,12 @@ paths:
                 format: binary
                 type: string
           description: PNG image.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1766,6 +1818,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1828,6 +1887,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1908,6 +1974,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:

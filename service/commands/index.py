@@ -28,8 +28,9 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "index",
         help="index a folder or CSV manifest of meshes into a database",
-        description="Compute the descriptors of every mesh file under PATH (recursively: .obj, "
-        ".ply, .stl, .off) or listed in a CSV manifest (path,label[,name]) and store "
+        description="Compute the descriptors of every mesh file under PATH (recursively: the "
+        "surfaces .obj, .ply, .stl, .off and the solids .mesh, .msh, .vtk) or listed in a CSV "
+        "manifest (path,label[,name]) and store "
         "them in the database. Resumable: meshes already indexed with the current "
         "descriptor configuration (PHASEDNA_DESCRIPTOR_CONFIG or the default) are "
         "skipped by content hash. Failing files are reported and the batch goes on.",

@@ -79,7 +79,9 @@ def parse_solid(
         parsed = _read(data, fmt)
     except MemoryError:
         raise MeshLoadError(
-            "too_large", f"{who} declares more data than the parsing memory allows"
+            "too_large",
+            f"reading {who} as a {fmt} solid needs more memory than the parsing process may use "
+            "(on a server: PHASEDNA_SOLID_PARSE_MEMORY_MB); upload a smaller solid",
         ) from None
     except (Exception, SystemExit) as exc:  # meshio raises many types, or exits; a bad file
         reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__

@@ -7,8 +7,10 @@ import asyncio
 import contextlib
 import gzip
 import io
+import json
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -492,9 +494,14 @@ def test_an_unauthenticated_upload_is_refused_before_its_body_is_read(tmp_path):
         problem(r, 401, "unauthorized")
         assert r.headers["connection"] == "close"
         assert read <= 1  # the transport may pull one chunk; the app reads none
-    # unknown routes and methods stay 404 / 405 without a key
+    # every POST needs the key, routed or not; other unrouted writes stay 404 / 405
     with TestClient(app, raise_server_exceptions=False) as c:
-        problem(c.post("/v2/meshes"), 404, "not_found")
+        for path in ("/v2/meshes", "/v1/meshes/", "/nonexistent"):
+            r = c.post(path, content=b"x" * 1024)
+            problem(r, 401, "unauthorized")
+            assert r.headers["connection"] == "close"
+        problem(c.post("/v2/meshes", headers={"Authorization": f"Bearer {API_KEY}"}), 404,
+                "not_found")
         problem(c.put("/v1/meshes"), 405, "method_not_allowed")
 
 
@@ -533,8 +540,12 @@ MIB = 1024 * 1024
 HEAD_TIMEOUT = 1.0  # PHASEDNA_HEADER_TIMEOUT_SECONDS of the live servers
 
 
+BODY_TIMEOUT = 3.0  # PHASEDNA_BODY_TIMEOUT_SECONDS of the live servers
+
+
 def _live_env(**extra: str) -> dict[str, str]:
     return {"PHASEDNA_HEADER_TIMEOUT_SECONDS": str(HEAD_TIMEOUT),
+            "PHASEDNA_BODY_TIMEOUT_SECONDS": str(BODY_TIMEOUT),
             "PHASEDNA_KEEP_ALIVE_SECONDS": "2", "OPENBLAS_NUM_THREADS": "1", **extra}
 
 
@@ -737,3 +748,424 @@ def test_a_database_that_cannot_be_opened_at_start_up_is_one_line(tmp_path):
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
     assert "cannot open the database" in lines[0] and str(blocker) in lines[0]
+
+
+# -- solids held to the standard of surfaces (against the live server) ---------------------------
+VTK_HEAD = b"# vtk DataFile Version 3.0\nbomb\nASCII\n"
+GRID_BOMBS = [
+    ("STRUCTURED_POINTS", VTK_HEAD + b"DATASET STRUCTURED_POINTS\nDIMENSIONS 200 200 200\n"
+     b"ORIGIN 0 0 0\nSPACING 1 1 1\n"),
+    ("RECTILINEAR_GRID", VTK_HEAD + b"DATASET RECTILINEAR_GRID\nDIMENSIONS 200 200 200\n"
+     + b"".join(f"{axis}_COORDINATES 200 float\n".encode()
+                + b" ".join(str(i).encode() for i in range(200)) + b"\n" for axis in "XYZ")),
+    ("STRUCTURED_GRID", VTK_HEAD + b"DATASET STRUCTURED_GRID\nDIMENSIONS 200 200 200\n"
+     b"POINTS 8000000 float\n0 0 0\n"),
+]
+
+
+def _solid(fmt: str) -> bytes:
+    from tests.service.test_solids import TORUS, solid_bytes
+
+    return solid_bytes(*TORUS, fmt)
+
+
+def _post_solid(base_url: str, data: bytes, name: str = "bomb.vtk",
+                route: str = "/v1/meshes", **form: str) -> httpx.Response:
+    with httpx.Client(base_url=base_url, timeout=120) as c:
+        return c.post(route, files={"file": (name, data)}, data=form)
+
+
+def _peak_rss_while(pid: int, work) -> tuple[int, int, object]:
+    """(baseline, peak) resident bytes of the process tree of ``pid`` around ``work()``, and its
+    result."""
+    baseline = peak = _tree_rss(pid)
+    done = threading.Event()
+
+    def sample() -> None:
+        nonlocal peak
+        while not done.is_set():
+            peak = max(peak, _tree_rss(pid))
+            time.sleep(0.02)
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        result = work()
+    finally:
+        done.set()
+        sampler.join()
+    return baseline, peak, result
+
+
+@pytest.mark.slow
+def test_vtk_grid_bombs_are_refused_from_the_header_one_and_four_at_once(live):
+    for dataset, data in GRID_BOMBS:
+        assert len(data) < 4096
+        start = time.monotonic()
+        baseline, peak, r = _peak_rss_while(live.process.pid,
+                                            lambda d=data: _post_solid(live.base_url, d))
+        body = problem(r, 422, "invalid_mesh")
+        assert f"DATASET {dataset}" in body["detail"] and "cannot hold tetrahedra" in body["detail"]
+        assert time.monotonic() - start < 5
+        assert peak - baseline < 400 * 1e6, f"{dataset}: +{(peak - baseline) / MIB:.0f} MiB"
+    four = [GRID_BOMBS[0][1], GRID_BOMBS[1][1], GRID_BOMBS[0][1], GRID_BOMBS[2][1]]
+    with ThreadPoolExecutor(4) as pool:
+        baseline, peak, responses = _peak_rss_while(
+            live.process.pid, lambda: list(pool.map(lambda d: _post_solid(live.base_url, d), four)))
+    for r in responses:
+        problem(r, 422, "invalid_mesh")
+    print(f"four grid bombs: baseline {baseline / MIB:.0f} MiB, peak {peak / MIB:.0f} MiB")
+    assert peak - baseline < 400 * 1e6, f"+{(peak - baseline) / MIB:.0f} MiB"
+
+
+def _binary_vtk(points: int, cells: int) -> bytes:
+    return (b"# vtk DataFile Version 3.0\nx\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
+            + f"POINTS {points} float\n".encode() + b"\0" * 48
+            + f"\nCELLS {cells} {5 * cells}\n".encode() + b"\0" * 20)
+
+
+def _medit(vertices: bytes, tets: bytes) -> bytes:
+    return b"MeshVersionFormatted 2\nDimension 3\nVertices\n" + vertices + tets + b"End\n"
+
+
+TET_VERTICES = b"4\n0 0 0 0\n1 0 0 0\n0 1 0 0\n0 0 1 0\n"
+SOLID_CASES = [
+    # (name, bytes, status, code, words in the detail)
+    ("truncated VTK", lambda: _solid("vtk")[:-300], 422, "invalid_mesh", "could not be read"),
+    ("VTK POLYDATA", lambda: VTK_HEAD + b"DATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\n"
+     b"POLYGONS 1 4\n3 0 1 2\n", 422, "invalid_mesh", "DATASET POLYDATA"),
+    ("binary VTK, huge POINTS", lambda: _binary_vtk(10**9, 1), 413, "too_large", "points"),
+    ("binary VTK, POINTS beyond the bytes", lambda: _binary_vtk(20_000, 1), 422,
+     "invalid_mesh", "truncated"),
+    ("binary VTK, huge CELLS", lambda: _binary_vtk(4, 10**9), 413, "too_large", "cells"),
+    ("Medit with one 30 MB line", lambda: _medit(b"4\n" + b"0 " * (15 * MIB) + b"\n", b""),
+     422, "bad_line_structure", "line of"),
+    ("Medit padded to 30 MiB", lambda: _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n")
+     + b"\n" * (30 * MIB), 422, "bad_line_structure", "blank"),
+    ("Medit with 0 tetrahedra", lambda: _medit(TET_VERTICES, b"Tetrahedra\n0\n"), 422,
+     "invalid_mesh", "no tetrahedra"),
+    ("Medit declaring 10^9 vertices", lambda: _medit(b"1000000000\n0 0 0 0\n", b""), 413,
+     "too_large", "vertices"),
+    ("Gmsh that is not one", lambda: b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\nmany\n",
+     422, "invalid_mesh", "could not be read"),
+    ("a single tetrahedron", lambda: _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n"), 422,
+     "too_few_nodes", "free nodes"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
+def test_bad_solids_are_4xx_with_the_reason_on_upload_and_search(live, route):
+    with httpx.Client(base_url=live.base_url, timeout=120) as c:
+        before = c.get("/v1/meshes").json()["total"]
+        for name, make, status, code, words in SOLID_CASES:
+            form = {"kind": "shapedna"} if route == "/v1/search" else {}
+            r = c.post(route, files={"file": ("solid.mesh", make())}, data=form)
+            body = problem(r, status, code)
+            assert words in body["detail"], (name, body["detail"])
+            assert "Traceback" not in body["detail"]
+        assert c.get("/v1/meshes").json()["total"] == before
+        assert c.get("/healthz").status_code == 200  # the server lives on
+
+
+@pytest.mark.slow
+def test_a_solid_past_the_parsing_memory_is_413_not_the_servers_memory(live):
+    """A bomb the header scan does not know (a FIELD array of 2e8 doubles after a valid tetrahedron
+    mesh) meets the parsing child's address-space limit."""
+    valid = _solid("vtk")
+    bomb = valid + b"FIELD FieldData 1\nbig 1 200000000 double\n0\n"
+    baseline, peak, r = _peak_rss_while(live.process.pid,
+                                        lambda: _post_solid(live.base_url, bomb))
+    body = problem(r, 413, "too_large")
+    assert "solid" in body["detail"]
+    assert peak - baseline < 400 * 1e6
+    r = _post_solid(live.base_url, valid, "torus.vtk", collection="solid-ok")
+    assert r.status_code == 202 and r.json()["mesh"]["format"] == "vtk"
+
+
+@pytest.mark.slow
+def test_search_takes_solids_like_surfaces(live):
+    r = _post_solid(live.base_url, _solid("medit"), "torus.mesh", route="/v1/search",
+                    kind="shapedna", collection="nothing-here")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["neighbors"] == [] and body["topology"]["genus"] == 1
+
+
+def test_describe_query_and_index_take_solids(tmp_path):
+    from service.cli import main
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    for fmt, suffix in (("medit", ".mesh"), ("gmsh", ".msh"), ("vtk", ".vtk")):
+        (folder / f"torus{suffix}").write_bytes(_solid(fmt))
+    (folder / "sphere.obj").write_bytes(sphere_obj(1))
+    solid = str(folder / "torus.mesh")
+    run = subprocess.run([sys.executable, "-m", "service.cli", "describe", solid, "--json"],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    described = json.loads(run.stdout)
+    assert described["format"] == "medit" and described["topology"]["genus"] == 1
+    assert described["descriptors"]["shapedna"]
+    db = f"sqlite:///{tmp_path / 'index.db'}"
+    assert main(["index", str(folder), "--db", db, "--workers", "0", "--labels", "none"]) == 0
+    from service.store.storage import Storage
+
+    with Storage(make_settings(tmp_path, database_url=db)) as storage:
+        records, total = storage.list_meshes(limit=10)
+    assert total == 4  # the three solids and the surface: none left out
+    assert sorted(r.format for r in records) == ["gmsh", "medit", "obj", "vtk"]
+    run = subprocess.run([sys.executable, "-m", "service.cli", "query", solid, "--db", db,
+                          "-k", "3", "--json"], cwd=REPO, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    rows = json.loads(run.stdout)
+    assert len(rows) == 3 and rows[0]["distance"] < 1e-6  # the same solid, in another format
+
+
+# -- connections -----------------------------------------------------------------------------------
+def _client_from(address: str, base_url: str, timeout: float = 10) -> httpx.Client:
+    """An HTTP client whose connections come from the loopback ``address`` (127.0.0.x)."""
+    return httpx.Client(base_url=base_url, timeout=timeout,
+                        transport=httpx.HTTPTransport(local_address=address))
+
+
+@pytest.mark.slow
+def test_one_flooding_peer_gets_the_503s_and_no_one_else(live):
+    """One client keeps 256 half-open connections (reopened as the server closes them); 64
+    /healthz probes from another address all answer 200, the flooder's surplus is 503."""
+    stop, refused = threading.Event(), []
+
+    def flood() -> None:
+        socks: list[socket.socket] = []
+        while not stop.is_set():
+            socks = [s for s in socks if s.fileno() >= 0]
+            while len(socks) < 256 and not stop.is_set():
+                try:
+                    socks.append(_raw(live, b"GET /healthz HTTP/1.1\r\nHost: x\r\n"))
+                except OSError:
+                    break
+            for s in list(socks):
+                s.setblocking(False)
+                try:
+                    data = s.recv(4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    data = b""
+                if data.startswith(b"HTTP/1.1 503"):
+                    refused.append(data)
+                s.close()
+                socks.remove(s)
+            time.sleep(0.05)
+        for s in socks:
+            s.close()
+
+    flooder = threading.Thread(target=flood)
+    flooder.start()
+    try:
+        time.sleep(1.0)
+        statuses = []
+        with _client_from("127.0.0.2", live.base_url) as c:
+            for _ in range(64):
+                statuses.append(c.get("/healthz", headers={"Connection": "close"}).status_code)
+    finally:
+        stop.set()
+        flooder.join(30)
+    assert statuses == [200] * 64
+    assert refused and b"too_many_connections" in refused[0]
+
+
+@pytest.mark.slow
+def test_a_body_trickled_at_one_byte_a_second_is_408_within_the_body_timeout(live):
+    sock = _raw(live, _head("POST", "/v1/meshes", 1000))
+    start, answer = time.monotonic(), b""
+    sock.settimeout(0.05)
+    with contextlib.suppress(OSError):
+        while time.monotonic() - start < BODY_TIMEOUT + 5:
+            sock.sendall(b"x")
+            try:
+                answer += sock.recv(65536)
+            except TimeoutError:
+                pass
+            if answer:
+                break
+            time.sleep(1.0)
+    elapsed = time.monotonic() - start
+    assert answer.startswith(b"HTTP/1.1 408"), answer
+    assert b"request_timeout" in answer and b"connection: close" in answer.lower()
+    assert BODY_TIMEOUT - 0.5 < elapsed < BODY_TIMEOUT + 3
+    assert _closed_by_server(sock, 3.0)
+    sock.close()
+
+
+@pytest.mark.slow
+def test_a_100_kb_request_line_is_400_in_one_read_or_many(live):
+    line = b"GET /v1/meshes?" + b"a" * (100 * 1024) + b" HTTP/1.1\r\nHost: x\r\n\r\n"
+    for pieces in (1, 7):
+        sock = socket.create_connection(("127.0.0.1", live.port), timeout=10)
+        step = -(-len(line) // pieces)
+        with contextlib.suppress(OSError):
+            for i in range(0, len(line), step):
+                sock.sendall(line[i:i + step])
+        response = _read_response(sock)
+        assert response.startswith(b"HTTP/1.1 400"), (pieces, response[:200])
+        sock.close()
+    # a head just under the limit still passes
+    ok = httpx.get(live.base_url + "/healthz", headers={"X-Pad": "p" * 8000}, timeout=10)
+    assert ok.status_code == 200
+
+
+@pytest.mark.slow
+def test_unauthenticated_posts_to_unrouted_paths_are_401_from_the_head(tmp_path):
+    db = f"sqlite:///{tmp_path / 'keyed.db'}"
+    with running_server(db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY),
+                        name="keyed") as server:
+        for path in ("/v1/meshes/", "/nonexistent"):
+            sock = _raw(server, _head("POST", path, 1024 * MIB))  # 1 GiB declared, none sent
+            response = _read_response(sock)
+            assert response.startswith(b"HTTP/1.1 401"), response
+            assert b"connection: close" in response.lower()
+            sent = 0
+            with contextlib.suppress(OSError):
+                for _ in range(1024):
+                    sock.sendall(b"x" * MIB)
+                    sent += MIB
+            assert _closed_by_server(sock, 5.0)
+            assert sent < 256 * MIB, f"{path}: {sent / MIB:.0f} MiB taken in"
+            sock.close()
+        # a routed write with the key is not refused; an unrouted one with it is 404
+        with httpx.Client(base_url=server.base_url, timeout=30,
+                          headers={"Authorization": f"Bearer {API_KEY}"}) as c:
+            problem(c.post("/nonexistent", content=b"x"), 404, "not_found")
+            assert upload(c, sphere_obj(1)).status_code == 202
+
+
+# -- pictures that cannot stall the server ---------------------------------------------------------
+def _stored_torus(base_url: str, collection: str, headers: dict | None = None) -> str:
+    from tests.service.api_support import torus_obj
+
+    with httpx.Client(base_url=base_url, timeout=60, headers=headers) as c:
+        r = upload(c, torus_obj(nu=12, nv=6), "torus.obj", collection=collection)
+        assert r.status_code in (200, 202), r.text
+        return r.json()["mesh"]["id"]
+
+
+def _sweep_url(mesh_id: str, steps: int, k: int) -> str:
+    return f"/v1/meshes/{mesh_id}/spectrum.png?steps={steps}&k={k}"
+
+
+@pytest.mark.slow
+def test_identical_concurrent_renders_are_computed_once(live):
+    mesh_id = _stored_torus(live.base_url, "coalesce")
+
+    def get(_: int) -> httpx.Response:
+        with httpx.Client(base_url=live.base_url, timeout=120) as c:
+            return c.get(_sweep_url(mesh_id, 33, 12))
+
+    with ThreadPoolExecutor(4) as pool:
+        responses = list(pool.map(get, range(4)))
+    assert [r.status_code for r in responses] == [200] * 4
+    kinds = sorted(r.headers["x-render-cache"] for r in responses)
+    assert kinds.count("miss") == 1, kinds  # computed once; the others shared it or hit
+    assert len({r.content for r in responses}) == 1
+
+
+@pytest.mark.slow
+def test_a_clients_renders_past_its_share_are_429_and_others_are_served(live):
+    mesh_id = _stored_torus(live.base_url, "share")
+
+    def get(steps: int) -> httpx.Response:
+        with httpx.Client(base_url=live.base_url, timeout=120) as c:
+            return c.get(_sweep_url(mesh_id, steps, 6))
+
+    with ThreadPoolExecutor(10) as pool:
+        burst = [pool.submit(get, steps) for steps in range(40, 50)]
+        time.sleep(0.5)
+        with _client_from("127.0.0.3", live.base_url, timeout=120) as other:
+            theirs = other.get(f"/v1/meshes/{mesh_id}/thumbnail.png?size=96")
+        responses = [f.result() for f in burst]
+    statuses = sorted(r.status_code for r in responses)
+    assert statuses.count(200) <= 4 and statuses.count(429) >= 6, statuses
+    assert set(statuses) <= {200, 429}
+    refused = next(r for r in responses if r.status_code == 429)
+    body = problem(refused, 429, "too_many_renders")
+    assert "share" in body["detail"] and int(refused.headers["retry-after"]) >= 1
+    assert theirs.status_code == 200 and theirs.headers["content-type"] == "image/png"
+
+
+@pytest.mark.slow
+def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(tmp_path):
+    from tests.service.api_support import Server
+
+    env = _live_env(PHASEDNA_RENDER_QUEUE="64", PHASEDNA_RENDER_CLIENT_SHARE="64")
+    server = Server(f"sqlite:///{tmp_path / 'sweeps.db'}", 0, tmp_path / "sweeps.log", env)
+    try:
+        server.wait_ready()
+        mesh_id = _stored_torus(server.base_url, "sweeps")
+        results: list[httpx.Response | Exception] = []
+
+        def get(i: int) -> None:  # from five client addresses, nine sweeps each
+            try:
+                with _client_from(f"127.0.0.{10 + i % 5}", server.base_url, 120) as c:
+                    results.append(c.get(_sweep_url(mesh_id, 17 + i, 24)))
+            except httpx.HTTPError as exc:
+                results.append(exc)
+
+        threads = [threading.Thread(target=get, args=(i,)) for i in range(45)]
+        for t in threads:
+            t.start()
+        time.sleep(1.5)
+        with _client_from("127.0.0.2", server.base_url, 30) as c:  # a monitor, a user
+            worst = 0.0
+            for _ in range(10):
+                start = time.monotonic()
+                assert c.get("/healthz").status_code == 200
+                worst = max(worst, time.monotonic() - start)
+                time.sleep(0.1)
+            start = time.monotonic()
+            assert upload(c, sphere_obj(1), collection="during").status_code == 202
+            upload_seconds = time.monotonic() - start
+        assert worst < 1.0, f"/healthz took {worst:.2f} s while the sweeps queued"
+        assert upload_seconds < 5.0
+        assert len(results) < 40, "the sweeps were not queued at SIGTERM"
+        start = time.monotonic()
+        status = server.stop(signal.SIGTERM, timeout=30)
+        stopped = time.monotonic() - start
+        for t in threads:
+            t.join(30)
+    finally:
+        if server.process.poll() is None:
+            server.stop(signal.SIGKILL)
+    assert status == 0, server.log()
+    assert stopped < 10, f"the server took {stopped:.1f} s to stop"
+    answered = [r for r in results if isinstance(r, httpx.Response)]
+    assert len(answered) == 45, results
+    codes = {(r.status_code, r.headers.get("content-type", "").split(";")[0]) for r in answered}
+    assert codes <= {(200, "image/png"), (503, "application/problem+json")}, codes
+    cancelled = [r for r in answered if r.status_code == 503]
+    assert cancelled, "no queued sweep was cancelled"
+    for r in cancelled:
+        problem(r, 503, "shutting_down")
+
+
+@pytest.mark.slow
+def test_expensive_renders_need_the_key_when_the_setting_asks(tmp_path):
+    db = f"sqlite:///{tmp_path / 'renders.db'}"
+    key = {"Authorization": f"Bearer {API_KEY}"}
+    env = _live_env(PHASEDNA_API_KEY=API_KEY, PHASEDNA_RENDER_KEY_REQUIRED="true")
+    with running_server(db, tmp_path, workers=0, env=env, name="render-key") as server:
+        mesh_id = _stored_torus(server.base_url, "keyed", headers=key)
+        expensive = [_sweep_url(mesh_id, 5, 4), f"/v1/meshes/{mesh_id}/nodal",
+                     f"/v1/meshes/{mesh_id}/eigenfunctions/1.png?size=1600"]
+        with httpx.Client(base_url=server.base_url, timeout=120) as c:
+            for url in expensive:
+                body = problem(c.get(url), 401, "unauthorized")
+                assert "expensive renders" in body["detail"]
+                problem(c.get(url, headers={"Authorization": "Bearer wrong-key-0123456789"}),
+                        401, "unauthorized")
+            for url in expensive:
+                assert c.get(url, headers=key).status_code == 200, url
+            # the quick renders stay open to everyone
+            assert c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/1.png?size=640").status_code == 200
+            assert c.get(f"/v1/meshes/{mesh_id}/thumbnail.png").status_code == 200
