@@ -997,6 +997,8 @@ def test_a_body_trickled_at_one_byte_a_second_is_408_within_the_body_timeout(liv
     assert BODY_TIMEOUT - 0.5 < elapsed < BODY_TIMEOUT + 3
     assert _closed_by_server(sock, 3.0)
     sock.close()
+    time.sleep(0.5)
+    assert "Traceback" not in live.log()  # the abandoned request ends quietly
 
 
 @pytest.mark.slow
