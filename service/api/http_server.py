@@ -7,9 +7,10 @@
   connection forever.
 - A request head is at most :data:`MAX_HEAD_BYTES`, however it arrives (in one read or many):
   400 ``bad_request`` past it.
-- A request body must arrive complete within ``PHASEDNA_BODY_TIMEOUT_SECONDS`` of its head:
-  408 ``request_timeout`` (or a close, once the answer has started) past it, so a body sent at
-  one byte a second does not hold the connection.
+- A request body must arrive complete within ``PHASEDNA_BODY_TIMEOUT_SECONDS`` of its head
+  (the time the server itself holds reading paused aside): 408 ``request_timeout`` (or a close,
+  once the answer has started) past it, so a body sent at one byte a second does not hold the
+  connection.
 - One client address holds at most ``PHASEDNA_MAX_CONNECTIONS_PER_PEER`` connections: one more
   is answered 503 ``too_many_connections`` and closed at once, so a client that floods the
   server with idle connections is refused alone.
@@ -123,6 +124,11 @@ def guarded_h11_protocol(
         def _body_timed_out(self) -> None:
             self._body_timer = None
             if self.conn.their_state is not h11.SEND_BODY or self.transport.is_closing():
+                return
+            if self.flow is not None and self.flow.read_paused:
+                # the server stopped reading (the app has not taken the body yet): not the
+                # client's delay; look again shortly
+                self._body_timer = self.loop.call_later(0.5, self._body_timed_out)
                 return
             self.logger.info(
                 "closing a request whose body did not arrive within %g s", body_timeout

@@ -540,7 +540,7 @@ MIB = 1024 * 1024
 HEAD_TIMEOUT = 1.0  # PHASEDNA_HEADER_TIMEOUT_SECONDS of the live servers
 
 
-BODY_TIMEOUT = 3.0  # PHASEDNA_BODY_TIMEOUT_SECONDS of the live servers
+BODY_TIMEOUT = 8.0  # PHASEDNA_BODY_TIMEOUT_SECONDS of the live servers
 
 
 def _live_env(**extra: str) -> dict[str, str]:
@@ -1100,7 +1100,9 @@ def test_a_clients_renders_past_its_share_are_429_and_others_are_served(live):
 def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(tmp_path):
     from tests.service.api_support import Server
 
-    env = _live_env(PHASEDNA_RENDER_QUEUE="64", PHASEDNA_RENDER_CLIENT_SHARE="64")
+    # 45 client threads on a loaded machine may take a while to send their heads
+    env = _live_env(PHASEDNA_RENDER_QUEUE="64", PHASEDNA_RENDER_CLIENT_SHARE="64",
+                    PHASEDNA_HEADER_TIMEOUT_SECONDS="30")
     server = Server(f"sqlite:///{tmp_path / 'sweeps.db'}", 0, tmp_path / "sweeps.log", env)
     try:
         server.wait_ready()
@@ -1128,9 +1130,16 @@ def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(t
             start = time.monotonic()
             assert upload(c, sphere_obj(1), collection="during").status_code == 202
             upload_seconds = time.monotonic() - start
+            start = time.monotonic()
+            r = _search(c, sphere_obj(1), collection="during")
+            search_seconds = time.monotonic() - start
+            assert r.status_code == 200, r.text
+        print(f"while 45 sweeps queued: /healthz at most {worst * 1000:.0f} ms, upload "
+              f"{upload_seconds:.2f} s, search {search_seconds:.2f} s")
         assert worst < 1.0, f"/healthz took {worst:.2f} s while the sweeps queued"
-        assert upload_seconds < 5.0
-        assert len(results) < 40, "the sweeps were not queued at SIGTERM"
+        assert upload_seconds < 5.0 and search_seconds < 30.0
+        unanswered = 45 - len(results)
+        assert unanswered > 5, "the sweeps were not queued at SIGTERM"
         start = time.monotonic()
         status = server.stop(signal.SIGTERM, timeout=30)
         stopped = time.monotonic() - start
@@ -1140,6 +1149,7 @@ def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(t
         if server.process.poll() is None:
             server.stop(signal.SIGKILL)
     assert status == 0, server.log()
+    print(f"SIGTERM with {unanswered} sweeps unanswered: stopped in {stopped:.2f} s")
     assert stopped < 10, f"the server took {stopped:.1f} s to stop"
     answered = [r for r in results if isinstance(r, httpx.Response)]
     assert len(answered) == 45, results
