@@ -605,7 +605,8 @@ components:
           description: 'Stable code clients branch on: unsupported_format, too_large, invalid_mesh, non_manifold,
             degenerate_faces, empty_mesh, not_found, not_ready, unauthorized, invalid_request, unsupported_media_type,
             method_not_allowed, bad_request, compute_failed, unknown_kind, dimension_mismatch, compute_timeout,
-            busy, unavailable, internal_error (mesh loading may add more specific invalid-mesh codes).'
+            busy, unavailable, too_many_uploads, too_many_renders, shutting_down, request_timeout, too_many_connections,
+            internal_error (mesh loading may add more specific invalid-mesh codes).'
           title: Code
           type: string
         detail:

@@ -65,6 +65,7 @@ def raw_problem(
             "status": status,
             "code": code,
             "detail": detail,
+            "errors": [],
         },
         separators=(",", ":"),
     ).encode()

@@ -595,6 +595,18 @@ def _head(method: str, path: str, length: int, **headers: str) -> bytes:
     return ("\r\n".join(lines) + "\r\n\r\n").encode()
 
 
+def _raw_problem(response: bytes, status: int, code: str) -> dict:
+    """The problem+json body of a raw HTTP response the server wrote itself."""
+    head, _, body = response.partition(b"\r\n\r\n")
+    assert head.startswith(f"HTTP/1.1 {status} ".encode()), head
+    assert b"content-type: application/problem+json" in head.lower()
+    assert b"connection: close" in head.lower()
+    parsed = json.loads(body)
+    Problem.model_validate(parsed)
+    assert (parsed["status"], parsed["code"]) == (status, code)
+    return parsed
+
+
 def _tree_rss(pid: int) -> int:
     """Resident bytes of process ``pid`` and all its descendants (from /proc)."""
     parents: dict[int, int] = {}
@@ -973,7 +985,8 @@ def test_one_flooding_peer_gets_the_503s_and_no_one_else(live):
         stop.set()
         flooder.join(30)
     assert statuses == [200] * 64
-    assert refused and b"too_many_connections" in refused[0]
+    assert refused
+    _raw_problem(refused[0], 503, "too_many_connections")
 
 
 @pytest.mark.slow
@@ -992,8 +1005,7 @@ def test_a_body_trickled_at_one_byte_a_second_is_408_within_the_body_timeout(liv
                 break
             time.sleep(1.0)
     elapsed = time.monotonic() - start
-    assert answer.startswith(b"HTTP/1.1 408"), answer
-    assert b"request_timeout" in answer and b"connection: close" in answer.lower()
+    assert "PHASEDNA_BODY_TIMEOUT_SECONDS" in _raw_problem(answer, 408, "request_timeout")["detail"]
     assert BODY_TIMEOUT - 0.5 < elapsed < BODY_TIMEOUT + 3
     assert _closed_by_server(sock, 3.0)
     sock.close()
@@ -1010,8 +1022,11 @@ def test_a_100_kb_request_line_is_400_in_one_read_or_many(live):
         with contextlib.suppress(OSError):
             for i in range(0, len(line), step):
                 sock.sendall(line[i:i + step])
-        response = _read_response(sock)
-        assert response.startswith(b"HTTP/1.1 400"), (pieces, response[:200])
+        response = b""
+        with contextlib.suppress(OSError):
+            while chunk := sock.recv(65536):
+                response += chunk
+        assert "16384 bytes" in _raw_problem(response, 400, "bad_request")["detail"]
         sock.close()
     # a head just under the limit still passes
     ok = httpx.get(live.base_url + "/healthz", headers={"X-Pad": "p" * 8000}, timeout=10)
