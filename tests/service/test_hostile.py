@@ -904,7 +904,7 @@ def test_search_takes_solids_like_surfaces(live):
     assert body["neighbors"] == [] and body["topology"]["genus"] == 1
 
 
-def test_describe_query_and_index_take_solids(tmp_path):
+def test_describe_query_and_index_take_solids(tmp_path, capsys):
     from service.cli import main
 
     folder = tmp_path / "meshes"
@@ -913,10 +913,9 @@ def test_describe_query_and_index_take_solids(tmp_path):
         (folder / f"torus{suffix}").write_bytes(_solid(fmt))
     (folder / "sphere.obj").write_bytes(sphere_obj(1))
     solid = str(folder / "torus.mesh")
-    run = subprocess.run([sys.executable, "-m", "service.cli", "describe", solid, "--json"],
-                         cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, run.stderr
-    described = json.loads(run.stdout)
+    capsys.readouterr()
+    assert main(["describe", solid, "--json"]) == 0
+    described = json.loads(capsys.readouterr().out)
     assert described["format"] == "medit" and described["topology"]["genus"] == 1
     assert described["descriptors"]["shapedna"]
     db = f"sqlite:///{tmp_path / 'index.db'}"
@@ -927,12 +926,12 @@ def test_describe_query_and_index_take_solids(tmp_path):
         records, total = storage.list_meshes(limit=10)
     assert total == 4  # the three solids and the surface: none left out
     assert sorted(r.format for r in records) == ["gmsh", "medit", "obj", "vtk"]
-    run = subprocess.run([sys.executable, "-m", "service.cli", "query", solid, "--db", db,
-                          "-k", "3", "--json"], cwd=REPO, capture_output=True, text=True,
-                         timeout=300)
-    assert run.returncode == 0, run.stderr
-    rows = json.loads(run.stdout)
-    assert len(rows) == 3 and rows[0]["distance"] < 1e-6  # the same solid, in another format
+    capsys.readouterr()
+    assert main(["query", solid, "--db", db, "-k", "3", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 3  # the same solid in its three formats, before the sphere
+    assert sorted(r["name"] for r in rows) == ["torus.mesh", "torus.msh", "torus.vtk"]
+    assert max(r["distance"] for r in rows) < 1e-4
 
 
 # -- connections -----------------------------------------------------------------------------------
