@@ -151,7 +151,7 @@ def guarded_h11_protocol(
 
         # -- the head size, however it arrives -----------------------------------------------
         def _head_too_large(self, data: bytes) -> bool:
-            if self.conn.their_state is not h11.IDLE:
+            if self.conn.their_state not in (h11.IDLE, h11.DONE):  # DONE: the next head
                 return False
             seen = self._head_tail + data
             end = _HEAD_END.search(seen)
