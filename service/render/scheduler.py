@@ -9,9 +9,9 @@ queued renders leave the server's threads to uploads, searches and ``/healthz``.
   driven from a thread of its own small pool;
 - keeps at most ``queue`` renders waiting per lane: one more is :class:`RenderRefused`
   (429 with ``Retry-After``);
-- gives each client at most ``share`` renders waiting or running, and serves the clients of a
-  lane in turn (round robin), so one client's burst neither fills the queue for others nor
-  waits ahead of them;
+- gives each client at most ``share`` renders waiting or running, and gives a free slot to the
+  waiting client served least recently, so one client's burst neither fills the queue for
+  others nor runs ahead of them;
 - computes identical concurrent requests once: a request whose key is being rendered awaits
   that render's result (:attr:`RenderScheduler.computed` counts the computations);
 - on :meth:`shutdown` refuses what waits and aborts what runs (the child is killed within a
@@ -65,7 +65,7 @@ class _Entry:
 
 
 class _Lane:
-    """One lane: its slots, the waiting renders per client (in turn), idle children."""
+    """One lane: its slots, the waiting renders per client, whose turn it is, idle children."""
 
     def __init__(self, slots: int) -> None:
         self.slots = slots
@@ -74,21 +74,31 @@ class _Lane:
         self.n_waiting = 0
         self.idle: list[ChildProcess] = []
         self.seconds = 1.0  # moving average of one render, for Retry-After
+        self._served: dict[str, int] = {}  # client -> when it last got a slot (a counter)
+        self._turn = 0
 
     def push(self, entry: _Entry) -> None:
         self.waiting.setdefault(entry.client, deque()).append(entry)
         self.n_waiting += 1
 
     def pop(self) -> _Entry | None:
-        """The first waiting render of the next client in turn (that client goes last)."""
+        """The first waiting render of the client served least recently (never served first;
+        among equals, the one waiting longest)."""
         if not self.waiting:
             return None
-        client, entries = next(iter(self.waiting.items()))
+        client = min(
+            self.waiting,
+            key=lambda c: (self._served.get(c, -1), self.waiting[c][0].queued_at),
+        )
+        entries = self.waiting[client]
         entry = entries.popleft()
         self.n_waiting -= 1
-        del self.waiting[client]
-        if entries:
-            self.waiting[client] = entries  # to the back of the turn
+        if not entries:
+            del self.waiting[client]
+        self._turn += 1
+        self._served[client] = self._turn
+        if len(self._served) > 1024:  # only the waiting clients' turns matter
+            self._served = {c: t for c, t in self._served.items() if c in self.waiting}
         return entry
 
 

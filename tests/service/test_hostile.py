@@ -1195,3 +1195,40 @@ def test_expensive_renders_need_the_key_when_the_setting_asks(tmp_path):
             # the quick renders stay open to everyone
             assert c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/1.png?size=640").status_code == 200
             assert c.get(f"/v1/meshes/{mesh_id}/thumbnail.png").status_code == 200
+
+
+def test_render_clients_are_served_in_turn_and_shutdown_refuses_the_waiting():
+    """The scheduler's own rules, with real child processes: one slot; client A queues three
+    renders, then B one: B's runs second, not last; at a shutdown what waits is refused."""
+    from service.render.scheduler import RenderRefused, RenderScheduler
+
+    async def scenario() -> tuple[list[str], list[str]]:
+        renders = RenderScheduler({"quick": 1}, queue=8, share=3, timeout_seconds=60)
+        order: list[str] = []
+
+        async def one(name: str, client: str, seconds: float = 0.2) -> None:
+            value, _ = await renders.run("quick", name, client, time.sleep, lambda: (seconds,))
+            assert value is None
+            order.append(name)
+
+        try:
+            tasks = [asyncio.create_task(one(n, "A")) for n in ("a1", "a2", "a3")]
+            await asyncio.sleep(0)
+            tasks.append(asyncio.create_task(one("b1", "B")))
+            await asyncio.sleep(0)
+            with pytest.raises(RenderRefused, match="share"):  # A's fourth: past its share
+                await renders.run("quick", "a4", "A", time.sleep, lambda: (0.2,))
+            await asyncio.gather(*tasks)
+            late = [asyncio.create_task(one(n, "C", 30.0)) for n in ("c1", "c2", "c3")]
+            await asyncio.sleep(0.5)  # c1 runs, c2 and c3 wait
+            start = time.monotonic()
+            renders.shutdown()
+            outcomes = await asyncio.gather(*late, return_exceptions=True)
+            assert time.monotonic() - start < 3  # the running one is stopped, not awaited
+            return order, [type(o).__name__ for o in outcomes]
+        finally:
+            renders.close()
+
+    order, outcomes = asyncio.run(scenario())
+    assert order == ["a1", "b1", "a2", "a3"]
+    assert outcomes == ["RenderShutdown"] * 3
