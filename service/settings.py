@@ -107,8 +107,9 @@ class Settings(BaseSettings):
         refused with 429 ``too_many_renders`` (``Retry-After`` set). Waiting holds no request
         thread.
     render_client_share : int
-        Renders one client (its API key, else its address) may have waiting or running at once;
-        one more is 429 ``too_many_renders``.
+        Renders one client address may have waiting or running at once; one more is 429
+        ``too_many_renders``. Above the six connections a browser opens to a host, so one page
+        of thumbnails never reaches it.
     render_key_required : bool
         On a server with ``api_key``, the expensive renders (spectral-flow sweeps, characteristic
         cycles, pictures wider than 1024 pixels) need the key too (401 without it).
@@ -149,7 +150,7 @@ class Settings(BaseSettings):
     max_connections_per_peer: int = 32
     body_timeout_seconds: float = 60.0
     render_queue: int = 16
-    render_client_share: int = 4
+    render_client_share: int = 8
     render_key_required: bool = False
     test_hooks: bool = False
 

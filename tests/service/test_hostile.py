@@ -1089,25 +1089,31 @@ def test_identical_concurrent_renders_are_computed_once(live):
 
 @pytest.mark.slow
 def test_a_clients_renders_past_its_share_are_429_and_others_are_served(live):
+    """One client fires 14 sweeps: 8 (its share) are taken, the rest 429; another client's
+    sweep, sent after them, gets the heavy slot next, not after the first client's eight."""
     mesh_id = _stored_torus(live.base_url, "share")
 
-    def get(steps: int) -> httpx.Response:
-        with httpx.Client(base_url=live.base_url, timeout=120) as c:
-            return c.get(_sweep_url(mesh_id, steps, 6))
+    def get(steps: int, address: str = "127.0.0.1") -> tuple[httpx.Response, float]:
+        with _client_from(address, live.base_url, 120) as c:
+            r = c.get(_sweep_url(mesh_id, steps, 6))
+            return r, time.monotonic()
 
-    with ThreadPoolExecutor(10) as pool:
-        burst = [pool.submit(get, steps) for steps in range(40, 50)]
-        time.sleep(0.5)
-        with _client_from("127.0.0.3", live.base_url, timeout=120) as other:
-            theirs = other.get(f"/v1/meshes/{mesh_id}/thumbnail.png?size=96")
+    with ThreadPoolExecutor(15) as pool:  # past the default share of 8
+        burst = [pool.submit(get, steps) for steps in range(40, 54)]
+        time.sleep(1.0)
+        sent = time.monotonic()
+        other = pool.submit(get, 39, "127.0.0.3")
         responses = [f.result() for f in burst]
-    statuses = sorted(r.status_code for r in responses)
-    assert statuses.count(200) <= 4 and statuses.count(429) >= 6, statuses
+        theirs, their_end = other.result()
+    statuses = sorted(r.status_code for r, _ in responses)
+    assert statuses.count(200) <= 8 and statuses.count(429) >= 6, statuses
     assert set(statuses) <= {200, 429}
-    refused = next(r for r in responses if r.status_code == 429)
+    refused = next(r for r, _ in responses if r.status_code == 429)
     body = problem(refused, 429, "too_many_renders")
     assert "share" in body["detail"] and int(refused.headers["retry-after"]) >= 1
     assert theirs.status_code == 200 and theirs.headers["content-type"] == "image/png"
+    ahead = sum(1 for r, end in responses if r.status_code == 200 and sent < end < their_end)
+    assert ahead <= 2, f"{ahead} of the first client's sweeps finished while the other's waited"
 
 
 @pytest.mark.slow
