@@ -40,7 +40,7 @@ def sniff(data: bytes) -> str | None:
 
 
 def _read(data: bytes, fmt: str) -> Any:
-    # the format's own reader: meshio.read prints a ReadError and calls sys.exit(1)
+    # the format's own reader, which raises: meshio.read prints a ReadError and calls sys.exit(1)
     import meshio.gmsh
     import meshio.medit
     import meshio.vtk
@@ -51,8 +51,7 @@ def _read(data: bytes, fmt: str) -> Any:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-        with open(os.devnull, "w") as quiet, contextlib.redirect_stdout(quiet):
-            return readers[fmt](path)
+        return readers[fmt](path)
     finally:
         with contextlib.suppress(OSError):
             os.unlink(path)
