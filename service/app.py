@@ -15,7 +15,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from service.api import jobs, meshes, page, pictures, search, system
-from service.api.body_limit import BodySizeLimitMiddleware
+from service.api.body_limit import BodySizeLimitMiddleware, CloseUnreadBodyMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
 from service.api.solid_upload import solid_runner
@@ -135,7 +135,8 @@ def create_app(
             "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes),
         },
     )
-    app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # outermost: head only
+    app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # head only
+    app.add_middleware(CloseUnreadBodyMiddleware)  # outermost: sees every answer
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

@@ -11,6 +11,8 @@ The limit is enforced on the bytes actually received, chunk by chunk, so a body 
   ``Content-Length``), which the error handlers answer with 413 ``too_large``.
 
 Only the routes listed in ``limits`` (method POST) are counted; no other route reads a body.
+:class:`CloseUnreadBodyMiddleware` closes the connection after any answer given before the body
+was read, so the server never takes in the rest of it.
 """
 
 from __future__ import annotations
@@ -116,3 +118,49 @@ def _content_length(scope: Scope) -> int | None:
     except ValueError:
         return None
     return length if length >= 0 else None
+
+
+class CloseUnreadBodyMiddleware:
+    """Close the connection after an answer given before the request body was read.
+
+    A route that answers without reading the body (a 404 on an unrouted path, a 415, an early
+    401) would leave the server to take in the rest of it, however large, to keep the connection
+    alive. This adds ``Connection: close`` to such an answer instead, so the client knows the
+    connection ends with it and the server never reads the rest.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        headers = Headers(scope=scope) if scope["type"] == "http" else None
+        if headers is None or not _has_body(headers):
+            await self.app(scope, receive, send)
+            return
+        finished = False
+
+        async def tracking_receive() -> Message:
+            nonlocal finished
+            message = await receive()
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                finished = True
+            return message
+
+        async def closing_send(message: Message) -> None:
+            if message["type"] == "http.response.start" and not finished:
+                present = [k.lower() for k, _ in message.get("headers", [])]
+                if b"connection" not in present:
+                    message = {
+                        **message,
+                        "headers": [*message.get("headers", []), (b"connection", b"close")],
+                    }
+            await send(message)
+
+        await self.app(scope, tracking_receive, closing_send)
+
+
+def _has_body(headers: Headers) -> bool:
+    if "transfer-encoding" in headers:
+        return True
+    length = headers.get("content-length")
+    return length is not None and length.strip() not in ("", "0")

@@ -1053,7 +1053,9 @@ def test_unauthenticated_posts_to_unrouted_paths_are_401_from_the_head(tmp_path)
         # a routed write with the key is not refused; an unrouted one with it is 404
         with httpx.Client(base_url=server.base_url, timeout=30,
                           headers={"Authorization": f"Bearer {API_KEY}"}) as c:
-            problem(c.post("/nonexistent", content=b"x"), 404, "not_found")
+            r = c.post("/nonexistent", content=b"x" * 100_000)
+            problem(r, 404, "not_found")
+            assert r.headers["connection"] == "close"  # its body is not read
             assert upload(c, sphere_obj(1)).status_code == 202
 
 
