@@ -37,6 +37,7 @@ __all__ = ["check_solid_header", "is_text_solid"]
 
 _HEAD = 1 << 16  # bytes searched for the header lines of a format
 _VTK_DATASET = re.compile(rb"(?m)^[ \t]*DATASET[ \t]+([A-Za-z_]+)")
+_VTK_VERSION_5 = re.compile(rb"\s*#\s*vtk\s+DataFile\s+Version\s+5", re.IGNORECASE)
 _VTK_ENCODING = re.compile(rb"(?mi)^[ \t]*(ASCII|BINARY)[ \t]*\r?$")
 # sections whose first integers are counts of values that follow
 _VTK_SECTION = re.compile(
@@ -129,6 +130,7 @@ def _check_vtk(data: bytes, who: str, max_vertices: int | None, max_cells: int |
             "uploaded as OBJ, PLY, STL or OFF"
         )
     text = is_text_solid(data, "vtk")
+    modern = _VTK_VERSION_5.match(head) is not None
     size = len(data)
     for match in _VTK_SECTION.finditer(data):
         keyword = match.group(1).decode()
@@ -140,7 +142,9 @@ def _check_vtk(data: bytes, who: str, max_vertices: int | None, max_cells: int |
             _cap(who, numbers[0], max_vertices, "points", line)
             _declared(who, f"{numbers[0]} points ({line})", 3 * numbers[0], size, item, text)
         elif keyword == "CELLS" and numbers:
-            _cap(who, numbers[0], max_cells, "cells", line)
+            # version 5 declares the offsets (cells + 1) and the connectivity
+            cells = numbers[0] - 1 if modern and numbers[0] > 0 else numbers[0]
+            _cap(who, cells, max_cells, "cells", line)
             values = max(numbers[-1], numbers[0])
             _declared(who, f"{values} cell values ({line})", values, size, 4, text)
         elif keyword == "FIELD" and numbers:

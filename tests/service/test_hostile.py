@@ -1240,3 +1240,28 @@ def test_render_clients_are_served_in_turn_and_shutdown_refuses_the_waiting():
     order, outcomes = asyncio.run(scenario())
     assert order == ["a1", "b1", "a2", "a3"]
     assert outcomes == ["RenderShutdown"] * 3
+
+
+@pytest.mark.parametrize(("writer", "binary"), [
+    ("vtk", True), ("vtk", False), ("vtk42", True), ("gmsh", True), ("gmsh", False),
+    ("gmsh22", True), ("gmsh22", False), ("medit", False)])
+def test_every_solid_writer_passes_the_header_checks_and_meets_the_caps(tmp_path, writer, binary):
+    """The header checks refuse no valid file (binary or text, every version meshio writes),
+    and the counts they read are the solid's: its own size passes the caps, one less does not."""
+    import meshio
+
+    from service.ingest import parse_upload
+    from service.ingest.loader import MeshLoadError
+    from tests.service.test_solids import TORUS
+
+    vertices, tets = TORUS
+    path = tmp_path / ("t.mesh" if writer == "medit" else "t.vtk" if "vtk" in writer else "t.msh")
+    options = {} if writer == "medit" else {"binary": binary}
+    meshio.write(path, meshio.Mesh(vertices, [("tetra", tets)]), file_format=writer, **options)
+    data = path.read_bytes()
+    loaded = parse_upload(data, max_vertices=len(vertices), max_faces=len(tets))
+    assert (loaded.kind, loaded.mesh.n_tets) == ("solid", len(tets))
+    for caps in ({"max_vertices": len(vertices) - 1}, {"max_faces": len(tets) - 1}):
+        with pytest.raises(MeshLoadError) as refused:
+            parse_upload(data, **caps)
+        assert refused.value.code == "too_large"
