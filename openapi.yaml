@@ -10,7 +10,8 @@ components:
           type: string
         file:
           contentMediaType: application/octet-stream
-          description: 'The query mesh: OBJ, PLY, STL or OFF.'
+          description: 'The query mesh: an OBJ, PLY, STL or OFF surface, or a Medit, Gmsh or legacy VTK
+            tetrahedral solid.'
           format: binary
           title: File
           type: string
@@ -722,7 +723,8 @@ components:
           description: 'Stable code clients branch on: unsupported_format, too_large, invalid_mesh, non_manifold,
             degenerate_faces, empty_mesh, not_found, not_ready, unauthorized, invalid_request, unsupported_media_type,
             method_not_allowed, bad_request, compute_failed, unknown_kind, dimension_mismatch, compute_timeout,
-            busy, unavailable, internal_error (mesh loading may add more specific invalid-mesh codes).'
+            busy, unavailable, too_many_uploads, too_many_renders, shutting_down, request_timeout, too_many_connections,
+            internal_error (mesh loading may add more specific invalid-mesh codes).'
           title: Code
           type: string
         detail:
@@ -1534,6 +1536,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1610,6 +1619,12 @@ paths:
                 format: binary
                 type: string
           description: PNG image.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1624,6 +1639,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1668,6 +1690,13 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: No such mesh or job; also for a malformed id (code not_found).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1772,6 +1801,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/NodalOut'
           description: The characteristic cycles.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1786,6 +1821,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1839,7 +1881,12 @@ paths:
       - meshes
   /v1/meshes/{mesh_id}/spectrum.png:
     get:
-      description: Eigenvalues against the phase of each swept generator (PNG).
+      description: 'Eigenvalues against the phase of each swept generator (PNG). A sweep (``steps``) is
+        a
+
+        render: it waits for its slot without holding a request thread (see
+
+        :mod:`service.api.pictures`).'
       operationId: getSpectrumPlot
       parameters:
       - description: Mesh id (32 hex digits); anything else is 404.
@@ -1883,6 +1930,12 @@ paths:
                 format: binary
                 type: string
           description: PNG image.
+        '401':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: API key missing or wrong (code unauthorized).
         '404':
           content:
             application/problem+json:
@@ -1903,6 +1956,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -1965,6 +2025,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:
@@ -2045,6 +2112,13 @@ paths:
           description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
             non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
             too_few_nodes, bad_line_structure).
+        '429':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
+            of the Retry-After header.
         '503':
           content:
             application/problem+json:

@@ -16,13 +16,15 @@ from fastapi import FastAPI
 
 from service.api import collections as collection_routes
 from service.api import jobs, meshes, page, pictures, search, system
-from service.api.body_limit import BodySizeLimitMiddleware
+from service.api.body_limit import BodySizeLimitMiddleware, CloseUnreadBodyMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
+from service.api.solid_upload import solid_runner
 from service.api.system import package_version
 from service.api.upload_slots import UploadSlots
 from service.api.write_auth import WriteAuthMiddleware
 from service.jobs.child import ChildPool
+from service.render.cache import RenderCache
 from service.settings import Settings, get_settings
 
 DESCRIPTION = """\
@@ -91,8 +93,9 @@ def create_app(
         yield
         provider.close()
         app.state.search_runner.close()
-        for runner in (getattr(app.state, "render_runners", None) or {}).values():
-            runner.close()
+        app.state.solid_runner.close()
+        app.state.renders.shutdown()
+        app.state.renders.close()
 
     app = FastAPI(
         title="phasedna",
@@ -112,6 +115,9 @@ def create_app(
         slots=limits.slots,
         queue_seconds=limits.queue_seconds,
     )
+    app.state.solid_runner = solid_runner(settings)
+    app.state.renders = pictures.render_scheduler(settings)
+    app.state.render_cache = RenderCache()
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
     for module in (system, collection_routes, meshes, pictures, jobs, search, page):
@@ -130,7 +136,8 @@ def create_app(
             "/v1/search": int(settings.search_max_bytes or settings.max_upload_bytes),
         },
     )
-    app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # outermost: head only
+    app.add_middleware(WriteAuthMiddleware, api_key=settings.api_key)  # head only
+    app.add_middleware(CloseUnreadBodyMiddleware)  # outermost: sees every answer
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
