@@ -126,7 +126,7 @@ def test_a_12_triangle_cube_and_a_fine_cube_are_neighbours_like_two_remeshings()
     """The refined 12-triangle cube is as close to a 20k-face cube as an independent remeshing
     of the cube with as many vertices as the refinement gives it; by the spectrum it is also
     closer than a box stretched by 5 % (the heat features at this resolution are not)."""
-    cfg = DescriptorConfig()
+    cfg = DescriptorConfig(ext_kinds=True)
     coarse = solver.describe(SurfaceMesh(*cube12()), cfg)
     fine = solver.describe(SurfaceMesh(*grid_cube(41)), cfg)  # 20 172 faces
     remesh = solver.describe(SurfaceMesh(*grid_cube(16, flip=True)), cfg)  # 1538 vertices
@@ -158,7 +158,7 @@ def test_cuts_given_to_describe_are_carried_onto_the_refined_mesh():
     for c, r in zip(cuts, carried, strict=True):
         r.validate(refined)
         assert r.length(refined) == pytest.approx(c.length(mesh), rel=1e-12)
-    cfg = DescriptorConfig(k=8)
+    cfg = DescriptorConfig(k=8, ext_kinds=True)  # the per-generator kinds see the cuts
     given, own = solver.describe(mesh, cfg, cuts=cuts), solver.describe(mesh, cfg)
     assert np.allclose(given.vector("ext_shapedna"), own.vector("ext_shapedna"), rtol=1e-6)
 
