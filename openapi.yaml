@@ -1,5 +1,41 @@
 components:
   schemas:
+    BlockScaleOut:
+      additionalProperties: false
+      description: The scale of one block in a calibration.
+      properties:
+        floor:
+          description: Smallest unit the block is measured in (raw units).
+          title: Floor
+          type: number
+        mean_distance:
+          description: Mean pairwise distance of the block over the collection (raw units).
+          title: Mean Distance
+          type: number
+        name:
+          title: Name
+          type: string
+        scale:
+          description: Multiplier of the block's entries in the searched metric.
+          title: Scale
+          type: number
+        start:
+          minimum: 0.0
+          title: Start
+          type: integer
+        stop:
+          minimum: 0.0
+          title: Stop
+          type: integer
+      required:
+      - name
+      - start
+      - stop
+      - scale
+      - mean_distance
+      - floor
+      title: BlockScaleOut
+      type: object
     Body_searchByMesh:
       properties:
         collection:
@@ -23,7 +59,7 @@ components:
           type: integer
         kind:
           $ref: '#/components/schemas/DescriptorKind'
-          default: canon_shapedna
+          default: blocks
           description: Descriptor kind.
       required:
       - file
@@ -61,6 +97,78 @@ components:
       required:
       - file
       title: Body_uploadMesh
+      type: object
+    CalibrationOut:
+      additionalProperties: false
+      description: The calibrated metric of one descriptor kind in a collection.
+      properties:
+        blocks:
+          items:
+            $ref: '#/components/schemas/BlockScaleOut'
+          title: Blocks
+          type: array
+        collection:
+          title: Collection
+          type: string
+        config_hash:
+          title: Config Hash
+          type: string
+        frozen:
+          description: 'Frozen: recomputed only by `phasedna calibrate`.'
+          title: Frozen
+          type: boolean
+        kind:
+          $ref: '#/components/schemas/DescriptorKind'
+        method:
+          title: Method
+          type: string
+        n_meshes:
+          description: Meshes it was measured on.
+          minimum: 0.0
+          title: N Meshes
+          type: integer
+        version:
+          description: 'Grows with every recomputation; 0: the default.'
+          minimum: 0.0
+          title: Version
+          type: integer
+      required:
+      - collection
+      - kind
+      - config_hash
+      - version
+      - n_meshes
+      - frozen
+      - method
+      - blocks
+      title: CalibrationOut
+      type: object
+    CalibrationsOut:
+      additionalProperties: false
+      description: The calibration of every calibrated kind of a collection.
+      properties:
+        calibrations:
+          items:
+            $ref: '#/components/schemas/CalibrationOut'
+          title: Calibrations
+          type: array
+        collection:
+          title: Collection
+          type: string
+        freeze_meshes:
+          description: From this many meshes on a calibration is frozen.
+          title: Freeze Meshes
+          type: integer
+        min_meshes:
+          description: Below this many meshes the default (scale 1) is used.
+          title: Min Meshes
+          type: integer
+      required:
+      - collection
+      - min_meshes
+      - freeze_meshes
+      - calibrations
+      title: CalibrationsOut
       type: object
     ConfigOut:
       additionalProperties: false
@@ -169,6 +277,40 @@ components:
       - curves
       title: CycleOut
       type: object
+    DescriptorBlock:
+      additionalProperties: false
+      description: One named slice of a descriptor vector (``solver.blocks``).
+      properties:
+        calibrated:
+          description: Whether the collection's calibration scales it.
+          title: Calibrated
+          type: boolean
+        meaning:
+          description: What the entries are.
+          title: Meaning
+          type: string
+        name:
+          description: Block name; the same name is the same quantity in every kind.
+          title: Name
+          type: string
+        start:
+          description: First index of the block in the vector.
+          minimum: 0.0
+          title: Start
+          type: integer
+        stop:
+          description: One past its last index.
+          minimum: 0.0
+          title: Stop
+          type: integer
+      required:
+      - name
+      - start
+      - stop
+      - meaning
+      - calibrated
+      title: DescriptorBlock
+      type: object
     DescriptorKind:
       description: 'Descriptor vectors stored per mesh.
 
@@ -179,11 +321,17 @@ components:
 
         heat-kernel-signature features at phase 0 / over the grid; ``canon_shapedna`` /
 
-        ``canon_hks`` (the default): plain Shape-DNA / HKS with the handle conductances and the
+        ``canon_hks``: plain Shape-DNA / HKS with the handle conductances and the
 
-        spectra twisted across the cheapest handles, functions of the shape alone (no choice of
+        spectra twisted across the cheapest handles at fixed weights, functions of the shape alone
 
-        homology generators enters; bench/README.md, "Retrieval").'
+        (no choice of homology generators enters); ``blocks`` (the default): plain Shape-DNA, HKS,
+
+        conductances, twisted spectra and the handle count, searched under the collection''s
+
+        calibration (each block divided by its mean pairwise distance over the collection;
+
+        bench/README.md, "Retrieval").'
       enum:
       - shapedna
       - ext_shapedna
@@ -191,12 +339,23 @@ components:
       - ext_hks
       - canon_shapedna
       - canon_hks
+      - blocks
       title: DescriptorKind
       type: string
     DescriptorOut:
       additionalProperties: false
-      description: 'A stored descriptor vector (already weighted: compare with Euclidean distance).'
+      description: 'A stored descriptor vector, as computed (the raw vector: a calibrated kind is searched
+
+        after the collection''s calibration scales each block, ``GET
+
+        /v1/collections/{name}/calibration``).'
       properties:
+        blocks:
+          description: The named blocks the vector is made of, in order.
+          items:
+            $ref: '#/components/schemas/DescriptorBlock'
+          title: Blocks
+          type: array
         config_hash:
           description: Hash of the DescriptorConfig that produced it.
           title: Config Hash
@@ -969,6 +1128,46 @@ paths:
       summary: 'Can the service accept uploads: database reads and writes, workers, queue'
       tags:
       - system
+  /v1/collections/{name}/calibration:
+    get:
+      description: 'Per calibrated descriptor kind: the scale of each block (each block divided by its
+        mean
+
+        pairwise distance over the collection, floored), its version and whether it is frozen. A
+
+        collection without a stored calibration (too few meshes, or none yet) shows the default:
+
+        scale 1 everywhere, version 0.'
+      operationId: getCalibration
+      parameters:
+      - description: Collection name (1-100 letters, digits, '.', '_' or '-', starting with a letter or
+          digit).
+        in: path
+        name: name
+        required: true
+        schema:
+          description: Collection name (1-100 letters, digits, '.', '_' or '-', starting with a letter
+            or digit).
+          title: Name
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CalibrationsOut'
+          description: Successful Response
+        '422':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Invalid parameters (invalid_request) or a mesh that is not a valid surface (invalid_mesh,
+            non_manifold, degenerate_faces, empty_mesh, ...) or whose descriptor cannot be computed (compute_failed,
+            too_few_nodes, bad_line_structure).
+      summary: The calibrated metric of a collection
+      tags:
+      - collections
   /v1/config:
     get:
       description: Descriptor config (JSON), its version and hash, and the descriptor kinds it produces.
@@ -1301,7 +1500,7 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/DescriptorKind'
-          default: canon_shapedna
+          default: blocks
           description: Descriptor kind.
       responses:
         '200':
@@ -1580,7 +1779,7 @@ paths:
         required: false
         schema:
           $ref: '#/components/schemas/DescriptorKind'
-          default: canon_shapedna
+          default: blocks
           description: Descriptor kind.
       responses:
         '200':
@@ -2010,6 +2209,8 @@ tags:
 - description: Eigenfunctions, zeros, characteristic cycles, spectral flow and thumbnails of a stored
     mesh.
   name: pictures
+- description: The calibrated metric of a collection.
+  name: collections
 - description: Health and configuration.
   name: system
 - description: The web page for people.

@@ -84,7 +84,8 @@ import numpy as np  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data"
-SETS = ("labelled", "topology", "hard", "thickness", "straps")
+DEFAULT_PARTS = REPO.parent / "shared" / "data-parts"
+SETS = ("labelled", "topology", "hard", "thickness", "straps", "parts")
 #: Sets built from the data folder (skipped when it is absent).
 DATA_SETS = ("labelled", "topology", "thickness", "straps")
 
@@ -434,7 +435,11 @@ def build_straps(data: Path, folder: Path, max_faces: int,
             v, f = _nuisance(v0, f0, int(0.8 * max_faces), rng)
             name = f"{label}-{i}"
             if i == members:
-                v, f = add_strap(v, f, seed=k, span=STRAP_SPAN, thinness=STRAP_THINNESS)
+                try:
+                    v, f = add_strap(v, f, seed=k, span=STRAP_SPAN, thinness=STRAP_THINNESS)
+                except ValueError as exc:
+                    skipped.append(f"{rel}: no strap ({exc})")
+                    continue
                 if SurfaceMesh(v, f).genus != 1:
                     skipped.append(f"{rel}: the strap did not add one handle")
                     continue
@@ -465,6 +470,17 @@ def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
                 lengths[generators] < (1 + TIE_MARGIN) * lengths[generators - 1])
             tied.setdefault(model_of(row["label"]), []).append(bool(tie))
     return {m: float(np.mean(t)) for m, t in tied.items()}
+
+
+def build_parts(parts: Path, folder: Path) -> Path:
+    """Set (f): a manifest pointing at the CAD parts of ``parts`` (``MANIFEST.tsv``: path and
+    class_label per row; no copies)."""
+    rows = []
+    with (parts / "MANIFEST.tsv").open(newline="") as fh:
+        for row in csv.DictReader(fh, delimiter="\t"):
+            rows.append((str(parts / row["path"]), row["class_label"], row["path"]))
+    folder.mkdir(parents=True, exist_ok=True)
+    return _write_manifest(folder / "manifest.csv", rows)
 
 
 def build_labelled(data: Path, folder: Path) -> Path:
@@ -930,6 +946,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    ap.add_argument("--parts", type=Path, default=DEFAULT_PARTS,
+                    help="the labelled CAD parts of set (f) (a folder with MANIFEST.tsv)")
     ap.add_argument("--work", type=Path, default=None,
                     help="folder for derived meshes and the database (default: temporary)")
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "out" / "retrieval")
@@ -950,6 +968,9 @@ def main(argv: list[str] | None = None) -> int:
     if not have_data and any(s in wanted for s in DATA_SETS):
         print(f"data folder {args.data} not found: skipping the real-data sets (a), (b) and (d)")
         wanted = [s for s in wanted if s not in DATA_SETS]
+    if "parts" in wanted and not (args.parts / "MANIFEST.tsv").exists():
+        print(f"parts folder {args.parts} not found: skipping set (f)")
+        wanted = [s for s in wanted if s != "parts"]
     if not wanted:
         return 0
     started = time.monotonic()
@@ -961,6 +982,8 @@ def main(argv: list[str] | None = None) -> int:
     thickness_skipped: list[str] = []
     if "labelled" in wanted:
         manifests["labelled"] = build_labelled(args.data, work / "labelled")
+    if "parts" in wanted:
+        manifests["parts"] = build_parts(args.parts, work / "parts")
     if "topology" in wanted:
         t = time.monotonic()
         manifests["topology"], skipped = build_topology(args.data, work / "topology",

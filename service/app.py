@@ -14,7 +14,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from service.api import jobs, meshes, page, pictures, search, system
+from service.api import collections, jobs, meshes, page, pictures, search, system
 from service.api.body_limit import BodySizeLimitMiddleware
 from service.api.deps import SearchLimits, StorageProvider
 from service.api.errors import PROBLEM_MEDIA_TYPE, install_error_handlers
@@ -48,6 +48,7 @@ TAGS = [
         "description": "Eigenfunctions, zeros, characteristic cycles, "
         "spectral flow and thumbnails of a stored mesh.",
     },
+    {"name": "collections", "description": "The calibrated metric of a collection."},
     {"name": "system", "description": "Health and configuration."},
     {"name": "page", "description": "The web page for people."},
 ]
@@ -113,12 +114,12 @@ def create_app(
     )
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)
-    for module in (system, meshes, pictures, jobs, search, page):
+    for module in (system, meshes, pictures, jobs, search, collections, page):
         app.include_router(module.router)
     page.mount_static(app)
     app.state.route_methods = [
         (route.path_regex, frozenset(route.methods or ()))
-        for module in (system, meshes, pictures, jobs, search, page)
+        for module in (system, meshes, pictures, jobs, search, collections, page)
         for route in module.router.routes
         if hasattr(route, "path_regex")
     ]

@@ -27,6 +27,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "service.commands.query",
     "service.commands.index",
     "service.commands.bench",
+    "service.commands.calibrate",
 )
 
 

@@ -47,6 +47,13 @@ Kinds
 ``canon_hks``
     Plain ``hks``, the conductance block, then per twisted bundle the heat trace minus the
     phase-0 heat trace (Weyl-normalised as in :func:`solver.characters.heat_features`).
+``blocks``
+    Plain ``shapedna``, plain ``hks``, the conductance and twisted-spectra blocks of
+    ``canon_shapedna`` (unweighted) and the handle count (:func:`solver.blocks.handle_feature`):
+    the default kind, searched under its collection's
+    calibration (:mod:`service.retrieval.calibration`: each block divided by its mean pairwise
+    distance over the collection, floored), so that no fixed weight decides which block counts.
+    Genus 0: the last two blocks are zero.
 ``torus_shapedna`` (optional, ``config.torus_points > 0``)
     Basis-independent: the spectra at ``torus_points`` characters spread evenly over the whole
     character torus (phases on every generator at once; a Kronecker sequence in the LLL-reduced
@@ -66,8 +73,10 @@ Kinds
     ``si_frequencies`` non-constant bins), aggregated by area-weighted mean and quantiles.
     Needs no area normalisation: scaling the shape only shifts tau.
 
+Every kind is a concatenation of named blocks (:mod:`solver.blocks`, :attr:`Descriptor.blocks`).
 Distances: :func:`descriptor_distance` is the Euclidean distance of two vectors of one kind; the
-weighting is built into the vectors.
+weighting is built into the vectors, except for the calibrated kinds, which the service searches
+under a collection's calibration.
 """
 
 from __future__ import annotations
@@ -81,6 +90,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from .blocks import Block, all_blocks, handle_feature
 from .characters import (
     BAND_QUANTILES,
     band_features,
@@ -104,7 +114,7 @@ TIE_MARGIN = 0.1
 #: At most this many such extra phase families.
 MAX_TIED_EXTRA = 2
 CANON_KINDS = ("canon_shapedna", "canon_hks")
-BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks") + CANON_KINDS
+BASE_KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks") + CANON_KINDS + ("blocks",)
 TORUS_KINDS = ("torus_shapedna", "torus_hks")
 LATTICE_STATS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -285,6 +295,7 @@ class DescriptorConfig:
         out = {"shapedna": k, "ext_shapedna": ext, "hks": hks, "ext_hks": ext_h}
         out["canon_shapedna"] = k + self.canon_slots + self.canon_twists * self.canon_band_count
         out["canon_hks"] = hks + self.canon_slots + self.canon_twists * nt
+        out["blocks"] = k + hks + self.canon_slots + self.canon_twists * self.canon_band_count + 1
         if self.torus_points:
             out["torus_shapedna"] = k + self.torus_bands * (1 + len(BAND_QUANTILES))
             out["torus_hks"] = hks + nt
@@ -325,6 +336,11 @@ class Descriptor:
     def kinds(self) -> tuple[str, ...]:
         return tuple(self.vectors)
 
+    @property
+    def blocks(self) -> dict[str, tuple[Block, ...]]:
+        """Named blocks (slice and meaning) of every kind (:func:`solver.blocks.kind_blocks`)."""
+        return {k: v for k, v in all_blocks(self.config).items() if k in self.vectors}
+
     def vector(self, kind: str) -> np.ndarray:
         """The float32 vector of ``kind``; KeyError names the available kinds."""
         try:
@@ -351,6 +367,7 @@ class Descriptor:
             "config": json.loads(self.config.to_json()),
             "config_hash": self.config.config_hash,
             "vectors": {k: v.tolist() for k, v in self.vectors.items()},
+            "blocks": {k: [b.to_json() for b in bs] for k, bs in self.blocks.items()},
             **self.spectrum_json(),
         }
 
@@ -570,11 +587,17 @@ def ext_vectors(
 
 
 def canon_vectors(
-    cfg: DescriptorConfig, shapedna: np.ndarray, hks: np.ndarray, slots: np.ndarray, lam: np.ndarray
+    cfg: DescriptorConfig,
+    shapedna: np.ndarray,
+    hks: np.ndarray,
+    slots: np.ndarray,
+    lam: np.ndarray,
+    handles: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """canon_shapedna and canon_hks from the conductance block ``slots`` and the scale-free
-    eigenvalues ``lam`` (1 + t, >= canon_bands): row 0 the trivial character, then the t
-    twisted bundles (phase pi along the cheapest twists)."""
+    """canon_shapedna, canon_hks and blocks from the conductance block ``slots``, the
+    scale-free eigenvalues ``lam`` (1 + t, >= canon_bands): row 0 the trivial character, then
+    the t twisted bundles (phase pi along the cheapest twists), and the handle count block
+    ``handles`` (:func:`solver.blocks.handle_feature`; None: no handle)."""
     kb, nt = cfg.canon_band_count, len(cfg.hks_times)
     n_rows = cfg.canon_twists
     lam = np.asarray(lam, dtype=np.float64)[:, :kb]
@@ -589,6 +612,9 @@ def canon_vectors(
     return {
         "canon_shapedna": np.concatenate([shapedna, wl * slots, wt * bands.ravel()]),
         "canon_hks": np.concatenate([hks, wl * slots, wt * heat.ravel()]),
+        "blocks": np.concatenate(
+            [shapedna, hks, slots, bands.ravel(), np.zeros(1) if handles is None else handles]
+        ),
     }
 
 
@@ -610,12 +636,14 @@ def _canon_kinds(
     phase 0 rarely certifies them: each is one direct certified solve, real (phases 0 or pi)."""
     kb = cfg.canon_band_count
     slots = np.zeros(cfg.canon_slots)
+    handles = np.zeros(1)
     lam = np.asarray(lam0, dtype=np.float64)[None, :kb] * scale
     if cuts:
         op = op or BundleOperator(mesh, cuts, order=cfg.order, boundary=cfg.boundary)
         norms, M = lattice_minima(harmonic_gram(op))
         keep = cheap_count(len(cuts), mesh.genus)
         slots = conductance_features(norms, cfg.canon_slots, keep)
+        handles = handle_feature(norms, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         if twists.size:
             pts = np.mod(np.pi * twists, 2.0 * np.pi)
@@ -631,7 +659,7 @@ def _canon_kinds(
                 method="full",
             )
             lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
-    return canon_vectors(cfg, shapedna, hks, slots, lam)
+    return canon_vectors(cfg, shapedna, hks, slots, lam, handles)
 
 
 def describe(

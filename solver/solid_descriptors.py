@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .blocks import handle_feature
 from .characters import cheap_count, cheap_twists, conductance_features, lattice_minima
 from .descriptors import (
     Descriptor,
@@ -68,11 +69,13 @@ def _solid_canon(
     :func:`solid_gram` and the twisted spectra of :func:`solver.solid.solid_spectrum`."""
     kb = cfg.canon_band_count
     slots = np.zeros(cfg.canon_slots)
+    handles = np.zeros(1)
     lam = np.zeros((1, kb))
     if mesh.b1:
         norms, M = lattice_minima(solid_gram(mesh, scale, cfg.boundary, cfg.seed))
         keep = cheap_count(len(norms), 0)  # H^1 of a solid has no pairing
         slots = conductance_features(norms, cfg.canon_slots, keep)
+        handles = handle_feature(norms, keep)
         twists = cheap_twists(norms, M, cfg.canon_twists, keep)
         rows = [np.zeros(int(mesh.b1))] + [np.mod(np.pi * t, 2.0 * np.pi) for t in twists]
         lam = (
@@ -86,7 +89,7 @@ def _solid_canon(
             )
             * scale
         )
-    return canon_vectors(cfg, shapedna, hks, slots, lam)
+    return canon_vectors(cfg, shapedna, hks, slots, lam, handles)
 
 
 def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ from service.api.schemas import (
     COLLECTION_PATTERN,
     DEFAULT_COLLECTION,
     DEFAULT_KIND,
+    DescriptorBlock,
     DescriptorKind,
     DescriptorOut,
     MeshListOut,
@@ -42,6 +43,7 @@ from service.api.schemas import (
     UploadOut,
 )
 from service.limits import API_MAX_NEIGHBORS, API_MAX_PAGE, NAME_MAX_LEN
+from solver.blocks import kind_blocks
 
 router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
 
@@ -240,8 +242,18 @@ def get_descriptor(
         )
     vector, config_hash = found
     values = [float(x) for x in vector]
+    blocks = [
+        DescriptorBlock(**b.to_json())
+        for b in kind_blocks(storage.config, kind.value)
+        if b.stop <= len(values)
+    ]
     return DescriptorOut(
-        mesh_id=record.id, kind=kind, config_hash=config_hash, length=len(values), vector=values
+        mesh_id=record.id,
+        kind=kind,
+        config_hash=config_hash,
+        length=len(values),
+        vector=values,
+        blocks=blocks,
     )
 
 

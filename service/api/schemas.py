@@ -27,9 +27,12 @@ class DescriptorKind(StrEnum):
     ``shapedna``: first eigenvalues of the ordinary Laplace-Beltrami operator (phase 0), scale
     normalised; ``ext_shapedna``: the same over the whole phase grid; ``hks`` / ``ext_hks``: global
     heat-kernel-signature features at phase 0 / over the grid; ``canon_shapedna`` /
-    ``canon_hks`` (the default): plain Shape-DNA / HKS with the handle conductances and the
-    spectra twisted across the cheapest handles, functions of the shape alone (no choice of
-    homology generators enters; bench/README.md, "Retrieval").
+    ``canon_hks``: plain Shape-DNA / HKS with the handle conductances and the
+    spectra twisted across the cheapest handles at fixed weights, functions of the shape alone
+    (no choice of homology generators enters); ``blocks`` (the default): plain Shape-DNA, HKS,
+    conductances, twisted spectra and the handle count, searched under the collection's
+    calibration (each block divided by its mean pairwise distance over the collection;
+    bench/README.md, "Retrieval").
     """
 
     shapedna = "shapedna"
@@ -38,11 +41,12 @@ class DescriptorKind(StrEnum):
     ext_hks = "ext_hks"
     canon_shapedna = "canon_shapedna"
     canon_hks = "canon_hks"
+    blocks = "blocks"
 
 
-#: Chosen by the retrieval benchmark: the best kind on the real-model thickness set and the
-#: synthetic one, equal to plain Shape-DNA on genus-0 collections.
-DEFAULT_KIND = DescriptorKind.canon_shapedna
+#: The calibrated kind (bench/README.md, "Retrieval"): every block of plain Shape-DNA, HKS and the
+#: handles at equal weight in units measured on the collection itself.
+DEFAULT_KIND = DescriptorKind.blocks
 
 
 class _Model(BaseModel):
@@ -140,14 +144,64 @@ class JobOut(_Model):
     updated_at: str
 
 
+class DescriptorBlock(_Model):
+    """One named slice of a descriptor vector (``solver.blocks``)."""
+
+    name: str = Field(description="Block name; the same name is the same quantity in every kind.")
+    start: int = Field(ge=0, description="First index of the block in the vector.")
+    stop: int = Field(ge=0, description="One past its last index.")
+    meaning: str = Field(description="What the entries are.")
+    calibrated: bool = Field(description="Whether the collection's calibration scales it.")
+
+
 class DescriptorOut(_Model):
-    """A stored descriptor vector (already weighted: compare with Euclidean distance)."""
+    """A stored descriptor vector, as computed (the raw vector: a calibrated kind is searched
+    after the collection's calibration scales each block, ``GET
+    /v1/collections/{name}/calibration``)."""
 
     mesh_id: str
     kind: DescriptorKind
     config_hash: str = Field(description="Hash of the DescriptorConfig that produced it.")
     length: int = Field(ge=0)
     vector: list[float]
+    blocks: list[DescriptorBlock] = Field(
+        default_factory=list, description="The named blocks the vector is made of, in order."
+    )
+
+
+class BlockScaleOut(_Model):
+    """The scale of one block in a calibration."""
+
+    name: str
+    start: int = Field(ge=0)
+    stop: int = Field(ge=0)
+    scale: float = Field(description="Multiplier of the block's entries in the searched metric.")
+    mean_distance: float = Field(
+        description="Mean pairwise distance of the block over the collection (raw units)."
+    )
+    floor: float = Field(description="Smallest unit the block is measured in (raw units).")
+
+
+class CalibrationOut(_Model):
+    """The calibrated metric of one descriptor kind in a collection."""
+
+    collection: str
+    kind: DescriptorKind
+    config_hash: str
+    version: int = Field(ge=0, description="Grows with every recomputation; 0: the default.")
+    n_meshes: int = Field(ge=0, description="Meshes it was measured on.")
+    frozen: bool = Field(description="Frozen: recomputed only by `phasedna calibrate`.")
+    method: str
+    blocks: list[BlockScaleOut]
+
+
+class CalibrationsOut(_Model):
+    """The calibration of every calibrated kind of a collection."""
+
+    collection: str
+    min_meshes: int = Field(description="Below this many meshes the default (scale 1) is used.")
+    freeze_meshes: int = Field(description="From this many meshes on a calibration is frozen.")
+    calibrations: list[CalibrationOut]
 
 
 class SpectrumFamily(BaseModel):

@@ -298,19 +298,25 @@ def complete_job(
     prepared = prepare_vectors(vectors, f"mesh {job.mesh_id}")
     text = spectrum_text(spectrum)
 
-    def tx() -> bool:
+    def tx() -> str | None:
         now = utcnow()
         with write_session(engine) as s:
             if not _end_lease(
                 s, job, now, status=DONE, error_code=None, error_message=None, finished_at=now
             ):
-                return False
+                return None
             collection = mesh_collection(s, job.mesh_id)
             write_results(s, job.mesh_id, job.config_hash, collection, prepared, text, now)
             set_mesh_status(s, job.mesh_id, DONE, now)
-            return True
+            return collection
 
-    return retry_conflicts(tx)
+    collection = retry_conflicts(tx)
+    if collection is None:
+        return False
+    from service.store.calibrations import refresh_after_write
+
+    refresh_after_write(engine, job.config_hash, collection)
+    return True
 
 
 def fail_attempt(

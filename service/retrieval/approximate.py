@@ -200,6 +200,8 @@ class _Synced:
     generation: int = -1
     #: Labels added or retired since the graph was last saved.
     unsaved: int = 0
+    #: Calibration digest of the vectors in the graph (:attr:`Matrix.metric`).
+    metric: str = ""
 
 
 class ApproximateIndex(NeighborIndex):
@@ -319,6 +321,7 @@ class ApproximateIndex(NeighborIndex):
             list(m.ids),
             seq=m.seq,
             generation=m.generation,
+            metric=m.metric,
         )
         self._save(key, synced)
         return synced
@@ -327,7 +330,8 @@ class ApproximateIndex(NeighborIndex):
         synced = self._graphs.get(key)
         if synced is None:
             synced = self._load(key, m)
-        if synced is None or synced.graph.dim != m.dim:
+        if synced is None or synced.graph.dim != m.dim or synced.metric != m.metric:
+            # a new calibration rescales every vector: the graph is built again
             synced = self._graphs[key] = self._build(key, m)
             return synced
         self._graphs[key] = synced
@@ -365,13 +369,14 @@ class ApproximateIndex(NeighborIndex):
     def _labels_path(self, key: tuple[str, str]) -> Path:
         return self._paths(key)[0].with_suffix(".labels")
 
-    def _stamp(self, key: tuple[str, str], dim: int) -> dict[str, Any]:
+    def _stamp(self, key: tuple[str, str], dim: int, metric: str = "") -> dict[str, Any]:
         return {
             "collection": key[0],
             "kind": key[1],
             "config_hash": self.config_hash,
             "library": self.library,
             "dim": dim,
+            "metric": metric,
             # the graph's own parameters; ef_search and overfetch are chosen per query
             "params": {"m": self.params.m, "ef_construction": self.params.ef_construction},
         }
@@ -391,7 +396,7 @@ class ApproximateIndex(NeighborIndex):
             self.graph_dir.mkdir(parents=True, exist_ok=True)
             tmp, labels_tmp, meta_tmp = (temporary(p) for p in (graph_path, labels_path, meta_path))
             synced.graph.save(tmp)
-            meta = self._stamp(key, synced.graph.dim) | {
+            meta = self._stamp(key, synced.graph.dim, synced.metric) | {
                 "format": GRAPH_FORMAT,
                 "seq": synced.seq,
                 "generation": synced.generation,
@@ -420,9 +425,11 @@ class ApproximateIndex(NeighborIndex):
             version = meta.get("format", 1)
             if version not in (1, GRAPH_FORMAT):
                 raise ValueError(f"saved in layout {version!r}, this version reads 1 and 2")
-            want = self._stamp(key, int(m.dim or 0))
-            if {k: meta.get(k) for k in want} != want:
-                raise ValueError("saved for another configuration, library or dimension")
+            want = self._stamp(key, int(m.dim or 0), m.metric)
+            if {k: meta.get(k, "" if k == "metric" else None) for k in want} != want:
+                raise ValueError(
+                    "saved for another configuration, library, dimension or calibration"
+                )
             if meta["generation"] > m.generation or meta["seq"] > m.seq:
                 raise ValueError("newer than the database (a replaced or restored database)")
             if file_checksum(graph_path) != meta["digest"]:
@@ -470,4 +477,5 @@ class ApproximateIndex(NeighborIndex):
             retired=int(meta["retired"]),
             seq=int(meta["seq"]),
             generation=int(meta["generation"]),
+            metric=m.metric,
         )

@@ -53,6 +53,7 @@ class CollectionVectors:
     ids, names, labels : tuple of str
         One entry per mesh (row), sorted by mesh name then id.
     vectors : dict kind -> (N, dim) float32 array
+        As searched: a calibrated kind under the collection's calibration.
     n_unlabelled : int
         Meshes of the collection left out because they have no label.
     n_incomplete : int
@@ -67,6 +68,8 @@ class CollectionVectors:
     vectors: dict[str, np.ndarray]
     n_unlabelled: int = 0
     n_incomplete: int = 0
+    #: The calibration each calibrated kind's vectors were scaled by (kind -> Calibration).
+    calibrations: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_meshes(self) -> int:
@@ -82,7 +85,7 @@ class BenchmarkResult:
 
 
 def load_collection(
-    storage: Any, collection: str, kinds: Sequence[str] | None = None
+    storage: Any, collection: str, kinds: Sequence[str] | None = None, calibrated: bool = True
 ) -> CollectionVectors:
     """Descriptor vectors and labels of the labelled meshes of ``collection``.
 
@@ -93,6 +96,9 @@ def load_collection(
     collection : str
     kinds : sequence of str, optional
         Kinds to load (default: every kind of the storage's configuration).
+    calibrated : bool
+        Scale the calibrated kinds by the collection's stored calibration, as the search does
+        (:mod:`service.retrieval.calibration`); False: the raw stored vectors.
 
     Returns
     -------
@@ -157,6 +163,12 @@ def load_collection(
         if len(dims) != 1:
             raise RuntimeError(f"descriptors {kind!r} of {collection!r} have mixed lengths {dims}")
         vectors[kind] = np.stack([by_mesh[m.id][kind] for m in complete]).astype(np.float32)
+    calibrations = {}
+    if calibrated:
+        for cal in storage.calibrations(collection):
+            if cal.kind in vectors:
+                vectors[cal.kind] = cal.apply(vectors[cal.kind])
+                calibrations[cal.kind] = cal
     return CollectionVectors(
         collection=collection,
         config_hash=storage.config_hash,
@@ -166,6 +178,7 @@ def load_collection(
         vectors=vectors,
         n_unlabelled=len(meshes) - len(labelled),
         n_incomplete=len(labelled) - len(complete),
+        calibrations=calibrations,
     )
 
 
@@ -235,5 +248,15 @@ def run_benchmark(
         results = evaluate(data)
     except ValueError as exc:
         raise BenchmarkError(f"collection {collection!r}: {exc}") from exc
-    paths = write_report(out_dir, collection, data.labels, results) if out_dir else None
+    paths = None
+    if out_dir:
+        from solver.blocks import kind_blocks
+
+        extras = {
+            "blocks": {
+                kind: [b.to_json() for b in kind_blocks(storage.config, kind)] for kind in results
+            },
+            "calibrations": {kind: c.to_json() for kind, c in data.calibrations.items()},
+        }
+        paths = write_report(out_dir, collection, data.labels, results, extras)
     return BenchmarkResult(data, results), paths

@@ -5,6 +5,7 @@ centre, row statistics, principal axes and projections the exact search
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,9 @@ class Matrix:
     proj_err_max: float = 0.0
     #: ``|V^T z| <= basis_gain |z|`` for every z (V is orthonormal up to rounding).
     basis_gain: float = 1.0
+    #: Digest of the calibration the rows are scaled by ("" for none: the stored vectors as
+    #: they are; :func:`metric_digest`).
+    metric: str = ""
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -111,6 +115,21 @@ def _projections(
     return proj, np.einsum("ij,ij->i", p64, p64).astype(np.float32), err
 
 
+def metric_digest(scales: np.ndarray | None) -> str:
+    """Short digest of a calibration's diagonal ("" for None: no scaling)."""
+    if scales is None:
+        return ""
+    return hashlib.sha256(np.asarray(scales, "<f8").tobytes()).hexdigest()[:16]
+
+
+def scaled_rows(vecs: np.ndarray, scales: np.ndarray | None) -> np.ndarray:
+    """Stored float32 vectors (n, dim) in the calibrated metric: times ``scales`` (float64
+    product, rounded once to float32); unchanged for None."""
+    if scales is None:
+        return vecs
+    return (vecs.astype(np.float64) * scales).astype(np.float32)
+
+
 def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
     """The (n, dim) float32 matrix of ``rows``' blobs, decoded at once from one joined buffer."""
     dims = set(map(int, {r[4] for r in rows}))
@@ -126,8 +145,9 @@ def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
     return np.frombuffer(buf, dtype="<f4").reshape(len(rows), dim).astype(np.float32), dim  # a copy
 
 
-def merged(m: Matrix, rows: list[Row]) -> Matrix:
-    """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones)."""
+def merged(m: Matrix, rows: list[Row], scales: np.ndarray | None = None) -> Matrix:
+    """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones),
+    their vectors scaled by the calibration diagonal ``scales`` (None: as stored)."""
     out = Matrix(
         seq=m.seq,
         generation=m.generation,
@@ -149,10 +169,16 @@ def merged(m: Matrix, rows: list[Row]) -> Matrix:
         basis_gain=m.basis_gain,
         proj_norm_max=m.proj_norm_max,
         proj_err_max=m.proj_err_max,
+        metric=m.metric,
     )
     if not rows:
         return out
     vecs, dim = _vectors(rows)
+    vecs = scaled_rows(vecs, scales)
+    if len(m) == 0:
+        out.metric = metric_digest(scales)
+    elif out.metric != metric_digest(scales):
+        raise RuntimeError("rows of another calibration cannot be merged into this matrix")
     if m.dim is not None and dim != m.dim:
         raise RuntimeError(
             f"descriptors of one kind and config have different lengths {sorted({dim, m.dim})}; "

@@ -36,6 +36,7 @@ force on the stored float32 vectors (ties broken by mesh id).
 
 from __future__ import annotations
 
+import json
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,16 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine
 
-from service.retrieval.matrix import _U32, _U64, PRUNE_MIN_ROWS, Matrix, Row, merged
+from service.retrieval.matrix import (
+    _U32,
+    _U64,
+    PRUNE_MIN_ROWS,
+    Matrix,
+    Row,
+    merged,
+    metric_digest,
+    scaled_rows,
+)
 from service.retrieval.snapshot import (
     MATRIX_ARRAYS,
     SNAPSHOT_MIN_ROWS,
@@ -108,6 +118,12 @@ class NeighborIndex:
             f"WHERE d.collection = {mark} AND d.kind = {mark} AND d.config_hash = {mark}"
         )
         self._rows_sql = f"SELECT {cols} ORDER BY d.seq, d.id"
+        self._calibration_sql = (
+            "SELECT data FROM calibrations "
+            f"WHERE collection = {mark} AND kind = {mark} AND config_hash = {mark}"
+        )
+        #: Calibration diagonal per key and the generation it was read at (None: identity).
+        self._scales: dict[tuple[str, str], tuple[int, np.ndarray | None]] = {}
         self._rows_after_sql = f"SELECT {cols} AND d.seq > {mark} ORDER BY d.seq, d.id"
         where = f"collection = {mark} AND kind = {mark} AND config_hash = {mark}"
         self._count_sql = f"SELECT COUNT(*) FROM descriptors WHERE {where}"
@@ -192,6 +208,41 @@ class NeighborIndex:
             self._rows_after_sql, (collection, kind, self.config_hash, int(after_seq))
         )
 
+    def scales(
+        self, collection: str, kind: str, generation: int | None = None
+    ) -> np.ndarray | None:
+        """The calibration diagonal of (collection, kind) (:mod:`service.retrieval.calibration`),
+        None when the vectors are searched as stored. A calibration changes only with the
+        collection's ``generation``, so it is read once per generation."""
+        key = (collection, kind)
+        if generation is None:
+            generation = self.state(collection)[1]
+        got = self._scales.get(key)
+        if got is not None and got[0] == generation:
+            return got[1]
+        from service.retrieval.calibration import Calibration
+
+        rows = self._fetch(self._calibration_sql, (collection, kind, self.config_hash))
+        scales = None
+        if rows:
+            cal = Calibration.from_json(json.loads(rows[0][0]))
+            scales = None if cal.is_identity else cal.scales()
+        self._scales[key] = (generation, scales)
+        return scales
+
+    def calibrated(self, collection: str, kind: str, vector: np.ndarray) -> np.ndarray:
+        """A raw query ``vector`` of ``kind`` in the metric ``collection`` is searched in."""
+        q = np.asarray(vector, dtype=np.float32).ravel()
+        s = self.scales(collection, kind)
+        if s is None:
+            return q
+        if q.size != s.size:
+            raise ValueError(
+                f"query vector has {q.size} values but {kind!r} descriptors in collection "
+                f"{collection!r} have {s.size}; compute the query with the same configuration"
+            )
+        return scaled_rows(q[None, :], s)[0]
+
     # -- cache maintenance -------------------------------------------------------------------
     def matrix(self, collection: str, kind: str) -> Matrix:
         """The up-to-date matrix of ``collection`` and ``kind`` (refreshed if the DB changed)."""
@@ -204,16 +255,21 @@ class NeighborIndex:
             # Rows are read after the counters: rows committed in between may be included;
             # their seq is larger than ``seq``, so the next refresh fetches them again (an
             # idempotent replace). A delete in between bumps the generation again: rebuilt then.
+            scales = self.scales(collection, kind, generation)
             snap = self._load_snapshot(key, seq, generation) if cached is None else None
             full_read = False
             if snap is not None:
                 fresh = snap
-            elif cached is None or cached.generation != generation:
-                fresh = merged(Matrix(), self._rows(collection, kind, None))
+            elif (
+                cached is None
+                or cached.generation != generation
+                or cached.metric != metric_digest(scales)
+            ):
+                fresh = merged(Matrix(), self._rows(collection, kind, None), scales)
                 self.rebuilds += 1
                 full_read = True
             else:
-                fresh = merged(cached, self._rows(collection, kind, cached.seq))
+                fresh = merged(cached, self._rows(collection, kind, cached.seq), scales)
                 self.updates += 1
             fresh.seq, fresh.generation = seq, generation
             if full_read:  # worth keeping: the next cold start need not repeat it
@@ -282,10 +338,14 @@ class NeighborIndex:
                 basis_gain=float(stamp["basis_gain"]),
                 proj_norm_max=float(stamp["proj_norm_max"]),
                 proj_err_max=float(stamp["proj_err_max"]),
+                metric=str(stamp.get("metric", "")),
                 **{name: f[name] for name in MATRIX_ARRAYS},
             )
-            self._check_sample(key, m)
-            fresh = merged(m, self._rows(key[0], key[1], m.seq))
+            scales = self.scales(key[0], key[1], generation)
+            if m.metric != metric_digest(scales):
+                raise ValueError("saved under another calibration")
+            self._check_sample(key, m, scales)
+            fresh = merged(m, self._rows(key[0], key[1], m.seq), scales)
             (count,) = self._fetch(self._count_sql, (key[0], key[1], self.config_hash))[0]
             if int(count) != len(fresh):
                 raise ValueError(f"holds {len(fresh)} rows, the database {int(count)}")
@@ -298,7 +358,9 @@ class NeighborIndex:
         fresh.seq, fresh.generation = seq, generation
         return fresh
 
-    def _check_sample(self, key: tuple[str, str], m: Matrix, size: int = 64) -> None:
+    def _check_sample(
+        self, key: tuple[str, str], m: Matrix, scales: np.ndarray | None = None, size: int = 64
+    ) -> None:
         """Raise ValueError unless a random sample of ``m``'s rows equals the stored vectors
         (rows rewritten since the snapshot are skipped: they are fetched anyway)."""
         if len(m) == 0:
@@ -313,7 +375,11 @@ class NeighborIndex:
             got = stored.get(mesh_id)
             if got is None or got[3] != key[0]:
                 raise ValueError(f"holds mesh {mesh_id} the database does not have")
-            if int(got[2]) <= m.seq and bytes(got[1]) != m.data[r].astype("<f4").tobytes():
+            stored_row = scaled_rows(np.frombuffer(bytes(got[1]), "<f4")[None, :], scales)[0]
+            if (
+                int(got[2]) <= m.seq
+                and stored_row.astype("<f4").tobytes() != m.data[r].astype("<f4").tobytes()
+            ):
                 raise ValueError(f"the vector of mesh {mesh_id} differs from the database's")
 
     # -- queries ----------------------------------------------------------------------------

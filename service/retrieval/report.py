@@ -391,6 +391,7 @@ def write_report(
     collection: str,
     labels: Sequence[object],
     results: Mapping[str, RetrievalMetrics],
+    extras: Mapping[str, Any] | None = None,
 ) -> ReportPaths:
     """Write report.json, report.md and pr.png into ``out_dir`` (created if missing).
 
@@ -404,6 +405,9 @@ def write_report(
         Class of each mesh.
     results : mapping of str to RetrievalMetrics
         Descriptor kind -> metrics, all computed on these labels.
+    extras : mapping, optional
+        More top-level fields of report.json (``blocks``: the named blocks of each kind;
+        ``calibrations``: the metric each calibrated kind was ranked in; ``ablation``).
 
     Returns
     -------
@@ -419,6 +423,7 @@ def write_report(
         raise ValueError(f"output path {str(out)!r} exists and is not a directory; pick a folder")
     report = build_report(collection, labels, results)
     validate_report(report)
+    report.update(dict(extras or {}))
     png = pr_curve_png({kind: r.pr_curve for kind, r in results.items()})
     if not png.startswith(_PNG_SIGNATURE):
         raise ValueError("the precision-recall plot did not render as PNG")

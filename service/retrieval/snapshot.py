@@ -167,6 +167,7 @@ def save_matrix(folder: Path, key: tuple[str, str], config_hash: str, m: Any) ->
             "basis_gain": float(m.basis_gain),
             "proj_norm_max": float(m.proj_norm_max),
             "proj_err_max": float(m.proj_err_max),
+            "metric": str(getattr(m, "metric", "")),
             **layout,
         }
         stamp_tmp = temporary(stamp_path)

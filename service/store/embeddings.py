@@ -19,6 +19,11 @@ a query only reads (:mod:`service.retrieval.pgvector`, also on a read-only conne
   copies the descriptors that have no embedding (written before this code, or by code without
   the extension) and builds any missing space index.
 
+An embedding is the descriptor under its collection's calibration (the diagonal scaling of
+:mod:`service.retrieval.calibration`, read from ``calibrations`` in the writing transaction), so
+pgvector searches the metric the other backends search; :func:`rescale_space` rewrites a
+space's embeddings when its calibration changes.
+
 A space that does not exist yet is created in the transaction that writes its first rows
 (:func:`ensure_space`): it takes the ``SHARE ROW EXCLUSIVE`` lock of ``vectors.embeddings``
 (which conflicts with itself and with row writes), inserts the space with ``ON CONFLICT DO
@@ -31,6 +36,7 @@ transaction, which the store's writes run again (``retry_conflicts``).
 
 from __future__ import annotations
 
+import json
 import weakref
 from collections.abc import Iterable
 from typing import Any
@@ -86,6 +92,57 @@ def vector_text(v: np.ndarray) -> str:
 SPACE_SQL = (
     "SELECT id, dim FROM vectors.spaces WHERE collection = %s AND kind = %s AND config_hash = %s"
 )
+
+
+def calibration_scales(
+    conn: Connection, collection: str, kind: str, config_hash: str
+) -> np.ndarray | None:
+    """The stored calibration's diagonal of (collection, kind, config hash), None without one."""
+    row = conn.exec_driver_sql(
+        "SELECT data FROM calibrations WHERE collection = %s AND kind = %s AND config_hash = %s"
+        if conn.dialect.paramstyle != "qmark"
+        else "SELECT data FROM calibrations WHERE collection = ? AND kind = ? AND config_hash = ?",
+        (collection, kind, config_hash),
+    ).first()
+    if row is None:
+        return None
+    from service.retrieval.calibration import Calibration
+
+    return Calibration.from_json(json.loads(row[0])).scales()
+
+
+def _scaled(X: np.ndarray, scales: np.ndarray | None) -> np.ndarray:
+    if scales is None:
+        return np.asarray(X, np.float32)
+    return (np.asarray(X, np.float64) * scales).astype(np.float32)
+
+
+def rescale_space(
+    conn: Connection, collection: str, kind: str, config_hash: str, scales: np.ndarray
+) -> int:
+    """Rewrite every embedding of (collection, kind, config hash) as its descriptor times
+    ``scales`` and rebuild the space's HNSW index, in the caller's transaction; returns the
+    rows rewritten (0 without :func:`has_embeddings` or without the space)."""
+    if not has_embeddings(conn):
+        return 0
+    found = _space_row(conn, (collection, kind, config_hash))
+    if found is None:
+        return 0
+    space_id, dim = found
+    conn.exec_driver_sql("LOCK TABLE vectors.embeddings IN SHARE ROW EXCLUSIVE MODE")
+    conn.exec_driver_sql(f"DROP INDEX IF EXISTS vectors.{index_name(space_id)}")
+    conn.exec_driver_sql("DELETE FROM vectors.embeddings WHERE space_id = %s", (space_id,))
+    rows = conn.exec_driver_sql(
+        "SELECT id, vector FROM descriptors WHERE collection = %s AND kind = %s "
+        "AND config_hash = %s ORDER BY id",
+        (collection, kind, config_hash),
+    ).all()
+    if rows:
+        ids = np.fromiter((int(r[0]) for r in rows), np.int64, len(rows))
+        X = np.frombuffer(b"".join(bytes(r[1]) for r in rows), "<f4").reshape(len(rows), dim)
+        _copy_rows(conn, space_id, ids, _scaled(X, scales))
+    create_index(conn, space_id, dim, after_rows=True)
+    return len(rows)
 
 
 def _space_row(conn: Connection, key: tuple[str, str, str]) -> tuple[int, int] | None:
@@ -169,6 +226,7 @@ def write_embeddings(
         return
     for kind, v in vectors.items():
         space_id, _created = ensure_space(conn, collection, kind, config_hash, int(v.size))
+        v = _scaled(v, calibration_scales(conn, collection, kind, config_hash))
         conn.exec_driver_sql(
             "INSERT INTO vectors.embeddings (descriptor_id, space_id, embedding) "
             "SELECT d.id, %s, %s::vector FROM descriptors d "
@@ -229,7 +287,7 @@ def copy_embeddings(
     index after the rows. Nothing without :func:`has_embeddings`."""
     if not has_embeddings(conn):
         return
-    X = np.asarray(vectors, np.float32)
+    X = _scaled(vectors, calibration_scales(conn, collection, kind, config_hash))
     ids = np.fromiter(descriptor_ids, np.int64, len(X))
     space_id, created = ensure_space(
         conn, collection, kind, config_hash, int(X.shape[1]), build_index=False
@@ -289,6 +347,7 @@ def backfill_embeddings(engine: Engine) -> int:
             space_id, _created = ensure_space(
                 conn, collection, kind, config_hash, int(lo), build_index=False
             )
+            scales = calibration_scales(conn, collection, kind, config_hash)
             last = -1
             while True:
                 rows = conn.exec_driver_sql(
@@ -300,7 +359,7 @@ def backfill_embeddings(engine: Engine) -> int:
                     break
                 ids = np.fromiter((int(r[0]) for r in rows), np.int64, len(rows))
                 X = np.frombuffer(b"".join(bytes(r[1]) for r in rows), "<f4").reshape(len(rows), lo)
-                _copy_rows(conn, space_id, ids, X)
+                _copy_rows(conn, space_id, ids, _scaled(X, scales))
                 copied += len(rows)
                 last = int(ids[-1])
         for space_id, dim in _unindexed(conn):

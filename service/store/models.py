@@ -10,6 +10,7 @@ spectra             the spectrum JSON per (mesh, config hash)
 jobs                the work queue: one computation of one mesh under one config
 collection_state    per collection change counters (read by the nearest-neighbour cache) and
                     mesh count
+calibrations        the calibrated metric per (collection, kind, config hash), versioned
 
 The schema is created and changed only by the migrations in ``service/alembic/versions``; a test
 checks that these models and the migrations agree.
@@ -22,6 +23,7 @@ from typing import Any
 
 from sqlalchemy import (
     BigInteger,
+    Boolean,
     CheckConstraint,
     DateTime,
     Float,
@@ -223,3 +225,24 @@ class Job(Base):
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+
+
+class CalibrationRow(Base):
+    """The calibrated metric of one (collection, kind, config hash)
+    (:class:`service.retrieval.calibration.Calibration`; ``data`` its JSON). ``version`` grows by
+    one with every recomputation."""
+
+    __tablename__ = "calibrations"
+
+    collection: Mapped[str] = mapped_column(String(COLLECTION_LEN), primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32), primary_key=True)
+    config_hash: Mapped[str] = mapped_column(
+        ForeignKey("descriptor_configs.config_hash", ondelete="RESTRICT"), primary_key=True
+    )
+    version: Mapped[int] = mapped_column(Integer)
+    n_meshes: Mapped[int] = mapped_column(Integer)
+    frozen: Mapped[bool] = mapped_column(Boolean)
+    method: Mapped[str] = mapped_column(String(64))
+    data: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

@@ -39,8 +39,14 @@ from service.limits import (
     is_valid_id,
 )
 from service.retrieval.backends import make_neighbor_index
+from service.retrieval.calibration import Calibration
 from service.retrieval.neighbors import Neighbor
 from service.settings import Settings
+from service.store.calibrations import (
+    refresh_after_write,
+    refresh_calibrations,
+    stored_calibrations,
+)
 from service.store.db import (
     SchemaError,
     check_schema,
@@ -629,7 +635,8 @@ class Storage:
                 "invalid_request", "the query vector must be a non-empty 1-D finite array", 422
             )
         try:
-            return self.index.query(collection, kind, q.astype(np.float32), k)
+            # a raw descriptor, searched in the collection's calibrated metric
+            return self.index.query(collection, kind, self.index.calibrated(collection, kind, q), k)
         except ValueError as exc:
             raise StorageError("dimension_mismatch", str(exc), 422) from exc
 
@@ -749,4 +756,26 @@ class Storage:
                 s.flush()
                 return _mesh_record(mesh, job_id), created
 
-        return retry_conflicts(tx)
+        out = retry_conflicts(tx)
+        refresh_after_write(self.engine, self.config_hash, collection, self.config)
+        return out
+
+    # -- calibrations (service.retrieval.calibration) ---------------------------------------
+    def calibrations(self, collection: str) -> list[Calibration]:
+        """The calibration searched for each calibrated kind of ``collection`` (the identity
+        where none is stored yet)."""
+        check_collection(collection)
+        return stored_calibrations(self.engine, self.config, self.config_hash, collection)
+
+    def calibrate(self, collection: str) -> list[Calibration]:
+        """Measure the calibrations of ``collection`` again from its stored descriptors, frozen
+        ones too, and freeze them (``phasedna calibrate``); indexes rebuild on their next
+        query."""
+        check_collection(collection)
+        out = retry_conflicts(
+            lambda: refresh_calibrations(
+                self.engine, self.config, self.config_hash, collection, force=True
+            )
+        )
+        self.index.invalidate()
+        return out

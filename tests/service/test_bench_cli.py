@@ -44,6 +44,12 @@ def _settings(db: Path) -> Settings:
     return Settings(database_url=f"sqlite:///{db}", workers=0, descriptor_config=CONFIG)
 
 
+def _vectors_of(kind: str) -> list[float]:
+    from solver import DescriptorConfig
+
+    return [0.0] * DescriptorConfig.from_json(CONFIG).lengths()[kind]
+
+
 def _store(st: Storage, name: str, label: str | None, x: float, collection: str) -> None:
     lengths = st.config.lengths()
     vectors = {
@@ -53,6 +59,7 @@ def _store(st: Storage, name: str, label: str | None, x: float, collection: str)
         "ext_hks": [x] * lengths["ext_hks"],
         "canon_shapedna": [x] * lengths["canon_shapedna"],
         "canon_hks": [0.0 if name.startswith("a") else 100.0] * lengths["canon_hks"],
+        "blocks": [x] * lengths["blocks"],
     }
     assert {k: len(v) for k, v in vectors.items()} == lengths
     st.store_computed(f"mesh {name}".encode(), "obj", name=name, label=label,
@@ -85,7 +92,13 @@ def test_bench_writes_a_valid_report_with_hand_computed_metrics(db, tmp_path, ca
     validate_report(report)
     assert report["collection"] == "lab" and report["n_meshes"] == 6 and report["n_classes"] == 2
     assert list(report["kinds"]) == ["shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna",
-                                    "canon_hks"]
+                                    "canon_hks", "blocks"]
+    # every kind's named blocks tile its vector; six meshes are too few to calibrate
+    for kind, blocks in report["blocks"].items():
+        assert blocks[0]["start"] == 0 and blocks[-1]["stop"] == len(_vectors_of(kind))
+        assert all(a["stop"] == b["start"] for a, b in zip(blocks, blocks[1:], strict=False))
+    assert report["calibrations"]["blocks"]["version"] == 0
+    assert {b["scale"] for b in report["calibrations"]["blocks"]["blocks"]} == {1.0}
     for entry in report["kinds"].values():
         values = [entry[m] for m in METRIC_NAMES]
         values += [c[m] for c in entry["per_class"].values() for m in METRIC_NAMES]

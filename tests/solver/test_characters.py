@@ -154,8 +154,12 @@ def test_canon_kinds_of_genus_zero_add_nothing_to_the_plain_ones() -> None:
     np.testing.assert_array_equal(d.vector("canon_shapedna")[:k], d.vector("shapedna"))
     np.testing.assert_array_equal(d.vector("canon_hks")[:kh], d.vector("hks"))
     assert not np.any(d.vector("canon_shapedna")[k:]) and not np.any(d.vector("canon_hks")[kh:])
-    for kind in ("canon_shapedna", "canon_hks"):
+    for kind in ("canon_shapedna", "canon_hks", "blocks"):
         assert d.vector(kind).shape == (CANON.lengths()[kind],)
+    kb = k + kh
+    np.testing.assert_array_equal(d.vector("blocks")[:kb],
+                                  np.concatenate([d.vector("shapedna"), d.vector("hks")]))
+    assert not np.any(d.vector("blocks")[kb:])
 
 
 def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
@@ -164,7 +168,7 @@ def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
     tc_cuts = homology_basis(mesh, method="tree-cotree", seed=3)
     a, b, c = describe(mesh, CANON), describe(mesh, CANON, cuts=tc_cuts), describe(other, CANON)
     assert a.cut_lengths != b.cut_lengths  # really another basis
-    for kind in ("canon_shapedna", "canon_hks"):
+    for kind in ("canon_shapedna", "canon_hks", "blocks"):
         x, y, z = (d.vector(kind) for d in (a, b, c))
         assert np.linalg.norm(x - y) < 0.02 * np.linalg.norm(x - z), kind
 
