@@ -518,6 +518,12 @@ class SetResult:
     spread: dict[str, dict[str, float]] = field(default_factory=dict)
     #: Set (e), per kind: fraction of the strapped meshes whose nearest neighbour is in class.
     strap_nn: dict[str, float] = field(default_factory=dict)
+    #: mAP of every block combination of the calibrated default kind (blocks joined by "+").
+    ablation: dict[str, float] = field(default_factory=dict)
+    #: Cross-validated block weights with whole classes held out (service.retrieval.ablation).
+    fit: dict = field(default_factory=dict)
+    #: The calibration the default kind was ranked under (Calibration.to_json()).
+    calibration: dict = field(default_factory=dict)
 
 
 def model_of(label: str) -> str:
@@ -604,10 +610,40 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     strap_nn = {}
     if name == "straps":
         strap_nn = strap_neighbours(result.data)
+    abl, fit, cal = {}, {}, {}
+    if DEFAULT_KIND in result.data.vectors:
+        abl, fit = block_study(result.data, json.loads(cfg_text))
+        if DEFAULT_KIND in result.data.calibrations:
+            cal = result.data.calibrations[DEFAULT_KIND].to_json()
     return SetResult(name, config_name, cfg_text, result.data.n_meshes,
                      len(set(result.data.labels)),
                      [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall,
-                     per_class, spread, strap_nn)
+                     per_class, spread, strap_nn, abl, fit, cal)
+
+
+#: The default kind of the service (service.api.schemas.DEFAULT_KIND), calibrated.
+DEFAULT_KIND = "blocks"
+LETTERS = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d", "straps": "e",
+           "parts": "f"}
+
+
+def block_study(data, cfg: dict) -> tuple[dict[str, float], dict]:
+    """What each block of the default kind buys (every combination, calibrated units, equal
+    weight) and block weights chosen by cross-validation with whole classes held out."""
+    from service.retrieval.ablation import ablation, fit_weights
+    from solver import DescriptorConfig
+    from solver.blocks import kind_blocks
+
+    blocks = kind_blocks(DescriptorConfig.from_json(json.dumps(cfg)), DEFAULT_KIND)
+    x, labels = data.vectors[DEFAULT_KIND], list(data.labels)
+    abl = {"+".join(names): m for names, m in ablation(x, blocks, labels)}
+    try:
+        f = fit_weights(x, blocks, labels)
+        fit = {"cv_map": f.cv_map, "equal_map": f.equal_map, "fold_weights": f.fold_weights,
+               "folds": f.folds}
+    except ValueError as exc:
+        fit = {"error": str(exc)}
+    return abl, fit
 
 
 def strap_neighbours(data) -> dict[str, float]:
@@ -646,7 +682,7 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
 
 
 KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna", "canon_hks",
-         "torus_shapedna", "torus_hks")
+         "blocks", "torus_shapedna", "torus_hks")
 #: Rows of the overall tables: the kinds, then the torus kinds at the offline weights.
 TABLE_KINDS = KINDS + tuple(f"{k}@{w:g}" for k in ("torus_shapedna", "torus_hks")
                             for w in TORUS_WEIGHTS)
@@ -702,6 +738,70 @@ def _table(r: SetResult) -> list[str]:
     return out
 
 
+#: Done-when of the default kind per set: at least the best plain kind plus this (mAP), and an
+#: absolute floor where one is set.
+TARGETS = {"thickness": (0.05, None), "hard": (-0.01, 0.95)}
+
+
+def _default_kind_tables(default: list[SetResult]) -> list[str]:
+    """The default kind against the best plain kind, what each of its blocks buys, the
+    cross-validated weights and the calibration of each set."""
+    rows = [r for r in default if DEFAULT_KIND in r.overall]
+    if not rows:
+        return []
+    order = sorted(rows, key=lambda r: LETTERS.get(r.name, "z"))
+    head = " | ".join(f"({LETTERS.get(r.name, '?')}) {r.name}" for r in order)
+    out = [f"### The default kind `{DEFAULT_KIND}` against the best plain kind", "",
+           "| set | best plain kind | mAP | " + DEFAULT_KIND + " | difference | target | met |",
+           "|---|---|---:|---:|---:|---|---|"]
+    for r in order:
+        plain = max(("shapedna", "hks"), key=lambda k: r.overall[k]["map"])
+        p, b = r.overall[plain]["map"], r.overall[DEFAULT_KIND]["map"]
+        add, floor = TARGETS.get(r.name, (-0.01, None))
+        need = max(p + add, floor or 0.0)
+        target = f">= {plain} {add:+.2f}" + (f" and >= {floor}" if floor else "")
+        out.append(f"| ({LETTERS.get(r.name, '?')}) {r.name} | {plain} | {p:.3f} | {b:.3f} | "
+                   f"{b - p:+.3f} | {target} | {'yes' if b >= need - 1e-9 else '**no**'} |")
+    names = list(order[0].ablation) if order[0].ablation else []
+    if names:
+        full = names[0]
+        parts = full.split("+")
+        pick = [full] + ["+".join(q for q in parts if q != drop) for drop in parts] + parts
+        out += ["", f"What each block of `{DEFAULT_KIND}` buys (`phasedna bench --ablation`): "
+                "mAP with the named blocks only, each in its calibrated units at equal weight "
+                "(first row all blocks, then each block left out, then each block alone):", "",
+                "| blocks | " + head + " |", "|---|" + "---:|" * len(order)]
+        for combo in pick:
+            label = combo if combo in (full, *parts) else "without " + next(
+                q for q in parts if q not in combo.split("+"))
+            out.append(f"| {label} | " + " | ".join(
+                f"{r.ablation.get(combo, float('nan')):.3f}" for r in order) + " |")
+    if any(r.fit for r in order):
+        out += ["", "Block weights chosen by cross-validation with whole classes held out "
+                "(`phasedna bench --fit`: classes dealt into 5 folds, weights from "
+                "{0, 0.5, 1, 2} per block fitted on four folds, scored on the fifth, whose "
+                "queries rank its own meshes only), held-out mAP against equal weights on the "
+                "same folds:", "", "| | " + head + " |", "|---|" + "---:|" * len(order)]
+        for key, title in (("cv_map", "fitted weights (held out)"),
+                           ("equal_map", "equal weights (same folds)")):
+            out.append(f"| {title} | " + " | ".join(
+                f"{r.fit[key]:.3f}" if key in r.fit else "-" for r in order) + " |")
+    if any(r.calibration for r in order):
+        blocks = [b["name"] for b in next(r.calibration for r in order if r.calibration)["blocks"]]
+        out += ["", "The calibration of each set (stored by the indexer, measured on all of the "
+                "set's meshes without labels): per block the mean pairwise distance in raw "
+                "units, marked * where the floor (one substantial handle) is used instead:", "",
+                "| block | " + head + " |", "|---|" + "---:|" * len(order)]
+        for j, name in enumerate(blocks):
+            cells = []
+            for r in order:
+                b = r.calibration["blocks"][j] if r.calibration else None
+                cells.append("-" if b is None else f"{b['mean_distance']:.3g}"
+                             + ("*" if b["mean_distance"] < b["floor"] else ""))
+            out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
 def render(results: list[SetResult], command: str, max_faces: int, skipped: list[str],
            total_seconds: float, costs: dict[str, float] | None = None,
            cost_note: str = "", models: list[ThicknessModel] | None = None,
@@ -735,6 +835,8 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "hard": "(c) hard synthetic set: handle thickness / which handle is thinner",
         "straps": "(e) thin extra handles: real genus-0 models under nuisance, and one draw "
                   "each with a thin strap glued on (genus 1), in the same class",
+        "parts": "(f) real CAD parts (../shared/data-parts: tessellated B-reps, classes by kind "
+                 "of part)",
         "thickness": f"(d) real-model thickness set: one handle or hole of a real genus >= 1 "
                      f"model thinned / thickened by {THICKNESS:.0%} of its radius, or which of "
                      "two is the thinner (deformation, stretch, remeshing, noise, rigid motion "
@@ -752,6 +854,7 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
             lines += _thickness_tables(r, models, ties or {})
             if thickness_skipped:
                 lines += ["Not used for (d): " + "; ".join(thickness_skipped) + ".", ""]
+    lines += _default_kind_tables(default)
     compared = [r for r in results if r.config_name != "default"]
     if compared:
         lines += ["### Configurations (mAP)", "",
@@ -858,7 +961,7 @@ def findings(results: list[SetResult], costs: dict[str, float] | None,
     """Data-driven summary lines, and the configuration the benchmark chooses."""
     from solver import DescriptorConfig
 
-    letters = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d", "straps": "e"}
+    letters = LETTERS
     out = ["### Findings", ""]
     for r in results:
         if r.config_name != "default":

@@ -16,7 +16,7 @@ from service.cli import main as cli_main
 from service.retrieval import calibration as cal_mod
 from service.retrieval.ablation import ablation, class_folds, fit_weights
 from service.retrieval.approximate import ApproximateIndex, HnswParams
-from service.retrieval.calibration import MIN_MESHES, measure, mean_pairwise_distance
+from service.retrieval.calibration import MIN_MESHES, mean_pairwise_distance, measure
 from service.settings import Settings
 from service.store.storage import Storage
 from solver import DescriptorConfig
