@@ -135,6 +135,10 @@ def load_collection(url: str, data: np.ndarray, batch: int = 100_000) -> list[st
         for start in range(0, len(data), batch):
             bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
                                  data[start:start + batch], names[start:start + batch])
+        from solver.blocks import CALIBRATED_KINDS
+
+        if KIND in CALIBRATED_KINDS:  # measure and freeze the collection's metric
+            st.calibrate("nn")
     return names
 
 
@@ -166,6 +170,9 @@ def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
 
 def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[str]]]:  # type: ignore[no-untyped-def]
     lat, answers = [], []
+    # raw descriptors in the collection's calibrated metric (the identity for a plain kind),
+    # as Storage.search does; outside the timed part
+    queries = np.stack([index.calibrated("nn", KIND, q) for q in queries])
     for q in queries:
         t = time.perf_counter()
         got = index.query("nn", KIND, q, k)
@@ -202,8 +209,9 @@ def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] 
         for folder in (Path(db + ".graphs"), Path(db + ".matrices")):
             shutil.rmtree(folder, ignore_errors=True)
     st = _storage(url, backend)
+    q0 = st.index.calibrated("nn", KIND, queries[0])
     t0 = time.perf_counter()
-    assert len(st.index.query("nn", KIND, queries[0], k)) == k  # builds (and saves) the index
+    assert len(st.index.query("nn", KIND, q0, k)) == k  # builds (and saves) the index
     build = time.perf_counter() - t0
     st.close()
     del st
@@ -211,7 +219,7 @@ def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] 
     rss0 = _rss_mb()
     t0 = time.perf_counter()
     st = _storage(url, backend)
-    first = st.index.query("nn", KIND, queries[0], k)  # cold: from the database (+ saved graph)
+    first = st.index.query("nn", KIND, q0, k)  # cold: from the database (+ saved graph)
     cold = time.perf_counter() - t0
     mem = _rss_mb() - rss0
     assert len(first) == k
@@ -269,6 +277,7 @@ def _fresh_pg_database(admin: str, name: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global KIND, CACHE
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000])
     ap.add_argument("--backends", nargs="+", default=["exact", "hnswlib", "faiss", "pgvector"])
@@ -286,7 +295,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="search beams to measure again on each graph backend's warm index")
     ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
                     "(default: a pgserver under var/)")
+    ap.add_argument("--kind", default=KIND,
+                    help=f"descriptor kind searched (default {KIND}); a calibrated kind "
+                    "(blocks) is searched under the collection's calibration")
     args = ap.parse_args(argv)
+    if args.kind != KIND:
+        KIND = args.kind
+        CACHE = CACHE.with_name(f"nn_scale_descriptors_{KIND}.npz")
 
     args.backends = ["exact"] + [b for b in args.backends if b != "exact"]  # exact gives truth
     real = real_descriptors(args.meshes, args.variants, args.jobs)
