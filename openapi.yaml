@@ -1148,6 +1148,7 @@ paths:
         schema:
           description: Collection name (1-100 letters, digits, '.', '_' or '-', starting with a letter
             or digit).
+          pattern: ^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$
           title: Name
           type: string
       responses:

@@ -1,6 +1,6 @@
 """Retrieval benchmark: plain Shape-DNA / HKS against their phase-extended versions.
 
-Five collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
+Six collections go through the same pipeline as ``phasedna index`` + ``phasedna bench``
 (service.batch.indexing into an SQLite database, then service.retrieval.benchmark), one collection each:
 
 (a) ``labelled``: the labelled pose collections of the shared data folder (``labeled.csv``: 8
@@ -43,6 +43,14 @@ Five collections go through the same pipeline as ``phasedna index`` + ``phasedna
     nearby vertices, conductance about 0.03-0.05, genus 1). A shape and the same shape with one
     small extra handle must rank together; reported besides mAP: how often a strapped mesh's
     nearest neighbour is in its class (:func:`strap_neighbours`).
+
+(f) ``parts``: the labelled CAD parts of ``--parts`` (default ``../shared/data-parts``:
+    tessellated B-reps of real mechanical parts, one class per kind of part, ``MANIFEST.tsv``
+    with licences and attribution), indexed as they are. The default kind ``blocks`` is ranked
+    under the calibration the indexer stored for each set (:mod:`service.retrieval.calibration`);
+    per set the benchmark also reports what each of its blocks buys
+    (:func:`service.retrieval.ablation.ablation`) and the held-out mAP of block weights chosen
+    by cross-validation with whole classes held out (:func:`service.retrieval.ablation.fit_weights`).
 
 Meshes above ``--max-faces`` (default 6000) are decimated with topology preserved
 (``service.batch.decimate.decimate``; the indexer's ``--max-faces``), so the run with ``--configs``
@@ -815,9 +823,10 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
         "",
         "Leave-one-out retrieval (Princeton Shape Benchmark metrics, `service.retrieval.metrics`; Euclidean "
         "distance as in the search) of plain Shape-DNA / HKS (phase 0 only) against the "
-        "phase-extended `ext_shapedna` / `ext_hks` (one block per generator family) and the "
-        "basis-free `canon_shapedna` / `canon_hks` (the default kind). Produced by "
-        "`bench/retrieval.py` (its docstring describes the five collections) with",
+        "phase-extended `ext_shapedna` / `ext_hks` (one block per generator family), the "
+        "basis-free `canon_shapedna` / `canon_hks` (fixed block weights) and `blocks`, the "
+        "default kind, ranked under each collection's calibration. Produced by "
+        "`bench/retrieval.py` (its docstring describes the six collections) with",
         "",
         f"    {command}",
         "",

@@ -9,7 +9,12 @@ from fastapi import APIRouter, Path
 from service.api.deps import StorageDep
 from service.api.errors import ApiError
 from service.api.responses import problems
-from service.api.schemas import BlockScaleOut, CalibrationOut, CalibrationsOut
+from service.api.schemas import (
+    COLLECTION_PATTERN,
+    BlockScaleOut,
+    CalibrationOut,
+    CalibrationsOut,
+)
 from service.limits import COLLECTION_RULE, is_valid_collection
 from service.retrieval.calibration import FREEZE_MESHES, MIN_MESHES
 
@@ -24,7 +29,9 @@ router = APIRouter(prefix="/v1/collections", tags=["collections"])
     responses=problems(422),
 )
 def get_calibration(
-    name: Annotated[str, Path(description=f"Collection name ({COLLECTION_RULE}).")],
+    name: Annotated[
+        str, Path(pattern=COLLECTION_PATTERN, description=f"Collection name ({COLLECTION_RULE}).")
+    ],
     storage: StorageDep,
 ) -> CalibrationsOut:
     """Per calibrated descriptor kind: the scale of each block (each block divided by its mean

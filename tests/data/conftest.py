@@ -1,5 +1,6 @@
-"""The shared real-mesh folder: ``PHASEDNA_DATA`` or ``../shared/data`` beside the repository.
-Every test here is marked ``data`` and skips cleanly when the folder is absent."""
+"""The shared real-mesh folders: ``PHASEDNA_DATA`` or ``../shared/data`` beside the repository,
+and the labelled CAD parts ``PHASEDNA_PARTS`` or ``../shared/data-parts`` (retrieval set (f)).
+Every test here is marked ``data`` and skips cleanly when its folder is absent."""
 
 from __future__ import annotations
 
@@ -10,6 +11,9 @@ import pytest
 
 DATA = Path(os.environ.get("PHASEDNA_DATA")
             or Path(__file__).resolve().parents[3] / "shared" / "data")
+
+PARTS = Path(os.environ.get("PHASEDNA_PARTS")
+             or Path(__file__).resolve().parents[3] / "shared" / "data-parts")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -23,3 +27,10 @@ def data_dir() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"shared data folder absent ({DATA})")
     return DATA
+
+
+@pytest.fixture(scope="session")
+def parts_dir() -> Path:
+    if not (PARTS / "MANIFEST.tsv").is_file():
+        pytest.skip(f"shared parts folder absent ({PARTS})")
+    return PARTS
