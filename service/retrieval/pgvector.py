@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine
 
+from service.retrieval.matrix import scaled_rows
 from service.retrieval.neighbors import Neighbor, NeighborIndex
 from service.store.embeddings import SPACE_SQL, vector_text
 
@@ -81,14 +82,18 @@ class PgvectorIndex(NeighborIndex):
 
     # -- queries ----------------------------------------------------------------------------
     def vector_of(self, collection: str, kind: str, mesh_id: str) -> np.ndarray | None:
-        """The stored vector of ``mesh_id`` (float32), or None if it has none."""
+        """The stored vector of ``mesh_id`` (float32) in the collection's calibrated metric, or
+        None if it has none."""
         with self._lock:
+            scales = self.scales(collection, kind)
             got = self._fetch(
                 "SELECT vector FROM descriptors WHERE mesh_id = %s AND kind = %s "
                 "AND config_hash = %s AND collection = %s",
                 (mesh_id, kind, self.config_hash, collection),
             )
-        return np.frombuffer(bytes(got[0][0]), "<f4").copy() if got else None
+        if not got:
+            return None
+        return scaled_rows(np.frombuffer(bytes(got[0][0]), "<f4")[None, :], scales)[0].copy()
 
     def dim(self, collection: str, kind: str) -> int | None:
         """Vector length of ``kind`` in ``collection``, None while it holds no vectors."""
@@ -122,6 +127,7 @@ class PgvectorIndex(NeighborIndex):
             )
         limit = int(k) + 1 + self.overfetch
         with self._lock:
+            scales = self.scales(collection, kind)
             got = self._fetch(
                 "SELECT d.mesh_id, m.name, m.label, d.vector FROM "
                 f"(SELECT descriptor_id, embedding::vector({dim}) <-> %s::vector({dim}) AS dist "
@@ -134,6 +140,7 @@ class PgvectorIndex(NeighborIndex):
         if not got:
             return []
         X = np.frombuffer(b"".join(bytes(r[3]) for r in got), "<f4").reshape(len(got), dim)
+        X = scaled_rows(X, scales)  # the embeddings are calibrated, the descriptors raw
         diff = X.astype(np.float64) - q.astype(np.float64)
         d2 = np.einsum("ij,ij->i", diff, diff)
         order = np.lexsort((np.array([r[0] for r in got], dtype=str), d2))[: int(k)]

@@ -264,3 +264,49 @@ def test_fit_keeps_whole_classes_out_and_reports_held_out_map_only() -> None:
     with pytest.raises(ValueError, match="at least 4 classes"):
         fit_weights(x[:6], blocks, labels[:6])
     assert cal_mod.FREEZE_MESHES > MIN_MESHES
+
+
+@pytest.fixture
+def pg_url(postgres) -> object:  # type: ignore[no-untyped-def]
+    url = postgres.create_database()
+    try:
+        yield url
+    finally:
+        postgres.drop_database(url)
+
+
+def test_pgvector_searches_the_calibrated_metric_and_follows_a_new_one(pg_url: str) -> None:
+    """Embeddings are written calibrated; a recalibration rewrites them and rebuilds the space's
+    HNSW index in its own transaction; pgvector's top 10 equals exact search throughout."""
+    settings = Settings(database_url=pg_url, workers=0, descriptor_config=CONFIG,
+                        neighbor_backend="pgvector")
+    exact_settings = Settings(database_url=pg_url, workers=0, descriptor_config=CONFIG)
+    x, labels = _raw(np.random.default_rng(10), 30)
+    with Storage(settings, migrate=True) as pg, Storage(exact_settings) as ex:
+        ids = _store_all(pg, x, labels)
+
+        def same_top10() -> None:
+            for p in ("m000", "m011", "m029"):
+                want = [n.id for n in ex.neighbors(ids[p], 10, "blocks")]
+                assert [n.id for n in pg.neighbors(ids[p], 10, "blocks")] == want
+                hits = pg.search(x[int(p[1:])], 10, "blocks", collection="c")
+                assert [n.id for n in hits][1:] == want[:9]
+
+        (c,) = pg.calibrations("c")
+        assert c.version >= 1
+        stored = pg.index.vector_of("c", "blocks", ids["m005"])
+        np.testing.assert_allclose(stored, c.apply(x[5]), rtol=1e-6)
+        same_top10()
+        far, far_labels = _raw(np.random.default_rng(11), 10)
+        far[:, BLOCKS[0].slice] *= 40.0
+        _store_all(pg, far, far_labels, 30)
+        (d,) = pg.calibrate("c")
+        assert d.version > c.version and not np.allclose(d.scales(), c.scales())
+        np.testing.assert_allclose(pg.index.vector_of("c", "blocks", ids["m005"]),
+                                   d.apply(x[5]), rtol=1e-6)
+        same_top10()
+        with pg.engine.connect() as conn:
+            n_index = conn.exec_driver_sql(
+                "SELECT count(*) FROM pg_indexes WHERE schemaname = 'vectors' "
+                "AND indexname LIKE 'ix_embeddings_hnsw_%%'").scalar_one()
+        assert int(n_index) == len(CFG.kinds)  # every space keeps its index
