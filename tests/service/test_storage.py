@@ -37,6 +37,7 @@ TABLES = {
     "spectra",
     "jobs",
     "collection_state",
+    "calibrations",
     "alembic_version",
 }
 
