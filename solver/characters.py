@@ -115,8 +115,14 @@ def harmonic_gram(op) -> np.ndarray:
     character is ``lambda_0(theta) ~ theta^T Q theta / area``. With the Fourier split
     A(beta) = A_0 + sum_t e^{i beta . d_t} A_t, entry (a, b) of term t carries the phase
     difference g = d_t + u_b - u_a and Q = -1/2 sum A_ab g g^T; u_c solves A u_c = -r_c with
-    r_c = sum_t d_tc A_t 1 (shifted factorisation; constants are irrelevant).
+    r_c = sum_t d_tc A_t 1, exactly: one node of every component A leaves singular (no Dirichlet
+    node) is pinned to 0 (constants are irrelevant), so no shift enters -- a shift sized from
+    the pencil's trace is far above the low spectrum on a mesh with a sliver element and would
+    leave u near 0 and Q inflated.
     """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
     from . import eigen
 
     exp = op.stiffness
@@ -127,11 +133,22 @@ def harmonic_gram(op) -> np.ndarray:
     for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
         at1 = np.bincount(rows[pos], weights=vals, minlength=n_nodes)
         R += at1[:, None] * d[None, :]
-    A0, B0 = op.matrices(np.zeros(n_cuts))
-    sigma = eigen.default_shift(A0, B0)
-    factor = eigen.factorize((A0 - sigma * B0).tocsr())
+    A0, _B0 = op.matrices(np.zeros(n_cuts))
+    A0 = sp.csr_matrix(A0.real) if np.iscomplexobj(A0.data) else sp.csr_matrix(A0)
+    n_comp, comp = connected_components(A0, directed=False)
+    # a component is singular (constants in its kernel) when no row of it touches a removed node
+    row_sums = np.abs(np.asarray(A0.sum(axis=1)).ravel())
+    scale = np.abs(A0.diagonal())
+    touches = np.bincount(comp, weights=(row_sums > 1e-9 * scale).astype(float), minlength=n_comp)
+    first = np.full(n_comp, -1)
+    first[comp[::-1]] = np.arange(comp.size)[::-1]  # the first node of each component
+    keep = np.ones(comp.size, dtype=bool)
+    keep[first[touches == 0]] = False
+    factor = eigen.factorize(A0[keep][:, keep].tocsr())
     U = np.zeros((n_nodes, n_cuts))
-    U[op.free] = np.asarray(factor.solve(-R[op.free])).reshape(op.free.size, n_cuts)
+    sol = np.zeros((op.free.size, n_cuts))
+    sol[keep] = np.asarray(factor.solve(-R[op.free][keep])).reshape(int(keep.sum()), n_cuts)
+    U[op.free] = sol
     Q = np.zeros((n_cuts, n_cuts))
     parts = [(np.zeros(n_cuts, dtype=np.int64), np.arange(pat.nnz), exp.constant_data)]
     parts += list(zip(exp.exponents, exp.term_positions, exp.term_data, strict=True))

@@ -210,3 +210,17 @@ def test_a_thin_strap_keeps_the_canon_kinds_near_the_shape_without_it() -> None:
 
     assert dist(a, s, "canon_shapedna") < 0.5 * dist(a, b, "canon_shapedna")
     assert dist(a, s, "ext_shapedna") > dist(a, b, "ext_shapedna")
+
+
+def test_the_conductance_of_a_torus_with_a_sliver_face_is_still_exact() -> None:
+    """One face squashed almost flat (its apex 1e-5 of its height from the opposite edge) makes
+    the pencil's trace-sized shift far larger than the low spectrum; the harmonic potentials
+    are solved exactly (one node pinned), so the conductance stays r / sqrt(R^2 - r^2)."""
+    v, f = shapes.torus(R=1.0, r=0.3, nu=48, nv=20)
+    v = v.copy()
+    a, b, c = f[0]
+    mid = 0.5 * (v[a] + v[b])
+    v[c] = mid + 1e-5 * (v[c] - mid)
+    mesh = SurfaceMesh(v, f)
+    norms, _ = lattice_minima(harmonic_gram(BundleOperator(mesh, homology_basis(mesh))))
+    assert norms[0] == pytest.approx(0.3 / np.sqrt(1 - 0.3**2), rel=0.01)
