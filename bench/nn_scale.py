@@ -50,8 +50,9 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def _describe_one(args: tuple[str, int, int]) -> tuple[str, int, np.ndarray | None]:
-    path, variant, seed = args
+def _describe_one(args: tuple[str, int, int, str]) -> tuple[str, int, np.ndarray | None]:
+    path, variant, seed, kind = args  # the kind travels with the task: a spawned worker
+    # imports this module afresh, with the default KIND
     from service.ingest.loader import parse_mesh
     from service.jobs.compute import describe_mesh, load_config
     from solver import shapes
@@ -66,7 +67,7 @@ def _describe_one(args: tuple[str, int, int]) -> tuple[str, int, np.ndarray | No
             v = v + rng.normal(size=v.shape) * extent * rng.uniform(0.002, 0.01)
             v = shapes.rigid_motion(v, seed=seed)
         d = describe_mesh(SurfaceMesh(v, mesh.faces), load_config(None))
-        return path, variant, np.asarray(d.vector(KIND), np.float32)
+        return path, variant, np.asarray(d.vector(kind), np.float32)
     except Exception as exc:  # a mesh the solver refuses is left out, and said so
         print(f"  skipped {path} (variant {variant}): {exc}", flush=True)
         return path, variant, None
@@ -82,7 +83,8 @@ def real_descriptors(n_meshes: int, variants: int, jobs: int) -> dict[str, np.nd
     rows = list(csv.DictReader((DATA / "CATALOG.tsv").open(), delimiter="\t"))
     chosen = [r["path"] for r in rows if r["is_watertight"] == "1" and r["components"] == "1"
               and 500 <= int(r["vertices"]) <= 6000][: n_meshes + 8]
-    tasks = [(p, j, 1000 * i + j) for i, p in enumerate(chosen) for j in range(variants + 2)]
+    tasks = [(p, j, 1000 * i + j, KIND) for i, p in enumerate(chosen)
+             for j in range(variants + 2)]
     print(f"describing {len(chosen)} meshes x {variants + 2} ...", flush=True)
     import multiprocessing as mp
 
