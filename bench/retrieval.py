@@ -59,7 +59,8 @@ fits in about 20 minutes on two cores. Derived meshes and the database live in `
 folder (``--data``, default ``../shared/data`` next to the repository) and are skipped with a
 message when it is absent; (c) needs nothing.
 
-    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard,thickness,straps] [--configs]
+    .venv/bin/python bench/retrieval.py [--sets labelled,topology,hard,thickness,straps,parts]
+        [--parts ../shared/data-parts] [--configs]
         [--costs]
         [--workers 2] [--max-faces 6000] [--out bench/out/retrieval] [--readme bench/README.md]
 
