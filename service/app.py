@@ -51,6 +51,10 @@ TAGS = [
         "description": "Eigenfunctions, zeros, characteristic cycles, "
         "spectral flow and thumbnails of a stored mesh.",
     },
+    {
+        "name": "collections",
+        "description": "The collections that hold meshes and the calibrated metric of each.",
+    },
     {"name": "system", "description": "Health and configuration."},
     {"name": "page", "description": "The web page for people."},
 ]

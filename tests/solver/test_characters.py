@@ -156,8 +156,12 @@ def test_canon_kinds_of_genus_zero_add_nothing_to_the_plain_ones() -> None:
     np.testing.assert_array_equal(d.vector("canon_shapedna")[:k], d.vector("shapedna"))
     np.testing.assert_array_equal(d.vector("canon_hks")[:kh], d.vector("hks"))
     assert not np.any(d.vector("canon_shapedna")[k:]) and not np.any(d.vector("canon_hks")[kh:])
-    for kind in ("canon_shapedna", "canon_hks"):
+    for kind in ("canon_shapedna", "canon_hks", "blocks"):
         assert d.vector(kind).shape == (CANON.lengths()[kind],)
+    kb = k + kh
+    np.testing.assert_array_equal(d.vector("blocks")[:kb],
+                                  np.concatenate([d.vector("shapedna"), d.vector("hks")]))
+    assert not np.any(d.vector("blocks")[kb:])
 
 
 def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
@@ -166,7 +170,7 @@ def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
     tc_cuts = homology_basis(mesh, method="tree-cotree", seed=3)
     a, b, c = describe(mesh, CANON), describe(mesh, CANON, cuts=tc_cuts), describe(other, CANON)
     assert a.cut_lengths != b.cut_lengths  # really another basis
-    for kind in ("canon_shapedna", "canon_hks"):
+    for kind in ("canon_shapedna", "canon_hks", "blocks"):
         x, y, z = (d.vector(kind) for d in (a, b, c))
         assert np.linalg.norm(x - y) < 0.02 * np.linalg.norm(x - z), kind
 
@@ -209,3 +213,17 @@ def test_a_thin_strap_keeps_the_canon_kinds_near_the_shape_without_it() -> None:
 
     assert dist(a, s, "canon_shapedna") < 0.5 * dist(a, b, "canon_shapedna")
     assert dist(a, s, "ext_shapedna") > dist(a, b, "ext_shapedna")
+
+
+def test_the_conductance_of_a_torus_with_a_sliver_face_is_still_exact() -> None:
+    """One face squashed almost flat (its apex 1e-5 of its height from the opposite edge) makes
+    the pencil's trace-sized shift far larger than the low spectrum; the harmonic potentials
+    are solved exactly (one node pinned), so the conductance stays r / sqrt(R^2 - r^2)."""
+    v, f = shapes.torus(R=1.0, r=0.3, nu=48, nv=20)
+    v = v.copy()
+    a, b, c = f[0]
+    mid = 0.5 * (v[a] + v[b])
+    v[c] = mid + 1e-5 * (v[c] - mid)
+    mesh = SurfaceMesh(v, f)
+    norms, _ = lattice_minima(harmonic_gram(BundleOperator(mesh, homology_basis(mesh))))
+    assert norms[0] == pytest.approx(0.3 / np.sqrt(1 - 0.3**2), rel=0.01)

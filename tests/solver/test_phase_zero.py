@@ -8,7 +8,6 @@ import scipy.sparse as sp
 
 import solver
 from solver import SurfaceMesh, shapes
-from solver.characters import harmonic_gram
 from solver.eigen import shift_invert_eigsh
 from solver.phase_grid import GRID_TOL, PhasePlan, phase_grid, phase_zero
 
@@ -94,8 +93,6 @@ def test_phase_zero_of_a_multi_component_mesh_is_the_union_of_the_spectra():
     assert grid.error_bounds.max() <= 2 * GRID_TOL
     # solver.spectrum locks the same zero modes
     np.testing.assert_allclose(solver.spectrum(mesh, k).eigenvalues, union, rtol=1e-8, atol=1e-10)
-    # the same factorisation serves the harmonic Gram: equal to the Gram's own
-    np.testing.assert_allclose(harmonic_gram(op, factor), harmonic_gram(op), rtol=1e-12)
     # and the phase-0 anchor of a grid: same eigenvalues with and without reuse
     plan = PhasePlan("families", steps=3, generators=1)
     g1 = phase_grid(mesh, k, cuts, plan, operator=op, base_factor=factor)
