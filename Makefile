@@ -16,7 +16,7 @@ $(BIN)/python:
 
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	@echo "installing phasedna and its dependencies into $(VENV)"
-	$(PIP) -e .
+	$(BIN)/python -m pip install --progress-bar on --no-input -e .
 	touch $@
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python

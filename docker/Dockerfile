@@ -14,13 +14,13 @@ RUN useradd --create-home --uid 10001 --user-group phasedna \
     && mkdir -p /data \
     && chown phasedna:phasedna /data
 
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY solver ./solver
 COPY service ./service
 # The Makefile's non-development install, without -e (the image keeps no checkout to edit).
 # EXTRAS names optional dependency groups, e.g. --build-arg EXTRAS=postgres for PostgreSQL.
 ARG EXTRAS=""
-RUN python -m pip install --quiet ".${EXTRAS:+[$EXTRAS]}"
+RUN python -m pip install --progress-bar on --no-input ".${EXTRAS:+[$EXTRAS]}"
 
 USER phasedna
 ENV PHASEDNA_DATABASE_URL=sqlite:////data/phasedna.db \

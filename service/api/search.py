@@ -79,7 +79,7 @@ def search_by_mesh(
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.api.solid_upload import parse_upload_bounded
-    from service.ingest import upload_topology
+    from service.ingest import mesh_topology
     from service.jobs.compute import ComputeError, check_computable, compute
 
     check_kind(settings, kind)
@@ -117,6 +117,6 @@ def search_by_mesh(
         k=k,
         collection=collection,
         config_hash=str(config.config_hash),
-        topology=Topology.model_validate(upload_topology(loaded)),
+        topology=Topology.model_validate(mesh_topology(loaded)),
         neighbors=[neighbor_out(n) for n in found],
     )

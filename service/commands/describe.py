@@ -44,7 +44,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
 
     ``profile``: a :class:`solver.profiling.Profile` being collected (stages "parse", "checks"
     and those of :func:`solver.describe` are recorded into it)."""
-    from service.ingest import upload_topology
+    from service.ingest import mesh_topology
     from service.jobs.compute import ComputeError, compute, load_config
     from service.settings import Settings
     from solver.profiling import stage
@@ -66,7 +66,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
         "file": path,
         "format": loaded.format,
         "kind": loaded.kind,
-        "topology": upload_topology(loaded),
+        "topology": mesh_topology(loaded),
         "repairs": dict(loaded.repairs),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["Loaded", "parse_upload", "sniff_solid", "upload_topology"]
+__all__ = ["Loaded", "mesh_topology", "parse_upload", "sniff_solid", "upload_topology"]
 
 
 @dataclass(frozen=True)
@@ -59,13 +59,19 @@ def parse_upload(
     return Loaded("surface", loaded.mesh, loaded.format, dict(loaded.repairs))
 
 
-def upload_topology(loaded: Loaded) -> dict[str, Any]:
-    """The topology stored with the mesh record, with the loader's ``repairs`` (for a solid:
-    see :func:`service.ingest.solid.solid_topology`)."""
+def mesh_topology(loaded: Loaded) -> dict[str, Any]:
+    """Topology and size of the parsed mesh (for a solid: see
+    :func:`service.ingest.solid.solid_topology`)."""
     if loaded.kind == "solid":
         from service.ingest.solid import solid_topology
 
-        return {**solid_topology(loaded.mesh), "repairs": dict(loaded.repairs)}
+        return solid_topology(loaded.mesh)
     from service.ingest.topology import topology_dict
 
-    return {**topology_dict(loaded.mesh), "repairs": dict(loaded.repairs)}
+    return topology_dict(loaded.mesh)
+
+
+def upload_topology(loaded: Loaded) -> dict[str, Any]:
+    """The topology stored with the mesh record: :func:`mesh_topology` with the loader's
+    ``repairs``."""
+    return {**mesh_topology(loaded), "repairs": dict(loaded.repairs)}

@@ -160,5 +160,5 @@ def test_query_on_an_old_schema_says_to_migrate_and_changes_nothing(tmp_path, ca
     assert f"from schema revision 0002 to {head_revision()}" in capsys.readouterr().out
     assert main(["migrate", "--db", url]) == 0
     assert "up to date" in capsys.readouterr().out
-    assert main(["query", str(query), "--db", url]) == 0
-    assert "no meshes" in capsys.readouterr().out
+    assert main(["query", str(query), "--db", url]) == 3  # nothing found, said so
+    assert "holds no meshes yet" in capsys.readouterr().err

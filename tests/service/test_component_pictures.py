@@ -17,7 +17,7 @@ from service.app import create_app
 from service.ingest.loader import parse_mesh
 from service.render.colours import phase_colours
 from service.render.fields import component_submesh, cut_components, live_zeros
-from solver import Cut, characteristic_cycles, isolated_zeros, shapes
+from solver import Cut, DescriptorConfig, characteristic_cycles, isolated_zeros, shapes
 from solver import spectrum as solve_spectrum
 from tests.service.api_support import make_settings, obj_bytes, upload
 
@@ -36,7 +36,11 @@ TWO_TORI = obj_bytes(*_two_tori())
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    app = create_app(make_settings(tmp_path_factory.mktemp("components")))
+    # refinement off: the pictures are drawn on the meshes as parsed, which the tests rebuild
+    unrefined = DescriptorConfig(refine_min_vertices=0, refine_max_edge=0.0).to_json()
+    app = create_app(
+        make_settings(tmp_path_factory.mktemp("components"), descriptor_config=unrefined)
+    )
     with TestClient(app) as c:
         c.ids = {  # type: ignore[attr-defined]
             name: upload(c, data, f"{name}.obj").json()["mesh"]["id"]

@@ -885,8 +885,6 @@ SOLID_CASES = [
      "too_large", "vertices"),
     ("Gmsh that is not one", lambda: b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\nmany\n",
      422, "invalid_mesh", "could not be read"),
-    ("a single tetrahedron", lambda: _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n"), 422,
-     "too_few_nodes", "free nodes"),
 ]
 
 
@@ -903,6 +901,27 @@ def test_bad_solids_are_4xx_with_the_reason_on_upload_and_search(live, route):
             assert "Traceback" not in body["detail"]
         assert c.get("/v1/meshes").json()["total"] == before
         assert c.get("/healthz").status_code == 200  # the server lives on
+
+
+def test_a_single_tetrahedron_is_refined_by_default_and_too_small_without_refinement(tmp_path):
+    """The default config refines a coarse solid to its minimum resolution, so one tetrahedron
+    is accepted; a config without refinement (as stored before it existed) refuses it at upload
+    with the node count, before a job is queued."""
+    from service.jobs.compute import load_config
+
+    tet = _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n")
+    with TestClient(create_app(make_settings(tmp_path)), raise_server_exceptions=False) as c:
+        r = c.post("/v1/meshes", files={"file": ("tet.mesh", tet)})
+        assert r.status_code == 202, r.text
+        assert r.json()["mesh"]["format"] == "medit"
+    unrefined = type(load_config(None))(refine_min_vertices=0, refine_max_edge=0.0)
+    (tmp_path / "unrefined").mkdir()
+    settings = make_settings(tmp_path / "unrefined", descriptor_config=unrefined.to_json())
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        body = problem(c.post("/v1/meshes", files={"file": ("tet.mesh", tet)}), 422,
+                       "too_few_nodes")
+        assert "solid has 4 free nodes" in body["detail"], body["detail"]
+        assert c.get("/v1/meshes").json()["total"] == 0
 
 
 @pytest.mark.slow

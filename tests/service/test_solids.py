@@ -75,7 +75,7 @@ def test_bad_solids_have_stable_codes():
 
 def test_solid_descriptor_sweeps_the_cocycle_phase():
     mesh = TetMesh(*TORUS)
-    cfg = DescriptorConfig(k=4, steps=3, refine_min_vertices=0, refine_max_edge=0.0)
+    cfg = DescriptorConfig(k=4, steps=3, ext_kinds=True, refine_min_vertices=0, refine_max_edge=0.0)
     d = describe_solid(mesh, cfg)
     assert {k: v.shape for k, v in d.vectors.items()} == {
         k: (n,) for k, n in cfg.lengths().items() if k in d.vectors}
@@ -104,9 +104,12 @@ def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
         cfg = DescriptorConfig()  # the server's: the coarse torus is refined first
         solid = refine_solid(TetMesh(*TORUS), cfg.refine_min_vertices, cfg.refine_max_edge)
         assert solid.n_vertices >= cfg.refine_min_vertices
-        ref = solid_spectrum(solid, 3, solid.cocycles, [np.pi])
-        row = spectrum["families"][0]["rows"][-1]
-        np.testing.assert_allclose(spectrum["eigenvalues"][row][:3], ref.eigenvalues, rtol=1e-6)
+        # the default config stores the phase-0 spectrum only (no per-generator grid)
+        assert spectrum["families"] == [] and len(spectrum["eigenvalues"]) == 1
+        ref0 = solid_spectrum(solid, 3, solid.cocycles, [0.0])
+        np.testing.assert_allclose(spectrum["eigenvalues"][0][:3], ref0.eigenvalues, rtol=1e-6,
+                                   atol=1e-9)
+        ref = solid_spectrum(solid, 3, solid.cocycles, [np.pi])  # the pictures take any phase
         assert c.get(f"/v1/meshes/{mesh_id}/spectrum.png").status_code == 200
         sweep = c.get(f"/v1/meshes/{mesh_id}/spectrum.png", params={"steps": 5, "k": 4})
         assert sweep.status_code == 200 and sweep.headers["content-type"] == "image/png"
