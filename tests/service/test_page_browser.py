@@ -281,10 +281,29 @@ def test_collections_side_by_side(tmp_path):
 
 
 @pytest.mark.data
+def _open_mesh(page, server, path) -> str:
+    """Upload ``path`` through the page, open its view once the first picture is drawn (the
+    page's first twist: a quarter turn on generator 0); the mesh id."""
+    page.set_input_files("#file-input", str(path))
+    item = page.wait_for_selector("#upload-log li[data-mesh-id]", timeout=TIMEOUT_MS)
+    mesh_id = item.get_attribute("data-mesh-id")
+    page.goto(f"{server.base_url}/#/mesh/{mesh_id}")
+    page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
+                           timeout=TIMEOUT_MS)
+    return mesh_id
+
+
 def test_the_five_component_kitten(tmp_path):
+    """The shared kitten (the kitten plus four stray tetrahedra) is stored with its stray
+    components dropped and said so, and opens on a mode that is not a zero mode, with its zeros
+    and its cycles; a mesh of two real components (a torus and a sphere, made here) keeps both,
+    and the picker marks the sphere's constant as a zero mode and opens past it."""
     kitten = DATA / "submesh" / "kitten.obj"
     if not kitten.is_file():
         pytest.skip(f"shared data absent ({kitten})")
+    pair = tmp_path / "torus_sphere.obj"
+    pair.write_bytes(obj_bytes(*shapes.two_components(
+        {"R": 1.0, "r": 0.4, "nu": 16, "nv": 8}, sphere_subdivisions=2)))
     db = f"sqlite:///{tmp_path / 'kitten.db'}"
     with running_server(db, tmp_path, workers=1, name="kitten") as server, \
             sync_api.sync_playwright() as pw:
@@ -293,31 +312,18 @@ def test_the_five_component_kitten(tmp_path):
         browser, page = _guarded_page(pw)
         page.goto(server.base_url + "/")
         page.wait_for_selector("body[data-ready='1']")
-        page.set_input_files("#file-input", str(kitten))
-        item = page.wait_for_selector("#upload-log li[data-mesh-id]", timeout=TIMEOUT_MS)
-        mesh_id = item.get_attribute("data-mesh-id")
-        page.goto(f"{server.base_url}/#/mesh/{mesh_id}")
-        page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
-                               timeout=TIMEOUT_MS)
-        assert "components\t5" in page.inner_text("#mesh-topology")
+        mesh_id = _open_mesh(page, server, kitten)
+        topology = page.inner_text("#mesh-topology")
+        assert "components\t1" in topology and "4 small components" in topology, topology
         assert page.get_attribute("#viewer", "data-state") == "ready"  # the 3D view is drawn
         assert page.locator("#viewer canvas").count() == 1
-        assert "generator 0 (component 0)" in page.inner_text("#phase-sliders")
         info = page.eval_on_selector("#eig-info", "e => ({...e.dataset, text: e.textContent})")
-        # a quarter turn on the kitten's shortest loop: the four stray tetrahedra keep their
-        # constants, so modes 0-3 vanish and the picker opens on mode 4
-        assert (info["index"], info["zeroModes"], info["zeroMode"]) == ("4", "4", "0"), info
+        # a quarter turn on the kitten's shortest loop lifts its constant: no zero mode
+        assert (info["index"], info["zeroModes"], info["zeroMode"]) == ("0", "0", "0"), info
         assert float(info["eigenvalue"]) > 0.1
-        menu = page.eval_on_selector_all("#eig-index option",
-                                          "os => os.map(o => [o.value, o.dataset.zeroMode,"
-                                          " o.textContent])")
-        assert [m[1] for m in menu[:5]] == ["1", "1", "1", "1", "0"]
-        assert all("zero mode" in m[2] for m in menu[:4]) and "zero" not in menu[5][2]
-        assert page.eval_on_selector("#eig-index", "s => s.value") == "4"
-        # what the server computes for the same request
-        body = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/4",
+        body = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/0",
                          params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
-        assert body["zero_modes"] == 4 and body["n_components"] == 5
+        assert body["zero_modes"] == 0 and body["n_components"] == 1
         assert float(info["eigenvalue"]) == pytest.approx(body["eigenvalue"], rel=1e-6)
         assert info["zeros"] == str(body["zeros"]["n_zeros"])
         # a mode with isolated zeros: their count and the index sum 0 of a closed surface
@@ -329,21 +335,38 @@ def test_the_five_component_kitten(tmp_path):
         six = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/6",
                         params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
         assert six["zeros"]["n_zeros"] == zeros
-        # the phase back to 0: the kitten's mode vanishes too, the menu marks five
+        # characteristic cycles of the genus-1 kitten: two
+        page.click("#nodal-button")
+        page.wait_for_selector("#nodal-list[data-cycles]", timeout=TIMEOUT_MS)
+        assert page.get_attribute("#nodal-list", "data-cycles") == "2"
+        assert page.locator("#nodal-list li.cycle[data-component='0']").count() == 2
+        assert "error" not in (page.get_attribute("#nodal-list li >> nth=0", "class") or "")
+        # two real components: the sphere's constant stays a zero mode under the torus's twist
+        page.goto(server.base_url + "/")
+        page.wait_for_selector("body[data-ready='1']")
+        pair_id = _open_mesh(page, server, pair)
+        assert "components\t2" in page.inner_text("#mesh-topology")
+        info = page.eval_on_selector("#eig-info", "e => ({...e.dataset})")
+        assert (info["index"], info["zeroModes"], info["zeroMode"]) == ("1", "1", "0"), info
+        marks = page.eval_on_selector_all("#eig-index option", "os => os.map(o => o.dataset."
+                                          "zeroMode)")
+        assert marks[:2] == ["1", "0"]
+        body = httpx.get(f"{server.base_url}/v1/meshes/{pair_id}/eigenfunctions/1",
+                         params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
+        assert body["zero_modes"] == 1 and body["n_components"] == 2
+        # the phase back to 0: the torus's constant vanishes too, the menu marks two
         page.eval_on_selector(".phase-slider[data-generator='0']",
                               "s => { s.value = '0'; s.dispatchEvent(new Event('input')); }")
         page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='0.0000']",
                                timeout=TIMEOUT_MS)
-        assert page.get_attribute("#eig-info", "data-zero-modes") == "5"
-        assert page.locator("#eig-index option[data-zero-mode='1']").count() == 5
-        # characteristic cycles: of the one component with generators, said so
+        assert page.get_attribute("#eig-info", "data-zero-modes") == "2"
+        assert page.locator("#eig-index option[data-zero-mode='1']").count() == 2
+        # cycles of the one component with generators, the other said to have none
         page.click("#nodal-button")
         page.wait_for_selector("#nodal-list[data-cycles]", timeout=TIMEOUT_MS)
         assert page.get_attribute("#nodal-list", "data-cycles") == "2"
         text = page.inner_text("#nodal-list")
-        assert "5 components" in text and "4 have none" in text, text
-        assert page.locator("#nodal-list li.cycle[data-component='0']").count() == 2
-        assert "error" not in (page.get_attribute("#nodal-list li >> nth=0", "class") or "")
+        assert "2 components" in text and "one has none" in text, text
         browser.close()
     assert not page.outside, page.outside
     assert not page.errors, page.errors
