@@ -22,13 +22,61 @@ than the block's size for one substantial handle, :data:`BLOCK_FLOORS`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .descriptors import DescriptorConfig
+
+class DescriptorConfig(Protocol):
+    """What the block layout reads of a :class:`solver.descriptors.DescriptorConfig` (a protocol,
+    so that this module does not import the one that imports it)."""
+
+    @property
+    def k(self) -> int: ...
+
+    @property
+    def plan(self) -> str: ...
+
+    @property
+    def steps(self) -> int: ...
+
+    @property
+    def generators(self) -> int: ...
+
+    @property
+    def hks_times(self) -> Sequence[float]: ...
+
+    @property
+    def hks_quantiles(self) -> Sequence[float]: ...
+
+    @property
+    def torus_points(self) -> int: ...
+
+    @property
+    def torus_bands(self) -> int: ...
+
+    @property
+    def canon_slots(self) -> int: ...
+
+    @property
+    def canon_twists(self) -> int: ...
+
+    @property
+    def canon_lattice_weight(self) -> float: ...
+
+    @property
+    def canon_twist_weight(self) -> float: ...
+
+    @property
+    def canon_band_count(self) -> int: ...
+
+    @property
+    def kinds(self) -> tuple[str, ...]: ...
+
+    def lengths(self) -> dict[str, int]: ...
+
 
 #: Conductance below which a handle counts as thin (a strap, a defect closing a gap: m ~ 0.03;
 #: a substantial handle m ~ 0.3-0.5; :func:`solver.characters.conductance_features`).

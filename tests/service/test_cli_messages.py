@@ -79,7 +79,9 @@ def test_a_collection_without_descriptors_yet_exits_3(database, tmp_path, capsys
     query = _file(tmp_path, "q.obj", TORUS)
     assert main(["query", query, "--db", db, "--collection", "pending"]) == 3
     err = capsys.readouterr().err
-    assert "collection 'pending' has 1 mesh but none with a canon_shapedna descriptor" in err
+    from service.api.schemas import DEFAULT_KIND
+
+    assert f"collection 'pending' has 1 mesh but none with a {DEFAULT_KIND.value} descriptor" in err
     assert "shapes (2 meshes)" in err
 
 

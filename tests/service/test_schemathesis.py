@@ -24,7 +24,7 @@ from schemathesis.generation.stateful.state_machine import StepInput, StepOutput
 from service.app import create_app
 from service.jobs.worker import run_worker
 from service.settings import Settings
-from solver import shapes
+from solver import DescriptorConfig, shapes
 from tests.service.api_support import API_KEY, REPO, make_settings, obj_bytes
 
 SPEC_PATH = REPO / "openapi.yaml"
@@ -49,7 +49,10 @@ def _config(**generation: Any) -> Any:
 
 
 _DIRS = [tempfile.TemporaryDirectory(prefix="phasedna-contract-") for _ in range(3)]
-_OPEN_APP = create_app(make_settings(Path(_DIRS[0].name)))
+# a server that computes every kind the schema lists (the default config leaves the ext_* kinds
+# out, and asking for them is then a documented 422)
+_ALL_KINDS = DescriptorConfig(ext_kinds=True).to_json()
+_OPEN_APP = create_app(make_settings(Path(_DIRS[0].name), descriptor_config=_ALL_KINDS))
 open_schema = schemathesis.openapi.from_path(SPEC_PATH, config=_config())
 open_schema.app = _OPEN_APP
 
@@ -168,7 +171,8 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
 @pytest.mark.parametrize("api_key", [None, API_KEY], ids=["no key", "with key"])
 def test_stateful_links_find_nothing(api_key):
     directory = _DIRS[1] if api_key is None else _DIRS[2]
-    app_settings = make_settings(Path(directory.name), api_key=api_key)
+    app_settings = make_settings(Path(directory.name), api_key=api_key,
+                                 descriptor_config=_ALL_KINDS)
     app = create_app(app_settings)
     headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
     machine = _state_machine(app, app_settings, headers)
