@@ -1,15 +1,16 @@
 """The new user's first visit, played in headless Chromium, and the README's screenshots.
 
 Starts ``phasedna serve`` on a fresh SQLite file, opens http://127.0.0.1:PORT/, uploads the
-five-component kitten (``submesh/kitten.obj``: the kitten and four stray tetrahedra) and three
+shared kitten (``submesh/kitten.obj``: the kitten and four stray tetrahedra, which the upload
+drops as stray components and records as a repair) and three
 other meshes of the shared data folder into the collection ``demo`` and two more into
 ``patches`` through the page's file picker, waits until their descriptors are done, opens the
 kitten's page and saves
 
     bench/figures/page-collection.png   the collection browser, its collection menu set to demo
-    bench/figures/page-mesh.png         the kitten's page: eigenfunction 6 with its zeros (the
-                                        menu marks the tetrahedra's zero modes 0-3), spectral
-                                        flow, characteristic cycles, neighbours
+    bench/figures/page-mesh.png         the kitten's page: eigenfunction 6 with its zeros, the
+                                        repairs row, spectral flow, characteristic cycles,
+                                        neighbours
 
     .venv/bin/python bench/page_screenshots.py [--data ../shared/data]
 
