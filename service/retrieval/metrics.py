@@ -204,6 +204,89 @@ def _validate_distances(distances: npt.ArrayLike, n_labels: int) -> np.ndarray:
     return d
 
 
+def _check_depths(e_measure_depth: int, n_recall_levels: int) -> None:
+    if not isinstance(e_measure_depth, Integral) or e_measure_depth < 1:
+        raise ValueError(f"e_measure_depth must be a positive integer, got {e_measure_depth!r}")
+    if not isinstance(n_recall_levels, Integral) or n_recall_levels < 2:
+        raise ValueError(f"n_recall_levels must be an integer >= 2, got {n_recall_levels!r}")
+
+
+def _ranked_relevance(d: np.ndarray, codes: np.ndarray, evaluated: np.ndarray) -> np.ndarray:
+    """(Q, N-1) bool: for each evaluated query, whether its k-th retrieved item is relevant.
+
+    The N - 1 others of every query are ranked by distance, ties with irrelevant items first
+    (then by index)."""
+    n = d.shape[0]
+    off = ~np.eye(n, dtype=bool)
+    others = np.broadcast_to(np.arange(n), (n, n))[off].reshape(n, n - 1)
+    dist = d[off].reshape(n, n - 1)
+    relevant = codes[others] == codes[:, None]
+    order = np.lexsort((others, relevant, dist), axis=-1)
+    return np.take_along_axis(relevant, order, axis=1)[evaluated]
+
+
+def _query_scores(
+    ranked: np.ndarray, hits: np.ndarray, n_rel: np.ndarray, depth: int
+) -> dict[str, np.ndarray]:
+    """Metric name -> (Q,) score of each query, from its ranked relevance ``ranked`` (Q, N-1),
+    the hits within its top k ``hits`` (Q, N-1) and its number of relevant items ``n_rel`` (Q,);
+    the E-measure looks at the top ``depth``."""
+    n_others = ranked.shape[1]
+    rows = np.arange(ranked.shape[0])
+    ranks = np.arange(1, n_others + 1, dtype=np.float64)  # 1-based positions
+    gain = np.ones(n_others)
+    gain[1:] = 1.0 / np.log2(ranks[1:])
+    return {
+        "nn": ranked[:, 0].astype(np.float64),
+        "ft": hits[rows, n_rel - 1] / n_rel,
+        "st": hits[rows, np.minimum(2 * n_rel, n_others) - 1] / n_rel,
+        "e": 2.0 * hits[:, depth - 1] / (depth + n_rel),
+        "dcg": (ranked @ gain) / np.cumsum(gain)[n_rel - 1],
+        "map": np.where(ranked, hits / ranks, 0.0).sum(axis=1) / n_rel,
+    }
+
+
+def _interpolated_precision(hits: np.ndarray, n_rel: np.ndarray, levels: int) -> np.ndarray:
+    """(Q, levels) interpolated precision of each query at the recall levels ``j / (levels - 1)``
+    (``hits`` (Q, N-1): hits within the top k): the best precision at or after the rank where
+    the recall level is met."""
+    rows = np.arange(hits.shape[0])
+    precision_at = hits / np.arange(1, hits.shape[1] + 1, dtype=np.float64)
+    best_after = np.maximum.accumulate(precision_at[:, ::-1], axis=1)[:, ::-1]
+    steps = levels - 1
+    pr_q = np.empty((hits.shape[0], levels))
+    for j in range(levels):
+        needed = -((-j * n_rel) // steps)  # ceil(j R / steps) hits, exact in integers
+        first = np.argmax(hits >= needed[:, None], axis=1)
+        pr_q[:, j] = best_after[rows, first]
+    return pr_q
+
+
+def _read_only_rows(values: np.ndarray, evaluated: np.ndarray) -> np.ndarray:
+    """``values`` (Q, ...) of the evaluated queries spread over all N rows, NaN for the excluded
+    ones; read-only."""
+    full = np.full((evaluated.size, *values.shape[1:]), np.nan)
+    full[evaluated] = values
+    full.flags.writeable = False
+    return full
+
+
+def _class_means(
+    per_query: dict[str, np.ndarray], evaluated: np.ndarray, codes: np.ndarray, n_classes: int
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The codes of the classes with an evaluated query, and per metric the mean over each of
+    those classes' evaluated queries (same order)."""
+    eval_codes = codes[evaluated]
+    per_code_count = np.bincount(eval_codes, minlength=n_classes)
+    present = np.flatnonzero(per_code_count)
+    means = {
+        name: np.bincount(eval_codes, weights=q[evaluated], minlength=n_classes)[present]
+        / per_code_count[present]
+        for name, q in per_query.items()
+    }
+    return present, means
+
+
 def retrieval_metrics(
     distances: npt.ArrayLike,
     labels: Sequence[object] | npt.ArrayLike,
@@ -246,10 +329,7 @@ def retrieval_metrics(
     """
     keys = label_keys(labels)
     d = _validate_distances(distances, len(keys))
-    if not isinstance(e_measure_depth, Integral) or e_measure_depth < 1:
-        raise ValueError(f"e_measure_depth must be a positive integer, got {e_measure_depth!r}")
-    if not isinstance(n_recall_levels, Integral) or n_recall_levels < 2:
-        raise ValueError(f"n_recall_levels must be an integer >= 2, got {n_recall_levels!r}")
+    _check_depths(e_measure_depth, n_recall_levels)
     n = d.shape[0]
 
     class_names, codes, counts = np.unique(np.array(keys), return_inverse=True, return_counts=True)
@@ -261,83 +341,34 @@ def retrieval_metrics(
             "retrieval metrics need at least one class of size >= 2"
         )
 
-    # Rank the N - 1 others of every query: by distance, ties with irrelevant items first.
-    off = ~np.eye(n, dtype=bool)
-    others = np.broadcast_to(np.arange(n), (n, n))[off].reshape(n, n - 1)
-    dist = d[off].reshape(n, n - 1)
-    relevant = codes[others] == codes[:, None]
-    order = np.lexsort((others, relevant, dist), axis=-1)
-    ranked = np.take_along_axis(relevant, order, axis=1)[evaluated]  # (Q, N-1) bool
+    ranked = _ranked_relevance(d, codes, evaluated)  # (Q, N-1) bool
     n_rel = n_relevant[evaluated]  # (Q,)
-    rows = np.arange(ranked.shape[0])
-
-    ranks = np.arange(1, n, dtype=np.float64)  # 1-based positions
     hits = np.cumsum(ranked, axis=1)  # hits within the top k
-    precision_at = hits / ranks
-
-    nn = ranked[:, 0].astype(np.float64)
-    ft = hits[rows, n_rel - 1] / n_rel
-    st = hits[rows, np.minimum(2 * n_rel, n - 1) - 1] / n_rel
     depth = int(min(e_measure_depth, n - 1))
-    h = hits[:, depth - 1]
-    e = 2.0 * h / (depth + n_rel)
-    gain = np.ones(n - 1)
-    gain[1:] = 1.0 / np.log2(ranks[1:])
-    dcg = (ranked @ gain) / np.cumsum(gain)[n_rel - 1]
-    ap = np.where(ranked, precision_at, 0.0).sum(axis=1) / n_rel
-
-    # Interpolated precision: best precision at or after the rank where the recall level is met.
-    best_after = np.maximum.accumulate(precision_at[:, ::-1], axis=1)[:, ::-1]
-    steps = n_recall_levels - 1
-    pr_q = np.empty((ranked.shape[0], n_recall_levels))
-    for j in range(n_recall_levels):
-        needed = -((-j * n_rel) // steps)  # ceil(j R / steps) hits, exact in integers
-        first = np.argmax(hits >= needed[:, None], axis=1)
-        pr_q[:, j] = best_after[rows, first]
-
-    values = {"nn": nn, "ft": ft, "st": st, "e": e, "dcg": dcg, "map": ap}
-    per_query: dict[str, np.ndarray] = {}
-    for name in METRIC_NAMES:
-        full = np.full(n, np.nan)
-        full[evaluated] = np.clip(values[name], 0.0, 1.0)
-        full.flags.writeable = False
-        per_query[name] = full
-    pr_full = np.full((n, n_recall_levels), np.nan)
-    pr_full[evaluated] = pr_q
-    pr_full.flags.writeable = False
-
-    eval_codes = codes[evaluated]
-    n_classes = class_names.size
-    per_code_count = np.bincount(eval_codes, minlength=n_classes)
-    present = np.flatnonzero(per_code_count)
-    class_means = {
-        name: np.bincount(eval_codes, weights=per_query[name][evaluated], minlength=n_classes)[
-            present
-        ]
-        / per_code_count[present]
-        for name in METRIC_NAMES
+    scores = _query_scores(ranked, hits, n_rel, depth)
+    per_query = {
+        name: _read_only_rows(np.clip(scores[name], 0.0, 1.0), evaluated) for name in METRIC_NAMES
     }
-    per_class = {
-        str(class_names[c]): {name: float(class_means[name][i]) for name in METRIC_NAMES}
-        for i, c in enumerate(present)
-    }
-    overall = {name: float(np.mean(per_query[name][evaluated])) for name in METRIC_NAMES}
-    class_averaged = {name: float(np.mean(class_means[name])) for name in METRIC_NAMES}
+    pr_q = _interpolated_precision(hits, n_rel, n_recall_levels)
+    present, means = _class_means(per_query, evaluated, codes, class_names.size)
 
-    recall = np.arange(n_recall_levels) / steps
+    recall = np.arange(n_recall_levels) / (n_recall_levels - 1)
     precision = pr_q.mean(axis=0)
     for arr in (recall, precision, evaluated):
         arr.flags.writeable = False
     return RetrievalMetrics(
         labels=keys,
-        overall=overall,
-        class_averaged=class_averaged,
-        per_class=per_class,
+        overall={name: float(np.mean(q[evaluated])) for name, q in per_query.items()},
+        class_averaged={name: float(np.mean(m)) for name, m in means.items()},
+        per_class={
+            str(class_names[c]): {name: float(m[i]) for name, m in means.items()}
+            for i, c in enumerate(present)
+        },
         class_sizes={str(c): int(k) for c, k in zip(class_names, counts, strict=True)},
         per_query=per_query,
         evaluated=evaluated,
         pr_recall=recall,
         pr_precision=precision,
-        pr_precision_per_query=pr_full,
+        pr_precision_per_query=_read_only_rows(pr_q, evaluated),
         e_measure_depth=depth,
     )

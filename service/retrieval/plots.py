@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, cast
+from typing import Any, TypedDict, Unpack, cast
 
 import matplotlib
 import numpy as np
@@ -25,6 +25,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 __all__ = [
+    "EigenfunctionOptions",
     "eigenfunction_figure",
     "eigenfunction_png",
     "figure_png",
@@ -239,6 +240,128 @@ def project(
 OFF_MODULUS = 1e-6
 
 
+class EigenfunctionOptions(TypedDict, total=False):
+    """The keyword options of :func:`eigenfunction_figure` (and so of :func:`eigenfunction_png`)."""
+
+    view: tuple[float, float]
+    n_levels: int
+    zeros: Any
+    title: str | None
+    figsize: tuple[float, float]
+    dpi: float
+
+
+def _checked_surface(
+    vertices: Any, faces: Any, values: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(v (n, 3) float64, f (m, 3) int64, z (n,) complex128)`` of a complex function on a
+    surface, a planar ``(n, 2)`` one lifted to z = 0; ``ValueError`` naming the bad argument."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] not in (2, 3):
+        raise ValueError(f"vertices must have shape (n, 3) or (n, 2), got {v.shape}")
+    if v.shape[1] == 2:
+        v = np.column_stack([v, np.zeros(v.shape[0])])
+    f = np.asarray(faces, dtype=np.int64)
+    if f.ndim != 2 or f.shape[1] != 3 or f.size == 0:
+        raise ValueError(f"faces must be a non-empty (m, 3) array, got shape {f.shape}")
+    if f.min() < 0 or f.max() >= v.shape[0]:
+        raise ValueError(f"faces reference vertex {int(f.max())}, but there are {v.shape[0]}")
+    z = np.asarray(values, dtype=np.complex128)
+    if z.shape != (v.shape[0],):
+        raise ValueError(f"values must have shape ({v.shape[0]},), got {z.shape}")
+    if not np.isfinite(z).all():
+        raise ValueError("values contain NaN or infinity")
+    return v, f, z
+
+
+def _face_shading(v: np.ndarray, f: np.ndarray, view: tuple[float, float]) -> np.ndarray:
+    """(m,) brightness of each face, 0.55 (seen edge-on) to 1 (facing the viewer)."""
+    tri = v[f]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    _, eye_depth = project(np.eye(3), view)  # eye direction = depths of the unit vectors
+    facing = np.abs(normal @ eye_depth) / np.where(norm > 0, norm, 1.0)
+    return 0.55 + 0.45 * facing
+
+
+def _live(z: np.ndarray) -> np.ndarray:
+    """(n,) bool: where ``|f|`` is above :data:`OFF_MODULUS` of its largest value (elsewhere it
+    vanishes to rounding, as on other components of the mesh, and has no phase)."""
+    modulus = np.abs(z)
+    return modulus > OFF_MODULUS * float(modulus.max())
+
+
+def _phase_colours(
+    f: np.ndarray, z: np.ndarray, live: np.ndarray, cmap: Any, phase_norm: Normalize
+) -> np.ndarray:
+    """(m, 4) RGBA of each face: the cyclic colour of the phase of ``f``'s mean over its corners;
+    grey for a face with no ``live`` corner."""
+    rgba = cmap(phase_norm(np.angle(z[f].mean(axis=1))))
+    rgba[~live[f].any(axis=1), :3] = 0.82
+    return rgba
+
+
+def _modulus_levels(z: np.ndarray, live: np.ndarray, n_levels: int) -> np.ndarray:
+    """``n_levels`` iso-values of ``|f|`` evenly spaced strictly inside its range over the
+    ``live`` vertices; none for a constant modulus."""
+    modulus = np.abs(z)
+    lo, hi = float(modulus[live].min()) if live.any() else 0.0, float(modulus.max())
+    return np.linspace(lo, hi, n_levels + 2)[1:-1] if hi > lo and n_levels > 0 else np.zeros(0)
+
+
+def _painted_back_to_front(
+    v: np.ndarray,
+    f: np.ndarray,
+    rgba: np.ndarray,
+    z: np.ndarray,
+    levels: np.ndarray,
+    view: tuple[float, float],
+) -> PolyCollection:
+    """The faces, back to front, each followed by its own iso-line pieces of ``|f|`` (painter's
+    algorithm: hidden lines stay hidden), as one collection of projected triangles; a line piece
+    (p, q) is the degenerate triangle (p, q, q)."""
+    xy, depth = project(v, view)
+    segs, seg_face, _ = iso_segments(v, f, np.abs(z), levels)
+    seg_xy = project(segs.reshape(-1, 3), view)[0].reshape(-1, 2, 2)
+    face_depth = depth[f].mean(axis=1)
+    items = np.concatenate([face_depth, face_depth[seg_face]])
+    kind = np.concatenate([np.zeros(f.shape[0]), np.ones(seg_face.size)])
+    order = np.lexsort((kind, items))
+    polys = np.concatenate([xy[f], seg_xy[:, [0, 1, 1]]])  # one (N, 3, 2) array
+    face_colors = np.concatenate([rgba, np.zeros((seg_face.size, 4))])
+    edge_colors = np.concatenate([rgba, np.tile([0.05, 0.05, 0.05, 1.0], (seg_face.size, 1))])
+    widths = np.concatenate([np.full(f.shape[0], 0.3), np.full(seg_face.size, 0.8)])
+    return PolyCollection(
+        cast(Any, polys[order]),  # an (N, 3, 2) array of polygons
+        facecolors=face_colors[order],
+        edgecolors=edge_colors[order],
+        linewidths=widths[order],
+        closed=True,
+    )
+
+
+def _mark_zeros(ax: Any, zeros: Any, view: tuple[float, float]) -> None:
+    """White dots at the isolated zeros ``zeros`` (z, 3) (nothing for None or none)."""
+    if zeros is None:
+        return
+    zp = np.asarray(zeros, dtype=np.float64).reshape(-1, 3)
+    if zp.size:
+        zxy = project(zp, view)[0]
+        ax.scatter(
+            zxy[:, 0], zxy[:, 1], s=36, facecolors="white", edgecolors="black", zorder=5,
+            label="zeros",
+        )  # fmt: skip
+
+
+def _frame(ax: Any, xy: np.ndarray) -> None:
+    """Equal-aspect limits around the projected points ``xy`` (n, 2), 3 % padding, no axes."""
+    pad = 0.03 * float(np.ptp(xy, axis=0).max() or 1.0)
+    ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
+    ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+
+
 def eigenfunction_figure(
     vertices: Any,
     faces: Any,
@@ -276,82 +399,21 @@ def eigenfunction_figure(
         map of :mod:`service.render.colours`, ``twilight_shifted`` over [-pi, pi], which the
         web page's 3D view shares) and shaded by their inclination to the viewer.
     """
-    v = np.asarray(vertices, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] not in (2, 3):
-        raise ValueError(f"vertices must have shape (n, 3) or (n, 2), got {v.shape}")
-    if v.shape[1] == 2:
-        v = np.column_stack([v, np.zeros(v.shape[0])])
-    f = np.asarray(faces, dtype=np.int64)
-    if f.ndim != 2 or f.shape[1] != 3 or f.size == 0:
-        raise ValueError(f"faces must be a non-empty (m, 3) array, got shape {f.shape}")
-    if f.min() < 0 or f.max() >= v.shape[0]:
-        raise ValueError(f"faces reference vertex {int(f.max())}, but there are {v.shape[0]}")
-    z = np.asarray(values, dtype=np.complex128)
-    if z.shape != (v.shape[0],):
-        raise ValueError(f"values must have shape ({v.shape[0]},), got {z.shape}")
-    if not np.isfinite(z).all():
-        raise ValueError("values contain NaN or infinity")
-
-    xy, depth = project(v, view)
-    tri = v[f]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(normal, axis=1)
-    _, eye_depth = project(np.eye(3), view)  # eye direction = depths of the unit vectors
-    facing = np.abs(normal @ eye_depth) / np.where(norm > 0, norm, 1.0)
-    shade = 0.55 + 0.45 * facing
-
     from service.render.colours import phase_colormap
 
+    v, f, z = _checked_surface(vertices, faces, values)
     cmap = cast(Any, phase_colormap())  # the page's 3D view uses the same table
     phase_norm = Normalize(-np.pi, np.pi)
-    face_phase = np.angle(z[f].mean(axis=1))
-    rgba = cmap(phase_norm(face_phase))
-    # where f vanishes to rounding (other components of the mesh) it has no phase: grey, and
-    # the iso-lines span the range where it lives
-    modulus = np.abs(z)
-    on = modulus > OFF_MODULUS * float(modulus.max())
-    rgba[~on[f].any(axis=1), :3] = 0.82
-    rgba[:, :3] *= shade[:, None]
-
-    lo, hi = float(modulus[on].min()) if on.any() else 0.0, float(modulus.max())
-    levels = np.linspace(lo, hi, n_levels + 2)[1:-1] if hi > lo and n_levels > 0 else np.zeros(0)
-    segs, seg_face, _ = iso_segments(v, f, modulus, levels)
-    seg_xy = project(segs.reshape(-1, 3), view)[0].reshape(-1, 2, 2)
-
-    # painter's algorithm: faces back to front, each followed by its own iso-line pieces
-    face_depth = depth[f].mean(axis=1)
-    items = np.concatenate([face_depth, face_depth[seg_face]])
-    kind = np.concatenate([np.zeros(f.shape[0]), np.ones(seg_face.size)])
-    order = np.lexsort((kind, items))
-    # one (N, 3, 2) array: a line piece (p, q) becomes the degenerate triangle (p, q, q)
-    polys = np.concatenate([xy[f], seg_xy[:, [0, 1, 1]]])
-    face_colors = np.concatenate([rgba, np.zeros((seg_face.size, 4))])
-    edge_colors = np.concatenate([rgba, np.tile([0.05, 0.05, 0.05, 1.0], (seg_face.size, 1))])
-    widths = np.concatenate([np.full(f.shape[0], 0.3), np.full(seg_face.size, 0.8)])
+    live = _live(z)
+    rgba = _phase_colours(f, z, live, cmap, phase_norm)
+    rgba[:, :3] *= _face_shading(v, f, view)[:, None]
+    levels = _modulus_levels(z, live, n_levels)
 
     fig = Figure(figsize=figsize, dpi=dpi)
     ax = fig.add_subplot()
-    coll = PolyCollection(
-        cast(Any, polys[order]),  # an (N, 3, 2) array of polygons
-        facecolors=face_colors[order],
-        edgecolors=edge_colors[order],
-        linewidths=widths[order],
-        closed=True,
-    )
-    ax.add_collection(coll)
-    if zeros is not None:
-        zp = np.asarray(zeros, dtype=np.float64).reshape(-1, 3)
-        if zp.size:
-            zxy = project(zp, view)[0]
-            ax.scatter(
-                zxy[:, 0], zxy[:, 1], s=36, facecolors="white", edgecolors="black", zorder=5,
-                label="zeros",
-            )  # fmt: skip
-    pad = 0.03 * float(np.ptp(xy, axis=0).max() or 1.0)
-    ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
-    ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
-    ax.set_aspect("equal")
-    ax.set_axis_off()
+    ax.add_collection(_painted_back_to_front(v, f, rgba, z, levels, view))
+    _mark_zeros(ax, zeros, view)
+    _frame(ax, project(v, view)[0])
     bar = fig.colorbar(ScalarMappable(phase_norm, cmap), ax=ax, shrink=0.7, label="phase arg f")
     bar.set_ticks([-np.pi, -np.pi / 2, 0, np.pi / 2, np.pi], labels=["-π", "-π/2", "0", "π/2", "π"])
     ax.set_title(title or f"|f| iso-lines ({levels.size} levels), phase as colour", fontsize=10)
@@ -359,23 +421,10 @@ def eigenfunction_figure(
 
 
 def eigenfunction_png(
-    vertices: Any,
-    faces: Any,
-    values: Any,
-    *,
-    view: tuple[float, float] = (25.0, -60.0),
-    n_levels: int = 8,
-    zeros: Any = None,
-    title: str | None = None,
-    figsize: tuple[float, float] = (6.0, 5.0),
-    dpi: float = 100,
+    vertices: Any, faces: Any, values: Any, **options: Unpack[EigenfunctionOptions]
 ) -> bytes:
     """PNG of :func:`eigenfunction_figure` (same parameters)."""
-    fig = eigenfunction_figure(
-        vertices, faces, values, view=view, n_levels=n_levels, zeros=zeros, title=title,
-        figsize=figsize, dpi=dpi,
-    )  # fmt: skip
-    return figure_png(fig)
+    return figure_png(eigenfunction_figure(vertices, faces, values, **options))
 
 
 # ----------------------------------------------------------------------- benchmark curves
