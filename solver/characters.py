@@ -29,6 +29,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .tolerances import tol
+
 #: Quantile levels of each band over the characters.
 BAND_QUANTILES = (0.1, 0.5, 0.9)
 
@@ -139,7 +141,9 @@ def harmonic_gram(op) -> np.ndarray:
     # a component is singular (constants in its kernel) when no row of it touches a removed node
     row_sums = np.abs(np.asarray(A0.sum(axis=1)).ravel())
     scale = np.abs(A0.diagonal())
-    touches = np.bincount(comp, weights=(row_sums > 1e-9 * scale).astype(float), minlength=n_comp)
+    touches = np.bincount(
+        comp, weights=(row_sums > tol.touching_row * scale).astype(float), minlength=n_comp
+    )
     first = np.full(n_comp, -1)
     first[comp[::-1]] = np.arange(comp.size)[::-1]  # the first node of each component
     keep = np.ones(comp.size, dtype=bool)

@@ -33,6 +33,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
 from .cuts import Cut, validate_cuts
+from .fem.expansions import unit_phase
 
 if TYPE_CHECKING:  # pragma: no cover
     from .mesh import SurfaceMesh
@@ -294,10 +295,7 @@ def corner_phases(sides: CutSides, phases: Any) -> np.ndarray:
     theta = np.bincount(
         sides.element * q + sides.local, weights=b[sides.cut] * sides.winding, minlength=m * q
     )
-    z = np.exp(1j * theta)
-    tiny = np.abs(z.imag) <= 4.0 * np.finfo(np.float64).eps * np.maximum(1.0, np.abs(theta))
-    z[tiny] = np.sign(z[tiny].real)
-    return z.reshape(m, q)
+    return unit_phase(theta).reshape(m, q)
 
 
 def corner_windings(sides: CutSides, elements: Any = None) -> np.ndarray:

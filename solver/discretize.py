@@ -18,6 +18,7 @@ import scipy.sparse as sp
 from . import connection, fem
 from .cuts import Cut, validate_cuts
 from .mesh import SurfaceMesh
+from .tolerances import tol
 
 BOUNDARY_CONDITIONS = ("neumann", "dirichlet")
 
@@ -148,7 +149,7 @@ class BundleOperator:
         if self.order == 2:
             comp = np.concatenate([comp, comp[mesh.edges[:, 0]]])
         flat = np.ones(mesh.n_components, dtype=bool)
-        twisted = ~np.isclose(np.cos(b), 1.0, atol=1e-12)
+        twisted = ~np.isclose(np.cos(b), 1.0, atol=tol.trivial_phase)
         for cut, tw in zip(self.cuts, twisted, strict=True):  # loops over the few cuts
             if tw:
                 flat[comp[cut.vertices[0]]] = False
@@ -170,14 +171,14 @@ def _element_min_eigenvalues(M: np.ndarray) -> np.ndarray:
     Lagrange mass matrices of flat triangles are the element's size times one reference matrix
     (P1: area / 12 (1 + delta_ab)): when every element is proportional to the first (checked),
     the reference matrix's smallest eigenvalue times that factor, without m small eigensolves;
-    else one eigensolve per element. Lowered by a relative 1e-12 so that rounding in the
+    else one eigensolve per element. Lowered by a relative ``tol.uniform_mass`` so that rounding in the
     factor cannot raise it above the exact value."""
     size = M.sum(axis=(1, 2))
     if M.shape[0] and np.all(size > 0):
         ref = M[0] / size[0]
-        if np.allclose(M, size[:, None, None] * ref[None], rtol=1e-12, atol=0.0):
+        if np.allclose(M, size[:, None, None] * ref[None], rtol=tol.uniform_mass, atol=0.0):
             lam = float(np.linalg.eigvalsh(ref).min())
-            return np.clip(size * lam * (1.0 - 1e-12), 0.0, None)
+            return np.clip(size * lam * (1.0 - tol.uniform_mass), 0.0, None)
     return np.linalg.eigvalsh(M).min(axis=1).clip(min=0.0)
 
 

@@ -33,35 +33,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from .checks import degenerate_area, degenerate_faces, triangle_areas
+from .mesh_input import MESH_ERROR_CODES, SURFACE, MeshError, check_cells, coerce_arrays
 from .tolerances import tol
 
 __all__ = ["MESH_ERROR_CODES", "MeshError", "SurfaceMesh"]
-
-#: The values :attr:`MeshError.code` can take.
-MESH_ERROR_CODES = ("empty_mesh", "invalid_mesh", "non_manifold", "degenerate_faces")
-
-
-class MeshError(ValueError):
-    """A mesh that :class:`SurfaceMesh` cannot accept.
-
-    Parameters
-    ----------
-    message : str
-        Human-readable description naming the problem, the offending index/value and the fix.
-    code : str
-        One of :data:`MESH_ERROR_CODES` (see the module docstring).
-    """
-
-    def __init__(self, message: str, code: str = "invalid_mesh") -> None:
-        if code not in MESH_ERROR_CODES:
-            raise ValueError(f"unknown MeshError code {code!r}; expected one of {MESH_ERROR_CODES}")
-        super().__init__(message)
-        self.code = code
-
-    @property
-    def message(self) -> str:
-        """The error message (same as ``str(err)``)."""
-        return str(self.args[0])
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -84,24 +60,6 @@ def pair_index(keys: np.ndarray, n_vertices: int, pairs: Any) -> np.ndarray:
         return np.full(key.shape, -1, dtype=np.int64)
     pos = np.minimum(np.searchsorted(keys, key), keys.size - 1)
     return np.where(ok & (keys[pos] == key), pos, -1).astype(np.int64)
-
-
-def _triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Triangle areas in any ambient dimension from the bivector of two edge vectors.
-
-    ``|a ^ b|^2 = sum_{i<j} (a_i b_j - a_j b_i)^2`` keeps full accuracy for slivers, unlike
-    Heron-type formulas, which lose the area of a needle in the rounding of its side lengths.
-    """
-    p = vertices[faces[:, 0]]
-    a = vertices[faces[:, 1]] - p
-    b = vertices[faces[:, 2]] - p
-    d = vertices.shape[1]
-    s = np.zeros(faces.shape[0])
-    for i in range(d):
-        for j in range(i + 1, d):
-            w = a[:, i] * b[:, j] - a[:, j] * b[:, i]
-            s += w * w
-    return 0.5 * np.sqrt(s)
 
 
 class SurfaceMesh:
@@ -144,10 +102,10 @@ class SurfaceMesh:
     _frozen: bool = False
 
     def __init__(self, vertices: Any, faces: Any) -> None:
-        v, f = self._coerce(vertices, faces)
+        v, f = coerce_arrays(vertices, faces, SURFACE)
         self._vertices = _readonly(v)
         self._faces = _readonly(f)
-        self._validate_indices()
+        check_cells(self._faces, self._vertices.shape[0], SURFACE)
         self._build_edges()
         self._validate_topology()
         self._validate_geometry()
@@ -176,103 +134,6 @@ class SurfaceMesh:
         self.__dict__.update(state)
 
     # ------------------------------------------------------------------ validation
-    @staticmethod
-    def _coerce(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
-        try:
-            v = np.array(vertices, dtype=np.float64, copy=True)
-        except (TypeError, ValueError) as exc:
-            raise MeshError(
-                f"vertices must be a numeric (n, d) array of coordinates: {exc}", "invalid_mesh"
-            ) from None
-        fr = np.asarray(faces)
-        if v.size == 0:
-            raise MeshError("the mesh has no vertices; provide at least one triangle", "empty_mesh")
-        if fr.size == 0:
-            raise MeshError("the mesh has no faces; provide at least one triangle", "empty_mesh")
-        if v.ndim != 2 or v.shape[1] < 2:
-            raise MeshError(
-                f"vertices must have shape (n, d) with d >= 2, got shape {v.shape}", "invalid_mesh"
-            )
-        if fr.ndim != 2 or fr.shape[1] != 3:
-            raise MeshError(
-                f"faces must have shape (m, 3) (triangles only; triangulate polygons first), "
-                f"got shape {fr.shape}",
-                "invalid_mesh",
-            )
-        if fr.dtype.kind in "iu":
-            if fr.dtype.kind == "u" and fr.size and int(fr.max()) > np.iinfo(np.int64).max:
-                raise MeshError(f"face index {int(fr.max())} is too large", "invalid_mesh")
-            f = fr.astype(np.int64, copy=True)
-        elif fr.dtype.kind == "f":
-            bad = ~np.isfinite(fr) | (fr != np.round(fr))
-            if np.any(bad):
-                i = int(np.flatnonzero(bad.any(axis=1))[0])
-                raise MeshError(
-                    f"face {i} has non-integer vertex indices {fr[i].tolist()}; face indices "
-                    "must be integers",
-                    "invalid_mesh",
-                )
-            f = fr.astype(np.int64)
-        else:
-            raise MeshError(
-                f"faces must be an integer array of vertex indices, got dtype {fr.dtype}",
-                "invalid_mesh",
-            )
-        finite = np.isfinite(v).all(axis=1)
-        if not finite.all():
-            i = int(np.flatnonzero(~finite)[0])
-            raise MeshError(
-                f"vertex {i} has a non-finite coordinate {v[i].tolist()} (NaN or inf); "
-                f"{int((~finite).sum())} vertices are affected; fix or remove them",
-                "invalid_mesh",
-            )
-        return v, f
-
-    def _validate_indices(self) -> None:
-        f, n = self._faces, self._vertices.shape[0]
-        bad = (f < 0) | (f >= n)
-        if bad.any():
-            i, j = (int(x) for x in np.argwhere(bad)[0])
-            val = int(f[i, j])
-            why = "a negative index" if val < 0 else f"the mesh has {n} vertices"
-            raise MeshError(
-                f"face {i} references vertex {val}, but {why} (valid indices are 0..{n - 1})",
-                "invalid_mesh",
-            )
-        rep = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
-        if rep.any():
-            i = int(np.flatnonzero(rep)[0])
-            raise MeshError(
-                f"face {i} repeats a vertex ({f[i].tolist()}); it is degenerate: remove it "
-                f"({int(rep.sum())} such faces)",
-                "degenerate_faces",
-            )
-        used = np.zeros(n, dtype=bool)
-        used[f.ravel()] = True
-        if not used.all():
-            i = int(np.flatnonzero(~used)[0])
-            raise MeshError(
-                f"vertex {i} is not referenced by any face ({int((~used).sum())} unreferenced "
-                "vertices); remove unreferenced vertices first",
-                "invalid_mesh",
-            )
-        fs = np.sort(f, axis=1)
-        _, first, inv, cnt = np.unique(
-            fs, axis=0, return_index=True, return_inverse=True, return_counts=True
-        )
-        inv = inv.ravel()
-        dup = cnt[inv] > 1
-        if dup.any():
-            # the first face that repeats an earlier one, and the earlier one
-            later = np.flatnonzero(dup & (np.arange(f.shape[0]) != first[inv]))
-            i = int(later[0])
-            j = int(first[inv[i]])
-            raise MeshError(
-                f"faces {j} and {i} are duplicates (both use vertices {fs[i].tolist()}); "
-                "remove duplicate faces",
-                "non_manifold",
-            )
-
     def _build_edges(self) -> None:
         f, n = self._faces, self._vertices.shape[0]
         m = f.shape[0]
@@ -390,13 +251,13 @@ class SurfaceMesh:
 
     def _validate_geometry(self) -> None:
         areas = self.face_areas
-        thresh = tol.area_rel * self.mean_edge_length**2
-        bad = ~(areas > thresh)
+        bad = degenerate_faces(self._vertices, self._faces, areas)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
+            thresh = degenerate_area(self._vertices, self._faces)
             raise MeshError(
                 f"face {i} (vertices {self._faces[i].tolist()}) has zero area ({areas[i]:.3g}, "
-                f"threshold {thresh:.3g} = {tol.area_rel:g} x mean edge length squared); "
+                f"threshold {thresh:.3g} = {tol.area_rel:g} x mean face side length squared); "
                 f"remove degenerate faces ({int(bad.sum())} found)",
                 "degenerate_faces",
             )
@@ -483,7 +344,7 @@ class SurfaceMesh:
     @cached_property
     def face_areas(self) -> np.ndarray:
         """(m,) triangle areas (coordinate units squared), valid in any ambient dimension."""
-        return _readonly(_triangle_areas(self._vertices, self._faces))
+        return _readonly(triangle_areas(self._vertices, self._faces))
 
     @cached_property
     def area(self) -> float:

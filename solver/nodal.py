@@ -34,7 +34,8 @@ from .cuts import Cut
 from .discretize import BundleOperator
 from .mesh import SurfaceMesh
 from .spectrum import solve
-from .zeros import _check_values, edge_transport
+from .tolerances import tol
+from .zeros import check_section_values, edge_transport
 
 __all__ = [
     "MAX_CUTS",
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 #: A section is accepted as real if ``max|Im x| <= REAL_TOL * max|x|``.
-REAL_TOL = 1e-8
+REAL_TOL = tol.real_section
 #: :func:`characteristic_cycles` solves ``2^n - 1`` eigenproblems; it refuses more cuts than this.
 MAX_CUTS = 12
 
@@ -151,7 +152,7 @@ class ZeroSet:
 
 
 def _real_section(mesh: SurfaceMesh, values: Any) -> np.ndarray:
-    x = _check_values(mesh, values)
+    x = check_section_values(mesh, values)
     if np.iscomplexobj(x):
         scale = float(np.abs(x).max()) if x.size else 0.0
         imag = float(np.abs(x.imag).max()) if x.size else 0.0

@@ -20,7 +20,7 @@ Arrays in, arrays out:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -191,15 +191,42 @@ def refinement_levels(
 
     One level gives V + E vertices, 2E + 3F edges and 4F faces, and halves every edge.
     """
+    counts = (int(n_vertices), int(n_edges), int(n_faces))
+    return _levels(counts, _triangle_level, longest_edge, diameter, min_vertices, max_edge)
+
+
+def _triangle_level(counts: tuple[int, ...]) -> tuple[int, ...]:
+    """(V, E, F) of a triangle mesh after one midpoint subdivision."""
+    v, e, f = counts
+    return v + e, 2 * e + 3 * f, 4 * f
+
+
+def _tet_level(counts: tuple[int, ...]) -> tuple[int, ...]:
+    """(V, E, F, T) of a tetrahedral mesh after one subdivision."""
+    v, e, f, t = counts
+    return v + e, 2 * e + 3 * f + t, 4 * f + 8 * t, 8 * t
+
+
+def _levels(
+    counts: tuple[int, ...],
+    level: Callable[[tuple[int, ...]], tuple[int, ...]],
+    longest_edge: float,
+    diameter: float,
+    min_vertices: int,
+    max_edge: float,
+) -> int:
+    """Subdivision levels until ``counts[0]`` (vertices) reaches ``min_vertices`` and the longest
+    edge, halved by each level, is at most ``max_edge * diameter``: at most :data:`MAX_LEVELS`,
+    and none that would give more than :data:`MAX_REFINED_FACES` elements (the last count)."""
     levels = 0
-    v, e, f = int(n_vertices), int(n_edges), int(n_faces)
     edge = float(longest_edge)
     while levels < MAX_LEVELS:  # loops over levels
-        few = min_vertices > 0 and v < min_vertices
+        few = min_vertices > 0 and counts[0] < min_vertices
         long = max_edge > 0 and edge > max_edge * diameter
-        if not (few or long) or 4 * f > MAX_REFINED_FACES:
+        finer = level(counts)
+        if not (few or long) or finer[-1] > MAX_REFINED_FACES:
             break
-        v, e, f = v + e, 2 * e + 3 * f, 4 * f
+        counts = finer
         edge *= 0.5
         levels += 1
     return levels
@@ -207,10 +234,10 @@ def refinement_levels(
 
 def refined_vertex_count(n_vertices: int, n_edges: int, n_faces: int, levels: int) -> int:
     """Vertices of a triangle mesh after ``levels`` midpoint subdivisions."""
-    v, e, f = int(n_vertices), int(n_edges), int(n_faces)
+    counts: tuple[int, ...] = (int(n_vertices), int(n_edges), int(n_faces))
     for _ in range(levels):
-        v, e, f = v + e, 2 * e + 3 * f, 4 * f
-    return v
+        counts = _triangle_level(counts)
+    return counts[0]
 
 
 def _longest_and_diameter(v: np.ndarray, edges: np.ndarray) -> tuple[float, float]:
@@ -255,18 +282,8 @@ def tet_levels(
 ) -> int:
     """:func:`refinement_levels` for a tetrahedral mesh (V, E, F triangles, T tetrahedra): one
     level gives V + E vertices, 2E + 3F + T edges, 4F triangles, 8T tetrahedra."""
-    levels = 0
-    v, e, f, t = int(n_vertices), int(n_edges), int(n_faces), int(n_tets)
-    edge = float(longest_edge)
-    while levels < MAX_LEVELS:  # loops over levels
-        few = min_vertices > 0 and v < min_vertices
-        long = max_edge > 0 and edge > max_edge * diameter
-        if not (few or long) or 8 * t > MAX_REFINED_FACES:
-            break
-        v, e, f, t = v + e, 2 * e + 3 * f + t, 4 * f + 8 * t, 8 * t
-        edge *= 0.5
-        levels += 1
-    return levels
+    counts = (int(n_vertices), int(n_edges), int(n_faces), int(n_tets))
+    return _levels(counts, _tet_level, longest_edge, diameter, min_vertices, max_edge)
 
 
 def refine_tetrahedra(

@@ -22,11 +22,12 @@ from .characters import cheap_count, cheap_twists, conductance_features, lattice
 from .descriptors import (
     Descriptor,
     DescriptorConfig,
-    _hks_features,
-    _normalised,
-    _si_hks,
     canon_vectors,
     ext_vectors,
+    flat_section_counts,
+    grid_point_features,
+    packed_descriptor,
+    si_hks_features,
 )
 from .phase_grid import PhasePlan
 from .refine import refine_tetrahedra
@@ -100,12 +101,7 @@ def solid_zero_modes(mesh: TetMesh, phases: np.ndarray) -> np.ndarray:
     cocycles = np.asarray(mesh.cocycles)
     edge_comp = mesh.vertex_component[mesh.edges[:, 0]]
     comp_of = np.array([edge_comp[np.flatnonzero(c)[0]] for c in cocycles], dtype=np.int64)
-    trivial = np.isclose(np.cos(phases), 1.0, atol=1e-12)
-    out = np.zeros(phases.shape[0], dtype=np.int64)
-    for c in range(mesh.n_components):  # loops over connected components
-        sel = comp_of == c
-        out += np.all(trivial[:, sel], axis=1) if sel.any() else 1
-    return out
+    return flat_section_counts(comp_of, mesh.n_components, phases)
 
 
 def refine_solid(mesh: TetMesh, min_vertices: int, max_edge: float) -> TetMesh:
@@ -169,12 +165,11 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
         assert sp.eigenvectors is not None
         vals[s], bounds[s] = sp.eigenvalues, sp.residuals
         paths.append(sp.solve_path)
-        z = int(zeros[s])
-        spectra.append(_normalised(sp.eigenvalues, z, cfg.k, scale))
-        sel = slice(z, z + cfg.k)
-        hks.append(
-            _hks_features(sp.eigenvalues[sel], sp.eigenvectors[:, sel], node_w, volume, cfg, scale)
+        point_spectrum, point_hks = grid_point_features(
+            cfg, vals[s : s + 1], [sp.eigenvectors], zeros[s : s + 1], node_w, volume, scale, scale
         )
+        spectra.append(point_spectrum[0])
+        hks.append(point_hks[0])
         if s == 0:
             first_vecs = sp.eigenvectors
     spectra_a, hks_a = np.array(spectra), np.array(hks)
@@ -185,19 +180,5 @@ def describe_solid(mesh: TetMesh, config: DescriptorConfig | None = None) -> Des
     if cfg.si_hks:
         assert first_vecs is not None
         sel = slice(0, int(zeros[0]) + cfg.k)
-        vectors["si_hks"] = _si_hks(vals[0, sel], first_vecs[:, sel], node_w, cfg)
-    vectors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in vectors.items()}
-    families = [
-        {"generator": f.generator, "rows": list(f.rows), "betas": list(f.betas)} for f in fams
-    ]
-    return Descriptor(
-        config=cfg,
-        vectors=vectors,
-        topology=mesh.topology(),
-        phases=grid,
-        eigenvalues=vals,
-        error_bounds=bounds,
-        families=families,
-        cut_lengths=[],
-        solve_paths=paths,
-    )
+        vectors["si_hks"] = si_hks_features(vals[0, sel], first_vecs[:, sel], node_w, cfg)
+    return packed_descriptor(cfg, vectors, mesh.topology(), grid, vals, bounds, fams, [], paths)

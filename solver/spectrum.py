@@ -7,7 +7,7 @@ the smallest ``k`` eigenvalues. Phase 0 on every cut is the Laplace–Beltrami o
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,7 +16,7 @@ import numpy as np
 from .checks import check_positive_int
 from .cuts import Cut
 from .discretize import BundleOperator, check_phases
-from .eigen import eigenpairs
+from .eigen import EigenResult, eigenpairs
 from .mesh import SurfaceMesh
 
 #: Eigenvectors are rotated to be real and >= 0 at this node when it is not (numerically) a zero
@@ -111,15 +111,24 @@ def solve(
     null = op.flat_sections(b)
     null_space = null if 2 <= null.shape[1] < k else None
     res = eigenpairs(A, B, k, seed=seed, v0=v0, null_space=null_space)
-    vecs = None
-    if vectors:
-        vecs = rotate_to_reference(op.lift(res.vectors))
+    return solved_spectrum(res, b, op.order, op.boundary, op.lift if vectors else None)
+
+
+def solved_spectrum(
+    res: EigenResult,
+    phases: np.ndarray,
+    order: int,
+    boundary: str,
+    lift: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> Spectrum:
+    """The :class:`Spectrum` of an eigensolve at ``phases``; ``lift`` maps the free-node
+    eigenvectors to all nodes (then rotated to their reference nodes), None: no eigenvectors."""
     return Spectrum(
         eigenvalues=res.values,
-        eigenvectors=vecs,
-        phases=b,
-        order=op.order,
-        boundary=op.boundary,
+        eigenvectors=None if lift is None else rotate_to_reference(lift(res.vectors)),
+        phases=phases,
+        order=order,
+        boundary=boundary,
         residuals=res.residuals,
         converged=res.converged,
         solve_path=res.path,

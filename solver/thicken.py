@@ -8,6 +8,7 @@ from numpy.typing import ArrayLike
 from scipy.sparse import coo_matrix
 
 from .checks import as_faces, as_vertices, check_positive
+from .tolerances import tol
 
 Array = np.ndarray
 
@@ -140,46 +141,74 @@ def thicken_loop(
     if v.shape[1] != 3:
         raise ValueError(f"thicken_loop needs vertices in R^3, got dimension {v.shape[1]}")
     f = as_faces(faces, len(v))
-    ring = np.asarray(loop, dtype=np.int64).ravel()
-    if ring.size < 3:
-        raise ValueError(f"a loop needs at least 3 vertices, got {ring.size}")
-    if ring.min() < 0 or ring.max() >= len(v):
-        bad = int(ring.min() if ring.min() < 0 else ring.max())
-        raise ValueError(f"loop vertex {bad} is out of range: there are {len(v)} vertices")
-    if not (np.isfinite(amount) and -1.0 < amount < 1.0):
-        raise ValueError(
-            f"amount must be in (-1, 1) (a relative change of the radius), got {amount!r}"
-        )
-    if not (np.isfinite(plateau) and plateau >= 0):
-        raise ValueError(f"plateau must be a finite number >= 0, got {plateau!r}")
-    falloff = check_positive("falloff", falloff)
-    if not isinstance(smoothing, int | np.integer) or smoothing < 0:
-        raise ValueError(f"smoothing must be an integer >= 0, got {smoothing!r}")
+    ring = _checked_loop(loop, len(v))
+    falloff = _check_profile(amount, plateau, falloff, smoothing)
     if radius is None:
         radius = float(np.linalg.norm(v[np.roll(ring, -1)] - v[ring], axis=1).sum()) / (2 * np.pi)
     r = check_positive("radius", radius)
-    outer = (plateau + falloff) * r
-    d = distance_along_edges(v, f, ring, limit=outer)
-    t = np.clip((d - plateau * r) / (falloff * r), 0.0, 1.0)
-    weight = np.where(t < 1.0, np.cos(0.5 * np.pi * t) ** 2, 0.0)
-    normals = vertex_normals(v, f)
-    if smoothing:
-        half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-        adjacency = coo_matrix(
-            (np.ones(len(half)), (half[:, 0], half[:, 1])), shape=(len(v), len(v))
-        )
-        adjacency = (adjacency + adjacency.T).tocsr()
-        adjacency.data[:] = 1.0  # an interior edge is in two faces
-        for _ in range(smoothing):
-            normals = normals + adjacency @ normals
-            normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    d = distance_along_edges(v, f, ring, limit=(plateau + falloff) * r)
+    weight = _profile(d, plateau * r, falloff * r)
+    normals = _smoothed(vertex_normals(v, f), f, smoothing)
     out = v + (amount * r * weight)[:, None] * normals
-    before = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    after = np.cross(out[f[:, 1]] - out[f[:, 0]], out[f[:, 2]] - out[f[:, 0]])
-    flipped = np.flatnonzero((before * after).sum(axis=1) <= 0)
+    flipped = _flipped_faces(v, out, f)
     if flipped.size:
         raise ValueError(
             f"thickening by amount={amount} (tube radius {r:.4g}) turns {flipped.size} faces over "
             f"(first: face {int(flipped[0])}); reduce |amount| or widen falloff={falloff}"
         )
     return out
+
+
+def _checked_loop(loop: ArrayLike, n_vertices: int) -> Array:
+    """The loop's vertex ids as (p,) int64, or ValueError (fewer than 3, out of range)."""
+    ring = np.asarray(loop, dtype=np.int64).ravel()
+    if ring.size < 3:
+        raise ValueError(f"a loop needs at least 3 vertices, got {ring.size}")
+    if ring.min() < 0 or ring.max() >= n_vertices:
+        bad = int(ring.min() if ring.min() < 0 else ring.max())
+        raise ValueError(f"loop vertex {bad} is out of range: there are {n_vertices} vertices")
+    return ring
+
+
+def _check_profile(amount: float, plateau: float, falloff: float, smoothing: int) -> float:
+    """ValueError for an amount outside (-1, 1), a negative plateau or smoothing, a falloff that
+    is not positive; the falloff as a float."""
+    if not (np.isfinite(amount) and -1.0 < amount < 1.0):
+        raise ValueError(
+            f"amount must be in (-1, 1) (a relative change of the radius), got {amount!r}"
+        )
+    if not (np.isfinite(plateau) and plateau >= 0):
+        raise ValueError(f"plateau must be a finite number >= 0, got {plateau!r}")
+    out = check_positive("falloff", falloff)
+    if not isinstance(smoothing, int | np.integer) or smoothing < 0:
+        raise ValueError(f"smoothing must be an integer >= 0, got {smoothing!r}")
+    return out
+
+
+def _profile(d: Array, plateau: float, falloff: float) -> Array:
+    """The C^1 displacement profile of distances ``d``: 1 up to ``plateau``, ``cos^2`` decay to 0
+    over ``falloff`` (both in units of the coordinates), 0 beyond."""
+    t = np.clip((d - plateau) / falloff, 0.0, 1.0)
+    return np.where(t < 1.0, np.cos(0.5 * np.pi * t) ** 2, 0.0)
+
+
+def _smoothed(normals: Array, f: Array, passes: int) -> Array:
+    """Unit normals averaged ``passes`` times over each vertex and its edge neighbours."""
+    if not passes:
+        return normals
+    n = len(normals)
+    half = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    adjacency = coo_matrix((np.ones(len(half)), (half[:, 0], half[:, 1])), shape=(n, n))
+    adjacency = (adjacency + adjacency.T).tocsr()
+    adjacency.data[:] = 1.0  # an interior edge is in two faces
+    for _ in range(passes):
+        normals = normals + adjacency @ normals
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), tol.tiny_norm)
+    return normals
+
+
+def _flipped_faces(before: Array, after: Array, f: Array) -> Array:
+    """Ids of the faces whose normal reverses (or vanishes) between two vertex positions."""
+    n0 = np.cross(before[f[:, 1]] - before[f[:, 0]], before[f[:, 2]] - before[f[:, 0]])
+    n1 = np.cross(after[f[:, 1]] - after[f[:, 0]], after[f[:, 2]] - after[f[:, 0]])
+    return np.flatnonzero((n0 * n1).sum(axis=1) <= 0)

@@ -50,6 +50,7 @@ import numpy as np
 from .connection import corner_phases, cut_sides
 from .cuts import Cut
 from .mesh import SurfaceMesh
+from .tolerances import tol
 
 __all__ = [
     "ZERO_DIRECTION",
@@ -63,7 +64,7 @@ __all__ = [
 ]
 
 #: Node values with modulus at most ``ZERO_TOL * max|x|`` count as exact zeros.
-ZERO_TOL = 1e-12
+ZERO_TOL = tol.zero_value
 #: Direction of the infinitesimal value that replaces an exact zero (a generic unit number, so
 #: that ties between a perturbed value and a genuine one are not expected).
 ZERO_DIRECTION = complex(np.exp(1j * 0.5772156649015329))
@@ -102,7 +103,9 @@ class Zeros:
         return int(self.indices.sum())
 
 
-def _check_values(mesh: SurfaceMesh, values: Any, name: str = "values") -> np.ndarray:
+def check_section_values(mesh: SurfaceMesh, values: Any, name: str = "values") -> np.ndarray:
+    """``values`` as the (n_vertices,) node values of a P1 section; ValueError names a wrong
+    shape (with a hint for a P2 vector), a non-numeric dtype or the first non-finite value."""
     x = np.asarray(values)
     if x.ndim == 2 and x.shape[1] == 1:
         x = x[:, 0]
@@ -202,7 +205,7 @@ def edge_increments(
         Radians in (-pi, pi] (exactly pi where the two face-local values are opposite), with the
         zero convention of the module docstring.
     """
-    x = _check_values(mesh, values)
+    x = check_section_values(mesh, values)
     u = _directions(x, zero_tol)
     q = edge_transport(mesh, cuts, phases)
     lo, hi = mesh.edges[:, 0], mesh.edges[:, 1]
@@ -300,7 +303,7 @@ def _barycentric_zero(z: np.ndarray) -> np.ndarray:
     a, b, c = z[:, 1] - z[:, 0], z[:, 2] - z[:, 0], -z[:, 0]
     det = (a * np.conj(b)).imag
     scale = np.abs(a) * np.abs(b)
-    ok = np.abs(det) > 1e-14 * np.where(scale > 0, scale, 1.0)
+    ok = np.abs(det) > tol.collinear * np.where(scale > 0, scale, 1.0)
     safe = np.where(ok, det, 1.0)
     s = (c * np.conj(b)).imag / safe
     t = (a * np.conj(c)).imag / safe
@@ -350,7 +353,7 @@ def isolated_zeros(
     >>> z.indices.tolist(), [round(float(c), 12) for c in z.points[0, :2]]
     ([1], [0.3, 0.2])
     """
-    x = _check_values(mesh, values)
+    x = check_section_values(mesh, values)
     w = face_windings(mesh, x, cuts, phases, zero_tol=zero_tol)
     f = np.flatnonzero(w)
     z = _face_local_values(mesh, x, cuts, phases)[f]

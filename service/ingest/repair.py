@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from service.ingest.errors import MeshLoadError
+from solver.checks import repeats_a_vertex
 from solver.mesh import MeshError, SurfaceMesh
 from solver.orientation import orientation_flips
 
@@ -96,7 +97,7 @@ def build_mesh(
     n_unref = int((~used).sum())
     if n_unref:
         v, f = v[used], (np.cumsum(used) - 1)[f]
-    rep = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    rep = repeats_a_vertex(f)
     if rep.any():
         i = int(np.flatnonzero(rep)[0])
         raise MeshLoadError(

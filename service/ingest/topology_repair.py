@@ -35,7 +35,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from service.ingest.errors import MeshLoadError
-from solver.tolerances import tol
+from solver.checks import degenerate_faces
 
 __all__ = ["REPAIR_NAMES", "describe_repairs", "flip_zero_area", "repair_faces", "zero_area"]
 
@@ -70,15 +70,9 @@ def _edge_keys(f: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 
 def zero_area(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(m,) bool: faces whose area is below the threshold :class:`~solver.mesh.SurfaceMesh`
-    refuses (``tol.area_rel`` times the mean edge length squared)."""
-    if f.shape[0] == 0:
-        return np.zeros(0, dtype=bool)
-    p = v[f]
-    edges = p[:, [1, 2, 0]] - p
-    mean_edge = float(np.sqrt(np.sum(edges**2, axis=2)).mean())
-    area = 0.5 * np.linalg.norm(np.cross(edges[:, 0], -edges[:, 2]), axis=1)
-    return ~(area > tol.area_rel * mean_edge**2)
+    """(m,) bool: faces that :class:`~solver.mesh.SurfaceMesh` refuses as of zero area
+    (:func:`solver.checks.degenerate_faces`)."""
+    return degenerate_faces(v, f)
 
 
 def _drop_repeated(f: np.ndarray) -> tuple[np.ndarray, int]:

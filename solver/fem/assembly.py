@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .expansions import SplitMatrix
-from .pattern import SparsityPattern, _check_values, _csr_from_triplets, _pair_phases
+from .pattern import SparsityPattern, check_element_values, csr_from_triplets, pair_phases
 
 
 class Assembler:
@@ -55,7 +55,7 @@ class Assembler:
         self.n_nodes = n
         rows = np.broadcast_to(el[:, :, None], (m, q, q)).ravel()
         cols = np.broadcast_to(el[:, None, :], (m, q, q)).ravel()
-        indptr, indices, self._map = _csr_from_triplets(rows, cols, n)
+        indptr, indices, self._map = csr_from_triplets(rows, cols, n)
         self.pattern = SparsityPattern(indptr, indices, (n, n))
 
     @property
@@ -69,11 +69,11 @@ class Assembler:
     def data(self, values: Any, corner_phases: Any = None) -> np.ndarray:
         """Entries (nnz,) of the assembled matrix in pattern order (float64 or complex128)."""
         m, q = self.elements.shape
-        v = _check_values(values, m, q)
+        v = check_element_values(values, m, q)
         nnz = self.pattern.nnz
         if corner_phases is None:
             return np.bincount(self._map, weights=v.ravel(), minlength=nnz)
-        re, im = _pair_phases(corner_phases, m, q)
+        re, im = pair_phases(corner_phases, m, q)
         out = np.bincount(self._map, weights=(v * re).ravel(), minlength=nnz)
         if im is None:
             return out
@@ -102,7 +102,7 @@ class Assembler:
             Elements whose corner phases may differ from 1 (e.g. ``connection.cut_faces``).
         """
         m, q = self.elements.shape
-        v = _check_values(values, m, q)
+        v = check_element_values(values, m, q)
         sel = np.asarray(cut_elements)
         if sel.dtype == bool:
             if sel.shape != (m,):

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import degenerate_faces
+
 
 def _check_arrays(vertices: Any, faces: Any) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(vertices, dtype=np.float64)
@@ -44,8 +46,7 @@ def _opposite_edges_and_area(x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, 
         det = np.maximum(aa * bb - ab * ab, 0.0)
     area = 0.5 * np.sqrt(det)
     if area.size:
-        scale = np.einsum("mjk,mjk->mj", eo, eo).max(axis=1)
-        bad = np.flatnonzero(~(area > 1e-14 * scale))
+        bad = np.flatnonzero(degenerate_faces(x, f, area))
         if bad.size:
             k = int(bad[0])
             raise ValueError(

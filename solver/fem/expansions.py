@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .pattern import SparsityPattern, _pair_phases
+from ..tolerances import tol
+from .pattern import SparsityPattern, pair_phases
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,7 +59,7 @@ class SplitMatrix:
         (c, q).
         """
         c, q = self.cut_values.shape[:2]
-        re, im = _pair_phases(self._cut_phases(corner_phases), c, q)
+        re, im = pair_phases(self._cut_phases(corner_phases), c, q)
         u = self.positions.size
         out = np.bincount(self.inverse, weights=(self.cut_values * re).ravel(), minlength=u)
         if im is None:
@@ -192,7 +193,7 @@ class FourierExpansion:
             raise ValueError(
                 f"got {b.size} phases for {self.exponents.shape[1]} cuts; pass one phase per cut"
             )
-        return _unit_phase(self.exponents @ b)
+        return unit_phase(self.exponents @ b)
 
     def data(self, phases: Any) -> np.ndarray:
         """Entries (nnz,) of ``A(beta)`` in pattern order; float64 if every factor is real."""
@@ -232,12 +233,14 @@ def unique_int_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a[first], inv.ravel()
 
 
-def _unit_phase(theta: np.ndarray) -> np.ndarray:
-    """``exp(i theta)`` with the imaginary part snapped to exactly 0 where it is below rounding,
-    so that phases that are multiples of pi give exactly real ±1."""
+def unit_phase(theta: np.ndarray) -> np.ndarray:
+    """``exp(i theta)`` (same shape as ``theta``, radians) with the imaginary part snapped to
+    exactly 0 where it is below rounding (``tol.real_phase_ulps``), so that phases that are
+    multiples of pi give exactly real ±1."""
     theta = np.asarray(theta, dtype=np.float64)
     z = np.exp(1j * theta)
-    tiny = np.abs(z.imag) <= 4.0 * np.finfo(np.float64).eps * np.maximum(1.0, np.abs(theta))
+    ulp = tol.real_phase_ulps * np.finfo(np.float64).eps
+    tiny = np.abs(z.imag) <= ulp * np.maximum(1.0, np.abs(theta))
     z[tiny] = np.sign(z[tiny].real)
     return z
 

@@ -48,7 +48,7 @@ class SparsityPattern:
         self.indices.setflags(write=False)
 
 
-def _csr_from_triplets(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+def csr_from_triplets(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
     """Unique (row, col) pairs in CSR order: (indptr, indices, inverse) with data of pair k at
     position ``inverse[k]``."""
     keys = rows.astype(np.int64) * n + cols.astype(np.int64)
@@ -60,14 +60,15 @@ def _csr_from_triplets(rows: np.ndarray, cols: np.ndarray, n: int) -> tuple[np.n
     return indptr, indices, inverse.ravel().astype(np.int64)
 
 
-def _check_values(values: Any, m: int, q: int) -> np.ndarray:
+def check_element_values(values: Any, m: int, q: int) -> np.ndarray:
+    """``values`` as float64 element matrices (m, q, q); ValueError names a wrong shape."""
     v = np.asarray(values, dtype=np.float64)
     if v.shape != (m, q, q):
         raise ValueError(f"element values have shape {v.shape}; expected {(m, q, q)}")
     return v
 
 
-def _pair_phases(phases: Any, m: int, q: int) -> tuple[np.ndarray, np.ndarray | None]:
+def pair_phases(phases: Any, m: int, q: int) -> tuple[np.ndarray, np.ndarray | None]:
     """(real, imag) parts of ``p_a conj(p_b)``, each (m, q, q); imag is None if all real."""
     p = np.asarray(phases)
     if p.shape != (m, q):

@@ -6,12 +6,12 @@ import numpy as np
 
 from ..cuts import Cut
 from ..mesh import SurfaceMesh
-from .forests import _Forest, _graph, _shortest_forest
+from .forests import Forest, edge_length_graph, shortest_forest
 
 
 def _arc_from_forest(pred: np.ndarray, end: int) -> Cut:
     """Arc from the source that reached ``end`` to ``end``, following predecessors."""
-    f = _Forest(pred)
+    f = Forest(pred)
     path = f.ancestor(np.full(int(f.depth[end]) + 1, end), np.arange(int(f.depth[end]) + 1))
     return Cut(tuple(path[::-1].tolist()), closed=False)
 
@@ -23,7 +23,7 @@ def _loops_by_component(mesh: SurfaceMesh) -> dict[int, list[int]]:
     return out
 
 
-def _shortest_arcs(mesh: SurfaceMesh) -> list[Cut]:
+def shortest_arcs(mesh: SurfaceMesh) -> list[Cut]:
     """Per component, b - 1 arcs forming a minimum spanning tree of its boundary loops."""
     by_comp = {c: lp for c, lp in _loops_by_component(mesh).items() if len(lp) >= 2}
     if not by_comp:
@@ -34,13 +34,13 @@ def _shortest_arcs(mesh: SurfaceMesh) -> list[Cut]:
     blabel = label[bverts]
     arcs: list[Cut] = []
     for mask in (mesh.edge_faces[:, 1] >= 0, np.ones(mesh.n_edges, dtype=bool)):
-        graph = _graph(mesh, mask)
+        graph = edge_length_graph(mesh, mask)
         pairs: dict[int, list[tuple[float, int, int, int, int]]] = {c: [] for c in by_comp}
         preds: list[np.ndarray] = []
         for r in range(max(len(lp) for lp in by_comp.values())):
             src_loops = [lp[r] for lp in by_comp.values() if len(lp) > r]
             sources = np.concatenate([loops[i] for i in src_loops])
-            dist, pred, _ = _shortest_forest(graph, sources)
+            dist, pred, _ = shortest_forest(graph, sources)
             preds.append(pred)
             d = dist[bverts]
             order = np.lexsort((bverts, d, blabel))
@@ -78,7 +78,7 @@ def _shortest_arcs(mesh: SurfaceMesh) -> list[Cut]:
     raise RuntimeError("internal error: boundary loops of a component are not connected")
 
 
-def _star_arcs(mesh: SurfaceMesh) -> list[Cut]:
+def star_arcs(mesh: SurfaceMesh) -> list[Cut]:
     """Per component, arcs from boundary loop 0 to each other loop, avoiding the others."""
     by_comp = {c: lp for c, lp in _loops_by_component(mesh).items() if len(lp) >= 2}
     if not by_comp:
@@ -98,9 +98,9 @@ def _star_arcs(mesh: SurfaceMesh) -> list[Cut]:
         blocked = (vloc > 0) & (vloc != r)
         ok = ~blocked[edges[:, 0]] & ~blocked[edges[:, 1]]
         for mask in (interior & ok, interior, np.ones(mesh.n_edges, dtype=bool)):
-            graph = _graph(mesh, mask)
+            graph = edge_length_graph(mesh, mask)
             sources = np.concatenate([loops[s] for s, _ in todo])
-            dist, pred, _ = _shortest_forest(graph, sources)
+            dist, pred, _ = shortest_forest(graph, sources)
             missing = []
             for s, t in todo:
                 tv = loops[t]

@@ -6,9 +6,9 @@ import numpy as np
 
 from ..cuts import Cut
 from ..mesh import SurfaceMesh
-from .arcs import _shortest_arcs, _star_arcs
-from .classes import _Coordinates
-from .loops import _shortest_loops, _tree_cotree_loops
+from .arcs import shortest_arcs, star_arcs
+from .classes import HomologyCoordinates
+from .loops import shortest_loops, tree_cotree_loops
 
 #: Accepted values of ``method`` in :func:`homology_basis`.
 HOMOLOGY_METHODS = ("shortest", "tree-cotree")
@@ -61,16 +61,16 @@ def homology_basis(
     cuts: list[Cut] = []
     if comps.size:
         if method == "shortest":
-            coords = _Coordinates(mesh)
-            found = _shortest_loops(mesh, coords, comps, mesh.edge_faces[:, 1] >= 0, n_roots, seed)
+            coords = HomologyCoordinates(mesh)
+            found = shortest_loops(mesh, coords, comps, mesh.edge_faces[:, 1] >= 0, n_roots, seed)
             short = np.array([c for c in comps if len(found.get(int(c), [])) != 2 * genus[c]])
             if short.size:
-                more = _shortest_loops(
+                more = shortest_loops(
                     mesh, coords, short, np.ones(mesh.n_edges, dtype=bool), n_roots, seed
                 )
                 found.update({int(c): more.get(int(c), []) for c in short})
         else:
-            found, _ = _tree_cotree_loops(mesh, comps, seed)
+            found, _ = tree_cotree_loops(mesh, comps, seed)
         for c in comps:
             got = found.get(int(c), [])
             if len(got) != 2 * genus[c]:  # pragma: no cover - guaranteed by the topology
@@ -78,7 +78,7 @@ def homology_basis(
                     f"internal error: found {len(got)} loops for component {c} of genus {genus[c]}"
                 )
             cuts.extend(got)
-    cuts.extend(_shortest_arcs(mesh) if method == "shortest" else _star_arcs(mesh))
+    cuts.extend(shortest_arcs(mesh) if method == "shortest" else star_arcs(mesh))
     lengths = [c.length(mesh) for c in cuts]
     order = sorted(range(len(cuts)), key=lambda i: (lengths[i], cuts[i].vertices))
     return [cuts[i] for i in order]

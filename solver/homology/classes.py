@@ -10,13 +10,13 @@ from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 
 from ..cuts import Cut
 from ..mesh import SurfaceMesh
-from .forests import _Forest
-from .z2 import _n_words, _unpack
+from .forests import Forest
+from .z2 import n_words, unpack_bits
 
 _U1 = np.uint64(1)
 
 
-class _Coordinates:
+class HomologyCoordinates:
     """Z_2 homology coordinates of edge chains in H_1(M, dM) (see the module docstring).
 
     Attributes: ``n_loop_bits`` (= 2g), ``n_bits`` (= rank), ``edge_words`` (E, W) uint64 with the
@@ -76,7 +76,7 @@ class _Coordinates:
         eps_bit[extra] = g2 + np.arange(extra.size)
         self.n_loop_bits = g2
         self.n_bits = g2 + int(extra.size)
-        self.n_words = _n_words(self.n_bits)
+        self.n_words = n_words(self.n_bits)
         self.eps_bit = eps_bit
         self.loop_bit_component = mesh.face_component[ef[leftover, 0]]
         self.loop_comp = loop_comp
@@ -84,7 +84,7 @@ class _Coordinates:
         # face-tree links on that path by XOR-ing both root paths (common parts cancel)
         words = np.zeros((ne, self.n_words), dtype=np.uint64)
         if g2:
-            forest = _Forest(fpred)
+            forest = Forest(fpred)
             marks = np.zeros((nf + 1, self.n_words), dtype=np.uint64)
             nodes, bits = [], []
             for k, lft in enumerate(leftover):
@@ -116,7 +116,7 @@ class _Coordinates:
             if g2:
                 # dual cycle k crosses leftover edge k from its left face f1 to its right face f2,
                 # then returns through the face tree: up from f2, down to f1
-                forest = _Forest(fpred)
+                forest = Forest(fpred)
                 marks = np.zeros((nf + 1, g2), dtype=np.int64)
                 for k, lft in enumerate(self.leftover):
                     np.add.at(marks[:, k], forest.path_up(int(ef[lft, 1]), nf), 1)
@@ -197,7 +197,7 @@ def homology_classes(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:
         -1 for one starting there). Reversing a cut negates its row; homologous cuts have equal
         rows; ``rank`` cuts form a basis over the integers iff the determinant is +-1.
     """
-    coords = _Coordinates(mesh)
+    coords = HomologyCoordinates(mesh)
     if len(cuts) == 0:
         return np.zeros((0, coords.n_bits), dtype=np.int64)
     return np.stack([coords.cut_integers(mesh, c) for c in cuts])
@@ -220,8 +220,8 @@ def z2_homology_classes(mesh: SurfaceMesh, cuts: Sequence[Cut]) -> np.ndarray:
         cuts are homologous (mod 2, relative to the boundary) iff their rows are equal, and a set
         of cuts is a basis of H_1(M, dM; Z_2) iff the matrix is square with full Z_2 rank.
     """
-    coords = _Coordinates(mesh)
+    coords = HomologyCoordinates(mesh)
     if len(cuts) == 0:
         return np.zeros((0, coords.n_bits), dtype=np.uint8)
     words = np.stack([coords.cut_words(mesh, c) for c in cuts])
-    return _unpack(words, coords.n_bits)
+    return unpack_bits(words, coords.n_bits)

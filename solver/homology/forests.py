@@ -9,7 +9,7 @@ from scipy.sparse.csgraph import dijkstra
 from ..mesh import SurfaceMesh
 
 
-class _Forest:
+class Forest:
     """Rooted forest given by a predecessor array, with binary-lifting tables.
 
     ``pred[x] < 0`` marks a root (or an unreached node, which is then a singleton tree).
@@ -73,7 +73,7 @@ class _Forest:
 
 
 # ---------------------------------------------------------------------------- graphs
-def _graph(mesh: SurfaceMesh, mask: np.ndarray) -> sp.csr_matrix:
+def edge_length_graph(mesh: SurfaceMesh, mask: np.ndarray) -> sp.csr_matrix:
     """Symmetric vertex graph on the edges in ``mask`` weighted by edge length."""
     e = mesh.edges[mask]
     w = mesh.edge_lengths[mask]
@@ -83,13 +83,13 @@ def _graph(mesh: SurfaceMesh, mask: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((np.concatenate([w, w]), (rows, cols)), shape=(n, n))
 
 
-def _tree_edge_ids(mesh: SurfaceMesh, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tree_edge_ids(mesh: SurfaceMesh, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nodes x with a parent, and the edge index of (pred[x], x)."""
     x = np.flatnonzero(pred >= 0)
     return x, mesh.edge_index(np.column_stack([pred[x], x]))
 
 
-def _shortest_forest(
+def shortest_forest(
     graph: sp.csr_matrix, sources: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Multi-source Dijkstra: distance, predecessor and nearest source of every vertex."""

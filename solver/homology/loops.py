@@ -8,9 +8,9 @@ from scipy.sparse.csgraph import minimum_spanning_tree
 
 from ..cuts import Cut
 from ..mesh import SurfaceMesh
-from .classes import _Coordinates
-from .forests import _Forest, _graph, _shortest_forest, _tree_edge_ids
-from .z2 import _to_int
+from .classes import HomologyCoordinates
+from .forests import Forest, edge_length_graph, shortest_forest, tree_edge_ids
+from .z2 import words_to_int
 
 
 def _seeded_roots(
@@ -29,12 +29,14 @@ def _seeded_roots(
     return out
 
 
-class _LoopPool:
+class LoopPool:
     """Candidate loops (fundamental cycles of shortest-path trees) with their Z_2 classes."""
 
-    def __init__(self, mesh: SurfaceMesh, coords: _Coordinates, graph_mask: np.ndarray) -> None:
+    def __init__(
+        self, mesh: SurfaceMesh, coords: HomologyCoordinates, graph_mask: np.ndarray
+    ) -> None:
         self.mesh, self.coords = mesh, coords
-        self.graph = _graph(mesh, graph_mask)
+        self.graph = edge_length_graph(mesh, graph_mask)
         self.in_graph = np.flatnonzero(graph_mask)
         n = mesh.n_vertices
         self.keys = mesh.edges[:, 0] * n + mesh.edges[:, 1]
@@ -47,11 +49,11 @@ class _LoopPool:
         return the distances from the roots."""
         mesh, coords = self.mesh, self.coords
         n = mesh.n_vertices
-        dist, pred, _ = _shortest_forest(self.graph, roots)
+        dist, pred, _ = shortest_forest(self.graph, roots)
         r = len(self.preds)
         self.preds.append(pred)
         self.roots.update(int(x) for x in roots)
-        forest = _Forest(pred)
+        forest = Forest(pred)
         x = np.flatnonzero(pred >= 0)
         p = pred[x]
         eid = np.searchsorted(self.keys, np.minimum(p, x) * n + np.maximum(p, x))
@@ -92,7 +94,7 @@ class _LoopPool:
         basis: dict[int, int] = {}
         chosen: list[tuple[float, int, int, int, int]] = []
         for i in order[np.sort(first)]:
-            x = _to_int(cls[i])
+            x = words_to_int(cls[i])
             while x:
                 hb = x.bit_length() - 1
                 if hb not in basis:
@@ -108,15 +110,15 @@ class _LoopPool:
 
     def cut(self, rnd: int, u: int, v: int, top: int) -> Cut:
         """The simple loop top -> ... -> u -> v -> ... -> top in the tree of round ``rnd``."""
-        f = _Forest(self.preds[rnd])
+        f = Forest(self.preds[rnd])
         left = f.path_up(u, top)[::-1]
         right = f.path_up(v, top)[:-1]
         return Cut(tuple(np.concatenate([left, right]).tolist()), closed=True)
 
 
-def _shortest_loops(
+def shortest_loops(
     mesh: SurfaceMesh,
-    coords: _Coordinates,
+    coords: HomologyCoordinates,
     comps: np.ndarray,
     graph_mask: np.ndarray,
     n_roots: int,
@@ -125,7 +127,7 @@ def _shortest_loops(
 ) -> dict[int, list[Cut]]:
     """Greedy shortest 2g_c independent loops for each component in ``comps``."""
     target = int(np.isin(coords.loop_bit_component, comps).sum())
-    pool = _LoopPool(mesh, coords, graph_mask)
+    pool = LoopPool(mesh, coords, graph_mask)
     n = mesh.n_vertices
     vc = mesh.vertex_component
     eligible = np.diff(pool.graph.indptr) > 0
@@ -163,7 +165,7 @@ def _shortest_loops(
     return result
 
 
-def _tree_cotree_loops(
+def tree_cotree_loops(
     mesh: SurfaceMesh, comps: np.ndarray, seed: int
 ) -> tuple[dict[int, list[Cut]], np.ndarray]:
     """Erickson-Whittlesey loops: one loop in a shortest-path tree T per leftover edge."""
@@ -172,18 +174,18 @@ def _tree_cotree_loops(
     interior = ef[:, 1] >= 0
     all_comps = np.arange(mesh.n_components)
     mask = interior
-    graph = _graph(mesh, mask)
+    graph = edge_length_graph(mesh, mask)
     roots = _seeded_roots(mesh, all_comps, np.diff(graph.indptr) > 0, seed)
     dist = np.full(n, np.inf)
     if np.all(roots >= 0):
-        dist, pred, _ = _shortest_forest(graph, roots)
+        dist, pred, _ = shortest_forest(graph, roots)
     if not np.all(np.isfinite(dist)):
         mask = np.ones(ne, dtype=bool)
-        graph = _graph(mesh, mask)
+        graph = edge_length_graph(mesh, mask)
         roots = _seeded_roots(mesh, all_comps, np.ones(n, dtype=bool), seed)
-        dist, pred, _ = _shortest_forest(graph, roots)
-    forest = _Forest(pred)
-    _, tree_e = _tree_edge_ids(mesh, pred)
+        dist, pred, _ = shortest_forest(graph, roots)
+    forest = Forest(pred)
+    _, tree_e = tree_edge_ids(mesh, pred)
     in_tree = np.zeros(ne, dtype=bool)
     in_tree[tree_e] = True
     # dual graph: faces plus one node per boundary loop; boundary edges preferred in the cotree

@@ -5,18 +5,20 @@ from __future__ import annotations
 import numpy as np
 
 
-def _n_words(n_bits: int) -> int:
+def n_words(n_bits: int) -> int:
+    """uint64 words that hold ``n_bits`` bits (at least one)."""
     return max(1, (n_bits + 63) // 64)
 
 
-def _unpack(words: np.ndarray, n_bits: int) -> np.ndarray:
+def unpack_bits(words: np.ndarray, n_bits: int) -> np.ndarray:
     """(k, W) uint64 -> (k, n_bits) uint8 of 0/1, bit j of word w is column 64 w + j."""
     w = np.ascontiguousarray(words, dtype="<u8")
     bits = np.unpackbits(w.view(np.uint8).reshape(w.shape[0], -1), axis=1, bitorder="little")
     return bits[:, :n_bits].astype(np.uint8)
 
 
-def _to_int(row: np.ndarray) -> int:
+def words_to_int(row: np.ndarray) -> int:
+    """A row of uint64 words as one Python integer (word w holds bits 64 w .. 64 w + 63)."""
     return sum(int(x) << (64 * i) for i, x in enumerate(row))
 
 

@@ -11,6 +11,7 @@ from scipy.sparse import coo_matrix
 
 from ..checks import check_count, check_positive
 from ..level_sets import marching_tetrahedra
+from ..tolerances import tol
 
 Array = np.ndarray
 ScalarField = Callable[[Array, Array, Array], Array]
@@ -28,7 +29,7 @@ def _grid_spec(
     if np.ndim(resolution) == 0:
         res = check_count("resolution", resolution, 2)  # type: ignore[arg-type]
         h = ext.max() / res
-        cells = np.maximum(np.ceil(ext / h - 1e-9).astype(np.int64), 2)
+        cells = np.maximum(np.ceil(ext / h - tol.ceil_slack).astype(np.int64), 2)
         spacing = np.full(3, h)
         lo = lo - 0.5 * (cells * h - ext)  # centre the grid on the box
     else:
@@ -91,7 +92,7 @@ def _smooth_on_level_set(
     adj = adj + adj.T
     adj.data[:] = 1.0
     deg = np.asarray(adj.sum(axis=1)).ravel()
-    fd = 1e-6 * h
+    fd = tol.gradient_step * h
     x = verts
     for _ in range(newton_steps):
         x = _newton_step(x, *_value_and_gradient(f, x, fd), h)
@@ -109,9 +110,9 @@ def _smooth_on_level_set(
 
 def _newton_step(x: Array, val: Array, grad: Array, h: float) -> Array:
     """``x -= f grad f / |grad f|^2``, each move limited to length ``h / 2``."""
-    d = -(val / np.maximum((grad * grad).sum(axis=1), 1e-300))[:, None] * grad
+    d = -(val / np.maximum((grad * grad).sum(axis=1), tol.tiny_norm))[:, None] * grad
     ln = np.linalg.norm(d, axis=1, keepdims=True)
-    return x + d * np.minimum(1.0, 0.5 * h / np.maximum(ln, 1e-300))
+    return x + d * np.minimum(1.0, 0.5 * h / np.maximum(ln, tol.tiny_norm))
 
 
 def implicit_surface(
@@ -205,7 +206,7 @@ def _check_normals_follow_gradient(f: ScalarField, verts: Array, faces: Array, h
     p = verts[faces]
     centroid = p.mean(axis=1)
     normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    grad = _value_and_gradient(f, centroid, 1e-6 * h)[1]
+    grad = _value_and_gradient(f, centroid, tol.gradient_step * h)[1]
     bad = np.flatnonzero((normal * grad).sum(axis=1) <= 0)
     if len(bad):
         where = np.array2string(centroid[bad[0]], precision=4)

@@ -11,6 +11,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..level_sets import LOCAL_EDGES
 from ..mesh import MeshError, SurfaceMesh, pair_index
+from ..mesh_input import SOLID, check_cells, coerce_arrays
 from .elements import edge_vectors, flat_tets
 
 #: Face opposite local vertex k, ordered counter-clockwise seen from outside for a positively
@@ -47,10 +48,10 @@ class TetComplex:
     _frozen: bool = False
 
     def __init__(self, vertices: Any, tets: Any) -> None:
-        v, t = self._coerce(vertices, tets)
+        v, t = coerce_arrays(vertices, tets, SOLID)
         self._vertices = readonly(v)
         self._tets = readonly(t)
-        self._validate_indices()
+        check_cells(self._tets, self._vertices.shape[0], SOLID)
         self._build_faces()
         self._validate_geometry()
         self._validate_vertex_stars()
@@ -66,90 +67,6 @@ class TetComplex:
         object.__setattr__(self, name, value)
 
     # ------------------------------------------------------------------ validation
-    @staticmethod
-    def _coerce(vertices: Any, tets: Any) -> tuple[np.ndarray, np.ndarray]:
-        try:
-            v = np.array(vertices, dtype=np.float64, copy=True)
-        except (TypeError, ValueError) as exc:
-            raise MeshError(f"vertices must be a numeric (n, d) array: {exc}") from None
-        tr = np.asarray(tets)
-        if v.size == 0:
-            raise MeshError(
-                "the solid has no vertices; provide at least one tetrahedron", "empty_mesh"
-            )
-        if tr.size == 0:
-            raise MeshError("the solid has no tetrahedra; provide at least one", "empty_mesh")
-        if v.ndim != 2 or v.shape[1] < 3:
-            raise MeshError(f"vertices must have shape (n, d) with d >= 3, got shape {v.shape}")
-        if tr.ndim != 2 or tr.shape[1] != 4:
-            raise MeshError(f"tets must have shape (m, 4), got shape {tr.shape}")
-        if tr.dtype.kind == "f":
-            bad = ~np.isfinite(tr) | (tr != np.round(tr))
-            if bad.any():
-                i = int(np.flatnonzero(bad.any(axis=1))[0])
-                raise MeshError(
-                    f"tet {i} has non-integer vertex indices {tr[i].tolist()}; "
-                    "tet indices must be integers"
-                )
-            t = tr.astype(np.int64)
-        elif tr.dtype.kind in "iu":
-            if tr.dtype.kind == "u" and int(tr.max()) > np.iinfo(np.int64).max:
-                raise MeshError(f"tet index {int(tr.max())} is too large")
-            t = tr.astype(np.int64, copy=True)
-        else:
-            raise MeshError(
-                f"tets must be an integer array of vertex indices, got dtype {tr.dtype}"
-            )
-        finite = np.isfinite(v).all(axis=1)
-        if not finite.all():
-            i = int(np.flatnonzero(~finite)[0])
-            raise MeshError(
-                f"vertex {i} has a non-finite coordinate {v[i].tolist()} (NaN or inf); "
-                f"{int((~finite).sum())} vertices are affected; fix or remove them"
-            )
-        return v, t
-
-    def _validate_indices(self) -> None:
-        t, n = self._tets, self._vertices.shape[0]
-        bad = (t < 0) | (t >= n)
-        if bad.any():
-            i, j = (int(x) for x in np.argwhere(bad)[0])
-            val = int(t[i, j])
-            why = "a negative index" if val < 0 else f"the solid has {n} vertices"
-            raise MeshError(
-                f"tet {i} references vertex {val}, but {why} (valid indices are 0..{n - 1})"
-            )
-        st = np.sort(t, axis=1)
-        rep = (np.diff(st, axis=1) == 0).any(axis=1)
-        if rep.any():
-            i = int(np.flatnonzero(rep)[0])
-            raise MeshError(
-                f"tet {i} repeats a vertex ({t[i].tolist()}); it is degenerate: "
-                f"remove it ({int(rep.sum())} such tetrahedra)",
-                "degenerate_faces",
-            )
-        used = np.zeros(n, dtype=bool)
-        used[t.ravel()] = True
-        if not used.all():
-            i = int(np.flatnonzero(~used)[0])
-            raise MeshError(
-                f"vertex {i} is not referenced by any tetrahedron "
-                f"({int((~used).sum())} unreferenced vertices); remove unreferenced "
-                "vertices first"
-            )
-        _, first, inv, cnt = np.unique(
-            st, axis=0, return_index=True, return_inverse=True, return_counts=True
-        )
-        inv = inv.ravel()
-        dup = (cnt[inv] > 1) & (np.arange(t.shape[0]) != first[inv])
-        if dup.any():
-            i = int(np.flatnonzero(dup)[0])
-            raise MeshError(
-                f"tets {int(first[inv[i]])} and {i} are duplicates (both use vertices "
-                f"{st[i].tolist()}); remove duplicate tetrahedra",
-                "non_manifold",
-            )
-
     def _build_faces(self) -> None:
         t, n = self._tets, self._vertices.shape[0]
         m = t.shape[0]

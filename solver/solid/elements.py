@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 
 from ..level_sets import LOCAL_EDGES
+from ..tolerances import tol
 
 #: A tetrahedron whose volume is at most ``VOLUME_REL * (longest edge)^3`` is degenerate.
-VOLUME_REL = 1e-13
+VOLUME_REL = tol.volume_rel
 
 
 def edge_vectors(x: np.ndarray, t: np.ndarray) -> np.ndarray:

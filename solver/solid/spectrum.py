@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from .. import fem
 from ..discretize import check_boundary, check_phases, lift_free
 from ..eigen import eigenpairs
-from ..spectrum import Spectrum, check_k, rotate_to_reference
+from ..spectrum import Spectrum, check_k, solved_spectrum
 from .cohomology import check_cocycles
 from .elements import p1_tet_element_matrices
 from .mesh import TetMesh
@@ -181,14 +181,5 @@ def solid_spectrum(
     k = check_k(k, op.n_free)
     A, B = op.matrices(b)
     res = eigenpairs(A, B, k, seed=seed, block_size=block_size)
-    vecs = rotate_to_reference(op.lift(res.vectors)) if vectors else None
-    return Spectrum(
-        eigenvalues=res.values,
-        eigenvectors=vecs,
-        phases=check_phases(b, op.n_cuts),
-        order=1,
-        boundary=op.boundary,
-        residuals=res.residuals,
-        converged=res.converged,
-        solve_path=res.path,
-    )
+    phases_b = check_phases(b, op.n_cuts)
+    return solved_spectrum(res, phases_b, 1, op.boundary, op.lift if vectors else None)

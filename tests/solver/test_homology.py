@@ -375,8 +375,8 @@ def test_candidate_loops_lose_their_tails():
     # A torus whose tube has a flat top and a deep bottom. From a root on the outer equator the
     # shortest loop around the hole crosses the flat top to the inner side, goes around the hole
     # and comes back the same way: both tree paths share that walk, which must be cut off.
-    from solver.homology.classes import _Coordinates
-    from solver.homology.loops import _LoopPool
+    from solver.homology.classes import HomologyCoordinates
+    from solver.homology.loops import LoopPool
 
     R, a, top, bottom, nu, nv = 3.0, 2.0, 0.2, 2.0, 48, 24
     _, f = shapes.torus(nu=nu, nv=nv)
@@ -385,7 +385,7 @@ def test_candidate_loops_lose_their_tails():
     rho = R + a * np.cos(v)
     z = np.where(np.sin(v) > 0, top, bottom) * np.sin(v)
     m = SurfaceMesh(np.column_stack([rho * np.cos(u), rho * np.sin(u), z]), f)
-    pool = _LoopPool(m, _Coordinates(m), m.edge_faces[:, 1] >= 0)
+    pool = LoopPool(m, HomologyCoordinates(m), m.edge_faces[:, 1] >= 0)
     pool.add_round(np.array([0]))  # vertex (0, 0): u = 0 on the outer equator
     chosen = pool.select(2)
     assert len(chosen) == 2

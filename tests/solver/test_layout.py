@@ -1,5 +1,6 @@
-"""The layout of solver/: no import cycles, production code never imports the test shapes, and
-modules stay small unless they are one concept.
+"""The layout of solver/: no import cycles, production code never imports the test shapes,
+modules stay small unless they are one concept, functions stay shorter than MAX_FUNCTION_LINES,
+and no module imports another's private (``_name``) names.
 
 Imports are read from the source with :mod:`ast` (every ``import`` statement, also inside
 functions and ``if TYPE_CHECKING`` blocks), so a cycle hidden behind a lazy import counts too.
@@ -16,11 +17,11 @@ import solver
 
 ROOT = Path(solver.__file__).resolve().parent
 #: Modules above MAX_LINES, each a single concept (one class or one algorithm).
-ONE_CONCEPT = {
-    "solver.mesh": "SurfaceMesh: one validated, immutable triangle mesh class",
-    "solver.descriptors": "the descriptor of one mesh: its configuration, computation and archive",
-}
+ONE_CONCEPT: dict[str, str] = {}
 MAX_LINES = 600
+MAX_FUNCTION_LINES = 100
+#: Folders whose long functions and private imports are being split now; emptied when they are.
+PENDING = {"solver.eigen", "solver.phase_grid"}
 
 
 def module_name(path: Path) -> str:
@@ -34,6 +35,15 @@ def solver_modules() -> dict[str, Path]:
     return {module_name(p): p for p in sorted(ROOT.rglob("*.py"))}
 
 
+def import_source(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module a ``from ... import`` statement in ``package`` reads from."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def imported_modules(name: str, path: Path, known: set[str]) -> set[str]:
     """The solver modules that ``name`` imports (a package counts as its ``__init__``)."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -42,12 +52,7 @@ def imported_modules(name: str, path: Path, known: set[str]) -> set[str]:
         if isinstance(node, ast.Import):
             out.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[: len(base) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = import_source(node, package)
             for alias in node.names:
                 sub = f"{target}.{alias.name}"
                 out.add(sub if sub in known else target)
@@ -130,3 +135,98 @@ def test_modules_stay_small_unless_one_concept(name: str) -> None:
     if name in ONE_CONCEPT:
         return
     assert n_lines <= MAX_LINES, f"{path.relative_to(ROOT.parent)} has {n_lines} lines"
+
+
+def pending(name: str) -> bool:
+    """Whether module ``name`` lies in a :data:`PENDING` folder."""
+    return any(name == p or name.startswith(p + ".") for p in PENDING)
+
+
+def long_functions(path: Path, limit: int) -> list[tuple[str, int]]:
+    """(qualified name, lines) of every function or method in ``path`` longer than ``limit``
+    lines, decorators and docstring included."""
+    out = []
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                name = f"{prefix}{child.name}"
+                if not isinstance(child, ast.ClassDef):
+                    first = min([child.lineno] + [d.lineno for d in child.decorator_list])
+                    n = (child.end_lineno or child.lineno) - first + 1
+                    if n > limit:
+                        out.append((name, n))
+                visit(child, name + ".")
+
+    visit(ast.parse(path.read_text(encoding="utf-8")), "")
+    return out
+
+
+def private_imports(name: str, path: Path, known: set[str]) -> list[str]:
+    """``module._name`` for every private name that ``name`` takes from another solver module:
+    ``from m import _x``, or ``m._x`` on a module ``m`` it imported."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    modules: dict[str, str] = {}  # local name -> solver module
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name in known:
+                    modules[alias.asname or alias.name.split(".")[0]] = alias.name
+        elif isinstance(node, ast.ImportFrom):
+            target = import_source(node, package)
+            for alias in node.names:
+                sub = f"{target}.{alias.name}"
+                if sub in known:
+                    modules[alias.asname or alias.name] = sub
+                elif target in known and target != name and is_private(alias.name):
+                    out.append(f"{target}.{alias.name}")
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in modules
+            and modules[node.value.id] != name
+            and is_private(node.attr)
+        ):
+            out.append(f"{modules[node.value.id]}.{node.attr}")
+    return sorted(set(out))
+
+
+def is_private(attr: str) -> bool:
+    """``_name`` but not ``__dunder__``."""
+    return attr.startswith("_") and not attr.startswith("__")
+
+
+def test_the_function_and_private_import_finders_see_them(tmp_path: Path) -> None:
+    src = tmp_path / "x.py"
+    body = "\n".join(f"        y = {i}" for i in range(100))
+    src.write_text(
+        "from .y import _g, h\nfrom . import z\n\n\nclass C:\n    def long(self):\n"
+        f"{body}\n\n\ndef short():\n    return z._k + z.k\n",
+        encoding="utf-8",
+    )
+    assert long_functions(src, 100) == [("C.long", 101)]
+    assert long_functions(src, 101) == []
+    known = {"solver.x", "solver.y", "solver.z"}
+    assert private_imports("solver.x", src, known) == ["solver.y._g", "solver.z._k"]
+
+
+@pytest.mark.parametrize("name", sorted(solver_modules()))
+def test_functions_stay_shorter_than_a_screen(name: str) -> None:
+    if pending(name):
+        return
+    path = solver_modules()[name]
+    assert long_functions(path, MAX_FUNCTION_LINES) == [], (
+        f"{path.relative_to(ROOT.parent)}: split these into named steps"
+    )
+
+
+@pytest.mark.parametrize("name", sorted(solver_modules()))
+def test_modules_import_no_private_names_of_others(name: str) -> None:
+    if pending(name):
+        return
+    modules = solver_modules()
+    found = private_imports(name, modules[name], set(modules))
+    assert found == [], f"{name} imports private names {found}; make them public or move them"
