@@ -184,3 +184,19 @@ def test_default_kinds_need_no_grid_and_match_the_grid_path():
         assert a.vector(kind).shape == (plain.lengths()[kind],)
         np.testing.assert_allclose(a.vector(kind), b.vector(kind), rtol=1e-5, atol=1e-6)
     assert a.error_bounds.max() <= GRID_TOL * 2
+
+
+def test_the_descriptors_package_keeps_every_public_name_of_the_old_module() -> None:
+    import solver.descriptors as d
+
+    names = [
+        "BASE_KINDS", "CANON_KINDS", "DESCRIPTOR_VERSION", "EXT_KINDS", "LATTICE_STATS",
+        "MAX_TIED_EXTRA", "PHASE_ZERO_BUFFER", "SI_LOG2_TIMES", "TIE_MARGIN", "TORUS_KINDS",
+        "Descriptor", "DescriptorConfig", "canon_vectors", "describe", "descriptor_distance",
+        "ext_vectors",
+    ]  # fmt: skip
+    missing = [n for n in names if not hasattr(d, n)]
+    assert missing == []
+    assert set(names) <= set(d.__all__)
+    assert d.describe is solver.describe and d.DescriptorConfig is solver.DescriptorConfig
+    assert d.TIE_MARGIN == 0.1 and d.DESCRIPTOR_VERSION == "2"

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from solver import shapes
+from solver.checks import degenerate_faces
+from solver.fem import p1_element_matrices
 from solver.mesh import MESH_ERROR_CODES, MeshError, SurfaceMesh
 from solver.tolerances import tol
 
@@ -132,6 +134,30 @@ def test_zero_area_face_is_named():
     v2 = v.copy()
     v2[1, 1] = -h
     assert SurfaceMesh(v2, f).n_faces == 3
+
+
+@pytest.mark.parametrize("h", [1.0e-14, 1.5e-14, 1.8e-14, 3.0e-14, 1e-6])
+def test_the_mesh_and_the_assembly_refuse_the_same_zero_area_faces(h: float) -> None:
+    # a sliver of height h below a unit triangle: its longest side is 1, the mean side length of
+    # the mesh 0.902, so a rule scaled by the face's own longest side would refuse h = 1.8e-14,
+    # which the mesh's rule accepts
+    v = np.array([[0, 0], [1, 0], [0, 1], [0.5, -h]], dtype=float)
+    f = np.array([[0, 1, 2], [1, 0, 3]])
+    degenerate = bool(degenerate_faces(v, f).any())
+    assert degenerate == (h < 1.7e-14)  # area h / 2 against 1e-14 x 0.902^2
+    try:
+        SurfaceMesh(v, f)
+        mesh_refuses = False
+    except MeshError as err:
+        assert err.code == "degenerate_faces"
+        mesh_refuses = True
+    try:
+        p1_element_matrices(v, f)
+        assembly_refuses = False
+    except ValueError as err:
+        assert "is degenerate" in str(err)
+        assembly_refuses = True
+    assert mesh_refuses == assembly_refuses == degenerate
 
 
 def test_duplicate_faces_in_either_orientation():
