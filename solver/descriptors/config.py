@@ -146,6 +146,12 @@ class DescriptorConfig:
             raise ValueError(f"torus_weight must be a finite number >= 0, got {self.torus_weight}")
         if self.torus_bands < 1:
             raise ValueError(f"torus_bands must be >= 1, got {self.torus_bands}")
+        if self.torus_points and self.torus_bands > self.k + 1:
+            raise ValueError(
+                f"torus_bands ({self.torus_bands}) must be <= k + 1 = {self.k + 1}: the torus "
+                "bands are read from the k + 1 lowest eigenvalues of each character; lower "
+                "torus_bands or raise k"
+            )
         if not 0 < self.torus_tol < 1:
             raise ValueError(f"torus_tol must lie in (0, 1), got {self.torus_tol}")
         for name in ("canon_twists", "canon_slots"):

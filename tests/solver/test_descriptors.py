@@ -131,6 +131,15 @@ def test_config_round_trip_and_hash():
         DescriptorConfig(plan="spiral")
 
 
+def test_config_refuses_more_torus_bands_than_eigenvalues():
+    with pytest.raises(ValueError, match=r"torus_bands \(10\) must be <= k \+ 1 = 9"):
+        DescriptorConfig(k=8, torus_points=4)
+    # without torus kinds the band count is not read; at k + 1 bands the torus kinds compute
+    assert DescriptorConfig(k=8).torus_bands == 10
+    d = solver.describe(tor(nu=24, nv=10), DescriptorConfig(k=8, torus_points=4, torus_bands=9))
+    assert np.all(np.isfinite(d.vector("torus_shapedna")))
+
+
 def test_descriptor_bytes_round_trip(base):
     _, d = base
     e = solver.Descriptor.from_bytes(d.to_bytes())
