@@ -167,11 +167,11 @@ def _holds(url: str, n: int) -> bool:
 
 
 def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
+    from service.retrieval.backends import storage_with_index
     from service.settings import Settings
-    from service.store.storage import Storage
 
-    return Storage(Settings(database_url=url, workers=0, neighbor_backend=backend),  # type: ignore[arg-type]
-                   migrate=True)
+    return storage_with_index(Settings(database_url=url, workers=0, neighbor_backend=backend),  # type: ignore[arg-type]
+                              migrate=True)
 
 
 def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[str]]]:  # type: ignore[no-untyped-def]

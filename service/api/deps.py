@@ -25,6 +25,7 @@ from service.api.schemas import (
 )
 from service.ingest.topology import topology_dict
 from service.limits import COLLECTION_RULE, is_valid_id
+from service.retrieval.backends import make_neighbor_index
 from service.settings import Settings, get_settings
 from service.store.db import SchemaError
 from service.store.pgvector_probe import PgvectorUnavailable
@@ -134,7 +135,7 @@ class StorageProvider:
             with self._lock:
                 if self._storage is None:
                     try:
-                        self._storage = Storage(self._settings)
+                        self._storage = Storage(self._settings, index=make_neighbor_index)
                     except (SchemaError, PgvectorUnavailable) as exc:
                         raise ApiError(503, "unavailable", str(exc)) from exc
                     except Exception as exc:  # noqa: BLE001 - any open failure is "unavailable"

@@ -83,12 +83,13 @@ def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = Fals
     """A :class:`~service.store.storage.Storage` for a command; a database that cannot be opened
     or whose schema is behind the code is a :class:`CliError` (the latter naming
     ``phasedna migrate``)."""
+    from service.retrieval.backends import make_neighbor_index
     from service.store.db import SchemaError
     from service.store.pgvector_probe import PgvectorUnavailable
     from service.store.storage import Storage
 
     try:
-        return Storage(settings, migrate=migrate, read_only=read_only)
+        return Storage(settings, migrate=migrate, read_only=read_only, index=make_neighbor_index)
     except (SchemaError, PgvectorUnavailable) as exc:
         raise CliError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback

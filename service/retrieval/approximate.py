@@ -39,7 +39,7 @@ import numpy as np
 from sqlalchemy import Engine
 
 from service.retrieval.matrix import Matrix
-from service.retrieval.neighbors import Neighbor, NeighborIndex, _nearest
+from service.retrieval.neighbors import Neighbor, NeighborIndex, nearest
 from service.retrieval.snapshot import (
     file_checksum,
     read_arrays,
@@ -264,12 +264,6 @@ class ApproximateIndex(NeighborIndex):
                     self._save(key, synced)
         super().close()
 
-    def invalidate(self) -> None:
-        """Drop every cached matrix and graph."""
-        super().invalidate()
-        with self._graph_lock:
-            self._graphs.clear()
-
     def query(
         self, collection: str, kind: str, vector: np.ndarray, k: int, exclude: str | None = None
     ) -> list[Neighbor]:
@@ -294,7 +288,7 @@ class ApproximateIndex(NeighborIndex):
                 if synced.label_of.get(i) == lab and i != exclude and i in m.row_of
             ]
         if len(live) < k:  # the graph missed too much (a tiny or heavily retired graph)
-            return _nearest(m, q, k, exclude)[0]
+            return nearest(m, q, k, exclude)[0]
         rows = np.fromiter((m.row_of[i] for i in live), dtype=np.int64, count=len(live))
         diff = m.data[rows].astype(np.float64) - q.astype(np.float64)
         d2 = np.einsum("ij,ij->i", diff, diff)

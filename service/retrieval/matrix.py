@@ -6,12 +6,14 @@ centre, row statistics, principal axes and projections the exact search
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-_U32 = float(np.finfo(np.float32).eps) / 2  # unit roundoff of float32
-_U64 = float(np.finfo(np.float64).eps) / 2  # unit roundoff of float64
+#: Unit roundoff of float32 and of float64 (half the machine epsilon): the rounding bounds of
+#: the exact search's candidate tests are multiples of these.
+U32 = float(np.finfo(np.float32).eps) / 2
+U64 = float(np.finfo(np.float64).eps) / 2
 
 #: Rows per chunk when row statistics are computed in float64 (bounds the temporary memory).
 _CHUNK = 65536
@@ -109,7 +111,7 @@ def _projections(
         gap = proj[a : a + _CHUNK].astype(np.float64) - z
         size = np.sqrt(np.einsum("ij,ij->i", block, block)) + float(np.linalg.norm(centre))
         err[a : a + _CHUNK] = (
-            1.01 * np.sqrt(np.einsum("ij,ij->i", gap, gap)) + 4.0 * dim * r * _U64 * size
+            1.01 * np.sqrt(np.einsum("ij,ij->i", gap, gap)) + 4.0 * dim * r * U64 * size
         )
     p64 = proj.astype(np.float64)
     return proj, np.einsum("ij,ij->i", p64, p64).astype(np.float32), err
@@ -148,33 +150,30 @@ def _vectors(rows: list[Row]) -> tuple[np.ndarray, int]:
 def merged(m: Matrix, rows: list[Row], scales: np.ndarray | None = None) -> Matrix:
     """A new matrix: ``m`` with ``rows`` appended (new meshes) or replacing (recomputed ones),
     their vectors scaled by the calibration diagonal ``scales`` (None: as stored)."""
-    out = Matrix(
-        seq=m.seq,
-        generation=m.generation,
-        dim=m.dim,
-        ids=list(m.ids),
-        names=list(m.names),
-        labels=list(m.labels),
-        data=m.data,
-        sq_norms=m.sq_norms,
-        row_of=dict(m.row_of),
-        row_seq=m.row_seq,
-        centre=m.centre,
-        xc=m.xc,
-        centred_at=m.centred_at,
-        basis=m.basis,
-        proj=m.proj,
-        proj_sq=m.proj_sq,
-        proj_err=m.proj_err,
-        basis_gain=m.basis_gain,
-        proj_norm_max=m.proj_norm_max,
-        proj_err_max=m.proj_err_max,
-        metric=m.metric,
-    )
+    out = replace(m, ids=list(m.ids), names=list(m.names), labels=list(m.labels))
+    out.row_of = dict(m.row_of)
     if not rows:
         return out
     vecs, dim = _vectors(rows)
     vecs = scaled_rows(vecs, scales)
+    _check_compatible(m, out, dim, scales)
+    target = _place_rows(out, rows, full_read=len(m) == 0)
+    seqs = np.array([r[5] for r in rows], dtype=np.int64)
+    out.dim = dim
+    out.data, out.row_seq = _written(m, len(out.ids), vecs, seqs, target)
+    if len(m) == 0 or len(out) >= 2 * max(m.centred_at, 1):
+        _recentre(out)
+    else:
+        _restate_rows(m, out, np.unique(target))
+    if len(out.proj_sq) and out.proj.shape[1]:
+        out.proj_norm_max = float(np.sqrt(out.proj_sq.max())) * (1 + 4 * U32)
+        out.proj_err_max = float(out.proj_err.max())
+    return out
+
+
+def _check_compatible(m: Matrix, out: Matrix, dim: int, scales: np.ndarray | None) -> None:
+    """Take the metric of the first rows of an empty matrix; refuse rows of another
+    calibration or another length than ``m``'s."""
     if len(m) == 0:
         out.metric = metric_digest(scales)
     elif out.metric != metric_digest(scales):
@@ -184,68 +183,79 @@ def merged(m: Matrix, rows: list[Row], scales: np.ndarray | None = None) -> Matr
             f"descriptors of one kind and config have different lengths {sorted({dim, m.dim})}; "
             "the database is inconsistent"
         )
-    n_old = len(m)
-    seqs = np.array([r[5] for r in rows], dtype=np.int64)
+
+
+def _place_rows(out: Matrix, rows: list[Row], full_read: bool) -> np.ndarray:
+    """The matrix row each fetched row lands in: its mesh's row, or a new one appended to
+    ``out``'s ids, names and labels (the same mesh twice in one batch lands on one row)."""
     fetched = [r[0] for r in rows]
-    if n_old == 0 and len(set(fetched)) == len(fetched):  # a full read: every mesh once
+    if full_read and len(set(fetched)) == len(fetched):  # every mesh once, in order
         out.ids, out.names, out.labels = fetched, [r[1] for r in rows], [r[2] for r in rows]
         out.row_of = dict(zip(fetched, range(len(fetched)), strict=True))
-        target = np.arange(len(rows), dtype=np.int64)
+        return np.arange(len(rows), dtype=np.int64)
+    target = np.empty(len(rows), dtype=np.int64)
+    for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
+        row = out.row_of.get(mesh_id)
+        if row is None:
+            row = out.row_of[mesh_id] = len(out.ids)
+            out.ids.append(mesh_id)
+            out.names.append(name)
+            out.labels.append(label)
+        target[j] = row
+    return target
+
+
+def _written(
+    m: Matrix, n: int, vecs: np.ndarray, seqs: np.ndarray, target: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The (n, dim) data and per-row ``seq`` after writing ``vecs`` / ``seqs`` to the rows
+    ``target`` of ``m``'s (the later of two rows of one mesh wins)."""
+    if len(m) == 0 and n == len(vecs):  # rows in matrix order
+        return vecs, seqs
+    data = np.empty((n, vecs.shape[1]), np.float32)
+    row_seq = np.empty(n, np.int64)
+    if len(m):
+        data[: len(m)] = m.data
+        row_seq[: len(m)] = m.row_seq
+    _, last = np.unique(target[::-1], return_index=True)
+    keep = len(target) - 1 - last
+    data[target[keep]] = vecs[keep]
+    row_seq[target[keep]] = seqs[keep]
+    return data, row_seq
+
+
+def _recentre(out: Matrix) -> None:
+    """Centre ``out`` on the mean of its rows and compute every row's statistics, with the
+    principal axes and projections when it is large enough to prune."""
+    data, n, dim = out.data, len(out), out.data.shape[1]
+    out.centre = data.mean(axis=0, dtype=np.float64)
+    out.sq_norms, out.xc = _row_stats(data, out.centre)
+    out.centred_at = n
+    if n >= PRUNE_MIN_ROWS:
+        out.basis, out.basis_gain = _principal_axes(data, out.centre)
+        out.proj, out.proj_sq, out.proj_err = _projections(data, out.centre, out.basis)
     else:
-        target = np.empty(len(rows), dtype=np.int64)  # matrix row each fetched row lands in
-        for j, (mesh_id, name, label, _blob, _d, _seq) in enumerate(rows):
-            row = out.row_of.get(mesh_id)
-            if row is None:  # a new mesh (the same mesh twice in one batch lands on one row)
-                row = out.row_of[mesh_id] = len(out.ids)
-                out.ids.append(mesh_id)
-                out.names.append(name)
-                out.labels.append(label)
-            target[j] = row
-    n = len(out.ids)
-    if n_old == 0 and n == len(rows):  # rows in matrix order
-        data, row_seq = vecs, seqs
-    else:
-        data = np.empty((n, dim), np.float32)
-        row_seq = np.empty(n, np.int64)
-        if n_old:
-            data[:n_old] = m.data
-            row_seq[:n_old] = m.row_seq
-        # the same mesh twice in one batch: its later row wins
-        _, last = np.unique(target[::-1], return_index=True)
-        keep = len(target) - 1 - last
-        data[target[keep]] = vecs[keep]
-        row_seq[target[keep]] = seqs[keep]
-    out.dim, out.data, out.row_seq = dim, data, row_seq
-    if n_old == 0 or n >= 2 * max(m.centred_at, 1):  # (re)centre on the mean
-        out.centre = data.mean(axis=0, dtype=np.float64)
-        out.sq_norms, out.xc = _row_stats(data, out.centre)
-        out.centred_at = n
-        if n >= PRUNE_MIN_ROWS:
-            out.basis, out.basis_gain = _principal_axes(data, out.centre)
-            out.proj, out.proj_sq, out.proj_err = _projections(data, out.centre, out.basis)
-        else:
-            out.basis = np.zeros((dim, 0))
-            out.proj = np.zeros((n, 0), np.float32)
-            out.proj_sq, out.proj_err = np.zeros(n, np.float32), sq0(n)
-    else:  # statistics of the touched rows only
-        touched = np.unique(target)
-        sq, xc = sq0(n), sq0(n)
-        sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
-        sq[touched], xc[touched] = _row_stats(data[touched], out.centre)
-        out.sq_norms, out.xc = sq, xc
-        r = out.basis.shape[1]
-        proj = np.zeros((n, r), np.float32)
-        psq, perr = np.zeros(n, np.float32), sq0(n)
-        proj[:n_old], psq[:n_old], perr[:n_old] = m.proj, m.proj_sq, m.proj_err
-        if r:
-            proj[touched], psq[touched], perr[touched] = _projections(
-                data[touched], out.centre, out.basis
-            )
-        out.proj, out.proj_sq, out.proj_err = proj, psq, perr
-    if len(out.proj_sq) and out.proj.shape[1]:
-        out.proj_norm_max = float(np.sqrt(out.proj_sq.max())) * (1 + 4 * _U32)
-        out.proj_err_max = float(out.proj_err.max())
-    return out
+        out.basis = np.zeros((dim, 0))
+        out.proj = np.zeros((n, 0), np.float32)
+        out.proj_sq, out.proj_err = np.zeros(n, np.float32), sq0(n)
+
+
+def _restate_rows(m: Matrix, out: Matrix, touched: np.ndarray) -> None:
+    """Keep ``m``'s centre and axes: statistics and projections of the ``touched`` rows only."""
+    n, n_old = len(out), len(m)
+    sq, xc = sq0(n), sq0(n)
+    sq[:n_old], xc[:n_old] = m.sq_norms, m.xc
+    sq[touched], xc[touched] = _row_stats(out.data[touched], out.centre)
+    out.sq_norms, out.xc = sq, xc
+    r = out.basis.shape[1]
+    proj = np.zeros((n, r), np.float32)
+    psq, perr = np.zeros(n, np.float32), sq0(n)
+    proj[:n_old], psq[:n_old], perr[:n_old] = m.proj, m.proj_sq, m.proj_err
+    if r:
+        proj[touched], psq[touched], perr[touched] = _projections(
+            out.data[touched], out.centre, out.basis
+        )
+    out.proj, out.proj_sq, out.proj_err = proj, psq, perr
 
 
 def sq0(n: int) -> np.ndarray:

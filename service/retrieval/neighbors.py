@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import json
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +45,9 @@ import numpy as np
 from sqlalchemy import Engine
 
 from service.retrieval.matrix import (
-    _U32,
-    _U64,
     PRUNE_MIN_ROWS,
+    U32,
+    U64,
     Matrix,
     Row,
     merged,
@@ -61,16 +60,19 @@ from service.retrieval.snapshot import (
     read_snapshot,
     save_matrix,
 )
+from service.store.records import Neighbor
+
+__all__ = ["Neighbor", "NeighborIndex", "check_length", "nearest"]
 
 
-@dataclass(frozen=True)
-class Neighbor:
-    """One search hit: mesh id, name, label and Euclidean distance to the query."""
-
-    id: str
-    name: str
-    label: str | None
-    distance: float
+def check_length(size: int, dim: int, collection: str, kind: str) -> None:
+    """Refuse a query vector of ``size`` values where the stored ``kind`` vectors of
+    ``collection`` have ``dim`` (ValueError naming both)."""
+    if size != dim:
+        raise ValueError(
+            f"query vector has {size} values but {kind!r} descriptors in collection "
+            f"{collection!r} have {dim}; compute the query with the same configuration"
+        )
 
 
 class NeighborIndex:
@@ -236,11 +238,7 @@ class NeighborIndex:
         s = self.scales(collection, kind)
         if s is None:
             return q
-        if q.size != s.size:
-            raise ValueError(
-                f"query vector has {q.size} values but {kind!r} descriptors in collection "
-                f"{collection!r} have {s.size}; compute the query with the same configuration"
-            )
+        check_length(q.size, s.size, collection, kind)
         return scaled_rows(q[None, :], s)[0]
 
     # -- cache maintenance -------------------------------------------------------------------
@@ -276,11 +274,6 @@ class NeighborIndex:
                 self._schedule_snapshot(key, fresh)
             self._cache[key] = fresh  # a new object: queries running on the old one are unaffected
             return fresh
-
-    def invalidate(self) -> None:
-        """Drop every cached matrix (they are rebuilt on the next query)."""
-        with self._lock:
-            self._cache.clear()
 
     # -- snapshots (service.retrieval.snapshot) ------------------------------------------------
     def _schedule_snapshot(self, key: tuple[str, str], m: Matrix) -> None:
@@ -394,12 +387,7 @@ class NeighborIndex:
         return self.matrix(collection, kind).dim
 
     def query(
-        self,
-        collection: str,
-        kind: str,
-        vector: np.ndarray,
-        k: int,
-        exclude: str | None = None,
+        self, collection: str, kind: str, vector: np.ndarray, k: int, exclude: str | None = None
     ) -> list[Neighbor]:
         """The ``k`` stored vectors nearest to ``vector`` (Euclidean), nearest first.
 
@@ -422,20 +410,17 @@ class NeighborIndex:
         q = np.asarray(vector, dtype=np.float32).ravel()
         if m.dim is None or len(m) == 0:
             return []
-        if q.size != m.dim:
-            raise ValueError(
-                f"query vector has {q.size} values but {kind!r} descriptors in collection "
-                f"{collection!r} have {m.dim}; compute the query with the same configuration"
-            )
-        hits, self.last_candidates, self.last_pruned = _nearest(m, q, k, exclude)
+        check_length(q.size, m.dim, collection, kind)
+        hits, self.last_candidates, self.last_pruned = nearest(m, q, k, exclude)
         return hits
 
 
-def _nearest(
+def nearest(
     m: Matrix, q: np.ndarray, k: int, exclude: str | None
 ) -> tuple[list[Neighbor], int, bool]:
-    """The exact top ``k`` of ``m`` for ``q``, how many rows the bounds sent to the re-rank and
-    whether the projections' lower bounds chose them."""
+    """The exact top ``k`` of the matrix ``m`` for the (dim,) float32 query ``q`` (Euclidean,
+    ties by mesh id, the mesh ``exclude`` left out), how many rows the bounds sent to the exact
+    re-rank, and whether the projections' lower bounds (not a scan of every row) chose them."""
     n = len(m)
     skip = m.row_of.get(exclude) if exclude is not None else None
     k = min(int(k), n - (skip is not None))
@@ -461,11 +446,11 @@ def _nearest(
         2.0
         * norms
         * (
-            4.0 * dim * _U32 * float(np.linalg.norm(v))
+            4.0 * dim * U32 * float(np.linalg.norm(v))
             + 1.01 * float(np.linalg.norm(r))
-            + 16.0 * dim * _U64 * big
+            + 16.0 * dim * U64 * big
         )
-        + 16.0 * dim * _U64 * (m.sq_norms + qq)
+        + 16.0 * dim * U64 * (m.sq_norms + qq)
         + 1e-300
     )
     if k < n:
@@ -509,7 +494,7 @@ def _pruned(m: Matrix, q64: np.ndarray, k: int, skip: int | None) -> np.ndarray 
     y64 = yq.astype(np.float64)
     gap = y64 - z
     qn = float(np.sqrt(q64 @ q64)) + float(np.linalg.norm(m.centre))
-    e_q = 1.01 * float(np.sqrt(gap @ gap)) + 4.0 * dim * r * _U64 * qn
+    e_q = 1.01 * float(np.sqrt(gap @ gap)) + 4.0 * dim * r * U64 * qn
     yy = float(y64 @ y64)
     # a_i = |proj_i - yq|^2, all in float32: the product rounds by at most r u32 |proj| |yq|,
     # |proj|^2 by u32 |proj|^2 and each of the three sums by u32 of at most ``big``
@@ -519,7 +504,7 @@ def _pruned(m: Matrix, q64: np.ndarray, k: int, skip: int | None) -> np.ndarray 
     a += np.float32(yy)
     p_max = m.proj_norm_max
     big = p_max * p_max + 2.0 * p_max * np.sqrt(yy) + yy
-    err_a = (2.0 * r + 8.0) * _U32 * big * 1.01
+    err_a = (2.0 * r + 8.0) * U32 * big * 1.01
     if skip is not None:
         a[skip] = np.inf
     probe = min(n, max(4 * k, 32))

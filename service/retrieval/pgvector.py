@@ -24,7 +24,7 @@ import numpy as np
 from sqlalchemy import Engine
 
 from service.retrieval.matrix import scaled_rows
-from service.retrieval.neighbors import Neighbor, NeighborIndex
+from service.retrieval.neighbors import Neighbor, NeighborIndex, check_length
 from service.store.embeddings import SPACE_SQL, vector_text
 from service.store.pgvector_probe import PgvectorUnavailable
 
@@ -100,17 +100,12 @@ class PgvectorIndex(NeighborIndex):
         return scaled_rows(np.frombuffer(bytes(got[0][0]), "<f4")[None, :], scales)[0].copy()
 
     def dim(self, collection: str, kind: str) -> int | None:
-        """Vector length of ``kind`` in ``collection``, None while it holds no vectors."""
+        """Vector length of the space of ``kind`` in ``collection`` (None before its first)."""
         space = self._space(collection, kind)
         return None if space is None else space[1]
 
     def query(
-        self,
-        collection: str,
-        kind: str,
-        vector: np.ndarray,
-        k: int,
-        exclude: str | None = None,
+        self, collection: str, kind: str, vector: np.ndarray, k: int, exclude: str | None = None
     ) -> list[Neighbor]:
         """The ``k`` stored vectors nearest to ``vector`` (HNSW candidates, exact re-rank).
 
@@ -124,11 +119,7 @@ class PgvectorIndex(NeighborIndex):
         if space is None or k <= 0:
             return []
         space_id, dim = space
-        if q.size != dim:
-            raise ValueError(
-                f"query vector has {q.size} values but {kind!r} descriptors in collection "
-                f"{collection!r} have {dim}; compute the query with the same configuration"
-            )
+        check_length(q.size, dim, collection, kind)
         limit = int(k) + 1 + self.overfetch
         with self._lock:
             scales = self.scales(collection, kind)

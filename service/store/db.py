@@ -35,7 +35,7 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import URL, make_url
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 from sqlalchemy.pool import StaticPool
 
 from service.store.embeddings import backfill_embeddings, create_schema, enable, forget
@@ -144,11 +144,6 @@ def make_engine(url: str | URL, *, read_only: bool = False, **kwargs: Any) -> En
             conn.exec_driver_sql("BEGIN")
 
     return engine
-
-
-def session_factory(engine: Engine) -> sessionmaker[Session]:
-    """Session factory for read transactions (objects stay usable after commit)."""
-    return sessionmaker(bind=engine, expire_on_commit=False)
 
 
 def write_engine(engine: Engine) -> Engine:

@@ -164,13 +164,15 @@ def calibration_scales(
         return None
     from service.retrieval.calibration import Calibration
 
-    return Calibration.from_json(json.loads(row[0])).scales()
+    scales: np.ndarray = Calibration.from_json(json.loads(row[0])).scales()
+    return scales
 
 
 def _scaled(X: np.ndarray, scales: np.ndarray | None) -> np.ndarray:
     if scales is None:
         return np.asarray(X, np.float32)
-    return (np.asarray(X, np.float64) * scales).astype(np.float32)
+    scaled: np.ndarray = (np.asarray(X, np.float64) * scales).astype(np.float32)
+    return scaled
 
 
 def rescale_space(
@@ -322,7 +324,7 @@ def _copy_rows(conn: Connection, space_id: int, ids: np.ndarray, X: np.ndarray) 
     )
     cur = conn.connection.cursor()
     try:
-        with cur.copy(  # type: ignore[attr-defined]
+        with cur.copy(
             "COPY vectors.embeddings (descriptor_id, space_id, embedding) "
             "FROM STDIN (FORMAT BINARY)"
         ) as copy:

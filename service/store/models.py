@@ -52,7 +52,6 @@ NAMING_CONVENTION = {
 
 #: Job and mesh states.
 QUEUED, RUNNING, DONE, FAILED = "queued", "running", "done", "failed"
-STATUSES = (QUEUED, RUNNING, DONE, FAILED)
 _STATUS_SQL = "status IN ('queued', 'running', 'done', 'failed')"
 
 ID_LEN = limits.ID_LEN  # uuid4 hex
@@ -86,9 +85,8 @@ class UTCDateTime(TypeDecorator[datetime]):
     def process_result_value(self, value: Any, dialect: Dialect) -> datetime | None:
         if value is None:
             return None
-        if isinstance(value, str):
-            value = datetime.fromisoformat(value)
-        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+        t: datetime = datetime.fromisoformat(value) if isinstance(value, str) else value
+        return t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC)
 
 
 class Base(DeclarativeBase):

@@ -305,8 +305,9 @@ def _run_as(server: LocalServer) -> tuple[int, int] | None:
 def _run(
     cmd: list[str], folder: Path, who: tuple[int, int] | None, stdin: str | None = None
 ) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
-    env["LC_ALL"] = "C"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PG")} | {"LC_ALL": "C"}
+    # as ``who`` (the server refuses to run as root), without root's supplementary groups
+    user, group = who if who is not None else (None, None)
     return subprocess.run(
         cmd,
         input=stdin,
@@ -315,8 +316,8 @@ def _run(
         timeout=PROBE_TIMEOUT,
         env=env,
         cwd=folder,
-        user=None if who is None else who[0],
-        group=None if who is None else who[1],
+        user=user,
+        group=group,
         extra_groups=None if who is None else [],
     )
 

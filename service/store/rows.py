@@ -1,13 +1,22 @@
 """Row writes of the store, as functions on an open write :class:`~sqlalchemy.orm.Session`.
 
-The store owns every row: meshes, descriptors, spectra, collections, configs and the job rows it
-creates. :class:`service.store.storage.Storage` and the job queue (:mod:`service.jobs.queue`)
-both write through these functions inside their own transactions, so one completion or one
-upload is still one transaction.
+Written here: ``blobs``, ``meshes`` (insert, delete, status), ``descriptor_configs``,
+``collection_state`` (its counters, in the transaction of every mesh insert and delete and every
+descriptor write), ``descriptors``, ``spectra``, and the job rows the store creates (a queued job
+per upload or requeue, a done job per result stored outside the queue). The repositories
+(:mod:`~service.store.meshes`, :mod:`~service.store.jobs`, :mod:`~service.store.descriptors`) and
+the job queue write those rows through these functions inside their own transactions, so one
+completion or one upload is still one transaction.
+
+Written elsewhere, each by one module: a job's state transitions (claim, lease, retry, failure,
+completion) by the queue, :mod:`service.jobs.queue` (a completion's results through
+:func:`write_results`); calibrations, and the ``generation`` a changed one advances, by
+:mod:`service.store.calibrations`; bulk loads by :mod:`service.store.bulk` (driver
+``executemany``, counters through :func:`bump_collection`); pgvector's ``vectors`` schema by
+:mod:`service.store.embeddings`.
 
 Each collection's row in ``collection_state`` carries change counters (``seq``, ``generation``)
-and ``n_meshes``, the number of its meshes, kept in the same transaction as every insert and
-delete of a mesh.
+and ``n_meshes``, the number of its meshes.
 
 In a process with the pgvector backend, on PostgreSQL with the ``vectors`` schema,
 :func:`write_results` also writes the descriptors' embeddings in the same transaction
@@ -24,7 +33,7 @@ from datetime import datetime
 from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import Engine, and_, func, insert, select, update
+from sqlalchemy import Engine, and_, delete, exists, func, insert, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
@@ -170,6 +179,22 @@ def insert_mesh(
     return mesh
 
 
+def delete_mesh_row(s: Session, mesh_id: str) -> bool:
+    """Delete a mesh inside a write (its descriptors, spectra and jobs go by ``ON DELETE
+    CASCADE``), its blob when no other mesh uses it, and count it out of its collection; False
+    when there was no such mesh (a racing delete that committed first)."""
+    found = s.execute(select(Mesh.sha256, Mesh.collection).where(Mesh.id == mesh_id)).first()
+    if found is None:
+        return False
+    sha, collection = found
+    # under PostgreSQL's READ COMMITTED a delete that committed since the read leaves nothing
+    if s.execute(delete(Mesh).where(Mesh.id == mesh_id)).rowcount != 1:  # type: ignore[attr-defined]
+        return False
+    s.execute(delete(Blob).where(Blob.sha256 == sha, ~exists().where(Mesh.sha256 == sha)))
+    bump_collection(s, collection, deleted=True, added_meshes=-1)
+    return True
+
+
 def set_mesh_status(s: Session, mesh_id: str, status: str, now: datetime) -> None:
     """Set the computation status of a mesh inside a write."""
     s.execute(update(Mesh).where(Mesh.id == mesh_id).values(status=status, updated_at=now))
@@ -259,22 +284,49 @@ def write_results(
 
 
 # -- job rows --------------------------------------------------------------------------------
+def new_job(mesh_id: str, config_hash: str, status: str, now: datetime) -> Job:
+    """A new job row (not yet added) of ``mesh_id`` under ``config_hash``, no attempt made."""
+    return Job(
+        id=new_id(),
+        mesh_id=mesh_id,
+        config_hash=config_hash,
+        status=status,
+        attempts=0,
+        created_at=now,
+        updated_at=now,
+    )
+
+
 def enqueue(s: Session, mesh_id: str, config_hash: str) -> str:
     """Add a queued job for ``mesh_id`` inside a write transaction; returns its id."""
-    now = utcnow()
-    job_id = new_id()
-    s.add(
-        Job(
-            id=job_id,
-            mesh_id=mesh_id,
-            config_hash=config_hash,
-            status=QUEUED,
-            attempts=0,
-            created_at=now,
-            updated_at=now,
-        )
-    )
+    job = new_job(mesh_id, config_hash, QUEUED, utcnow())
+    s.add(job)
+    return job.id
+
+
+def requeue(s: Session, mesh_id: str, config_hash: str) -> str:
+    """Queue a new job for an existing mesh inside a write and mark the mesh queued."""
+    job_id = enqueue(s, mesh_id, config_hash)
+    set_mesh_status(s, mesh_id, QUEUED, utcnow())
     return job_id
+
+
+def record_done_job(s: Session, mesh_id: str, config_hash: str, now: datetime) -> tuple[str, bool]:
+    """Record a computation done outside the queue inside a write: queued jobs of the mesh
+    under ``config_hash`` are closed as done (their result is stored now) and a ``done`` job is
+    added. Returns its id and whether a worker is still running a job of the mesh (then the
+    mesh's status is left to that job)."""
+    same = (Job.mesh_id == mesh_id, Job.config_hash == config_hash)
+    s.execute(
+        update(Job)
+        .where(*same, Job.status == QUEUED)
+        .values(status=DONE, updated_at=now, finished_at=now)
+    )
+    running = s.execute(select(Job.id).where(*same, Job.status == RUNNING)).first() is not None
+    job = new_job(mesh_id, config_hash, DONE, now)
+    job.attempts, job.started_at, job.finished_at = 1, now, now
+    s.add(job)
+    return job.id, running
 
 
 def count_by_status(engine: Engine, mesh_ids: Iterable[str] | None = None) -> dict[str, int]:

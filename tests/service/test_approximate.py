@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from service.retrieval.approximate import ApproximateIndex, HnswParams
+from service.retrieval.backends import storage_with_index
 from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
 from service.store.storage import Storage
@@ -34,7 +35,7 @@ def clustered(rng: np.random.Generator, n: int, dim: int = 16,
 
 @pytest.fixture(params=["hnswlib", "faiss"])
 def st(request: pytest.FixtureRequest) -> Storage:
-    s = Storage(Settings(database_url="sqlite://"), migrate=True)  # in memory: thousands of writes stay quick
+    s = storage_with_index(Settings(database_url="sqlite://"), migrate=True)  # in memory: thousands of writes stay quick
     # every collection through the graph, however small
     s.index = ApproximateIndex(s.engine, s.config_hash, library=request.param,
                                params=HnswParams(m=8, ef_construction=64, ef_search=32),
@@ -118,7 +119,7 @@ def test_deleted_meshes_never_come_back(st: Storage) -> None:
 
 
 def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> None:
-    with Storage(Settings(database_url=f"sqlite:///{tmp_path / 's.db'}",
+    with storage_with_index(Settings(database_url=f"sqlite:///{tmp_path / 's.db'}",
                           neighbor_backend="hnswlib"), migrate=True) as s:
         assert isinstance(s.index, ApproximateIndex) and s.index.exact_below > 100
         rng = np.random.default_rng(2)
@@ -145,14 +146,14 @@ def test_search_parameters_do_not_invalidate_a_saved_graph(tmp_path: Path) -> No
     # rebuilt only when a parameter of the graph itself (degree, build beam) differs
     db, graphs = tmp_path / "g.db", tmp_path / "graphs"
     vectors = clustered(np.random.default_rng(3), 200)
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         _file_index(s, "hnswlib", graphs)
         ids = store_vectors(s, vectors)
         s.search(vectors["m0001"], 5, "v", "c")
     wider = HnswParams(m=8, ef_construction=64, ef_search=150, overfetch=40)
     other = HnswParams(m=12, ef_construction=64, ef_search=150)
     for params, loads in ((wider, 1), (other, 0)):
-        with Storage(Settings(database_url=f"sqlite:///{db}")) as s:
+        with storage_with_index(Settings(database_url=f"sqlite:///{db}")) as s:
             idx = _file_index(s, "hnswlib", graphs, params)
             got = s.search(vectors["m0001"], 5, "v", "c")
             assert (idx.graph_loads, idx.graph_builds) == (loads, 1 - loads)
@@ -167,16 +168,16 @@ def test_saved_graph_is_loaded_and_only_later_rows_are_applied(tmp_path: Path,
     db, graphs = tmp_path / "g.db", tmp_path / "graphs"
     rng = np.random.default_rng(17)
     vectors = clustered(rng, 300)
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         idx = _file_index(s, library, graphs)
         ids = store_vectors(s, vectors)
         before = [n.id for n in s.search(vectors["m0003"], 10, "v", "c")]
         assert idx.graph_builds == 1 and len(list(graphs.glob("*.graph"))) == 1
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # written after the save
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # written after the save
         new = {"late": (vectors["m0003"] + 1e-4).astype(np.float32)}
         late = store_vectors(s, new)["late"]
         assert s.delete_mesh(ids["m0010"])
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         idx = _file_index(s, library, graphs)
         got = [n.id for n in s.search(vectors["m0003"], 11, "v", "c")]
         assert (idx.graph_loads, idx.graph_builds, idx.graph_rejected) == (1, 0, None)
@@ -194,7 +195,7 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
     db, graphs = tmp_path / "g.db", tmp_path / "graphs"
     rng = np.random.default_rng(23)
     vectors = clustered(rng, 200)
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         _file_index(s, "hnswlib", graphs)
         ids = store_vectors(s, vectors)
         s.search(vectors["m0001"], 5, "v", "c")
@@ -216,10 +217,10 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
         db.unlink()
         for p in tmp_path.glob("g.db-*"):
             p.unlink()
-        with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+        with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
             ids = store_vectors(s, {n: (v + 1.0).astype(np.float32) for n, v in vectors.items()})
         vectors = {n: (v + 1.0).astype(np.float32) for n, v in vectors.items()}
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         idx = _file_index(s, "hnswlib", graphs)
         got = s.search(vectors["m0001"], 5, "v", "c")
         assert idx.graph_loads == 0 and idx.graph_builds == 1
@@ -227,7 +228,7 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
         if damage == "labels":
             assert "checksum" in idx.graph_rejected
         assert got[0].id == ids["m0001"] and got[0].distance == 0.0
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # the rebuilt one is trusted
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # the rebuilt one is trusted
         idx = _file_index(s, "hnswlib", graphs)
         s.search(vectors["m0001"], 5, "v", "c")
         assert (idx.graph_loads, idx.graph_builds) == (1, 0)
@@ -235,7 +236,7 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
 
 def test_the_setting_saves_graphs_beside_an_sqlite_file(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'd.db'}"
-    with Storage(Settings(database_url=url, neighbor_backend="hnswlib"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=url, neighbor_backend="hnswlib"), migrate=True) as s:
         assert isinstance(s.index, ApproximateIndex)
         assert s.index.graph_dir == tmp_path / "d.db.graphs"
 
@@ -243,7 +244,7 @@ def test_the_setting_saves_graphs_beside_an_sqlite_file(tmp_path: Path) -> None:
 def test_the_search_beam_setting_reaches_the_graph_and_is_checked(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'd.db'}"
     settings = Settings(database_url=url, neighbor_backend="hnswlib", hnsw_ef_search=64)
-    with Storage(settings, migrate=True) as s:
+    with storage_with_index(settings, migrate=True) as s:
         assert isinstance(s.index, ApproximateIndex) and s.index.params.ef_search == 64
         assert s.index.params.m == HnswParams().m  # the graph's own parameters stay
     with pytest.raises(ValueError, match="PHASEDNA_HNSW_EF_SEARCH=5 is outside 10 .. 1000"):
@@ -259,7 +260,7 @@ def test_a_graph_saved_with_its_label_map_in_the_stamp_is_still_loaded(tmp_path:
 
     db, graphs = tmp_path / "g.db", tmp_path / "graphs"
     vectors = clustered(np.random.default_rng(29), 200)
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         _file_index(s, "hnswlib", graphs)
         ids = store_vectors(s, vectors)
         s.search(vectors["m0001"], 5, "v", "c")
@@ -271,13 +272,13 @@ def test_a_graph_saved_with_its_label_map_in_the_stamp_is_still_loaded(tmp_path:
     old |= {"id_of": texts_of(fields["id_of"], meta["count"]), "live": fields["live"].tolist()}
     meta_path.write_text(json.dumps(old))
     labels.unlink()
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         idx = _file_index(s, "hnswlib", graphs)
         got = s.search(vectors["m0001"], 5, "v", "c")
         assert (idx.graph_loads, idx.graph_builds, idx.graph_rejected) == (1, 0, None)
         assert got[0].id == ids["m0001"] and got[0].distance == 0.0
     meta_path.write_text(json.dumps(old | {"format": 7}))  # a later layout is not guessed at
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:
         idx = _file_index(s, "hnswlib", graphs)
         s.search(vectors["m0001"], 5, "v", "c")
         assert idx.graph_builds == 1 and "layout 7" in (idx.graph_rejected or "")

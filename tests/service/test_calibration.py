@@ -16,6 +16,7 @@ from service.cli import main as cli_main
 from service.retrieval import calibration as cal_mod
 from service.retrieval.ablation import ablation, class_folds, fit_weights
 from service.retrieval.approximate import ApproximateIndex, HnswParams
+from service.retrieval.backends import storage_with_index
 from service.retrieval.calibration import MIN_MESHES, mean_pairwise_distance, measure
 from service.settings import Settings
 from service.store.storage import Storage
@@ -125,7 +126,7 @@ def test_a_growing_collection_is_calibrated_and_every_backend_searches_that_metr
         settings: Settings, tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     x, labels = _raw(rng, 40)
-    with Storage(settings, migrate=True) as st:
+    with storage_with_index(settings, migrate=True) as st:
         ids = _store_all(st, x[:MIN_MESHES - 1], labels[:MIN_MESHES - 1])
         (c,) = st.calibrations("c")
         assert c.version == 0 and c.is_identity  # too few meshes: the raw vectors
@@ -172,7 +173,7 @@ def test_a_new_calibration_rebuilds_the_graph_and_changes_the_exact_ranking(
         settings: Settings, tmp_path: Path) -> None:
     rng = np.random.default_rng(4)
     x, labels = _raw(rng, 20)
-    with Storage(settings, migrate=True) as st:
+    with storage_with_index(settings, migrate=True) as st:
         ids = _store_all(st, x, labels)
         (c,) = st.calibrate("c")
         ann = ApproximateIndex(st.engine, st.config_hash, library="hnswlib",
@@ -198,7 +199,7 @@ def test_a_new_calibration_rebuilds_the_graph_and_changes_the_exact_ranking(
 
 def test_the_calibration_over_http_and_the_descriptor_blocks(settings: Settings) -> None:
     x, labels = _raw(np.random.default_rng(6), 12)
-    with Storage(settings, migrate=True) as st:
+    with storage_with_index(settings, migrate=True) as st:
         ids = _store_all(st, x, labels)
     with TestClient(create_app(settings)) as client:
         r = client.get("/v1/collections/c/calibration")
@@ -224,7 +225,7 @@ def test_calibrate_and_bench_ablation_fit_commands(settings: Settings, tmp_path:
                                                    capsys: pytest.CaptureFixture[str],
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     x, labels = _raw(np.random.default_rng(7), 24)
-    with Storage(settings, migrate=True) as st:
+    with storage_with_index(settings, migrate=True) as st:
         _store_all(st, x, labels)
     monkeypatch.setenv("PHASEDNA_DESCRIPTOR_CONFIG", CONFIG)
     assert cli_main(["calibrate", "--db", settings.database_url, "--collection", "c"]) == 0
@@ -282,7 +283,7 @@ def test_pgvector_searches_the_calibrated_metric_and_follows_a_new_one(pg_url: s
                         neighbor_backend="pgvector")
     exact_settings = Settings(database_url=pg_url, workers=0, descriptor_config=CONFIG)
     x, labels = _raw(np.random.default_rng(10), 30)
-    with Storage(settings, migrate=True) as pg, Storage(exact_settings) as ex:
+    with storage_with_index(settings, migrate=True) as pg, storage_with_index(exact_settings) as ex:
         ids = _store_all(pg, x, labels)
 
         def same_top10() -> None:

@@ -32,6 +32,7 @@ from service.batch.indexing import (
 )
 from service.cli import main as cli_main
 from service.ingest.loader import mesh_to_bytes, parse_mesh
+from service.retrieval.backends import storage_with_index
 from service.settings import Settings
 from service.store.db import read_session
 from service.store.models import DescriptorRow, Job, Mesh, SpectrumRow
@@ -201,7 +202,7 @@ def test_local_pool_stores_every_descriptor_once(indexed) -> None:
     db, summary, names = indexed
     assert summary.ok and not summary.failed and not summary.skipped
     assert sorted(summary.indexed) == sorted(names)
-    st = Storage(_settings(db), migrate=True)
+    st = storage_with_index(_settings(db), migrate=True)
     try:
         n = len(names)
         assert _count(st, Mesh, Mesh.collection == "shapes") == n

@@ -29,9 +29,18 @@ def service_modules() -> dict[str, Path]:
 
 
 #: Modules above MAX_LINES, each a single concept.
-ONE_CONCEPT = {
-    "service.store.storage": "Storage: the store's API, one class over the row functions",
-}
+ONE_CONCEPT: dict[str, str] = {}
+
+#: What the store may import besides itself: the leaf modules of service/ (settings, limits,
+#: error codes, version) and the calibrated metric, a pure value type and its measurement
+#: (numpy and solver.blocks only) that the store measures after every descriptor write.
+STORE_MAY_IMPORT = (
+    "service.settings",
+    "service.error_codes",
+    "service.limits",
+    "service.version",
+    "service.retrieval.calibration",
+)
 
 
 def service_graph() -> dict[str, set[str]]:
@@ -53,6 +62,23 @@ def test_the_store_never_imports_the_queue_or_the_api() -> None:
         if name.startswith("service.store"):
             up = {m for m in reachable(graph, name) if m.startswith(("service.jobs", "service.api"))}
             assert not up, f"{name} imports {sorted(up)}"
+
+
+def test_store_imports_nothing_above_it() -> None:
+    graph = service_graph()
+    for name in graph:
+        if name.startswith("service.store"):
+            up = {
+                m
+                for m in reachable(graph, name)
+                if not m.startswith("service.store") and m not in STORE_MAY_IMPORT
+            }
+            assert not up, f"{name} imports {sorted(up)}"
+    # the allowed modules are leaves: through them the store reaches nothing else
+    for name in STORE_MAY_IMPORT:
+        assert reachable(graph, name) <= set(STORE_MAY_IMPORT), name
+    # the neighbour index is retrieval's: made for a store, never by it
+    assert "service.store.storage" in graph["service.retrieval.backends"]
 
 
 @pytest.mark.parametrize("name", sorted(service_modules()))

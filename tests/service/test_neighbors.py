@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from service.jobs import queue as jobs
+from service.retrieval.backends import storage_with_index
 from service.settings import Settings
 from service.store.storage import Storage, StorageError
 
@@ -54,7 +55,7 @@ def brute_force(
 
 @pytest.fixture
 def st(tmp_path: Path) -> Storage:
-    s = Storage(_settings(tmp_path / "nn.db"), migrate=True)
+    s = storage_with_index(_settings(tmp_path / "nn.db"), migrate=True)
     yield s
     s.close()
 
@@ -138,7 +139,7 @@ def test_correct_after_delete(st: Storage) -> None:
 def _writer(db: str, vectors: dict[str, list[float]], update_id: str, update: list[float]) -> None:
     from service.store.db import write_session
 
-    with Storage(Settings(database_url=f"sqlite:///{db}"), migrate=True) as other:
+    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as other:
         with write_session(other.engine) as s:  # recompute an existing mesh ...
             jobs.enqueue(s, update_id, other.config_hash)
         job = jobs.claim_next(other.engine, "other", 60.0, 3)
@@ -243,7 +244,7 @@ def test_centred_bound_admits_few_candidates_under_a_large_offset(tmp_path: Path
     centres = rng.normal(size=(20, dim)) * 3.0
     X = (offset + centres[np.arange(n) % 20] + rng.normal(size=(n, dim))).astype(np.float32)
     names = [f"m{i:04d}" for i in range(n)]
-    with Storage(_settings(tmp_path / "offset.db"), migrate=True) as s:
+    with storage_with_index(_settings(tmp_path / "offset.db"), migrate=True) as s:
         ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
                        strict=True))
         vectors = dict(zip(names, X, strict=True))
@@ -279,7 +280,7 @@ def test_pruned_exact_search_matches_brute_force_and_follows_writes(tmp_path: Pa
     X = (50.0 + rng.normal(size=(n, 6)) @ mix + rng.normal(size=(n, dim)) * scales * 0.05)
     X = X.astype(np.float32)
     names = [f"m{i:04d}" for i in range(n)]
-    with Storage(_settings(tmp_path / "pruned.db"), migrate=True) as s:
+    with storage_with_index(_settings(tmp_path / "pruned.db"), migrate=True) as s:
         ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
                        strict=True))
         vectors = dict(zip(names, X, strict=True))

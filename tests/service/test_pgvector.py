@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from service.retrieval.backends import storage_with_index
 from service.retrieval.pgvector import EF_SEARCH, PgvectorIndex
 from service.settings import Settings
 from service.store.bulk import bulk_add_descriptors
@@ -53,12 +54,12 @@ def pg_url(postgres, refusal: str | None) -> Iterator[str]:  # type: ignore[no-u
 
 
 def _storage(url: str) -> Storage:
-    return Storage(Settings(database_url=url, neighbor_backend="pgvector"), migrate=True)
+    return storage_with_index(Settings(database_url=url, neighbor_backend="pgvector"), migrate=True)
 
 
 def _reader(url: str) -> Storage:
     """The read-only open of ``phasedna query``: every transaction READ ONLY."""
-    return Storage(Settings(database_url=url, neighbor_backend="pgvector"), read_only=True)
+    return storage_with_index(Settings(database_url=url, neighbor_backend="pgvector"), read_only=True)
 
 
 def _hnsw_indexes(st: Storage) -> list[str]:
@@ -226,7 +227,7 @@ def test_a_completed_job_is_answered_on_a_read_only_connection(pg_url: str) -> N
 def _complete_two(url: str, vectors: dict[str, list[float]], barrier: Any) -> None:
     from service.jobs import queue as jobs
 
-    with Storage(Settings(database_url=url, neighbor_backend="pgvector")) as st:
+    with storage_with_index(Settings(database_url=url, neighbor_backend="pgvector")) as st:
         claimed = [jobs.claim_next(st.engine, f"p{mp.current_process().pid}", 60.0, 3)
                    for _ in range(2)]
         barrier.wait(60)
@@ -326,7 +327,7 @@ def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(
     with _storage(pg_url) as st:
         with st.engine.begin() as conn:  # as a server without the extension: 0004 did nothing
             conn.exec_driver_sql("DROP SCHEMA vectors CASCADE")
-    with Storage(Settings(database_url=pg_url), migrate=True) as st:
+    with storage_with_index(Settings(database_url=pg_url), migrate=True) as st:
         (mesh_id,) = _queue_meshes(st, ["c"])
         job = jobs.claim_next(st.engine, "w", 60.0, 3)
         assert job is not None and jobs.complete_job(st.engine, job, {"v": np.ones(3)}, {})
@@ -388,7 +389,7 @@ def test_the_search_beam_setting_reaches_the_session(pg_url: str) -> None:
         ids = _add(st, vectors)
     for ef, want in ((None, EF_SEARCH), (40, 40)):
         settings = Settings(database_url=pg_url, neighbor_backend="pgvector", hnsw_ef_search=ef)
-        with Storage(settings, read_only=True) as st:
+        with storage_with_index(settings, read_only=True) as st:
             assert st.neighbors(ids["m0003"], 5, "v")[0].distance >= 0
             assert st.index._fetch("SHOW hnsw.ef_search", ())[0][0] == str(want)
 
@@ -442,7 +443,7 @@ def test_the_session_server_serves_pgvector_or_refuses_it_in_one_line(
 
 def test_a_database_migrated_for_another_backend_gets_pgvector_later(pg_url: str) -> None:
     vectors = clustered(np.random.default_rng(21), 300, dim=10)
-    with Storage(Settings(database_url=pg_url), migrate=True) as st:  # exact
+    with storage_with_index(Settings(database_url=pg_url), migrate=True) as st:  # exact
         ids = _add(st, vectors)
         # no statement used the vector type: neither the extension nor the schema exists
         assert _vector_objects(pg_url) == (0, None)
@@ -464,7 +465,7 @@ def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
         ids = _add(st, vectors)
     old = vectors["m0005"]
     moved = (old + 40.0).astype(np.float32)
-    with Storage(Settings(database_url=pg_url), migrate=True) as ex:  # exact, same database
+    with storage_with_index(Settings(database_url=pg_url), migrate=True) as ex:  # exact, same database
         with write_session(ex.engine) as s:
             jobs.enqueue(s, ids["m0005"], ex.config_hash)
         job = jobs.claim_next(ex.engine, "x", 60.0, 3)
@@ -486,7 +487,7 @@ def test_a_running_process_of_another_backend_sees_a_schema_created_meanwhile(
     from service.jobs import queue as jobs
     from service.store.db import write_session
 
-    with Storage(Settings(database_url=pg_url), migrate=True) as ex:  # exact, keeps running
+    with storage_with_index(Settings(database_url=pg_url), migrate=True) as ex:  # exact, keeps running
         (mesh_id,) = _queue_meshes(ex, ["c"])
         job = jobs.claim_next(ex.engine, "x", 60.0, 3)
         assert job is not None and jobs.complete_job(ex.engine, job, {"v": np.zeros(4)}, {})

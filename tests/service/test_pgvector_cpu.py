@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from service.retrieval.backends import storage_with_index
 from service.settings import Settings
 from service.store import pgvector_probe as probe
 from service.store.bulk import bulk_add_descriptors
 from service.store.db import make_engine
 from service.store.pgvector_probe import PgvectorUnavailable, check_pgvector
-from service.store.storage import Storage
 from tests.conftest import PostgresAdmin
 from tests.pg_scratch import ScratchServer, cpu_has_avx512, wheel_library
 
@@ -72,7 +72,7 @@ def _exact_round_trip(url: str) -> None:
     from service.store.db import write_session
 
     rng = np.random.default_rng(1)
-    with Storage(Settings(database_url=url), migrate=True) as st:
+    with storage_with_index(Settings(database_url=url), migrate=True) as st:
         ids = [st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection="c",
                            topology=TOPO)[0].id for i in range(3)]
         vecs: dict[str, np.ndarray] = {}
@@ -194,7 +194,7 @@ def test_a_server_without_pgvector_serves_exact_and_refuses_pgvector(absent) -> 
     finally:
         engine.dispose()
     with pytest.raises(PgvectorUnavailable):
-        Storage(Settings(database_url=url, neighbor_backend="pgvector"), migrate=True)
+        storage_with_index(Settings(database_url=url, neighbor_backend="pgvector"), migrate=True)
     os.environ["PHASEDNA_NEIGHBOR_BACKEND"] = "pgvector"
     try:
         assert main(["migrate", "--db", url]) == 1

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from sqlalchemy import text
 
+from service.retrieval.backends import storage_with_index
 from service.retrieval.neighbors import PRUNE_MIN_ROWS, NeighborIndex
 from service.retrieval.snapshot import read_snapshot, snapshot_paths
 from service.settings import Settings
@@ -34,7 +35,7 @@ def _data(seed: int) -> tuple[np.ndarray, list[str], list[str | None]]:
 
 
 def _storage(db: Path) -> Storage:
-    return Storage(Settings(database_url=f"sqlite:///{db}", workers=0), migrate=True)
+    return storage_with_index(Settings(database_url=f"sqlite:///{db}", workers=0), migrate=True)
 
 
 def _index(s: Storage, folder: Path | None) -> NeighborIndex:
@@ -217,8 +218,8 @@ def test_storage_keeps_snapshots_beside_the_database_or_in_index_dir(tmp_path: P
     with _storage(db) as s:
         assert s.index.snapshot_dir == Path(f"{db}.matrices")
     custom = Settings(database_url=f"sqlite:///{db}", workers=0, index_dir=str(tmp_path / "ix"))
-    with Storage(custom) as s:
+    with storage_with_index(custom) as s:
         assert s.index.snapshot_dir == tmp_path / "ix" / "matrices"
-    with Storage(Settings(database_url="sqlite://", workers=0), migrate=True) as s:
+    with storage_with_index(Settings(database_url="sqlite://", workers=0), migrate=True) as s:
         assert s.index.snapshot_dir is None
     assert snapshot_paths(tmp_path, KEY, "h")[0].parent == tmp_path

@@ -25,6 +25,7 @@ from service.jobs import compute
 from service.jobs import queue as jobs
 from service.jobs.child import CHILD_ENV
 from service.jobs.worker import ComputeProcess, run_worker, start_workers
+from service.retrieval.backends import storage_with_index
 from service.settings import Settings
 from service.store.db import read_session
 from service.store.models import DescriptorRow, Job, SpectrumRow
@@ -331,7 +332,7 @@ def test_twenty_concurrent_uploads_then_two_workers_finish_all(tmp_path: Path) -
     ids = [r[0] for r in results]  # type: ignore[index]
     assert len(set(ids)) == 20
     s = settings_for(db)
-    with Storage(s, migrate=True) as st:
+    with storage_with_index(s, migrate=True) as st:
         assert st.list_meshes(limit=100)[1] == 20
         assert st.job_counts()["queued"] == 20
         pool = start_workers(s, 2)

@@ -7,6 +7,8 @@ Run programmatically by :func:`service.store.db.upgrade_database` (which passes 
 
 from __future__ import annotations
 
+from typing import cast
+
 from alembic import context
 from sqlalchemy import Engine, text
 
@@ -22,7 +24,7 @@ MIGRATION_LOCK_KEY = 0x70686173  # "phas"
 def _engine() -> Engine:
     engine = context.config.attributes.get("engine")
     if engine is not None:
-        return engine
+        return cast(Engine, engine)
     url = context.config.get_main_option("sqlalchemy.url")
     if not url:
         from service.settings import get_settings
