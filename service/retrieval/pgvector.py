@@ -107,13 +107,8 @@ class PgvectorIndex(NeighborIndex):
     def query(
         self, collection: str, kind: str, vector: np.ndarray, k: int, exclude: str | None = None
     ) -> list[Neighbor]:
-        """The ``k`` stored vectors nearest to ``vector`` (HNSW candidates, exact re-rank).
-
-        Raises
-        ------
-        ValueError
-            If the vector length differs from the stored vectors' length.
-        """
+        """Like :meth:`NeighborIndex.query` (ValueError for a vector of another length), from
+        HNSW candidates re-ranked exactly."""
         space = self._space(collection, kind)
         q = np.asarray(vector, dtype=np.float32).ravel()
         if space is None or k <= 0:

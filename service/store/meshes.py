@@ -88,7 +88,8 @@ class MeshRepository:
     def add(self, new: NewMesh) -> tuple[MeshRecord, str, bool]:
         """Store an uploaded mesh (:func:`~service.store.records.check_mesh_input`) and queue
         its computation, in one transaction; an equal upload to the same collection returns the
-        stored record and its job, ``created=False`` (:meth:`service.store.storage.Storage.add_mesh`)."""
+        stored record and its job, ``created=False``
+        (:meth:`service.store.storage.Storage.add_mesh`)."""
         sha = hashlib.sha256(new.data).hexdigest()
 
         def tx() -> tuple[MeshRecord, str, bool]:

@@ -32,7 +32,8 @@ __all__ = ["NeighborSearch", "NoIndex", "Search"]
 
 
 class NeighborSearch(Protocol):
-    """What the store asks of a neighbour index (:class:`service.retrieval.neighbors.NeighborIndex`)."""
+    """What the store asks of a neighbour index
+    (:class:`service.retrieval.neighbors.NeighborIndex` and its subclasses)."""
 
     def vector_of(self, collection: str, kind: str, mesh_id: str) -> np.ndarray | None:
         """The stored vector of ``mesh_id`` in the collection's searched metric, or None."""

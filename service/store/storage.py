@@ -133,7 +133,7 @@ class Storage:
                 raise
 
     @property
-    def index(self) -> Any:
+    def index(self) -> NeighborSearch:
         """The neighbour index the searches ask (:class:`~service.store.search.NoIndex` when
         the store was opened without one)."""
         return self._search.index

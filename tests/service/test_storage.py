@@ -314,6 +314,42 @@ def test_requeue_missing(st: Storage) -> None:
     assert st.job_counts() == {"queued": 1, "running": 0, "done": 1, "failed": 1}
 
 
+def test_a_store_opened_without_an_index_stores_but_does_not_search(st: Storage) -> None:
+    rec, _, _ = st.add_mesh(b"alone", "obj", name="a", topology=TOPO)
+    assert st.get_mesh(rec.id) == rec and st.count_descriptors("default", "v") == 0
+    with pytest.raises(RuntimeError, match="index=service.retrieval.backends.make_neighbor_index"):
+        st.search(np.zeros(3), 1, "v")
+    with pytest.raises(RuntimeError, match="without a neighbour index"):
+        st.neighbors(rec.id, 1, "v")
+    with pytest.raises(StorageError, match="k=0"):  # the arguments are still checked first
+        st.search(np.zeros(3), 0, "v")
+
+
+def test_the_index_is_made_for_the_open_store_and_closed_with_it(db_url: str) -> None:
+    from service.retrieval.backends import make_neighbor_index
+    from service.retrieval.neighbors import NeighborIndex
+
+    given: list[Storage] = []
+    closed: list[bool] = []
+
+    class Recording(NeighborIndex):
+        def close(self) -> None:
+            closed.append(True)
+            super().close()
+
+    def factory(store: Storage) -> NeighborIndex:
+        given.append(store)
+        assert store.get_mesh("0" * 32) is None  # the database is open and current already
+        return Recording(store.engine, store.config_hash)
+
+    with Storage(Settings(database_url=db_url), migrate=True, index=factory) as store:
+        assert given == [store] and isinstance(store.index, Recording)
+        assert store.search(np.zeros(3), 1, "v", "empty") == []
+    assert closed == [True]
+    with Storage(Settings(database_url=db_url), index=make_neighbor_index) as store:
+        assert type(store.index) is NeighborIndex  # the exact backend of the settings
+
+
 def test_records_survive_reopening(db_url: str) -> None:
     url = db_url
     with Storage(Settings(database_url=url), migrate=True) as first:
