@@ -47,7 +47,7 @@ Six collections go through the same pipeline as ``phasedna index`` + ``phasedna 
 (f) ``parts``: the labelled CAD parts of ``--parts`` (default ``../shared/data-parts``:
     tessellated B-reps of real mechanical parts, one class per kind of part, ``MANIFEST.tsv``
     with licences and attribution), indexed as they are. The default kind ``blocks`` is ranked
-    under the calibration the indexer stored for each set (:mod:`service.retrieval.calibration`);
+    under the calibration the indexer stored for each set (:mod:`service.store.calibrated_metric`);
     per set the benchmark also reports what each of its blocks buys
     (:func:`service.retrieval.ablation.ablation`) and the held-out mAP of block weights chosen
     by cross-validation with whole classes held out (:func:`service.retrieval.ablation.fit_weights`).

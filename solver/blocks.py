@@ -4,7 +4,7 @@ Every kind is a concatenation of blocks, each a fixed slice under one
 :class:`~solver.descriptors.DescriptorConfig` whatever the mesh's topology. A block has a name
 (the same name means the same quantity in every kind: ``spectrum`` is the plain Shape-DNA block of
 ``shapedna``, ``canon_shapedna`` and ``blocks``), a meaning, and whether a collection's calibration
-scales it (:mod:`service.retrieval.calibration`): the calibrated kinds are compared block by
+scales it (:mod:`service.store.calibrated_metric`): the calibrated kinds are compared block by
 block, each block in units of its own typical distance over the collection.
 
 >>> from solver.descriptors import DescriptorConfig

@@ -19,7 +19,7 @@ from service.api.schemas import (
     CollectionOut,
 )
 from service.limits import COLLECTION_RULE, is_valid_collection
-from service.retrieval.calibration import FREEZE_MESHES, MIN_MESHES
+from service.store.calibrated_metric import FREEZE_MESHES, MIN_MESHES
 
 router = APIRouter(prefix="/v1/collections", tags=["collections"])
 

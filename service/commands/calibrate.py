@@ -1,5 +1,5 @@
 """``phasedna calibrate --db URL --collection NAME``: measure a collection's calibrated metric
-again from its stored descriptors and freeze it (:mod:`service.retrieval.calibration`)."""
+again from its stored descriptors and freeze it (:mod:`service.store.calibrated_metric`)."""
 
 from __future__ import annotations
 

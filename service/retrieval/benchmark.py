@@ -98,7 +98,7 @@ def load_collection(
         Kinds to load (default: every kind of the storage's configuration).
     calibrated : bool
         Scale the calibrated kinds by the collection's stored calibration, as the search does
-        (:mod:`service.retrieval.calibration`); False: the raw stored vectors.
+        (:mod:`service.store.calibrated_metric`); False: the raw stored vectors.
 
     Returns
     -------

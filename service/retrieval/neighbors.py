@@ -213,7 +213,7 @@ class NeighborIndex:
     def scales(
         self, collection: str, kind: str, generation: int | None = None
     ) -> np.ndarray | None:
-        """The calibration diagonal of (collection, kind) (:mod:`service.retrieval.calibration`),
+        """The calibration diagonal of (collection, kind) (:mod:`service.store.calibrated_metric`),
         None when the vectors are searched as stored. A calibration changes only with the
         collection's ``generation``, so it is read once per generation."""
         key = (collection, kind)
@@ -222,7 +222,7 @@ class NeighborIndex:
         got = self._scales.get(key)
         if got is not None and got[0] == generation:
             return got[1]
-        from service.retrieval.calibration import Calibration
+        from service.store.calibrated_metric import Calibration
 
         rows = self._fetch(self._calibration_sql, (collection, kind, self.config_hash))
         scales = None

@@ -1,6 +1,6 @@
 """Stored calibrations (table ``calibrations``, migration 0006): read, measure, write.
 
-A calibration (:class:`service.retrieval.calibration.Calibration`) is measured on the raw stored
+A calibration (:class:`service.store.calibrated_metric.Calibration`) is measured on the raw stored
 descriptors of one (collection, kind, config hash). :func:`refresh_calibrations` measures every
 calibrated kind of a collection again unless its stored calibration is frozen (``force``: also
 then, as ``phasedna calibrate`` does); a calibration whose scales changed is written with the
@@ -10,7 +10,7 @@ metric on its next query, and pgvector's embeddings of the space are rewritten i
 transaction (:func:`service.store.embeddings.rescale_space`).
 
 The store calls it after every write of descriptors while the collection is below
-:data:`service.retrieval.calibration.FREEZE_MESHES` meshes (one measurement over at most that many
+:data:`service.store.calibrated_metric.FREEZE_MESHES` meshes (one measurement over at most that many
 rows); from then on the calibration stays as it is.
 """
 
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Connection, Engine, insert, select, update
 
-from service.retrieval.calibration import (
+from service.store.calibrated_metric import (
     FREEZE_MESHES,
     MIN_MESHES,
     SAMPLE_ROWS,

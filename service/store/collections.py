@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from sqlalchemy import Engine, select
 
-from service.retrieval.calibration import Calibration
+from service.store.calibrated_metric import Calibration
 from service.store.calibrations import refresh_calibrations, stored_calibrations
 from service.store.db import read_session
 from service.store.models import CollectionState

@@ -30,7 +30,7 @@ a query only reads (:mod:`service.retrieval.pgvector`, also on a read-only conne
   backend) and builds any missing space index.
 
 An embedding is the descriptor under its collection's calibration (the diagonal scaling of
-:mod:`service.retrieval.calibration`, read from ``calibrations`` in the writing transaction), so
+:mod:`service.store.calibrated_metric`, read from ``calibrations`` in the writing transaction), so
 pgvector searches the metric the other backends search; :func:`rescale_space` rewrites a
 space's embeddings when its calibration changes.
 
@@ -162,7 +162,7 @@ def calibration_scales(
     ).first()
     if row is None:
         return None
-    from service.retrieval.calibration import Calibration
+    from service.store.calibrated_metric import Calibration
 
     scales: np.ndarray = Calibration.from_json(json.loads(row[0])).scales()
     return scales

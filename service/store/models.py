@@ -229,7 +229,7 @@ class Job(Base):
 
 class CalibrationRow(Base):
     """The calibrated metric of one (collection, kind, config hash)
-    (:class:`service.retrieval.calibration.Calibration`; ``data`` its JSON). ``version`` grows by
+    (:class:`service.store.calibrated_metric.Calibration`; ``data`` its JSON). ``version`` grows by
     one with every recomputation."""
 
     __tablename__ = "calibrations"

@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from service.retrieval.calibration import Calibration
 from service.settings import Settings
+from service.store.calibrated_metric import Calibration
 from service.store.collections import CollectionRepository
 from service.store.db import SchemaError, check_schema, make_engine, open_pgvector, upgrade_database
 from service.store.descriptors import DescriptorRepository

@@ -51,7 +51,7 @@ Kinds
     Plain ``shapedna``, plain ``hks``, the conductance and twisted-spectra blocks of
     ``canon_shapedna`` (unweighted) and the handle count (:func:`solver.blocks.handle_feature`):
     the default kind, searched under its collection's
-    calibration (:mod:`service.retrieval.calibration`: each block divided by its mean pairwise
+    calibration (:mod:`service.store.calibrated_metric`: each block divided by its mean pairwise
     distance over the collection, floored), so that no fixed weight decides which block counts.
     Genus 0: the last two blocks are zero.
 ``torus_shapedna`` (optional, ``config.torus_points > 0``)

@@ -13,8 +13,8 @@ import pytest
 from service.batch.indexing import index_collection
 from service.error_codes import MESH_CODES
 from service.retrieval.benchmark import run_benchmark
-from service.retrieval.calibration import FREEZE_MESHES, MIN_MESHES
 from service.settings import Settings
+from service.store.calibrated_metric import FREEZE_MESHES, MIN_MESHES
 from service.store.storage import Storage
 from solver.blocks import kind_blocks
 

@@ -1,4 +1,4 @@
-"""The calibrated metric (service.retrieval.calibration, service.store.calibrations): per-block
+"""The calibrated metric (service.store.calibrated_metric, service.store.calibrations): per-block
 scales measured on the collection, stored and versioned, frozen, and searched alike by the exact
 index, hnswlib and faiss; the HTTP view; ``phasedna calibrate``; ``bench --ablation --fit``."""
 
@@ -13,12 +13,12 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.cli import main as cli_main
-from service.retrieval import calibration as cal_mod
 from service.retrieval.ablation import ablation, class_folds, fit_weights
 from service.retrieval.approximate import ApproximateIndex, HnswParams
 from service.retrieval.backends import storage_with_index
-from service.retrieval.calibration import MIN_MESHES, mean_pairwise_distance, measure
 from service.settings import Settings
+from service.store import calibrated_metric as cal_mod
+from service.store.calibrated_metric import MIN_MESHES, mean_pairwise_distance, measure
 from service.store.storage import Storage
 from solver import DescriptorConfig
 from solver.blocks import BLOCK_FLOORS, kind_blocks

@@ -32,14 +32,12 @@ def service_modules() -> dict[str, Path]:
 ONE_CONCEPT: dict[str, str] = {}
 
 #: What the store may import besides itself: the leaf modules of service/ (settings, limits,
-#: error codes, version) and the calibrated metric, a pure value type and its measurement
-#: (numpy and solver.blocks only) that the store measures after every descriptor write.
+#: error codes, version).
 STORE_MAY_IMPORT = (
     "service.settings",
     "service.error_codes",
     "service.limits",
     "service.version",
-    "service.retrieval.calibration",
 )
 
 

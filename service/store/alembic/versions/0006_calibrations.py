@@ -1,5 +1,5 @@
 """Calibrations: one diagonal metric per (collection, kind, config hash), measured on the
-collection's stored descriptors (``service.retrieval.calibration``), versioned.
+collection's stored descriptors (``service.store.calibrated_metric``), versioned.
 
 Revision ID: 0006
 Revises: 0005

@@ -115,7 +115,8 @@ class Calibration:
             )
         if self.is_identity:
             return np.asarray(a, dtype=np.float32)
-        return (a.astype(np.float64) * self.scales()).astype(np.float32)
+        scaled: np.ndarray = (a.astype(np.float64) * self.scales()).astype(np.float32)
+        return scaled
 
     def to_json(self) -> dict[str, Any]:
         return {
