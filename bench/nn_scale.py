@@ -54,7 +54,8 @@ def _describe_one(args: tuple[str, int, int, str]) -> tuple[str, int, np.ndarray
     path, variant, seed, kind = args  # the kind travels with the task: a spawned worker
     # imports this module afresh, with the default KIND
     from service.ingest.loader import parse_mesh
-    from service.jobs.compute import describe_mesh, load_config
+    from service.jobs.compute import describe_mesh
+    from service.settings import load_config
     from solver import shapes
     from solver.mesh import SurfaceMesh
 

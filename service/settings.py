@@ -4,8 +4,13 @@ Every value is checked when the settings are built; an unsafe or meaningless val
 with a message that names the variable, the value and the accepted range, so a misconfigured
 deployment fails at start-up rather than at the first upload.
 
+The descriptor configuration has one loader, :func:`load_config`: from the settings
+(``PHASEDNA_DESCRIPTOR_CONFIG`` or the documented default), from a stored JSON text, or the default.
+
 >>> s = Settings(database_url="sqlite:///:memory:", workers=0)
 >>> s.search_max_bytes == s.max_upload_bytes
+True
+>>> load_config(s).config_hash == load_config(load_config(None).to_json()).config_hash
 True
 """
 
@@ -13,10 +18,13 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from solver import DescriptorConfig
 
 MIB = 1024 * 1024
 
@@ -396,6 +404,17 @@ class Settings(BaseSettings):
         if self.search_max_bytes is None:
             object.__setattr__(self, "search_max_bytes", self.max_upload_bytes)
         return self
+
+
+def load_config(source: Settings | str | None = None) -> DescriptorConfig:
+    """The descriptor configuration: of ``source`` settings (their ``descriptor_config``), of a
+    ``DescriptorConfig.to_json()`` text (e.g. a stored row), or the documented default for None
+    (or settings without one). The one place the service turns configuration JSON into a
+    ``DescriptorConfig``; the solver is imported here, not with the settings."""
+    from solver import DescriptorConfig
+
+    text = source.descriptor_config if isinstance(source, Settings) else source
+    return DescriptorConfig() if text is None else DescriptorConfig.from_json(text)
 
 
 @lru_cache(maxsize=1)

@@ -25,7 +25,7 @@ from service.api.schemas import (
 )
 from service.ingest.topology import topology_dict
 from service.limits import COLLECTION_RULE, is_valid_id
-from service.settings import Settings, get_settings
+from service.settings import Settings, get_settings, load_config
 from service.store.db import SchemaError
 from service.store.pgvector_probe import PgvectorUnavailable
 from service.store.storage import JobRecord, MeshRecord, Neighbor, Storage
@@ -377,9 +377,7 @@ def neighbor_out(neighbor: Neighbor) -> NeighborOut:
 def current_config(settings: Settings) -> Any:
     """The ``DescriptorConfig`` this server computes with (``PHASEDNA_DESCRIPTOR_CONFIG`` or the
     documented default)."""
-    from service.jobs.compute import load_config
-
-    return load_config(settings.descriptor_config)
+    return load_config(settings)
 
 
 def config_kinds(config: Any) -> list[DescriptorKind]:

@@ -144,8 +144,7 @@ def upload_mesh(
     the wait).
     """
     from service.api.solid_upload import parse_upload_bounded
-    from service.ingest import upload_topology
-    from service.jobs.compute import check_computable
+    from service.ingest import check_computable, upload_topology
 
     with slots.hold():
         data = read_upload(file, settings.max_upload_bytes)

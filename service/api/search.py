@@ -79,8 +79,8 @@ def search_by_mesh(
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.api.solid_upload import parse_upload_bounded
-    from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, check_computable, compute
+    from service.ingest import check_computable, mesh_topology
+    from service.jobs.compute import ComputeError, compute
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from service.api.errors import ApiError
-from service.ingest import Loaded, parse_upload, sniff_solid
+from service.ingest import Mesh, ParsedMesh, parse_upload, sniff_solid
 from service.ingest.errors import MeshLoadError
 from service.ingest.solid import SolidRefusal, parse_solid_outcome
 from service.ingest.solid_header import check_solid_header
@@ -44,7 +44,7 @@ def parse_upload_bounded(
     max_faces: int | None,
     memory_mb: int,
     repair: str = "on",
-) -> Loaded:
+) -> ParsedMesh[Mesh]:
     """:func:`service.ingest.parse_upload`, with a solid read in a child of ``runner``
     (``repair`` applies to surfaces, as :func:`service.ingest.parse_upload` takes it).
 
@@ -87,4 +87,4 @@ def parse_upload_bounded(
         ) from exc
     if isinstance(outcome, SolidRefusal):
         raise outcome.error()
-    return Loaded("solid", outcome, fmt)
+    return ParsedMesh(outcome, "solid", fmt, {})

@@ -11,6 +11,7 @@ from service.api.deps import SettingsDep, config_kinds, get_storage
 from service.api.errors import ApiError
 from service.api.responses import problems
 from service.api.schemas import DEFAULT_KIND, ConfigOut, HealthOut
+from service.settings import load_config
 from service.version import package_version
 
 router = APIRouter(tags=["system"])
@@ -73,9 +74,7 @@ def healthz(request: Request) -> HealthOut:
 )
 def get_config(settings: SettingsDep) -> ConfigOut:
     """Descriptor config (JSON), its version and hash, and the descriptor kinds it produces."""
-    from service.jobs.compute import load_config
-
-    config = load_config(settings.descriptor_config)
+    config = load_config(settings)
     return ConfigOut(
         version=str(config.version),
         config_hash=str(config.config_hash),

@@ -8,7 +8,10 @@ raises :class:`CliError` for failures a user should read (printed without a trac
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from service.ingest import Mesh, ParsedMesh
 
 
 class CliError(Exception):
@@ -41,14 +44,15 @@ def load_mesh_file(
     max_vertices: int | None = None,
     max_faces: int | None = None,
     repair: str = "on",
-) -> Any:
+) -> ParsedMesh[Mesh]:
     """Read and parse a local mesh file (a surface or a tetrahedral solid, sniffed from the
     content); :class:`CliError` with the loader's code on failure.
 
     Returns
     -------
-    service.ingest.Loaded
-        ``kind`` ``"surface"`` or ``"solid"``, the parsed ``mesh`` and its ``format``.
+    service.ingest.ParsedMesh
+        ``kind`` ``"surface"`` or ``"solid"``, the parsed ``mesh``, its ``format`` and
+        ``repairs``.
     """
     from service.ingest import parse_upload
     from service.ingest.loader import MeshLoadError

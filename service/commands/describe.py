@@ -45,8 +45,8 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     ``profile``: a :class:`solver.profiling.Profile` being collected (stages "parse", "checks"
     and those of :func:`solver.describe` are recorded into it)."""
     from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, compute, load_config
-    from service.settings import Settings
+    from service.jobs.compute import ComputeError, compute
+    from service.settings import Settings, load_config
     from solver.profiling import stage
 
     settings = Settings(workers=0)
@@ -57,7 +57,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             max_faces=settings.max_faces,
             repair=settings.repair,
         )
-    config = load_config(settings.descriptor_config)
+    config = load_config(settings)
     result = compute(loaded.mesh, config)
     if isinstance(result, ComputeError):
         raise CliError(f"{path}: {result.code}: {result.message}")
@@ -67,7 +67,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
         "format": loaded.format,
         "kind": loaded.kind,
         "topology": mesh_topology(loaded),
-        "repairs": dict(loaded.repairs),
+        "repairs": dict(loaded.repairs or {}),
         "config": {"version": str(config.version), "config_hash": str(config.config_hash)},
         "descriptors": {
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds

@@ -148,8 +148,7 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     before the query mesh is computed)."""
     from service.api.deps import config_kinds
     from service.commands.migrate import open_storage
-    from service.jobs.compute import load_config
-    from service.settings import Settings
+    from service.settings import Settings, load_config
     from service.store.storage import StorageError, check_collection
 
     if k < 1:
@@ -163,7 +162,7 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     except ValueError as exc:
         raise CliError(str(exc), status=2) from exc
     _require_existing_sqlite(db)
-    config = load_config(settings.descriptor_config)
+    config = load_config(settings)
     available = [x.value for x in config_kinds(config)]
     if kind not in available:
         raise CliError(

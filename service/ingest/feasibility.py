@@ -9,17 +9,31 @@ solid (P1 only) has its vertices as nodes, less its boundary vertices under Diri
 They are counted on the mesh the computation uses: refined to the config's minimum resolution
 first (:mod:`solver.refine`), so a coarse but valid mesh (a cube of 12 triangles, a single
 tetrahedron) is accepted.
+
+:func:`check_computable` is the whole check of a parsed mesh before it is described (the
+upload, the search and :func:`service.jobs.compute.compute` all check through it):
+:func:`check_describable` and, for a surface, finite area.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from service.ingest.errors import MeshLoadError
 
-__all__ = ["check_describable", "free_nodes", "refinement_levels_of", "required_eigenpairs"]
+if TYPE_CHECKING:
+    from service.ingest.parsed import Mesh
+    from solver import DescriptorConfig
+
+__all__ = [
+    "check_computable",
+    "check_describable",
+    "free_nodes",
+    "refinement_levels_of",
+    "required_eigenpairs",
+]
 
 
 def _boundary_nodes(faces: np.ndarray, n_vertices: int, order: int) -> int:
@@ -93,7 +107,7 @@ def check_describable(mesh: Any, config: Any) -> None:
     Examples
     --------
     >>> from solver.mesh import SurfaceMesh
-    >>> from service.jobs.compute import load_config
+    >>> from service.settings import load_config
     >>> tri = SurfaceMesh(np.eye(3), np.array([[0, 1, 2]]))
     >>> check_describable(tri, load_config(None))  # refined to 2145 vertices: accepted
     >>> unrefined = load_config('{"k": 20}')  # a stored config from before refinement
@@ -135,3 +149,22 @@ def check_describable(mesh: Any, config: Any) -> None:
             f"{mesh.n_components} components), also after refining it to the config's minimum "
             f"resolution; use a finer mesh with at least {needed + 1}",
         )
+
+
+def check_computable(mesh: Mesh, config: DescriptorConfig) -> None:
+    """Raise the loader's coded error unless the descriptor computation can describe the parsed
+    ``mesh`` under ``config``: a surface whose area overflows (coordinates too large) is
+    ``invalid_mesh``, one with too few free nodes for ``config`` ``too_few_nodes``
+    (:func:`check_describable`)."""
+    from solver.mesh import SurfaceMesh
+
+    if isinstance(mesh, SurfaceMesh):
+        area = float(mesh.area)
+        if not np.isfinite(area):
+            largest = float(np.max(np.abs(mesh.vertices)))
+            raise MeshLoadError(
+                "invalid_mesh",
+                f"the surface area overflows ({area}): coordinates up to {largest:.3g} are too "
+                "large to compute with; rescale the mesh",
+            )
+    check_describable(mesh, config)

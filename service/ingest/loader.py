@@ -27,7 +27,7 @@ that fails validation is repaired where one repair is sound
 bow-ties and sheets meeting at an edge, zero-area faces flipped away) and validated again; what is
 left is refused with the :class:`~solver.mesh.MeshError` code. Components of less than
 :data:`~service.ingest.repair.STRAY_AREA_SHARE` of the area are dropped. Every change is counted
-in ``LoadedMesh.repairs``; ``repair="strict"`` (``PHASEDNA_REPAIR=strict``) refuses instead.
+in ``ParsedMesh.repairs``; ``repair="strict"`` (``PHASEDNA_REPAIR=strict``) refuses instead.
 
 Error codes and HTTP statuses
 -----------------------------
@@ -55,13 +55,13 @@ from __future__ import annotations
 
 import codecs
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from service.ingest.errors import ERROR_STATUS, MeshLoadError, check_caps, invalid
 from service.ingest.obj import parse_obj
 from service.ingest.off import parse_off
+from service.ingest.parsed import ParsedMesh, ReadCounts
 from service.ingest.ply import parse_ply
 from service.ingest.raw import RawMesh
 from service.ingest.repair import (
@@ -98,7 +98,7 @@ __all__ = [
     "MAX_LINE_BYTES",
     "PADDING_CHECK_BYTES",
     "REPAIR_MODES",
-    "LoadedMesh",
+    "ParsedMesh",
     "MeshLoadError",
     "check_line_structure",
     "mesh_to_bytes",
@@ -126,40 +126,6 @@ _PARSERS: dict[str, Callable[[bytes, int | None, int | None], RawMesh]] = {
 }
 
 
-@dataclass(frozen=True)
-class LoadedMesh:
-    """Result of :func:`parse_mesh`.
-
-    Attributes
-    ----------
-    mesh : SurfaceMesh
-        The validated triangle mesh.
-    format : str
-        Detected format, one of :data:`FORMATS`.
-    n_input_vertices, n_input_faces : int
-        Vertex and face (polygon / facet) records in the file.
-    n_merged_vertices : int
-        Vertices removed by merging duplicates (0 when the file's own connectivity was kept
-        because merging would have made the mesh invalid).
-    n_removed_unreferenced : int
-        Vertices removed because no face used them.
-    n_flipped_faces : int
-        Faces reversed to make the orientation consistent (0 unless ``orient`` found a problem).
-    repairs : dict of str to int
-        Every change made to the file's mesh, by name (:data:`REPAIR_NAMES`) -> how many; empty
-        when the mesh is used as stored.
-    """
-
-    mesh: SurfaceMesh
-    format: str
-    n_input_vertices: int
-    n_input_faces: int
-    n_merged_vertices: int
-    n_removed_unreferenced: int
-    n_flipped_faces: int = 0
-    repairs: dict[str, int] = field(default_factory=dict)
-
-
 def _finish(
     raw: RawMesh,
     fmt: str,
@@ -168,7 +134,7 @@ def _finish(
     merge_tol: float,
     orient: bool,
     repair: str,
-) -> LoadedMesh:
+) -> ParsedMesh[SurfaceMesh]:
     v, f = raw.vertices, raw.faces
     if v.shape[0] == 0:
         raise MeshLoadError("empty_mesh", f"the {fmt.upper()} file has no vertices")
@@ -244,16 +210,10 @@ def _finish(
             "invalid_mesh",
             f"the {fmt.upper()} file needs repairs ({describe_repairs(record)}); {STRICT_NOTE}",
         )
-    return LoadedMesh(
-        mesh,
-        fmt,
-        raw.n_input_vertices,
-        raw.n_input_faces,
-        n_merged,
-        n_unref,
-        record.get("flipped_faces", 0),
-        record,
+    counts = ReadCounts(
+        raw.n_input_vertices, raw.n_input_faces, n_merged, n_unref, record.get("flipped_faces", 0)
     )
+    return ParsedMesh(mesh, "surface", fmt, record, counts)
 
 
 def _only_comments(data: bytes) -> bool:
@@ -275,7 +235,7 @@ def parse_mesh(
     merge_tol: float | None = None,
     orient: bool = True,
     repair: str = "on",
-) -> LoadedMesh:
+) -> ParsedMesh[SurfaceMesh]:
     """Parse an uploaded mesh into a validated :class:`~solver.mesh.SurfaceMesh`.
 
     Parameters
@@ -299,11 +259,13 @@ def parse_mesh(
         ``"on"``: a mesh that is invalid as stored is repaired where the repair is sound
         (:mod:`service.ingest.topology_repair`) and components of less than
         :data:`~service.ingest.repair.STRAY_AREA_SHARE` of the area are dropped, all recorded in
-        ``LoadedMesh.repairs``; ``"strict"``: a mesh that needs any change is refused.
+        ``ParsedMesh.repairs``; ``"strict"``: a mesh that needs any change is refused.
 
     Returns
     -------
-    LoadedMesh
+    ParsedMesh
+        ``kind`` ``"surface"``, ``mesh`` the ``SurfaceMesh``, ``repairs`` what was changed and
+        ``counts`` (:class:`~service.ingest.parsed.ReadCounts`) what the file held.
 
     Raises
     ------

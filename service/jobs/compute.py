@@ -9,11 +9,9 @@ mesh has the same code everywhere.
 
 :func:`prepare` is the parsing half alone (with optional decimation, for batch indexing);
 configuration JSON from the settings or the database is turned back into a ``DescriptorConfig``
-by :func:`load_config`.
+by :func:`service.settings.load_config`.
 
->>> cfg = load_config(None)
->>> load_config(cfg.to_json()).config_hash == cfg.config_hash
-True
+>>> cfg = DescriptorConfig()
 >>> compute(b"not a mesh", cfg).code
 'unsupported_format'
 """
@@ -26,7 +24,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from service.error_codes import classify
+from service.ingest import Mesh, ParsedMesh, check_computable, mesh_kind, upload_topology
+from service.settings import load_config
 from solver import Descriptor, DescriptorConfig, describe
+from solver.mesh import SurfaceMesh
 from solver.profiling import stage
 
 __all__ = [
@@ -34,23 +35,13 @@ __all__ = [
     "Computed",
     "Descriptor",
     "DescriptorConfig",
-    "Prepared",
-    "check_computable",
     "compute",
     "describe_mesh",
-    "load_config",
     "prepare",
 ]
 
 
-def load_config(config_json: str | None = None) -> DescriptorConfig:
-    """The descriptor configuration from its JSON, or the documented default when None."""
-    if config_json is None:
-        return DescriptorConfig()
-    return DescriptorConfig.from_json(config_json)
-
-
-def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
+def describe_mesh(mesh: Mesh, config: DescriptorConfig) -> Descriptor:
     """Compute the descriptor of ``mesh`` under ``config`` (raises on failure; :func:`compute`
     is the coded, never-raising form).
 
@@ -85,39 +76,9 @@ class ComputeError:
 
 
 @dataclass(frozen=True)
-class Prepared:
-    """A parsed (and possibly decimated) mesh, ready to describe.
-
-    ``kind`` is ``"surface"`` or ``"solid"``; ``data`` is the bytes to store when they differ
-    from the input (a decimated surface, binary PLY), else None; ``decimated_from`` the face
-    count before decimation; ``repairs`` the loader's record (None: a mesh not parsed here).
-    """
-
-    mesh: Any
-    kind: str
-    format: str
-    data: bytes | None = None
-    decimated_from: int | None = None
-    repairs: dict[str, int] | None = None
-
-    def topology(self) -> dict[str, Any]:
-        """The topology stored with the mesh (surface: ``SurfaceMesh.topology()``), with the
-        loader's ``repairs`` when it is known."""
-        if self.kind == "solid":
-            from service.ingest.solid import solid_topology
-
-            out = dict(solid_topology(self.mesh))
-        else:
-            out = dict(self.mesh.topology())
-        if self.repairs is not None:
-            out["repairs"] = dict(self.repairs)
-        return out
-
-
-@dataclass(frozen=True)
 class Computed:
     """A described mesh: its ``descriptor``, the stored ``topology``, and what
-    :class:`Prepared` says about the bytes (``format``, ``data``, ``decimated_from``);
+    the :class:`~service.ingest.ParsedMesh` says about the bytes (``format``, ``data``, ``decimated_from``);
     ``seconds`` of wall-clock time."""
 
     descriptor: Descriptor
@@ -148,32 +109,6 @@ def coded(exc: BaseException) -> ComputeError:
     return ComputeError(*classify(exc))
 
 
-def check_computable(mesh: Any, config: DescriptorConfig) -> None:
-    """Raise the loader's coded error unless :func:`compute` can describe the parsed ``mesh``:
-    a surface whose area overflows (coordinates too large) is ``invalid_mesh``, one with too
-    few free nodes for ``config`` ``too_few_nodes``. The upload, the search and :func:`compute`
-    itself all check through here."""
-    import numpy as np
-
-    from service.ingest.feasibility import check_describable
-    from service.ingest.loader import MeshLoadError
-    from solver.solid import TetMesh
-
-    if isinstance(mesh, TetMesh):
-        check_describable(mesh, config)
-        return
-
-    area = float(mesh.area)
-    if not np.isfinite(area):
-        largest = float(np.max(np.abs(mesh.vertices)))
-        raise MeshLoadError(
-            "invalid_mesh",
-            f"the surface area overflows ({area}): coordinates up to {largest:.3g} are too "
-            "large to compute with; rescale the mesh",
-        )
-    check_describable(mesh, config)
-
-
 def prepare(
     data: bytes,
     name: str | None = None,
@@ -182,7 +117,7 @@ def prepare(
     max_faces: int | None = None,
     decimate_to: int | None = None,
     repair: str = "on",
-) -> Prepared | ComputeError:
+) -> ParsedMesh[Mesh] | ComputeError:
     """Parse upload bytes as an upload is parsed (surface or solid, same caps and checks, the
     ``repair`` mode of ``Settings.repair``) and decimate a surface with more than
     ``decimate_to`` faces (refused when that would change the topology:
@@ -193,22 +128,25 @@ def prepare(
         loaded = parse_upload(
             data, name, max_vertices=max_vertices, max_faces=max_faces, repair=repair
         )
-        repairs = dict(loaded.repairs)
-        if loaded.kind != "surface" or decimate_to is None or loaded.mesh.n_faces <= decimate_to:
-            return Prepared(loaded.mesh, loaded.kind, loaded.format, repairs=repairs)
+        surface = loaded.mesh
+        if not isinstance(surface, SurfaceMesh) or decimate_to is None:
+            return loaded
+        if surface.n_faces <= decimate_to:
+            return loaded
         from service.batch.decimate import decimate
         from service.ingest.loader import mesh_to_bytes
 
-        before = int(loaded.mesh.n_faces)
-        mesh = decimate(loaded.mesh, decimate_to)
+        mesh = decimate(surface, decimate_to)
         out = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True)
-        return Prepared(mesh, "surface", "ply", data=out, decimated_from=before, repairs=repairs)
+        return ParsedMesh(
+            mesh, "surface", "ply", loaded.repairs, data=out, decimated_from=int(surface.n_faces)
+        )
     except Exception as exc:  # every failure is a coded answer
         return coded(exc)
 
 
 def compute(
-    mesh: bytes | Prepared | Any,
+    mesh: bytes | ParsedMesh[Mesh] | Mesh,
     config: DescriptorConfig | str | None = None,
     *,
     name: str | None = None,
@@ -220,7 +158,7 @@ def compute(
 
     Parameters
     ----------
-    mesh : bytes, Prepared, SurfaceMesh or TetMesh
+    mesh : bytes, ParsedMesh, SurfaceMesh or TetMesh
         Upload bytes (parsed by :func:`prepare` with ``name`` and the caps ``max_vertices``,
         ``max_faces``) or a parsed mesh.
     config : DescriptorConfig, its JSON, or None (the default config)
@@ -230,7 +168,7 @@ def compute(
     Returns
     -------
     Computed or ComputeError
-        The checks of an upload first (:func:`check_computable`), then a solver failure is
+        The checks of an upload first (:func:`service.ingest.check_computable`), then a solver failure is
         ``compute_failed``, ``MemoryError`` ``out_of_memory``.
     """
     start = time.perf_counter()
@@ -241,13 +179,10 @@ def compute(
             prepared = prepare(bytes(mesh), name, max_vertices=max_vertices, max_faces=max_faces)
             if isinstance(prepared, ComputeError):
                 return prepared
-        elif isinstance(mesh, Prepared):
+        elif isinstance(mesh, ParsedMesh):
             prepared = mesh
         else:
-            from solver.solid import TetMesh
-
-            kind = "solid" if isinstance(mesh, TetMesh) else "surface"
-            prepared = Prepared(mesh, kind, "")
+            prepared = ParsedMesh(mesh, mesh_kind(mesh), "")
         cfg = config if isinstance(config, DescriptorConfig) else load_config(config)
         with stage("checks"):
             check_computable(prepared.mesh, cfg)
@@ -261,7 +196,7 @@ def compute(
             )
         return Computed(
             descriptor=d,
-            topology=prepared.topology(),
+            topology=upload_topology(prepared),
             format=prepared.format or None,
             data=prepared.data,
             decimated_from=prepared.decimated_from,

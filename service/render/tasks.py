@@ -81,13 +81,14 @@ def render(
     """Parse the stored mesh bytes and compute ``request`` (PNG or JSON bytes) on the mesh the
     descriptors are computed on: refined to the config's minimum resolution
     (:mod:`solver.refine`), so a coarse mesh shows the eigenfunctions its descriptor has."""
-    from service.jobs.compute import load_config
+    from service.settings import load_config
     from solver.refine import refine_mesh
+    from solver.solid import TetMesh
     from solver.solid_descriptors import refine_solid
 
     loaded = parse_upload(data, filename, max_vertices=max_vertices, max_faces=max_faces)
     cfg = load_config(config_json)
-    if loaded.kind == "solid":
+    if isinstance(loaded.mesh, TetMesh):
         from service.render import solid_views
 
         solid = refine_solid(loaded.mesh, cfg.refine_min_vertices, cfg.refine_max_edge)
@@ -98,14 +99,13 @@ def render(
         return _json(fields.geometry("surface", mesh.vertices, mesh.faces))
     if what == "thumbnail.png":
         return images.thumbnail_png(mesh.vertices, mesh.faces, request.size)
-    config = load_config(config_json)
-    cuts = fields.canonical_cuts(mesh, config)
+    cuts = fields.canonical_cuts(mesh, cfg)
     if what == "nodal":
         return _json(fields.nodal(mesh, cuts))
     if what == "spectrum.png":
         from service.retrieval.plots import spectrum_png
 
-        sweep = fields.sweep(mesh, cuts, config, request.steps, request.k)
+        sweep = fields.sweep(mesh, cuts, cfg, request.steps, request.k)
         return spectrum_png(sweep, title=f"spectral flow, {request.steps} phases per generator")
     field = fields.eigenfunction(mesh, cuts, request.phases, request.index)
     if what == "zeros":

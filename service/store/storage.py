@@ -43,7 +43,7 @@ from service.limits import (
 from service.retrieval.backends import make_neighbor_index
 from service.retrieval.calibration import Calibration
 from service.retrieval.neighbors import Neighbor
-from service.settings import Settings
+from service.settings import Settings, load_config
 from service.store.calibrations import (
     refresh_after_write,
     refresh_calibrations,
@@ -84,7 +84,6 @@ from service.store.rows import (
     spectrum_text,
     write_results,
 )
-from solver import DescriptorConfig
 
 __all__ = [
     "JobRecord",
@@ -325,11 +324,7 @@ class Storage:
         except BaseException:
             self.engine.dispose()
             raise
-        self.config = (
-            DescriptorConfig()
-            if settings.descriptor_config is None
-            else DescriptorConfig.from_json(settings.descriptor_config)
-        )
+        self.config = load_config(settings)
         self.config_hash: str = self.config.config_hash
         if not read_only:
             ensure_config(

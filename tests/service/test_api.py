@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 from service.api.deps import SearchLimits
 from service.app import create_app
 from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
-from service.jobs.compute import load_config
 from service.jobs.worker import run_worker
+from service.settings import load_config
 from solver import shapes
 from tests.service.api_support import (
     assert_problem,

@@ -17,8 +17,8 @@ from service.api.deps import topology_dict
 from service.cli import SUBCOMMANDS, build_parser, main
 from service.ingest.loader import mesh_to_bytes, parse_mesh
 from service.jobs.child import CHILD_ENV
-from service.jobs.compute import load_config
 from service.jobs.worker import run_worker
+from service.settings import load_config
 from service.store.storage import Storage
 from solver import shapes
 from tests.service.api_support import (

@@ -407,7 +407,7 @@ def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(tmp_pa
                                                                           says):
     """Under a config without refinement (as stored before it existed) a coarse mesh is
     refused before a job is queued; the default config refines it and accepts it."""
-    from service.jobs.compute import load_config
+    from service.settings import load_config
 
     unrefined = type(load_config(None))(refine_min_vertices=0, refine_max_edge=0.0)
     settings = make_settings(tmp_path, descriptor_config=unrefined.to_json())
@@ -422,7 +422,7 @@ def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(tmp_pa
 
 
 def test_a_dirichlet_config_refuses_closed_meshes(tmp_path):
-    from service.jobs.compute import load_config
+    from service.settings import load_config
 
     config = load_config(None)
     dirichlet = type(config)(**{**config.__dict__, "boundary": "dirichlet"})
@@ -907,7 +907,7 @@ def test_a_single_tetrahedron_is_refined_by_default_and_too_small_without_refine
     """The default config refines a coarse solid to its minimum resolution, so one tetrahedron
     is accepted; a config without refinement (as stored before it existed) refuses it at upload
     with the node count, before a job is queued."""
-    from service.jobs.compute import load_config
+    from service.settings import load_config
 
     tet = _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n")
     with TestClient(create_app(make_settings(tmp_path)), raise_server_exceptions=False) as c:

@@ -368,7 +368,7 @@ def test_quads_are_triangulated_in_every_polygon_format():
     for fmt, binary in [("obj", False), ("off", False), ("ply", False), ("ply", True)]:
         loaded = parse_mesh(mesh_to_bytes(v, q, fmt, binary=binary))
         m = loaded.mesh
-        assert loaded.n_input_faces == 6
+        assert loaded.counts.n_input_faces == 6
         assert m.n_faces == 12 and m.n_vertices == 12
         assert (m.genus, m.n_boundaries, m.n_components) == (0, 1, 1)
         assert m.area == pytest.approx(6.0)
@@ -410,8 +410,8 @@ def test_stl_cube_merges_into_a_closed_sphere(binary):
     loaded = parse_mesh(mesh_to_bytes(v, f, "stl", binary=binary))
     m = loaded.mesh
     assert loaded.format == "stl"
-    assert loaded.n_input_vertices == 36 and loaded.n_input_faces == 12
-    assert loaded.n_merged_vertices == 28
+    assert loaded.counts.n_input_vertices == 36 and loaded.counts.n_input_faces == 12
+    assert loaded.counts.n_merged_vertices == 28
     assert (m.n_vertices, m.n_faces, m.n_boundaries, m.genus, m.euler_characteristic) == (
         8,
         12,
@@ -464,7 +464,7 @@ def test_merging_that_would_break_the_mesh_keeps_the_file_connectivity():
     # a bow-tie if the coincident vertices were merged
     data = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 0\nv -1 0 0\nv 0 -1 0\nf 1 2 3\nf 4 5 6\n"
     loaded = parse_mesh(data)
-    assert loaded.n_merged_vertices == 0
+    assert loaded.counts.n_merged_vertices == 0
     assert loaded.mesh.n_vertices == 6 and loaded.mesh.n_components == 2
     # STL has no connectivity of its own, so there the merge is final
     stl = mesh_to_bytes(loaded.mesh.vertices, loaded.mesh.faces, "stl")
@@ -498,7 +498,7 @@ def test_big_endian_binary_ply():
 def test_unreferenced_vertices_are_dropped():
     data = b"v 9 9 9\n" + TRI_OBJ.replace(b"f 1 2 3", b"f 2 3 4") + b"v 5 5 5\n"
     loaded = parse_mesh(data)
-    assert loaded.n_removed_unreferenced == 2 and loaded.n_input_vertices == 5
+    assert loaded.counts.n_removed_unreferenced == 2 and loaded.counts.n_input_vertices == 5
     np.testing.assert_array_equal(loaded.mesh.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
 
 
@@ -508,7 +508,7 @@ def test_inconsistent_orientation_is_repaired_or_reported():
     f[[3, 40]] = f[[3, 40]][:, ::-1]
     data = mesh_to_bytes(v, f, "obj")
     loaded = parse_mesh(data)
-    assert loaded.n_flipped_faces == 2
+    assert loaded.counts.n_flipped_faces == 2
     np.testing.assert_array_equal(loaded.mesh.faces, torus_grid()[1])
     expect_error(data, "invalid_mesh", "consistently oriented", orient=False)
 
