@@ -18,9 +18,18 @@ from __future__ import annotations
 
 import json
 from functools import lru_cache
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import (
+    Field,
+    JsonValue,
+    ValidationError,
+    ValidationInfo,
+    ValidatorFunctionWrapHandler,
+    field_validator,
+    model_validator,
+)
+from pydantic.fields import FieldInfo
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 if TYPE_CHECKING:
@@ -38,6 +47,61 @@ MIN_API_KEY_LENGTH = 16
 
 #: The database of a service started without ``PHASEDNA_DATABASE_URL``.
 DEFAULT_DATABASE_URL = "sqlite:///var/phasedna.db"
+
+#: Nearest-neighbour search backends (``PHASEDNA_NEIGHBOR_BACKEND``).
+NeighborBackend: TypeAlias = Literal["exact", "hnswlib", "faiss", "pgvector"]
+
+#: Repair modes of the mesh loader (``PHASEDNA_REPAIR``): ``"on"`` repairs what has one sound
+#: repair and records it, ``"strict"`` refuses every mesh that needs a repair.
+RepairMode: TypeAlias = Literal["on", "strict"]
+
+#: pydantic error types of a value outside a field's bounds, and of a value that is no number.
+BOUND_ERRORS = frozenset({"greater_than", "greater_than_equal", "less_than_equal"})
+NUMBER_ERRORS = frozenset({"int_parsing", "int_from_float", "float_parsing"})
+
+
+def bounded(
+    default: Any,
+    *,
+    ge: float | None = None,
+    le: float | None = None,
+    gt: float | None = None,
+    unit: str = "",
+    hint: str = "",
+) -> Any:
+    """A settings field with the bounds ``ge`` / ``gt`` .. ``le`` (pydantic's own constraints);
+    ``unit`` and ``hint`` complete the message of a refused value (:func:`bound_message`)."""
+    extra: dict[str, JsonValue] = {"unit": unit, "hint": hint}
+    return Field(default, ge=ge, le=le, gt=gt, json_schema_extra=extra)
+
+
+def _number(x: object) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def bound_message(name: str, value: object, field: FieldInfo, not_a_number: bool) -> str:
+    """The refusal of ``value`` for the settings field ``name``: the variable, the value and the
+    accepted range of ``field``'s bounds (e.g. ``PHASEDNA_PORT=0 is outside 1 .. 65535``), then
+    the field's hint."""
+    bounds = {k: getattr(m, k) for m in field.metadata for k in ("ge", "gt", "le") if hasattr(m, k)}
+    extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+    unit = f" {extra['unit']}" if extra.get("unit") else ""
+    lo, hi = bounds.get("ge"), bounds.get("le")
+    if lo is not None and hi is not None:
+        accepted = f"{_number(lo)} .. {_number(hi)}{unit}"
+        refusal = f"is outside {accepted}"
+    elif "gt" in bounds:
+        accepted = f"greater than {_number(bounds['gt'])}{unit}"
+        refusal = f"must be {accepted}"
+    else:
+        accepted = f"at least {_number(lo)}{unit}"
+        refusal = f"is below {_number(lo)}{unit}"
+    variable = f"PHASEDNA_{name.upper()}"
+    if not_a_number:
+        text = f"{variable}={value!r} is not a number; accepted: {accepted}"
+    else:
+        text = f"{variable}={value} {refusal}"
+    return f"{text}; {extra['hint']}" if extra.get("hint") else text
 
 
 class Settings(BaseSettings):
@@ -138,37 +202,74 @@ class Settings(BaseSettings):
     )
 
     database_url: str = DEFAULT_DATABASE_URL
-    max_upload_bytes: int = 32 * MIB
-    max_vertices: int = 500_000
-    max_faces: int = 1_000_000
-    workers: int = 2
-    http_processes: int = 1
+    max_upload_bytes: int = bounded(
+        32 * MIB, ge=1, le=MAX_UPLOAD_CEILING, unit="bytes", hint="the ceiling is 1 GiB"
+    )
+    max_vertices: int = bounded(500_000, ge=3, le=MAX_VERTICES_CEILING)
+    max_faces: int = bounded(1_000_000, ge=1, le=MAX_FACES_CEILING)
+    workers: int = bounded(
+        2, ge=0, le=MAX_WORKERS, hint="use 0 to run workers separately with `phasedna worker`"
+    )
+    http_processes: int = bounded(
+        1, ge=1, le=MAX_WORKERS, hint="about one per core is where throughput stops growing"
+    )
     api_key: str | None = Field(default=None, repr=False)
-    lease_seconds: float = 60.0
-    max_attempts: int = 3
-    search_max_bytes: int | None = None
+    lease_seconds: float = bounded(60.0, ge=0.5, le=86_400, unit="seconds")
+    max_attempts: int = bounded(3, ge=1, le=100)
+    search_max_bytes: int | None = bounded(
+        None, ge=1, le=MAX_UPLOAD_CEILING, unit="bytes", hint="the ceiling is 1 GiB"
+    )
     host: str = "127.0.0.1"
-    port: int = 8000
-    job_timeout_seconds: float | None = 3600.0
-    job_memory_mb: int | None = None
-    poll_seconds: float = 0.5
+    port: int = bounded(8000, ge=1, le=65535)
+    job_timeout_seconds: float | None = bounded(
+        3600.0, gt=0, unit="seconds", hint="unset it for no limit"
+    )
+    job_memory_mb: int | None = bounded(
+        None, ge=256, unit="MiB", hint="less is too little to import the solver"
+    )
+    poll_seconds: float = bounded(0.5, ge=0.01, le=60, unit="seconds")
     descriptor_config: str | None = None
-    upload_slots: int = 2
-    upload_queue_seconds: float = 10.0
-    header_timeout_seconds: float = 10.0
-    keep_alive_seconds: float = 5.0
-    max_connections: int = 256
-    neighbor_backend: Literal["exact", "hnswlib", "faiss", "pgvector"] = "exact"
-    hnsw_ef_search: int | None = None
+    upload_slots: int = bounded(2, ge=1, le=64)
+    upload_queue_seconds: float = bounded(10.0, ge=0, le=600, unit="seconds")
+    header_timeout_seconds: float = bounded(10.0, ge=0.1, le=600, unit="seconds")
+    keep_alive_seconds: float = bounded(5.0, ge=0.1, le=600, unit="seconds")
+    max_connections: int = bounded(256, ge=8, le=100_000)
+    neighbor_backend: NeighborBackend = "exact"
+    hnsw_ef_search: int | None = bounded(
+        None, ge=10, le=1000, hint="pgvector's own limits: unset it for the backend's default"
+    )
     index_dir: str | None = None
-    solid_parse_memory_mb: int = 1024
-    max_connections_per_peer: int = 32
-    body_timeout_seconds: float = 60.0
-    render_queue: int = 16
-    render_client_share: int = 8
+    solid_parse_memory_mb: int = bounded(
+        1024,
+        ge=512,
+        le=1_048_576,
+        unit="MiB",
+        hint="the parsing process needs about 300 MiB of address space before it reads a byte",
+    )
+    max_connections_per_peer: int = bounded(32, ge=2, le=100_000)
+    body_timeout_seconds: float = bounded(60.0, ge=0.1, le=3600, unit="seconds")
+    render_queue: int = bounded(16, ge=1, le=10_000)
+    render_client_share: int = bounded(8, ge=1, le=10_000)
     render_key_required: bool = False
     test_hooks: bool = False
-    repair: Literal["on", "strict"] = "on"
+    repair: RepairMode = "on"
+
+    @field_validator("*", mode="wrap")
+    @classmethod
+    def _name_the_variable(
+        cls, value: Any, handler: ValidatorFunctionWrapHandler, info: ValidationInfo
+    ) -> Any:
+        """A value outside a field's bounds (or not a number where one is bounded) is refused
+        with the variable, the value and the accepted range."""
+        try:
+            return handler(value)
+        except ValidationError as exc:
+            name = str(info.field_name)
+            types = {str(e["type"]) for e in exc.errors()}
+            field = cls.model_fields[name]
+            if not types & (BOUND_ERRORS | NUMBER_ERRORS) or not field.metadata:
+                raise
+            raise ValueError(bound_message(name, value, field, not types & BOUND_ERRORS)) from None
 
     @field_validator("database_url")
     @classmethod
@@ -191,60 +292,6 @@ class Settings(BaseSettings):
             raise ValueError(f"PHASEDNA_DATABASE_URL={v!r} has no database driver")
         return v
 
-    @field_validator("max_upload_bytes", "search_max_bytes")
-    @classmethod
-    def _check_bytes(cls, v: int | None) -> int | None:
-        if v is not None and not 1 <= v <= MAX_UPLOAD_CEILING:
-            raise ValueError(
-                f"upload limit {v} bytes is outside 1 .. {MAX_UPLOAD_CEILING} (1 GiB); "
-                "set PHASEDNA_MAX_UPLOAD_BYTES / PHASEDNA_SEARCH_MAX_BYTES within that range"
-            )
-        return v
-
-    @field_validator("max_vertices")
-    @classmethod
-    def _check_vertices(cls, v: int) -> int:
-        if not 3 <= v <= MAX_VERTICES_CEILING:
-            raise ValueError(f"PHASEDNA_MAX_VERTICES={v} is outside 3 .. {MAX_VERTICES_CEILING}")
-        return v
-
-    @field_validator("max_faces")
-    @classmethod
-    def _check_faces(cls, v: int) -> int:
-        if not 1 <= v <= MAX_FACES_CEILING:
-            raise ValueError(f"PHASEDNA_MAX_FACES={v} is outside 1 .. {MAX_FACES_CEILING}")
-        return v
-
-    @field_validator("workers")
-    @classmethod
-    def _check_workers(cls, v: int) -> int:
-        if not 0 <= v <= MAX_WORKERS:
-            raise ValueError(
-                f"PHASEDNA_WORKERS={v} is outside 0 .. {MAX_WORKERS}; "
-                "use 0 to run workers separately with `phasedna worker`"
-            )
-        return v
-
-    @field_validator("http_processes")
-    @classmethod
-    def _check_http_processes(cls, v: int) -> int:
-        if not 1 <= v <= MAX_WORKERS:
-            raise ValueError(
-                f"PHASEDNA_HTTP_PROCESSES={v} is outside 1 .. {MAX_WORKERS}; about one per core "
-                "is where throughput stops growing"
-            )
-        return v
-
-    @field_validator("hnsw_ef_search")
-    @classmethod
-    def _check_ef_search(cls, v: int | None) -> int | None:
-        if v is not None and not 10 <= v <= 1000:
-            raise ValueError(
-                f"PHASEDNA_HNSW_EF_SEARCH={v} is outside 10 .. 1000 (pgvector's own limits); "
-                "unset it for the backend's default"
-            )
-        return v
-
     @field_validator("api_key")
     @classmethod
     def _check_api_key(cls, v: str | None) -> str | None:
@@ -263,123 +310,12 @@ class Settings(BaseSettings):
             )
         return v
 
-    @field_validator("lease_seconds")
-    @classmethod
-    def _check_lease(cls, v: float) -> float:
-        if not 0.5 <= v <= 86_400:
-            raise ValueError(f"PHASEDNA_LEASE_SECONDS={v} is outside 0.5 .. 86400 seconds")
-        return v
-
-    @field_validator("max_attempts")
-    @classmethod
-    def _check_attempts(cls, v: int) -> int:
-        if not 1 <= v <= 100:
-            raise ValueError(f"PHASEDNA_MAX_ATTEMPTS={v} is outside 1 .. 100")
-        return v
-
-    @field_validator("port")
-    @classmethod
-    def _check_port(cls, v: int) -> int:
-        if not 1 <= v <= 65535:
-            raise ValueError(f"PHASEDNA_PORT={v} is outside 1 .. 65535")
-        return v
-
     @field_validator("host")
     @classmethod
     def _check_host(cls, v: str) -> str:
         if not v or any(c.isspace() for c in v) or "/" in v:
             raise ValueError(
                 f"PHASEDNA_HOST={v!r} is not a host name or address; use e.g. 127.0.0.1"
-            )
-        return v
-
-    @field_validator("job_timeout_seconds")
-    @classmethod
-    def _check_timeout(cls, v: float | None) -> float | None:
-        if v is not None and not v > 0:
-            raise ValueError(
-                f"PHASEDNA_JOB_TIMEOUT_SECONDS={v} must be positive (or unset for no limit)"
-            )
-        return v
-
-    @field_validator("job_memory_mb")
-    @classmethod
-    def _check_memory(cls, v: int | None) -> int | None:
-        if v is not None and v < 256:
-            raise ValueError(
-                f"PHASEDNA_JOB_MEMORY_MB={v} is below 256 MiB, too little to import the solver"
-            )
-        return v
-
-    @field_validator("poll_seconds")
-    @classmethod
-    def _check_poll(cls, v: float) -> float:
-        if not 0.01 <= v <= 60:
-            raise ValueError(f"PHASEDNA_POLL_SECONDS={v} is outside 0.01 .. 60 seconds")
-        return v
-
-    @field_validator("upload_slots")
-    @classmethod
-    def _check_upload_slots(cls, v: int) -> int:
-        if not 1 <= v <= 64:
-            raise ValueError(f"PHASEDNA_UPLOAD_SLOTS={v} is outside 1 .. 64")
-        return v
-
-    @field_validator("upload_queue_seconds")
-    @classmethod
-    def _check_upload_queue(cls, v: float) -> float:
-        if not 0 <= v <= 600:
-            raise ValueError(f"PHASEDNA_UPLOAD_QUEUE_SECONDS={v} is outside 0 .. 600 seconds")
-        return v
-
-    @field_validator("header_timeout_seconds", "keep_alive_seconds")
-    @classmethod
-    def _check_connection_timeout(cls, v: float) -> float:
-        if not 0.1 <= v <= 600:
-            raise ValueError(
-                f"connection timeout {v} s is outside 0.1 .. 600 seconds; set "
-                "PHASEDNA_HEADER_TIMEOUT_SECONDS / PHASEDNA_KEEP_ALIVE_SECONDS within that range"
-            )
-        return v
-
-    @field_validator("max_connections")
-    @classmethod
-    def _check_max_connections(cls, v: int) -> int:
-        if not 8 <= v <= 100_000:
-            raise ValueError(f"PHASEDNA_MAX_CONNECTIONS={v} is outside 8 .. 100000")
-        return v
-
-    @field_validator("solid_parse_memory_mb")
-    @classmethod
-    def _check_solid_memory(cls, v: int) -> int:
-        if not 512 <= v <= 1_048_576:
-            raise ValueError(
-                f"PHASEDNA_SOLID_PARSE_MEMORY_MB={v} is outside 512 .. 1048576 MiB (the parsing "
-                "process needs about 300 MiB of address space before it reads a byte)"
-            )
-        return v
-
-    @field_validator("max_connections_per_peer")
-    @classmethod
-    def _check_per_peer(cls, v: int) -> int:
-        if not 2 <= v <= 100_000:
-            raise ValueError(f"PHASEDNA_MAX_CONNECTIONS_PER_PEER={v} is outside 2 .. 100000")
-        return v
-
-    @field_validator("body_timeout_seconds")
-    @classmethod
-    def _check_body_timeout(cls, v: float) -> float:
-        if not 0.1 <= v <= 3600:
-            raise ValueError(f"PHASEDNA_BODY_TIMEOUT_SECONDS={v} is outside 0.1 .. 3600 seconds")
-        return v
-
-    @field_validator("render_queue", "render_client_share")
-    @classmethod
-    def _check_render_queue(cls, v: int) -> int:
-        if not 1 <= v <= 10_000:
-            raise ValueError(
-                f"render limit {v} is outside 1 .. 10000; set PHASEDNA_RENDER_QUEUE / "
-                "PHASEDNA_RENDER_CLIENT_SHARE within that range"
             )
         return v
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import hmac
 import threading
 from dataclasses import dataclass
-from typing import Annotated, Any, cast
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 from fastapi import Depends, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -23,18 +23,26 @@ from service.api.schemas import (
     NeighborOut,
     Topology,
 )
+from service.api.upload_slots import UploadSlots
 from service.ingest.topology import topology_dict
+from service.jobs.child import ChildPool
 from service.limits import COLLECTION_RULE, is_valid_id
 from service.settings import Settings, get_settings, load_config
 from service.store.db import SchemaError
 from service.store.pgvector_probe import PgvectorUnavailable
 from service.store.storage import JobRecord, MeshRecord, Neighbor, Storage
 
+if TYPE_CHECKING:
+    from solver import DescriptorConfig
+
 __all__ = [
+    "RunnerDep",
     "SearchLimits",
     "SettingsDep",
+    "SolidRunnerDep",
     "StorageDep",
     "StorageProvider",
+    "UploadSlotsDep",
     "check_kind",
     "config_kinds",
     "current_config",
@@ -169,19 +177,29 @@ def get_storage(request: Request) -> Storage:
 StorageDep = Annotated[Storage, Depends(get_storage)]
 
 
-def get_runner(request: Request) -> Any:
+def get_runner(request: Request) -> ChildPool:
     """The app's :class:`service.jobs.child.ChildPool` for query computations."""
-    return request.app.state.search_runner
+    runner: ChildPool = request.app.state.search_runner
+    return runner
 
 
-def get_solid_runner(request: Request) -> Any:
+def get_solid_runner(request: Request) -> ChildPool:
     """The app's :class:`service.jobs.child.ChildPool` that reads solid uploads."""
-    return request.app.state.solid_runner
+    runner: ChildPool = request.app.state.solid_runner
+    return runner
 
 
-def get_upload_slots(request: Request) -> Any:
+def get_upload_slots(request: Request) -> UploadSlots:
     """The app's :class:`service.api.upload_slots.UploadSlots`."""
-    return request.app.state.upload_slots
+    slots: UploadSlots = request.app.state.upload_slots
+    return slots
+
+
+#: The query computation pool, the solid parsing pool and the upload slots as route parameter
+#: types.
+RunnerDep = Annotated[ChildPool, Depends(get_runner)]
+SolidRunnerDep = Annotated[ChildPool, Depends(get_solid_runner)]
+UploadSlotsDep = Annotated[UploadSlots, Depends(get_upload_slots)]
 
 
 def get_search_limits(request: Request) -> SearchLimits:
@@ -374,22 +392,15 @@ def neighbor_out(neighbor: Neighbor) -> NeighborOut:
     )
 
 
-def current_config(settings: Settings) -> Any:
+def current_config(settings: Settings) -> DescriptorConfig:
     """The ``DescriptorConfig`` this server computes with (``PHASEDNA_DESCRIPTOR_CONFIG`` or the
     documented default)."""
     return load_config(settings)
 
 
-def config_kinds(config: Any) -> list[DescriptorKind]:
+def config_kinds(config: DescriptorConfig) -> list[DescriptorKind]:
     """Descriptor kinds produced under ``config``, in :class:`DescriptorKind` order."""
-    kinds = getattr(config, "kinds", None)
-    if not isinstance(kinds, tuple | list):
-        from service.jobs.compute import Descriptor
-
-        kinds = getattr(Descriptor, "kinds", None)
-    if not isinstance(kinds, tuple | list):
-        return list(DescriptorKind)
-    produced = {str(k) for k in kinds}
+    produced = {str(k) for k in config.kinds}
     return [k for k in DescriptorKind if k.value in produced]
 
 

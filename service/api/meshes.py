@@ -17,11 +17,11 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import (
     SettingsDep,
+    SolidRunnerDep,
     StorageDep,
+    UploadSlotsDep,
     check_kind,
     current_config,
-    get_solid_runner,
-    get_upload_slots,
     mesh_or_404,
     mesh_out,
     neighbor_out,
@@ -111,8 +111,8 @@ def upload_mesh(
     response: Response,
     settings: SettingsDep,
     storage: StorageDep,
-    slots: Annotated[Any, Depends(get_upload_slots)],
-    solids: Annotated[Any, Depends(get_solid_runner)],
+    slots: UploadSlotsDep,
+    solids: SolidRunnerDep,
     file: Annotated[
         UploadFile,
         File(

@@ -8,21 +8,21 @@ has the code the same mesh gets everywhere else. The query is never stored.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 
 from service.api.child_problems import child_problems
 from service.api.deps import (
+    RunnerDep,
     SearchLimits,
     SettingsDep,
+    SolidRunnerDep,
     StorageDep,
+    UploadSlotsDep,
     check_kind,
     current_config,
-    get_runner,
     get_search_limits,
-    get_solid_runner,
-    get_upload_slots,
     neighbor_out,
     read_upload,
     require_multipart,
@@ -59,10 +59,10 @@ router = APIRouter(prefix="/v1", tags=["search"])
 )
 def search_by_mesh(
     settings: SettingsDep,
-    slots: Annotated[Any, Depends(get_upload_slots)],
+    slots: UploadSlotsDep,
     storage: StorageDep,
-    runner: Annotated[Any, Depends(get_runner)],
-    solids: Annotated[Any, Depends(get_solid_runner)],
+    runner: RunnerDep,
+    solids: SolidRunnerDep,
     limits: Annotated[SearchLimits, Depends(get_search_limits)],
     file: Annotated[
         UploadFile,

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import codecs
 from collections.abc import Callable
+from typing import get_args
 
 import numpy as np
 
@@ -88,6 +89,7 @@ from service.ingest.text import (
 )
 from service.ingest.topology_repair import REPAIR_NAMES, describe_repairs
 from service.ingest.write import mesh_to_bytes
+from service.settings import RepairMode
 from solver.mesh import SurfaceMesh
 
 __all__ = [
@@ -113,9 +115,9 @@ __all__ = [
 #: coordinates written with 10+ significant digits.
 DEFAULT_MERGE_TOL = 1e-9
 
-#: Repair modes: ``"on"`` repairs what has one sound repair and records it, ``"strict"`` refuses
-#: every mesh that needs a repair (``PHASEDNA_REPAIR``).
-REPAIR_MODES = ("on", "strict")
+#: Repair modes (:data:`service.settings.RepairMode`, ``PHASEDNA_REPAIR``): ``"on"`` repairs what
+#: has one sound repair and records it, ``"strict"`` refuses every mesh that needs a repair.
+REPAIR_MODES: tuple[str, ...] = get_args(RepairMode)
 STRICT_NOTE = "this server refuses meshes that need repairs (PHASEDNA_REPAIR=strict)"
 
 _PARSERS: dict[str, Callable[[bytes, int | None, int | None], RawMesh]] = {

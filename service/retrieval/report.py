@@ -21,17 +21,12 @@ queries; ``class_averaged`` holds the means over classes. Definitions: :mod:`ser
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import io
 import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
-
-import numpy as np
 
 from service.retrieval.metrics import METRIC_NAMES, RetrievalMetrics, label_keys
 
@@ -43,7 +38,6 @@ __all__ = [
     "REPORT_VERSION",
     "ReportPaths",
     "build_report",
-    "pr_curve_png",
     "render_markdown",
     "validate_report",
     "write_report",
@@ -230,51 +224,6 @@ def validate_report(report: Mapping[str, Any]) -> None:
             _check_metric_table(table, f"{where}['per_class'][{label!r}]")
 
 
-def _fallback_pr_curve_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(6.0, 4.5), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    for kind, (recall, precision) in curves.items():
-        ax.plot(recall, precision, marker="o", markersize=3, label=kind)
-    ax.set_xlim(0.0, 1.0)
-    ax.set_ylim(0.0, 1.02)
-    ax.set_xlabel("Recall")
-    ax.set_ylabel("Precision")
-    ax.set_title("Precision-recall (interpolated, mean over queries)")
-    ax.grid(True, alpha=0.3)
-    if curves:
-        ax.legend(loc="upper right")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
-
-
-def pr_curve_png(curves: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> bytes:
-    """PNG bytes of precision-recall curves, one line per descriptor kind.
-
-    Uses ``service.retrieval.plots.pr_curve_png`` when that module provides it, else a small Agg plot.
-
-    Parameters
-    ----------
-    curves : mapping of str to (recall (L,), precision (L,))
-
-    Returns
-    -------
-    bytes
-        A PNG image.
-    """
-    if importlib.util.find_spec("service.retrieval.plots") is not None:
-        plots = importlib.import_module("service.retrieval.plots")
-        shared = getattr(plots, "pr_curve_png", None)
-        if callable(shared):
-            return bytes(shared(dict(curves)))
-    return _fallback_pr_curve_png(curves)
-
-
 def _cell(text: object) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
@@ -435,7 +384,13 @@ def write_report(
     report = build_report(collection, labels, results)
     validate_report(report)
     report.update(dict(extras or {}))
-    png = pr_curve_png({kind: r.pr_curve for kind, r in results.items()})
+    from service.retrieval.plots import pr_curve_png
+
+    curves = {}
+    for kind, r in results.items():
+        recall, precision = r.pr_curve
+        curves[kind] = (recall.tolist(), precision.tolist())
+    png = pr_curve_png(curves)
     if not png.startswith(_PNG_SIGNATURE):
         raise ValueError("the precision-recall plot did not render as PNG")
     out.mkdir(parents=True, exist_ok=True)

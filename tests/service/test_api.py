@@ -142,7 +142,6 @@ def test_descriptor_spectrum_and_plot_after_the_job(client, settings):
 
 
 def test_spectrum_plot_is_a_png(client, settings):
-    pytest.importorskip("service.retrieval.plots")
     import matplotlib.image
 
     mesh_id = upload(client, torus_obj(nu=20, nv=10)).json()["mesh"]["id"]

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import copy
-import importlib.machinery
 import json
-import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +16,6 @@ from service.retrieval.report import (
     MARKDOWN_NAME,
     PNG_NAME,
     build_report,
-    pr_curve_png,
     render_markdown,
     validate_report,
     write_report,
@@ -126,22 +122,6 @@ def test_pr_png_is_an_image(written) -> None:
     img = mpimg.imread(out / PNG_NAME)
     assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
     assert np.ptp(img[..., :3]) > 0.5  # not a blank canvas
-
-
-def test_pr_curve_png_uses_service_plots_when_present(monkeypatch) -> None:
-    fake = types.ModuleType("service.retrieval.plots")
-    fake.__spec__ = importlib.machinery.ModuleSpec("service.retrieval.plots", None)
-    seen = {}
-
-    def shared(curves):
-        seen.update(curves)
-        return b"\x89PNG\r\n\x1a\nshared"
-
-    fake.pr_curve_png = shared
-    monkeypatch.setitem(sys.modules, "service.retrieval.plots", fake)
-    recall, precision = np.linspace(0, 1, 3), np.array([1.0, 0.5, 0.25])
-    assert pr_curve_png({"k": (recall, precision)}) == b"\x89PNG\r\n\x1a\nshared"
-    assert list(seen) == ["k"]
 
 
 def test_write_report_replaces_previous_files(tmp_path: Path) -> None:

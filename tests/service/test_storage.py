@@ -345,7 +345,7 @@ def test_settings_defaults_and_environment(monkeypatch: pytest.MonkeyPatch) -> N
     [
         ("workers", -1, "PHASEDNA_WORKERS=-1"),
         ("workers", 1000, "outside 0 .. 64"),
-        ("max_upload_bytes", 0, "upload limit 0 bytes"),
+        ("max_upload_bytes", 0, "PHASEDNA_MAX_UPLOAD_BYTES=0 is outside 1 .."),
         ("max_upload_bytes", 2**40, "1 GiB"),
         ("api_key", "short", "at least 16"),
         ("api_key", "has a space in it!!", "whitespace"),

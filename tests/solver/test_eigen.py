@@ -112,8 +112,6 @@ def test_lanczos_matches_dense(pencils, references, kind, block_size):
 @pytest.mark.parametrize("backend", ["auto", "cholmod", "superlu"])
 @pytest.mark.parametrize("kind", ["real", "cut", "random"])
 def test_every_backend_is_exact(pencils, references, backend, kind):
-    if backend == "cholmod" and not eigen.HAVE_CHOLMOD:
-        pytest.skip("cholespy not installed")
     A, B = pencils[kind]
     w_ref, _ = references[kind]
     res = shift_invert_eigsh(A, B, 20, method="lanczos", backend=backend)
@@ -391,8 +389,6 @@ def test_result_is_a_frozen_dataclass(pencils):
 @pytest.mark.parametrize("kind", ["real", "cut", "random"])
 @pytest.mark.parametrize("backend", ["auto", "cholmod", "superlu"])
 def test_factorize_solves_exactly(pencils, kind, backend):
-    if backend == "cholmod" and not eigen.HAVE_CHOLMOD:
-        pytest.skip("cholespy not installed")
     A, B = pencils[kind]
     M = (A + 0.01 * B).tocsr()
     F = factorize(M, backend=backend)
@@ -407,8 +403,6 @@ def test_factorize_solves_exactly(pencils, kind, backend):
 
 
 def test_factorize_picks_the_low_rank_update_for_cut_phases(pencils):
-    if not eigen.HAVE_CHOLMOD:
-        pytest.skip("cholespy not installed")
     A, B = pencils["cut"]
     F = factorize((A + 0.01 * B).tocsr())
     # the edges crossing x = 0 touch the two grid columns next to the cut
@@ -419,8 +413,6 @@ def test_factorize_picks_the_low_rank_update_for_cut_phases(pencils):
 
 
 def test_factorize_with_a_base_reuses_its_inverse_block():
-    if not eigen.HAVE_CHOLMOD:
-        pytest.skip("cholespy not installed")
     A0, B0 = grid_pencil(30, 24, "none")
     F0 = factorize((A0 + 0.01 * B0).tocsr())
     rng = np.random.default_rng(2)

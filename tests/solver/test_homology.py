@@ -427,7 +427,8 @@ def _catalog() -> dict[str, dict[str, str]]:
 
 
 def _load(rel: str) -> tuple[np.ndarray, np.ndarray]:
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
+
     tm = trimesh.load(DATA / rel, process=False, force="mesh")
     return np.asarray(tm.vertices), np.asarray(tm.faces)
 

@@ -12,6 +12,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from solver import shapes
+from solver.mesh import SurfaceMesh
 
 # --------------------------------------------------------------------------------------------
 # independent mesh measurements
@@ -103,15 +104,6 @@ def assert_not_degenerate(v: np.ndarray, f: np.ndarray, ratio: float) -> None:
     assert a.min() > ratio * a.mean(), f"min/mean face area {a.min() / a.mean():.3g} < {ratio}"
 
 
-def try_surface_mesh(v: np.ndarray, f: np.ndarray):
-    """Construct solver.mesh.SurfaceMesh when that module is available (else None)."""
-    try:
-        from solver.mesh import SurfaceMesh
-    except ImportError:
-        return None
-    return SurfaceMesh(v, f)
-
-
 def slope(h: np.ndarray, err: np.ndarray) -> float:
     return float(np.polyfit(np.log(h), np.log(err), 1)[0])
 
@@ -149,12 +141,11 @@ def test_topology_and_validity(name: str) -> None:
     t = assert_valid_surface(v, f, closed)
     assert (t["chi"], t["boundaries"], t["components"], t["genus"]) == (chi, nb, nc, genus)
     assert_not_degenerate(v, f, 0.05)
-    mesh = try_surface_mesh(v, f)
-    if mesh is not None:
-        assert mesh.euler_characteristic == chi
-        assert mesh.n_boundaries == nb
-        assert mesh.n_components == nc
-        assert mesh.genus == genus
+    mesh = SurfaceMesh(v, f)
+    assert mesh.euler_characteristic == chi
+    assert mesh.n_boundaries == nb
+    assert mesh.n_components == nc
+    assert mesh.genus == genus
 
 
 @pytest.mark.parametrize("name", ["torus", "torus_alt", "icosphere", "uv_sphere", "two_components"])
@@ -457,9 +448,8 @@ def test_marching_tetrahedra_is_a_closed_oriented_manifold_on_random_grids(seed:
     v, f = shapes.marching_tetrahedra(values, origin=(1.0, -2.0, 0.5), spacing=(0.5, 1.0, 2.0))
     t = assert_valid_surface(v, f, closed=True)
     assert t["chi"] % 2 == 0
-    mesh = try_surface_mesh(v, f)  # no bow-tie vertices, no zero-area faces
-    if mesh is not None:
-        assert mesh.n_boundaries == 0
+    mesh = SurfaceMesh(v, f)  # no bow-tie vertices, no zero-area faces
+    assert mesh.n_boundaries == 0
     assert signed_volume(v, f) > 0  # encloses the inside (f < 0)
     # every vertex sits on a Kuhn-grid edge node + t * offset, offset in {0, 1}^3, whose end
     # values change sign, at the linear interpolation clamped to [0.05, 0.95]
@@ -626,9 +616,8 @@ def test_genus_surface_topology_quality_and_orientation(g: int) -> None:
     assert signed_volume(v, f) > 0
     assert min_angle_deg(v, f) > 15
     assert_not_degenerate(v, f, 0.05)
-    mesh = try_surface_mesh(v, f)
-    if mesh is not None:
-        assert mesh.genus == g and mesh.n_components == 1
+    mesh = SurfaceMesh(v, f)
+    assert mesh.genus == g and mesh.n_components == 1
     if g >= 1:
         # vertices lie on the smooth union of the tori, rebuilt here independently
         centers = (np.arange(g) - (g - 1) / 2) * 2.5
