@@ -9,16 +9,16 @@ from __future__ import annotations
 import hmac
 import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, cast
+from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import Depends, Request, UploadFile
+from fastapi import Depends, Path, Query, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
 
 from service.api.errors import ApiError
 from service.api.schemas import (
     DescriptorKind,
     JobOut,
-    JobStatus,
     MeshOut,
     NeighborOut,
     Topology,
@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     from solver import DescriptorConfig
 
 __all__ = [
+    "KindQuery",
+    "MeshId",
     "RunnerDep",
     "SearchLimits",
     "SettingsDep",
@@ -46,6 +48,7 @@ __all__ = [
     "check_kind",
     "config_kinds",
     "current_config",
+    "described_mesh",
     "get_runner",
     "get_search_limits",
     "get_settings",
@@ -165,6 +168,12 @@ class StorageProvider:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+#: A mesh id in a route's path (any other string is answered 404 by :func:`mesh_or_404`).
+MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
+
+#: The descriptor kind a route reads (``?kind=``; default: the service's default kind).
+KindQuery = Annotated[DescriptorKind, Query(description="Descriptor kind.")]
 
 
 def get_storage(request: Request) -> Storage:
@@ -329,6 +338,18 @@ def mesh_or_404(storage: Storage, mesh_id: str) -> MeshRecord:
     return record
 
 
+def described_mesh(
+    settings: Settings, storage: Storage, mesh_id: str, kind: DescriptorKind
+) -> MeshRecord:
+    """The record of a stored mesh whose ``kind`` descriptor a route reads: 422 when this
+    server's config does not compute ``kind`` (:func:`check_kind`), 404 for an unknown mesh,
+    409 until its descriptors are computed (:func:`require_done`)."""
+    check_kind(settings, kind)
+    record = mesh_or_404(storage, mesh_id)
+    require_done(record)
+    return record
+
+
 def require_done(record: MeshRecord) -> None:
     """409 ``not_ready`` unless the mesh's descriptors are computed."""
     if record.status == "done":
@@ -350,20 +371,15 @@ def require_done(record: MeshRecord) -> None:
 
 def mesh_out(record: MeshRecord) -> MeshOut:
     """Response model of a ``MeshRecord``."""
-    return MeshOut(
-        id=record.id,
-        name=record.name,
-        label=record.label,
-        collection=record.collection,
-        sha256=record.sha256,
-        format=record.format,
-        size_bytes=record.size_bytes,
-        created_at=record.created_at,
-        status=cast(JobStatus, record.status),
-        topology=Topology.model_validate(_topology_fields(record.topology)),
-        job_id=record.job_id,
-        repairs=dict(record.repairs),
-    )
+    topology = Topology.model_validate(_topology_fields(record.topology))
+    return MeshOut(**record_fields(record, MeshOut, "topology"), topology=topology)
+
+
+def record_fields(record: object, model: type[BaseModel], *left_out: str) -> dict[str, Any]:
+    """The fields of the response ``model`` read off a store ``record`` by name (a record and
+    its response model share their field names; the model validates the values), but
+    ``left_out``."""
+    return {name: getattr(record, name) for name in model.model_fields if name not in left_out}
 
 
 def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
@@ -373,16 +389,7 @@ def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
 
 def job_out(record: JobRecord) -> JobOut:
     """Response model of a ``JobRecord``."""
-    return JobOut(
-        id=record.id,
-        mesh_id=record.mesh_id,
-        status=cast(JobStatus, record.status),
-        attempts=record.attempts,
-        error_code=record.error_code,
-        error_message=record.error_message,
-        created_at=record.created_at,
-        updated_at=record.updated_at,
-    )
+    return JobOut(**record_fields(record, JobOut))
 
 
 def neighbor_out(neighbor: Neighbor) -> NeighborOut:

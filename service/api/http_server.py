@@ -123,6 +123,12 @@ def body_timeout_answer(body_timeout: float) -> bytes:
     )
 
 
+def cancel(timer: asyncio.TimerHandle | None) -> None:
+    """Cancel ``timer`` if it is set."""
+    if timer is not None:
+        timer.cancel()
+
+
 class HeadMeter:
     """How much of a request head has arrived, however it is split across reads: the bytes
     counted so far and the last three (a head's end, ``\\r\\n\\r\\n``, may straddle two reads)."""
@@ -164,9 +170,8 @@ class GuardedH11Protocol(H11Protocol):
         self._head_timer = self.loop.call_later(self.limits.header_timeout, self._head_timed_out)
 
     def _cancel_head_timer(self) -> None:
-        if self._head_timer is not None:
-            self._head_timer.cancel()
-            self._head_timer = None
+        cancel(self._head_timer)
+        self._head_timer = None
 
     def _head_timed_out(self) -> None:
         self._head_timer = None
@@ -186,9 +191,8 @@ class GuardedH11Protocol(H11Protocol):
             self._body_timer = self.loop.call_later(self.limits.body_timeout, self._body_timed_out)
 
     def _cancel_body_timer(self) -> None:
-        if self._body_timer is not None:
-            self._body_timer.cancel()
-            self._body_timer = None
+        cancel(self._body_timer)
+        self._body_timer = None
 
     def _body_timed_out(self) -> None:
         self._body_timer = None

@@ -10,18 +10,20 @@ from __future__ import annotations
 
 import posixpath
 import threading
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Path, Query, Request, Response, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, UploadFile
 from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import (
+    KindQuery,
+    MeshId,
     SettingsDep,
     SolidRunnerDep,
     StorageDep,
     UploadSlotsDep,
-    check_kind,
     current_config,
+    described_mesh,
     mesh_or_404,
     mesh_out,
     neighbor_out,
@@ -38,7 +40,6 @@ from service.api.schemas import (
     DEFAULT_COLLECTION,
     DEFAULT_KIND,
     DescriptorBlock,
-    DescriptorKind,
     DescriptorOut,
     MeshListOut,
     MeshOut,
@@ -49,9 +50,10 @@ from service.api.schemas import (
 from service.limits import API_MAX_NEIGHBORS, API_MAX_PAGE, NAME_MAX_LEN
 from solver.blocks import kind_blocks
 
-router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
+if TYPE_CHECKING:
+    from service.store.storage import MeshRecord, Storage
 
-MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
+router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
 
 # matplotlib's state is not thread-safe; plots are rendered one at a time.
 _PLOT_LOCK = threading.Lock()
@@ -236,15 +238,10 @@ def delete_mesh(mesh_id: MeshId, storage: StorageDep) -> Response:
     responses=problems(404, 409, 422),
 )
 def get_descriptor(
-    mesh_id: MeshId,
-    settings: SettingsDep,
-    storage: StorageDep,
-    kind: Annotated[DescriptorKind, Query(description="Descriptor kind.")] = DEFAULT_KIND,
+    mesh_id: MeshId, settings: SettingsDep, storage: StorageDep, kind: KindQuery = DEFAULT_KIND
 ) -> DescriptorOut:
     """The vector of ``kind`` under the current descriptor config, and that config's hash."""
-    check_kind(settings, kind)
-    record = mesh_or_404(storage, mesh_id)
-    require_done(record)
+    record = described_mesh(settings, storage, mesh_id, kind)
     found = storage.get_descriptor(record.id, kind.value)
     if found is None:
         raise ApiError(
@@ -270,7 +267,7 @@ def get_descriptor(
     )
 
 
-def _spectrum_or_409(storage: Any, mesh_id: str) -> tuple[Any, dict[str, Any]]:
+def _spectrum_or_409(storage: Storage, mesh_id: str) -> tuple[MeshRecord, dict[str, Any]]:
     record = mesh_or_404(storage, mesh_id)
     require_done(record)
     spectrum = storage.get_spectrum(record.id)
@@ -344,7 +341,7 @@ async def get_spectrum_png(
     return await run_in_threadpool(_stored_spectrum_png, storage, mesh_id)
 
 
-def _stored_spectrum_png(storage: Any, mesh_id: str) -> Response:
+def _stored_spectrum_png(storage: Storage, mesh_id: str) -> Response:
     _, spectrum = _spectrum_or_409(storage, mesh_id)
     from service.retrieval.plots import spectrum_png
 
@@ -365,13 +362,11 @@ def get_neighbors(
     settings: SettingsDep,
     storage: StorageDep,
     k: Annotated[int, Query(ge=1, le=API_MAX_NEIGHBORS, description="Number of neighbours.")] = 10,
-    kind: Annotated[DescriptorKind, Query(description="Descriptor kind.")] = DEFAULT_KIND,
+    kind: KindQuery = DEFAULT_KIND,
 ) -> NeighborsOut:
     """The ``k`` nearest meshes of the collection by descriptor distance, ascending; the mesh
     itself is excluded."""
-    check_kind(settings, kind)
-    record = mesh_or_404(storage, mesh_id)
-    require_done(record)
+    record = described_mesh(settings, storage, mesh_id, kind)
     found = storage.neighbors(record.id, k, kind.value, record=record)
     return NeighborsOut(
         mesh_id=record.id,

@@ -16,15 +16,17 @@ them needs the descriptor job to be done.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
-from pydantic import Field
+from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
 
 from service.api.child_problems import child_problems
 from service.api.deps import (
+    MeshId,
     SettingsDep,
     StorageDep,
     current_config,
@@ -39,8 +41,6 @@ from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, Zero
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render
 
 router = APIRouter(prefix="/v1/meshes", tags=["pictures"])
-
-MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
 
 #: Wall-clock limit of one render (child start and mesh parsing included), seconds.
 RENDER_TIMEOUT_SECONDS = 120.0
@@ -77,6 +77,28 @@ _PNG: dict[int | str, dict[str, Any]] = {
 #: Renders that solve many eigenproblems; they get a slot of their own so that they never hold up
 #: the interactive ones (an eigenfunction at a new phase, a thumbnail).
 HEAVY = frozenset({"spectrum.png", "nodal"})
+
+
+def render_route(
+    path: str,
+    operation_id: str,
+    summary: str,
+    json: tuple[type[BaseModel], str] | None = None,
+    statuses: tuple[int, ...] = RENDER_PROBLEMS,
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``GET path`` of a picture route: its answer is the rendered bytes as they are, a PNG or,
+    with ``json`` = (model, description), JSON that ``model`` documents; ``statuses`` are the
+    problems it may answer."""
+    ok: dict[int | str, dict[str, Any]] = (
+        _PNG if json is None else {200: {"model": json[0], "description": json[1]}}
+    )
+    return router.get(
+        path,
+        operation_id=operation_id,
+        summary=summary,
+        response_class=Response,
+        responses={**ok, **problems(*statuses)},
+    )
 
 
 def render_scheduler(settings: Any) -> RenderScheduler:
@@ -242,12 +264,11 @@ async def picture_size(size: Size = 640) -> int:
 
 
 # The .png route comes first: ``{index}`` would otherwise also match "3.png".
-@router.get(
+@render_route(
     "/{mesh_id}/eigenfunctions/{index}.png",
-    operation_id="getEigenfunctionPlot",
-    summary="Picture of a complex eigenfunction at a phase vector",
-    response_class=Response,
-    responses={**_PNG, **problems(401, *RENDER_PROBLEMS)},
+    "getEigenfunctionPlot",
+    "Picture of a complex eigenfunction at a phase vector",
+    statuses=(401, *RENDER_PROBLEMS),
 )
 async def get_eigenfunction_png(
     params: EigenfunctionDep, size: Annotated[int, Depends(picture_size)]
@@ -257,15 +278,11 @@ async def get_eigenfunction_png(
     return await params.render("eigenfunction.png", size=size)
 
 
-@router.get(
+@render_route(
     "/{mesh_id}/eigenfunctions/{index}",
-    operation_id="getEigenfunction",
-    summary="A complex eigenfunction at a phase vector: values per vertex, zeros, cuts",
-    response_class=Response,
-    responses={
-        200: {"model": EigenfunctionOut, "description": "The eigenfunction."},
-        **problems(*RENDER_PROBLEMS),
-    },
+    "getEigenfunction",
+    "A complex eigenfunction at a phase vector: values per vertex, zeros, cuts",
+    json=(EigenfunctionOut, "The eigenfunction."),
 )
 async def get_eigenfunction(params: EigenfunctionDep) -> Response:
     """Eigenfunction ``index`` of the bundle Laplacian (P1, Neumann) with the given phases:
@@ -274,15 +291,11 @@ async def get_eigenfunction(params: EigenfunctionDep) -> Response:
     return await params.render("eigenfunction")
 
 
-@router.get(
+@render_route(
     "/{mesh_id}/zeros",
-    operation_id="getZeros",
-    summary="Isolated zeros of a complex eigenfunction and their indices",
-    response_class=Response,
-    responses={
-        200: {"model": ZerosOut, "description": "The zeros."},
-        **problems(*RENDER_PROBLEMS),
-    },
+    "getZeros",
+    "Isolated zeros of a complex eigenfunction and their indices",
+    json=(ZerosOut, "The zeros."),
 )
 async def get_zeros(
     target: MeshRenderDep,
@@ -296,15 +309,12 @@ async def get_zeros(
     return await target.render(RenderRequest("zeros", index=index, phases=tuple(phases)))
 
 
-@router.get(
+@render_route(
     "/{mesh_id}/nodal",
-    operation_id="getNodal",
-    summary="Zero sets of real eigenfunctions and the characteristic cycles they give",
-    response_class=Response,
-    responses={
-        200: {"model": NodalOut, "description": "The characteristic cycles."},
-        **problems(401, *RENDER_PROBLEMS),
-    },
+    "getNodal",
+    "Zero sets of real eigenfunctions and the characteristic cycles they give",
+    json=(NodalOut, "The characteristic cycles."),
+    statuses=(401, *RENDER_PROBLEMS),
 )
 async def get_nodal(target: MeshRenderDep) -> Response:
     """For each real bundle (phases 0 or π) the zero set of its first eigenfunction; one cycle
@@ -312,15 +322,12 @@ async def get_nodal(target: MeshRenderDep) -> Response:
     return await target.render(RenderRequest("nodal"))
 
 
-@router.get(
+@render_route(
     "/{mesh_id}/geometry",
-    operation_id="getGeometry",
-    summary="Vertices and triangles of the mesh, for a 3D view",
-    response_class=Response,
-    responses={
-        200: {"model": GeometryOut, "description": "Flat vertex and face arrays."},
-        **problems(404, 429, 503, 504),
-    },
+    "getGeometry",
+    "Vertices and triangles of the mesh, for a 3D view",
+    json=(GeometryOut, "Flat vertex and face arrays."),
+    statuses=(404, 429, 503, 504),
 )
 async def get_geometry(target: MeshRenderDep) -> Response:
     """The validated mesh as flat arrays (x, y, z per vertex; three vertex indices per
@@ -328,13 +335,7 @@ async def get_geometry(target: MeshRenderDep) -> Response:
     return await target.render(RenderRequest("geometry"))
 
 
-@router.get(
-    "/{mesh_id}/thumbnail.png",
-    operation_id="getThumbnail",
-    summary="A small shaded picture of the mesh",
-    response_class=Response,
-    responses={**_PNG, **problems(*RENDER_PROBLEMS)},
-)
+@render_route("/{mesh_id}/thumbnail.png", "getThumbnail", "A small shaded picture of the mesh")
 async def get_thumbnail(
     target: MeshRenderDep,
     size: Annotated[

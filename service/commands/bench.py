@@ -10,20 +10,28 @@ import argparse
 import json
 from typing import Any
 
-from service.commands import CliError
+from service.commands import (
+    CliError,
+    add_command,
+    add_db_option,
+    command_settings,
+    require_existing_sqlite,
+)
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "bench",
-        help="retrieval benchmark of a labelled collection in a database",
-        description="Leave-one-out retrieval over the labelled meshes of a collection for each "
+        run,
+        "retrieval benchmark of a labelled collection in a database",
+        "Leave-one-out retrieval over the labelled meshes of a collection for each "
         "descriptor kind (Euclidean distance, as the search uses): nearest neighbour, "
         "first and second tier, E-measure, DCG, mean average precision and "
         "precision-recall curves. Writes report.json, report.md, pr.png and "
         "config.json (the descriptor configuration) into --out.",
     )
-    parser.add_argument("--db", required=True, metavar="URL", help="SQLAlchemy database URL")
+    add_db_option(parser, required=True)
     parser.add_argument("--collection", required=True, metavar="NAME", help="collection name")
     parser.add_argument(
         "--kinds",
@@ -53,23 +61,17 @@ def register(subparsers: Any) -> None:
         default="blocks",
         help="calibrated kind whose blocks --ablation and --fit use (default blocks)",
     )
-    parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from service.commands.migrate import open_storage
-    from service.commands.query import _require_existing_sqlite
     from service.retrieval.benchmark import BenchmarkError, format_table, run_benchmark
-    from service.settings import Settings
     from service.store.storage import StorageError
 
-    try:
-        settings = Settings(database_url=args.db, workers=0)
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
-    _require_existing_sqlite(args.db)
+    settings = command_settings(database_url=args.db, workers=0)
+    require_existing_sqlite(args.db)
     out = Path(args.out if args.out else f"bench-{args.collection}")
     storage = open_storage(settings)
     try:

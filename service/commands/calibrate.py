@@ -7,35 +7,31 @@ import argparse
 import json
 from typing import Any
 
-from service.commands import CliError
+from service.commands import CliError, add_command, add_db_option, command_settings
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "calibrate",
-        help="recompute and freeze the calibrated metric of a collection",
-        description="Measure the scale of every block of the calibrated descriptor kinds over "
+        run,
+        "recompute and freeze the calibrated metric of a collection",
+        "Measure the scale of every block of the calibrated descriptor kinds over "
         "the collection's stored descriptors (each block divided by its mean pairwise "
         "distance, floored; no label is read), store it with the next version and freeze it. "
         "Neighbour indexes (exact, hnswlib, faiss, pgvector) search the new metric from their "
         "next query on.",
     )
-    parser.add_argument("--db", required=True, metavar="URL", help="SQLAlchemy database URL")
+    add_db_option(parser, required=True)
     parser.add_argument("--collection", required=True, metavar="NAME", help="collection name")
     parser.add_argument("--json", action="store_true", help="print the calibrations as JSON")
-    parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from service.commands.migrate import open_storage
-    from service.settings import Settings
     from service.store.storage import StorageError
 
-    try:
-        settings = Settings(database_url=args.db, workers=0)
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
-    storage = open_storage(settings, migrate=True)
+    storage = open_storage(command_settings(database_url=args.db, workers=0), migrate=True)
     try:
         cals = storage.calibrate(args.collection)
     except StorageError as exc:

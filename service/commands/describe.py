@@ -11,19 +11,23 @@ from typing import Any
 from service.commands import (
     CliError,
     accepted_formats,
+    add_command,
     load_mesh_file,
     repairs_line,
     topology_line,
 )
 
-_PREVIEW = 6
+#: Values of each descriptor vector printed without ``--json``.
+PREVIEW_VALUES = 6
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "describe",
-        help="topology and descriptors of one mesh file (no database)",
-        description="Parse a mesh file, print its topology and compute its descriptors with the "
+        run,
+        "topology and descriptors of one mesh file (no database)",
+        "Parse a mesh file, print its topology and compute its descriptors with the "
         "configured DescriptorConfig (PHASEDNA_DESCRIPTOR_CONFIG or the default).",
     )
     parser.add_argument("mesh", metavar="MESH", help=f"mesh file: {accepted_formats()}")
@@ -36,7 +40,6 @@ def register(subparsers: Any) -> None:
         help="also print the wall time of each stage (parse, checks, homology, cuts, operator "
         "assembly, factorisations, eigensolves, grid, harmonic Gram, twists, HKS, packing)",
     )
-    parser.set_defaults(run=run)
 
 
 def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
@@ -111,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = result["config"]
     print(f"descriptor config {cfg['config_hash'][:12]} (version {cfg['version']})")
     for kind, values in result["descriptors"].items():
-        head = ", ".join(f"{v:.5g}" for v in values[:_PREVIEW])
-        more = ", ..." if len(values) > _PREVIEW else ""
+        head = ", ".join(f"{v:.5g}" for v in values[:PREVIEW_VALUES])
+        more = ", ..." if len(values) > PREVIEW_VALUES else ""
         print(f"  {kind:<14} {len(values):4d} values  [{head}{more}]")
     if prof is not None:
         print("stages (wall clock):")

@@ -14,7 +14,13 @@ from types import FrameType
 from typing import Any
 
 from service.batch.discover import MESH_SUFFIXES
-from service.commands import CliError, accepted_formats
+from service.commands import (
+    CliError,
+    accepted_formats,
+    add_command,
+    add_db_option,
+    command_settings,
+)
 
 EXIT_FAILED = 1
 EXIT_SIGINT = 130
@@ -26,22 +32,19 @@ class _Terminated(KeyboardInterrupt):
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "index",
-        help="index a folder or CSV manifest of meshes into a database",
-        description="Compute the descriptors of every mesh file under PATH (recursively: "
+        run,
+        "index a folder or CSV manifest of meshes into a database",
+        "Compute the descriptors of every mesh file under PATH (recursively: "
         f"{', '.join(MESH_SUFFIXES)}; {accepted_formats()}) or listed in a CSV manifest "
         "(path,label[,name]) and store them in the database. Resumable: meshes already indexed with the current "
         "descriptor configuration (PHASEDNA_DESCRIPTOR_CONFIG or the default) are "
         "skipped by content hash. Failing files are reported and the batch goes on.",
     )
     parser.add_argument("path", metavar="PATH", help="folder of meshes or CSV manifest")
-    parser.add_argument(
-        "--db",
-        required=True,
-        metavar="URL",
-        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db",
-    )
+    add_db_option(parser, required=True)
     parser.add_argument(
         "--collection",
         default="default",
@@ -78,7 +81,6 @@ def register(subparsers: Any) -> None:
         help="decimate meshes with more faces to at most N, keeping their "
         "topology (refused, and reported as failed, if impossible)",
     )
-    parser.set_defaults(run=run)
 
 
 _received: list[int] = []
@@ -92,12 +94,8 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
 def run(args: argparse.Namespace) -> int:
     from service.batch.indexing import IndexingError, Progress, discover, index_collection
     from service.commands.migrate import check_neighbor_backend
-    from service.settings import Settings
 
-    try:
-        settings = Settings(database_url=args.db, workers=0)
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
+    settings = command_settings(database_url=args.db, workers=0)
     if args.workers is not None and args.dask is not None:
         raise CliError("give either --workers or --dask, not both", status=2)
     try:

@@ -9,26 +9,33 @@ server's pgvector runs and refuses in one line when it cannot (:mod:`service.sto
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any
 
-from service.commands import CliError
+from service.commands import CliError, add_command, add_db_option, command_settings
+
+if TYPE_CHECKING:
+    from sqlalchemy.engine import Engine
+
+    from service.settings import Settings
+    from service.store.storage import Storage
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "migrate",
-        help="bring the database schema up to date",
-        description="Apply the database migrations shipped with this version (idempotent; "
+        run,
+        "bring the database schema up to date",
+        "Apply the database migrations shipped with this version (idempotent; "
         "safe while other processes use the database). serve, index and worker do this at "
         "start-up too.",
     )
-    parser.add_argument(
-        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
-    )
-    parser.set_defaults(run=run)
+    add_db_option(parser, required=False)
 
 
-def _database_error(settings: Any, exc: BaseException) -> CliError:
+def _database_error(settings: Settings, exc: BaseException) -> CliError:
     from service.api.health import describe_failure
 
     return CliError(
@@ -37,49 +44,53 @@ def _database_error(settings: Any, exc: BaseException) -> CliError:
     )
 
 
-def migrate_database(settings: Any) -> tuple[str | None, str]:
-    """Migrate the database of ``settings`` to the newest schema; returns the revisions
-    (before, after). :class:`CliError` with one readable line when it cannot be done."""
-    from service.store.db import current_revision, make_engine, upgrade_database
+@contextmanager
+def command_engine(settings: Settings) -> Iterator[Engine]:
+    """An engine on the database of ``settings`` for the ``with`` block, disposed after it; a
+    pgvector that cannot run, or a database that cannot be reached, is a :class:`CliError` of
+    one line (raised in the block or by the connection)."""
+    from service.store.db import make_engine
     from service.store.pgvector_probe import PgvectorUnavailable
 
     try:
         engine = make_engine(settings.database_url)
         try:
-            before = current_revision(engine)
-            upgrade_database(engine, neighbor_backend=settings.neighbor_backend)
-            after = current_revision(engine)
+            yield engine
         finally:
             engine.dispose()
     except PgvectorUnavailable as exc:
         raise CliError(str(exc)) from None
+    except CliError:
+        raise
     except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
         raise _database_error(settings, exc) from None
+
+
+def migrate_database(settings: Settings) -> tuple[str | None, str]:
+    """Migrate the database of ``settings`` to the newest schema; returns the revisions
+    (before, after). :class:`CliError` with one readable line when it cannot be done."""
+    from service.store.db import current_revision, upgrade_database
+
+    with command_engine(settings) as engine:
+        before = current_revision(engine)
+        upgrade_database(engine, neighbor_backend=settings.neighbor_backend)
+        after = current_revision(engine)
     return before, str(after)
 
 
-def check_neighbor_backend(settings: Any) -> None:
+def check_neighbor_backend(settings: Settings) -> None:
     """With the pgvector backend, the check that the server's pgvector runs
     (:func:`service.store.db.open_pgvector`), before a command says or starts anything; its
     refusal is a :class:`CliError` of one line. Nothing for the other backends."""
     if settings.neighbor_backend != "pgvector":
         return
-    from service.store.db import make_engine, open_pgvector
-    from service.store.pgvector_probe import PgvectorUnavailable
+    from service.store.db import open_pgvector
 
-    try:
-        engine = make_engine(settings.database_url)
-        try:
-            open_pgvector(engine)
-        finally:
-            engine.dispose()
-    except PgvectorUnavailable as exc:
-        raise CliError(str(exc)) from None
-    except Exception as exc:  # noqa: BLE001 - one line for the operator, not a traceback
-        raise _database_error(settings, exc) from None
+    with command_engine(settings) as engine:
+        open_pgvector(engine)
 
 
-def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = False) -> Any:
+def open_storage(settings: Settings, *, migrate: bool = False, read_only: bool = False) -> Storage:
     """A :class:`~service.store.storage.Storage` for a command; a database that cannot be opened
     or whose schema is behind the code is a :class:`CliError` (the latter naming
     ``phasedna migrate``)."""
@@ -96,12 +107,7 @@ def open_storage(settings: Any, *, migrate: bool = False, read_only: bool = Fals
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.settings import Settings
-
-    try:
-        settings = Settings(**({"database_url": args.db} if args.db else {}), workers=0)
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
+    settings = command_settings(database_url=args.db or None, workers=0)
     before, after = migrate_database(settings)
     if before == after:
         print(f"the database is up to date (schema revision {after})")

@@ -16,31 +16,35 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
-from service.commands import CliError, accepted_formats, load_mesh_file
+from service.commands import (
+    CliError,
+    accepted_formats,
+    add_command,
+    add_db_option,
+    command_settings,
+    load_mesh_file,
+    require_existing_sqlite,
+)
 
 #: Exit status of a query that found nothing: no mesh of the collection has the kind asked for.
 EXIT_NOTHING_FOUND = 3
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "query",
-        help="nearest stored meshes of a mesh file, read from a database",
-        description="Compute the descriptor of MESH and rank the meshes of a collection in the "
+        run,
+        "nearest stored meshes of a mesh file, read from a database",
+        "Compute the descriptor of MESH and rank the meshes of a collection in the "
         "database by descriptor distance. Exit status 0: neighbours found; 3: nothing found "
         "(the collection has no mesh of that kind; the collections that exist are listed); "
         "1: failure; 2: usage error.",
     )
     parser.add_argument("mesh", metavar="MESH", help=f"query mesh file: {accepted_formats()}")
-    parser.add_argument(
-        "--db",
-        required=True,
-        metavar="URL",
-        help="SQLAlchemy database URL, e.g. sqlite:///var/phasedna.db",
-    )
+    add_db_option(parser, required=True)
     parser.add_argument("-k", type=int, default=10, help="number of neighbours (default 10)")
     parser.add_argument(
         "--kind",
@@ -57,7 +61,6 @@ def register(subparsers: Any) -> None:
         help="collection searched (default 'default')",
     )
     parser.add_argument("--json", action="store_true", help="print the neighbours as JSON")
-    parser.set_defaults(run=run)
 
 
 def _kind(value: str) -> str:
@@ -72,17 +75,6 @@ def _kind(value: str) -> str:
             f"invalid choice: {value!r} (choose from {', '.join(names)})"
         )
     return value
-
-
-def _require_existing_sqlite(url: str) -> None:
-    from sqlalchemy.engine import make_url
-
-    parsed = make_url(url)
-    if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
-        if not Path(parsed.database).exists():
-            raise CliError(
-                f"no database at {parsed.database}; index meshes first or pass the right --db URL"
-            )
 
 
 def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
@@ -148,7 +140,7 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
     before the query mesh is computed)."""
     from service.api.deps import config_kinds
     from service.commands.migrate import open_storage
-    from service.settings import Settings, load_config
+    from service.settings import load_config
     from service.store.storage import StorageError, check_collection
 
     if k < 1:
@@ -157,11 +149,8 @@ def query_file(path: str, db: str, k: int, kind: str, collection: str) -> list[d
         check_collection(collection)
     except StorageError as exc:
         raise CliError(f"--collection: {exc.message}", status=2) from exc
-    try:
-        settings = Settings(database_url=db, workers=0)
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
-    _require_existing_sqlite(db)
+    settings = command_settings(database_url=db, workers=0)
+    require_existing_sqlite(db)
     config = load_config(settings)
     available = [x.value for x in config_kinds(config)]
     if kind not in available:

@@ -12,9 +12,12 @@ import argparse
 import signal
 import sys
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from service.commands import CliError
+from service.commands import CliError, add_command, add_db_option, command_settings
+
+if TYPE_CHECKING:
+    from service.settings import Settings
 
 
 class _Terminated(Exception):
@@ -22,17 +25,17 @@ class _Terminated(Exception):
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "serve",
-        help="run the HTTP API and the descriptor workers",
-        description="Serve the phasedna HTTP API with N worker processes computing descriptors. "
+        run,
+        "run the HTTP API and the descriptor workers",
+        "Serve the phasedna HTTP API with N worker processes computing descriptors. "
         "Options override the PHASEDNA_* environment.",
     )
     parser.add_argument("--host", help="bind address (default PHASEDNA_HOST or 127.0.0.1)")
     parser.add_argument("--port", type=int, help="port (default PHASEDNA_PORT or 8000)")
-    parser.add_argument(
-        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
-    )
+    add_db_option(parser, required=False)
     parser.add_argument(
         "--workers",
         type=int,
@@ -51,25 +54,18 @@ def register(subparsers: Any) -> None:
         choices=["critical", "error", "warning", "info", "debug"],
         help="uvicorn log level (default info)",
     )
-    parser.set_defaults(run=run)
 
 
-def settings_from_args(args: argparse.Namespace) -> Any:
+def settings_from_args(args: argparse.Namespace) -> Settings:
     """``Settings`` from the environment with the command-line options on top (those the
     subcommand has: ``serve`` and ``worker`` share this)."""
-    from service.settings import Settings
-
-    overrides = {
-        "host": getattr(args, "host", None),
-        "port": getattr(args, "port", None),
-        "database_url": args.db,
-        "workers": args.workers,
-        "http_processes": getattr(args, "processes", None),
-    }
-    try:
-        return Settings(**{k: v for k, v in overrides.items() if v is not None})
-    except ValueError as exc:
-        raise CliError(str(exc), status=2) from exc
+    return command_settings(
+        host=getattr(args, "host", None),
+        port=getattr(args, "port", None),
+        database_url=args.db,
+        workers=args.workers,
+        http_processes=getattr(args, "processes", None),
+    )
 
 
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:

@@ -14,27 +14,26 @@ import threading
 from types import FrameType
 from typing import Any
 
-from service.commands import CliError
+from service.commands import CliError, add_command, add_db_option
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "worker",
-        help="run descriptor workers on the job queue (no HTTP server)",
-        description="Compute the descriptors of queued meshes with N worker processes until "
+        run,
+        "run descriptor workers on the job queue (no HTTP server)",
+        "Compute the descriptors of queued meshes with N worker processes until "
         "stopped (SIGINT / SIGTERM), or drain the queue once with --once. Options "
         "override the PHASEDNA_* environment.",
     )
-    parser.add_argument(
-        "--db", metavar="URL", help="SQLAlchemy database URL (default PHASEDNA_DATABASE_URL)"
-    )
+    add_db_option(parser, required=False)
     parser.add_argument(
         "--workers", type=int, metavar="N", help="worker processes (default PHASEDNA_WORKERS or 2)"
     )
     parser.add_argument(
         "--once", action="store_true", help="compute every claimable job in this process, then exit"
     )
-    parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
