@@ -32,11 +32,16 @@ import re
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import h11
 import uvicorn
 from uvicorn.protocols.http.h11_impl import H11Protocol
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+
+    from service.settings import Settings
 
 __all__ = [
     "MAX_HEAD_BYTES",
@@ -300,7 +305,9 @@ class PhasednaServer(uvicorn.Server):
     """A uvicorn server that calls ``on_shutdown()`` when its shutdown begins, before it waits
     for in-flight requests (queued renders are cancelled there)."""
 
-    def __init__(self, config: Any, on_shutdown: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self, config: uvicorn.Config, on_shutdown: Callable[[], None] | None = None
+    ) -> None:
         super().__init__(config)
         self.on_shutdown = on_shutdown
 
@@ -313,7 +320,7 @@ class PhasednaServer(uvicorn.Server):
         await super().shutdown(sockets=sockets)
 
 
-def uvicorn_config(app: Any, settings: Any, log_level: str = "info") -> Any:
+def uvicorn_config(app: FastAPI, settings: Settings, log_level: str = "info") -> uvicorn.Config:
     """The ``uvicorn.Config`` serving ``app`` with the connection limits of ``settings``."""
     return uvicorn.Config(
         app,
@@ -332,7 +339,7 @@ def uvicorn_config(app: Any, settings: Any, log_level: str = "info") -> Any:
     )
 
 
-def shutdown_hook(app: Any) -> Callable[[], None]:
+def shutdown_hook(app: FastAPI) -> Callable[[], None]:
     """What :class:`PhasednaServer` calls for ``app`` when a shutdown begins: cancel its renders."""
 
     def hook() -> None:

@@ -39,6 +39,8 @@ from service.render.cache import RenderCache
 from service.render.scheduler import RenderRefused, RenderScheduler, RenderShutdown
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
 from service.render.tasks import MEDIA_TYPES, RenderRequest, render
+from service.settings import Settings
+from service.store.storage import Storage
 
 router = APIRouter(prefix="/v1/meshes", tags=["pictures"])
 
@@ -101,7 +103,7 @@ def render_route(
     )
 
 
-def render_scheduler(settings: Any) -> RenderScheduler:
+def render_scheduler(settings: Settings) -> RenderScheduler:
     """The app's render admission: one quick and one heavy slot, the queue and share limits of
     ``settings``."""
     return RenderScheduler(
@@ -118,7 +120,7 @@ def is_expensive(what: RenderRequest) -> bool:
     return what.what == "nodal" or (what.what == "spectrum.png" and what.steps > 0) or large
 
 
-def _require_key(request: Request, settings: Any, what: RenderRequest) -> None:
+def _require_key(request: Request, settings: Settings, what: RenderRequest) -> None:
     if not (settings.render_key_required and settings.api_key and is_expensive(what)):
         return
     error = write_access_error(settings.api_key, request.headers.get("authorization"))
@@ -134,7 +136,7 @@ def _require_key(request: Request, settings: Any, what: RenderRequest) -> None:
 
 
 async def rendered(
-    request: Request, settings: Any, storage: Any, mesh_id: str, what: RenderRequest
+    request: Request, settings: Settings, storage: Storage, mesh_id: str, what: RenderRequest
 ) -> Response:
     """The cached or freshly computed answer to ``what`` for the stored mesh ``mesh_id``."""
     _require_key(request, settings, what)
@@ -206,8 +208,8 @@ class MeshRender:
     """A stored mesh to render, with the request context that renders it."""
 
     request: Request
-    settings: Any
-    storage: Any
+    settings: Settings
+    storage: Storage
     mesh_id: str
 
     async def render(self, what: RenderRequest) -> Response:
@@ -347,7 +349,7 @@ async def get_thumbnail(
 
 
 async def sweep_png(
-    request: Request, settings: Any, storage: Any, mesh_id: str, steps: int, k: int
+    request: Request, settings: Settings, storage: Storage, mesh_id: str, steps: int, k: int
 ) -> Response:
     """``spectrum.png`` with ``steps`` phases per generator, computed on demand (cached)."""
     return await rendered(

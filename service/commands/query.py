@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from service.commands import (
     CliError,
@@ -27,6 +27,9 @@ from service.commands import (
     load_mesh_file,
     require_existing_sqlite,
 )
+
+if TYPE_CHECKING:
+    from service.store.storage import Storage
 
 #: Exit status of a query that found nothing: no mesh of the collection has the kind asked for.
 EXIT_NOTHING_FOUND = 3
@@ -103,7 +106,7 @@ def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
     return result
 
 
-def nothing_found(storage: Any, collection: str, kind: str) -> str:
+def nothing_found(storage: Storage, collection: str, kind: str) -> str:
     """Why a search of ``collection`` finds nothing, and where to look instead: the
     collections of the database with their mesh counts."""
     found = storage.collections()

@@ -72,7 +72,7 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise _Terminated
 
 
-def _serve_processes(settings: Any, log_level: str, pool: Any) -> None:
+def _serve_processes(settings: Settings, log_level: str, pool: Any) -> None:
     """``settings.http_processes`` HTTP processes until SIGINT or SIGTERM."""
     from service.api.processes import serve_processes
 

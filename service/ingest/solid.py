@@ -16,12 +16,15 @@ import contextlib
 import os
 import tempfile
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from service.ingest.errors import MeshLoadError
 from service.ingest.solid_header import check_solid_header
+
+if TYPE_CHECKING:
+    from solver.solid import TetMesh
 
 #: Sniffed solid format -> (meshio reader name, temporary file suffix).
 SOLID_FORMATS = {"medit": ("medit", ".mesh"), "gmsh": ("gmsh", ".msh"), "vtk": ("vtk", ".vtk")}
@@ -64,7 +67,7 @@ def parse_solid(
     *,
     max_vertices: int | None = None,
     max_cells: int | None = None,
-) -> Any:
+) -> TetMesh:
     """Bytes of a sniffed solid format -> a validated ``solver.solid.TetMesh``.
 
     Raises ``MeshLoadError``: ``invalid_mesh`` (unreadable, no tetrahedra, invalid solid),
@@ -143,7 +146,7 @@ def parse_solid_outcome(
     filename: str | None,
     max_vertices: int | None,
     max_cells: int | None,
-) -> Any:
+) -> TetMesh | SolidRefusal:
     """:func:`parse_solid` for a child process: the ``TetMesh``, or a :class:`SolidRefusal`."""
     try:
         return parse_solid(data, fmt, filename, max_vertices=max_vertices, max_cells=max_cells)

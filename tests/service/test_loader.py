@@ -677,3 +677,27 @@ def test_an_extent_beyond_double_precision_is_invalid_not_a_crash(scale):
     with pytest.raises(MeshLoadError) as err:
         parse_mesh(text.encode())
     assert err.value.code == "invalid_mesh" and "rescale" in err.value.message
+
+
+def test_one_parsed_mesh_from_the_reader_to_the_computation():
+    """parse_mesh, parse_upload and prepare hand on the same ParsedMesh; compute takes it as it
+    is and stores the topology with the loader's repairs."""
+    from service.ingest import ParsedMesh, check_computable, parse_upload, upload_topology
+    from service.jobs.compute import Computed, compute, prepare
+    from service.settings import load_config
+    from solver import shapes
+
+    data = mesh_to_bytes(*shapes.torus(R=1.0, r=0.4, nu=16, nv=8), "obj")
+    parsed = parse_upload(data, "torus.obj")
+    assert isinstance(parsed, ParsedMesh) and (parsed.kind, parsed.format) == ("surface", "obj")
+    assert parsed.repairs == {} and parsed.counts is not None
+    assert parsed.counts.n_input_faces == parsed.mesh.n_faces == 256
+    check_computable(parsed.mesh, load_config(None))  # a fine torus: no refusal
+    decimated = prepare(data, "torus.obj", decimate_to=200)
+    assert isinstance(decimated, ParsedMesh) and decimated.decimated_from == 256
+    assert decimated.data is not None and decimated.mesh.n_faces <= 200
+    result = compute(parsed, load_config(None))
+    assert isinstance(result, Computed) and result.format == "obj"
+    assert result.topology == upload_topology(parsed) and result.topology["repairs"] == {}
+    bare = compute(parsed.mesh, load_config(None))  # a mesh built elsewhere: no repairs known
+    assert isinstance(bare, Computed) and "repairs" not in bare.topology and bare.format is None
