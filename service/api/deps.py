@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from solver import DescriptorConfig
 
 __all__ = [
+    "DESCRIBED_MESH_PROBLEMS",
     "KindQuery",
     "MeshId",
     "RunnerDep",
@@ -336,6 +337,11 @@ def mesh_or_404(storage: Storage, mesh_id: str) -> MeshRecord:
             404, "not_found", f"no mesh with id {mesh_id!r}; list meshes with GET /v1/meshes"
         )
     return record
+
+
+#: The problems :func:`described_mesh` answers: unknown mesh, descriptors not ready, kind not
+#: computed by this server.
+DESCRIBED_MESH_PROBLEMS = (404, 409, 422)
 
 
 def described_mesh(

@@ -16,6 +16,7 @@ from fastapi import APIRouter, Depends, File, Form, Query, Request, Response, Up
 from starlette.concurrency import run_in_threadpool
 
 from service.api.deps import (
+    DESCRIBED_MESH_PROBLEMS,
     KindQuery,
     MeshId,
     SettingsDep,
@@ -235,7 +236,7 @@ def delete_mesh(mesh_id: MeshId, storage: StorageDep) -> Response:
     operation_id="getDescriptor",
     summary="Read a stored descriptor vector",
     response_model=DescriptorOut,
-    responses=problems(404, 409, 422),
+    responses=problems(*DESCRIBED_MESH_PROBLEMS),
 )
 def get_descriptor(
     mesh_id: MeshId, settings: SettingsDep, storage: StorageDep, kind: KindQuery = DEFAULT_KIND
@@ -355,7 +356,7 @@ def _stored_spectrum_png(storage: Storage, mesh_id: str) -> Response:
     operation_id="getNeighbors",
     summary="Nearest meshes in the same collection",
     response_model=NeighborsOut,
-    responses=problems(404, 409, 422),
+    responses=problems(*DESCRIBED_MESH_PROBLEMS),
 )
 def get_neighbors(
     mesh_id: MeshId,
