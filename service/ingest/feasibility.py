@@ -26,6 +26,7 @@ from service.ingest.errors import MeshLoadError
 if TYPE_CHECKING:
     from service.ingest.parsed import Mesh
     from solver import DescriptorConfig
+    from solver.mesh import SurfaceMesh
 
 __all__ = [
     "check_computable",
@@ -74,13 +75,13 @@ def free_nodes(mesh: Any, order: int, boundary: str, levels: int = 0) -> int:
     return n
 
 
-def refinement_levels_of(mesh: Any, config: Any) -> int:
+def refinement_levels_of(mesh: SurfaceMesh, config: DescriptorConfig) -> int:
     """Subdivision levels the computation applies to ``mesh`` under ``config``
     (:func:`solver.refine.refinement_levels`)."""
     from solver.refine import refinement_levels
 
-    min_vertices = int(getattr(config, "refine_min_vertices", 0))
-    max_edge = float(getattr(config, "refine_max_edge", 0.0))
+    min_vertices = int(config.refine_min_vertices)
+    max_edge = float(config.refine_max_edge)
     if not (min_vertices or max_edge):
         return 0
     v = np.asarray(mesh.vertices)
@@ -92,16 +93,16 @@ def refinement_levels_of(mesh: Any, config: Any) -> int:
     )  # fmt: skip
 
 
-def required_eigenpairs(mesh: Any, config: Any) -> int:
+def required_eigenpairs(mesh: Mesh, config: DescriptorConfig) -> int:
     """Eigenpairs the descriptor computation asks of one solve of ``mesh`` under ``config``."""
     n_comp = int(mesh.n_components)
     needed = int(config.k) + n_comp
-    if int(getattr(config, "torus_points", 0)) > 0 and not _is_solid(mesh):
+    if int(config.torus_points) > 0 and not _is_solid(mesh):
         needed = max(needed, int(config.torus_bands) + n_comp - 1)
     return needed
 
 
-def check_describable(mesh: Any, config: Any) -> None:
+def check_describable(mesh: Mesh, config: DescriptorConfig) -> None:
     """Raise ``too_few_nodes`` (422) unless ``mesh`` can be described under ``config``.
 
     Examples
@@ -116,26 +117,23 @@ def check_describable(mesh: Any, config: Any) -> None:
     ...
     service.ingest.errors.MeshLoadError: the mesh has 3 free nodes ...
     """
+    from solver.solid import TetMesh
+
     order, boundary = int(config.order), str(config.boundary)
-    solid = _is_solid(mesh)
-    if solid:
-        order = 1
-    elif boundary == "dirichlet" and int(mesh.n_boundaries) == 0:
-        raise MeshLoadError(
-            "too_few_nodes",
-            "the mesh is closed, but this server's descriptor config uses Dirichlet boundary "
-            "conditions, which need a boundary; use a surface with a boundary",
-        )
-    if solid:
+    solid = isinstance(mesh, TetMesh)
+    if isinstance(mesh, TetMesh):
         from solver.solid_descriptors import refine_solid
 
-        refined = refine_solid(
-            mesh,
-            int(getattr(config, "refine_min_vertices", 0)),
-            float(getattr(config, "refine_max_edge", 0.0)),
-        )
+        order = 1
+        refined = refine_solid(mesh, config.refine_min_vertices, config.refine_max_edge)
         n_free = free_nodes(refined, order, boundary)
     else:
+        if boundary == "dirichlet" and int(mesh.n_boundaries) == 0:
+            raise MeshLoadError(
+                "too_few_nodes",
+                "the mesh is closed, but this server's descriptor config uses Dirichlet boundary "
+                "conditions, which need a boundary; use a surface with a boundary",
+            )
         n_free = free_nodes(mesh, order, boundary, refinement_levels_of(mesh, config))
     needed = required_eigenpairs(mesh, config)
     if n_free <= needed:
