@@ -683,6 +683,7 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
     process with the configurations interleaved per mesh (so machine load affects all alike)."""
     from service.ingest.loader import parse_mesh
     from service.jobs import compute
+    from service.settings import load_config
 
     meshes = [parse_mesh(p.read_bytes(), p.name).mesh for p in samples]
     total = dict.fromkeys(configs, 0.0)
@@ -690,7 +691,7 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
         for _ in range(repeats):
             for name, cfg in configs.items():
                 t = time.perf_counter()
-                compute.describe_mesh(mesh, compute.load_config(cfg))
+                compute.describe_mesh(mesh, load_config(cfg))
                 total[name] += time.perf_counter() - t
     n = max(1, len(meshes) * repeats)
     return {name: t / n for name, t in total.items()}

@@ -9,36 +9,48 @@ from __future__ import annotations
 import hmac
 import threading
 from dataclasses import dataclass
-from typing import Annotated, Any, cast
+from typing import TYPE_CHECKING, Annotated, Any
 
-from fastapi import Depends, Request, UploadFile
+from fastapi import Depends, Path, Query, Request, UploadFile
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
 
 from service.api.errors import ApiError
 from service.api.schemas import (
     DescriptorKind,
     JobOut,
-    JobStatus,
     MeshOut,
     NeighborOut,
     Topology,
 )
+from service.api.upload_slots import UploadSlots
 from service.ingest.topology import topology_dict
+from service.jobs.child import ChildPool
 from service.limits import COLLECTION_RULE, is_valid_id
 from service.retrieval.backends import make_neighbor_index
-from service.settings import Settings, get_settings
+from service.settings import Settings, get_settings, load_config
 from service.store.db import SchemaError
 from service.store.pgvector_probe import PgvectorUnavailable
 from service.store.storage import JobRecord, MeshRecord, Neighbor, Storage
 
+if TYPE_CHECKING:
+    from solver import DescriptorConfig
+
 __all__ = [
+    "DESCRIBED_MESH_PROBLEMS",
+    "KindQuery",
+    "MeshId",
+    "RunnerDep",
     "SearchLimits",
     "SettingsDep",
+    "SolidRunnerDep",
     "StorageDep",
     "StorageProvider",
+    "UploadSlotsDep",
     "check_kind",
     "config_kinds",
     "current_config",
+    "described_mesh",
     "get_runner",
     "get_search_limits",
     "get_settings",
@@ -159,6 +171,12 @@ class StorageProvider:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
+#: A mesh id in a route's path (any other string is answered 404 by :func:`mesh_or_404`).
+MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
+
+#: The descriptor kind a route reads (``?kind=``; default: the service's default kind).
+KindQuery = Annotated[DescriptorKind, Query(description="Descriptor kind.")]
+
 
 def get_storage(request: Request) -> Storage:
     """The app's :class:`~service.store.storage.Storage` (one per app, sessions per call)."""
@@ -170,19 +188,29 @@ def get_storage(request: Request) -> Storage:
 StorageDep = Annotated[Storage, Depends(get_storage)]
 
 
-def get_runner(request: Request) -> Any:
+def get_runner(request: Request) -> ChildPool:
     """The app's :class:`service.jobs.child.ChildPool` for query computations."""
-    return request.app.state.search_runner
+    runner: ChildPool = request.app.state.search_runner
+    return runner
 
 
-def get_solid_runner(request: Request) -> Any:
+def get_solid_runner(request: Request) -> ChildPool:
     """The app's :class:`service.jobs.child.ChildPool` that reads solid uploads."""
-    return request.app.state.solid_runner
+    runner: ChildPool = request.app.state.solid_runner
+    return runner
 
 
-def get_upload_slots(request: Request) -> Any:
+def get_upload_slots(request: Request) -> UploadSlots:
     """The app's :class:`service.api.upload_slots.UploadSlots`."""
-    return request.app.state.upload_slots
+    slots: UploadSlots = request.app.state.upload_slots
+    return slots
+
+
+#: The query computation pool, the solid parsing pool and the upload slots as route parameter
+#: types.
+RunnerDep = Annotated[ChildPool, Depends(get_runner)]
+SolidRunnerDep = Annotated[ChildPool, Depends(get_solid_runner)]
+UploadSlotsDep = Annotated[UploadSlots, Depends(get_upload_slots)]
 
 
 def get_search_limits(request: Request) -> SearchLimits:
@@ -312,6 +340,23 @@ def mesh_or_404(storage: Storage, mesh_id: str) -> MeshRecord:
     return record
 
 
+#: The problems :func:`described_mesh` answers: unknown mesh, descriptors not ready, kind not
+#: computed by this server.
+DESCRIBED_MESH_PROBLEMS = (404, 409, 422)
+
+
+def described_mesh(
+    settings: Settings, storage: Storage, mesh_id: str, kind: DescriptorKind
+) -> MeshRecord:
+    """The record of a stored mesh whose ``kind`` descriptor a route reads: 422 when this
+    server's config does not compute ``kind`` (:func:`check_kind`), 404 for an unknown mesh,
+    409 until its descriptors are computed (:func:`require_done`)."""
+    check_kind(settings, kind)
+    record = mesh_or_404(storage, mesh_id)
+    require_done(record)
+    return record
+
+
 def require_done(record: MeshRecord) -> None:
     """409 ``not_ready`` unless the mesh's descriptors are computed."""
     if record.status == "done":
@@ -333,20 +378,15 @@ def require_done(record: MeshRecord) -> None:
 
 def mesh_out(record: MeshRecord) -> MeshOut:
     """Response model of a ``MeshRecord``."""
-    return MeshOut(
-        id=record.id,
-        name=record.name,
-        label=record.label,
-        collection=record.collection,
-        sha256=record.sha256,
-        format=record.format,
-        size_bytes=record.size_bytes,
-        created_at=record.created_at,
-        status=cast(JobStatus, record.status),
-        topology=Topology.model_validate(_topology_fields(record.topology)),
-        job_id=record.job_id,
-        repairs=dict(record.repairs),
-    )
+    topology = Topology.model_validate(_topology_fields(record.topology))
+    return MeshOut(**record_fields(record, MeshOut, "topology"), topology=topology)
+
+
+def record_fields(record: object, model: type[BaseModel], *left_out: str) -> dict[str, Any]:
+    """The fields of the response ``model`` read off a store ``record`` by name (a record and
+    its response model share their field names; the model validates the values), but
+    ``left_out``."""
+    return {name: getattr(record, name) for name in model.model_fields if name not in left_out}
 
 
 def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
@@ -356,16 +396,7 @@ def _topology_fields(topology: dict[str, Any]) -> dict[str, Any]:
 
 def job_out(record: JobRecord) -> JobOut:
     """Response model of a ``JobRecord``."""
-    return JobOut(
-        id=record.id,
-        mesh_id=record.mesh_id,
-        status=cast(JobStatus, record.status),
-        attempts=record.attempts,
-        error_code=record.error_code,
-        error_message=record.error_message,
-        created_at=record.created_at,
-        updated_at=record.updated_at,
-    )
+    return JobOut(**record_fields(record, JobOut))
 
 
 def neighbor_out(neighbor: Neighbor) -> NeighborOut:
@@ -375,24 +406,15 @@ def neighbor_out(neighbor: Neighbor) -> NeighborOut:
     )
 
 
-def current_config(settings: Settings) -> Any:
+def current_config(settings: Settings) -> DescriptorConfig:
     """The ``DescriptorConfig`` this server computes with (``PHASEDNA_DESCRIPTOR_CONFIG`` or the
     documented default)."""
-    from service.jobs.compute import load_config
-
-    return load_config(settings.descriptor_config)
+    return load_config(settings)
 
 
-def config_kinds(config: Any) -> list[DescriptorKind]:
+def config_kinds(config: DescriptorConfig) -> list[DescriptorKind]:
     """Descriptor kinds produced under ``config``, in :class:`DescriptorKind` order."""
-    kinds = getattr(config, "kinds", None)
-    if not isinstance(kinds, tuple | list):
-        from service.jobs.compute import Descriptor
-
-        kinds = getattr(Descriptor, "kinds", None)
-    if not isinstance(kinds, tuple | list):
-        return list(DescriptorKind)
-    produced = {str(k) for k in kinds}
+    produced = {str(k) for k in config.kinds}
     return [k for k in DescriptorKind if k.value in produced]
 
 

@@ -8,21 +8,21 @@ has the code the same mesh gets everywhere else. The query is never stored.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, File, Form, UploadFile
 
 from service.api.child_problems import child_problems
 from service.api.deps import (
+    RunnerDep,
     SearchLimits,
     SettingsDep,
+    SolidRunnerDep,
     StorageDep,
+    UploadSlotsDep,
     check_kind,
     current_config,
-    get_runner,
     get_search_limits,
-    get_solid_runner,
-    get_upload_slots,
     neighbor_out,
     read_upload,
     require_multipart,
@@ -59,10 +59,10 @@ router = APIRouter(prefix="/v1", tags=["search"])
 )
 def search_by_mesh(
     settings: SettingsDep,
-    slots: Annotated[Any, Depends(get_upload_slots)],
+    slots: UploadSlotsDep,
     storage: StorageDep,
-    runner: Annotated[Any, Depends(get_runner)],
-    solids: Annotated[Any, Depends(get_solid_runner)],
+    runner: RunnerDep,
+    solids: SolidRunnerDep,
     limits: Annotated[SearchLimits, Depends(get_search_limits)],
     file: Annotated[
         UploadFile,
@@ -79,8 +79,8 @@ def search_by_mesh(
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
     from service.api.solid_upload import parse_upload_bounded
-    from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, check_computable, compute
+    from service.ingest import check_computable, mesh_topology
+    from service.jobs.compute import ComputeError, compute
 
     check_kind(settings, kind)
     with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike

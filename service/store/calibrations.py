@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Connection, Engine, insert, select, update
 
+from service.settings import load_config
 from service.store.calibrated_metric import (
     FREEZE_MESHES,
     MIN_MESHES,
@@ -180,8 +181,6 @@ def refresh_after_write(
     they are not frozen (a few small reads once they are). ``config``: the configuration of
     ``config_hash`` if the caller has it (else read from ``descriptor_configs``)."""
     if config is None:
-        from solver import DescriptorConfig
-
         with engine.connect() as conn:
             text = conn.execute(
                 select(DescriptorConfigRow.config_json).where(
@@ -190,7 +189,7 @@ def refresh_after_write(
             ).scalar_one_or_none()
         if text is None:
             return
-        config = DescriptorConfig.from_json(text)
+        config = load_config(text)
     with engine.connect() as conn:
         frozen = [
             c is not None and c.frozen

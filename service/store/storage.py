@@ -1,7 +1,7 @@
 """Storage: one object in front of the store's repositories (meshes, jobs, descriptors and
 spectra, collections and calibrations) and of the neighbour index a process gives it.
 
->>> from service.settings import Settings
+>>> from service.settings import Settings, load_config
 >>> st = Storage(Settings(database_url="sqlite://", workers=0), migrate=True)
 >>> st.list_meshes()
 ([], 0)
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from service.settings import Settings
+from service.settings import Settings, load_config
 from service.store.calibrated_metric import Calibration
 from service.store.collections import CollectionRepository
 from service.store.db import SchemaError, check_schema, make_engine, open_pgvector, upgrade_database
@@ -49,7 +49,6 @@ from service.store.records import (
 )
 from service.store.rows import ensure_config
 from service.store.search import NeighborSearch, NoIndex, Search
-from solver import DescriptorConfig
 
 __all__ = [
     "FORMATS",
@@ -110,11 +109,7 @@ class Storage:
         except BaseException:
             self.engine.dispose()
             raise
-        self.config = (
-            DescriptorConfig()
-            if settings.descriptor_config is None
-            else DescriptorConfig.from_json(settings.descriptor_config)
-        )
+        self.config = load_config(settings)
         self.config_hash: str = self.config.config_hash
         if not read_only:
             ensure_config(

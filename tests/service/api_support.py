@@ -33,7 +33,8 @@ def reference_descriptor(data: bytes) -> Any:
     server (in a one-BLAS-thread child process, as the workers compute)."""
     from service.ingest.loader import parse_mesh
     from service.jobs.child import ChildPool
-    from service.jobs.compute import compute, load_config
+    from service.jobs.compute import compute
+    from service.settings import load_config
 
     mesh = parse_mesh(data).mesh
     pool = ChildPool(timeout_seconds=300)

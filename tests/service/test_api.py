@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 from service.api.deps import SearchLimits
 from service.app import create_app
 from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
-from service.jobs.compute import load_config
 from service.jobs.worker import run_worker
+from service.settings import load_config
 from solver import shapes
 from tests.service.api_support import (
     assert_problem,
@@ -142,7 +142,6 @@ def test_descriptor_spectrum_and_plot_after_the_job(client, settings):
 
 
 def test_spectrum_plot_is_a_png(client, settings):
-    pytest.importorskip("service.retrieval.plots")
     import matplotlib.image
 
     mesh_id = upload(client, torus_obj(nu=20, nv=10)).json()["mesh"]["id"]

@@ -26,7 +26,8 @@ from service.jobs.child import (
     ChildTimeout,
     describe_exit,
 )
-from service.jobs.compute import Computed, ComputeError, compute, load_config
+from service.jobs.compute import Computed, ComputeError, compute
+from service.settings import load_config
 from solver import shapes
 
 

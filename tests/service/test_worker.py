@@ -26,7 +26,7 @@ from service.jobs import queue as jobs
 from service.jobs.child import CHILD_ENV
 from service.jobs.worker import ComputeProcess, run_worker, start_workers
 from service.retrieval.backends import storage_with_index
-from service.settings import Settings
+from service.settings import Settings, load_config
 from service.store.db import read_session
 from service.store.models import DescriptorRow, Job, SpectrumRow
 from service.store.storage import Storage
@@ -100,7 +100,7 @@ def test_worker_stores_exactly_what_the_solver_computes(tmp_path: Path) -> None:
         ids = [add_torus(st, 0), add_torus(st, 1)]
         assert run_worker(s, once=True) == 2
         data, mesh = torus_obj(1)
-        expected = compute.describe_mesh(mesh, compute.load_config(FAST_CONFIG))
+        expected = compute.describe_mesh(mesh, load_config(FAST_CONFIG))
         rec = st.get_mesh(ids[1])
         assert rec is not None and rec.status == "done"
         job = job_of(st, ids[1])
