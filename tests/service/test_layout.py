@@ -9,7 +9,16 @@ from pathlib import Path
 import pytest
 
 import service
-from tests.solver.test_layout import MAX_LINES, find_cycle, imported_modules, reachable
+from tests.solver.test_layout import (
+    MAX_FUNCTION_LINES,
+    MAX_LINES,
+    find_cycle,
+    imported_modules,
+    long_functions,
+    private_imports,
+    reachable,
+    solver_modules,
+)
 
 ROOT = Path(service.__file__).resolve().parent
 #: The modules the loader was split into, and the decimation beside batch indexing.
@@ -58,7 +67,9 @@ def test_the_store_never_imports_the_queue_or_the_api() -> None:
     graph = service_graph()
     for name in graph:
         if name.startswith("service.store"):
-            up = {m for m in reachable(graph, name) if m.startswith(("service.jobs", "service.api"))}
+            up = {
+                m for m in reachable(graph, name) if m.startswith(("service.jobs", "service.api"))
+            }
             assert not up, f"{name} imports {sorted(up)}"
 
 
@@ -113,3 +124,25 @@ def test_ingest_orients_with_the_solvers_repair_only() -> None:
     repair = sources[ROOT / "ingest" / "repair.py"]
     assert repair.count("connected_components(") == 1
     assert "connected_components" not in sources[ROOT / "ingest" / "loader.py"]
+
+
+def frozen_migration(name: str) -> bool:
+    """Alembic revisions are history: written once, never edited, so not held to the layout."""
+    return name.startswith("service.store.alembic.")
+
+
+@pytest.mark.parametrize("name", sorted(n for n in service_modules() if not frozen_migration(n)))
+def test_service_functions_stay_shorter_than_a_screen(name: str) -> None:
+    path = service_modules()[name]
+    assert long_functions(path, MAX_FUNCTION_LINES) == [], (
+        f"{path.relative_to(ROOT.parent)}: split these into named steps"
+    )
+
+
+@pytest.mark.parametrize("name", sorted(service_modules()))
+def test_service_modules_import_no_private_names_of_others(name: str) -> None:
+    """Neither another service module's ``_name`` nor a solver module's."""
+    modules = service_modules()
+    known = set(modules) | set(solver_modules())
+    found = private_imports(name, modules[name], known)
+    assert found == [], f"{name} imports private names {found}; make them public or move them"
