@@ -40,6 +40,7 @@ lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check solver service tests bench
 	$(BIN)/ruff format --check solver service
 	$(BIN)/mypy solver service
+	$(BIN)/mypy --strict --follow-imports=silent service/jobs
 
 openapi: $(VENV)/.installed
 	$(BIN)/python -m service.openapi_export openapi.yaml

@@ -1,19 +1,23 @@
 """The one table of error codes: code -> HTTP status, whether a retry can help, what it means.
 
-The loader (:class:`service.ingest.loader.MeshLoadError`), the solver wrapper (:func:`classify`), the job
-queue (:data:`service.jobs.queue.PERMANENT_ERRORS`), batch indexing and the API
-(:data:`service.api.errors.ERROR_CODES`) all read this table, so one failure has one code everywhere:
-a mesh the solver cannot describe is ``compute_failed`` in a job, in a batch index and in a
-search alike.
+The loader (:class:`service.ingest.loader.MeshLoadError`), the one exception -> code mapping
+(:func:`service.jobs.outcome.classify`), the job queue (:data:`service.jobs.queue.PERMANENT_ERRORS`),
+batch indexing and the API (:data:`service.api.errors.ERROR_CODES`) all read this table, so one
+failure has one code and one HTTP status everywhere: a mesh the solver cannot describe is
+``compute_failed`` in a job, in a batch index and in a search alike, a crashed computing process
+``worker_crashed`` and a computation past its time limit ``compute_timeout``.
 
 Retry policy: a failure that the same input would produce again (bad mesh, solver failure, out
 of memory inside the computation) fails its job at once; only a crash or kill of the computing
 process (``worker_crashed``) and a timeout are retried, up to the configured number of attempts.
 
+An *alias* is a former code kept in the table (with the status of the code it became) because
+stored jobs and clients may carry it; no path produces it any more.
+
 >>> ERRORS["compute_failed"].status, ERRORS["compute_failed"].retryable
 (422, False)
->>> ERRORS["worker_crashed"].retryable
-True
+>>> ERRORS["worker_crashed"].retryable, ERRORS["timeout"].alias_of
+(True, 'compute_timeout')
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ class ErrorCode:
     status: int
     retryable: bool
     meaning: str
+    alias_of: str | None = None
 
 
 _TABLE = (
@@ -69,8 +74,13 @@ _TABLE = (
     ErrorCode("compute_failed", 422, False, "the solver could not describe the mesh"),
     ErrorCode("out_of_memory", 507, False, "the computation ran out of memory"),
     ErrorCode("worker_crashed", 500, True, "the computing process crashed or was killed"),
-    ErrorCode("timeout", 504, True, "the job exceeded its time limit"),
-    ErrorCode("compute_timeout", 504, False, "a synchronous computation exceeded its time limit"),
+    ErrorCode(
+        "compute_timeout",
+        504,
+        True,
+        "the computation exceeded its time limit (PHASEDNA_JOB_TIMEOUT_SECONDS) and was stopped",
+    ),
+    ErrorCode("timeout", 504, True, "former code of a job past its time limit", "compute_timeout"),
     # batch indexing (``phasedna index``; never an HTTP answer)
     ErrorCode("unreadable", 422, False, "a file of the batch could not be read"),
     ErrorCode("store_failed", 422, False, "the store refused the computed mesh"),
@@ -118,18 +128,3 @@ MESH_CODES = frozenset(
 
 #: Codes whose failures a retry cannot mend.
 PERMANENT = frozenset(e.code for e in _TABLE if not e.retryable)
-
-
-def classify(exc: BaseException) -> tuple[str, str]:
-    """(code, message) of an exception raised while loading or describing a mesh.
-
-    A ``ValueError`` with a ``code`` of the table (``MeshLoadError``, ``solver.MeshError``) keeps
-    it; ``MemoryError`` is ``out_of_memory``; every other exception (an eigensolver failure, a
-    mesh too small for the requested number of eigenpairs) is ``compute_failed``.
-    """
-    code = getattr(exc, "code", None)
-    if isinstance(exc, ValueError) and isinstance(code, str) and code in ERRORS:
-        return code, str(getattr(exc, "message", exc))
-    if isinstance(exc, MemoryError):
-        return "out_of_memory", f"the computation ran out of memory ({exc})"
-    return "compute_failed", f"{type(exc).__name__}: {exc}"

@@ -120,9 +120,10 @@ class Settings(BaseSettings):
     render_key_required : bool
         On a server with ``api_key``, the expensive renders (spectral-flow sweeps, characteristic
         cycles, pictures wider than 1024 pixels) need the key too (401 without it).
-    test_hooks : bool
-        Honour ``# phasedna-test-hook:`` comments in uploaded meshes (sleep / raise / crash inside
-        the computation). For the test-suite only; never enable in production.
+    compute_module : str or None
+        Module whose ``compute`` (and ``render``) the computing processes run instead of
+        :mod:`service.jobs.compute`'s (:func:`service.jobs.outcome.computing_module`). For the
+        test suite's failing doubles only; leave unset.
     """
 
     model_config = SettingsConfigDict(
@@ -159,7 +160,7 @@ class Settings(BaseSettings):
     render_queue: int = 16
     render_client_share: int = 8
     render_key_required: bool = False
-    test_hooks: bool = False
+    compute_module: str | None = None
     repair: Literal["on", "strict"] = "on"
 
     @field_validator("database_url")

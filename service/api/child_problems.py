@@ -1,9 +1,11 @@
-"""How the routes that compute in a child process answer its failures: one mapping from
-:mod:`service.jobs.child`'s exceptions to problem+json errors.
+"""How the routes that compute in a child process answer its failures: every failure is
+classified once (:func:`service.jobs.outcome.classify`) and answered with its code's status.
 
-A full slot is ``busy`` (503, ``Retry-After``), a timeout ``compute_timeout`` (504), an
-exception in the child or its crash ``compute_failed`` (422); exception types the caller names
-as bad input become ``invalid_request`` (422) with the child's message.
+A crash is ``worker_crashed`` (500), a timeout ``compute_timeout`` (504), ``MemoryError``
+``out_of_memory`` (507), a coded exception its code, any other exception ``compute_failed``
+(422) — the codes a job, a batch index and ``phasedna describe`` give the same failure. A full
+slot is ``busy`` (503, ``Retry-After``); exception types the caller names as bad input (a render
+parameter the child refused) become ``invalid_request`` (422) with the child's message.
 """
 
 from __future__ import annotations
@@ -12,14 +14,24 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from service.api.errors import ApiError
-from service.jobs.child import ChildCrashed, ChildFailed, ChildTimeout, RunnerBusy
+from service.jobs.child import ChildFailed, RunnerBusy
+from service.jobs.outcome import CHILD_FAILURES, ComputeError, classify
 
-__all__ = ["child_problems"]
+__all__ = ["child_problems", "compute_problem"]
+
+
+def compute_problem(error: ComputeError, result: str, timeout_hint: str = "") -> ApiError:
+    """The problem answer of a failed computation of ``result`` ("the descriptor of the query
+    mesh"): ``error``'s code and the table's status, ``timeout_hint`` (how to ask for less)
+    after a timeout."""
+    hint = f"; {timeout_hint}" if timeout_hint and error.code == "compute_timeout" else ""
+    return ApiError(
+        error.status, error.code, f"{result} could not be computed: {error.message}{hint}"
+    )
 
 
 @contextmanager
 def child_problems(
-    computation: str,
     result: str,
     *,
     slot: str,
@@ -30,8 +42,6 @@ def child_problems(
 
     Parameters
     ----------
-    computation : str
-        What ran, for timeouts and crashes ("the eigenfunction computation").
     result : str
         What could not be computed ("the eigenfunction of this mesh").
     slot : str
@@ -39,7 +49,8 @@ def child_problems(
     timeout_hint : str
         How to ask for less after a timeout.
     invalid_kinds : frozenset of str
-        Exception type names in the child that mean bad input (``invalid_request``).
+        Exception type names in the child that mean bad input (``invalid_request``) when the
+        exception carried no code of its own.
     """
     try:
         yield
@@ -50,22 +61,7 @@ def child_problems(
             f"{slot.format(slots=exc.slots)} stayed busy for {exc.seconds:g} s; retry later",
             headers={"Retry-After": "10"},
         ) from exc
-    except ChildTimeout as exc:
-        raise ApiError(
-            504,
-            "compute_timeout",
-            f"{computation} took longer than {exc.seconds:g} s and was stopped; {timeout_hint}",
-        ) from exc
-    except ChildFailed as exc:
-        if exc.kind in invalid_kinds:
+    except CHILD_FAILURES as exc:
+        if isinstance(exc, ChildFailed) and exc.code is None and exc.kind in invalid_kinds:
             raise ApiError(422, "invalid_request", exc.message) from exc
-        raise ApiError(
-            422, "compute_failed", f"{result} could not be computed: {exc.message} ({exc.kind})"
-        ) from exc
-    except ChildCrashed as exc:
-        raise ApiError(
-            422,
-            "compute_failed",
-            f"{computation} crashed (exit code {exc.exitcode}); the mesh may be too large for "
-            "the server's memory",
-        ) from exc
+        raise compute_problem(classify(exc), result, timeout_hint) from exc

@@ -87,12 +87,15 @@ class SearchLimits:
 
     @classmethod
     def from_settings(cls, settings: Settings) -> SearchLimits:
-        """The default limits, never above the upload caps of ``settings``."""
+        """The default limits, never above the upload caps of ``settings``; the timeout of the
+        one policy (:func:`service.jobs.outcome.compute_timeout`)."""
+        from service.jobs.outcome import compute_timeout
+
         base = cls()
         return cls(
             max_vertices=min(base.max_vertices, settings.max_vertices),
             max_faces=min(base.max_faces, settings.max_faces),
-            timeout_seconds=base.timeout_seconds,
+            timeout_seconds=compute_timeout(settings, synchronous=True) or base.timeout_seconds,
             slots=base.slots,
             queue_seconds=base.queue_seconds,
         )

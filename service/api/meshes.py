@@ -25,7 +25,6 @@ from service.api.deps import (
     mesh_or_404,
     mesh_out,
     neighbor_out,
-    read_upload,
     require_done,
     require_multipart,
     require_single_file,
@@ -143,22 +142,19 @@ def upload_mesh(
     nodes); only the spectral computation is deferred. At most ``PHASEDNA_UPLOAD_SLOTS`` uploads are read and parsed at once (429 past
     the wait).
     """
-    from service.api.solid_upload import parse_upload_bounded
+    from service.api.solid_upload import receive_mesh
     from service.ingest import upload_topology
-    from service.jobs.compute import check_computable
 
-    with slots.hold():
-        data = read_upload(file, settings.max_upload_bytes)
-        loaded = parse_upload_bounded(
-            solids,
-            data,
-            file.filename,
-            max_vertices=settings.max_vertices,
-            max_faces=settings.max_faces,
-            memory_mb=settings.solid_parse_memory_mb,
-            repair=settings.repair,
-        )
-    check_computable(loaded.mesh, current_config(settings))
+    data, loaded = receive_mesh(
+        file,
+        settings,
+        slots,
+        solids,
+        current_config(settings),
+        max_bytes=settings.max_upload_bytes,
+        max_vertices=settings.max_vertices,
+        max_faces=settings.max_faces,
+    )
     filename = posixpath.basename((file.filename or "").replace("\\", "/"))
     record, job_id, created = storage.add_mesh(
         data,

@@ -33,17 +33,19 @@ from service.api.deps import (
 )
 from service.api.errors import ApiError
 from service.api.responses import problems
+from service.jobs.outcome import SYNCHRONOUS_TIMEOUT_SECONDS, compute_timeout, render_with
 from service.render.cache import RenderCache
 from service.render.scheduler import RenderRefused, RenderScheduler, RenderShutdown
 from service.render.schemas import EigenfunctionOut, GeometryOut, NodalOut, ZerosOut
-from service.render.tasks import MEDIA_TYPES, RenderRequest, render
+from service.render.tasks import MEDIA_TYPES, RenderRequest
 
 router = APIRouter(prefix="/v1/meshes", tags=["pictures"])
 
 MeshId = Annotated[str, Path(description="Mesh id (32 hex digits); anything else is 404.")]
 
-#: Wall-clock limit of one render (child start and mesh parsing included), seconds.
-RENDER_TIMEOUT_SECONDS = 120.0
+#: Wall-clock limit of one render (mesh parsing included), seconds: the synchronous limit of
+#: the one timeout policy (:func:`service.jobs.outcome.compute_timeout`).
+RENDER_TIMEOUT_SECONDS = SYNCHRONOUS_TIMEOUT_SECONDS
 #: Largest eigenfunction index; largest picture width; sweep limits.
 MAX_INDEX, MIN_SIZE, MAX_SIZE, MAX_STEPS, MAX_SWEEP_K = 31, 64, 1600, 65, 24
 #: Pictures wider than this are expensive renders (``PHASEDNA_RENDER_KEY_REQUIRED``), pixels.
@@ -86,7 +88,7 @@ def render_scheduler(settings: Any) -> RenderScheduler:
         {"quick": 1, "heavy": 1},
         queue=int(settings.render_queue),
         share=int(settings.render_client_share),
-        timeout_seconds=RENDER_TIMEOUT_SECONDS,
+        timeout_seconds=compute_timeout(settings, synchronous=True) or RENDER_TIMEOUT_SECONDS,
     )
 
 
@@ -131,6 +133,7 @@ async def rendered(
             if data is None:
                 raise ApiError(404, "not_found", f"no mesh with id {mesh_id!r}")
             return (
+                settings.compute_module,
                 data,
                 record.name,
                 config.to_json(),
@@ -158,13 +161,12 @@ async def _run(
     lane = "heavy" if what.what in HEAVY else "quick"
     try:
         with child_problems(
-            f"the {what.what} computation",
             f"the {what.what} of this mesh",
             slot="the picture computation slot",
             timeout_hint="ask for a smaller picture or fewer phases",
             invalid_kinds=frozenset({"ValueError", "MeshLoadError"}),
         ):
-            out, shared = await renders.run(lane, key, client, render, prepare)
+            out, shared = await renders.run(lane, key, client, render_with, prepare)
     except RenderRefused as exc:
         raise ApiError(
             429, "too_many_renders", exc.message, headers={"Retry-After": str(exc.retry_after)}

@@ -24,12 +24,10 @@ from service.api.deps import (
     get_solid_runner,
     get_upload_slots,
     neighbor_out,
-    read_upload,
     require_multipart,
     require_single_file,
     require_write_access,
 )
-from service.api.errors import ApiError
 from service.api.responses import problems
 from service.api.schemas import (
     COLLECTION_PATTERN,
@@ -39,7 +37,6 @@ from service.api.schemas import (
     SearchOut,
     Topology,
 )
-from service.error_codes import ERRORS
 from service.limits import API_MAX_NEIGHBORS
 
 router = APIRouter(prefix="/v1", tags=["search"])
@@ -78,39 +75,35 @@ def search_by_mesh(
     ] = DEFAULT_COLLECTION,
 ) -> SearchOut:
     """Compute the query's descriptor (bounded in size and time) and rank the collection."""
-    from service.api.solid_upload import parse_upload_bounded
+    from service.api.child_problems import compute_problem
+    from service.api.solid_upload import receive_mesh
     from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, check_computable, compute
+    from service.jobs.outcome import ComputeError, compute_with
 
     check_kind(settings, kind)
-    with slots.hold():  # the upload parsing slots: a query mesh is held and parsed alike
-        data = read_upload(file, int(settings.search_max_bytes or settings.max_upload_bytes))
-        loaded = parse_upload_bounded(
-            solids,
-            data,
-            file.filename,
-            max_vertices=limits.max_vertices,
-            max_faces=limits.max_faces,
-            memory_mb=settings.solid_parse_memory_mb,
-            repair=settings.repair,
-        )
-    mesh = loaded.mesh
     config = current_config(settings)
-    check_computable(mesh, config)
-    with child_problems(
-        "the descriptor computation of the query mesh",
-        "the descriptor of the query mesh",
-        slot="every query computation slot ({slots})",
-        timeout_hint=f"query with a coarser mesh (it has {mesh.n_vertices} vertices) or upload "
-        "it with POST /v1/meshes, which computes in the background",
-    ):
-        result = runner.run(compute, mesh, config.to_json())
-    if isinstance(result, ComputeError):
-        raise ApiError(
-            ERRORS[result.code].status,
-            result.code,
-            f"the descriptor of the query mesh could not be computed: {result.message}",
+    _data, loaded = receive_mesh(
+        file,
+        settings,
+        slots,
+        solids,
+        config,
+        max_bytes=int(settings.search_max_bytes or settings.max_upload_bytes),
+        max_vertices=limits.max_vertices,
+        max_faces=limits.max_faces,
+    )
+    mesh = loaded.mesh
+    what = "the descriptor of the query mesh"
+    hint = (
+        f"query with a coarser mesh (it has {mesh.n_vertices} vertices) or upload it with "
+        "POST /v1/meshes, which computes in the background"
+    )
+    with child_problems(what, slot="every query computation slot ({slots})", timeout_hint=hint):
+        result = runner.run(
+            compute_with, settings.compute_module, mesh, config.to_json(), file.filename
         )
+    if isinstance(result, ComputeError):
+        raise compute_problem(result, what, hint)
     found = storage.search(result.vectors[kind.value], k, kind.value, collection)
     return SearchOut(
         kind=kind,

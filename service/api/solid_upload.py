@@ -13,16 +13,21 @@ from __future__ import annotations
 from typing import Any
 
 from service.api.errors import ApiError
+from service.error_codes import MESH_CODES
 from service.ingest import Loaded, parse_upload, sniff_solid
 from service.ingest.errors import MeshLoadError
 from service.ingest.solid import SolidRefusal, parse_solid_outcome
 from service.ingest.solid_header import check_solid_header
-from service.jobs.child import ChildCrashed, ChildFailed, ChildPool, ChildTimeout, RunnerBusy
+from service.jobs.child import ChildPool, RunnerBusy
+from service.jobs.outcome import CHILD_FAILURES, ComputeError, classify
 
-__all__ = ["PARSE_TIMEOUT_SECONDS", "parse_upload_bounded", "solid_runner"]
+__all__ = ["PARSE_TIMEOUT_SECONDS", "parse_upload_bounded", "receive_mesh", "solid_runner"]
 
-#: Wall-clock limit of reading one solid in the child (its start included), seconds.
+#: Wall-clock limit of reading one solid in the child, seconds.
 PARSE_TIMEOUT_SECONDS = 120.0
+
+#: Codes of a child that ran out of its memory or time: the solid is too large to read.
+_TOO_LARGE = frozenset({"worker_crashed", "compute_timeout", "out_of_memory"})
 
 
 def solid_runner(settings: Any) -> ChildPool:
@@ -33,6 +38,39 @@ def solid_runner(settings: Any) -> ChildPool:
         queue_seconds=float(settings.upload_queue_seconds),
         memory_mb=int(settings.solid_parse_memory_mb),
     )
+
+
+def receive_mesh(
+    file: Any,
+    settings: Any,
+    slots: Any,
+    solids: ChildPool,
+    config: Any,
+    *,
+    max_bytes: int,
+    max_vertices: int,
+    max_faces: int,
+) -> tuple[bytes, Loaded]:
+    """The uploaded mesh of an upload or a search: its bytes read and parsed while an upload
+    slot is held (:func:`parse_upload_bounded` under ``settings``' repair mode and solid memory
+    limit), then checked computable under ``config``
+    (:func:`service.jobs.compute.check_computable`)."""
+    from service.api.deps import read_upload
+    from service.jobs.compute import check_computable
+
+    with slots.hold():
+        data = read_upload(file, max_bytes)
+        loaded = parse_upload_bounded(
+            solids,
+            data,
+            file.filename,
+            max_vertices=max_vertices,
+            max_faces=max_faces,
+            memory_mb=settings.solid_parse_memory_mb,
+            repair=settings.repair,
+        )
+    check_computable(loaded.mesh, config)
+    return data, loaded
 
 
 def parse_upload_bounded(
@@ -68,23 +106,21 @@ def parse_upload_bounded(
             f"every solid parsing slot ({exc.slots}) stayed busy for {exc.seconds:g} s; retry",
             headers={"Retry-After": "5"},
         ) from exc
-    except ChildTimeout as exc:
-        raise MeshLoadError(
-            "too_large",
-            f"reading {who} as a {fmt} solid took longer than {exc.seconds:g} s and was stopped; "
-            "upload a smaller solid",
-        ) from exc
-    except ChildCrashed as exc:
-        raise MeshLoadError(
-            "too_large",
-            f"reading {who} as a {fmt} solid needs more than the {memory_mb} MiB the parsing "
-            f"process may use (it {exc.description}); upload a smaller solid",
-        ) from exc
-    except ChildFailed as exc:
-        code = "too_large" if exc.kind == "MemoryError" else "invalid_mesh"
-        raise MeshLoadError(
-            code, f"{who} could not be read as a {fmt} solid ({exc.kind}: {exc.message})"
-        ) from exc
+    except CHILD_FAILURES as exc:
+        raise _unreadable(classify(exc), f"{who} as a {fmt} solid", memory_mb) from exc
     if isinstance(outcome, SolidRefusal):
         raise outcome.error()
     return Loaded("solid", outcome, fmt)
+
+
+def _unreadable(error: ComputeError, what: str, memory_mb: int) -> MeshLoadError:
+    """The loader's error for a solid the parsing child could not read: ``too_large`` when it
+    ran out of memory or time, the error's own mesh code, else ``invalid_mesh``."""
+    if error.code in _TOO_LARGE:
+        return MeshLoadError(
+            "too_large",
+            f"reading {what} needs more than the {memory_mb} MiB or {PARSE_TIMEOUT_SECONDS:g} s "
+            f"the parsing process may use ({error.message}); upload a smaller solid",
+        )
+    code = error.code if error.code in MESH_CODES else "invalid_mesh"
+    return MeshLoadError(code, f"{what} could not be read ({error.message})")

@@ -4,23 +4,17 @@ Each yields :class:`service.batch.tasks.ComputeResult` s as they complete."""
 
 import contextlib
 import itertools
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from multiprocessing.connection import wait as wait_connections
 from typing import Any, Protocol
 
 from service.batch.discover import IndexingError
-from service.batch.tasks import ComputeResult, ComputeTask, compute_task
-from service.jobs.child import (
-    COMPUTE_MODULES,
-    ChildCrashed,
-    ChildFailed,
-    ChildProcess,
-    ChildStartError,
-)
+from service.batch.tasks import ComputeResult, ComputeTask, compute_task, failed_result
+from service.jobs.child import COMPUTE_MODULES, ChildPool, ChildStartError
+from service.jobs.outcome import CHILD_FAILURES, ComputeError, classify
 
-_POLL_SECONDS = 0.2
 _DASK_RESUBMITS = 3  # times a task the Dask cluster lost is submitted again
 _DASK_WINDOW_SECONDS = 2.0  # how often the in-flight window follows the cluster's size
 
@@ -51,117 +45,58 @@ class InlineBackend:
         pass
 
 
-@dataclass
-class _Slot:
-    child: ChildProcess
-    task: ComputeTask | None = None
-
-    @property
-    def proc(self) -> Any:
-        """The slot's current worker process."""
-        return self.child.process
-
-
 class LocalBackend:
     """A pool of ``n`` worker processes on this machine, one task in flight per process.
 
-    Each is a :class:`service.jobs.child.ChildProcess`, spawned (not forked) with one BLAS
-    thread. A worker that dies while computing (segfault, out-of-memory killer) fails exactly its
-    own task with code ``worker_crashed`` and is replaced; the other tasks are not affected.
+    The processes are a :class:`service.jobs.child.ChildPool` (spawned, not forked, with one
+    BLAS thread each). A task that crashes its process (segfault, out-of-memory killer) or runs
+    past ``timeout_seconds`` (:func:`service.jobs.outcome.compute_timeout`) fails exactly its
+    own task, with the code :func:`service.jobs.outcome.classify` gives it (``worker_crashed``,
+    ``compute_timeout``), and the process is started afresh; the other tasks go on.
     """
 
-    def __init__(self, n: int, known: Iterable[str] = ()) -> None:
+    def __init__(
+        self, n: int, known: Iterable[str] = (), timeout_seconds: float | None = None
+    ) -> None:
         if n < 1:
             raise ValueError(f"a local pool needs at least 1 worker, got {n}")
         self.n = int(n)
         self.known = frozenset(known)
         self.description = f"{self.n} local worker process{'es' if self.n != 1 else ''}"
-        self._slots: list[_Slot] = []
+        self.pool = ChildPool(
+            timeout_seconds,
+            slots=self.n,
+            start_method="spawn",
+            name="phasedna-index",
+            preload=COMPUTE_MODULES,
+        )
+        self._running: Iterator[tuple[Any, Any]] | None = None
 
-    def _spawn(self, count: int = 1) -> list[_Slot]:
-        """Start ``count`` workers and wait until each has imported the solver."""
-        children = [
-            ChildProcess(start_method="spawn", name="phasedna-index", preload=COMPUTE_MODULES)
-            for _ in range(count)
-        ]
-        for child in children:
-            child.launch()
+    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
+        first = next(tasks, None)
+        if first is None:
+            return
+        calls = ((t.index, (t, self.known)) for t in itertools.chain([first], tasks))
+        self._running = self.pool.map_unordered(compute_task, calls)
         try:
-            for child in children:
-                child.wait_ready()
+            for index, result in self._running:
+                if isinstance(result, BaseException):
+                    yield failed_result(index, classify(result))
+                else:
+                    yield result
         except ChildStartError as exc:
-            for child in children:
-                child.kill()
             raise IndexingError(
                 f"a local worker process could not start: {exc}; it failed before "
                 "importing the solver (see its error output above); when calling "
                 "index_collection from a script, guard the call with "
                 "`if __name__ == '__main__':`"
             ) from exc
-        return [_Slot(child) for child in children]
-
-    def _submit(self, i: int, task: ComputeTask) -> None:
-        try:
-            self._slots[i].child.submit(compute_task, task, self.known)
-        except ChildCrashed:  # died while idle: replace, retry
-            self._replace(i)
-            self._slots[i].child.submit(compute_task, task, self.known)
-        self._slots[i].task = task
-
-    def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
-        first = next(tasks, None)
-        if first is None:
-            return
-        tasks = itertools.chain([first], tasks)
-        if not self._slots:
-            self._slots = self._spawn(self.n)
-        exhausted = False
-        while True:
-            for i, slot in enumerate(self._slots):
-                if slot.task is None and not exhausted:
-                    task = next(tasks, None)
-                    if task is None:
-                        exhausted = True
-                        break
-                    self._submit(i, task)
-            busy = [s for s in self._slots if s.task is not None]
-            if not busy:
-                return
-            waitables = [s.child.connection for s in busy] + [s.child.sentinel for s in busy]
-            ready = set(wait_connections(waitables, timeout=_POLL_SECONDS))
-            for slot in busy:
-                task = slot.task
-                assert task is not None
-                if slot.child.connection not in ready and slot.child.sentinel not in ready:
-                    continue
-                if slot.child.connection not in ready and slot.child.answered():
-                    continue  # its result arrived before the exit: read it next round
-                try:
-                    result = slot.child.receive()
-                except ChildCrashed as exc:
-                    result = ComputeResult(
-                        task.index,
-                        "failed",
-                        code="worker_crashed",
-                        message=f"the worker process {exc.description} while computing this mesh",
-                    )
-                    self._replace(self._slots.index(slot))
-                except ChildFailed as exc:  # the answer could not be sent back
-                    result = ComputeResult(
-                        task.index, "failed", code="compute_failed", message=str(exc)
-                    )
-                slot.task = None
-                yield result
-
-    def _replace(self, i: int) -> None:
-        self._slots[i].child.kill()
-        self._slots[i] = self._spawn()[0]
 
     def close(self) -> None:
         """Stop the workers: idle ones are asked to exit, busy ones are killed at once."""
-        slots, self._slots = self._slots, []
-        for s in slots:
-            s.child.close(timeout=5.0)
+        running, self._running = self._running, None
+        if running is not None:
+            running.close()  # type: ignore[attr-defined]
 
 
 class DaskBackend:
@@ -175,7 +110,12 @@ class DaskBackend:
     the cluster lost (its future cancelled: every worker holding the indexed sha256 set died,
     the scheduler restarted) is submitted again, up to three times. Results are yielded as
     they finish, in any order, each once. The workers need phasedna installed (the same version
-    as here). Dask's nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1``
+    as here). On a worker that may start processes (a non-daemonic Dask worker:
+    ``DASK_DISTRIBUTED__WORKER__DAEMON=False``, or ``dask worker --no-nanny``) each task runs in a
+    :class:`service.jobs.child.ChildPool` child of the worker, so a crash or a task past
+    ``timeout_seconds`` fails that task alone (``worker_crashed``, ``compute_timeout``) and the
+    worker goes on; on a daemonic worker the task runs in the worker's thread (a crash is then
+    the cluster's ``KilledWorker``, ``worker_crashed`` too, and no time limit applies). Dask's nanny starts worker processes with one BLAS thread (``OMP_NUM_THREADS=1``
     etc.) by default; use one thread per worker process (``dask worker --nthreads 1``) for the
     same reason as the local pool.
 
@@ -184,9 +124,15 @@ class DaskBackend:
     address : str or distributed.Client
         Scheduler address (``tcp://host:8786``) or an existing client (not closed by
         :meth:`close`).
+    known : iterable of str
+        sha256 of the meshes already indexed.
+    timeout_seconds : float, optional
+        Wall-clock limit of one task (:func:`service.jobs.outcome.compute_timeout`).
     """
 
-    def __init__(self, address: Any, known: Iterable[str] = ()) -> None:
+    def __init__(
+        self, address: Any, known: Iterable[str] = (), timeout_seconds: float | None = None
+    ) -> None:
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover - optional extra
@@ -211,6 +157,7 @@ class DaskBackend:
         self._pending: dict[Any, ComputeTask] = {}
         self._lost: dict[int, int] = {}  # task index -> times its future was lost
         self._window_at = time.monotonic()
+        self.timeout_seconds = timeout_seconds
 
     def _known_future(self) -> Any:
         """The sha256 set on the cluster, scattered again if the workers holding it died."""
@@ -222,7 +169,7 @@ class DaskBackend:
         # Only a decimated mesh is compared with the indexed ones; other tasks depend on nothing
         # that a dying worker could take with it.
         known = self._known_future() if task.max_faces is not None and self._shas else None
-        fut = self.client.submit(_compute_remote, task, known, pure=False)
+        fut = self.client.submit(_compute_remote, task, known, self.timeout_seconds, pure=False)
         self._pending[fut] = task
 
     def _refresh_window(self) -> None:
@@ -246,14 +193,12 @@ class DaskBackend:
                 if lost <= _DASK_RESUBMITS:
                     self._submit(task)
                     return None
-                return ComputeResult(
-                    task.index,
-                    "failed",
-                    code="worker_crashed",
-                    message=f"the cluster lost this task {lost} times ({name}: {exc})",
-                )
-            code = "worker_crashed" if name == "KilledWorker" else "compute_failed"
-            return ComputeResult(task.index, "failed", code=code, message=f"{name}: {exc}")
+                why = f"the cluster lost this task {lost} times ({name}: {exc})"
+                return failed_result(task.index, ComputeError("worker_crashed", why))
+            if name == "KilledWorker":
+                why = f"the worker processes computing this mesh died ({name}: {exc})"
+                return failed_result(task.index, ComputeError("worker_crashed", why))
+            return failed_result(task.index, classify(exc))
 
     def run(self, tasks: Iterator[ComputeTask]) -> Iterator[ComputeResult]:
         """Submit the tasks, at most ``window`` in flight, and yield results as they finish
@@ -299,5 +244,40 @@ class _Known:
     shas: frozenset[str]
 
 
-def _compute_remote(task: ComputeTask, known: _Known | None) -> ComputeResult:
-    return compute_task(task, known.shas if known is not None else ())
+def _compute_remote(
+    task: ComputeTask, known: _Known | None, timeout_seconds: float | None
+) -> ComputeResult:
+    """A task on a Dask worker: in a child of the worker when it may start one."""
+    shas = known.shas if known is not None else frozenset()
+    pool = _worker_pool(timeout_seconds)
+    if pool is None:
+        return compute_task(task, shas)
+    try:
+        return pool.run(compute_task, task, shas)  # type: ignore[no-any-return]
+    except CHILD_FAILURES as exc:
+        return failed_result(task.index, classify(exc))
+
+
+_POOLS: dict[float | None, ChildPool] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _worker_pool(timeout_seconds: float | None) -> ChildPool | None:
+    """This Dask worker process's children (one per worker thread), or None when the worker is
+    daemonic (it may not start processes)."""
+    import multiprocessing
+
+    if multiprocessing.current_process().daemon:
+        return None
+    with _POOLS_LOCK:
+        pool = _POOLS.get(timeout_seconds)
+        if pool is None:
+            pool = _POOLS[timeout_seconds] = ChildPool(
+                timeout_seconds,
+                slots=64,
+                queue_seconds=3600.0,
+                start_method="spawn",
+                name="phasedna-dask-task",
+                preload=COMPUTE_MODULES,
+            )
+    return pool

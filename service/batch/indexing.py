@@ -47,6 +47,7 @@ from service.batch.backends import DaskBackend, InlineBackend, LocalBackend
 from service.batch.discover import MESH_SUFFIXES, IndexingError, IndexItem, discover
 from service.batch.progress import Progress
 from service.batch.tasks import ComputeResult, ComputeTask, compute_task
+from service.jobs.outcome import compute_timeout
 
 __all__ = [
     "ComputeResult",
@@ -137,12 +138,137 @@ class IndexSummary:
         return out
 
 
-def _make_backend(workers: int, dask: Any, known: set[str]) -> Any:
+def _make_backend(workers: int, dask: Any, known: set[str], settings: Any) -> Any:
+    timeout = compute_timeout(settings)
     if dask is not None:
-        return DaskBackend(dask, known)
+        return DaskBackend(dask, known, timeout)
     if workers == 0:
         return InlineBackend(known)
-    return LocalBackend(workers, known)
+    return LocalBackend(workers, known, timeout)
+
+
+def _checked_workers(collection: str, workers: int | None, max_faces: int | None) -> int:
+    """The number of local workers (default: the CPUs), after checking the arguments."""
+    from service.store.storage import StorageError, check_collection
+
+    if max_faces is not None and max_faces < 4:
+        raise IndexingError(f"--max-faces {max_faces} is too small; a closed surface needs >= 4")
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 0:
+        raise IndexingError(f"--workers {workers} must be >= 0 (0: compute in this process)")
+    try:
+        check_collection(collection)
+    except StorageError as exc:
+        raise IndexingError(exc.message) from exc
+    return workers
+
+
+@dataclass
+class _Batch:
+    """One run of :func:`index_collection`: its files, summary, progress and the store it
+    writes (the single writer)."""
+
+    items: list[IndexItem]
+    summary: IndexSummary
+    storage: Any
+    collection: str
+    progress: Progress | None
+    on_stored: Callable[[str], None] | None
+    #: bytes of the tasks being computed, by item index
+    inflight: dict[int, bytes] = field(default_factory=dict)
+
+    def fail(self, i: int, code: str, message: str, *, computed: bool = True) -> None:
+        """Record item ``i`` as failed with ``code``."""
+        item = self.items[i]
+        self.summary.failed.append(Failure(item.name, str(item.path), code, message))
+        if self.progress:
+            self.progress.update(item.name, f"failed: {code}", computed=computed)
+
+    def skip(self, i: int, why: str, *, computed: bool = True) -> None:
+        """Record item ``i`` as skipped (already indexed), ``why`` for the progress line."""
+        self.summary.skipped.append(self.items[i].name)
+        if self.progress:
+            self.progress.update(self.items[i].name, why, computed=computed)
+
+    def hash_files(self, known: set[str]) -> list[int]:
+        """Hash every file: those already indexed (or equal to an earlier file of the run) are
+        skipped at once, so the ETA covers real work; returns the indices left to compute."""
+        todo: list[int] = []
+        first_of: dict[str, str] = {}
+        for i, item in enumerate(self.items):
+            try:
+                sha = hashlib.sha256(item.path.read_bytes()).hexdigest()
+            except OSError as exc:
+                why = f"cannot read the file: {exc.strerror or exc}"
+                self.fail(i, "unreadable", why, computed=False)
+                continue
+            if sha in known or sha in first_of:
+                why = "skipped" if sha in known else f"skipped (same bytes as {first_of[sha]})"
+                self.skip(i, why, computed=False)
+                continue
+            first_of[sha] = item.name
+            todo.append(i)
+        return todo
+
+    def tasks(
+        self, todo: list[int], settings: Any, config_json: str, max_faces: int | None
+    ) -> Iterator[ComputeTask]:
+        """The compute tasks of ``todo``, each file read when a worker is free for it."""
+        for i in todo:
+            item = self.items[i]
+            try:
+                data = item.path.read_bytes()
+            except OSError as exc:
+                self.fail(i, "unreadable", f"cannot read the file: {exc.strerror or exc}")
+                continue
+            self.inflight[i] = data
+            yield ComputeTask(
+                i,
+                item.name,
+                data,
+                config_json,
+                max_faces,
+                int(settings.max_vertices),
+                int(settings.max_faces),
+                str(settings.repair),
+                settings.compute_module,
+            )
+
+    def record(self, result: ComputeResult) -> None:
+        """Store one result as it arrives (one transaction per mesh), or record its failure."""
+        from service.store.storage import StorageError
+
+        item = self.items[result.index]
+        original = self.inflight.pop(result.index, b"")
+        if result.status == "failed":
+            self.fail(result.index, result.code or "failed", result.message or "")
+            return
+        if result.status == "skipped":
+            self.skip(result.index, "skipped (decimated mesh already indexed)")
+            return
+        try:
+            self.storage.store_computed(
+                result.data if result.data is not None else original,
+                result.format or "",
+                name=item.name,
+                label=item.label,
+                collection=self.collection,
+                topology=result.topology or {},
+                vectors=result.vectors or {},
+                spectrum=result.spectrum or {},
+            )
+        except StorageError as exc:
+            self.fail(result.index, "store_failed", exc.message)
+            return
+        self.summary.indexed.append(item.name)
+        if result.decimated_from is not None and result.topology:
+            faces = int(result.topology["n_faces"])
+            self.summary.decimated[item.name] = (result.decimated_from, faces)
+        if self.on_stored:
+            self.on_stored(item.name)
+        if self.progress:
+            self.progress.update(item.name, f"ok ({result.seconds:.1f}s)")
 
 
 def index_collection(
@@ -194,123 +320,26 @@ def index_collection(
     IndexingError
         If the source or labels cannot be read, or ``max_faces`` / ``workers`` are invalid.
     """
-    from service.store.storage import Storage, StorageError, check_collection
+    from service.store.storage import Storage
 
     started = time.monotonic()
-    if max_faces is not None and max_faces < 4:
-        raise IndexingError(f"--max-faces {max_faces} is too small; a closed surface needs >= 4")
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if workers < 0:
-        raise IndexingError(f"--workers {workers} must be >= 0 (0: compute in this process)")
-    try:
-        check_collection(collection)
-    except StorageError as exc:
-        raise IndexingError(exc.message) from exc
+    workers = _checked_workers(collection, workers, max_faces)
     items = discover(source, labels)
     storage = Storage(settings, migrate=True)
     summary = IndexSummary(collection=collection, config_hash=storage.config_hash, total=len(items))
+    batch = _Batch(items, summary, storage, collection, progress, on_stored)
     backend = None
     try:
         known = storage.indexed_sha256s(collection)
-        config_json = storage.config.to_json()
-
-        # Hash every file first: skipped files are counted at once and the ETA covers real work.
-        todo: list[tuple[int, str]] = []
-        first_of: dict[str, str] = {}
-        for i, item in enumerate(items):
-            try:
-                sha = hashlib.sha256(item.path.read_bytes()).hexdigest()
-            except OSError as exc:
-                summary.failed.append(
-                    Failure(
-                        item.name,
-                        str(item.path),
-                        "unreadable",
-                        f"cannot read the file: {exc.strerror or exc}",
-                    )
-                )
-                if progress:
-                    progress.update(item.name, "failed: unreadable", computed=False)
-                continue
-            if sha in known or sha in first_of:
-                summary.skipped.append(item.name)
-                if progress:
-                    why = "skipped" if sha in known else f"skipped (same bytes as {first_of[sha]})"
-                    progress.update(item.name, why, computed=False)
-                continue
-            first_of[sha] = item.name
-            todo.append((i, sha))
+        todo = batch.hash_files(known)
         if progress:
             progress.begin_computing(len(todo))
-
-        inflight: dict[int, bytes] = {}  # bytes of the tasks being computed
-
-        def tasks() -> Iterator[ComputeTask]:
-            for i, _sha in todo:
-                item = items[i]
-                try:
-                    data = item.path.read_bytes()
-                except OSError as exc:
-                    fail(i, "unreadable", f"cannot read the file: {exc.strerror or exc}")
-                    continue
-                inflight[i] = data
-                yield ComputeTask(
-                    i,
-                    item.name,
-                    data,
-                    config_json,
-                    max_faces,
-                    int(settings.max_vertices),
-                    int(settings.max_faces),
-                    str(settings.repair),
-                )
-
-        def fail(i: int, code: str, message: str) -> None:
-            item = items[i]
-            summary.failed.append(Failure(item.name, str(item.path), code, message))
-            if progress:
-                progress.update(item.name, f"failed: {code}")
-
         if todo:
-            backend = _make_backend(workers, dask, known)
+            backend = _make_backend(workers, dask, known, settings)
             summary.backend = backend.description
-            for result in backend.run(tasks()):
-                item = items[result.index]
-                original = inflight.pop(result.index, b"")
-                if result.status == "failed":
-                    fail(result.index, result.code or "failed", result.message or "")
-                    continue
-                if result.status == "skipped":
-                    summary.skipped.append(item.name)
-                    if progress:
-                        progress.update(item.name, "skipped (decimated mesh already indexed)")
-                    continue
-                data = result.data if result.data is not None else original
-                try:
-                    storage.store_computed(
-                        data,
-                        result.format or "",
-                        name=item.name,
-                        label=item.label,
-                        collection=collection,
-                        topology=result.topology or {},
-                        vectors=result.vectors or {},
-                        spectrum=result.spectrum or {},
-                    )
-                except StorageError as exc:
-                    fail(result.index, "store_failed", exc.message)
-                    continue
-                summary.indexed.append(item.name)
-                if result.decimated_from is not None and result.topology:
-                    summary.decimated[item.name] = (
-                        result.decimated_from,
-                        int(result.topology["n_faces"]),
-                    )
-                if on_stored:
-                    on_stored(item.name)
-                if progress:
-                    progress.update(item.name, f"ok ({result.seconds:.1f}s)")
+            tasks = batch.tasks(todo, settings, storage.config.to_json(), max_faces)
+            for result in backend.run(tasks):
+                batch.record(result)
     except KeyboardInterrupt:
         summary.interrupted = True
     finally:

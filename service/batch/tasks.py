@@ -7,9 +7,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
-# Environment of local worker processes (the job worker's computing process uses the same): one
-# thread per BLAS / OpenMP runtime, since the parallelism comes from the processes.
-
 
 # -- the computation (runs in a worker) ----------------------------------------------------------
 @dataclass(frozen=True)
@@ -32,6 +29,8 @@ class ComputeTask:
         Loader caps (``Settings.max_vertices``, ``Settings.max_faces``).
     repair : {"on", "strict"}
         ``Settings.repair``.
+    compute_module : str or None
+        ``Settings.compute_module`` (:func:`service.jobs.outcome.compute_with`).
     """
 
     index: int
@@ -42,6 +41,7 @@ class ComputeTask:
     load_max_vertices: int
     load_max_faces: int
     repair: str = "on"
+    compute_module: str | None = None
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,8 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
     -------
     ComputeResult
     """
-    from service.jobs.compute import Computed, ComputeError, compute, prepare
+    from service.jobs.compute import Computed, ComputeError, prepare
+    from service.jobs.outcome import compute_with
 
     start = time.perf_counter()
     prepared = prepare(
@@ -102,12 +103,10 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
                 decimated_from=prepared.decimated_from,
                 seconds=time.perf_counter() - start,
             )
-        result = compute(prepared, task.config_json)
+        result = compute_with(task.compute_module, prepared, task.config_json, task.name)
     seconds = time.perf_counter() - start
     if isinstance(result, ComputeError):
-        return ComputeResult(
-            task.index, "failed", code=result.code, message=result.message, seconds=seconds
-        )
+        return failed_result(task.index, result, seconds)
     return ComputeResult(
         task.index,
         "ok",
@@ -119,3 +118,9 @@ def compute_task(task: ComputeTask, known: Iterable[str] = ()) -> ComputeResult:
         decimated_from=result.decimated_from,
         seconds=seconds,
     )
+
+
+def failed_result(index: int, error: Any, seconds: float = 0.0) -> ComputeResult:
+    """The ``"failed"`` result of task ``index`` from its
+    :class:`service.jobs.outcome.ComputeError`."""
+    return ComputeResult(index, "failed", code=error.code, message=error.message, seconds=seconds)

@@ -45,7 +45,8 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     ``profile``: a :class:`solver.profiling.Profile` being collected (stages "parse", "checks"
     and those of :func:`solver.describe` are recorded into it)."""
     from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, compute, load_config
+    from service.jobs.compute import load_config
+    from service.jobs.outcome import ComputeError
     from service.settings import Settings
     from solver.profiling import stage
 
@@ -58,9 +59,11 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             repair=settings.repair,
         )
     config = load_config(settings.descriptor_config)
-    result = compute(loaded.mesh, config)
+    result = _computed(
+        settings, loaded.mesh, config.to_json(), path, in_process=profile is not None
+    )
     if isinstance(result, ComputeError):
-        raise CliError(f"{path}: {result.code}: {result.message}")
+        raise CliError(f"{path}: {result.code}: {result.message} (HTTP {result.status})")
     descriptor = result.descriptor
     return {
         "file": path,
@@ -73,6 +76,31 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
         },
     }
+
+
+def _computed(settings: Any, mesh: Any, config_json: str, path: str, *, in_process: bool) -> Any:
+    """The descriptor computation of ``mesh`` (``Computed`` or ``ComputeError``), as every path
+    computes it: in a computing child process under the one timeout policy, its failures
+    classified (:mod:`service.jobs.outcome`); ``in_process`` (``--profile``, whose stages are
+    timed here) computes in this process."""
+    from service.jobs.child import COMPUTE_MODULES, ChildPool
+    from service.jobs.outcome import CHILD_FAILURES, classify, compute_timeout, compute_with
+
+    args = (settings.compute_module, mesh, config_json, path)
+    if in_process:
+        return compute_with(*args)
+    pool = ChildPool(
+        compute_timeout(settings),
+        slots=1,
+        start_method="spawn",
+        preload=COMPUTE_MODULES,
+    )
+    try:
+        return pool.run(compute_with, *args)
+    except CHILD_FAILURES as exc:
+        return classify(exc)
+    finally:
+        pool.close()
 
 
 def _profiled(path: str) -> tuple[dict[str, Any], Any]:

@@ -24,12 +24,14 @@ refused as busy instead of piling up).
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing as mp
 import os
 import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from multiprocessing.connection import wait as wait_connections
 from typing import Any
 
 __all__ = [
@@ -83,12 +85,14 @@ _START_LOCK = threading.Lock()
 
 
 class ChildFailed(Exception):
-    """The function raised in the child: ``kind`` is the exception type name."""
+    """The function raised in the child: ``kind`` is the exception type name, ``code`` the
+    exception's stable error code when it carried one (``MeshLoadError``, ``solver.MeshError``)."""
 
-    def __init__(self, kind: str, message: str) -> None:
+    def __init__(self, kind: str, message: str, code: str | None = None) -> None:
         super().__init__(f"{kind}: {message}")
         self.kind = kind
         self.message = message
+        self.code = code
 
 
 class ChildCrashed(Exception):
@@ -169,6 +173,17 @@ def _limit_memory(memory_mb: int | None) -> None:
         pass
 
 
+def _described(exc: BaseException) -> tuple[str, str, str | None]:
+    """(type name, message, stable code or None) of an exception raised in the child."""
+    code = getattr(exc, "code", None)
+    message = getattr(exc, "message", None)
+    return (
+        type(exc).__name__,
+        message if isinstance(message, str) else str(exc),
+        code if isinstance(code, str) else None,
+    )
+
+
 def _child_main(conn: Any, preload: Sequence[str], memory_mb: int | None) -> None:
     """Entry point of a child: configure, import, say ready, answer requests until told to stop
     (``None``) or the supervisor is gone."""
@@ -191,7 +206,7 @@ def _child_main(conn: Any, preload: Sequence[str], memory_mb: int | None) -> Non
         try:
             answer: tuple[Any, ...] = ("ok", fn(*args))
         except BaseException as exc:  # noqa: BLE001 - everything is reported to the supervisor
-            answer = ("error", type(exc).__name__, str(exc))
+            answer = ("error", *_described(exc))
         try:
             conn.send(answer)
         except (BrokenPipeError, OSError):
@@ -316,7 +331,7 @@ class ChildProcess:
         self.busy = False
         if message[0] == "ok":
             return message[1]
-        raise ChildFailed(message[1], message[2])
+        raise ChildFailed(*message[1:])
 
     def answered(self) -> bool:
         """An answer is waiting to be received."""
@@ -338,25 +353,21 @@ class ChildProcess:
         tick: Callable[[], bool] | None = None,
         tick_seconds: float = 0.25,
     ) -> Any:
-        """``fn(*args)`` in the child (started first if needed), blocking.
+        """``fn(*args)`` in the child (started first if needed, within its own start limit),
+        blocking.
 
-        ``timeout`` (seconds, the start included) kills the child past it; ``tick()`` is called
-        every ``tick_seconds`` while waiting and returns False to abandon the call (the child is
-        killed).
+        ``timeout`` (seconds from the submission: the computation's limit) kills the child past
+        it; ``tick()`` is called every ``tick_seconds`` while waiting and returns False to
+        abandon the call (the child is killed).
 
         Raises
         ------
         ChildFailed, ChildCrashed, ChildTimeout, ChildAborted, ChildStartError
         """
-        started = time.monotonic()
         if not self.alive:
-            try:
-                self.start(_START_TIMEOUT if timeout is None else timeout)
-            except ChildStartError as exc:
-                if timeout is not None and time.monotonic() - started >= timeout:
-                    raise ChildTimeout(timeout) from exc
-                raise
+            self.start()
         self.submit(fn, *args)
+        started = time.monotonic()
         while True:
             wait = tick_seconds
             if timeout is not None:
@@ -399,45 +410,68 @@ class ChildProcess:
 
 
 class ChildPool:
-    """Up to ``slots`` children for synchronous calls with a wall-clock limit.
+    """Up to ``slots`` children computing calls with a wall-clock limit each: the one pool of
+    computing children (the synchronous endpoints call :meth:`run`; batch indexing streams its
+    tasks through :meth:`map_unordered`).
 
-    Idle children are kept for the next call; one that crashed or was killed is replaced at the
-    next call.
+    Every child is a :class:`ChildProcess`, started, watched and restarted by the same code:
+    one that crashed or was killed (timeout) is started afresh for the next call; idle children
+    are kept. (:class:`service.jobs.worker.WorkerPool` is the other pool, of long-running
+    service processes that own database leases or HTTP sockets and call no function on
+    request; it restarts them with a back-off instead.)
 
     Parameters
     ----------
-    timeout_seconds : float
-        Wall-clock limit of one call (a child start included), seconds.
+    timeout_seconds : float or None
+        Wall-clock limit of one call from its submission (a child's start has its own limit),
+        seconds; None: no limit.
     slots : int
         Largest number of calls running at the same time.
     queue_seconds : float
-        How long a call waits for a free slot before :class:`RunnerBusy`.
+        How long :meth:`run` waits for a free slot before :class:`RunnerBusy`.
     start_method : str
         ``"forkserver"`` (default, warm children) or ``"spawn"``.
     memory_mb : int, optional
         Address-space limit of each child, MiB (see :class:`ChildProcess`).
+    name, preload
+        Process name and the modules imported before a child says ready (see
+        :class:`ChildProcess`).
     """
 
     def __init__(
         self,
-        timeout_seconds: float = 60.0,
+        timeout_seconds: float | None = 60.0,
         slots: int = 2,
         queue_seconds: float = 30.0,
         start_method: str = "forkserver",
         memory_mb: int | None = None,
+        *,
+        name: str = "phasedna-compute",
+        preload: Sequence[str] = PRELOAD_MODULES,
     ) -> None:
-        if not timeout_seconds > 0:
+        if timeout_seconds is not None and not timeout_seconds > 0:
             raise ValueError(f"timeout_seconds={timeout_seconds} must be positive")
         if slots < 1:
             raise ValueError(f"slots={slots} must be at least 1")
-        self.timeout_seconds = float(timeout_seconds)
+        self.timeout_seconds = None if timeout_seconds is None else float(timeout_seconds)
         self.slots = int(slots)
         self.queue_seconds = float(queue_seconds)
         self.start_method = start_method
         self.memory_mb = memory_mb
+        self.name = name
+        self.preload = tuple(preload)
         self._semaphore = threading.BoundedSemaphore(self.slots)
         self._lock = threading.Lock()
         self._idle: list[ChildProcess] = []
+
+    def child(self) -> ChildProcess:
+        """A new (not yet started) child of this pool's kind."""
+        return ChildProcess(
+            start_method=self.start_method,
+            memory_mb=self.memory_mb,
+            name=self.name,
+            preload=self.preload,
+        )
 
     def run(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Call ``fn(*args)`` in a child and return its result (blocking).
@@ -452,7 +486,7 @@ class ChildPool:
             with self._lock:
                 child = self._idle.pop() if self._idle else None
             if child is None:
-                child = ChildProcess(start_method=self.start_method, memory_mb=self.memory_mb)
+                child = self.child()
             try:
                 return child.call(fn, *args, timeout=self.timeout_seconds)
             except ChildStartError as exc:
@@ -464,9 +498,109 @@ class ChildPool:
         finally:
             self._semaphore.release()
 
+    def map_unordered(
+        self, fn: Callable[..., Any], calls: Iterator[tuple[Any, tuple[Any, ...]]]
+    ) -> Iterator[tuple[Any, Any]]:
+        """``fn(*args)`` for each ``(key, args)`` of ``calls`` in ``slots`` children at once,
+        yielding ``(key, result)`` as they finish, in any order, each once. A call that fails
+        yields its exception as the result (:class:`ChildFailed`, :class:`ChildCrashed`, or
+        :class:`ChildTimeout` past ``timeout_seconds`` from its submission); its child is
+        started afresh and the other calls go on. ``calls`` is read only when a child is free.
+
+        Raises
+        ------
+        ChildStartError
+            A child could not start (before importing the solver); every child is stopped.
+        """
+        children = self._started(self.slots)
+        running: dict[int, tuple[Any, float]] = {}  # slot -> (key, deadline)
+        try:
+            while True:
+                self._fill(children, running, fn, calls)
+                if not running:
+                    return
+                ready = self._wait(children, running)
+                for i in list(running):
+                    key, deadline = running[i]
+                    outcome = self._collect(children[i], ready, deadline)
+                    if outcome is not _PENDING:
+                        del running[i]
+                        yield key, outcome
+        finally:
+            for child in children:
+                child.close(timeout=5.0)
+
+    def _started(self, count: int) -> list[ChildProcess]:
+        """``count`` children launched together, each waited for until it is ready."""
+        children = [self.child() for _ in range(count)]
+        for child in children:
+            child.launch()
+        try:
+            for child in children:
+                child.wait_ready()
+        except ChildStartError:
+            for child in children:
+                child.kill()
+            raise
+        return children
+
+    def _fill(
+        self,
+        children: list[ChildProcess],
+        running: dict[int, tuple[Any, float]],
+        fn: Callable[..., Any],
+        calls: Iterator[tuple[Any, tuple[Any, ...]]],
+    ) -> None:
+        """Submit the next calls to the idle children (restarting dead ones first)."""
+        for i, child in enumerate(children):
+            if i in running:
+                continue
+            call = next(calls, None)
+            if call is None:
+                return
+            key, args = call
+            if not child.alive:
+                child.start()
+            try:
+                child.submit(fn, *args)
+            except ChildCrashed:  # died while idle: start it afresh, submit again
+                child.start()
+                child.submit(fn, *args)
+            limit = math.inf if self.timeout_seconds is None else self.timeout_seconds
+            running[i] = (key, time.monotonic() + limit)
+
+    @staticmethod
+    def _wait(children: list[ChildProcess], running: dict[int, tuple[Any, float]]) -> set[Any]:
+        """Wait until an answer, a death or the nearest deadline (at most a poll interval)."""
+        nearest = min(deadline for _key, deadline in running.values())
+        wait = max(0.0, min(_POLL_SECONDS, nearest - time.monotonic()))
+        waitables = [children[i].connection for i in running]
+        waitables += [children[i].sentinel for i in running]
+        return set(wait_connections(waitables, timeout=wait))
+
+    def _collect(self, child: ChildProcess, ready: set[Any], deadline: float) -> Any:
+        """The outcome of ``child``'s call (its result or failure), or :data:`_PENDING`."""
+        answer, died = child.connection in ready, child.sentinel in ready
+        if died and not answer and child.answered():
+            return _PENDING  # its answer arrived before the exit: read it next round
+        if answer or died:
+            try:
+                return child.receive()
+            except (ChildCrashed, ChildFailed) as exc:
+                return exc
+        if time.monotonic() >= deadline:
+            child.kill()
+            assert self.timeout_seconds is not None
+            return ChildTimeout(self.timeout_seconds)
+        return _PENDING
+
     def close(self) -> None:
         """Stop the idle children."""
         with self._lock:
             idle, self._idle = self._idle, []
         for child in idle:
             child.close()
+
+
+#: What :meth:`ChildPool._collect` returns for a call still running.
+_PENDING = object()

@@ -4,8 +4,8 @@ Every path that computes a descriptor (the job workers, batch indexing, ``POST /
 ``phasedna query``) calls :func:`compute`, usually inside a :class:`service.jobs.child.ChildProcess`:
 mesh bytes (parsed and checked as an upload is) or an already parsed mesh in, a
 :class:`Computed` or a :class:`ComputeError` out, never an exception. The error's code comes from
-the one table of :mod:`service.error_codes` (:func:`service.error_codes.classify`), so the same bad
-mesh has the same code everywhere.
+the one table of :mod:`service.error_codes` by :func:`service.jobs.outcome.classify`, so the same
+bad mesh has the same code everywhere.
 
 :func:`prepare` is the parsing half alone (with optional decimation, for batch indexing);
 configuration JSON from the settings or the database is turned back into a ``DescriptorConfig``
@@ -21,11 +21,10 @@ True
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from service.error_codes import classify
+from service.jobs.outcome import ComputeError, classify
 from solver import Descriptor, DescriptorConfig, describe
 from solver.profiling import stage
 
@@ -74,14 +73,6 @@ def describe_mesh(mesh: Any, config: DescriptorConfig) -> Descriptor:
 
         return describe_solid(mesh, config)
     return describe(mesh, config)
-
-
-@dataclass(frozen=True)
-class ComputeError:
-    """A computation that failed: a code of :data:`service.error_codes.ERRORS` and the reason."""
-
-    code: str
-    message: str
 
 
 @dataclass(frozen=True)
@@ -141,13 +132,6 @@ class Computed:
         return dict(self.descriptor.spectrum_json())
 
 
-def coded(exc: BaseException) -> ComputeError:
-    """The :class:`ComputeError` of an exception, by the one table
-    (:func:`service.error_codes.classify`): the same failure has the same code and message on
-    every path."""
-    return ComputeError(*classify(exc))
-
-
 def check_computable(mesh: Any, config: DescriptorConfig) -> None:
     """Raise the loader's coded error unless :func:`compute` can describe the parsed ``mesh``:
     a surface whose area overflows (coordinates too large) is ``invalid_mesh``, one with too
@@ -204,7 +188,7 @@ def prepare(
         out = mesh_to_bytes(mesh.vertices, mesh.faces, "ply", binary=True)
         return Prepared(mesh, "surface", "ply", data=out, decimated_from=before, repairs=repairs)
     except Exception as exc:  # every failure is a coded answer
-        return coded(exc)
+        return classify(exc)
 
 
 def compute(
@@ -214,7 +198,6 @@ def compute(
     name: str | None = None,
     max_vertices: int | None = None,
     max_faces: int | None = None,
-    before: Callable[[], None] | None = None,
 ) -> Computed | ComputeError:
     """Describe one mesh; never raises.
 
@@ -224,8 +207,6 @@ def compute(
         Upload bytes (parsed by :func:`prepare` with ``name`` and the caps ``max_vertices``,
         ``max_faces``) or a parsed mesh.
     config : DescriptorConfig, its JSON, or None (the default config)
-    before : callable, optional
-        Called first, inside the error handling (the job workers' test hooks).
 
     Returns
     -------
@@ -235,8 +216,6 @@ def compute(
     """
     start = time.perf_counter()
     try:
-        if before is not None:
-            before()
         if isinstance(mesh, bytes | bytearray | memoryview):
             prepared = prepare(bytes(mesh), name, max_vertices=max_vertices, max_faces=max_faces)
             if isinstance(prepared, ComputeError):
@@ -268,4 +247,4 @@ def compute(
             seconds=time.perf_counter() - start,
         )
     except Exception as exc:  # every failure is a coded answer, never a dead caller
-        return coded(exc)
+        return classify(exc)

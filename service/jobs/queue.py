@@ -271,7 +271,7 @@ def _end_lease(s: Session, job: ClaimedJob, now: datetime, **values: Any) -> boo
         .where(Job.id == job.id, Job.lease_token == job.token, Job.status == RUNNING)
         .values(lease_owner=None, lease_token=None, lease_expires_at=None, updated_at=now, **values)
     )
-    return res.rowcount == 1  # type: ignore[attr-defined]
+    return bool(res.rowcount == 1)  # type: ignore[attr-defined]
 
 
 def complete_job(

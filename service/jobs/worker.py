@@ -20,13 +20,9 @@ comes from running several workers.
 
 :func:`start_workers` runs ``n`` workers as separate processes and restarts any that die.
 
-Test hooks
-----------
-With ``Settings.test_hooks`` on (``PHASEDNA_TEST_HOOKS=1``; tests only), a line
-``# phasedna-test-hook: <action>`` in the uploaded bytes makes the computing process act before
-parsing: ``sleep=<seconds>``, ``raise=<message>`` (a ``RuntimeError``), ``memory`` (a
-``MemoryError``), ``exit=<status>`` (``os._exit``), ``segv`` (``SIGSEGV`` to itself), or
-``fail_before_attempt=<n>`` (raise on attempts below ``n``). Several lines combine in order.
+What becomes of a job is one :class:`Outcome`; every failure in it is a
+:class:`service.jobs.outcome.ComputeError` of :func:`service.jobs.outcome.classify` (the codes of
+every other path) under the one timeout policy (:func:`service.jobs.outcome.compute_timeout`).
 """
 
 from __future__ import annotations
@@ -42,33 +38,42 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from sqlalchemy.exc import SQLAlchemyError
 
 from service.jobs.child import (
     COMPUTE_MODULES,
     ChildAborted,
-    ChildCrashed,
-    ChildFailed,
     ChildProcess,
-    ChildTimeout,
+    ChildStartError,
     describe_exit,
 )
+from service.jobs.outcome import (
+    CHILD_FAILURES,
+    ComputeError,
+    classify,
+    compute_timeout,
+    compute_with,
+)
 from service.settings import Settings
+
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
+
+    from service.jobs.compute import Computed
+    from service.jobs.queue import ClaimedJob
 
 __all__ = [
     "ComputeProcess",
     "Outcome",
     "WorkerPool",
-    "compute_job",
     "run_worker",
     "start_workers",
 ]
 
 log = logging.getLogger("phasedna.worker")
 
-HOOK_MARK = b"# phasedna-test-hook:"
 _TICK_SECONDS = 0.25  # how often a waiting worker checks for a stop request
 _QUICK_DEATH_SECONDS = 10.0  # a worker dying sooner than this after start is restarted later
 
@@ -78,52 +83,6 @@ class StopEvent(Protocol):
 
 
 # -- the computing process -------------------------------------------------------------------
-def _run_hooks(data: bytes, attempt: int) -> None:
-    for line in data.splitlines():
-        pos = line.find(HOOK_MARK)
-        if pos < 0:
-            continue
-        action = line[pos + len(HOOK_MARK) :].strip().decode("utf-8", "replace")
-        name, _, arg = action.partition("=")
-        if name == "sleep":
-            time.sleep(float(arg))
-        elif name == "raise":
-            raise RuntimeError(arg or "test hook failure")
-        elif name == "memory":
-            raise MemoryError("test hook: out of memory")
-        elif name == "exit":
-            os._exit(int(arg or 1))
-        elif name == "segv":
-            os.kill(os.getpid(), signal.SIGSEGV)
-            time.sleep(10)  # the signal is delivered asynchronously
-        elif name == "fail_before_attempt":
-            if attempt < int(arg):
-                raise RuntimeError(f"test hook: failing attempt {attempt} (< {arg})")
-
-
-def compute_job(
-    data: bytes,
-    name: str | None,
-    config_json: str | None,
-    attempt: int,
-    hooks: bool,
-    max_vertices: int | None,
-    max_faces: int | None,
-) -> Any:
-    """One job inside the computing process: :func:`service.jobs.compute.compute` of the
-    uploaded bytes (after the test hooks when ``hooks``); never raises."""
-    from service.jobs.compute import compute
-
-    return compute(
-        data,
-        config_json,
-        name=name,
-        max_vertices=max_vertices,
-        max_faces=max_faces,
-        before=(lambda: _run_hooks(data, attempt)) if hooks else None,
-    )
-
-
 def ComputeProcess(settings: Settings) -> ChildProcess:  # noqa: N802 - the historical name
     """The computing process of one worker: a :class:`~service.jobs.child.ChildProcess` forked
     from a per-worker fork server with the solver preloaded (a restart after a crash is cheap),
@@ -138,61 +97,45 @@ def ComputeProcess(settings: Settings) -> ChildProcess:  # noqa: N802 - the hist
 
 @dataclass(frozen=True)
 class Outcome:
-    """What became of one job in the computing process.
+    """What became of one job in the computing process: ``computed`` (its descriptors), or
+    ``error`` (the classified failure), or neither (aborted: lease lost or stop requested)."""
 
-    ``kind`` is ``"ok"`` (``vectors``, ``spectrum``), ``"error"`` (``code``, ``message``),
-    ``"crashed"`` (``message``), ``"timeout"`` or ``"aborted"`` (lease lost or stop requested).
-    """
-
-    kind: str
-    vectors: dict[str, Any] | None = None
-    spectrum: dict[str, Any] | None = None
-    code: str | None = None
-    message: str | None = None
+    computed: Computed | None = None
+    error: ComputeError | None = None
 
 
 def run_job(
     executor: ChildProcess,
-    job: Any,
+    job: ClaimedJob,
     settings: Settings,
     tick: Callable[[], bool],
     tick_seconds: float,
 ) -> Outcome:
     """Compute one claimed job in ``executor``, calling ``tick()`` while waiting (False
-    abandons the job and kills the computation)."""
-    from service.jobs.compute import ComputeError
-
-    timeout = settings.job_timeout_seconds
+    abandons the job and kills the computation). A child that cannot start raises
+    :class:`~service.jobs.child.ChildStartError` (nothing was computed)."""
     try:
         result = executor.call(
-            compute_job,
+            compute_with,
+            settings.compute_module,
             job.data,
-            job.name,
             job.config_json,
-            job.attempts,
-            bool(settings.test_hooks),
+            job.name,
             settings.max_vertices,
             settings.max_faces,
-            timeout=timeout,
+            timeout=compute_timeout(settings),
             tick=tick,
             tick_seconds=tick_seconds,
         )
-    except ChildCrashed as exc:
-        return Outcome("crashed", message=str(exc))
-    except ChildTimeout:
-        return Outcome(
-            "timeout",
-            code="timeout",
-            message=f"the computation took longer than {timeout:g} s and was stopped "
-            "(PHASEDNA_JOB_TIMEOUT_SECONDS)",
-        )
     except ChildAborted:
-        return Outcome("aborted")
-    except ChildFailed as exc:  # the answer could not be sent back (it does not pickle)
-        return Outcome("error", code="compute_failed", message=str(exc))
+        return Outcome()
+    except ChildStartError:
+        raise
+    except CHILD_FAILURES as exc:
+        return Outcome(error=classify(exc))
     if isinstance(result, ComputeError):
-        return Outcome("error", code=result.code, message=result.message)
-    return Outcome("ok", vectors=result.vectors, spectrum=result.spectrum)
+        return Outcome(error=result)
+    return Outcome(computed=result)
 
 
 # -- the worker loop ---------------------------------------------------------------------------
@@ -298,45 +241,45 @@ def log_job_end(job: Any, outcome: str, seconds: float, settings: Settings) -> N
 
 
 def _finish(
-    engine: Any, job: Any, outcome: Outcome, state: dict[str, bool], settings: Settings
+    engine: Engine,
+    job: ClaimedJob,
+    outcome: Outcome,
+    state: dict[str, bool],
+    settings: Settings,
 ) -> str:
     """Record ``outcome`` of ``job``; returns what became of it, for :func:`log_job_end`."""
     from service.jobs import queue as jobs
 
-    def after(status: str | None, code: str, message: str) -> str:
+    def failed(error: ComputeError) -> str:
+        status = jobs.fail_attempt(engine, job, error.code, error.message, settings.max_attempts)
         if status is None:
-            return f"abandoned: the lease was lost ({code}: {message})"
+            return f"abandoned: the lease was lost ({error.code}: {error.message})"
         what = "failed" if status == "failed" else "queued again"
-        return f"{what} ({code}: {message})"
+        return f"{what} ({error.code}: {error.message})"
 
-    if outcome.kind == "ok":
-        assert outcome.vectors is not None and outcome.spectrum is not None
+    if outcome.computed is not None:
         try:
-            stored = jobs.complete_job(engine, job, outcome.vectors, outcome.spectrum)
-        except ValueError as exc:  # non-finite descriptor values
-            status = jobs.fail_attempt(
-                engine, job, "compute_failed", str(exc), settings.max_attempts
+            stored = jobs.complete_job(
+                engine, job, outcome.computed.vectors, outcome.computed.spectrum
             )
-            return after(status, "compute_failed", str(exc))
+        except ValueError as exc:  # non-finite descriptor values
+            return failed(ComputeError("compute_failed", str(exc)))
         if not stored:
             log.warning("job %s: lease lost before completion; result discarded", job.id)
             return "abandoned: the lease was lost before completion, result discarded"
         return "done"
-    if outcome.kind == "aborted":
-        if state["stopping"]:
-            jobs.release_job(engine, job)
-            return "given back to the queue (the worker is stopping)"
-        log.warning("job %s: lease lost (job deleted or taken over); abandoned", job.id)
-        return "abandoned: the lease was lost (the mesh was deleted or the job taken over)"
-    if outcome.kind == "crashed":
-        msg = f"{outcome.message} while computing mesh {job.mesh_id} (attempt {job.attempts})"
-        log.error("job %s: %s", job.id, msg)
-        status = jobs.fail_attempt(engine, job, "worker_crashed", msg, settings.max_attempts)
-        return after(status, "worker_crashed", str(outcome.message))
-    # "error" or "timeout"
-    code = outcome.code or "compute_failed"
-    status = jobs.fail_attempt(engine, job, code, outcome.message or "", settings.max_attempts)
-    return after(status, code, outcome.message or "")
+    if outcome.error is not None:
+        error = outcome.error
+        if error.code == "worker_crashed":
+            where = f" while computing mesh {job.mesh_id} (attempt {job.attempts})"
+            error = ComputeError(error.code, error.message + where)
+            log.error("job %s: %s", job.id, error.message)
+        return failed(error)
+    if state["stopping"]:
+        jobs.release_job(engine, job)
+        return "given back to the queue (the worker is stopping)"
+    log.warning("job %s: lease lost (job deleted or taken over); abandoned", job.id)
+    return "abandoned: the lease was lost (the mesh was deleted or the job taken over)"
 
 
 def _sleep_unless(should_stop: Callable[[], bool], seconds: float) -> None:

@@ -33,7 +33,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 @pytest.fixture()
 def settings(tmp_path, db_url):
-    return make_settings(tmp_path, database_url=db_url, test_hooks=True)
+    return make_settings(tmp_path, database_url=db_url, compute_module="tests.service.faults")
 
 
 @pytest.fixture()
@@ -155,8 +155,7 @@ def test_spectrum_plot_is_a_png(client, settings):
 
 
 def test_failed_job_reports_code_and_message_and_descriptor_is_not_ready(client, settings):
-    data = b"# phasedna-test-hook: raise=solver exploded\n" + sphere_obj(1)
-    body = upload(client, data).json()
+    body = upload(client, sphere_obj(1), "ball[fault:raise=solver exploded].obj").json()
     for _ in range(settings.max_attempts):
         run_worker(settings, once=True)
     job = client.get(f"/v1/jobs/{body['job_id']}").json()

@@ -27,6 +27,7 @@ from service.jobs.child import (
     describe_exit,
 )
 from service.jobs.compute import Computed, ComputeError, compute, load_config
+from service.jobs.outcome import compute_with
 from solver import shapes
 
 
@@ -148,11 +149,30 @@ def test_compute_answers_coded_errors_instead_of_raising(child):
     assert child.call(compute, b"not a mesh", None) == compute(b"not a mesh", None)
     assert compute(b"not a mesh", None).code == "unsupported_format"
 
-    def boom() -> None:
-        raise RuntimeError("solver exploded")
-
-    failed = compute(mesh_to_bytes(*shapes.sphere(subdivisions=1), "obj"), None, before=boom)
+    # a compute function that raises (the failing double) is classified by compute_with
+    data = mesh_to_bytes(*shapes.sphere(subdivisions=1), "obj")
+    failed = child.call(
+        compute_with, "tests.service.faults", data, None, "ball[fault:raise=solver exploded].obj"
+    )
     assert failed == ComputeError("compute_failed", "RuntimeError: solver exploded")
+
+
+def test_a_pool_maps_calls_with_a_timeout_each_and_restarts_failed_children():
+    pool = ChildPool(timeout_seconds=2.0, slots=2, queue_seconds=1.0)
+    calls = iter(
+        [("sum", (divmod, (7, 2))), ("hang", (time.sleep, (60,))), ("exit", (os._exit, (4,)))]
+        + [(f"after{i}", (divmod, (i, 3))) for i in range(3)]
+    )
+    start = time.monotonic()
+    got = dict(pool.map_unordered(_apply, ((k, a) for k, a in calls)))
+    assert time.monotonic() - start < 30
+    assert got["sum"] == (3, 1) and [got[f"after{i}"] for i in range(3)] == [(0, 0), (0, 1), (0, 2)]
+    assert isinstance(got["hang"], ChildTimeout) and got["hang"].seconds == 2.0
+    assert isinstance(got["exit"], ChildCrashed) and got["exit"].exitcode == 4
+
+
+def _apply(fn, args):
+    return fn(*args)
 
 
 def test_a_pool_reuses_its_children_and_replaces_crashed_ones():

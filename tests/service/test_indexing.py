@@ -14,7 +14,6 @@ import signal
 import sqlite3
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from service.store.db import read_session
 from service.store.models import DescriptorRow, Job, Mesh, SpectrumRow
 from service.store.storage import Storage
 from solver import DescriptorConfig, shapes
+from tests.service.faults import faulty
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = json.dumps({"k": 8, "steps": 3, "generators": 2, "ext_kinds": True})
@@ -406,37 +406,40 @@ def test_decimation_keeps_topology_or_is_refused(tmp_path) -> None:
         ("torus.ply", "decimation_changes_topology")]
 
 
-def test_a_crashed_worker_fails_only_its_own_mesh(tmp_path) -> None:
+def _fault_tasks(fault: str) -> list[ComputeTask]:
+    """A mesh whose computation meets ``fault`` (the failing double of tests.service.faults),
+    then a sound one."""
     slow_v, slow_f = shapes.genus_surface(2, resolution=6)
     fast_v, fast_f = shapes.cylinder(nu=10, h=1.0)
-    tasks = [ComputeTask(0, "slow.ply", mesh_to_bytes(slow_v, slow_f, "ply", binary=True),
-                         CONFIG, None, 10**6, 10**6),
-             ComputeTask(1, "fast.obj", mesh_to_bytes(fast_v, fast_f, "obj"), CONFIG, None,
-                         10**6, 10**6)]
+    return [
+        ComputeTask(0, faulty("slow.ply", fault), mesh_to_bytes(slow_v, slow_f, "ply", binary=True),
+                    CONFIG, None, 10**6, 10**6, compute_module="tests.service.faults"),
+        ComputeTask(1, "fast.obj", mesh_to_bytes(fast_v, fast_f, "obj"), CONFIG, None,
+                    10**6, 10**6, compute_module="tests.service.faults"),
+    ]
+
+
+def test_a_crashed_worker_fails_only_its_own_mesh(tmp_path) -> None:
     backend = LocalBackend(1)
-    killed: list[int] = []
-
-    def kill_when_busy() -> None:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            slots = list(backend._slots)
-            if slots and slots[0].task is not None and slots[0].task.index == 0:
-                time.sleep(0.3)
-                killed.append(slots[0].proc.pid)
-                os.kill(slots[0].proc.pid, signal.SIGKILL)
-                return
-            time.sleep(0.02)
-
-    killer = threading.Thread(target=kill_when_busy)
-    killer.start()
     try:
-        results = {r.index: r for r in backend.run(iter(tasks))}
+        results = {r.index: r for r in backend.run(iter(_fault_tasks("segv")))}
     finally:
-        killer.join()
         backend.close()
-    assert killed
     assert results[0].status == "failed" and results[0].code == "worker_crashed"
-    assert "killed by SIGKILL" in results[0].message
+    assert results[0].message == "the computing process was killed by SIGSEGV"
+    assert results[1].status == "ok" and set(results[1].vectors) == set(KINDS)
+
+
+def test_a_hanging_mesh_times_out_alone_and_the_batch_goes_on(tmp_path) -> None:
+    backend = LocalBackend(1, timeout_seconds=3.0)
+    start = time.monotonic()
+    try:
+        results = {r.index: r for r in backend.run(iter(_fault_tasks("sleep=600")))}
+    finally:
+        backend.close()
+    assert time.monotonic() - start < 120
+    assert (results[0].status, results[0].code) == ("failed", "compute_timeout")
+    assert "longer than 3 s" in (results[0].message or "")
     assert results[1].status == "ok" and set(results[1].vectors) == set(KINDS)
 
 

@@ -1,8 +1,9 @@
 """Worker processes on a real SQLite file (and, for the killed-worker and restart cases, on
 PostgreSQL too): results, retries, crashes, killed workers, concurrency.
 
-Meshes carry ``# phasedna-test-hook:`` comment lines (honoured only with ``test_hooks=True``)
-to make the computing process sleep, raise or crash. Descriptors use a small configuration so a
+Meshes carry ``[fault:...]`` markers in their names, acted on by the failing compute double
+:mod:`tests.service.faults` (installed with ``compute_module``) to make the computing process
+sleep, raise or crash. Descriptors use a small configuration so a
 job takes about a second.
 """
 
@@ -31,6 +32,7 @@ from service.store.models import DescriptorRow, Job, SpectrumRow
 from service.store.storage import Storage
 from solver.mesh import SurfaceMesh
 from solver.shapes import torus
+from tests.service.faults import faulty
 
 FAST_CONFIG = compute.DescriptorConfig(k=6, steps=2, generators=1).to_json()
 
@@ -39,7 +41,7 @@ def settings_for(db: Path | str, **kw: object) -> Settings:
     """Worker settings on the SQLite file ``db``, or on the database URL ``db``."""
     base: dict[str, object] = {
         "database_url": db if isinstance(db, str) else f"sqlite:///{db}",
-        "test_hooks": True,
+        "compute_module": "tests.service.faults",
         "poll_seconds": 0.05,
         "lease_seconds": 5.0,
         "max_attempts": 3,
@@ -48,17 +50,19 @@ def settings_for(db: Path | str, **kw: object) -> Settings:
     return Settings(**(base | kw))
 
 
-def torus_obj(i: int, hooks: tuple[str, ...] = ()) -> tuple[bytes, SurfaceMesh]:
+def torus_obj(i: int) -> tuple[bytes, SurfaceMesh]:
     v, f = torus(R=1.0 + 0.05 * i, r=0.4, nu=16, nv=8)
-    lines = [f"# phasedna-test-hook: {h}" for h in hooks]
-    lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in v.tolist()]
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in v.tolist()]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f.tolist()]
     return ("\n".join(lines) + "\n").encode(), SurfaceMesh(v, f)
 
 
-def add_torus(st: Storage, i: int, hooks: tuple[str, ...] = (), name: str | None = None) -> str:
-    data, mesh = torus_obj(i, hooks)
-    rec, _, created = st.add_mesh(data, "obj", name=name or f"t{i}", topology=mesh.topology())
+def add_torus(st: Storage, i: int, faults: tuple[str, ...] = (), name: str | None = None) -> str:
+    """Store torus ``i`` named ``name`` (default ``t<i>``) with the ``faults`` markers."""
+    data, mesh = torus_obj(i)
+    rec, _, created = st.add_mesh(
+        data, "obj", name=faulty(name or f"t{i}", *faults), topology=mesh.topology()
+    )
     assert created
     return rec.id
 
@@ -146,7 +150,7 @@ def test_timeout_stops_the_computation(tmp_path: Path) -> None:
         assert time.monotonic() - t0 < 60
         job = job_of(st, slow)
         # a timeout may be load on the machine: retried up to max_attempts (3)
-        assert (job.status, job.attempts, job.error_code) == ("failed", 3, "timeout")
+        assert (job.status, job.attempts, job.error_code) == ("failed", 3, "compute_timeout")
 
 
 def test_crashing_meshes_do_not_take_the_pool_down(tmp_path: Path) -> None:
