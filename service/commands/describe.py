@@ -63,7 +63,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
         settings, loaded.mesh, config.to_json(), path, in_process=profile is not None
     )
     if isinstance(result, ComputeError):
-        raise CliError(f"{path}: {result.code}: {result.message} (HTTP {result.status})")
+        raise CliError(f"{path}: {result.code}: {result.message}")
     descriptor = result.descriptor
     return {
         "file": path,
