@@ -1743,6 +1743,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -1755,7 +1762,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       summary: 'A complex eigenfunction at a phase vector: values per vertex, zeros, cuts'
       tags:
       - pictures
@@ -1846,6 +1859,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -1858,7 +1878,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       summary: Picture of a complex eigenfunction at a phase vector
       tags:
       - pictures
@@ -1909,7 +1935,7 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
       summary: Vertices and triangles of the mesh, for a 3D view
       tags:
       - pictures
@@ -2028,6 +2054,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -2040,7 +2073,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       summary: Zero sets of real eigenfunctions and the characteristic cycles they give
       tags:
       - pictures
@@ -2175,7 +2214,7 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
       summary: Plot of the eigenvalues against the phase, one panel per family
       tags:
       - meshes
@@ -2232,6 +2271,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -2244,7 +2290,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       summary: A small shaded picture of the mesh
       tags:
       - pictures
@@ -2319,6 +2371,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -2331,7 +2390,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       summary: Isolated zeros of a complex eigenfunction and their indices
       tags:
       - pictures
@@ -2392,6 +2457,13 @@ paths:
                 $ref: '#/components/schemas/Problem'
           description: Every upload parsing slot stayed busy (too_many_uploads); retry after the seconds
             of the Retry-After header.
+        '500':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computing process crashed or was killed while computing (worker_crashed); a
+            retry may succeed.
         '503':
           content:
             application/problem+json:
@@ -2404,7 +2476,13 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: The query descriptor took longer than the search timeout (compute_timeout).
+          description: The computation took longer than its time limit and was stopped (compute_timeout).
+        '507':
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: The computation ran out of memory (out_of_memory).
       security:
       - {}
       - HTTPBearer: []

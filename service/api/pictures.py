@@ -52,7 +52,7 @@ MAX_INDEX, MIN_SIZE, MAX_SIZE, MAX_STEPS, MAX_SWEEP_K = 31, 64, 1600, 65, 24
 LARGE_PICTURE = 1024
 PHASE_LIMIT = 2 * math.pi
 #: The statuses every picture route may answer besides its own (401: the expensive ones).
-RENDER_PROBLEMS = (404, 422, 429, 503, 504)
+RENDER_PROBLEMS = (404, 422, 429, 500, 503, 504, 507)
 
 Phases = Annotated[
     list[Annotated[float, Field(ge=-PHASE_LIMIT, le=PHASE_LIMIT)]],

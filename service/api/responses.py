@@ -22,7 +22,10 @@ _DESCRIPTIONS = {
     "the Retry-After header.",
     503: "Every query computation slot is busy (busy) or the database is unreachable or cannot "
     "be written (unavailable); retry later.",
-    504: "The query descriptor took longer than the search timeout (compute_timeout).",
+    500: "The computing process crashed or was killed while computing (worker_crashed); a "
+    "retry may succeed.",
+    504: "The computation took longer than its time limit and was stopped (compute_timeout).",
+    507: "The computation ran out of memory (out_of_memory).",
 }
 
 

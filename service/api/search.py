@@ -47,7 +47,7 @@ router = APIRouter(prefix="/v1", tags=["search"])
     operation_id="searchByMesh",
     summary="Nearest stored meshes of an uploaded query mesh (not stored)",
     response_model=SearchOut,
-    responses=problems(400, 401, 413, 415, 422, 429, 503, 504),
+    responses=problems(400, 401, 413, 415, 422, 429, 500, 503, 504, 507),
     dependencies=[
         Depends(require_write_access),
         Depends(require_multipart),

@@ -12,10 +12,8 @@ its death: a call past its timeout kills the child (:class:`ChildTimeout`), a ch
 without an answer (signal, ``os._exit``, the out-of-memory killer) is described once
 (:func:`describe_exit`, :class:`ChildCrashed`); the next call starts a fresh one.
 
-The job workers, batch indexing (a pool of them), ``POST /v1/search``, the picture renders and
-``phasedna query`` all compute through it. :class:`ChildPool` bounds how many children run at
-once for the synchronous endpoints (a request that cannot get a slot within ``queue_seconds`` is
-refused as busy instead of piling up).
+Every computation of the service runs in one; :class:`ChildPool` bounds how many run at once
+(a synchronous call that gets no slot within ``queue_seconds`` is refused as busy).
 
 >>> describe_exit(-9), describe_exit(3), describe_exit(None)
 ('was killed by SIGKILL', 'exited with status 3', 'stopped responding')
@@ -411,14 +409,11 @@ class ChildProcess:
 
 class ChildPool:
     """Up to ``slots`` children computing calls with a wall-clock limit each: the one pool of
-    computing children (the synchronous endpoints call :meth:`run`; batch indexing streams its
-    tasks through :meth:`map_unordered`).
-
-    Every child is a :class:`ChildProcess`, started, watched and restarted by the same code:
-    one that crashed or was killed (timeout) is started afresh for the next call; idle children
-    are kept. (:class:`service.jobs.worker.WorkerPool` is the other pool, of long-running
-    service processes that own database leases or HTTP sockets and call no function on
-    request; it restarts them with a back-off instead.)
+    computing children (the synchronous endpoints call :meth:`run`, batch indexing streams its
+    tasks through :meth:`map_unordered`). Each is a :class:`ChildProcess`, started, watched and
+    restarted by the same code; a crashed or killed one is started afresh for the next call.
+    (:class:`service.jobs.worker.WorkerPool`, the other pool, runs long-lived service processes
+    that own leases or sockets and take no calls; it restarts them with a back-off.)
 
     Parameters
     ----------
@@ -434,8 +429,7 @@ class ChildPool:
     memory_mb : int, optional
         Address-space limit of each child, MiB (see :class:`ChildProcess`).
     name, preload
-        Process name and the modules imported before a child says ready (see
-        :class:`ChildProcess`).
+        Process name and modules imported before a child is ready (see :class:`ChildProcess`).
     """
 
     def __init__(
@@ -574,8 +568,7 @@ class ChildPool:
         """Wait until an answer, a death or the nearest deadline (at most a poll interval)."""
         nearest = min(deadline for _key, deadline in running.values())
         wait = max(0.0, min(_POLL_SECONDS, nearest - time.monotonic()))
-        waitables = [children[i].connection for i in running]
-        waitables += [children[i].sentinel for i in running]
+        waitables = [w for i in running for w in (children[i].connection, children[i].sentinel)]
         return set(wait_connections(waitables, timeout=wait))
 
     def _collect(self, child: ChildProcess, ready: set[Any], deadline: float) -> Any:

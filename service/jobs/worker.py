@@ -2,7 +2,7 @@
 
 Each worker is a supervisor that owns the database side of a job (claim, heartbeat, result,
 failure) and hands the numerics to a long-lived *computing process* of its own (a
-:class:`service.jobs.child.ChildProcess` running :func:`service.jobs.compute.compute`), over a pipe:
+:class:`service.jobs.child.ChildProcess` running :func:`service.jobs.outcome.compute_with`), over a pipe:
 
     worker (DB, lease) --(mesh bytes, config)--> computing process (parse, solve)
                        <--(Computed | ComputeError: code + message)--
