@@ -162,7 +162,16 @@ class DaskBackend:
     def _known_future(self) -> Any:
         """The sha256 set on the cluster, scattered again if the workers holding it died."""
         if self._known is None or self._known.status != "finished":
-            self._known = self.client.scatter(_Known(self._shas), broadcast=True, hash=False)
+            for attempt in range(_DASK_RESUBMITS + 1):
+                try:
+                    self._known = self.client.scatter(
+                        _Known(self._shas), broadcast=True, hash=False
+                    )
+                    break
+                except OSError:  # a worker it was sent to died meanwhile: send it again
+                    if attempt == _DASK_RESUBMITS:
+                        raise
+                    time.sleep(1.0)
         return self._known
 
     def _submit(self, task: ComputeTask) -> None:

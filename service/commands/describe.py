@@ -46,7 +46,6 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     and those of :func:`solver.describe` are recorded into it)."""
     from service.ingest import mesh_topology
     from service.jobs.compute import load_config
-    from service.jobs.outcome import ComputeError
     from service.settings import Settings
     from solver.profiling import stage
 
@@ -59,11 +58,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             repair=settings.repair,
         )
     config = load_config(settings.descriptor_config)
-    result = _computed(
-        settings, loaded.mesh, config.to_json(), path, in_process=profile is not None
-    )
-    if isinstance(result, ComputeError):
-        raise CliError(f"{path}: {result.code}: {result.message}")
+    result = _computed(settings, loaded, config, path, in_process=profile is not None)
     descriptor = result.descriptor
     return {
         "file": path,
@@ -78,29 +73,20 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     }
 
 
-def _computed(settings: Any, mesh: Any, config_json: str, path: str, *, in_process: bool) -> Any:
-    """The descriptor computation of ``mesh`` (``Computed`` or ``ComputeError``), as every path
-    computes it: in a computing child process under the one timeout policy, its failures
-    classified (:mod:`service.jobs.outcome`); ``in_process`` (``--profile``, whose stages are
-    timed here) computes in this process."""
-    from service.jobs.child import COMPUTE_MODULES, ChildPool
-    from service.jobs.outcome import CHILD_FAILURES, classify, compute_timeout, compute_with
+def _computed(settings: Any, loaded: Any, config: Any, path: str, *, in_process: bool) -> Any:
+    """The ``Computed`` descriptor of the parsed mesh, as every path computes it: in a computing
+    child process under the one timeout policy, its failure a :class:`CliError` with the code
+    every path gives it (:func:`service.commands.query.describe_in_child`); ``in_process``
+    (``--profile``, whose stages are timed here) computes in this process."""
+    from service.commands.query import describe_in_child
+    from service.jobs.outcome import ComputeError, compute_with
 
-    args = (settings.compute_module, mesh, config_json, path)
-    if in_process:
-        return compute_with(*args)
-    pool = ChildPool(
-        compute_timeout(settings),
-        slots=1,
-        start_method="spawn",
-        preload=COMPUTE_MODULES,
-    )
-    try:
-        return pool.run(compute_with, *args)
-    except CHILD_FAILURES as exc:
-        return classify(exc)
-    finally:
-        pool.close()
+    if not in_process:
+        return describe_in_child(path, loaded.mesh, config, settings)
+    result = compute_with(settings.compute_module, loaded.mesh, config.to_json(), path)
+    if isinstance(result, ComputeError):
+        raise CliError(f"{path}: {result.code}: {result.message}")
+    return result
 
 
 def _profiled(path: str) -> tuple[dict[str, Any], Any]:

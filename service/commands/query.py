@@ -87,10 +87,16 @@ def _require_existing_sqlite(url: str) -> None:
 
 def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
     """:func:`service.jobs.compute.compute` of a parsed mesh in a supervised child process (one
-    BLAS thread, the job memory limit), as the workers compute; :class:`CliError` with the
-    failure's code."""
-    from service.jobs.child import COMPUTE_MODULES, ChildCrashed, ChildFailed, ChildProcess
-    from service.jobs.compute import ComputeError, compute
+    BLAS thread, the job memory limit, the one timeout policy), as the workers compute;
+    :class:`CliError` with the failure's code (:func:`service.jobs.outcome.classify`)."""
+    from service.jobs.child import COMPUTE_MODULES, ChildProcess
+    from service.jobs.outcome import (
+        CHILD_FAILURES,
+        ComputeError,
+        classify,
+        compute_timeout,
+        compute_with,
+    )
 
     child = ChildProcess(
         start_method="spawn",
@@ -98,12 +104,11 @@ def describe_in_child(path: str, mesh: Any, config: Any, settings: Any) -> Any:
         name="phasedna-query",
         preload=COMPUTE_MODULES,
     )
+    args = (settings.compute_module, mesh, config.to_json(), path)
     try:
-        result = child.call(compute, mesh, config.to_json())
-    except ChildCrashed as exc:
-        raise CliError(f"{path}: worker_crashed: {exc}") from exc
-    except ChildFailed as exc:
-        raise CliError(f"{path}: compute_failed: {exc}") from exc
+        result = child.call(compute_with, *args, timeout=compute_timeout(settings))
+    except CHILD_FAILURES as exc:
+        result = classify(exc)
     finally:
         child.close()
     if isinstance(result, ComputeError):
