@@ -48,7 +48,6 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
     ``profile``: a :class:`solver.profiling.Profile` being collected (stages "parse", "checks"
     and those of :func:`solver.describe` are recorded into it)."""
     from service.ingest import mesh_topology
-    from service.jobs.compute import ComputeError, compute
     from service.settings import Settings, load_config
     from solver.profiling import stage
 
@@ -61,9 +60,7 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             repair=settings.repair,
         )
     config = load_config(settings)
-    result = compute(loaded.mesh, config)
-    if isinstance(result, ComputeError):
-        raise CliError(f"{path}: {result.code}: {result.message}")
+    result = _computed(settings, loaded, config, path, in_process=profile is not None)
     descriptor = result.descriptor
     return {
         "file": path,
@@ -76,6 +73,22 @@ def describe_file(path: str, profile: Any = None) -> dict[str, Any]:
             kind: [float(x) for x in descriptor.vector(kind)] for kind in descriptor.kinds
         },
     }
+
+
+def _computed(settings: Any, loaded: Any, config: Any, path: str, *, in_process: bool) -> Any:
+    """The ``Computed`` descriptor of the parsed mesh, as every path computes it: in a computing
+    child process under the one timeout policy, its failure a :class:`CliError` with the code
+    every path gives it (:func:`service.commands.query.describe_in_child`); ``in_process``
+    (``--profile``, whose stages are timed here) computes in this process."""
+    from service.commands.query import describe_in_child
+    from service.jobs.outcome import ComputeError, compute_with
+
+    if not in_process:
+        return describe_in_child(path, loaded.mesh, config, settings)
+    result = compute_with(settings.compute_module, loaded.mesh, config.to_json(), path)
+    if isinstance(result, ComputeError):
+        raise CliError(f"{path}: {result.code}: {result.message}")
+    return result
 
 
 def _profiled(path: str) -> tuple[dict[str, Any], Any]:

@@ -4,8 +4,8 @@ Every path that computes a descriptor (the job workers, batch indexing, ``POST /
 ``phasedna query``) calls :func:`compute`, usually inside a :class:`service.jobs.child.ChildProcess`:
 mesh bytes (parsed and checked as an upload is) or an already parsed mesh in, a
 :class:`Computed` or a :class:`ComputeError` out, never an exception. The error's code comes from
-the one table of :mod:`service.error_codes` (:func:`service.error_codes.classify`), so the same bad
-mesh has the same code everywhere.
+the one table of :mod:`service.error_codes` by :func:`service.jobs.outcome.classify`, so the same
+bad mesh has the same code everywhere.
 
 :func:`prepare` is the parsing half alone (with optional decimation, for batch indexing);
 configuration JSON from the settings or the database is turned back into a ``DescriptorConfig``
@@ -19,12 +19,11 @@ by :func:`service.settings.load_config`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from service.error_codes import classify
 from service.ingest import Mesh, ParsedMesh, check_computable, mesh_kind, upload_topology
+from service.jobs.outcome import ComputeError, classify
 from service.settings import load_config
 from solver import Descriptor, DescriptorConfig, describe
 from solver.mesh import SurfaceMesh
@@ -68,13 +67,6 @@ def describe_mesh(mesh: Mesh, config: DescriptorConfig) -> Descriptor:
 
 
 @dataclass(frozen=True)
-class ComputeError:
-    """A computation that failed: a code of :data:`service.error_codes.ERRORS` and the reason."""
-
-    code: str
-    message: str
-
-
 @dataclass(frozen=True)
 class Computed:
     """A described mesh: its ``descriptor``, the stored ``topology``, and what
@@ -100,13 +92,6 @@ class Computed:
     def spectrum(self) -> dict[str, Any]:
         """The grid spectra as stored (``Descriptor.spectrum_json()``)."""
         return dict(self.descriptor.spectrum_json())
-
-
-def coded(exc: BaseException) -> ComputeError:
-    """The :class:`ComputeError` of an exception, by the one table
-    (:func:`service.error_codes.classify`): the same failure has the same code and message on
-    every path."""
-    return ComputeError(*classify(exc))
 
 
 def prepare(
@@ -142,7 +127,7 @@ def prepare(
             mesh, "surface", "ply", loaded.repairs, data=out, decimated_from=int(surface.n_faces)
         )
     except Exception as exc:  # every failure is a coded answer
-        return coded(exc)
+        return classify(exc)
 
 
 def compute(
@@ -152,7 +137,6 @@ def compute(
     name: str | None = None,
     max_vertices: int | None = None,
     max_faces: int | None = None,
-    before: Callable[[], None] | None = None,
 ) -> Computed | ComputeError:
     """Describe one mesh; never raises.
 
@@ -162,8 +146,6 @@ def compute(
         Upload bytes (parsed by :func:`prepare` with ``name`` and the caps ``max_vertices``,
         ``max_faces``) or a parsed mesh.
     config : DescriptorConfig, its JSON, or None (the default config)
-    before : callable, optional
-        Called first, inside the error handling (the job workers' test hooks).
 
     Returns
     -------
@@ -173,8 +155,6 @@ def compute(
     """
     start = time.perf_counter()
     try:
-        if before is not None:
-            before()
         if isinstance(mesh, bytes | bytearray | memoryview):
             prepared = prepare(bytes(mesh), name, max_vertices=max_vertices, max_faces=max_faces)
             if isinstance(prepared, ComputeError):
@@ -203,4 +183,4 @@ def compute(
             seconds=time.perf_counter() - start,
         )
     except Exception as exc:  # every failure is a coded answer, never a dead caller
-        return coded(exc)
+        return classify(exc)
