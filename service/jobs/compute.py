@@ -67,11 +67,10 @@ def describe_mesh(mesh: Mesh, config: DescriptorConfig) -> Descriptor:
 
 
 @dataclass(frozen=True)
-@dataclass(frozen=True)
 class Computed:
-    """A described mesh: its ``descriptor``, the stored ``topology``, and what
-    the :class:`~service.ingest.ParsedMesh` says about the bytes (``format``, ``data``, ``decimated_from``);
-    ``seconds`` of wall-clock time."""
+    """A described mesh: its ``descriptor``, the stored ``topology``, and what the
+    :class:`~service.ingest.ParsedMesh` says about the bytes (``format``, ``data``,
+    ``decimated_from``); ``seconds`` of wall-clock time."""
 
     descriptor: Descriptor
     topology: dict[str, Any]
