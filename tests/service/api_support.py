@@ -114,6 +114,11 @@ class Server:
         self.log_path = log_path
         self._log = open(log_path, "ab")  # noqa: SIM115 - closed in stop()
         full_env = {**os.environ, **env}
+        # the repository on the path, so that a test-only compute module (tests.service.faults)
+        # imports in the server's processes as it does here
+        full_env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(REPO), full_env.get("PYTHONPATH", "")) if p
+        )
         script = Path(sys.executable).parent / "phasedna"  # the console script, if installed
         command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
         self.process = subprocess.Popen(
