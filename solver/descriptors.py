@@ -789,6 +789,7 @@ def describe(
     with stage("hks"):
         zeros = _n_flat_sections(mesh, cuts, grid.phases, cfg.boundary)
         nv = mesh.n_vertices
+        assert grid.eigenvectors is not None  # solved with vectors=True
         vecs = grid.eigenvectors[:, :nv, :]  # vertex values (P2 edge nodes are not needed here)
         node_w = np.bincount(
             mesh.faces.ravel(), weights=np.repeat(mesh.face_areas / 3.0, 3), minlength=nv

@@ -1,13 +1,21 @@
 """The ``k`` smallest eigenpairs of a Hermitian pencil: checks, dense path, Lanczos driver.
 
 :func:`shift_invert_eigsh` checks its arguments, solves small problems densely, factors
-A - sigma B and runs :func:`solver.eigen.lanczos._lanczos`; copies of a degenerate eigenvalue
+A - sigma B and runs :func:`solver.eigen.lanczos.lanczos`; copies of a degenerate eigenvalue
 beyond the block size are found by restarting with the converged vectors locked.
+
+The p solves of a block share one call, and an (almost) degenerate eigenvalue of multiplicity
+up to p is resolved directly. When p or more (at least 2) copies of one eigenvalue are found
+below the largest wanted one, the converged vectors are locked and the iteration continues with
+a fresh random block of size multiplicity + 1, so copies beyond p are not missed (symmetric
+meshes: spheres, flat tori). Known null vectors (``null_space``) are B-orthonormalised and
+locked from the start, so the iteration only looks for the other k - q pairs and q >= p copies
+of the eigenvalue 0 do not force that multiplicity restart.
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
@@ -15,13 +23,14 @@ import scipy.sparse as sp
 
 from ..checks import check_positive_int
 from ..profiling import stage
+from ..tolerances import CLUSTER_RTOL
 from .factor import Backend, Factor, factorize
-from .lanczos import _lanczos
+from .lanczos import lanczos
 from .pencil import (
     DEFAULT_TOL,
-    _as_csr,
-    _real_if_possible,
+    as_csr,
     default_shift,
+    real_if_possible,
     relative_residuals,
     typical_eigenvalue,
 )
@@ -137,19 +146,11 @@ def shift_invert_eigsh(
     block_size : int, optional
         Lanczos block size p; default 4 for a real pencil (a CHOLMOD solve with 4 right-hand
         sides costs about 2 single ones) and 2 for a complex one (each complex solve already
-        carries 4 real right-hand sides). The p solves of a block share one call, and an
-        (almost) degenerate eigenvalue of multiplicity up to p is resolved directly. When p or
-        more (at least 2) copies of one eigenvalue are found below the largest wanted one, the
-        converged vectors are locked and the iteration continues with a fresh random block of
-        size multiplicity + 1, so copies beyond p are not missed (symmetric meshes: spheres,
-        flat tori).
+        carries 4 real right-hand sides). Copies of an eigenvalue beyond p: module docs.
     null_space : (n, q) array, optional
         Known exact solutions of A x = 0 (q < k), e.g. the constants on each connected
-        component of a trivial bundle (:meth:`solver.BundleOperator.flat_sections`). They are
-        B-orthonormalised and locked from the start, so the iteration only looks for the other
-        k - q pairs and q >= block_size copies of the eigenvalue 0 do not force the
-        multiplicity restart described under ``block_size``. They are the first q returned
-        pairs. Ignored on the dense path.
+        component of a trivial bundle (:meth:`solver.BundleOperator.flat_sections`), locked
+        from the start (module docs); the first q returned pairs. Ignored on the dense path.
 
     Returns
     -------
@@ -164,8 +165,60 @@ def shift_invert_eigsh(
     ValueError
         Bad shapes, k, sigma or options.
     """
-    A = _real_if_possible(_as_csr(A, "A"))
-    B = _real_if_possible(_as_csr(B, "B"))
+    A = real_if_possible(as_csr(A, "A"))
+    B = real_if_possible(as_csr(B, "B"))
+    n = A.shape[0]
+    k = _check_arguments(A, B, k, null_space, method, backend, tol, maxiter, factor, sigma)
+    scale = typical_eigenvalue(A, B)
+    sigma = _shift(A, B, sigma)
+    is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
+    p = _block_size(block_size, is_complex)
+    ncv = _basis_size(ncv, k, p)
+    if _use_dense(method, n, k, p, ncv):
+        return _dense(A, B, k, sigma, scale)
+    dtype = np.complex128 if is_complex else np.float64
+    factor = _shifted_factor(A, B, sigma, factor, backend, is_complex)
+    rng = np.random.default_rng(seed)
+    start = _start_block(v0, n, p, dtype, rng)
+    known = _null_block(null_space, B, k, n, dtype, sigma)
+    q = 0 if known is None else known[0].shape[0]
+    ncv = _fit_basis_to_locked(ncv, q, p, n)
+    with one_blas_thread(), stage("lanczos"):
+        res = lanczos(
+            A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale, locked=known
+        )
+    run = _Run(A, B, k, sigma, factor, tol, maxiter, dtype, rng, scale)
+    return _restart_for_multiplicity(res, run, q, p, ncv)
+
+
+class _Run(NamedTuple):
+    """What the Lanczos runs of one :func:`shift_invert_eigsh` call share."""
+
+    A: sp.csr_matrix
+    B: sp.csr_matrix
+    k: int
+    sigma: float
+    factor: Factor
+    tol: float
+    maxiter: int
+    dtype: Any
+    rng: np.random.Generator
+    scale: float
+
+
+def _check_arguments(
+    A: sp.csr_matrix,
+    B: sp.csr_matrix,
+    k: object,
+    null_space: np.ndarray | None,
+    method: object,
+    backend: object,
+    tol: object,
+    maxiter: object,
+    factor: Factor | None,
+    sigma: float | None,
+) -> int:
+    """Check the arguments of :func:`shift_invert_eigsh` that need no computation; returns k."""
     n = A.shape[0]
     if B.shape != A.shape:
         raise ValueError(f"A has shape {A.shape} but B has shape {B.shape}; they must match")
@@ -188,13 +241,39 @@ def shift_invert_eigsh(
         raise ValueError(f"maxiter must be a positive integer, got {maxiter!r}")
     if factor is not None and sigma is None:
         raise ValueError("a reused factor needs the sigma it was built with: pass sigma=...")
-    scale = typical_eigenvalue(A, B)
+    return k
+
+
+def _use_dense(method: Method, n: int, k: int, p: int, ncv: int) -> bool:
+    """Whether to solve densely (``method``, or "auto" for a small problem or one whose basis
+    would not be smaller than n); checks that the chosen path can take the problem."""
+    use_dense = method == "dense" or (method == "auto" and (n <= DENSE_MAX_AUTO or ncv + p > n))
+    if use_dense and n > DENSE_MAX:
+        raise ValueError(
+            f"the dense eigensolver is limited to n <= {DENSE_MAX}, got n={n}; "
+            f"ask for fewer eigenpairs (k={k}) so that the Lanczos basis fits"
+        )
+    if not use_dense and not (k + p <= ncv and ncv + p <= n):
+        raise ValueError(
+            f"the Lanczos basis size ncv={ncv} must satisfy k + block_size <= ncv <= n - "
+            f"block_size (k={k}, block_size={p}, n={n}); "
+            f"use method='dense' for k close to n"
+        )
+    return use_dense
+
+
+def _shift(A: sp.csr_matrix, B: sp.csr_matrix, sigma: float | None) -> float:
+    """The shift: ``sigma`` checked, or :func:`default_shift`."""
     if sigma is None:
         sigma = default_shift(A, B)
     sigma = float(sigma)
     if not np.isfinite(sigma):
         raise ValueError(f"sigma must be finite, got {sigma}")
-    is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
+    return sigma
+
+
+def _block_size(block_size: object, is_complex: bool) -> int:
+    """The Lanczos block size: checked, or 2 for a complex pencil and 4 for a real one."""
     if block_size is None:
         block_size = 2 if is_complex else 4
     if (
@@ -203,59 +282,58 @@ def shift_invert_eigsh(
         or block_size < 1
     ):
         raise ValueError(f"block_size must be a positive integer, got {block_size!r}")
-    p = int(block_size)
+    return int(block_size)
+
+
+def _basis_size(ncv: int | None, k: int, p: int) -> int:
+    """The Lanczos basis size: ``ncv`` or the default, rounded up to whole blocks of p."""
     if ncv is None:
         # measured on tori of 10k-160k vertices: about 1.8 k is fastest (fewer vectors to
         # orthogonalise against, one or two restarts more) and keeps the basis small
         ncv = max(-(-9 * k // 5), k + 20, k + 2 * p)
-    ncv = int(p * -(-int(ncv) // p))  # a whole number of blocks
-    use_dense = method == "dense" or (method == "auto" and (n <= DENSE_MAX_AUTO or ncv + p > n))
-    if use_dense:
-        if n > DENSE_MAX:
-            raise ValueError(
-                f"the dense eigensolver is limited to n <= {DENSE_MAX}, got n={n}; "
-                f"ask for fewer eigenpairs (k={k}) so that the Lanczos basis fits"
-            )
-        return _dense(A, B, k, sigma, scale)
-    if not (k + p <= ncv and ncv + p <= n):
-        raise ValueError(
-            f"the Lanczos basis size ncv={ncv} must satisfy k + block_size <= ncv <= n - "
-            f"block_size (k={k}, block_size={p}, n={n}); "
-            f"use method='dense' for k close to n"
-        )
-    dtype = np.complex128 if is_complex else np.float64
+    return int(p * -(-int(ncv) // p))  # a whole number of blocks
+
+
+def _shifted_factor(
+    A: sp.csr_matrix,
+    B: sp.csr_matrix,
+    sigma: float,
+    factor: Factor | None,
+    backend: Backend,
+    is_complex: bool,
+) -> Factor:
+    """A factorisation of A - sigma B: ``factor`` once checked against the pencil, else new."""
+    n = A.shape[0]
     if factor is None:
-        factor = factorize((A - sigma * B).tocsr(), backend=backend)
-    elif factor.n != n:
+        return factorize((A - sigma * B).tocsr(), backend=backend)
+    if factor.n != n:
         raise ValueError(f"factor has order {factor.n}, but A has order {n}")
-    elif factor.is_complex and not is_complex:
+    if factor.is_complex and not is_complex:
         raise ValueError("factor is complex but the pencil is real; factor A - sigma B instead")
-    elif is_complex and not factor.is_complex:
+    if is_complex and not factor.is_complex:
         raise ValueError(
             "factor is real but the pencil is complex; factor A - sigma B (complex) instead, "
             "e.g. factorize(A - sigma * B, base=real_factor) to reuse a real factorisation"
         )
-    rng = np.random.default_rng(seed)
-    start = _start_block(v0, n, p, dtype, rng)
-    known = _null_block(null_space, B, k, n, dtype, sigma)
-    q = 0 if known is None else known[0].shape[0]
-    if q and (ncv - q) % p:  # the blocks after the locked rows fill the basis exactly
-        ncv = q + p * -(-(ncv - q) // p)
-        if ncv + p > n:
-            ncv -= p
-    with one_blas_thread(), stage("lanczos"):
-        res = _lanczos(
-            A, B, k, sigma, factor, start, ncv, p, tol, maxiter, dtype, rng, scale, locked=known
-        )
-    # A Krylov method with block size p sees at most p copies of an exactly (or very nearly)
-    # degenerate eigenvalue; further copies come only from rounding. When a cluster of p or more
-    # found copies is followed by larger found eigenvalues, copies may be missing below them:
-    # restart with the converged vectors locked and a fresh random block one larger than the
-    # cluster, asking for one pair more, until no such cluster is left.
+    return factor
+
+
+def _restart_for_multiplicity(res: EigenResult, run: _Run, q: int, p: int, ncv: int) -> EigenResult:
+    """Find copies of a degenerate eigenvalue that a block of size p cannot see.
+
+    A Krylov method with block size p sees at most p copies of an exactly (or very nearly)
+    degenerate eigenvalue; further copies come only from rounding. When a cluster of p or more
+    found copies is followed by larger found eigenvalues, copies may be missing below them:
+    restart with the converged vectors locked and a fresh random block one larger than the
+    cluster, asking for one pair more, until no such cluster is left. ``q`` known null vectors
+    lead the result; ``ncv`` is the first run's basis size.
+    """
+    A, B, k, sigma, factor, tol, maxiter, dtype, rng, scale = run
+    n = A.shape[0]
     solves, iterations = res.n_solves, res.iterations
     for _ in range(4):
         # the known null vectors are exact: no copy of theirs can be missing
-        c = _inner_cluster_size(res.values[q:], scale)
+        c = inner_cluster_size(res.values[q:], scale)
         if c < max(p, 2):
             break
         p = c + 1
@@ -266,7 +344,7 @@ def shift_invert_eigsh(
         theta = 1.0 / (res.values - sigma)
         locked = (np.ascontiguousarray(res.vectors.T), theta)
         with one_blas_thread(), stage("lanczos (multiplicity)"):
-            more = _lanczos(
+            more = lanczos(
                 A,
                 B,
                 k + 1,
@@ -297,6 +375,15 @@ def shift_invert_eigsh(
     return res
 
 
+def _fit_basis_to_locked(ncv: int, q: int, p: int, n: int) -> int:
+    """The basis size with ``q`` locked rows: the blocks after them fill the basis exactly."""
+    if q and (ncv - q) % p:
+        ncv = q + p * -(-(ncv - q) // p)
+        if ncv + p > n:
+            ncv -= p
+    return ncv
+
+
 def _null_block(
     null_space: np.ndarray | None, B: sp.csr_matrix, k: int, n: int, dtype: Any, sigma: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -311,12 +398,9 @@ def _null_block(
     return rows, np.full(X.shape[1], 1.0 / (0.0 - sigma))
 
 
-#: Found eigenvalues closer than this (relative) count as one cluster for the multiplicity check.
-CLUSTER_RTOL = 1e-4
-
-
-def _inner_cluster_size(values: np.ndarray, scale: float) -> int:
-    """Size of the largest cluster of (nearly) equal values that is not at the top end."""
+def inner_cluster_size(values: np.ndarray, scale: float) -> int:
+    """Size of the largest cluster of (nearly) equal ascending ``values`` that is not at the top
+    end (values within CLUSTER_RTOL of each other, relative to max(|value|, ``scale``))."""
     lam = np.asarray(values)
     if lam.size < 2:
         return 1

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..profiling import staged
-from .pencil import _as_csr, _part, _real_if_possible
+from .pencil import as_csr, csr_part, real_if_possible
 
 try:  # CHOLMOD through cholespy; SciPy's SuperLU is the fallback.
     import cholespy as _cholespy
@@ -201,8 +201,8 @@ class _EmbeddedFactor(Factor):
     def __init__(self, M: sp.csr_matrix) -> None:
         self.n = M.shape[0]
         self.matrix = M
-        R = _part(M, imag=False)
-        K = _part(M, imag=True)
+        R = csr_part(M, imag=False)
+        K = csr_part(M, imag=True)
         E = sp.bmat([[R, -K], [K, R]], format="csr")
         E.sort_indices()
         self._real = _CholmodFactor(E)
@@ -275,7 +275,7 @@ def factorize(
     """
     if backend not in ("auto", "cholmod", "superlu"):
         raise ValueError(f"backend must be 'auto', 'cholmod' or 'superlu', got {backend!r}")
-    Mc = _real_if_possible(_as_csr(M, "M"))
+    Mc = real_if_possible(as_csr(M, "M"))
     if not Mc.has_sorted_indices:
         Mc = Mc.sorted_indices()
     n = Mc.shape[0]
@@ -299,19 +299,15 @@ def factorize(
         return _real_factor(Mc, backend)
     if backend == "superlu" or (backend == "auto" and not HAVE_CHOLMOD):
         return _SuperLUFactor(Mc)
-    K = _part(Mc, imag=True)
+    K = csr_part(Mc, imag=True)
     rows = _touched_rows(K)
     if rows.size > min(LOWRANK_MAX_ROWS, LOWRANK_MAX_FRACTION * n):
         if backend == "auto":
             return _SuperLUFactor(Mc)
         return _EmbeddedFactor(Mc)
-    R = _part(Mc, imag=False)
+    R = csr_part(Mc, imag=False)
     R.sort_indices()
     f0 = _real_factor(R, backend)
     G = _inverse_block(f0, rows)
     Dd = 1j * K[rows][:, rows].toarray()
     return _LowRankFactor(Mc, f0, rows, Dd, G)
-
-
-# --------------------------------------------------------------------------------------------
-# the eigensolver

@@ -13,7 +13,11 @@ SHIFT_FRACTION = 1e-2
 DEFAULT_TOL = _tol.eig_residual
 
 
-def _as_csr(M: object, name: str) -> sp.csr_matrix:
+def as_csr(M: object, name: str) -> sp.csr_matrix:
+    """``M`` as a square float64 or complex128 CSR matrix; ``name`` goes into the error message.
+
+    Dense 2-D arrays are converted; other dtypes are cast (integers to float64).
+    """
     if not sp.issparse(M):
         arr = np.asarray(M)
         if arr.ndim != 2:
@@ -31,14 +35,14 @@ def _as_csr(M: object, name: str) -> sp.csr_matrix:
     return out
 
 
-def _real_if_possible(M: sp.csr_matrix) -> sp.csr_matrix:
+def real_if_possible(M: sp.csr_matrix) -> sp.csr_matrix:
     """The real part of ``M`` when its imaginary part is exactly zero, else ``M``."""
     if M.dtype.kind == "c" and not np.any(M.data.imag):
         return sp.csr_matrix((M.data.real.copy(), M.indices, M.indptr), shape=M.shape)
     return M
 
 
-def _part(M: sp.csr_matrix, imag: bool) -> sp.csr_matrix:
+def csr_part(M: sp.csr_matrix, imag: bool) -> sp.csr_matrix:
     """Real or imaginary part as a new CSR matrix (no arrays shared with M), zeros dropped."""
     data = M.data.imag if imag else M.data.real
     out = sp.csr_matrix((data.copy(), M.indices.copy(), M.indptr.copy()), shape=M.shape)
@@ -98,10 +102,10 @@ def relative_residuals(
         raise ValueError(f"{lam.size} eigenvalues for {X.shape[1]} eigenvectors")
     if scale is None:
         scale = typical_eigenvalue(A, B)
-    return _residual_parts(A, B, lam, X, scale)[0]
+    return residual_parts(A, B, lam, X, scale)[0]
 
 
-def _residual_parts(
+def residual_parts(
     A: sp.spmatrix, B: sp.spmatrix, lam: np.ndarray, X: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Relative residuals and ||B x||_2 per column, one column at a time (small temporaries;
@@ -124,7 +128,3 @@ def _residual_parts(
         res[c] = np.sqrt(sq(ax)) / den if den > 0 else np.sqrt(sq(ax))
         nb_all[c] = nb
     return res, nb_all
-
-
-# --------------------------------------------------------------------------------------------
-# factorisations

@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Eigenvalues below this fraction of the largest one of their row count as zero for relative
-#: error bounds.
-ZERO_SCALE = 1e-3
+from ..tolerances import RITZ_CLUSTER_RTOL, ROUNDING_EPS, ZERO_SCALE
 
 
 def _column_sq_norms(x: np.ndarray) -> np.ndarray:
@@ -19,8 +17,11 @@ def _column_sq_norms(x: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->j", xr, xr)
 
 
-def _norms_from(ax: np.ndarray, bx: np.ndarray, theta: np.ndarray, dinv: np.ndarray):
-    """Relative residuals and ||r||_{B^-1} bounds from A x and B x (both overwritten)."""
+def norms_from(
+    ax: np.ndarray, bx: np.ndarray, theta: np.ndarray, dinv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relative residuals and ||r||_{B^-1} bounds (k,) of Ritz pairs from A x and B x (n, k),
+    both overwritten; ``dinv`` (n,) bounds B^-1 above (the inverse of a diagonal below B)."""
     den = np.sqrt(_column_sq_norms(ax)) + np.abs(theta) * np.sqrt(_column_sq_norms(bx))
     np.multiply(bx, theta[None, :], out=bx)
     r = np.subtract(ax, bx, out=ax)
@@ -30,12 +31,15 @@ def _norms_from(ax: np.ndarray, bx: np.ndarray, theta: np.ndarray, dinv: np.ndar
     return rel, eps
 
 
-def _residual_norms(A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray):
-    """Relative residuals and ||r||_{B^-1} upper bounds for B-normalised columns x."""
-    return _norms_from(np.asarray(A @ x), np.asarray(B @ x), theta, 1.0 / dlow)
+def residual_norms(
+    A, B, x: np.ndarray, theta: np.ndarray, dlow: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relative residuals and ||r||_{B^-1} upper bounds for B-normalised columns x (n, k);
+    ``dlow`` (n,) is a diagonal below B."""
+    return norms_from(np.asarray(A @ x), np.asarray(B @ x), theta, 1.0 / dlow)
 
 
-def _error_bounds(
+def error_bounds(
     theta: np.ndarray, eps: np.ndarray, theta_next: float, floor: float | np.ndarray = 0.0
 ) -> np.ndarray:
     """Relative bounds from linear residual bounds, refined quadratically per Ritz cluster.
@@ -51,7 +55,7 @@ def _error_bounds(
     # largest one: a relative error of a zero is meaningless.
     scale = np.maximum(np.abs(theta), ZERO_SCALE * np.abs(theta).max(initial=1e-300))
     # Clusters: consecutive Ritz values whose linear intervals overlap, or that are nearly equal.
-    close = np.diff(vals) <= 2 * (e[:-1] + e[1:]) + 1e-6 * np.abs(vals[1:])
+    close = np.diff(vals) <= 2 * (e[:-1] + e[1:]) + RITZ_CLUSTER_RTOL * np.abs(vals[1:])
     starts = np.flatnonzero(np.r_[True, ~close])
     labels = np.cumsum(np.r_[True, ~close]) - 1
     out = np.empty(k)
@@ -73,7 +77,7 @@ def _error_bounds(
 
 def rounding_floors(abs_a, x: np.ndarray) -> np.ndarray:
     """Absolute rounding level of the Rayleigh quotients of B-normalised columns x (n, k):
-    32 machine epsilons times ``|x|^T |A| |x|``, the size of the terms whose sum is x^H A x.
+    ROUNDING_EPS (32) machine epsilons times ``|x|^T |A| |x|``, the size of the terms whose sum is x^H A x.
 
     ``abs_a`` is the entrywise modulus of the phase-0 stiffness matrix (a bundle's entries have
     the same modulus up to the few cut terms). A smooth low eigenvector weights the rows of |A|
@@ -81,4 +85,4 @@ def rounding_floors(abs_a, x: np.ndarray) -> np.ndarray:
     to the largest eigenvalue (32 eps max_i A_ii / B_ii, the worst case).
     """
     ax = np.abs(x)
-    return 32.0 * np.finfo(np.float64).eps * np.einsum("ij,ij->j", ax, abs_a @ ax)
+    return ROUNDING_EPS * np.finfo(np.float64).eps * np.einsum("ij,ij->j", ax, abs_a @ ax)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def _real_times(M, x: np.ndarray) -> np.ndarray:
+def real_times(M, x: np.ndarray) -> np.ndarray:
     """Real M (sparse or dense) times x (n, q): real x directly, complex x as one real product on
     the interleaved real and imaginary parts."""
     if x.dtype.kind != "c":
@@ -14,7 +14,7 @@ def _real_times(M, x: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(M @ x.view(np.float64)).view(np.complex128)
 
 
-class _PhaseMatrix:
+class PhaseMatrix:
     """``A(beta) x`` for many beta from the Fourier expansion: the real phase-independent part
     times x (real arithmetic on the real and imaginary parts), plus the few cut rows."""
 
@@ -35,7 +35,7 @@ class _PhaseMatrix:
 
     def apply(self, phases: np.ndarray, x: np.ndarray) -> np.ndarray:
         """A(phases) @ x for x (n, q)."""
-        out = _real_times(self.const, x)
+        out = real_times(self.const, x)
         if self.terms:
             coef = self.expansion.coefficients(phases)
             for a, (rows, cols, t) in zip(coef, self.terms, strict=True):

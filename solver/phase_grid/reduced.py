@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .matrices import _PhaseMatrix, _real_times
+from ..tolerances import BASIS_DROP_RTOL, BASIS_SECOND_PASS_FLOOR
+from .matrices import PhaseMatrix, real_times
 
 
 def _gram_orthonormal(X: np.ndarray, floor: float) -> np.ndarray:
@@ -17,7 +18,7 @@ def _gram_orthonormal(X: np.ndarray, floor: float) -> np.ndarray:
     return X @ (U[:, keep] / np.sqrt(w[keep]))
 
 
-class _Basis:
+class ReducedBasis:
     """An orthonormal basis V = [R | C] of the reduced space: real columns R (from the real
     anchors, phases 0 and pi) kept in real arithmetic, complex columns C after them. Products
     with R cost half of complex ones."""
@@ -33,14 +34,14 @@ class _Basis:
     def times(self, y: np.ndarray) -> np.ndarray:
         """V @ y for y (m, q) -> (n, q) complex."""
         r = self.real.shape[1]
-        out = _real_times(self.real, np.asarray(y[:r], dtype=np.complex128))
+        out = real_times(self.real, np.asarray(y[:r], dtype=np.complex128))
         if self.cplx.shape[1]:
             out += self.cplx @ y[r:]
         return out
 
     def adjoint_times(self, X: np.ndarray) -> np.ndarray:
         """V^H X for X (n, q) real or complex -> (m, q) complex."""
-        top = _real_times(self.real.T, X).astype(np.complex128, copy=False)
+        top = real_times(self.real.T, X).astype(np.complex128, copy=False)
         return np.concatenate([top, self.cplx.conj().T @ X], axis=0)
 
     def rows(self, idx: np.ndarray, stop: int | None = None) -> np.ndarray:
@@ -52,19 +53,19 @@ class _Basis:
         """Append an orthonormal basis of the part of X orthogonal to V; returns the new columns.
 
         Two passes of block classical Gram-Schmidt against V first, so that only directions
-        carrying less than 1e-12 of a column's norm are dropped (they are already in the span to
+        carrying less than BASIS_DROP_RTOL of a column's norm are dropped (they are already in the span to
         rounding); then an orthonormalisation of the block, itself repeated once for
         orthogonality to rounding. Real X is kept real while V has no complex columns.
         """
         real = X.dtype.kind != "c" and not self.cplx.shape[1]
         X = np.asarray(X, dtype=np.float64 if real else np.complex128)
-        floor = 1e-12 * float(np.linalg.norm(X, axis=0).max())
+        floor = BASIS_DROP_RTOL * float(np.linalg.norm(X, axis=0).max())
         for _ in range(2 if self.m else 0):
             X = X - self._project(X, real)
         q = _gram_orthonormal(X, floor)
         if self.m:
             q = q - self._project(q, real)
-        q = _gram_orthonormal(q, 0.5)
+        q = _gram_orthonormal(q, BASIS_SECOND_PASS_FLOOR)
         if real:
             self.real = np.concatenate([self.real, q], axis=1)
         else:
@@ -78,21 +79,21 @@ class _Basis:
         return self.times(self.adjoint_times(X))
 
 
-class _Projector:
+class Projector:
     """Projections V^H A(beta) V of the Fourier expansion of A onto a basis V that grows by
     blocks: extending V by q columns costs O(n m q), not O(n m^2)."""
 
-    def __init__(self, matrix: _PhaseMatrix) -> None:
+    def __init__(self, matrix: PhaseMatrix) -> None:
         self.matrix = matrix
         self.const = np.zeros((0, 0), dtype=np.complex128)
         self.terms = [np.zeros((0, 0), dtype=np.complex128) for _ in matrix.terms]
         self.m = 0
 
-    def extend(self, V: _Basis, Q: np.ndarray) -> None:
+    def extend(self, V: ReducedBasis, Q: np.ndarray) -> None:
         """Account for the columns Q (n, q), just appended to V (now m + q columns)."""
         m, mq = self.m, V.m
         # the phase-independent part is real symmetric: the lower block is the upper's adjoint
-        up = V.adjoint_times(_real_times(self.matrix.const, Q))
+        up = V.adjoint_times(real_times(self.matrix.const, Q))
         self.const = self._grown(self.const, up, up[:m].conj().T)
         for i, (rows, cols, t) in enumerate(self.matrix.terms):
             # a Fourier term alone is not symmetric: both off-diagonal blocks, on its rows only

@@ -1,10 +1,17 @@
-"""The phase-grid solver: anchors, projections, certification and enrichment over the grid."""
+"""The phase-grid solver: anchors, projections, certification and enrichment over the grid.
+
+:func:`phase_grid` plans the grid, then either solves every point in full (:func:`_solve_each`)
+or runs :class:`_ReducedSweep` over each family: anchors solved in full, Ritz pairs of every
+point in the reduced basis certified by their full-space residuals, the basis enriched at the
+worst point, or that point solved in full as a fallback when enriching is not expected to pay.
+"""
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 import scipy.linalg as sla
@@ -15,13 +22,12 @@ from ..discretize import BundleOperator
 from ..eigen import eigenpairs
 from ..mesh import SurfaceMesh
 from ..spectrum import check_k, rotate_to_reference
-from .certify import _error_bounds, _norms_from, _residual_norms, rounding_floors
-from .matrices import _PhaseMatrix
-from .plan import PhaseGrid, PhasePlan
-from .reduced import _Basis, _Projector
+from ..tolerances import GRID_ROUNDING_MARGIN, GRID_TIGHTER_FACTOR, GRID_TOL
+from .certify import error_bounds, norms_from, residual_norms, rounding_floors
+from .matrices import PhaseMatrix
+from .plan import Family, PhaseGrid, PhasePlan
+from .reduced import Projector, ReducedBasis
 
-#: Default relative eigenvalue tolerance that every reduced-basis point is certified to.
-GRID_TOL = 1e-8
 #: Enrichments (preconditioned block steps) of the reduced basis at one grid point before that
 #: point is solved in full instead.
 MAX_ENRICH = 3
@@ -30,6 +36,9 @@ MAX_ENRICH = 3
 #: MAX_ENRICH it decides whether enriching a point is expected to be cheaper than a full solve
 #: (an enrichment costs a small fraction of a complex full solve).
 ENRICH_RATE = 30.0
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def _nearest_rows(grid: np.ndarray, targets: np.ndarray) -> list[int]:
@@ -64,7 +73,8 @@ def excess_over_target(
     an eigenvalue is ``tol``, or twice the part of its bound that its rounding level alone
     gives where that is larger (a near-zero eigenvalue of a badly scaled or sliver-ridden
     mesh): no solve can certify below that, so a point is not refined past it."""
-    target = np.maximum(tol, 2.0 * _error_bounds(theta, np.zeros_like(theta), nxt, floor))
+    margin = GRID_ROUNDING_MARGIN * error_bounds(theta, np.zeros_like(theta), nxt, floor)
+    target = np.maximum(tol, margin)
     return float(np.max(bnd / target, initial=0.0))
 
 
@@ -94,10 +104,10 @@ def certified_solve(
 
     def certify(res):
         """Relative residuals, bounds of the k wanted pairs, and their excess."""
-        rel, eps = _residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
+        rel, eps = residual_norms(A, B, res.vectors, res.values, op.mass_lower_bound)
         nxt = res.values[k] if res.values.size > k else np.inf
         floor = rounding_floors(abs_a0, res.vectors[:, :k])
-        bnd = _error_bounds(res.values[:k], eps[:k], nxt, floor)
+        bnd = error_bounds(res.values[:k], eps[:k], nxt, floor)
         return rel, bnd, excess_over_target(bnd, res.values[:k], nxt, floor, tol)
 
     res_tol = min(eigen.DEFAULT_TOL, tol)
@@ -118,7 +128,7 @@ def certified_solve(
                 B,
                 kk,
                 seed=seed + 1,
-                tol=0.1 * res_tol,
+                tol=GRID_TIGHTER_FACTOR * res_tol,
                 factor=factor,
                 sigma=sigma,
                 null_space=null_space,
@@ -137,20 +147,243 @@ def anchor_size(k: int, n_free: int, buffer: int | None = None) -> int:
     return min(k + (buffer if buffer is not None else max(10, k // 4)), n_free - 1)
 
 
-def _one_blas_thread(fn):
+def on_one_blas_thread(fn: Callable[P, R]) -> Callable[P, R]:
     """Run ``fn`` with BLAS on one thread: the grid's dense steps (small projected pencils,
     (n, m) x (m, k) products with m ~ 100) lose more to thread start-up and, on a busy machine,
     to preempted threads than they gain (see :func:`solver.eigen.one_blas_thread`)."""
 
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
         with eigen.one_blas_thread():
             return fn(*args, **kwargs)
 
     return wrapper
 
 
-@_one_blas_thread
+class _GridRows:
+    """The per-point results of a grid being filled: eigenvalues, bounds, residuals, which
+    points were solved in full and how, and (optionally) the eigenvectors."""
+
+    def __init__(self, S: int, n_free: int, k: int, vectors: bool) -> None:
+        self.k = k
+        self.vals = np.zeros((S, k))
+        self.bounds = np.zeros((S, k))
+        self.resid = np.zeros((S, k))
+        self.full = np.zeros(S, dtype=bool)
+        self.paths = ["reduced"] * S
+        self.vecs = np.zeros((S, n_free, k), dtype=np.complex128) if vectors else None
+
+    def store_full(self, row: int, res: eigen.EigenResult, rel: np.ndarray, bnd: np.ndarray):
+        """Record the full solve ``res`` of ``row`` with its residuals and bounds."""
+        k = self.k
+        self.paths[row] = res.path
+        self.vals[row] = res.values[:k]
+        self.resid[row] = rel[:k]
+        self.bounds[row] = bnd
+        self.full[row] = True
+        if self.vecs is not None:
+            self.vecs[row] = res.vectors[:, :k]
+
+    def result(
+        self, grid: np.ndarray, fams: list[Family], op: BundleOperator, **kw: int
+    ) -> PhaseGrid:
+        """The finished :class:`PhaseGrid` (``kw``: enrichments, basis_size)."""
+        return grid_result(
+            grid,
+            self.vals,
+            self.vecs,
+            self.bounds,
+            self.resid,
+            self.full,
+            fams,
+            op,
+            paths=self.paths,
+            **kw,
+        )
+
+
+class _ReducedSweep:
+    """The certified reduced-basis method over a grid, one group of rows (a family sweep) at a
+    time: anchors, certification of the Ritz pairs, enrichment or a full solve as fallback."""
+
+    def __init__(
+        self,
+        op: BundleOperator,
+        grid: np.ndarray,
+        out: _GridRows,
+        kk: int,
+        *,
+        tol: float,
+        seed: int,
+        abs_a0,
+        base_factor: ShiftedFactor,
+    ) -> None:
+        self.op, self.grid, self.out, self.k, self.kk = op, grid, out, out.k, kk
+        self.tol, self.seed, self.abs_a0 = tol, seed, abs_a0
+        self.sigma, self.base = base_factor.sigma, base_factor.factor
+        self.amat = PhaseMatrix(op.stiffness, op.free, op.n_nodes)
+        self.bmat = PhaseMatrix(op.mass, op.free, op.n_nodes)
+        self.dinv = 1.0 / op.mass_lower_bound
+        # anchor eigenvectors by grid row: the phase-0 row is shared by every family
+        self.basis_cache: dict[int, np.ndarray] = {}
+        self.enriched: dict[int, int] = {}
+        self.certified: set[int] = set()
+        self.last_bound: dict[int, float] = {}
+        self.sizes: list[int] = []
+        self.V = ReducedBasis(op.n_free)
+        self.pa, self.pb = Projector(self.amat), Projector(self.bmat)
+
+    # -- plan -----------------------------------------------------------------------------
+
+    def anchors(self, rows: list[int], family: bool) -> list[int]:
+        """Initial anchors of a group: the ends of the sweep (for a family 0 and pi: real,
+        cheaper solves), else its first point and the one farthest from it; the greedy loop
+        of :meth:`settle` adds what is missing."""
+        sub = self.grid[np.asarray(rows)]
+        if family:
+            targets = [sub[0], sub[-1]]
+        else:
+            targets = [sub[0]]
+            far = np.argmax(np.sum(np.angle(np.exp(1j * (sub - sub[0]))) ** 2, axis=1))
+            targets.append(sub[far])
+        return sorted({rows[i] for i in _nearest_rows(sub, np.array(targets))})
+
+    def full_solve(self, row: int, factor: eigen.Factor | None = None) -> eigen.EigenResult:
+        """Solve ``row`` in full (kk pairs, the phase-0 shift) and record it."""
+        res, rel, bnd = certified_solve(
+            self.op,
+            self.grid[row],
+            self.k,
+            self.kk,
+            tol=self.tol,
+            seed=self.seed,
+            abs_a0=self.abs_a0,
+            factor=factor,
+            sigma=self.sigma,
+        )
+        self.out.store_full(row, res, rel, bnd)
+        return res
+
+    # -- reduce ---------------------------------------------------------------------------
+
+    def start_group(self, rows: list[int], family: bool) -> None:
+        """A fresh reduced basis for the group ``rows``, spanned by its anchors' eigenvectors
+        (solved here unless another group solved them)."""
+        self.V = ReducedBasis(self.op.n_free)
+        self.pa, self.pb = Projector(self.amat), Projector(self.bmat)
+        for a in self.anchors(rows, family):
+            if a not in self.basis_cache:
+                zero = not np.any(self.grid[a])
+                self.basis_cache[a] = self.full_solve(a, self.base if zero else None).vectors
+            self.add(self.basis_cache[a])
+
+    def add(self, X: np.ndarray) -> None:
+        """Extend the basis by span(X) and the projections by the new columns."""
+        Q = self.V.extend(X)
+        self.pa.extend(self.V, Q)
+        self.pb.extend(self.V, Q)
+
+    def ritz(self, row: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ``count`` lowest Ritz values and coefficient vectors (m, count) at ``row``."""
+        a_r, b_r = self.pa.project(self.grid[row]), self.pb.project(self.grid[row])
+        return sla.eigh(a_r, b_r, subset_by_index=(0, count - 1))
+
+    # -- certify --------------------------------------------------------------------------
+
+    def evaluate(self, row: int) -> float:
+        """Ritz pairs of ``row`` in the current basis, certified and recorded; returns the
+        excess of their bounds over the target (<= 1: certified)."""
+        k, out, phases = self.k, self.out, self.grid[row]
+        theta, y = self.ritz(row, min(k + 1, self.V.m))
+        x = self.V.times(y[:, :k])
+        ax, bx = self.amat.apply(phases, x), self.bmat.apply(phases, x)
+        rel, eps = norms_from(ax, bx, theta[:k], self.dinv)
+        nxt = theta[k] if theta.size > k else np.inf
+        floor = rounding_floors(self.abs_a0, x)
+        bnd = error_bounds(theta[:k], eps, nxt, floor)
+        out.vals[row], out.resid[row], out.bounds[row] = theta[:k], rel, bnd
+        if out.vecs is not None:
+            out.vecs[row] = x
+        excess = excess_over_target(bnd, theta[:k], nxt, floor, self.tol)
+        if excess <= 1.0:
+            self.certified.add(row)  # a certified point stays certified as V grows
+        return excess
+
+    def open_row(self, row: int) -> bool:
+        """``row`` is neither solved in full nor certified yet."""
+        return not self.out.full[row] and row not in self.certified
+
+    # -- enrich or fall back --------------------------------------------------------------
+
+    def improve(self, row: int, bound: float) -> None:
+        """Enrich the basis at ``row`` or, when that is not expected to pay, solve it in full.
+
+        ``bound`` is the point's excess over its target (> 1). Enrichment is chosen while
+        the steps it is predicted to need (at the reduction rate measured at this point,
+        else ENRICH_RATE) fit into MAX_ENRICH."""
+        done = self.enriched.get(row, 0)
+        rate = ENRICH_RATE
+        if row in self.last_bound:
+            rate = max(self.last_bound[row] / bound, 2.0)
+        steps = int(np.ceil(np.log(bound) / np.log(rate)))
+        if done + steps <= MAX_ENRICH:
+            self.enriched[row] = done + 1
+            self.last_bound[row] = bound
+            self.enrich(row)
+            return
+        self.add(self.full_solve(row).vectors)
+
+    def enrich(self, row: int) -> None:
+        """A preconditioned block step from the point's Ritz vectors: one
+        multi-right-hand-side solve with the phase-0 factorisation."""
+        _, y = self.ritz(row, min(self.kk, self.V.m))
+        self.add(self.base.solve(self.bmat.apply(self.grid[row], self.V.times(y))))
+
+    def settle(self, rows: list[int], family: bool) -> None:
+        """Certify every point of the group ``rows``: improve the worst open point until none
+        is left. The middle of a family sweep, farthest from both real anchors, goes first, so
+        that the first pass over the sweep mostly certifies at once."""
+        self.start_group(rows, family)
+        if family and len(rows) > 2:
+            mid = rows[len(rows) // 2]
+            while self.open_row(mid):
+                self.improve(mid, self.evaluate(mid))
+        while True:
+            worst, worst_row = 0.0, -1
+            for row in rows:  # loops over grid points only
+                if not self.open_row(row):
+                    continue
+                bound = self.evaluate(row)
+                if bound > 1.0 and bound > worst:
+                    worst, worst_row = bound, row
+            if worst_row < 0:
+                self.sizes.append(self.V.m)
+                return
+            self.improve(worst_row, worst)
+
+
+def _solve_each(
+    op: BundleOperator,
+    grid: np.ndarray,
+    out: _GridRows,
+    *,
+    tol: float,
+    seed: int,
+    abs_a0,
+    start: np.ndarray | None,
+) -> None:
+    """The full method: every point solved in full, each started from the previous point's
+    lowest eigenvector (the first from ``start``)."""
+    prev = start
+    for row in range(grid.shape[0]):
+        res, rel, bnd = certified_solve(
+            op, grid[row], out.k, out.k, tol=tol, seed=seed, abs_a0=abs_a0, v0=prev
+        )
+        out.store_full(row, res, rel, bnd)
+        prev = res.vectors[:, 0]
+
+
+@on_one_blas_thread
 def phase_grid(
     mesh: SurfaceMesh,
     k: int,
@@ -199,193 +432,56 @@ def phase_grid(
     if method not in ("reduced", "full"):
         raise ValueError(f"method must be 'reduced' or 'full', got {method!r}")
     S = grid.shape[0]
-    vals = np.zeros((S, k))
-    bounds = np.zeros((S, k))
-    resid = np.zeros((S, k))
-    full = np.zeros(S, dtype=bool)
-    paths = ["reduced"] * S
-    vecs = np.zeros((S, op.n_free, k), dtype=np.complex128) if vectors else None
-
+    out = _GridRows(S, op.n_free, k, vectors)
     A0, B0 = op.matrices(np.zeros(op.n_cuts))
     abs_a0 = abs(A0).tocsr()
-
-    def _excess(bnd: np.ndarray, theta: np.ndarray, nxt: float, floor: np.ndarray) -> float:
-        return excess_over_target(bnd, theta, nxt, floor, tol)
-
-    def full_solve(row: int, kk: int, v0=None, factor=None, sigma=None):
-        return certified_solve(
-            op,
-            grid[row],
-            k,
-            kk,
-            tol=tol,
-            seed=seed,
-            abs_a0=abs_a0,
-            v0=v0,
-            factor=factor,
-            sigma=sigma,
-        )
-
-    def store_full(row: int, res, rel, bnd) -> None:
-        paths[row] = res.path
-        vals[row] = res.values[:k]
-        resid[row] = rel[:k]
-        bounds[row] = bnd
-        full[row] = True
-        if vecs is not None:
-            vecs[row] = res.vectors[:, :k]
-
     if method == "full" or S <= 2:
-        prev = start
-        for row in range(S):
-            res, rel, bnd = full_solve(row, k, v0=prev)
-            store_full(row, res, rel, bnd)
-            prev = res.vectors[:, 0]
-        return _finish(grid, vals, vecs, bounds, resid, full, fams, op, paths=paths)
-
-    kk = anchor_size(k, op.n_free, buffer)
-    groups = [f.rows for f in fams] if fams else [list(range(S))]
-    # anchor eigenvectors by grid row: the phase-0 row is shared by every family
-    basis_cache: dict[int, np.ndarray] = {}
+        _solve_each(op, grid, out, tol=tol, seed=seed, abs_a0=abs_a0, start=start)
+        return out.result(grid, fams, op)
     # The phase-0 factorisation: anchor solve at phase 0 and preconditioner of every enrichment.
     if base_factor is None:
         base_factor = phase_zero_factor(A0, B0)
-    sigma, base = base_factor.sigma, base_factor.factor
-    enriched: dict[int, int] = {}
-    certified: set[int] = set()
-    last_bound: dict[int, float] = {}
-    sizes: list[int] = []
-
-    amat = _PhaseMatrix(op.stiffness, op.free, op.n_nodes)
-    bmat = _PhaseMatrix(op.mass, op.free, op.n_nodes)
-    dinv = 1.0 / op.mass_lower_bound
-
-    for rows in groups:
-        rows_arr = np.asarray(rows)
-        sub = grid[rows_arr]
-        # Initial anchors: the ends of the sweep (for a family 0 and pi: real, cheaper solves);
-        # the greedy loop below adds what is missing.
-        if fams:
-            targets = [sub[0], sub[-1]]
-        else:
-            targets = [sub[0]]
-            far = np.argmax(np.sum(np.angle(np.exp(1j * (sub - sub[0]))) ** 2, axis=1))
-            targets.append(sub[far])
-        anchors = sorted({rows[i] for i in _nearest_rows(sub, np.array(targets))})
-        V = _Basis(op.n_free)
-        pa, pb = _Projector(amat), _Projector(bmat)
-
-        def add(X: np.ndarray, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb) -> None:
-            Q = V.extend(X)
-            pa.extend(V, Q)
-            pb.extend(V, Q)
-
-        for a in anchors:
-            if a not in basis_cache:
-                res, rel, bnd = full_solve(
-                    a, kk, factor=base if not np.any(grid[a]) else None, sigma=sigma
-                )
-                store_full(a, res, rel, bnd)
-                basis_cache[a] = res.vectors
-            add(basis_cache[a])
-
-        def evaluate(row: int, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb) -> float:
-            """Ritz pairs of ``row`` in the current basis, certified; returns the worst bound."""
-            a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
-            kr = min(k + 1, V.m)
-            theta, y = sla.eigh(a_r, b_r, subset_by_index=(0, kr - 1))
-            x = V.times(y[:, :k])
-            rel, eps = _norms_from(
-                amat.apply(grid[row], x), bmat.apply(grid[row], x), theta[:k], dinv
-            )
-            nxt = theta[k] if theta.size > k else np.inf
-            floor = rounding_floors(abs_a0, x)
-            bnd = _error_bounds(theta[:k], eps, nxt, floor)
-            vals[row], resid[row], bounds[row] = theta[:k], rel, bnd
-            if vecs is not None:
-                vecs[row] = x
-            excess = _excess(bnd, theta[:k], nxt, floor)
-            if excess <= 1.0:
-                certified.add(row)  # a certified point stays certified as V grows
-            return excess
-
-        def improve(
-            row: int, bound: float, V: _Basis = V, pa: _Projector = pa, pb: _Projector = pb
-        ) -> None:
-            """Enrich the basis at ``row`` or, when that is not expected to pay, solve it in full.
-
-            ``bound`` is the point's excess over its target (> 1). Enrichment is chosen while
-            the steps it is predicted to need (at the reduction rate measured at this point,
-            else ENRICH_RATE) fit into MAX_ENRICH."""
-            done = enriched.get(row, 0)
-            rate = ENRICH_RATE
-            if row in last_bound:
-                rate = max(last_bound[row] / bound, 2.0)
-            steps = int(np.ceil(np.log(bound) / np.log(rate)))
-            if done + steps <= MAX_ENRICH:
-                # a preconditioned block step from the point's Ritz vectors: one
-                # multi-right-hand-side solve with the phase-0 factorisation
-                enriched[row] = done + 1
-                last_bound[row] = bound
-                a_r, b_r = pa.project(grid[row]), pb.project(grid[row])
-                _, y = sla.eigh(a_r, b_r, subset_by_index=(0, min(kk, V.m) - 1))
-                add(base.solve(bmat.apply(grid[row], V.times(y))))
-                return
-            res, rel, bnd = full_solve(row, kk, sigma=sigma)
-            store_full(row, res, rel, bnd)
-            add(res.vectors)
-
-        if fams and len(rows) > 2:
-            # The middle of a sweep is the point farthest from both real anchors: settle it
-            # first, so that the first pass over the sweep mostly certifies at once.
-            mid = rows[len(rows) // 2]
-            while not full[mid] and mid not in certified:
-                improve(mid, evaluate(mid))
-        while True:
-            worst, worst_row = 0.0, -1
-            for row in rows:  # loops over grid points only
-                if full[row] or row in certified:
-                    continue
-                bound = evaluate(row)
-                if bound > 1.0 and bound > worst:
-                    worst, worst_row = bound, row
-            if worst_row < 0:
-                sizes.append(V.m)
-                break
-            improve(worst_row, worst)
-    return _finish(
+    sweep = _ReducedSweep(
+        op,
         grid,
-        vals,
-        vecs,
-        bounds,
-        resid,
-        full,
+        out,
+        anchor_size(k, op.n_free, buffer),
+        tol=tol,
+        seed=seed,
+        abs_a0=abs_a0,
+        base_factor=base_factor,
+    )
+    groups = [f.rows for f in fams] if fams else [list(range(S))]
+    for rows in groups:
+        sweep.settle(rows, family=bool(fams))
+    return out.result(
+        grid,
         fams,
         op,
-        paths=paths,
-        enrichments=sum(enriched.values()),
-        basis_size=max(sizes, default=0),
+        enrichments=sum(sweep.enriched.values()),
+        basis_size=max(sweep.sizes, default=0),
     )
 
 
-def _finish(
-    grid,
-    vals,
-    vecs,
-    bounds,
-    resid,
-    full,
-    fams,
+def grid_result(
+    grid: np.ndarray,
+    vals: np.ndarray,
+    vecs: np.ndarray | None,
+    bounds: np.ndarray,
+    resid: np.ndarray,
+    full: np.ndarray,
+    fams: list[Family],
     op: BundleOperator,
     *,
     paths: list[str],
     enrichments: int = 0,
     basis_size: int = 0,
 ) -> PhaseGrid:
+    """A :class:`PhaseGrid` from per-point arrays; eigenvectors (S, n_free, k) of the free
+    nodes are lifted to all nodes and rotated to the reference node."""
     out_vecs = None
     if vecs is not None:
-        lifted = np.stack([rotate_to_reference(op.lift(v)) for v in vecs])
-        out_vecs = lifted
+        out_vecs = np.stack([rotate_to_reference(op.lift(v)) for v in vecs])
     return PhaseGrid(
         phases=grid,
         eigenvalues=vals,

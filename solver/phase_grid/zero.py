@@ -18,15 +18,15 @@ from .plan import PhaseGrid
 from .sweep import (
     GRID_TOL,
     ShiftedFactor,
-    _finish,
-    _one_blas_thread,
     anchor_size,
     certified_solve,
+    grid_result,
+    on_one_blas_thread,
     phase_zero_factor,
 )
 
 
-@_one_blas_thread
+@on_one_blas_thread
 def phase_zero(
     op: BundleOperator,
     k: int,
@@ -74,7 +74,7 @@ def phase_zero(
     if vectors:
         vecs = np.zeros((1, op.n_free, k), dtype=np.complex128)
         vecs[0] = res.vectors[:, :k]
-    grid = _finish(
+    grid = grid_result(
         zero[None, :],
         res.values[None, :k],
         vecs,

@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from solver import eigen
 from solver.eigen import EigenNoConvergence, EigenResult, factorize, shift_invert_eigsh
 from solver.eigen import factor as eigen_factor
-from solver.eigen.eigsh import _inner_cluster_size
+from solver.eigen.eigsh import inner_cluster_size
 from solver.tolerances import tol
 
 
@@ -156,7 +156,7 @@ def test_degenerate_eigenvalues_come_with_full_multiplicity():
 
 
 def test_inner_cluster_size():
-    f = _inner_cluster_size
+    f = inner_cluster_size
     assert f(np.array([0.0, 1.0, 2.0]), 1.0) == 1
     assert f(np.array([0.0, 1.0, 1.0 + 1e-9, 1.0 - 1e-9 + 1e-9, 2.0]), 1.0) == 3
     # the cluster at the top end cannot hide copies below the largest value: not counted
