@@ -43,6 +43,8 @@ Method = Literal["auto", "lanczos", "dense"]
 DENSE_MAX_AUTO = 1000
 #: Largest problem the dense path accepts at all (memory ~ 2 * 16 * n^2 bytes).
 DENSE_MAX = 6000
+#: Below this many unknowns the default Lanczos basis is about 2.5 k instead of 1.8 k.
+SMALL_N = 16000
 
 
 def _start_block(
@@ -136,8 +138,9 @@ def shift_invert_eigsh(
     factor : Factor, optional
         A factorisation of ``A - sigma B`` to reuse (``sigma`` must then be given).
     ncv : int, optional
-        Lanczos basis size, default ``max(ceil(1.8 k), k + 20, k + 2 block_size)`` rounded up
-        to a multiple of ``block_size``. Memory: (ncv + block_size) vectors of length n.
+        Lanczos basis size, default ``max(ceil(1.8 k), k + 20, k + 2 block_size)``, or
+        ``max(ceil(2.5 k), k + 20)`` for n < SMALL_N where it fits, rounded up to a multiple
+        of ``block_size``. Memory: (ncv + block_size) vectors of length n.
     method : {"auto", "lanczos", "dense"}
         ``"auto"`` uses dense ``scipy.linalg.eigh`` for n <= DENSE_MAX_AUTO or when the basis
         would not be smaller than n.
@@ -173,7 +176,7 @@ def shift_invert_eigsh(
     sigma = _shift(A, B, sigma)
     is_complex = A.dtype.kind == "c" or B.dtype.kind == "c"
     p = _block_size(block_size, is_complex)
-    ncv = _basis_size(ncv, k, p)
+    ncv = _basis_size(ncv, k, p, n)
     if _use_dense(method, n, k, p, ncv):
         return _dense(A, B, k, sigma, scale)
     dtype = np.complex128 if is_complex else np.float64
@@ -285,12 +288,17 @@ def _block_size(block_size: object, is_complex: bool) -> int:
     return int(block_size)
 
 
-def _basis_size(ncv: int | None, k: int, p: int) -> int:
+def _basis_size(ncv: int | None, k: int, p: int, n: int) -> int:
     """The Lanczos basis size: ``ncv`` or the default, rounded up to whole blocks of p."""
     if ncv is None:
         # measured on tori of 10k-160k vertices: about 1.8 k is fastest (fewer vectors to
-        # orthogonalise against, one or two restarts more) and keeps the basis small
+        # orthogonalise against, one or two restarts more) and keeps the basis small; below
+        # SMALL_N a restart's fixed costs (a dense Ritz solve, the per-block steps) outweigh
+        # the longer orthogonalisations, and about 2.5 k is fastest (3k-10k vertices, k = 20-50)
         ncv = max(-(-9 * k // 5), k + 20, k + 2 * p)
+        wide = max(-(-5 * k // 2), k + 20)
+        if n < SMALL_N and p * -(-wide // p) + p <= n:
+            ncv = max(ncv, wide)
     return int(p * -(-int(ncv) // p))  # a whole number of blocks
 
 
