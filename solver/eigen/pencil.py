@@ -105,17 +105,6 @@ def relative_residuals(
     return residual_parts(A, B, lam, X, scale)[0]
 
 
-def row_products(M: sp.spmatrix, W: np.ndarray) -> np.ndarray:
-    """``M @ W[a]`` for every row a of W (q, n), as the rows of a C-contiguous (q, n) array.
-
-    One sparse product with q vectors (a single pass over M) instead of q products; each entry
-    is summed in the same order as by ``M @ W[a]``, so the results are the same to the bit.
-    """
-    if W.shape[0] == 1:
-        return np.asarray(M @ W[0])[None, :]
-    return np.ascontiguousarray(np.asarray(M @ W.T).T)
-
-
 def residual_parts(
     A: sp.spmatrix, B: sp.spmatrix, lam: np.ndarray, X: np.ndarray, scale: float
 ) -> tuple[np.ndarray, np.ndarray]:
