@@ -20,8 +20,6 @@ ROOT = Path(solver.__file__).resolve().parent
 ONE_CONCEPT: dict[str, str] = {}
 MAX_LINES = 600
 MAX_FUNCTION_LINES = 100
-#: Folders whose long functions and private imports are being split now; emptied when they are.
-PENDING = {"solver.eigen", "solver.phase_grid"}
 
 
 def module_name(path: Path) -> str:
@@ -137,11 +135,6 @@ def test_modules_stay_small_unless_one_concept(name: str) -> None:
     assert n_lines <= MAX_LINES, f"{path.relative_to(ROOT.parent)} has {n_lines} lines"
 
 
-def pending(name: str) -> bool:
-    """Whether module ``name`` lies in a :data:`PENDING` folder."""
-    return any(name == p or name.startswith(p + ".") for p in PENDING)
-
-
 def long_functions(path: Path, limit: int) -> list[tuple[str, int]]:
     """(qualified name, lines) of every function or method in ``path`` longer than ``limit``
     lines, decorators and docstring included."""
@@ -215,8 +208,6 @@ def test_the_function_and_private_import_finders_see_them(tmp_path: Path) -> Non
 
 @pytest.mark.parametrize("name", sorted(solver_modules()))
 def test_functions_stay_shorter_than_a_screen(name: str) -> None:
-    if pending(name):
-        return
     path = solver_modules()[name]
     assert long_functions(path, MAX_FUNCTION_LINES) == [], (
         f"{path.relative_to(ROOT.parent)}: split these into named steps"
@@ -225,8 +216,6 @@ def test_functions_stay_shorter_than_a_screen(name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(solver_modules()))
 def test_modules_import_no_private_names_of_others(name: str) -> None:
-    if pending(name):
-        return
     modules = solver_modules()
     found = private_imports(name, modules[name], set(modules))
     assert found == [], f"{name} imports private names {found}; make them public or move them"
