@@ -40,7 +40,7 @@ from .homology import homology_basis, homology_classes, homology_rank, z2_homolo
 from .mesh import MeshError, SurfaceMesh
 from .nodal import CharacteristicCycle, ZeroSet, characteristic_cycles, zero_set
 from .phase_grid import Family, PhaseGrid, PhasePlan, phase_grid
-from .spectrum import Spectrum, spectrum
+from .spectrum import Spectrum, TooFewNodesError, spectrum
 from .tolerances import tol
 from .zeros import Zeros, isolated_zeros
 
@@ -59,6 +59,7 @@ __all__ = [
     "PhaseGrid",
     "PhasePlan",
     "Spectrum",
+    "TooFewNodesError",
     "SurfaceMesh",
     "ZeroSet",
     "Zeros",

@@ -82,11 +82,18 @@ def rotate_to_reference(vectors: np.ndarray, reference: int = REFERENCE_VERTEX) 
     return x * rot[None, :]
 
 
+class TooFewNodesError(ValueError):
+    """More eigenpairs asked of a discretisation than it has free nodes (a mesh too coarse for
+    the request); ``code`` is the service's error code for it."""
+
+    code = "too_few_nodes"
+
+
 def check_k(k: Any, n_free: int) -> int:
-    """``k`` as an int, or ValueError unless 1 <= k < n_free."""
+    """``k`` as an int; ValueError unless k >= 1, :class:`TooFewNodesError` unless k < n_free."""
     k = check_positive_int("k", k)
     if k >= n_free:
-        raise ValueError(
+        raise TooFewNodesError(
             f"k={k} eigenpairs requested, but the discretisation has only {n_free} free nodes; "
             f"ask for k < {n_free} or refine the mesh"
         )

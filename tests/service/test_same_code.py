@@ -151,7 +151,7 @@ TIMEOUT = 6.0
 
 
 def _unrefined() -> str:
-    from service.jobs.compute import load_config
+    from service.settings import load_config
 
     return type(load_config(None))(refine_min_vertices=0, refine_max_edge=0.0).to_json()
 
@@ -231,17 +231,20 @@ def six_searches(six_client) -> dict[str, tuple[str, int]]:
 
 @pytest.fixture(scope="module")
 def six_pictures(six_client, six_uploads) -> dict[str, tuple[str, int]]:
-    """case -> (code, status) of the eigenfunction picture of the stored mesh. The bad mesh is
-    stored as a laxer loader once stored it (the upload refuses it now); the too-small mesh is
-    left out: a picture does not need the descriptor's eigenpairs (the render of eigenfunction
-    0 of a tetrahedron is a picture)."""
+    """case -> (code, status) of an eigenfunction picture of the stored mesh. The bad mesh and
+    the tetrahedron are stored as a laxer loader once stored them (the upload refuses both now);
+    the tetrahedron's picture asks for eigenfunction 4 of its 4 nodes (eigenfunction 0 of a
+    tetrahedron is a picture: a picture needs only the eigenpairs it shows)."""
     storage = six_client.app.state.storage_provider.get()
     ids = {case: mesh_id for case, (_, _, mesh_id) in six_uploads.items() if mesh_id}
-    topology = {"n_vertices": 5, "n_faces": 3, "genus": 0, "n_boundaries": 1,
-                "n_components": 1, "euler_characteristic": 1, "area": 1.0}
-    record, _, _ = storage.add_mesh(FIN, "obj", name="fin.obj", topology=topology)
-    ids["bad_mesh"] = record.id
-    return {case: _problem(six_client.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0.png"))
+    fin = {"n_vertices": 5, "n_faces": 3, "genus": 0, "n_boundaries": 1,
+           "n_components": 1, "euler_characteristic": 1, "area": 1.0}
+    tet = {**fin, "n_vertices": 4, "n_faces": 4, "n_boundaries": 0, "euler_characteristic": 2}
+    ids["bad_mesh"] = storage.add_mesh(FIN, "obj", name="fin.obj", topology=fin)[0].id
+    ids["too_few_nodes"] = storage.add_mesh(TET, "obj", name="tet.obj", topology=tet)[0].id
+    mode = {"too_few_nodes": 4}
+    return {case: _problem(six_client.get(
+                f"/v1/meshes/{mesh_id}/eigenfunctions/{mode.get(case, 0)}.png"))
             for case, mesh_id in ids.items()}
 
 
@@ -312,8 +315,6 @@ def test_each_failure_gets_one_code_and_status_on_every_path(
         "index": (six_index_local[case], ERRORS[six_index_local[case]].status),
         "index --dask": (six_index_dask[case], ERRORS[six_index_dask[case]].status),
         "describe": (six_describes[case], ERRORS[six_describes[case]].status),
+        "pictures": six_pictures[case],
     }
-    if case in six_pictures:
-        got["pictures"] = six_pictures[case]
     assert got == dict.fromkeys(got, (code, status))
-    assert case == "too_few_nodes" or "pictures" in got
