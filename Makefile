@@ -38,7 +38,7 @@ test: lint $(VENV)/.pgvector-portable
 
 lint: $(VENV)/.installed-dev
 	$(BIN)/ruff check solver service tests bench
-	$(BIN)/ruff format --check solver service
+	$(BIN)/ruff format --check solver service tests bench
 	$(BIN)/mypy solver service
 	$(BIN)/mypy --strict --follow-imports=silent service/store
 	$(BIN)/mypy --strict --follow-imports=silent service/jobs

@@ -37,12 +37,29 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-REAL = ["lapy", "arpack+cholmod", "lanczos-p1+cholmod", "lanczos-p2+cholmod",
-        "lanczos-p3+cholmod", "lanczos-p4+cholmod", "lanczos-p4-ncv104+cholmod",
-        "lanczos-p4-ncv152+cholmod", "lanczos-p8+cholmod"]
-COMPLEX = ["arpack+superlu", "arpack2n+cholmod", "lanczos-p2+superlu", "lanczos-p2+embedded",
-           "lanczos-p1+lowrank", "lanczos-p2+lowrank", "lanczos-p2-ncv102+lowrank",
-           "lanczos-p3+lowrank", "lanczos-p4+lowrank", "sweep-p2"]
+REAL = [
+    "lapy",
+    "arpack+cholmod",
+    "lanczos-p1+cholmod",
+    "lanczos-p2+cholmod",
+    "lanczos-p3+cholmod",
+    "lanczos-p4+cholmod",
+    "lanczos-p4-ncv104+cholmod",
+    "lanczos-p4-ncv152+cholmod",
+    "lanczos-p8+cholmod",
+]
+COMPLEX = [
+    "arpack+superlu",
+    "arpack2n+cholmod",
+    "lanczos-p2+superlu",
+    "lanczos-p2+embedded",
+    "lanczos-p1+lowrank",
+    "lanczos-p2+lowrank",
+    "lanczos-p2-ncv102+lowrank",
+    "lanczos-p3+lowrank",
+    "lanczos-p4+lowrank",
+    "sweep-p2",
+]
 REFERENCE = {"real": "arpack+cholmod", "complex": "arpack+superlu"}
 BETA = 1.5707963267948966
 
@@ -104,6 +121,7 @@ def _child(name: str, n_target: int, k: int, out) -> None:
             F = eigen.factorize(M, backend="superlu")
             Aop, Bop, kk, dt = A, B, k, complex
         else:  # real 2n embedding of the whole pencil
+
             def embed(X):
                 R, K = sp.csr_matrix(X.real), sp.csr_matrix(X.imag)
                 return sp.bmat([[R, -K], [K, R]], format="csr")
@@ -126,11 +144,16 @@ def _child(name: str, n_target: int, k: int, out) -> None:
         p, ncv = _parse(name)
         if name.startswith("sweep"):
             F = eigen.factorize(M, base=base)
-            res = eigen.shift_invert_eigsh(A, B, k, sigma=sigma, factor=F, block_size=p, ncv=ncv,
-                                           v0=prev.vectors)
+            res = eigen.shift_invert_eigsh(
+                A, B, k, sigma=sigma, factor=F, block_size=p, ncv=ncv, v0=prev.vectors
+            )
         else:
-            backend = {"cholmod": "cholmod", "superlu": "superlu", "lowrank": "cholmod",
-                       "embedded": "cholmod"}[name.split("+")[1]]
+            backend = {
+                "cholmod": "cholmod",
+                "superlu": "superlu",
+                "lowrank": "cholmod",
+                "embedded": "cholmod",
+            }[name.split("+")[1]]
             if name.endswith("embedded"):
                 F = _EmbeddedFactor(M)
             else:
@@ -156,8 +179,9 @@ def measure(name: str, n_target: int, k: int):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--n", type=int, default=40_000)
     ap.add_argument("-k", type=int, default=50)
     ap.add_argument("--repeat", type=int, default=3)
@@ -180,10 +204,14 @@ def main() -> None:
             extras[m] = extra
             print(f"  {m:28s} wall {wall:6.2f}  cpu {cpu:6.2f}", file=sys.stderr, flush=True)
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
-    print(f"n = {nv} vertices, k = {args.k}, median of {args.repeat} runs, fresh process each, "
-          f"OPENBLAS_NUM_THREADS={threads}, load average {os.getloadavg()[0]:.1f}")
-    head = (f"{'option':28s} {'wall s':>7s} {'cpu s':>7s} {'peak MB':>8s} {'solves':>7s} "
-            f"{'max res':>8s} {'dev':>8s}  backend")
+    print(
+        f"n = {nv} vertices, k = {args.k}, median of {args.repeat} runs, fresh process each, "
+        f"OPENBLAS_NUM_THREADS={threads}, load average {os.getloadavg()[0]:.1f}"
+    )
+    head = (
+        f"{'option':28s} {'wall s':>7s} {'cpu s':>7s} {'peak MB':>8s} {'solves':>7s} "
+        f"{'max res':>8s} {'dev':>8s}  backend"
+    )
     print(head)
     print("-" * len(head))
     for m in names:
@@ -191,12 +219,15 @@ def main() -> None:
         ref = vals.get(REFERENCE[kind])
         dev = float("nan")
         if ref is not None:
-            dev = max(abs(a - b) / max(abs(b), 1e-300) for a, b in
-                       zip(vals[m][1:], ref[1:], strict=True))
+            dev = max(
+                abs(a - b) / max(abs(b), 1e-300) for a, b in zip(vals[m][1:], ref[1:], strict=True)
+            )
         e = extras[m]
-        print(f"{m:28s} {statistics.median(walls[m]):7.2f} {statistics.median(cpus[m]):7.2f} "
-              f"{max(peaks[m]):8.0f} {e.get('solves', ''):>7} "
-              f"{e.get('maxres', float('nan')):8.1e} {dev:8.1e}  {e.get('backend', '')}")
+        print(
+            f"{m:28s} {statistics.median(walls[m]):7.2f} {statistics.median(cpus[m]):7.2f} "
+            f"{max(peaks[m]):8.0f} {e.get('solves', ''):>7} "
+            f"{e.get('maxres', float('nan')):8.1e} {dev:8.1e}  {e.get('backend', '')}"
+        )
 
 
 if __name__ == "__main__":

@@ -21,7 +21,9 @@ DEFAULT = ROOT.parent.parent / "shared" / "data" / "submesh" / "kitten_main_comp
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--mesh", type=pathlib.Path, default=DEFAULT)
     ap.add_argument("--out", type=pathlib.Path, default=ROOT / "figures")
     ap.add_argument("-k", type=int, default=8)
@@ -56,7 +58,10 @@ def main() -> int:
     f = s.eigenvectors[:, 2]
     z = solver.isolated_zeros(mesh, f, cuts=cuts, phases=phases)
     fig_png = plots.eigenfunction_png(
-        mesh.vertices, mesh.faces, f, zeros=z.points,
+        mesh.vertices,
+        mesh.faces,
+        f,
+        zeros=z.points,
         view=tuple(args.view),
         title=f"eigenfunction 3, phase π/4: "
         f"{z.n_zeros} zeros, indices {sorted(z.indices.tolist())}",
@@ -64,8 +69,10 @@ def main() -> int:
     (args.out / "eigenfunction.png").write_bytes(fig_png)
     print(f"wrote {args.out / 'spectrum.png'} and {args.out / 'eigenfunction.png'}")
     print(f"{mesh}; generators: {[round(c.length(mesh), 3) for c in cuts]}")
-    print(f"grid: {grid.n_points} points, {int(grid.full_solve.sum())} full solves, "
-          f"max certified bound {grid.error_bounds.max():.1e}")
+    print(
+        f"grid: {grid.n_points} points, {int(grid.full_solve.sum())} full solves, "
+        f"max certified bound {grid.error_bounds.max():.1e}"
+    )
     return 0
 
 

@@ -138,13 +138,19 @@ def run_once(manifest: Path, db: Path, cores: int, dask: Any) -> dict[str, Any]:
         raise SystemExit("\n".join(summary.lines()))
     n = len(summary.indexed)
     steady = (n - 1) / (stored[-1] - stored[0]) * 60 if n > 1 and stored[-1] > stored[0] else 0.0
-    return {"n": n, "wall": wall, "overall": n / wall * 60 / cores, "steady": steady / cores,
-            "cpu": n / cpu.seconds * 60 if cpu.seconds > 0 else 0.0,
-            "backend": summary.backend}
+    return {
+        "n": n,
+        "wall": wall,
+        "overall": n / wall * 60 / cores,
+        "steady": steady / cores,
+        "cpu": n / cpu.seconds * 60 if cpu.seconds > 0 else 0.0,
+        "backend": summary.backend,
+    }
 
 
-def _run_kind(kind: str, manifest: Path, db: Path, cores: int,
-              address: str | None) -> dict[str, Any]:
+def _run_kind(
+    kind: str, manifest: Path, db: Path, cores: int, address: str | None
+) -> dict[str, Any]:
     if kind == "local pool":
         return run_once(manifest, db, cores, None)
     if address:
@@ -154,8 +160,9 @@ def _run_kind(kind: str, manifest: Path, db: Path, cores: int,
             return run_once(manifest, db, sum(client.nthreads().values()), client)
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=cores, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=cores, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
         return run_once(manifest, db, cores, cluster.scheduler_address)
 
 
@@ -173,10 +180,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = choose_meshes(args.meshes, args.min_vertices, args.max_vertices)
     verts = sorted(int(r["vertices"]) for r in rows)
-    print(f"<!-- {len(rows)} meshes of {DATA.name}/, {verts[0]}..{verts[-1]} vertices, "
-          f"median {verts[len(verts) // 2]} -->", flush=True)
-    print("| backend | cores | meshes | wall s | meshes/min/core (whole run) | "
-          "meshes/min/core (steady) | meshes per CPU-minute of the workers |")
+    print(
+        f"<!-- {len(rows)} meshes of {DATA.name}/, {verts[0]}..{verts[-1]} vertices, "
+        f"median {verts[len(verts) // 2]} -->",
+        flush=True,
+    )
+    print(
+        "| backend | cores | meshes | wall s | meshes/min/core (whole run) | "
+        "meshes/min/core (steady) | meshes per CPU-minute of the workers |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|")
     results: dict[tuple[str, int], list[dict[str, Any]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -189,17 +201,24 @@ def main(argv: list[str] | None = None) -> int:
                     db = folder / f"{kind.replace(' ', '_')}_{cores}_{rep}.db"
                     r = _run_kind(kind, manifest, db, cores, args.dask_address)
                     results.setdefault((kind, cores), []).append(r)
-                    print(f"<!-- run {rep + 1}: {kind}, {cores} cores ({r['backend']}): "
-                          f"{r['wall']:.1f} s, {r['overall']:.1f} / {r['steady']:.1f} / "
-                          f"{r['cpu']:.1f} -->", flush=True)
+                    print(
+                        f"<!-- run {rep + 1}: {kind}, {cores} cores ({r['backend']}): "
+                        f"{r['wall']:.1f} s, {r['overall']:.1f} / {r['steady']:.1f} / "
+                        f"{r['cpu']:.1f} -->",
+                        flush=True,
+                    )
     best: dict[str, float] = {}
     for (kind, cores), runs in results.items():
-        med = {k: statistics.median(r[k] for r in runs) for k in ("wall", "overall", "steady",
-                                                                  "cpu")}
+        med = {
+            k: statistics.median(r[k] for r in runs) for k in ("wall", "overall", "steady", "cpu")
+        }
         if cores == max(args.cores):  # the per-core rate with the most workers measured
             best[kind] = med["cpu"]
-        print(f"| {kind} | {cores} | {runs[0]['n']} | {med['wall']:.1f} | {med['overall']:.1f} | "
-              f"{med['steady']:.1f} | {med['cpu']:.1f} |", flush=True)
+        print(
+            f"| {kind} | {cores} | {runs[0]['n']} | {med['wall']:.1f} | {med['overall']:.1f} | "
+            f"{med['steady']:.1f} | {med['cpu']:.1f} |",
+            flush=True,
+        )
     print()
     print("| backend | cores | a million meshes |")
     print("|---|---:|---:|")

@@ -64,11 +64,14 @@ def throwaway_postgres() -> Iterator[str]:
     server = pgserver.get_server(folder / "data", cleanup_mode="delete")
     try:
         admin = make_url(server.get_uri("postgres"))
-        with psycopg.connect(admin.set(drivername="postgresql").render_as_string(
-                hide_password=False), autocommit=True) as conn:
+        with psycopg.connect(
+            admin.set(drivername="postgresql").render_as_string(hide_password=False),
+            autocommit=True,
+        ) as conn:
             conn.execute("CREATE DATABASE phasedna_load")
-        yield admin.set(drivername="postgresql+psycopg", database="phasedna_load"
-                        ).render_as_string(hide_password=False)
+        yield admin.set(drivername="postgresql+psycopg", database="phasedna_load").render_as_string(
+            hide_password=False
+        )
     finally:
         server.cleanup()
         shutil.rmtree(folder, ignore_errors=True)
@@ -87,13 +90,19 @@ def prepare(url: str, size: int) -> list[str]:
     ids: list[str] = []
     with Storage(Settings(database_url=url, workers=0), migrate=True) as st:
         for start in range(0, size, 100_000):
-            ids += bulk_add_descriptors(st.engine, st.config_hash, "nn", nn_scale.KIND,
-                                        data[start:start + 100_000])
+            ids += bulk_add_descriptors(
+                st.engine, st.config_hash, "nn", nn_scale.KIND, data[start : start + 100_000]
+            )
     return ids
 
 
-def run_clients(base: str, clients: int, requests: int, seconds: float,
-                make: Callable[[httpx.Client, int], httpx.Response]) -> dict[str, float]:
+def run_clients(
+    base: str,
+    clients: int,
+    requests: int,
+    seconds: float,
+    make: Callable[[httpx.Client, int], httpx.Response],
+) -> dict[str, float]:
     """``requests`` calls of ``make`` spread over ``clients`` threads, stopped after ``seconds``."""
     lat: list[float] = []
     errors = [0]
@@ -126,25 +135,39 @@ def run_clients(base: str, clients: int, requests: int, seconds: float,
         th.join()
     wall = time.perf_counter() - t0
     ms = np.array(lat) * 1000 if lat else np.zeros(1)
-    return {"n": len(lat), "errors": errors[0], "rps": len(lat) / wall,
-            "p50": float(np.percentile(ms, 50)), "p95": float(np.percentile(ms, 95)),
-            "p99": float(np.percentile(ms, 99))}
+    return {
+        "n": len(lat),
+        "errors": errors[0],
+        "rps": len(lat) / wall,
+        "p50": float(np.percentile(ms, 50)),
+        "p95": float(np.percentile(ms, 95)),
+        "p99": float(np.percentile(ms, 99)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=100_000)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
-    ap.add_argument("--pgserver", action="store_true",
-                    help="start a throwaway PostgreSQL server and run on it")
+    ap.add_argument(
+        "--pgserver", action="store_true", help="start a throwaway PostgreSQL server and run on it"
+    )
     ap.add_argument("--clients", type=int, nargs="+", default=[8, 32])
     ap.add_argument("--requests", type=int, default=2000, help="per scenario and client count")
     ap.add_argument("--seconds", type=float, default=60.0, help="per scenario and client count")
     ap.add_argument("--search-requests", type=int, default=64)
-    ap.add_argument("--processes", type=int, default=1,
-                    help="HTTP processes of the server (phasedna serve --processes)")
-    ap.add_argument("--scenarios", nargs="+", default=None,
-                    help="run only the scenarios whose names start with these words")
+    ap.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="HTTP processes of the server (phasedna serve --processes)",
+    )
+    ap.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=None,
+        help="run only the scenarios whose names start with these words",
+    )
     args = ap.parse_args(argv)
     if args.pgserver:
         with throwaway_postgres() as url:
@@ -178,10 +201,27 @@ def run(args: argparse.Namespace) -> int:
     base = f"http://127.0.0.1:{port}"
     env = dict(os.environ)
     server = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--db", url, "--workers", "0", "--processes", str(args.processes),
-         "--log-level", "warning"],
-        cwd=REPO, env=env)
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--db",
+            url,
+            "--workers",
+            "0",
+            "--processes",
+            str(args.processes),
+            "--log-level",
+            "warning",
+        ],
+        cwd=REPO,
+        env=env,
+    )
     try:
         for _ in range(600):
             try:
@@ -193,25 +233,43 @@ def run(args: argparse.Namespace) -> int:
         t = time.perf_counter()
         kind = nn_scale.KIND  # the kind the collection was loaded with (not the default kind)
         for _ in range(8 * args.processes):  # new connections: each process loads its index
-            r = httpx.get(f"{base}/v1/meshes/{ids[0]}/neighbors", params={"k": 10, "kind": kind},
-                          timeout=300, headers={"connection": "close"})
+            r = httpx.get(
+                f"{base}/v1/meshes/{ids[0]}/neighbors",
+                params={"k": 10, "kind": kind},
+                timeout=300,
+                headers={"connection": "close"},
+            )
             assert r.status_code == 200, r.text
-        print(f"<!-- first neighbours queries (load the index in {args.processes} process(es)): "
-              f"{time.perf_counter() - t:.2f} s -->")
+        print(
+            f"<!-- first neighbours queries (load the index in {args.processes} process(es)): "
+            f"{time.perf_counter() - t:.2f} s -->"
+        )
         rng = random.Random(0)
         query_mesh = mesh_to_bytes(*shapes.sphere(1), "obj")
         scenarios: dict[str, Callable[[httpx.Client, int], httpx.Response]] = {
-            "neighbors": lambda c, i: c.get(f"/v1/meshes/{rng.choice(ids)}/neighbors",
-                                            params={"k": 10, "kind": kind}),
+            "neighbors": lambda c, i: c.get(
+                f"/v1/meshes/{rng.choice(ids)}/neighbors", params={"k": 10, "kind": kind}
+            ),
             "list (all)": lambda c, i: c.get("/v1/meshes", params={"limit": 50}),
             "list (collection, offset)": lambda c, i: c.get(
-                "/v1/meshes", params={"limit": 50, "collection": "nn",
-                                      "offset": rng.randrange(0, len(ids) - 50)}),
-            "search": lambda c, i: c.post("/v1/search", files={"file": ("q.obj", query_mesh)},
-                                          data={"k": "10", "collection": "nn", "kind": kind}),
-            "upload": lambda c, i: c.post("/v1/meshes", files={"file": (
-                "u.obj", mesh_to_bytes(*shapes.torus(R=1.0 + 1e-4 * i, r=0.4, nu=12, nv=8), "obj"))},
-                data={"collection": f"burst{port}"}),
+                "/v1/meshes",
+                params={"limit": 50, "collection": "nn", "offset": rng.randrange(0, len(ids) - 50)},
+            ),
+            "search": lambda c, i: c.post(
+                "/v1/search",
+                files={"file": ("q.obj", query_mesh)},
+                data={"k": "10", "collection": "nn", "kind": kind},
+            ),
+            "upload": lambda c, i: c.post(
+                "/v1/meshes",
+                files={
+                    "file": (
+                        "u.obj",
+                        mesh_to_bytes(*shapes.torus(R=1.0 + 1e-4 * i, r=0.4, nu=12, nv=8), "obj"),
+                    )
+                },
+                data={"collection": f"burst{port}"},
+            ),
         }
         print("| scenario | clients | requests | errors | req/s | p50 ms | p95 ms | p99 ms |")
         print("|---|---:|---:|---:|---:|---:|---:|---:|")
@@ -221,8 +279,11 @@ def run(args: argparse.Namespace) -> int:
             for clients in args.clients:
                 n = args.search_requests if name == "search" else args.requests
                 row = run_clients(base, clients, n, args.seconds, make)
-                print(f"| {name} | {clients} | {row['n']} | {row['errors']} | {row['rps']:.0f} | "
-                      f"{row['p50']:.1f} | {row['p95']:.1f} | {row['p99']:.1f} |", flush=True)
+                print(
+                    f"| {name} | {clients} | {row['n']} | {row['errors']} | {row['rps']:.0f} | "
+                    f"{row['p50']:.1f} | {row['p95']:.1f} | {row['p99']:.1f} |",
+                    flush=True,
+                )
     finally:
         server.terminate()
         server.wait(60)

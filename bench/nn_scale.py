@@ -82,10 +82,14 @@ def real_descriptors(n_meshes: int, variants: int, jobs: int) -> dict[str, np.nd
         if len(got) >= n_meshes and all(a.shape[0] == variants + 2 for a in got.values()):
             return dict(list(got.items())[:n_meshes])
     rows = list(csv.DictReader((DATA / "CATALOG.tsv").open(), delimiter="\t"))
-    chosen = [r["path"] for r in rows if r["is_watertight"] == "1" and r["components"] == "1"
-              and 500 <= int(r["vertices"]) <= 6000][: n_meshes + 8]
-    tasks = [(p, j, 1000 * i + j, KIND) for i, p in enumerate(chosen)
-             for j in range(variants + 2)]
+    chosen = [
+        r["path"]
+        for r in rows
+        if r["is_watertight"] == "1"
+        and r["components"] == "1"
+        and 500 <= int(r["vertices"]) <= 6000
+    ][: n_meshes + 8]
+    tasks = [(p, j, 1000 * i + j, KIND) for i, p in enumerate(chosen) for j in range(variants + 2)]
     print(f"describing {len(chosen)} meshes x {variants + 2} ...", flush=True)
     import multiprocessing as mp
 
@@ -94,16 +98,20 @@ def real_descriptors(n_meshes: int, variants: int, jobs: int) -> dict[str, np.nd
     by_path: dict[str, list[np.ndarray | None]] = {}
     for path, _j, vec in sorted(results, key=lambda t: (t[0], t[1])):
         by_path.setdefault(path, []).append(vec)
-    out = {p.replace("/", "__"): np.stack(v) for p, v in by_path.items()
-           if all(x is not None for x in v)}  # type: ignore[misc]
+    out = {
+        p.replace("/", "__"): np.stack(v)
+        for p, v in by_path.items()
+        if all(x is not None for x in v)
+    }  # type: ignore[misc]
     out = dict(list(out.items())[:n_meshes])
     CACHE.parent.mkdir(exist_ok=True)
     np.savez(CACHE, **out)
     return out
 
 
-def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
-               seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def synthesize(
+    real: dict[str, np.ndarray], n: int, n_queries: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """(n, dim) collection and (n_queries, dim) queries around the real descriptors."""
     rng = np.random.default_rng(seed)
     classes = list(real.values())
@@ -119,13 +127,14 @@ def synthesize(real: dict[str, np.ndarray], n: int, n_queries: int,
         return (out + noise).astype(np.float32)
 
     cls = rng.integers(0, len(classes), size=n)
-    data = np.concatenate([members(base, cls[i:i + 200_000]) for i in range(0, n, 200_000)])
+    data = np.concatenate([members(base, cls[i : i + 200_000]) for i in range(0, n, 200_000)])
     qcls = rng.integers(0, len(classes), size=n_queries)
     return data, members(held, qcls)
 
 
-def load_collection(url: str, data: np.ndarray, batch: int = 100_000,
-                    backend: str = "exact") -> list[str]:
+def load_collection(
+    url: str, data: np.ndarray, batch: int = 100_000, backend: str = "exact"
+) -> list[str]:
     """Bulk-load ``data`` as collection "nn" (names ``v<row>``) in batches of ``batch`` rows,
     by a process with neighbour ``backend``.
 
@@ -140,8 +149,14 @@ def load_collection(url: str, data: np.ndarray, batch: int = 100_000,
     settings = Settings(database_url=url, workers=0, neighbor_backend=backend)  # type: ignore[arg-type]
     with Storage(settings, migrate=True) as st:
         for start in range(0, len(data), batch):
-            bulk_add_descriptors(st.engine, st.config_hash, "nn", KIND,
-                                 data[start:start + batch], names[start:start + batch])
+            bulk_add_descriptors(
+                st.engine,
+                st.config_hash,
+                "nn",
+                KIND,
+                data[start : start + batch],
+                names[start : start + batch],
+            )
         from solver.blocks import CALIBRATED_KINDS
 
         if KIND in CALIBRATED_KINDS:  # measure and freeze the collection's metric
@@ -153,13 +168,15 @@ def _holds(url: str, n: int) -> bool:
     """Whether the database at ``url`` already holds the ``n`` descriptors of collection "nn"."""
     from sqlalchemy import create_engine, text
 
-    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).exists():
+    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///") :]).exists():
         return False
     engine = create_engine(url)
     try:
         with engine.connect() as c:
-            got = c.execute(text("SELECT COUNT(*) FROM descriptors WHERE collection = 'nn' "
-                                 "AND kind = :k"), {"k": KIND}).scalar()
+            got = c.execute(
+                text("SELECT COUNT(*) FROM descriptors WHERE collection = 'nn' AND kind = :k"),
+                {"k": KIND},
+            ).scalar()
         return int(got or 0) == n
     except Exception:
         return False
@@ -171,8 +188,10 @@ def _storage(url: str, backend: str):  # type: ignore[no-untyped-def]
     from service.retrieval.backends import storage_with_index
     from service.settings import Settings
 
-    return storage_with_index(Settings(database_url=url, workers=0, neighbor_backend=backend),  # type: ignore[arg-type]
-                              migrate=True)
+    return storage_with_index(
+        Settings(database_url=url, workers=0, neighbor_backend=backend),  # type: ignore[arg-type]
+        migrate=True,
+    )
 
 
 def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[str]]]:  # type: ignore[no-untyped-def]
@@ -188,13 +207,20 @@ def _search(index, queries: np.ndarray, k: int) -> tuple[list[float], list[list[
     return lat, answers
 
 
-def _row(lat: list[float], answers: list[list[str]], truth: list[list[str]] | None,
-         k: int) -> dict[str, float]:
-    recall = 1.0 if truth is None else float(np.mean(
-        [len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
+def _row(
+    lat: list[float], answers: list[list[str]], truth: list[list[str]] | None, k: int
+) -> dict[str, float]:
+    recall = (
+        1.0
+        if truth is None
+        else float(np.mean([len(set(a) & set(b)) / k for a, b in zip(answers, truth, strict=True)]))
+    )
     ms = np.array(lat) * 1000
-    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-            "recall": recall}
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "recall": recall,
+    }
 
 
 def _set_ef(index, ef: int) -> None:  # type: ignore[no-untyped-def]
@@ -206,13 +232,18 @@ def _set_ef(index, ef: int) -> None:  # type: ignore[no-untyped-def]
         index._drop_connection()
 
 
-def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] | None,
-            k: int = 10, sweep: list[int] | None = None
-            ) -> tuple[dict[str, float], list[list[str]], list[tuple[int, dict[str, float]]]]:
+def measure(
+    url: str,
+    backend: str,
+    queries: np.ndarray,
+    truth: list[list[str]] | None,
+    k: int = 10,
+    sweep: list[int] | None = None,
+) -> tuple[dict[str, float], list[list[str]], list[tuple[int, dict[str, float]]]]:
     """Build, cold start, memory, latency and recall of ``backend`` on the collection at ``url``;
     then latency and recall at each search beam of ``sweep`` on the same (warm) index."""
     if url.startswith("sqlite:///"):  # build from scratch: no graph or snapshot of earlier runs
-        db = url[len("sqlite:///"):]
+        db = url[len("sqlite:///") :]
         for folder in (Path(db + ".graphs"), Path(db + ".matrices")):
             shutil.rmtree(folder, ignore_errors=True)
     st = _storage(url, backend)
@@ -238,8 +269,17 @@ def measure(url: str, backend: str, queries: np.ndarray, truth: list[list[str]] 
             _set_ef(st.index, ef)
             swept.append((ef, _row(*_search(st.index, queries, k), truth, k)))
     st.close()
-    return {"build_s": build, "cold_s": cold, "mem_mb": mem, "loaded": loaded,
-            **_row(lat, answers, truth, k)}, answers, swept
+    return (
+        {
+            "build_s": build,
+            "cold_s": cold,
+            "mem_mb": mem,
+            "loaded": loaded,
+            **_row(lat, answers, truth, k),
+        },
+        answers,
+        swept,
+    )
 
 
 def _postgres(url: str | None, keep: bool, shared_buffers: str):  # type: ignore[no-untyped-def]
@@ -293,18 +333,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--queries", type=int, default=300)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--db", default=None, help="database URL (default: SQLite under var/)")
-    ap.add_argument("--keep", action="store_true",
-                    help="reuse var/nn_scale_N.db (and the PostgreSQL database nn_scale_N of "
-                    "a server kept in var/nn_scale_pg) when it holds N descriptors")
-    ap.add_argument("--shared-buffers", default="2GB",
-                    help="shared_buffers of the pgserver started for pgvector (default 2GB)")
-    ap.add_argument("--ef-search", type=int, nargs="*", default=[],
-                    help="search beams to measure again on each graph backend's warm index")
-    ap.add_argument("--pg", default=None, help="PostgreSQL admin URL for pgvector "
-                    "(default: a pgserver under var/)")
-    ap.add_argument("--kind", default=KIND,
-                    help=f"descriptor kind searched (default {KIND}); a calibrated kind "
-                    "(blocks) is searched under the collection's calibration")
+    ap.add_argument(
+        "--keep",
+        action="store_true",
+        help="reuse var/nn_scale_N.db (and the PostgreSQL database nn_scale_N of "
+        "a server kept in var/nn_scale_pg) when it holds N descriptors",
+    )
+    ap.add_argument(
+        "--shared-buffers",
+        default="2GB",
+        help="shared_buffers of the pgserver started for pgvector (default 2GB)",
+    )
+    ap.add_argument(
+        "--ef-search",
+        type=int,
+        nargs="*",
+        default=[],
+        help="search beams to measure again on each graph backend's warm index",
+    )
+    ap.add_argument(
+        "--pg",
+        default=None,
+        help="PostgreSQL admin URL for pgvector (default: a pgserver under var/)",
+    )
+    ap.add_argument(
+        "--kind",
+        default=KIND,
+        help=f"descriptor kind searched (default {KIND}); a calibrated kind "
+        "(blocks) is searched under the collection's calibration",
+    )
     args = ap.parse_args(argv)
     if args.kind != KIND:
         KIND = args.kind
@@ -316,12 +373,14 @@ def main(argv: list[str] | None = None) -> int:
     from service.retrieval.approximate import HnswParams
 
     print(f"<!-- graph parameters {HnswParams()} -->")
-    print(f"{len(real)} real meshes, {KIND} dim {dim}; load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}", flush=True)
+    print(
+        f"{len(real)} real meshes, {KIND} dim {dim}; load average "
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}",
+        flush=True,
+    )
     print("| N | backend | build s | cold start s | memory MB | p50 ms | p99 ms | recall@10 |")
     print("|---:|---|---:|---:|---:|---:|---:|---:|")
-    pg = (_postgres(args.pg, args.keep, args.shared_buffers) if "pgvector" in args.backends
-          else None)
+    pg = _postgres(args.pg, args.keep, args.shared_buffers) if "pgvector" in args.backends else None
     try:
         for n in args.sizes:
             data, queries = synthesize(real, n, args.queries)
@@ -343,28 +402,42 @@ def main(argv: list[str] | None = None) -> int:
                         at = _fresh_pg_database(pg[0], f"nn_scale_{n}")
                         t = time.perf_counter()
                         load_collection(at, data, batch=len(data), backend="pgvector")
-                        print(f"<!-- N={n}: bulk load into PostgreSQL "
-                              f"{time.perf_counter() - t:.1f} s -->", flush=True)
+                        print(
+                            f"<!-- N={n}: bulk load into PostgreSQL "
+                            f"{time.perf_counter() - t:.1f} s -->",
+                            flush=True,
+                        )
                 row, answers, swept = measure(at, backend, queries, truth, sweep=args.ef_search)
                 if backend == "exact":
                     truth = answers
-                print(f"| {n:,} | {backend} | {row['build_s']:.2f} | {row['cold_s']:.2f} | "
-                      f"{row['mem_mb']:.0f} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} | "
-                      f"{row['recall']:.3f} |", flush=True)
+                print(
+                    f"| {n:,} | {backend} | {row['build_s']:.2f} | {row['cold_s']:.2f} | "
+                    f"{row['mem_mb']:.0f} | {row['p50_ms']:.2f} | {row['p99_ms']:.2f} | "
+                    f"{row['recall']:.3f} |",
+                    flush=True,
+                )
                 for ef, r in swept:
-                    print(f"| {n:,} | {backend}, ef_search {ef} | | | | {r['p50_ms']:.2f} | "
-                          f"{r['p99_ms']:.2f} | {r['recall']:.3f} |", flush=True)
+                    print(
+                        f"| {n:,} | {backend}, ef_search {ef} | | | | {r['p50_ms']:.2f} | "
+                        f"{r['p99_ms']:.2f} | {r['recall']:.3f} |",
+                        flush=True,
+                    )
                 if row["loaded"] is not None:
-                    print(f"<!-- {backend}: saved graphs loaded at cold start: {row['loaded']};"
-                          f" load average {os.getloadavg()[0]:.1f} -->", flush=True)
+                    print(
+                        f"<!-- {backend}: saved graphs loaded at cold start: {row['loaded']};"
+                        f" load average {os.getloadavg()[0]:.1f} -->",
+                        flush=True,
+                    )
     finally:
         if pg is not None and pg[1] is not None:
             pg[1].cleanup()
             if not args.keep:
                 shutil.rmtree(pg[1].pgdata, ignore_errors=True)
     ru = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"<!-- peak RSS {ru:.0f} MB; load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} -->")
+    print(
+        f"<!-- peak RSS {ru:.0f} MB; load average "
+        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())} -->"
+    )
     return 0
 
 

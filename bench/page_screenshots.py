@@ -33,8 +33,7 @@ import httpx
 
 ROOT = pathlib.Path(__file__).resolve().parent
 DATA = ROOT.parent.parent / "shared" / "data"
-MESHES = ("submesh/kitten.obj", "LaPy/torus.off", "MeshesRA/24.off",
-          "potpourri3d/bunny_small.ply")
+MESHES = ("submesh/kitten.obj", "LaPy/torus.off", "MeshesRA/24.off", "potpourri3d/bunny_small.ply")
 OTHER = ("PatchEncoder/eight.off", "PatchEncoder/genus3.off")
 
 
@@ -45,8 +44,9 @@ def _free_port() -> int:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", type=pathlib.Path, default=DATA)
     ap.add_argument("--out", type=pathlib.Path, default=ROOT / "figures")
     args = ap.parse_args()
@@ -63,9 +63,22 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         script = pathlib.Path(sys.executable).parent / "phasedna"
         server = subprocess.Popen(
-            [str(script), "serve", "--host", "127.0.0.1", "--port", str(port), "--db",
-             f"sqlite:///{tmp}/page.db", "--workers", "2", "--log-level", "warning"],
-            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+            [
+                str(script),
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--db",
+                f"sqlite:///{tmp}/page.db",
+                "--workers",
+                "2",
+                "--log-level",
+                "warning",
+            ],
+            env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+        )
         try:
             for _ in range(200):
                 try:
@@ -74,45 +87,60 @@ def main() -> int:
                 except httpx.HTTPError:
                     time.sleep(0.3)
             with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=chromium, args=[
-                    "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+                browser = pw.chromium.launch(
+                    executable_path=chromium,
+                    args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+                )
                 page = browser.new_page(viewport={"width": 1280, "height": 900})
                 page.goto(base + "/")
                 page.fill("#upload-collection", "patches")
                 page.set_input_files("#file-input", [str(f) for f in other])
-                page.wait_for_function("document.querySelectorAll('#upload-log li[data-mesh-id]')"
-                                       f".length === {len(other)}", timeout=300_000)
+                page.wait_for_function(
+                    "document.querySelectorAll('#upload-log li[data-mesh-id]')"
+                    f".length === {len(other)}",
+                    timeout=300_000,
+                )
                 page.fill("#upload-collection", "demo")
                 page.set_input_files("#file-input", [str(f) for f in files])
                 n = len(files) + len(other)
                 page.wait_for_function(
                     "document.querySelectorAll('#upload-log li[data-status=\"done\"]').length"
-                    f" === {n}", timeout=900_000)
+                    f" === {n}",
+                    timeout=900_000,
+                )
                 page.click("#refresh")
-                page.wait_for_function("document.querySelectorAll('#filter-collection option')"
-                                       ".length === 3")
+                page.wait_for_function(
+                    "document.querySelectorAll('#filter-collection option').length === 3"
+                )
                 page.select_option("#filter-collection", "demo")
-                page.wait_for_function("document.getElementById('mesh-grid').dataset.collection"
-                                       " === 'demo'")
-                page.wait_for_function("[...document.querySelectorAll('#mesh-grid img')]"
-                                       ".every(i => i.complete && i.naturalWidth > 0)")
+                page.wait_for_function(
+                    "document.getElementById('mesh-grid').dataset.collection === 'demo'"
+                )
+                page.wait_for_function(
+                    "[...document.querySelectorAll('#mesh-grid img')]"
+                    ".every(i => i.complete && i.naturalWidth > 0)"
+                )
                 page.wait_for_timeout(500)
                 args.out.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(args.out / "page-collection.png"))
                 page.click("#mesh-grid .mesh-card:has-text('kitten')")
-                page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
-                                       timeout=300_000)
+                page.wait_for_selector(
+                    "#eig-info[data-state='ready'][data-phases^='1.5708']", timeout=300_000
+                )
                 print("opens on", page.inner_text("#eig-info"))
                 page.select_option("#eig-index", "6")
-                page.wait_for_selector("#eig-info[data-state='ready'][data-index='6']",
-                                       timeout=300_000)
+                page.wait_for_selector(
+                    "#eig-info[data-state='ready'][data-index='6']", timeout=300_000
+                )
                 page.click("#nodal-button")
                 page.wait_for_selector("#nodal-list[data-cycles]", timeout=300_000)
                 page.wait_for_selector("#spectrum-img[data-loaded]", timeout=300_000)
                 page.wait_for_selector(".kind-block .mesh-card img", timeout=300_000)
-                page.wait_for_function("[...document.querySelectorAll('.kind-block img')]"
-                                       ".every(i => i.complete && i.naturalWidth > 0)",
-                                       timeout=300_000)
+                page.wait_for_function(
+                    "[...document.querySelectorAll('.kind-block img')]"
+                    ".every(i => i.complete && i.naturalWidth > 0)",
+                    timeout=300_000,
+                )
                 page.wait_for_timeout(1500)
                 page.screenshot(path=str(args.out / "page-mesh.png"), full_page=True)
                 print(page.inner_text("#eig-info"))

@@ -18,7 +18,9 @@ import numpy as np
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--vertices", type=int, default=40_000)
     ap.add_argument("-k", type=int, default=50)
     ap.add_argument("--steps", type=int, default=17)

@@ -154,11 +154,13 @@ THICKNESS = 0.25
 #: from the loop, smooth decay over FALLOFF more.
 PLATEAU, FALLOFF = 1.0, 2.0
 
+
 def ext_default() -> str:
     """The default configuration with the ext_* kinds (opt-in) that the tables compare."""
     from solver import DescriptorConfig
 
     return DescriptorConfig(ext_kinds=True).to_json()
+
 
 #: Alternative configurations compared with the default (``DescriptorConfig()``: k=20, steps=3,
 #: G=2) by ``--configs``, and the sets each one is run on: the former default (k=30, 5 phases),
@@ -217,8 +219,9 @@ def handle_surface(axes, handles: list[Handle], step: float):
     axes = np.asarray(axes, float)
     half = axes + max(h.lift + h.ring + h.radius for h in handles) + 2 * step
     cells = tuple(int(c) for c in np.ceil(2 * half / step))
-    return shapes.implicit_surface(_handles_field(axes, handles), np.array([-half, half]),
-                                   resolution=cells)
+    return shapes.implicit_surface(
+        _handles_field(axes, handles), np.array([-half, half]), resolution=cells
+    )
 
 
 def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
@@ -234,8 +237,10 @@ def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
         classes[f"handle-{rho:.2f}"] = ((1.0, 1.0, 1.0), [Handle((1, 0, 0), (0, 0, 1), rho)])
     long_axes = (1.35, 1.0, 0.85)
     for name, (rx, ry) in {"thin-at-end": (0.12, 0.20), "thin-at-side": (0.20, 0.12)}.items():
-        classes[name] = (long_axes, [Handle((1, 0, 0), (0, 0, 1), rx),
-                                     Handle((0, 1, 0), (0, 0, 1), ry)])
+        classes[name] = (
+            long_axes,
+            [Handle((1, 0, 0), (0, 0, 1), rx), Handle((0, 1, 0), (0, 0, 1), ry)],
+        )
     rows = []
     folder.mkdir(parents=True, exist_ok=True)
     for label, (axes0, handles) in classes.items():
@@ -244,8 +249,9 @@ def build_hard(folder: Path, max_faces: int, members: int = 6) -> Path:
             v, f = handle_surface(axes, handles, float(steps[i]))
             v = shapes.deform(v, amplitude=0.015, seed=int(rng.integers(1 << 30)))
             mesh = decimate(SurfaceMesh(v, f), max_faces)
-            v = shapes.rigid_motion(mesh.vertices, seed=int(rng.integers(1 << 30)),
-                                    scale=float(rng.uniform(0.5, 3.0)))
+            v = shapes.rigid_motion(
+                mesh.vertices, seed=int(rng.integers(1 << 30)), scale=float(rng.uniform(0.5, 3.0))
+            )
             path = folder / f"{label}-{i}.ply"
             path.write_bytes(mesh_to_bytes(v, mesh.faces, "ply", binary=True))
             rows.append((str(path), label, path.name))
@@ -282,10 +288,10 @@ def build_topology(data: Path, folder: Path, max_faces: int) -> tuple[Path, list
             skipped.append(f"{rel} remeshing: {getattr(exc, 'code', exc)}")
             remeshed = None
         noise = np.random.default_rng(400 + k).normal(0.0, 0.05 * h, len(v))
-        members.append(shapes.rigid_motion(v + noise[:, None] * shapes.vertex_normals(v, f),
-                                           seed=500 + k))
-        members.append(shapes.rigid_motion(shapes.deform(v, amplitude=0.015, seed=k),
-                                           seed=600 + k))
+        members.append(
+            shapes.rigid_motion(v + noise[:, None] * shapes.vertex_normals(v, f), seed=500 + k)
+        )
+        members.append(shapes.rigid_motion(shapes.deform(v, amplitude=0.015, seed=k), seed=600 + k))
         meshes = [(m, f) for m in members] + ([remeshed] if remeshed is not None else [])
         for i, (mv, mf) in enumerate(meshes):
             path = folder / f"{label}-{i}.ply"
@@ -324,14 +330,14 @@ def _band_area(mesh, loop: tuple[int, ...], radius: float) -> float:
     """Area fraction of the faces that ``thicken_loop`` moves (a vertex within the band)."""
     from solver import shapes
 
-    d = shapes.distance_along_edges(mesh.vertices, mesh.faces, loop,
-                                    limit=(PLATEAU + FALLOFF) * radius)
+    d = shapes.distance_along_edges(
+        mesh.vertices, mesh.faces, loop, limit=(PLATEAU + FALLOFF) * radius
+    )
     moved = np.isfinite(d)[mesh.faces].any(axis=1)
     return float(mesh.face_areas[moved].sum() / mesh.area)
 
 
-def _thickness_classes(name: str, mesh,
-                       swap: bool) -> tuple[dict[str, np.ndarray], ThicknessModel]:
+def _thickness_classes(name: str, mesh, swap: bool) -> tuple[dict[str, np.ndarray], ThicknessModel]:
     """Vertices of every class of one model (class suffix -> (n, 3)) and its summary."""
     from solver import SurfaceMesh, homology_basis, shapes
 
@@ -342,8 +348,14 @@ def _thickness_classes(name: str, mesh,
     b = None
     if swap:
         from_a = shapes.distance_along_edges(v, f, a)
-        b = next((j for j in range(1, len(cuts)) if from_a[list(cuts[j].vertices)].min()
-                  > (PLATEAU + FALLOFF) * (ra + radii[j])), None)
+        b = next(
+            (
+                j
+                for j in range(1, len(cuts))
+                if from_a[list(cuts[j].vertices)].min() > (PLATEAU + FALLOFF) * (ra + radii[j])
+            ),
+            None,
+        )
         if b is None:
             raise ValueError("no loop has a band disjoint from the shortest loop's")
 
@@ -358,10 +370,16 @@ def _thickness_classes(name: str, mesh,
     for x in classes.values():  # combinatorially unchanged, so only a degenerate face could fail
         SurfaceMesh(x, f)
     h = mesh.mean_edge_length
-    info = ThicknessModel(name, mesh.genus, mesh.n_faces, ra / h, _band_area(mesh, a, ra),
-                          None if b is None else radii[b] / h,
-                          None if b is None else _band_area(mesh, cuts[b].vertices, radii[b]),
-                          tuple(classes))
+    info = ThicknessModel(
+        name,
+        mesh.genus,
+        mesh.n_faces,
+        ra / h,
+        _band_area(mesh, a, ra),
+        None if b is None else radii[b] / h,
+        None if b is None else _band_area(mesh, cuts[b].vertices, radii[b]),
+        tuple(classes),
+    )
     return classes, info
 
 
@@ -373,14 +391,16 @@ def _stretch(v: np.ndarray, factors: np.ndarray, seed: int) -> np.ndarray:
     return ((v - c) @ q * factors) @ q.T + c
 
 
-def _nuisance(v: np.ndarray, f: np.ndarray, max_faces: int,
-              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _nuisance(
+    v: np.ndarray, f: np.ndarray, max_faces: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """One member of a class of set (d): deformation, stretch, remeshing, noise, rigid motion."""
     from service.batch.decimate import decimate
     from solver import SurfaceMesh, shapes
 
-    v = shapes.deform(v, amplitude=float(rng.uniform(0.005, 0.015)),
-                      seed=int(rng.integers(1 << 30)))
+    v = shapes.deform(
+        v, amplitude=float(rng.uniform(0.005, 0.015)), seed=int(rng.integers(1 << 30))
+    )
     v = _stretch(v, 1.0 + rng.uniform(-0.03, 0.03, 3), int(rng.integers(1 << 30)))
     mesh = decimate(SurfaceMesh(v, f), int(rng.uniform(0.6, 1.0) * max_faces))
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
@@ -390,8 +410,9 @@ def _nuisance(v: np.ndarray, f: np.ndarray, max_faces: int,
     return shapes.rigid_motion(v, seed=int(rng.integers(1 << 30)), scale=scale), f
 
 
-def build_thickness(data: Path, folder: Path, max_faces: int,
-                    members: int = 6) -> tuple[Path, list[ThicknessModel], list[str]]:
+def build_thickness(
+    data: Path, folder: Path, max_faces: int, members: int = 6
+) -> tuple[Path, list[ThicknessModel], list[str]]:
     """Set (d): write the meshes and their manifest; returns the manifest, what was done per
     model, and the models left out (with the reason)."""
     from service.ingest.loader import MeshLoadError, mesh_to_bytes, parse_mesh
@@ -426,8 +447,9 @@ def build_thickness(data: Path, folder: Path, max_faces: int,
 TIE_MARGIN = 0.05
 
 
-def build_straps(data: Path, folder: Path, max_faces: int,
-                 members: int = 5) -> tuple[Path, list[str]]:
+def build_straps(
+    data: Path, folder: Path, max_faces: int, members: int = 5
+) -> tuple[Path, list[str]]:
     """Set (e): per genus-0 model, ``members`` nuisance draws (as in set (d)) and one more draw
     with a thin strap glued on (solver.shapes.add_strap; genus 1), all in the model's class."""
     from service.batch.decimate import decimate
@@ -482,7 +504,8 @@ def generator_ties(manifest: Path, generators: int) -> dict[str, float]:
             mesh = parse_mesh(path.read_bytes(), path.name).mesh
             lengths = sorted(c.length(mesh) for c in homology_basis(mesh, "shortest"))
             tie = len(lengths) > generators and (
-                lengths[generators] < (1 + TIE_MARGIN) * lengths[generators - 1])
+                lengths[generators] < (1 + TIE_MARGIN) * lengths[generators - 1]
+            )
             tied.setdefault(model_of(row["label"]), []).append(bool(tie))
     return {m: float(np.mean(t)) for m, t in tied.items()}
 
@@ -592,8 +615,16 @@ def _torus_weightings(data, cfg: dict) -> dict:
     return evaluate(replace(data, vectors=vecs))
 
 
-def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: str | None,
-            workers: int, max_faces: int, out: Path) -> SetResult:
+def run_set(
+    name: str,
+    manifest: Path,
+    db: Path,
+    config_name: str,
+    config_json: str | None,
+    workers: int,
+    max_faces: int,
+    out: Path,
+) -> SetResult:
     from service.batch.indexing import Progress, discover, index_collection
     from service.retrieval.benchmark import run_benchmark
     from service.settings import Settings
@@ -603,8 +634,9 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     total = len(discover(manifest))
     print(f"\n== {name} [{config_name}]: indexing {total} meshes", flush=True)
     progress = Progress(total, sys.stderr, tty=False)
-    summary = index_collection(manifest, settings, collection=name, workers=workers,
-                               max_faces=max_faces, progress=progress)
+    summary = index_collection(
+        manifest, settings, collection=name, workers=workers, max_faces=max_faces, progress=progress
+    )
     for line in summary.lines():
         print(line)
     storage = Storage(settings)
@@ -616,12 +648,15 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
     results = dict(result.results)
     results.update(_torus_weightings(result.data, json.loads(cfg_text)))
     overall = {kind: dict(r.overall) for kind, r in results.items()}
-    per_class = {kind: {label: v["map"] for label, v in r.per_class.items()}
-                 for kind, r in results.items()}
+    per_class = {
+        kind: {label: v["map"] for label, v in r.per_class.items()} for kind, r in results.items()
+    }
     spread = {}
     if name == "thickness":
-        spread = {kind: class_spread(result.data.vectors[kind], list(result.data.labels))
-                  for kind in result.results}
+        spread = {
+            kind: class_spread(result.data.vectors[kind], list(result.data.labels))
+            for kind in result.results
+        }
     strap_nn = {}
     if name == "straps":
         strap_nn = strap_neighbours(result.data)
@@ -630,16 +665,34 @@ def run_set(name: str, manifest: Path, db: Path, config_name: str, config_json: 
         abl, fit = block_study(result.data, json.loads(cfg_text))
         if DEFAULT_KIND in result.data.calibrations:
             cal = result.data.calibrations[DEFAULT_KIND].to_json()
-    return SetResult(name, config_name, cfg_text, result.data.n_meshes,
-                     len(set(result.data.labels)),
-                     [f"{f.name} ({f.code})" for f in summary.failed], summary.seconds, overall,
-                     per_class, spread, strap_nn, abl, fit, cal)
+    return SetResult(
+        name,
+        config_name,
+        cfg_text,
+        result.data.n_meshes,
+        len(set(result.data.labels)),
+        [f"{f.name} ({f.code})" for f in summary.failed],
+        summary.seconds,
+        overall,
+        per_class,
+        spread,
+        strap_nn,
+        abl,
+        fit,
+        cal,
+    )
 
 
 #: The default kind of the service (service.api.schemas.DEFAULT_KIND), calibrated.
 DEFAULT_KIND = "blocks"
-LETTERS = {"labelled": "a", "topology": "b", "hard": "c", "thickness": "d", "straps": "e",
-           "parts": "f"}
+LETTERS = {
+    "labelled": "a",
+    "topology": "b",
+    "hard": "c",
+    "thickness": "d",
+    "straps": "e",
+    "parts": "f",
+}
 
 
 def block_study(data, cfg: dict) -> tuple[dict[str, float], dict]:
@@ -654,8 +707,12 @@ def block_study(data, cfg: dict) -> tuple[dict[str, float], dict]:
     abl = {"+".join(names): m for names, m in ablation(x, blocks, labels)}
     try:
         f = fit_weights(x, blocks, labels)
-        fit = {"cv_map": f.cv_map, "equal_map": f.equal_map, "fold_weights": f.fold_weights,
-               "folds": f.folds}
+        fit = {
+            "cv_map": f.cv_map,
+            "equal_map": f.equal_map,
+            "fold_weights": f.fold_weights,
+            "folds": f.folds,
+        }
     except ValueError as exc:
         fit = {"error": str(exc)}
     return abl, fit
@@ -677,8 +734,9 @@ def strap_neighbours(data) -> dict[str, float]:
     return out
 
 
-def measure_costs(samples: list[Path], configs: dict[str, str | None],
-                  repeats: int = 1) -> dict[str, float]:
+def measure_costs(
+    samples: list[Path], configs: dict[str, str | None], repeats: int = 1
+) -> dict[str, float]:
     """Mean seconds of one ``describe`` per sample mesh and configuration, measured in this
     process with the configurations interleaved per mesh (so machine load affects all alike)."""
     from service.ingest.loader import parse_mesh
@@ -697,47 +755,71 @@ def measure_costs(samples: list[Path], configs: dict[str, str | None],
     return {name: t / n for name, t in total.items()}
 
 
-KINDS = ("shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna", "canon_hks",
-         "blocks", "torus_shapedna", "torus_hks")
+KINDS = (
+    "shapedna",
+    "ext_shapedna",
+    "hks",
+    "ext_hks",
+    "canon_shapedna",
+    "canon_hks",
+    "blocks",
+    "torus_shapedna",
+    "torus_hks",
+)
 #: Rows of the overall tables: the kinds, then the torus kinds at the offline weights.
-TABLE_KINDS = KINDS + tuple(f"{k}@{w:g}" for k in ("torus_shapedna", "torus_hks")
-                            for w in TORUS_WEIGHTS)
+TABLE_KINDS = KINDS + tuple(
+    f"{k}@{w:g}" for k in ("torus_shapedna", "torus_hks") for w in TORUS_WEIGHTS
+)
 
 
-def _thickness_tables(r: SetResult, models: list[ThicknessModel],
-                      ties: dict[str, float]) -> list[str]:
+def _thickness_tables(
+    r: SetResult, models: list[ThicknessModel], ties: dict[str, float]
+) -> list[str]:
     """Set (d): what was done per model, and mAP, class spread and generator ties per model."""
     from solver import DescriptorConfig
 
     G = DescriptorConfig().generators
-    out = ["Per model: the refined base mesh, the tube radius r of loop A (and B) in mean edge "
-           "lengths of the base and the area fraction its thickening moves:", "",
-           "| model | genus | base faces | A: r / h | A: area moved | B: r / h | B: area moved "
-           "| classes |", "|---|---:|---:|---:|---:|---:|---:|---|"]
+    out = [
+        "Per model: the refined base mesh, the tube radius r of loop A (and B) in mean edge "
+        "lengths of the base and the area fraction its thickening moves:",
+        "",
+        "| model | genus | base faces | A: r / h | A: area moved | B: r / h | B: area moved "
+        "| classes |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
     for m in models:
         b = ("-", "-") if m.radius_b is None else (f"{m.radius_b:.1f}", f"{m.band_b:.3f}")
-        out.append(f"| {m.name} | {m.genus} | {m.faces} | {m.radius_a:.1f} | {m.band_a:.3f} | "
-                   f"{b[0]} | {b[1]} | {', '.join(m.classes)} |")
-    out += ["", "mAP over the queries of each model's classes (the ranking still runs over the "
-            "whole set), and the class spread of the plain Shape-DNA vectors (mean distance "
-            "within a class / mean distance between the model's classes; 1 would mean the "
-            "nuisance moves the phase-0 spectrum as much as the thickness), and the fraction of "
-            "the model's meshes whose G-th and (G+1)-th shortest loops are tied (lengths within "
-            f"{TIE_MARGIN:.0%}; G = {G}, the phase families of the default): there the G "
-            "shortest loops alone would depend on the nuisance, so ``describe`` also sweeps the "
-            "loops tied with the G-th (solver.descriptors.TIE_MARGIN) and keeps the G families "
-            "with the smallest beta = pi spectrum:", "",
-            "| model | " + " | ".join(KINDS) + " | spread (shapedna) | tied loops |",
-            "|---|" + "---:|" * (len(KINDS) + 2)]
+        out.append(
+            f"| {m.name} | {m.genus} | {m.faces} | {m.radius_a:.1f} | {m.band_a:.3f} | "
+            f"{b[0]} | {b[1]} | {', '.join(m.classes)} |"
+        )
+    out += [
+        "",
+        "mAP over the queries of each model's classes (the ranking still runs over the "
+        "whole set), and the class spread of the plain Shape-DNA vectors (mean distance "
+        "within a class / mean distance between the model's classes; 1 would mean the "
+        "nuisance moves the phase-0 spectrum as much as the thickness), and the fraction of "
+        "the model's meshes whose G-th and (G+1)-th shortest loops are tied (lengths within "
+        f"{TIE_MARGIN:.0%}; G = {G}, the phase families of the default): there the G "
+        "shortest loops alone would depend on the nuisance, so ``describe`` also sweeps the "
+        "loops tied with the G-th (solver.descriptors.TIE_MARGIN) and keeps the G families "
+        "with the smallest beta = pi spectrum:",
+        "",
+        "| model | " + " | ".join(KINDS) + " | spread (shapedna) | tied loops |",
+        "|---|" + "---:|" * (len(KINDS) + 2),
+    ]
     for m in models:
         cells = []
         for kind in KINDS:
             v = [x for c, x in r.per_class_map.get(kind, {}).items() if model_of(c) == m.name]
             cells.append(f"{np.mean(v):.3f}" if v else "-")
         sp, tie = r.spread.get("shapedna", {}).get(m.name), ties.get(m.name)
-        out.append(f"| {m.name} | " + " | ".join(cells)
-                   + f" | {'-' if sp is None else f'{sp:.2f}'} | "
-                   + f"{'-' if tie is None else f'{tie:.2f}'} |")
+        out.append(
+            f"| {m.name} | "
+            + " | ".join(cells)
+            + f" | {'-' if sp is None else f'{sp:.2f}'} | "
+            + f"{'-' if tie is None else f'{tie:.2f}'} |"
+        )
     return out + [""]
 
 
@@ -745,12 +827,17 @@ def _table(r: SetResult) -> list[str]:
     from service.retrieval.metrics import METRIC_NAMES
 
     names = {"nn": "NN", "ft": "FT", "st": "ST", "e": "E", "dcg": "DCG", "map": "mAP"}
-    out = ["| kind | " + " | ".join(names[m] for m in METRIC_NAMES) + " |",
-           "|---|" + "---:|" * len(METRIC_NAMES)]
+    out = [
+        "| kind | " + " | ".join(names[m] for m in METRIC_NAMES) + " |",
+        "|---|" + "---:|" * len(METRIC_NAMES),
+    ]
     for kind in TABLE_KINDS:
         if kind in r.overall:
-            out.append(f"| {kind} | " + " | ".join(f"{r.overall[kind][m]:.3f}"
-                                                   for m in METRIC_NAMES) + " |")
+            out.append(
+                f"| {kind} | "
+                + " | ".join(f"{r.overall[kind][m]:.3f}" for m in METRIC_NAMES)
+                + " |"
+            )
     return out
 
 
@@ -767,62 +854,106 @@ def _default_kind_tables(default: list[SetResult]) -> list[str]:
         return []
     order = sorted(rows, key=lambda r: LETTERS.get(r.name, "z"))
     head = " | ".join(f"({LETTERS.get(r.name, '?')}) {r.name}" for r in order)
-    out = [f"### The default kind `{DEFAULT_KIND}` against the best plain kind", "",
-           "| set | best plain kind | mAP | " + DEFAULT_KIND + " | difference | target | met |",
-           "|---|---|---:|---:|---:|---|---|"]
+    out = [
+        f"### The default kind `{DEFAULT_KIND}` against the best plain kind",
+        "",
+        "| set | best plain kind | mAP | " + DEFAULT_KIND + " | difference | target | met |",
+        "|---|---|---:|---:|---:|---|---|",
+    ]
     for r in order:
         plain = max(("shapedna", "hks"), key=lambda k: r.overall[k]["map"])
         p, b = r.overall[plain]["map"], r.overall[DEFAULT_KIND]["map"]
         add, floor = TARGETS.get(r.name, (-0.01, None))
         need = max(p + add, floor or 0.0)
         target = f">= {plain} {add:+.2f}" + (f" and >= {floor}" if floor else "")
-        out.append(f"| ({LETTERS.get(r.name, '?')}) {r.name} | {plain} | {p:.3f} | {b:.3f} | "
-                   f"{b - p:+.3f} | {target} | {'yes' if b >= need - 1e-9 else '**no**'} |")
+        out.append(
+            f"| ({LETTERS.get(r.name, '?')}) {r.name} | {plain} | {p:.3f} | {b:.3f} | "
+            f"{b - p:+.3f} | {target} | {'yes' if b >= need - 1e-9 else '**no**'} |"
+        )
     names = list(order[0].ablation) if order[0].ablation else []
     if names:
         full = names[0]
         parts = full.split("+")
         pick = [full] + ["+".join(q for q in parts if q != drop) for drop in parts] + parts
-        out += ["", f"What each block of `{DEFAULT_KIND}` buys (`phasedna bench --ablation`): "
-                "mAP with the named blocks only, each in its calibrated units at equal weight "
-                "(first row all blocks, then each block left out, then each block alone):", "",
-                "| blocks | " + head + " |", "|---|" + "---:|" * len(order)]
+        out += [
+            "",
+            f"What each block of `{DEFAULT_KIND}` buys (`phasedna bench --ablation`): "
+            "mAP with the named blocks only, each in its calibrated units at equal weight "
+            "(first row all blocks, then each block left out, then each block alone):",
+            "",
+            "| blocks | " + head + " |",
+            "|---|" + "---:|" * len(order),
+        ]
         for combo in pick:
-            label = combo if combo in (full, *parts) else "without " + next(
-                q for q in parts if q not in combo.split("+"))
-            out.append(f"| {label} | " + " | ".join(
-                f"{r.ablation.get(combo, float('nan')):.3f}" for r in order) + " |")
+            label = (
+                combo
+                if combo in (full, *parts)
+                else "without " + next(q for q in parts if q not in combo.split("+"))
+            )
+            out.append(
+                f"| {label} | "
+                + " | ".join(f"{r.ablation.get(combo, float('nan')):.3f}" for r in order)
+                + " |"
+            )
     if any(r.fit for r in order):
-        out += ["", "Block weights chosen by cross-validation with whole classes held out "
-                "(`phasedna bench --fit`: classes dealt into 5 folds, weights from "
-                "{0, 0.5, 1, 2} per block fitted on four folds, scored on the fifth, whose "
-                "queries rank its own meshes only), held-out mAP against equal weights on the "
-                "same folds:", "", "| | " + head + " |", "|---|" + "---:|" * len(order)]
-        for key, title in (("cv_map", "fitted weights (held out)"),
-                           ("equal_map", "equal weights (same folds)")):
-            out.append(f"| {title} | " + " | ".join(
-                f"{r.fit[key]:.3f}" if key in r.fit else "-" for r in order) + " |")
+        out += [
+            "",
+            "Block weights chosen by cross-validation with whole classes held out "
+            "(`phasedna bench --fit`: classes dealt into 5 folds, weights from "
+            "{0, 0.5, 1, 2} per block fitted on four folds, scored on the fifth, whose "
+            "queries rank its own meshes only), held-out mAP against equal weights on the "
+            "same folds:",
+            "",
+            "| | " + head + " |",
+            "|---|" + "---:|" * len(order),
+        ]
+        for key, title in (
+            ("cv_map", "fitted weights (held out)"),
+            ("equal_map", "equal weights (same folds)"),
+        ):
+            out.append(
+                f"| {title} | "
+                + " | ".join(f"{r.fit[key]:.3f}" if key in r.fit else "-" for r in order)
+                + " |"
+            )
     if any(r.calibration for r in order):
         blocks = [b["name"] for b in next(r.calibration for r in order if r.calibration)["blocks"]]
-        out += ["", "The calibration of each set (stored by the indexer, measured on all of the "
-                "set's meshes without labels): per block the mean pairwise distance in raw "
-                "units, marked * where the floor (one substantial handle) is used instead:", "",
-                "| block | " + head + " |", "|---|" + "---:|" * len(order)]
+        out += [
+            "",
+            "The calibration of each set (stored by the indexer, measured on all of the "
+            "set's meshes without labels): per block the mean pairwise distance in raw "
+            "units, marked * where the floor (one substantial handle) is used instead:",
+            "",
+            "| block | " + head + " |",
+            "|---|" + "---:|" * len(order),
+        ]
         for j, name in enumerate(blocks):
             cells = []
             for r in order:
                 b = r.calibration["blocks"][j] if r.calibration else None
-                cells.append("-" if b is None else f"{b['mean_distance']:.3g}"
-                             + ("*" if b["mean_distance"] < b["floor"] else ""))
+                cells.append(
+                    "-"
+                    if b is None
+                    else f"{b['mean_distance']:.3g}"
+                    + ("*" if b["mean_distance"] < b["floor"] else "")
+                )
             out.append(f"| {name} | " + " | ".join(cells) + " |")
     return out + [""]
 
 
-def render(results: list[SetResult], command: str, max_faces: int, skipped: list[str],
-           total_seconds: float, costs: dict[str, float] | None = None,
-           cost_note: str = "", models: list[ThicknessModel] | None = None,
-           thickness_skipped: list[str] | None = None,
-           ties: dict[str, float] | None = None, workers: int = 2) -> str:
+def render(
+    results: list[SetResult],
+    command: str,
+    max_faces: int,
+    skipped: list[str],
+    total_seconds: float,
+    costs: dict[str, float] | None = None,
+    cost_note: str = "",
+    models: list[ThicknessModel] | None = None,
+    thickness_skipped: list[str] | None = None,
+    ties: dict[str, float] | None = None,
+    workers: int = 2,
+) -> str:
     from solver import DescriptorConfig
 
     default = [r for r in results if r.config_name == "default"]
@@ -848,20 +979,23 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
     titles = {
         "labelled": "(a) labelled pose collections of the data folder",
         "topology": "(b) topology-rich set: genus >= 1 models, each a class (rigid motion, "
-                    "scaling, remeshing, noise, deformation)",
+        "scaling, remeshing, noise, deformation)",
         "hard": "(c) hard synthetic set: handle thickness / which handle is thinner",
         "straps": "(e) thin extra handles: real genus-0 models under nuisance, and one draw "
-                  "each with a thin strap glued on (genus 1), in the same class",
+        "each with a thin strap glued on (genus 1), in the same class",
         "parts": "(f) real CAD parts (../shared/data-parts: tessellated B-reps, classes by kind "
-                 "of part)",
+        "of part)",
         "thickness": f"(d) real-model thickness set: one handle or hole of a real genus >= 1 "
-                     f"model thinned / thickened by {THICKNESS:.0%} of its radius, or which of "
-                     "two is the thinner (deformation, stretch, remeshing, noise, rigid motion "
-                     "and scale within a class)",
+        f"model thinned / thickened by {THICKNESS:.0%} of its radius, or which of "
+        "two is the thinner (deformation, stretch, remeshing, noise, rigid motion "
+        "and scale within a class)",
     }
     for r in default:
-        lines += [f"### {titles.get(r.name, r.name)}", "",
-                  f"{r.n_meshes} meshes in {r.n_classes} classes, indexed in {r.seconds:.0f} s."]
+        lines += [
+            f"### {titles.get(r.name, r.name)}",
+            "",
+            f"{r.n_meshes} meshes in {r.n_classes} classes, indexed in {r.seconds:.0f} s.",
+        ]
         if r.failed:
             lines.append(f"Left out by the indexer ({len(r.failed)}): " + ", ".join(r.failed) + ".")
         lines += [""] + _table(r) + [""]
@@ -874,24 +1008,34 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
     lines += _default_kind_tables(default)
     compared = [r for r in results if r.config_name != "default"]
     if compared:
-        lines += ["### Configurations (mAP)", "",
-                  "| set | config | shapedna | ext_shapedna | hks | ext_hks | s / mesh | "
-                  "index wall time |",
-                  "|---|---|---:|---:|---:|---:|---:|---:|"]
-        for r in sorted(results, key=lambda r: (r.name, r.config_name != "default",
-                                                 r.config_name)):
+        lines += [
+            "### Configurations (mAP)",
+            "",
+            "| set | config | shapedna | ext_shapedna | hks | ext_hks | s / mesh | "
+            "index wall time |",
+            "|---|---|---:|---:|---:|---:|---:|---:|",
+        ]
+        for r in sorted(results, key=lambda r: (r.name, r.config_name != "default", r.config_name)):
             if r.name not in {c.name for c in compared}:
                 continue
             cfg = json.loads(r.config_json)
             desc = f"{r.config_name} (k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']})"
             cost = f"{costs[r.config_name]:.1f}" if costs and r.config_name in costs else "-"
-            lines.append(f"| {r.name} | {desc} | " + " | ".join(
-                f"{r.overall[k]['map']:.3f}" for k in ("shapedna", "ext_shapedna", "hks",
-                                                         "ext_hks"))
-                + f" | {cost} | {r.seconds:.0f} s |")
-        lines += ["", "s / mesh: " + cost_note + f"; index wall time: the set indexed with "
-                  f"{workers} worker{'s' if workers != 1 else ''} on a shared machine (load "
-                  "varies between rows).", ""]
+            lines.append(
+                f"| {r.name} | {desc} | "
+                + " | ".join(
+                    f"{r.overall[k]['map']:.3f}"
+                    for k in ("shapedna", "ext_shapedna", "hks", "ext_hks")
+                )
+                + f" | {cost} | {r.seconds:.0f} s |"
+            )
+        lines += [
+            "",
+            "s / mesh: " + cost_note + f"; index wall time: the set indexed with "
+            f"{workers} worker{'s' if workers != 1 else ''} on a shared machine (load "
+            "varies between rows).",
+            "",
+        ]
     lines += findings(results, costs, models, ties)
     return "\n".join(lines)
 
@@ -901,13 +1045,18 @@ def render(results: list[SetResult], command: str, max_faces: int, skipped: list
 MAP_TIE = 0.02
 
 
-def _thickness_findings(r: SetResult, models: list[ThicknessModel],
-                        ties: dict[str, float]) -> list[str]:
+def _thickness_findings(
+    r: SetResult, models: list[ThicknessModel], ties: dict[str, float]
+) -> list[str]:
     """Set (d): where plain Shape-DNA fails, and what the phase sweep does there."""
+
     def per_model(kind: str) -> dict[str, float]:
         maps = r.per_class_map.get(kind, {})
-        return {m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
-                for m in models if any(model_of(c) == m.name for c in maps)}
+        return {
+            m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
+            for m in models
+            if any(model_of(c) == m.name for c in maps)
+        }
 
     plain, ext = per_model("shapedna"), per_model("ext_shapedna")
     band = {m.name: m.band_a for m in models}
@@ -917,12 +1066,18 @@ def _thickness_findings(r: SetResult, models: list[ThicknessModel],
     if hard:
         out.append(
             "- (d) per model (area fraction moved by thickening A): plain Shape-DNA mAP below "
-            f"{1 - MAP_TIE:.2f} on " + ", ".join(
-                f"{m} ({band[m]:.0%}: {plain[m]:.3f}, ext_shapedna {ext[m]:.3f})" for m in hard)
-            + "; at least that on " + (", ".join(f"{m} ({band[m]:.0%}: ext_shapedna {ext[m]:.3f})"
-                                                 for m in easy) or "no model")
+            f"{1 - MAP_TIE:.2f} on "
+            + ", ".join(
+                f"{m} ({band[m]:.0%}: {plain[m]:.3f}, ext_shapedna {ext[m]:.3f})" for m in hard
+            )
+            + "; at least that on "
+            + (
+                ", ".join(f"{m} ({band[m]:.0%}: ext_shapedna {ext[m]:.3f})" for m in easy)
+                or "no model"
+            )
             + f". Mean ext_shapedna - shapedna over the first group "
-              f"{np.mean([ext[m] - plain[m] for m in hard]):+.3f}.")
+            f"{np.mean([ext[m] - plain[m] for m in hard]):+.3f}."
+        )
     gain = {m: ext[m] - plain[m] for m in plain}
     tied = [m for m in gain if ties.get(m, 0.0) >= 0.5]
     untied = [m for m in gain if m not in tied]
@@ -930,19 +1085,27 @@ def _thickness_findings(r: SetResult, models: list[ThicknessModel],
         out.append(
             "- (d) ext_shapedna - shapedna mAP on the models where most meshes have tied loops "
             f"({', '.join(tied)}): {np.mean([gain[m] for m in tied]):+.3f} on average; on the "
-            f"others ({', '.join(untied)}): {np.mean([gain[m] for m in untied]):+.3f}.")
+            f"others ({', '.join(untied)}): {np.mean([gain[m] for m in untied]):+.3f}."
+        )
     sp = r.spread.get("shapedna", {})
     if sp:
-        out.append(f"- (d) class spread of the plain Shape-DNA vectors {min(sp.values()):.2f} to "
-                   f"{max(sp.values()):.2f} over the models (within / between a model's "
-                   "classes; 1 would mean the nuisance moves the phase-0 spectrum as much as the "
-                   "thickness does).")
+        out.append(
+            f"- (d) class spread of the plain Shape-DNA vectors {min(sp.values()):.2f} to "
+            f"{max(sp.values()):.2f} over the models (within / between a model's "
+            "classes; 1 would mean the nuisance moves the phase-0 spectrum as much as the "
+            "thickness does)."
+        )
     swap = [c for c in r.per_class_map.get("shapedna", {}) if "Bth" in c]
     if swap:
-        out.append("- (d) \"which loop is the thinner\" classes, mAP shapedna / ext_shapedna: "
-                   + "; ".join(f"{c} {r.per_class_map['shapedna'][c]:.3f} / "
-                               f"{r.per_class_map['ext_shapedna'][c]:.3f}" for c in sorted(swap))
-                   + ".")
+        out.append(
+            '- (d) "which loop is the thinner" classes, mAP shapedna / ext_shapedna: '
+            + "; ".join(
+                f"{c} {r.per_class_map['shapedna'][c]:.3f} / "
+                f"{r.per_class_map['ext_shapedna'][c]:.3f}"
+                for c in sorted(swap)
+            )
+            + "."
+        )
     return out
 
 
@@ -957,8 +1120,10 @@ def _family_count_findings(results: list[SetResult], models: list[ThicknessModel
 
     def per_model(r: SetResult) -> dict[str, float]:
         maps = r.per_class_map["ext_shapedna"]
-        return {m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
-                for m in models}
+        return {
+            m.name: float(np.mean([x for c, x in maps.items() if model_of(c) == m.name]))
+            for m in models
+        }
 
     ref = per_model(runs["default"])
     out = []
@@ -966,15 +1131,21 @@ def _family_count_findings(results: list[SetResult], models: list[ThicknessModel
         if name not in runs or (cfg["k"], cfg["steps"]) != (base.k, base.steps):
             continue
         alt = per_model(runs[name])
-        out.append(f"- (d) G={cfg['generators']} phase families ({name}) instead of "
-                   f"{base.generators}, ext_shapedna mAP per model: " + "; ".join(
-                       f"{m} {alt[m]:.3f} vs {ref[m]:.3f}" for m in ref) + ".")
+        out.append(
+            f"- (d) G={cfg['generators']} phase families ({name}) instead of "
+            f"{base.generators}, ext_shapedna mAP per model: "
+            + "; ".join(f"{m} {alt[m]:.3f} vs {ref[m]:.3f}" for m in ref)
+            + "."
+        )
     return out
 
 
-def findings(results: list[SetResult], costs: dict[str, float] | None,
-             models: list[ThicknessModel] | None = None,
-             ties: dict[str, float] | None = None) -> list[str]:
+def findings(
+    results: list[SetResult],
+    costs: dict[str, float] | None,
+    models: list[ThicknessModel] | None = None,
+    ties: dict[str, float] | None = None,
+) -> list[str]:
     """Data-driven summary lines, and the configuration the benchmark chooses."""
     from solver import DescriptorConfig
 
@@ -984,24 +1155,35 @@ def findings(results: list[SetResult], costs: dict[str, float] | None,
         if r.config_name != "default":
             continue
         m = {k: v["map"] for k, v in r.overall.items()}
-        canon = (f"; canon_shapedna {m['canon_shapedna']:.3f} "
-                 f"({m['canon_shapedna'] - m['shapedna']:+.3f}), canon_hks {m['canon_hks']:.3f} "
-                 f"({m['canon_hks'] - m['hks']:+.3f})" if "canon_shapedna" in m else "")
+        canon = (
+            f"; canon_shapedna {m['canon_shapedna']:.3f} "
+            f"({m['canon_shapedna'] - m['shapedna']:+.3f}), canon_hks {m['canon_hks']:.3f} "
+            f"({m['canon_hks'] - m['hks']:+.3f})"
+            if "canon_shapedna" in m
+            else ""
+        )
         out.append(
             f"- ({letters.get(r.name, '?')}) {r.name}: ext_shapedna mAP {m['ext_shapedna']:.3f} "
             f"vs shapedna {m['shapedna']:.3f} ({m['ext_shapedna'] - m['shapedna']:+.3f}); "
             f"ext_hks {m['ext_hks']:.3f} vs hks {m['hks']:.3f} ({m['ext_hks'] - m['hks']:+.3f})"
-            + canon + ".")
+            + canon
+            + "."
+        )
         if r.strap_nn:
-            out.append("- (e) nearest neighbour of each strapped mesh (itself excluded) in its "
-                       "own class, per kind: " + ", ".join(
-                           f"{k} {v:.2f}" for k, v in r.strap_nn.items()) + ".")
+            out.append(
+                "- (e) nearest neighbour of each strapped mesh (itself excluded) in its "
+                "own class, per kind: "
+                + ", ".join(f"{k} {v:.2f}" for k, v in r.strap_nn.items())
+                + "."
+            )
         if r.name == "thickness" and models:
             out += _thickness_findings(r, models, ties or {})
-    out.append("- A closed genus-0 surface has no cut, so its extended vectors repeat the phase-0 "
-               "spectrum (the padding of missing generators) and rank like the plain ones; in (a) "
-               "only the horse (two boundary loops, one arc) has a phase family. The E-measure "
-               "stays low by definition: it looks 32 deep into classes of 2 to 12 meshes.")
+    out.append(
+        "- A closed genus-0 surface has no cut, so its extended vectors repeat the phase-0 "
+        "spectrum (the padding of missing generators) and rank like the plain ones; in (a) "
+        "only the horse (two boundary loops, one arc) has a phase family. The E-measure "
+        "stays low by definition: it looks 32 deep into classes of 2 to 12 meshes."
+    )
     compared = {r.config_name for r in results if r.config_name != "default"}
     if not compared or not costs:
         return out + [""]
@@ -1019,33 +1201,51 @@ def findings(results: list[SetResult], costs: dict[str, float] | None,
         f"- Choice of the default: among the configurations whose ext_shapedna mAP is within "
         f"{MAP_TIE} of the best on every set they ran on ({', '.join(eligible) or 'none'}), the "
         f"cheapest per describe() is **{chosen}**"
-        + (" -- the documented default." if chosen == "default" else
-           f" ({costs[chosen]:.1f} s vs {costs['default']:.1f} s per mesh for the default "
-           f"k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']}). The benchmark does not "
-           "favour the current default; changing `DescriptorConfig()` changes every config "
-           "hash, so stored descriptors would be recomputed."))
-    one_family = [n for n in sorted(compared) if ALTERNATIVES.get(n, ({}, ()))[0].get(
-        "generators") == 1]
+        + (
+            " -- the documented default."
+            if chosen == "default"
+            else f" ({costs[chosen]:.1f} s vs {costs['default']:.1f} s per mesh for the default "
+            f"k={cfg['k']}, steps={cfg['steps']}, G={cfg['generators']}). The benchmark does not "
+            "favour the current default; changing `DescriptorConfig()` changes every config "
+            "hash, so stored descriptors would be recomputed."
+        )
+    )
+    one_family = [
+        n for n in sorted(compared) if ALTERNATIVES.get(n, ({}, ()))[0].get("generators") == 1
+    ]
     for g1 in one_family:
         for set_name, letter in (("hard", "c"), ("thickness", "d")):
             runs = {r.config_name: r for r in results if r.name == set_name}
             if g1 not in runs or "default" not in runs:
                 continue
             one, two = (runs[c].per_class_map["ext_shapedna"] for c in (g1, "default"))
-            worse = [f"{c} {one[c]:.3f} vs {two[c]:.3f}" for c in sorted(two)
-                     if c in one and one[c] < two[c] - MAP_TIE]
+            worse = [
+                f"{c} {one[c]:.3f} vs {two[c]:.3f}"
+                for c in sorted(two)
+                if c in one and one[c] < two[c] - MAP_TIE
+            ]
             h = by_set[set_name]
-            why = (" (a handle has two loops, around its tube and through it, and G=1 sweeps "
-                   "the phase across one of them only)") if worse and set_name == "hard" else ""
-            out.append(f"- One phase family ({g1}) on ({letter}): ext_shapedna mAP {h[g1]:.3f} "
-                       f"vs {h['default']:.3f} with two; per class it loses more than {MAP_TIE} "
-                       f"on {'; '.join(worse) or 'no class'}{why}.")
+            why = (
+                (
+                    " (a handle has two loops, around its tube and through it, and G=1 sweeps "
+                    "the phase across one of them only)"
+                )
+                if worse and set_name == "hard"
+                else ""
+            )
+            out.append(
+                f"- One phase family ({g1}) on ({letter}): ext_shapedna mAP {h[g1]:.3f} "
+                f"vs {h['default']:.3f} with two; per class it loses more than {MAP_TIE} "
+                f"on {'; '.join(worse) or 'no class'}{why}."
+            )
     out += _family_count_findings(results, models or [])
     hard = {r.config_name: r for r in results if r.name == "hard"}
     if "k30-s9-G3" in hard and "k30-s9-G3" in costs:
-        out.append(f"- Finer phase sampling with a third family (k30-s9-G3): "
-                   f"{by_set['hard']['k30-s9-G3']:.3f} on (c) at "
-                   f"{costs['k30-s9-G3'] / costs['default']:.1f}x the cost of the default.")
+        out.append(
+            f"- Finer phase sampling with a third family (k30-s9-G3): "
+            f"{by_set['hard']['k30-s9-G3']:.3f} on (c) at "
+            f"{costs['k30-s9-G3'] / costs['default']:.1f}x the cost of the default."
+        )
     return out + [""]
 
 
@@ -1057,28 +1257,43 @@ def update_readme(path: Path, section: str) -> None:
         new = text.rstrip("\n") + "\n\n" + section.rstrip("\n") + "\n"
     else:
         nxt = text.find("\n## ", start + 1)
-        tail = "" if nxt < 0 else text[nxt + 1:]
+        tail = "" if nxt < 0 else text[nxt + 1 :]
         new = text[:start] + section.rstrip("\n") + "\n" + ("\n" + tail if tail else "")
     path.write_text(new)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
-    ap.add_argument("--parts", type=Path, default=DEFAULT_PARTS,
-                    help="the labelled CAD parts of set (f) (a folder with MANIFEST.tsv)")
-    ap.add_argument("--work", type=Path, default=None,
-                    help="folder for derived meshes and the database (default: temporary)")
+    ap.add_argument(
+        "--parts",
+        type=Path,
+        default=DEFAULT_PARTS,
+        help="the labelled CAD parts of set (f) (a folder with MANIFEST.tsv)",
+    )
+    ap.add_argument(
+        "--work",
+        type=Path,
+        default=None,
+        help="folder for derived meshes and the database (default: temporary)",
+    )
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "out" / "retrieval")
     ap.add_argument("--sets", default=",".join(SETS))
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--max-faces", type=int, default=6000)
-    ap.add_argument("--configs", action="store_true",
-                    help=f"also run (c) (and (b), (d)) with {sorted(ALTERNATIVES)}")
+    ap.add_argument(
+        "--configs",
+        action="store_true",
+        help=f"also run (c) (and (b), (d)) with {sorted(ALTERNATIVES)}",
+    )
     ap.add_argument("--readme", type=Path, default=None)
-    ap.add_argument("--costs", action="store_true",
-                    help="time describe() of the default configuration on the sample meshes")
+    ap.add_argument(
+        "--costs",
+        action="store_true",
+        help="time describe() of the default configuration on the sample meshes",
+    )
     args = ap.parse_args(argv)
     wanted = [s for s in args.sets.split(",") if s]
     unknown = set(wanted) - set(SETS)
@@ -1106,8 +1321,9 @@ def main(argv: list[str] | None = None) -> int:
         manifests["parts"] = build_parts(args.parts, work / "parts")
     if "topology" in wanted:
         t = time.monotonic()
-        manifests["topology"], skipped = build_topology(args.data, work / "topology",
-                                                        args.max_faces)
+        manifests["topology"], skipped = build_topology(
+            args.data, work / "topology", args.max_faces
+        )
         print(f"built set (b) in {time.monotonic() - t:.0f} s")
     if "hard" in wanted:
         t = time.monotonic()
@@ -1115,28 +1331,46 @@ def main(argv: list[str] | None = None) -> int:
         print(f"built set (c) in {time.monotonic() - t:.0f} s")
     if "straps" in wanted:
         t = time.monotonic()
-        manifests["straps"], strap_skipped = build_straps(args.data, work / "straps",
-                                                          args.max_faces)
-        print(f"built set (e) in {time.monotonic() - t:.0f} s"
-              + "".join(f"\n  left out: {s}" for s in strap_skipped))
+        manifests["straps"], strap_skipped = build_straps(
+            args.data, work / "straps", args.max_faces
+        )
+        print(
+            f"built set (e) in {time.monotonic() - t:.0f} s"
+            + "".join(f"\n  left out: {s}" for s in strap_skipped)
+        )
     if "thickness" in wanted:
         t = time.monotonic()
         manifests["thickness"], models, thickness_skipped = build_thickness(
-            args.data, work / "thickness", args.max_faces)
-        print(f"built set (d) in {time.monotonic() - t:.0f} s"
-              + "".join(f"\n  left out: {s}" for s in thickness_skipped))
+            args.data, work / "thickness", args.max_faces
+        )
+        print(
+            f"built set (d) in {time.monotonic() - t:.0f} s"
+            + "".join(f"\n  left out: {s}" for s in thickness_skipped)
+        )
     results = []
     for name, manifest in manifests.items():
         # the default config with the per-generator kinds that this benchmark compares
-        results.append(run_set(name, manifest, db, "default", ext_default(), args.workers,
-                               args.max_faces, args.out))
+        results.append(
+            run_set(
+                name, manifest, db, "default", ext_default(), args.workers, args.max_faces, args.out
+            )
+        )
     if args.configs:
         for cname, (cfg, on) in ALTERNATIVES.items():
             for name in on:
                 if name in manifests:
-                    results.append(run_set(name, manifests[name], db, cname,
-                                           json.dumps({**cfg, "ext_kinds": True}),
-                                           args.workers, args.max_faces, args.out))
+                    results.append(
+                        run_set(
+                            name,
+                            manifests[name],
+                            db,
+                            cname,
+                            json.dumps({**cfg, "ext_kinds": True}),
+                            args.workers,
+                            args.max_faces,
+                            args.out,
+                        )
+                    )
     costs, cost_note = None, ""
     if args.configs or args.costs:
         samples = [work / "topology" / f"{m}-0.ply" for m in ("kitten", "botijo", "9handles")]
@@ -1147,9 +1381,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.configs:
                 configs.update({k: json.dumps(v) for k, (v, _on) in ALTERNATIVES.items()})
             costs = measure_costs(samples, configs)
-            cost_note = (f"mean time of one describe() over {len(samples)} sample meshes "
-                         f"({', '.join(p.stem for p in samples)}), one process, one BLAS thread, "
-                         "configurations interleaved")
+            cost_note = (
+                f"mean time of one describe() over {len(samples)} sample meshes "
+                f"({', '.join(p.stem for p in samples)}), one process, one BLAS thread, "
+                "configurations interleaved"
+            )
             print("describe() seconds per mesh:", {k: round(v, 2) for k, v in costs.items()})
     command = "python bench/retrieval.py " + " ".join(argv if argv is not None else sys.argv[1:])
     ties = None
@@ -1157,15 +1393,36 @@ def main(argv: list[str] | None = None) -> int:
         from solver import DescriptorConfig
 
         ties = generator_ties(manifests["thickness"], DescriptorConfig().generators)
-    section = render(results, command.strip(), args.max_faces, skipped,
-                     time.monotonic() - started, costs, cost_note, models, thickness_skipped,
-                     ties, args.workers)
+    section = render(
+        results,
+        command.strip(),
+        args.max_faces,
+        skipped,
+        time.monotonic() - started,
+        costs,
+        cost_note,
+        models,
+        thickness_skipped,
+        ties,
+        args.workers,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "retrieval.md").write_text(section + "\n")
-    (args.out / "results.json").write_text(json.dumps(
-        {"results": [r.__dict__ for r in results], "costs": costs, "cost_note": cost_note,
-         "skipped": skipped, "thickness_models": [m.__dict__ for m in models],
-         "thickness_skipped": thickness_skipped, "generator_ties": ties}, indent=2) + "\n")
+    (args.out / "results.json").write_text(
+        json.dumps(
+            {
+                "results": [r.__dict__ for r in results],
+                "costs": costs,
+                "cost_note": cost_note,
+                "skipped": skipped,
+                "thickness_models": [m.__dict__ for m in models],
+                "thickness_skipped": thickness_skipped,
+                "generator_ties": ties,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print("\n" + section)
     if args.readme:
         update_readme(args.readme, section)

@@ -68,7 +68,9 @@ def measure(method: str, n_target: int, k: int) -> tuple[float, float, int, floa
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 40_000, 160_000])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("-k", type=int, default=50)

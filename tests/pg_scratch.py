@@ -121,8 +121,10 @@ class ScratchServer:
             assert wheel is not None, "the wheel's library was not kept"
             shutil.copy2(wheel, lib)
         else:
-            for f in [*self.root.glob("lib/postgresql/vector.so*"),
-                      *self.root.glob("share/postgresql/extension/vector*")]:
+            for f in [
+                *self.root.glob("lib/postgresql/vector.so*"),
+                *self.root.glob("share/postgresql/extension/vector*"),
+            ]:
                 f.unlink()
         self.library = lib
         self.data = self.folder / "data"
@@ -140,18 +142,48 @@ class ScratchServer:
             for p in (self.socket, self.data, self.folder):
                 shutil.chown(p, self.user)
         try:
-            self._pg("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "-E",
-                     "UTF8", "--locale=C", "--no-sync", "--no-instructions")
-            self._pg("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-w", "-t", "60",
-                     "-o", f"-k {self.socket} -c listen_addresses='' -c fsync=off", "start")
+            self._pg(
+                "initdb",
+                "-D",
+                str(self.data),
+                "-A",
+                "trust",
+                "-U",
+                "postgres",
+                "-E",
+                "UTF8",
+                "--locale=C",
+                "--no-sync",
+                "--no-instructions",
+            )
+            self._pg(
+                "pg_ctl",
+                "-D",
+                str(self.data),
+                "-l",
+                str(self.log),
+                "-w",
+                "-t",
+                "60",
+                "-o",
+                f"-k {self.socket} -c listen_addresses='' -c fsync=off",
+                "start",
+            )
         except BaseException:
             self.stop()
             raise
 
     def _pg(self, exe: str, *args: str) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
-        subprocess.run([str(self.root / "bin" / exe), *args], check=True, capture_output=True,
-                       timeout=120, env=env, cwd=self.folder, user=self.user)
+        subprocess.run(
+            [str(self.root / "bin" / exe), *args],
+            check=True,
+            capture_output=True,
+            timeout=120,
+            env=env,
+            cwd=self.folder,
+            user=self.user,
+        )
 
     def url(self, database: str = "postgres") -> str:
         """SQLAlchemy URL of ``database`` on this server (psycopg 3, the Unix socket)."""

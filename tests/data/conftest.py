@@ -9,11 +9,14 @@ from pathlib import Path
 
 import pytest
 
-DATA = Path(os.environ.get("PHASEDNA_DATA")
-            or Path(__file__).resolve().parents[3] / "shared" / "data")
+DATA = Path(
+    os.environ.get("PHASEDNA_DATA") or Path(__file__).resolve().parents[3] / "shared" / "data"
+)
 
-PARTS = Path(os.environ.get("PHASEDNA_PARTS")
-             or Path(__file__).resolve().parents[3] / "shared" / "data-parts")
+PARTS = Path(
+    os.environ.get("PHASEDNA_PARTS")
+    or Path(__file__).resolve().parents[3] / "shared" / "data-parts"
+)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

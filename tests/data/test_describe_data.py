@@ -38,7 +38,9 @@ def test_every_accepted_mesh_of_the_folder_is_described(indexed) -> None:
     _settings, summary, total = indexed
     assert summary.total == total and not summary.interrupted
     refused = {f.name: f.code for f in summary.failed if f.code in MESH_CODES}
-    failed = [f"{f.name}: {f.code}: {f.message}" for f in summary.failed if f.code not in MESH_CODES]
+    failed = [
+        f"{f.name}: {f.code}: {f.message}" for f in summary.failed if f.code not in MESH_CODES
+    ]
     assert failed == [], "accepted meshes the solver could not describe:\n" + "\n".join(failed)
     assert len(summary.indexed) + len(summary.skipped) + len(refused) == total
     # the folder's named defective inputs are refused as bad input, nothing else is lost
@@ -74,12 +76,15 @@ def test_stored_descriptors_are_finite_and_certified(indexed) -> None:
             assert np.all(np.diff(lam, axis=1) >= -1e-9 * np.abs(lam).max(axis=1, keepdims=True))
 
 
-def test_the_libigl_tutorial_meshes_are_described_after_http_upload(data_dir: Path,
-                                                                     tmp_path: Path) -> None:
+def test_the_libigl_tutorial_meshes_are_described_after_http_upload(
+    data_dir: Path, tmp_path: Path
+) -> None:
     db = f"sqlite:///{tmp_path / 'upload.db'}"
     folder = data_dir / "libigl-tutorial-data"
-    with running_server(db, tmp_path, workers=2) as server, \
-            httpx.Client(base_url=server.base_url, timeout=60) as c:
+    with (
+        running_server(db, tmp_path, workers=2) as server,
+        httpx.Client(base_url=server.base_url, timeout=60) as c,
+    ):
         jobs = {}
         for name in TUTORIAL:
             r = c.post("/v1/meshes", files={"file": (name, (folder / name).read_bytes())})

@@ -22,7 +22,8 @@ pytestmark = pytest.mark.slow
 
 
 def test_every_accepted_part_is_described_calibrated_and_benchmarked(
-        parts_dir: Path, tmp_path: Path) -> None:
+    parts_dir: Path, tmp_path: Path
+) -> None:
     manifest = tmp_path / "parts.csv"
     with (parts_dir / "MANIFEST.tsv").open(newline="") as fh, manifest.open("w") as out:
         w = csv.writer(out)
@@ -31,10 +32,10 @@ def test_every_accepted_part_is_described_calibrated_and_benchmarked(
         for row in rows:
             w.writerow([str(parts_dir / row["path"]), row["class_label"], row["path"]])
     settings = Settings(database_url=f"sqlite:///{tmp_path / 'parts.db'}", workers=0)
-    summary = index_collection(manifest, settings, collection="parts", workers=2,
-                               max_faces=6000)
-    failed = [f"{f.name}: {f.code}: {f.message}" for f in summary.failed
-              if f.code not in MESH_CODES]
+    summary = index_collection(manifest, settings, collection="parts", workers=2, max_faces=6000)
+    failed = [
+        f"{f.name}: {f.code}: {f.message}" for f in summary.failed if f.code not in MESH_CODES
+    ]
     assert failed == [], "accepted parts the solver could not describe:\n" + "\n".join(failed)
     assert len(summary.indexed) + len(summary.failed) == len(rows)
     assert len(summary.indexed) >= 90
@@ -46,8 +47,7 @@ def test_every_accepted_part_is_described_calibrated_and_benchmarked(
         names = [b.name for b in kind_blocks(st.config, "blocks")]
         assert [b.name for b in cal.blocks] == names
         # every block of a genus-rich collection is measured, none is degenerate
-        assert all(np.isfinite(b.scale) and b.scale > 0 and b.mean_distance > 0
-                   for b in cal.blocks)
+        assert all(np.isfinite(b.scale) and b.scale > 0 and b.mean_distance > 0 for b in cal.blocks)
         result, _ = run_benchmark(st, "parts", ["shapedna", "hks", "blocks"], None)
     assert result.data.n_meshes == len(summary.indexed)
     assert len(set(result.data.labels)) == len({r["class_label"] for r in rows})

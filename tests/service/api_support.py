@@ -72,8 +72,7 @@ def upload(client: Any, data: bytes, filename: str = "mesh.obj", **fields: Any) 
     """POST /v1/meshes with ``data`` as the multipart ``file``."""
     headers = fields.pop("headers", None)
     form = {k: str(v) for k, v in fields.items() if v is not None}
-    return client.post("/v1/meshes", files={"file": (filename, data)}, data=form,
-                       headers=headers)
+    return client.post("/v1/meshes", files={"file": (filename, data)}, data=form, headers=headers)
 
 
 def assert_problem(response: Any, status: int, code: str) -> dict[str, Any]:
@@ -122,17 +121,30 @@ class Server:
         script = Path(sys.executable).parent / "phasedna"  # the console script, if installed
         command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
         self.process = subprocess.Popen(
-            [*command, "serve", "--host", "127.0.0.1",
-             "--port", str(self.port), "--db", db_url, "--workers", str(workers),
-             "--log-level", "warning"],
-            cwd=REPO, env=full_env, stdout=self._log, stderr=subprocess.STDOUT,
+            [
+                *command,
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--db",
+                db_url,
+                "--workers",
+                str(workers),
+                "--log-level",
+                "warning",
+            ],
+            cwd=REPO,
+            env=full_env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
         )
 
     def wait_ready(self, timeout: float = 60.0) -> None:
         def up() -> bool:
             if self.process.poll() is not None:
-                raise AssertionError(f"server exited with {self.process.returncode}:\n"
-                                     f"{self.log()}")
+                raise AssertionError(f"server exited with {self.process.returncode}:\n{self.log()}")
             try:
                 return httpx.get(self.base_url + "/healthz", timeout=2).status_code == 200
             except httpx.HTTPError:
@@ -149,8 +161,9 @@ class Server:
             except subprocess.TimeoutExpired:
                 self.process.kill()
                 self.process.wait(10)
-                raise AssertionError(f"server did not stop within {timeout:g} s after "
-                                     f"signal {sig}:\n{self.log()}") from None
+                raise AssertionError(
+                    f"server did not stop within {timeout:g} s after signal {sig}:\n{self.log()}"
+                ) from None
         self._log.close()
         return int(self.process.returncode)
 
@@ -161,8 +174,14 @@ class Server:
 
 
 @contextmanager
-def running_server(db_url: str, tmp_path: Path, *, workers: int = 2,
-                   env: dict[str, str] | None = None, name: str = "server") -> Iterator[Server]:
+def running_server(
+    db_url: str,
+    tmp_path: Path,
+    *,
+    workers: int = 2,
+    env: dict[str, str] | None = None,
+    name: str = "server",
+) -> Iterator[Server]:
     """Start a server, wait for /healthz, stop it with SIGTERM afterwards (status must be 0)."""
     server = Server(db_url, workers, tmp_path / f"{name}.log", env or {})
     try:

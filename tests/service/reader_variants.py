@@ -49,28 +49,39 @@ def _obj_variants() -> list[tuple[str, str, bytes]]:
     out = []
     plain = "\n".join(vl + [f"f {' '.join(map(str, r))}" for r in q]) + "\n"
     out.append(("obj plain quads", "obj", plain.encode()))
-    out.append(("obj CRLF and tabs", "obj", plain.replace(" ", "\t").replace("\n", "\r\n").encode()))
+    out.append(
+        ("obj CRLF and tabs", "obj", plain.replace(" ", "\t").replace("\n", "\r\n").encode())
+    )
     uv = [f"vt {i / 8} {1 - i / 8}" for i in range(8)]
     vn = ["vn 0 0 1"] * 8
-    full = "\n".join(
-        ["# exported by a modeller", "mtllib cube.mtl", "o Cube", "g side"] + vl + uv + vn
-        + ["usemtl Material", "s off"]
-        + [f"f {' '.join(f'{i}/{i}/{i}' for i in r)}" for r in q[:2]]
-        + [f"f {' '.join(f'{i}//{i}' for i in r)}" for r in q[2:4]]
-        + [f"f {' '.join(f'{i}/{i}' for i in r)}" for r in q[4:]]
-    ) + "\n"
+    full = (
+        "\n".join(
+            ["# exported by a modeller", "mtllib cube.mtl", "o Cube", "g side"]
+            + vl
+            + uv
+            + vn
+            + ["usemtl Material", "s off"]
+            + [f"f {' '.join(f'{i}/{i}/{i}' for i in r)}" for r in q[:2]]
+            + [f"f {' '.join(f'{i}//{i}' for i in r)}" for r in q[2:4]]
+            + [f"f {' '.join(f'{i}/{i}' for i in r)}" for r in q[4:]]
+        )
+        + "\n"
+    )
     out.append(("obj v/vt/vn, v//vn, v/vt, groups, materials", "obj", full.encode()))
     neg = "\n".join(vl + [f"f {' '.join(str(i - 9) for i in r)}" for r in q]) + "\n"
     out.append(("obj negative indices", "obj", neg.encode()))
-    colours = "\n".join(
-        [f"v {_fmt(a)} {_fmt(b)} {_fmt(c)} 0.5 0.25 1.0" for a, b, c in v]
-        + [f"f {' '.join(map(str, r))}" for r in q]
-    ) + "\n"
+    colours = (
+        "\n".join(
+            [f"v {_fmt(a)} {_fmt(b)} {_fmt(c)} 0.5 0.25 1.0" for a, b, c in v]
+            + [f"f {' '.join(map(str, r))}" for r in q]
+        )
+        + "\n"
+    )
     out.append(("obj vertex colours", "obj", colours.encode()))
     tri = fan(CUBE_QUADS) + 1
-    spaced = "\n\n".join(
-        ["  " + s for s in vl] + [f"f  {'  '.join(map(str, r))}  " for r in tri]
-    ) + "\n"
+    spaced = (
+        "\n\n".join(["  " + s for s in vl] + [f"f  {'  '.join(map(str, r))}  " for r in tri]) + "\n"
+    )
     out.append(("obj blank lines, indented, extra spaces", "obj", spaced.encode()))
     sci = "\n".join(
         [f"v {a:.6e} {b:.6e} {c:.6e}" for a, b, c in SPHERE_V]
@@ -92,31 +103,77 @@ def _off_variants() -> list[tuple[str, str, bytes]]:
     n = f"{len(v)} {len(q)} 12"
     out = []
     out.append(("off plain", "off", "\n".join(["OFF", n] + _off_body(v, q)).encode() + b"\n"))
-    out.append(("off header with leading whitespace", "off",
-                "\n".join(["  OFF", "   " + n] + ["\t" + r for r in _off_body(v, q)]).encode()))
-    out.append(("off counts on the header line", "off",
-                "\n".join([f"OFF {n}"] + _off_body(v, q)).encode() + b"\n"))
-    out.append(("off comments and blank lines", "off", "\n".join(
-        ["# a cube", "OFF", "# vertices faces edges", "", n, ""] + _off_body(v, q)[:8]
-        + ["# faces"] + _off_body(v, q)[8:]).encode() + b"\n"))
-    out.append(("coff vertex colours", "off",
-                "\n".join(["COFF", n] + _off_body(v, q, vextra=" 255 0 0 255")).encode()))
-    out.append(("noff vertex normals", "off",
-                "\n".join(["NOFF", n] + _off_body(v, q, vextra=" 0 0 1")).encode()))
-    out.append(("cnoff", "off",
-                "\n".join(["CNOFF", n] + _off_body(v, q, vextra=" 0 0 1 1 0 0 1")).encode()))
-    out.append(("off face colours", "off",
-                "\n".join(["OFF", n] + _off_body(v, q, fextra=" 0.5 0.5 0.5")).encode()))
-    out.append(("off CRLF", "off",
-                "\r\n".join(["OFF", n] + _off_body(v, q)).encode() + b"\r\n"))
+    out.append(
+        (
+            "off header with leading whitespace",
+            "off",
+            "\n".join(["  OFF", "   " + n] + ["\t" + r for r in _off_body(v, q)]).encode(),
+        )
+    )
+    out.append(
+        (
+            "off counts on the header line",
+            "off",
+            "\n".join([f"OFF {n}"] + _off_body(v, q)).encode() + b"\n",
+        )
+    )
+    out.append(
+        (
+            "off comments and blank lines",
+            "off",
+            "\n".join(
+                ["# a cube", "OFF", "# vertices faces edges", "", n, ""]
+                + _off_body(v, q)[:8]
+                + ["# faces"]
+                + _off_body(v, q)[8:]
+            ).encode()
+            + b"\n",
+        )
+    )
+    out.append(
+        (
+            "coff vertex colours",
+            "off",
+            "\n".join(["COFF", n] + _off_body(v, q, vextra=" 255 0 0 255")).encode(),
+        )
+    )
+    out.append(
+        (
+            "noff vertex normals",
+            "off",
+            "\n".join(["NOFF", n] + _off_body(v, q, vextra=" 0 0 1")).encode(),
+        )
+    )
+    out.append(
+        (
+            "cnoff",
+            "off",
+            "\n".join(["CNOFF", n] + _off_body(v, q, vextra=" 0 0 1 1 0 0 1")).encode(),
+        )
+    )
+    out.append(
+        (
+            "off face colours",
+            "off",
+            "\n".join(["OFF", n] + _off_body(v, q, fextra=" 0.5 0.5 0.5")).encode(),
+        )
+    )
+    out.append(("off CRLF", "off", "\r\n".join(["OFF", n] + _off_body(v, q)).encode() + b"\r\n"))
     return out
 
 
 # -- PLY ------------------------------------------------------------------------------------------
-def _ply(encoding: str, vertex_props: list[tuple[str, str]], face_lists: list[tuple[str, str, str]],
-         v_values: np.ndarray, faces: list[list[int]], extra_elements: str = "",
-         face_scalars: list[tuple[str, str]] = (), comments: bool = False,
-         list_values: dict[str, list[list[float]]] | None = None) -> bytes:
+def _ply(
+    encoding: str,
+    vertex_props: list[tuple[str, str]],
+    face_lists: list[tuple[str, str, str]],
+    v_values: np.ndarray,
+    faces: list[list[int]],
+    extra_elements: str = "",
+    face_scalars: list[tuple[str, str]] = (),
+    comments: bool = False,
+    list_values: dict[str, list[list[float]]] | None = None,
+) -> bytes:
     """A PLY file; ``face_lists`` are (count type, value type, name), the vertex index list
     first unless ``list_values`` says otherwise."""
     head = ["ply", f"format {encoding} 1.0"]
@@ -132,9 +189,13 @@ def _ply(encoding: str, vertex_props: list[tuple[str, str]], face_lists: list[tu
     head.append("end_header")
     list_values = list_values or {}
     if encoding == "ascii":
-        rows = [" ".join(repr(float(x)) if "float" in t or "double" in t else str(int(x))
-                         for x, (_, t) in zip(row, vertex_props, strict=True))
-                for row in v_values]
+        rows = [
+            " ".join(
+                repr(float(x)) if "float" in t or "double" in t else str(int(x))
+                for x, (_, t) in zip(row, vertex_props, strict=True)
+            )
+            for row in v_values
+        ]
         for i, f in enumerate(faces):
             parts = []
             for _, _, name in face_lists:
@@ -147,8 +208,19 @@ def _ply(encoding: str, vertex_props: list[tuple[str, str]], face_lists: list[tu
             body += b"0 1\n1 2\n"
         return ("\n".join(head) + "\n").encode() + body
     end = "<" if encoding == "binary_little_endian" else ">"
-    codes = {"float": "f", "double": "d", "uchar": "B", "int": "i", "uint": "I", "short": "h",
-             "ushort": "H", "char": "b", "int32": "i", "uint8": "B", "float32": "f"}
+    codes = {
+        "float": "f",
+        "double": "d",
+        "uchar": "B",
+        "int": "i",
+        "uint": "I",
+        "short": "h",
+        "ushort": "H",
+        "char": "b",
+        "int32": "i",
+        "uint8": "B",
+        "float32": "f",
+    }
     out = bytearray(("\n".join(head) + "\n").encode())
     for row in v_values:
         for x, (_, t) in zip(row, vertex_props, strict=True):
@@ -172,40 +244,111 @@ def _ply_variants() -> list[tuple[str, str, bytes]]:
     quads = CUBE_QUADS.tolist()
     tris = fan(CUBE_QUADS).tolist()
     mixed = fan(CUBE_QUADS[:2]).tolist() + quads[2:]  # two quads split: mixed sizes
-    rich = xyz + [("nx", "float"), ("ny", "float"), ("nz", "float"), ("red", "uchar"),
-                  ("green", "uchar"), ("blue", "uchar"), ("alpha", "uchar")]
+    rich = xyz + [
+        ("nx", "float"),
+        ("ny", "float"),
+        ("nz", "float"),
+        ("red", "uchar"),
+        ("green", "uchar"),
+        ("blue", "uchar"),
+        ("alpha", "uchar"),
+    ]
     rich_v = np.hstack([v, np.tile([0.0, 0.0, 1.0, 200, 100, 50, 255], (8, 1))])
     uv = {"texcoord": [[0.1 * j for j in range(2 * len(f))] for f in quads]}
     out = []
     for enc in ("ascii", "binary_little_endian", "binary_big_endian"):
-        short = {"ascii": "ascii", "binary_little_endian": "binary LE",
-                 "binary_big_endian": "binary BE"}[enc]
-        out.append((f"ply {short} quads", "ply",
-                    _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, quads)))
-        out.append((f"ply {short} mixed polygons", "ply",
-                    _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, mixed)))
-        out.append((f"ply {short} double, normals, colours, comments", "ply",
-                    _ply(enc, [("x", "double"), ("y", "double"), ("z", "double")] + rich[3:],
-                         [("uchar", "uint", "vertex_index")], rich_v, tris, comments=True)))
-        out.append((f"ply {short} per-corner texcoord list after the indices", "ply",
-                    _ply(enc, xyz, [("uchar", "int", "vertex_indices"),
-                                    ("uchar", "float", "texcoord")], v, quads, list_values=uv)))
-        out.append((f"ply {short} texcoord list before the indices, face flags", "ply",
-                    _ply(enc, xyz, [("uchar", "float", "texcoord"),
-                                    ("int", "int", "vertex_indices")], v, quads,
-                         face_scalars=[("flags", "int")], list_values=uv)))
-        out.append((f"ply {short} extra edge element", "ply",
-                    _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, tris,
-                         extra_elements="element edge 2\nproperty int vertex1\n"
-                                        "property int vertex2\n")))
+        short = {
+            "ascii": "ascii",
+            "binary_little_endian": "binary LE",
+            "binary_big_endian": "binary BE",
+        }[enc]
+        out.append(
+            (
+                f"ply {short} quads",
+                "ply",
+                _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, quads),
+            )
+        )
+        out.append(
+            (
+                f"ply {short} mixed polygons",
+                "ply",
+                _ply(enc, xyz, [("uchar", "int", "vertex_indices")], v, mixed),
+            )
+        )
+        out.append(
+            (
+                f"ply {short} double, normals, colours, comments",
+                "ply",
+                _ply(
+                    enc,
+                    [("x", "double"), ("y", "double"), ("z", "double")] + rich[3:],
+                    [("uchar", "uint", "vertex_index")],
+                    rich_v,
+                    tris,
+                    comments=True,
+                ),
+            )
+        )
+        out.append(
+            (
+                f"ply {short} per-corner texcoord list after the indices",
+                "ply",
+                _ply(
+                    enc,
+                    xyz,
+                    [("uchar", "int", "vertex_indices"), ("uchar", "float", "texcoord")],
+                    v,
+                    quads,
+                    list_values=uv,
+                ),
+            )
+        )
+        out.append(
+            (
+                f"ply {short} texcoord list before the indices, face flags",
+                "ply",
+                _ply(
+                    enc,
+                    xyz,
+                    [("uchar", "float", "texcoord"), ("int", "int", "vertex_indices")],
+                    v,
+                    quads,
+                    face_scalars=[("flags", "int")],
+                    list_values=uv,
+                ),
+            )
+        )
+        out.append(
+            (
+                f"ply {short} extra edge element",
+                "ply",
+                _ply(
+                    enc,
+                    xyz,
+                    [("uchar", "int", "vertex_indices")],
+                    v,
+                    tris,
+                    extra_elements="element edge 2\nproperty int vertex1\nproperty int vertex2\n",
+                ),
+            )
+        )
     plain = _ply("ascii", xyz, [("uchar", "int", "vertex_indices")], v, quads)
-    out.append(("ply first line with a trailing blank", "ply", plain.replace(b"ply\n", b"ply \n", 1)))
+    out.append(
+        ("ply first line with a trailing blank", "ply", plain.replace(b"ply\n", b"ply \n", 1))
+    )
     return out
 
 
 # -- STL ------------------------------------------------------------------------------------------
-def _stl_ascii(name: str, v: np.ndarray, f: np.ndarray, upper: bool = False, crlf: bool = False,
-               end_name: bool = True) -> bytes:
+def _stl_ascii(
+    name: str,
+    v: np.ndarray,
+    f: np.ndarray,
+    upper: bool = False,
+    crlf: bool = False,
+    end_name: bool = True,
+) -> bytes:
     rows = [f"solid {name}".rstrip()]
     for t in f:
         rows += ["  facet normal 0 0 0", "    outer loop"]
@@ -231,14 +374,16 @@ def _stl_variants() -> list[tuple[str, str, bytes]]:
     v, f = SPHERE_V, SPHERE_F
     out = [
         ("stl ascii", "stl", _stl_ascii("sphere", v, f)),
-        ("stl ascii name with spaces and symbols", "stl",
-         _stl_ascii("Part 1 (copy) – v2.0", v, f)),
+        ("stl ascii name with spaces and symbols", "stl", _stl_ascii("Part 1 (copy) – v2.0", v, f)),
         ("stl ascii empty name", "stl", _stl_ascii("", v, f)),
         ("stl ascii upper case, CRLF", "stl", _stl_ascii("SPHERE", v, f, upper=True, crlf=True)),
         ("stl ascii endsolid without name", "stl", _stl_ascii("sphere", v, f, end_name=False)),
         ("stl binary", "stl", _stl_binary(b"binary sphere", v, f)),
-        ("stl binary header starting with solid", "stl",
-         _stl_binary(b"solid sphere exported by CAD facet", v, f)),
+        (
+            "stl binary header starting with solid",
+            "stl",
+            _stl_binary(b"solid sphere exported by CAD facet", v, f),
+        ),
         ("stl binary zero header", "stl", _stl_binary(b"\x00" * 80, v, f)),
     ]
     return out

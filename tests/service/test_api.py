@@ -58,12 +58,22 @@ def test_upload_answers_202_with_record_topology_and_queued_job(client):
     assert body["job_id"] == mesh["job_id"] and len(body["job_id"]) == 32
     assert r.headers["location"] == f"/v1/meshes/{mesh['id']}"
     assert (mesh["name"], mesh["label"], mesh["collection"], mesh["format"]) == (
-        "ring.obj", "torus", "default", "obj")
+        "ring.obj",
+        "torus",
+        "default",
+        "obj",
+    )
     assert mesh["status"] == "queued"
     # a 16 x 8 torus grid: 128 vertices, 256 triangles, genus 1, Euler characteristic 0
     t = mesh["topology"]
-    assert (t["n_vertices"], t["n_faces"], t["genus"], t["n_boundaries"], t["n_components"],
-            t["euler_characteristic"]) == (128, 256, 1, 0, 1, 0)
+    assert (
+        t["n_vertices"],
+        t["n_faces"],
+        t["genus"],
+        t["n_boundaries"],
+        t["n_components"],
+        t["euler_characteristic"],
+    ) == (128, 256, 1, 0, 1, 0)
     # area of the inscribed polyhedral torus is below the smooth 4 pi^2 R r and close to it
     assert 0.9 * 4 * np.pi**2 * 0.4 < t["area"] < 4 * np.pi**2 * 0.4
     job = client.get(f"/v1/jobs/{body['job_id']}").json()
@@ -93,8 +103,11 @@ def test_name_defaults_to_file_name_without_directories(client):
 def test_list_filters_and_paginates(client):
     ids = []
     for i, (label, coll) in enumerate([("a", "c1"), ("b", "c1"), ("a", "c1"), ("a", "c2")]):
-        ids.append(upload(client, torus_obj(nu=12 + i, nv=6), f"{i}.obj", label=label,
-                          collection=coll).json()["mesh"]["id"])
+        ids.append(
+            upload(
+                client, torus_obj(nu=12 + i, nv=6), f"{i}.obj", label=label, collection=coll
+            ).json()["mesh"]["id"]
+        )
     page = client.get("/v1/meshes", params={"collection": "c1", "label": "a"}).json()
     assert page["total"] == 2 and {m["id"] for m in page["items"]} == {ids[0], ids[2]}
     first = client.get("/v1/meshes", params={"limit": 3, "offset": 0}).json()
@@ -119,8 +132,9 @@ def test_descriptor_spectrum_and_plot_after_the_job(client, settings):
     body = upload(client, data, "t.obj").json()
     mesh_id, job_id = body["mesh"]["id"], body["job_id"]
     kind = _kind(client)
-    assert_problem(client.get(f"/v1/meshes/{mesh_id}/descriptor", params={"kind": kind}),
-                   409, "not_ready")
+    assert_problem(
+        client.get(f"/v1/meshes/{mesh_id}/descriptor", params={"kind": kind}), 409, "not_ready"
+    )
     assert_problem(client.get(f"/v1/meshes/{mesh_id}/spectrum"), 409, "not_ready")
 
     assert run_worker(settings, once=True) == 1
@@ -161,8 +175,11 @@ def test_failed_job_reports_code_and_message_and_descriptor_is_not_ready(client,
     # a solver failure is deterministic: the job fails at its first attempt
     assert job["status"] == "failed" and job["attempts"] == 1
     assert job["error_code"] == "compute_failed" and "solver exploded" in job["error_message"]
-    problem = assert_problem(client.get(f"/v1/meshes/{body['mesh']['id']}/neighbors",
-                                        params={"kind": _kind(client)}), 409, "not_ready")
+    problem = assert_problem(
+        client.get(f"/v1/meshes/{body['mesh']['id']}/neighbors", params={"kind": _kind(client)}),
+        409,
+        "not_ready",
+    )
     assert "failed" in problem["detail"]
 
 
@@ -176,16 +193,21 @@ def test_neighbors_rank_the_collection_by_descriptor_distance(client, settings):
         "sphere_moved": moved(sv, sf, seed=2, scale=0.5),
         "fat_torus": torus_obj(R=1.0, r=0.7, nu=24, nv=12),
     }
-    ids = {name: upload(client, data, f"{name}.obj", label=name.split("_")[0]).json()["mesh"]["id"]
-           for name, data in meshes.items()}
+    ids = {
+        name: upload(client, data, f"{name}.obj", label=name.split("_")[0]).json()["mesh"]["id"]
+        for name, data in meshes.items()
+    }
     other = upload(client, torus_obj(R=1, r=0.35, nu=24, nv=12), collection="elsewhere")
     assert other.status_code == 202
     assert run_worker(settings, once=True) == len(meshes) + 1
     kind = _kind(client)
 
-    vectors = {name: np.asarray(client.get(f"/v1/meshes/{i}/descriptor",
-                                           params={"kind": kind}).json()["vector"])
-               for name, i in ids.items()}
+    vectors = {
+        name: np.asarray(
+            client.get(f"/v1/meshes/{i}/descriptor", params={"kind": kind}).json()["vector"]
+        )
+        for name, i in ids.items()
+    }
     r = client.get(f"/v1/meshes/{ids['torus']}/neighbors", params={"k": 10, "kind": kind})
     body = r.json()
     assert r.status_code == 200 and body["collection"] == "default"
@@ -209,21 +231,25 @@ def test_neighbors_rank_the_collection_by_descriptor_distance(client, settings):
 def test_search_by_upload_ranks_without_storing(client, settings):
     sv, sf = shapes.sphere(2)
     tv, tf = shapes.torus(R=1.0, r=0.4, nu=24, nv=12)
-    ids = {name: upload(client, data, f"{name}.obj").json()["mesh"]["id"]
-           for name, data in {"sphere": obj_bytes(sv, sf), "torus": obj_bytes(tv, tf)}.items()}
+    ids = {
+        name: upload(client, data, f"{name}.obj").json()["mesh"]["id"]
+        for name, data in {"sphere": obj_bytes(sv, sf), "torus": obj_bytes(tv, tf)}.items()
+    }
     run_worker(settings, once=True)
     kind = _kind(client)
     query = moved(tv, tf, seed=5, scale=3.0)
-    r = client.post("/v1/search", files={"file": ("q.obj", query)},
-                    data={"k": "5", "kind": kind})
+    r = client.post("/v1/search", files={"file": ("q.obj", query)}, data={"k": "5", "kind": kind})
     assert r.status_code == 200, r.text
     body = r.json()
     assert [n["id"] for n in body["neighbors"]] == [ids["torus"], ids["sphere"]]
     assert body["neighbors"][0]["distance"] < 1e-3 * body["neighbors"][1]["distance"]
     assert body["topology"]["genus"] == 1 and body["config_hash"] == load_config(None).config_hash
     assert client.get("/v1/meshes").json()["total"] == 2  # the query was not stored
-    empty = client.post("/v1/search", files={"file": ("q.obj", query)},
-                        data={"kind": kind, "collection": "nothing-here"})
+    empty = client.post(
+        "/v1/search",
+        files={"file": ("q.obj", query)},
+        data={"kind": kind, "collection": "nothing-here"},
+    )
     assert empty.status_code == 200 and empty.json()["neighbors"] == []
 
 
@@ -231,8 +257,11 @@ def test_search_vertex_cap_is_smaller_than_the_upload_cap(tmp_path):
     limits = SearchLimits(max_vertices=100, max_faces=1000)
     with TestClient(create_app(make_settings(tmp_path), search_limits=limits)) as c:
         data = sphere_obj(2)  # 162 vertices
-        assert_problem(c.post("/v1/search", files={"file": ("s.obj", data)},
-                              data={"kind": _kind(c)}), 413, "too_large")
+        assert_problem(
+            c.post("/v1/search", files={"file": ("s.obj", data)}, data={"kind": _kind(c)}),
+            413,
+            "too_large",
+        )
         assert upload(c, data).status_code == 202
 
 
@@ -253,8 +282,7 @@ def test_search_busy_answers_503_when_every_slot_is_taken(tmp_path):
     with TestClient(app) as c:
         holder.start()
         time.sleep(0.5)
-        r = c.post("/v1/search", files={"file": ("s.obj", sphere_obj(1))},
-                   data={"kind": _kind(c)})
+        r = c.post("/v1/search", files={"file": ("s.obj", sphere_obj(1))}, data={"kind": _kind(c)})
         assert_problem(r, 503, "busy")
         assert r.headers["retry-after"] == "10"
     holder.join()
@@ -318,5 +346,9 @@ def test_api_key_protects_writes_only(tmp_path):
         mesh_id = ok.json()["mesh"]["id"]
         assert c.get(f"/v1/meshes/{mesh_id}").status_code == 200  # reads stay open
         assert_problem(c.delete(f"/v1/meshes/{mesh_id}"), 401, "unauthorized")
-        assert c.delete(f"/v1/meshes/{mesh_id}",
-                        headers={"Authorization": "Bearer " + "k" * 20}).status_code == 204
+        assert (
+            c.delete(
+                f"/v1/meshes/{mesh_id}", headers={"Authorization": "Bearer " + "k" * 20}
+            ).status_code
+            == 204
+        )

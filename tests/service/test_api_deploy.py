@@ -38,15 +38,15 @@ def compose() -> dict:
 
 def _pip_install_args(command: str) -> list[str]:
     words = shlex.split(command)
-    i = next(i for i in range(len(words) - 1) if words[i:i + 2] == ["pip", "install"])
-    return words[i + 2:]
+    i = next(i for i in range(len(words) - 1) if words[i : i + 2] == ["pip", "install"])
+    return words[i + 2 :]
 
 
 def _makefile_install() -> str:
     """The recipe line of the Makefile's non-development install target."""
     lines = (REPO / "Makefile").read_text(encoding="utf-8").splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("$(VENV)/.installed:"))
-    for line in lines[start + 1:]:
+    for line in lines[start + 1 :]:
         if not line.startswith("\t"):
             break
         if "pip install" in line:
@@ -60,8 +60,13 @@ def _expand_extras(command: str, extras: str) -> str:
 
     words = shlex.split(command)
     script = " ".join('"' + w + '"' for w in words)
-    out = subprocess.run(["sh", "-c", f"printf '%s\\n' {script}"], env={"EXTRAS": extras},
-                         check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(
+        ["sh", "-c", f"printf '%s\\n' {script}"],
+        env={"EXTRAS": extras},
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return shlex.join(out.splitlines())
 
 
@@ -81,7 +86,8 @@ def test_image_installs_the_package_like_the_makefile(dockerfile):
     import tomllib
 
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"][
-        "optional-dependencies"]
+        "optional-dependencies"
+    ]
     assert any(d.startswith("psycopg") for d in extras["postgres"])
 
 
@@ -129,7 +135,11 @@ def test_compose_builds_the_image_with_a_named_volume(compose):
     # the compose environment is a valid configuration
     s = Settings(**{k.removeprefix("PHASEDNA_").lower(): v for k, v in env.items()})
     assert (s.database_url, s.host, s.port, s.workers) == (
-        "sqlite:////data/phasedna.db", "0.0.0.0", 8000, 2)
+        "sqlite:////data/phasedna.db",
+        "0.0.0.0",
+        8000,
+        2,
+    )
     port = service["ports"][0].rsplit(":", 1)[1]
     assert int(port) == s.port
 
@@ -149,6 +159,8 @@ def test_compose_postgres_profile_runs_phasedna_on_the_official_image(compose):
     url = make_url(s.database_url)
     assert (url.drivername, url.host, url.port) == ("postgresql+psycopg", "postgres", 5432)
     assert (url.username, url.password, url.database) == (
-        db["environment"]["POSTGRES_USER"], db["environment"]["POSTGRES_PASSWORD"],
-        db["environment"]["POSTGRES_DB"])
+        db["environment"]["POSTGRES_USER"],
+        db["environment"]["POSTGRES_PASSWORD"],
+        db["environment"]["POSTGRES_DB"],
+    )
     assert app["ports"][0].rsplit(":", 1)[1] == str(s.port)

@@ -20,26 +20,36 @@ from .test_neighbors import brute_force
 def store_vectors(st: Storage, vectors: dict[str, np.ndarray]) -> dict[str, str]:
     """Finished meshes of collection "c" with these "v" vectors; name -> mesh id."""
     names = list(vectors)
-    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "v",
-                               np.stack([vectors[n] for n in names]), names)
+    ids = bulk_add_descriptors(
+        st.engine, st.config_hash, "c", "v", np.stack([vectors[n] for n in names]), names
+    )
     return dict(zip(names, ids, strict=True))
 
 
-def clustered(rng: np.random.Generator, n: int, dim: int = 16,
-              clusters: int = 12) -> dict[str, np.ndarray]:
+def clustered(
+    rng: np.random.Generator, n: int, dim: int = 16, clusters: int = 12
+) -> dict[str, np.ndarray]:
     """Vectors around a few centres (as descriptors of perturbed shapes are), not uniform noise."""
     centres = rng.normal(size=(clusters, dim)) * 3.0
-    return {f"m{i:04d}": (centres[i % clusters] + 0.3 * rng.normal(size=dim)).astype(np.float32)
-            for i in range(n)}
+    return {
+        f"m{i:04d}": (centres[i % clusters] + 0.3 * rng.normal(size=dim)).astype(np.float32)
+        for i in range(n)
+    }
 
 
 @pytest.fixture(params=["hnswlib", "faiss"])
 def st(request: pytest.FixtureRequest) -> Storage:
-    s = storage_with_index(Settings(database_url="sqlite://"), migrate=True)  # in memory: thousands of writes stay quick
+    s = storage_with_index(
+        Settings(database_url="sqlite://"), migrate=True
+    )  # in memory: thousands of writes stay quick
     # every collection through the graph, however small
-    s.index = ApproximateIndex(s.engine, s.config_hash, library=request.param,
-                               params=HnswParams(m=8, ef_construction=64, ef_search=32),
-                               exact_below=0)
+    s.index = ApproximateIndex(
+        s.engine,
+        s.config_hash,
+        library=request.param,
+        params=HnswParams(m=8, ef_construction=64, ef_search=32),
+        exact_below=0,
+    )
     yield s
     s.close()
 
@@ -58,8 +68,9 @@ def test_recall_and_exact_distances_against_brute_force(st: Storage) -> None:
         hits += len({name_of[n.id] for n in got} & {w[0] for w in want[:10]})
         exact = dict(want)
         # every distance returned is the exact float64 one, in ascending order
-        np.testing.assert_allclose([n.distance for n in got],
-                                   [exact[name_of[n.id]] for n in got], rtol=1e-12)
+        np.testing.assert_allclose(
+            [n.distance for n in got], [exact[name_of[n.id]] for n in got], rtol=1e-12
+        )
         assert [n.distance for n in got] == sorted(n.distance for n in got)
     assert hits / (10 * len(probes)) >= 0.95
     assert st.index.graph_builds == 1  # type: ignore[attr-defined]
@@ -119,8 +130,10 @@ def test_deleted_meshes_never_come_back(st: Storage) -> None:
 
 
 def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> None:
-    with storage_with_index(Settings(database_url=f"sqlite:///{tmp_path / 's.db'}",
-                          neighbor_backend="hnswlib"), migrate=True) as s:
+    with storage_with_index(
+        Settings(database_url=f"sqlite:///{tmp_path / 's.db'}", neighbor_backend="hnswlib"),
+        migrate=True,
+    ) as s:
         assert isinstance(s.index, ApproximateIndex) and s.index.exact_below > 100
         rng = np.random.default_rng(2)
         vectors = clustered(rng, 60)
@@ -132,12 +145,18 @@ def test_small_collections_and_the_setting_use_exact_search(tmp_path: Path) -> N
         assert s.index.graph_builds == 0
 
 
-def _file_index(s: Storage, library: str, graph_dir: Path,
-                params: HnswParams | None = None) -> ApproximateIndex:
+def _file_index(
+    s: Storage, library: str, graph_dir: Path, params: HnswParams | None = None
+) -> ApproximateIndex:
     s.index.close()
-    s.index = ApproximateIndex(s.engine, s.config_hash, library=library,
-                               params=params or HnswParams(m=8, ef_construction=64, ef_search=32),
-                               exact_below=0, graph_dir=graph_dir)
+    s.index = ApproximateIndex(
+        s.engine,
+        s.config_hash,
+        library=library,
+        params=params or HnswParams(m=8, ef_construction=64, ef_search=32),
+        exact_below=0,
+        graph_dir=graph_dir,
+    )
     return s.index
 
 
@@ -163,8 +182,9 @@ def test_search_parameters_do_not_invalidate_a_saved_graph(tmp_path: Path) -> No
 
 
 @pytest.mark.parametrize("library", ["hnswlib", "faiss"])
-def test_saved_graph_is_loaded_and_only_later_rows_are_applied(tmp_path: Path,
-                                                               library: str) -> None:
+def test_saved_graph_is_loaded_and_only_later_rows_are_applied(
+    tmp_path: Path, library: str
+) -> None:
     db, graphs = tmp_path / "g.db", tmp_path / "graphs"
     rng = np.random.default_rng(17)
     vectors = clustered(rng, 300)
@@ -173,7 +193,9 @@ def test_saved_graph_is_loaded_and_only_later_rows_are_applied(tmp_path: Path,
         ids = store_vectors(s, vectors)
         before = [n.id for n in s.search(vectors["m0003"], 10, "v", "c")]
         assert idx.graph_builds == 1 and len(list(graphs.glob("*.graph"))) == 1
-    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # written after the save
+    with storage_with_index(
+        Settings(database_url=f"sqlite:///{db}"), migrate=True
+    ) as s:  # written after the save
         new = {"late": (vectors["m0003"] + 1e-4).astype(np.float32)}
         late = store_vectors(s, new)["late"]
         assert s.delete_mesh(ids["m0010"])
@@ -228,7 +250,9 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
         if damage == "labels":
             assert "checksum" in idx.graph_rejected
         assert got[0].id == ids["m0001"] and got[0].distance == 0.0
-    with storage_with_index(Settings(database_url=f"sqlite:///{db}"), migrate=True) as s:  # the rebuilt one is trusted
+    with storage_with_index(
+        Settings(database_url=f"sqlite:///{db}"), migrate=True
+    ) as s:  # the rebuilt one is trusted
         idx = _file_index(s, "hnswlib", graphs)
         s.search(vectors["m0001"], 5, "v", "c")
         assert (idx.graph_loads, idx.graph_builds) == (1, 0)
@@ -236,7 +260,9 @@ def test_a_damaged_or_stale_saved_graph_is_rebuilt(tmp_path: Path, damage: str) 
 
 def test_the_setting_saves_graphs_beside_an_sqlite_file(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'd.db'}"
-    with storage_with_index(Settings(database_url=url, neighbor_backend="hnswlib"), migrate=True) as s:
+    with storage_with_index(
+        Settings(database_url=url, neighbor_backend="hnswlib"), migrate=True
+    ) as s:
         assert isinstance(s.index, ApproximateIndex)
         assert s.index.graph_dir == tmp_path / "d.db.graphs"
 

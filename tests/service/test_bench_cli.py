@@ -32,8 +32,16 @@ from .records import TOPO
 
 ROOT = Path(__file__).resolve().parents[2]
 # One eigenvalue, one phase step, one heat time, no quantiles: every kind has 1 or 2 values.
-CONFIG = json.dumps({"k": 1, "steps": 2, "generators": 1, "hks_times": [0.1],
-                     "hks_quantiles": [], "ext_kinds": True})
+CONFIG = json.dumps(
+    {
+        "k": 1,
+        "steps": 2,
+        "generators": 1,
+        "hks_times": [0.1],
+        "hks_quantiles": [],
+        "ext_kinds": True,
+    }
+)
 # 1-D positions on a line. "shapedna" mixes the classes (a3 sits next to b1 and b2);
 # "hks" separates them perfectly.
 A = {"a1": 0.0, "a2": 1.0, "a3": 5.2}
@@ -62,9 +70,16 @@ def _store(st: Storage, name: str, label: str | None, x: float, collection: str)
         "blocks": [x] * lengths["blocks"],
     }
     assert {k: len(v) for k, v in vectors.items()} == lengths
-    st.store_computed(f"mesh {name}".encode(), "obj", name=name, label=label,
-                      collection=collection, topology=TOPO, vectors=vectors,
-                      spectrum={"eigenvalues": [[x]]})
+    st.store_computed(
+        f"mesh {name}".encode(),
+        "obj",
+        name=name,
+        label=label,
+        collection=collection,
+        topology=TOPO,
+        vectors=vectors,
+        spectrum={"eigenvalues": [[x]]},
+    )
 
 
 @pytest.fixture
@@ -84,15 +99,23 @@ def _bench(db: Path, *extra: str, monkeypatch: pytest.MonkeyPatch) -> int:
     return cli_main(["bench", "--db", f"sqlite:///{db}", *extra])
 
 
-def test_bench_writes_a_valid_report_with_hand_computed_metrics(db, tmp_path, capsys,
-                                                                 monkeypatch) -> None:
+def test_bench_writes_a_valid_report_with_hand_computed_metrics(
+    db, tmp_path, capsys, monkeypatch
+) -> None:
     out = tmp_path / "rep"
     assert _bench(db, "--collection", "lab", "--out", str(out), monkeypatch=monkeypatch) == 0
     report = json.loads((out / "report.json").read_text())
     validate_report(report)
     assert report["collection"] == "lab" and report["n_meshes"] == 6 and report["n_classes"] == 2
-    assert list(report["kinds"]) == ["shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna",
-                                    "canon_hks", "blocks"]
+    assert list(report["kinds"]) == [
+        "shapedna",
+        "ext_shapedna",
+        "hks",
+        "ext_hks",
+        "canon_shapedna",
+        "canon_hks",
+        "blocks",
+    ]
     # every kind's named blocks tile its vector; six meshes are too few to calibrate
     for kind, blocks in report["blocks"].items():
         assert blocks[0]["start"] == 0 and blocks[-1]["stop"] == len(_vectors_of(kind))
@@ -123,8 +146,20 @@ def test_bench_writes_a_valid_report_with_hand_computed_metrics(db, tmp_path, ca
 
 def test_bench_kinds_option_selects_the_reported_kinds(db, tmp_path, monkeypatch) -> None:
     out = tmp_path / "two"
-    assert _bench(db, "--collection", "lab", "--kinds", "hks", "shapedna", "--out", str(out),
-                  monkeypatch=monkeypatch) == 0
+    assert (
+        _bench(
+            db,
+            "--collection",
+            "lab",
+            "--kinds",
+            "hks",
+            "shapedna",
+            "--out",
+            str(out),
+            monkeypatch=monkeypatch,
+        )
+        == 0
+    )
     assert list(json.loads((out / "report.json").read_text())["kinds"]) == ["hks", "shapedna"]
 
 
@@ -137,8 +172,9 @@ def test_bench_kinds_option_selects_the_reported_kinds(db, tmp_path, monkeypatch
         (["--collection", "bad name!"], "collection 'bad name!' is not valid"),
     ],
 )
-def test_bench_errors_are_usage_errors_with_a_reason(db, tmp_path, capsys, monkeypatch, args,
-                                                     message) -> None:
+def test_bench_errors_are_usage_errors_with_a_reason(
+    db, tmp_path, capsys, monkeypatch, args, message
+) -> None:
     assert _bench(db, *args, "--out", str(tmp_path / "x"), monkeypatch=monkeypatch) == 2
     assert message in capsys.readouterr().err
 
@@ -183,9 +219,23 @@ def test_bench_console_entry_point(db, tmp_path) -> None:
     env = dict(os.environ, PHASEDNA_DESCRIPTOR_CONFIG=CONFIG)
     out = tmp_path / "cli"
     proc = subprocess.run(
-        [sys.executable, "-m", "service.cli", "bench", "--db", f"sqlite:///{db}",
-         "--collection", "lab", "--out", str(out)],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "bench",
+            "--db",
+            f"sqlite:///{db}",
+            "--collection",
+            "lab",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "report.json").read_text())["kinds"]["hks"]["nn"] == 1.0

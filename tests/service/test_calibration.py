@@ -27,9 +27,18 @@ from .records import TOPO
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
-CONFIG = json.dumps({"k": 3, "steps": 2, "generators": 1, "hks_times": [0.1, 0.2],
-                     "hks_quantiles": [0.5], "canon_slots": 2, "canon_twists": 1,
-                     "canon_bands": 2})
+CONFIG = json.dumps(
+    {
+        "k": 3,
+        "steps": 2,
+        "generators": 1,
+        "hks_times": [0.1, 0.2],
+        "hks_quantiles": [0.5],
+        "canon_slots": 2,
+        "canon_twists": 1,
+        "canon_bands": 2,
+    }
+)
 CFG = DescriptorConfig.from_json(CONFIG)
 BLOCKS = kind_blocks(CFG, "blocks")
 
@@ -37,8 +46,13 @@ BLOCKS = kind_blocks(CFG, "blocks")
 def _raw(rng: np.random.Generator, n: int) -> tuple[np.ndarray, list[str]]:
     """Raw ``blocks`` vectors of n meshes in 4 classes; the blocks in very different units
     (spectrum ~1, heat ~100, conductances ~0.2, twisted spectra ~2, handle count ~0.7)."""
-    units = {"spectrum": 1.0, "heat": 100.0, "conductance": 0.2, "twisted_spectra": 2.0,
-             "handles": 0.7}
+    units = {
+        "spectrum": 1.0,
+        "heat": 100.0,
+        "conductance": 0.2,
+        "twisted_spectra": 2.0,
+        "handles": 0.7,
+    }
     centres = rng.normal(size=(4, BLOCKS[-1].stop))
     labels = [f"c{i % 4}" for i in range(n)]
     x = centres[[i % 4 for i in range(n)]] + 0.3 * rng.normal(size=(n, BLOCKS[-1].stop))
@@ -50,7 +64,8 @@ def _raw(rng: np.random.Generator, n: int) -> tuple[np.ndarray, list[str]]:
 def _pairwise_mean(x: np.ndarray) -> float:
     n = len(x)
     return sum(np.linalg.norm(x[i] - x[j]) for i in range(n) for j in range(i + 1, n)) / (
-        n * (n - 1) / 2)
+        n * (n - 1) / 2
+    )
 
 
 def test_each_block_is_divided_by_its_mean_pairwise_distance_above_its_floor() -> None:
@@ -103,39 +118,52 @@ def _store_all(st: Storage, x: np.ndarray, labels: list[str], start: int = 0) ->
     ids = {}
     for i, (row, label) in enumerate(zip(x, labels, strict=True)):
         name = f"m{start + i:03d}"
-        rec, _ = st.store_computed(f"mesh {name}".encode(), "obj", name=name, label=label,
-                                   collection="c", topology=TOPO, vectors=_vectors(row),
-                                   spectrum={"eigenvalues": [[0.0]]})
+        rec, _ = st.store_computed(
+            f"mesh {name}".encode(),
+            "obj",
+            name=name,
+            label=label,
+            collection="c",
+            topology=TOPO,
+            vectors=_vectors(row),
+            spectrum={"eigenvalues": [[0.0]]},
+        )
         ids[name] = rec.id
     return ids
 
 
 def _brute(y: dict[str, np.ndarray], q: np.ndarray, exclude: str, k: int) -> list[str]:
-    d = {n: float(np.linalg.norm(v.astype(np.float64) - q.astype(np.float64)))
-         for n, v in y.items() if n != exclude}
+    d = {
+        n: float(np.linalg.norm(v.astype(np.float64) - q.astype(np.float64)))
+        for n, v in y.items()
+        if n != exclude
+    }
     return sorted(d, key=d.get)[:k]  # type: ignore[arg-type]
 
 
 @pytest.fixture
 def settings(tmp_path: Path) -> Settings:
-    return Settings(database_url=f"sqlite:///{tmp_path / 'cal.db'}", workers=0,
-                    descriptor_config=CONFIG)
+    return Settings(
+        database_url=f"sqlite:///{tmp_path / 'cal.db'}", workers=0, descriptor_config=CONFIG
+    )
 
 
 def test_a_growing_collection_is_calibrated_and_every_backend_searches_that_metric(
-        settings: Settings, tmp_path: Path) -> None:
+    settings: Settings, tmp_path: Path
+) -> None:
     rng = np.random.default_rng(2)
     x, labels = _raw(rng, 40)
     with storage_with_index(settings, migrate=True) as st:
-        ids = _store_all(st, x[:MIN_MESHES - 1], labels[:MIN_MESHES - 1])
+        ids = _store_all(st, x[: MIN_MESHES - 1], labels[: MIN_MESHES - 1])
         (c,) = st.calibrations("c")
         assert c.version == 0 and c.is_identity  # too few meshes: the raw vectors
-        ids |= _store_all(st, x[MIN_MESHES - 1:], labels[MIN_MESHES - 1:], MIN_MESHES - 1)
+        ids |= _store_all(st, x[MIN_MESHES - 1 :], labels[MIN_MESHES - 1 :], MIN_MESHES - 1)
         (c,) = st.calibrations("c")
         # measured again with every write from MIN_MESHES on, on the whole collection
         assert c.n_meshes == 40 and c.version == 40 - MIN_MESHES + 1 and not c.frozen
         np.testing.assert_allclose(
-            c.scales(), measure("c", "blocks", st.config_hash, BLOCKS, x, 1).scales())
+            c.scales(), measure("c", "blocks", st.config_hash, BLOCKS, x, 1).scales()
+        )
         names = {v: k for k, v in ids.items()}
         y = dict(zip(ids, c.apply(x), strict=True))
         for probe in ("m000", "m017", "m039"):
@@ -147,9 +175,14 @@ def test_a_growing_collection_is_calibrated_and_every_backend_searches_that_metr
             assert [names[n.id] for n in hits][1:] == want[:9]
         exact = {p: [n.id for n in st.neighbors(ids[p], 10, "blocks")] for p in ids}
         for library in ("hnswlib", "faiss"):
-            ann = ApproximateIndex(st.engine, st.config_hash, library=library,
-                                   params=HnswParams(m=8, ef_construction=64, ef_search=64),
-                                   exact_below=0, graph_dir=tmp_path / library)
+            ann = ApproximateIndex(
+                st.engine,
+                st.config_hash,
+                library=library,
+                params=HnswParams(m=8, ef_construction=64, ef_search=64),
+                exact_below=0,
+                graph_dir=tmp_path / library,
+            )
             try:
                 for p in ids:
                     vec = ann.vector_of("c", "blocks", ids[p])
@@ -170,15 +203,21 @@ def test_a_growing_collection_is_calibrated_and_every_backend_searches_that_metr
 
 
 def test_a_new_calibration_rebuilds_the_graph_and_changes_the_exact_ranking(
-        settings: Settings, tmp_path: Path) -> None:
+    settings: Settings, tmp_path: Path
+) -> None:
     rng = np.random.default_rng(4)
     x, labels = _raw(rng, 20)
     with storage_with_index(settings, migrate=True) as st:
         ids = _store_all(st, x, labels)
         (c,) = st.calibrate("c")
-        ann = ApproximateIndex(st.engine, st.config_hash, library="hnswlib",
-                               params=HnswParams(m=8, ef_construction=64, ef_search=64),
-                               exact_below=0, graph_dir=tmp_path / "g")
+        ann = ApproximateIndex(
+            st.engine,
+            st.config_hash,
+            library="hnswlib",
+            params=HnswParams(m=8, ef_construction=64, ef_search=64),
+            exact_below=0,
+            graph_dir=tmp_path / "g",
+        )
         try:
             v0 = ann.vector_of("c", "blocks", ids["m000"])
             ann.query("c", "blocks", v0, 5)
@@ -217,13 +256,17 @@ def test_the_calibration_over_http_and_the_descriptor_blocks(settings: Settings)
         d = client.get(f"/v1/meshes/{ids['m003']}/descriptor").json()  # the default kind
         assert d["kind"] == "blocks" and d["length"] == BLOCKS[-1].stop
         assert [(b["name"], b["start"], b["stop"]) for b in d["blocks"]] == [
-            (b.name, b.start, b.stop) for b in BLOCKS]
+            (b.name, b.start, b.stop) for b in BLOCKS
+        ]
         np.testing.assert_allclose(d["vector"], x[3], rtol=1e-6)  # raw, as computed
 
 
-def test_calibrate_and_bench_ablation_fit_commands(settings: Settings, tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str],
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+def test_calibrate_and_bench_ablation_fit_commands(
+    settings: Settings,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     x, labels = _raw(np.random.default_rng(7), 24)
     with storage_with_index(settings, migrate=True) as st:
         _store_all(st, x, labels)
@@ -232,8 +275,22 @@ def test_calibrate_and_bench_ablation_fit_commands(settings: Settings, tmp_path:
     out = capsys.readouterr().out
     assert "c / blocks: version" in out and "frozen" in out and "twisted_spectra" in out
     rep = tmp_path / "rep"
-    assert cli_main(["bench", "--db", settings.database_url, "--collection", "c", "--out",
-                     str(rep), "--ablation", "--fit"]) == 0
+    assert (
+        cli_main(
+            [
+                "bench",
+                "--db",
+                settings.database_url,
+                "--collection",
+                "c",
+                "--out",
+                str(rep),
+                "--ablation",
+                "--fit",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "spectrum + heat + conductance + twisted_spectra + handles" in out
     assert "held-out mAP" in out
@@ -279,8 +336,9 @@ def pg_url(postgres) -> object:  # type: ignore[no-untyped-def]
 def test_pgvector_searches_the_calibrated_metric_and_follows_a_new_one(pg_url: str) -> None:
     """Embeddings are written calibrated; a recalibration rewrites them and rebuilds the space's
     HNSW index in its own transaction; pgvector's top 10 equals exact search throughout."""
-    settings = Settings(database_url=pg_url, workers=0, descriptor_config=CONFIG,
-                        neighbor_backend="pgvector")
+    settings = Settings(
+        database_url=pg_url, workers=0, descriptor_config=CONFIG, neighbor_backend="pgvector"
+    )
     exact_settings = Settings(database_url=pg_url, workers=0, descriptor_config=CONFIG)
     x, labels = _raw(np.random.default_rng(10), 30)
     with storage_with_index(settings, migrate=True) as pg, storage_with_index(exact_settings) as ex:
@@ -303,11 +361,13 @@ def test_pgvector_searches_the_calibrated_metric_and_follows_a_new_one(pg_url: s
         _store_all(pg, far, far_labels, 30)
         (d,) = pg.calibrate("c")
         assert d.version > c.version and not np.allclose(d.scales(), c.scales())
-        np.testing.assert_allclose(pg.index.vector_of("c", "blocks", ids["m005"]),
-                                   d.apply(x[5]), rtol=1e-6)
+        np.testing.assert_allclose(
+            pg.index.vector_of("c", "blocks", ids["m005"]), d.apply(x[5]), rtol=1e-6
+        )
         same_top10()
         with pg.engine.connect() as conn:
             n_index = conn.exec_driver_sql(
                 "SELECT count(*) FROM pg_indexes WHERE schemaname = 'vectors' "
-                "AND indexname LIKE 'ix_embeddings_hnsw_%%'").scalar_one()
+                "AND indexname LIKE 'ix_embeddings_hnsw_%%'"
+            ).scalar_one()
         assert int(n_index) == len(CFG.kinds)  # every space keeps its index

@@ -62,8 +62,14 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     """Run the console command in a fresh process (one BLAS thread, as the workers do: this
     machine is shared, and small dense eigenproblems are slowest with many threads)."""
     env = {**os.environ, **CHILD_ENV}
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=REPO, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=600,
+    )
 
 
 def test_describe_json_gives_topology_and_the_descriptor(tmp_path):
@@ -73,8 +79,13 @@ def test_describe_json_gives_topology_and_the_descriptor(tmp_path):
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout)
     t = out["topology"]
-    assert (out["format"], t["n_vertices"], t["n_faces"], t["genus"], t["euler_characteristic"]) \
-        == ("obj", 72, 144, 1, 0)
+    assert (
+        out["format"],
+        t["n_vertices"],
+        t["n_faces"],
+        t["genus"],
+        t["euler_characteristic"],
+    ) == ("obj", 72, 144, 1, 0)
     config = load_config(None)
     assert out["config"]["config_hash"] == config.config_hash
     expected = reference_descriptor(data)
@@ -98,9 +109,19 @@ def test_describe_profile_times_every_stage(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     prof = out["profile"]
     stages = {s["stage"]: s for s in prof["stages"]}
-    for name in ("parse", "checks", "homology", "operator assembly", "phase-0 spectrum",
-                 "phase-0 spectrum/factorize", "phase-0 spectrum/eigensolve", "hks",
-                 "harmonic gram", "twists", "packing"):
+    for name in (
+        "parse",
+        "checks",
+        "homology",
+        "operator assembly",
+        "phase-0 spectrum",
+        "phase-0 spectrum/factorize",
+        "phase-0 spectrum/eigensolve",
+        "hks",
+        "harmonic gram",
+        "twists",
+        "packing",
+    ):
         assert name in stages, (name, sorted(stages))
     top = [s for s in prof["stages"] if "/" not in s["stage"]]
     assert 0 < sum(s["seconds"] for s in top) <= prof["total_seconds"]
@@ -116,18 +137,27 @@ def test_describe_profile_times_every_stage(tmp_path, capsys):
 
 
 def test_version_does_not_import_the_web_stack():
-    code = ("import sys; from service.cli import main\n"
-            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
-            "print(sorted(m for m in ('fastapi', 'sqlalchemy', 'pydantic', 'solver', 'scipy') "
-            "if m in sys.modules))")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=REPO, timeout=120, env={**os.environ, **CHILD_ENV})
+    code = (
+        "import sys; from service.cli import main\n"
+        "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in ('fastapi', 'sqlalchemy', 'pydantic', 'solver', 'scipy') "
+        "if m in sys.modules))"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+        env={**os.environ, **CHILD_ENV},
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip().splitlines()[-1] == "[]"
 
 
-@pytest.mark.parametrize(("data", "code"), [(b"\x00\x01garbage" * 10, "unsupported_format"),
-                                            (b"", "empty_mesh")])
+@pytest.mark.parametrize(
+    ("data", "code"), [(b"\x00\x01garbage" * 10, "unsupported_format"), (b"", "empty_mesh")]
+)
 def test_describe_refuses_bad_files_with_the_loader_code(tmp_path, capsys, data, code):
     path = _write(tmp_path, "bad.obj", data)
     assert main(["describe", path]) == 1
@@ -147,8 +177,9 @@ def test_query_reads_neighbours_from_the_database(tmp_path):
     ids = {}
     for name, data in {"torus": obj_bytes(tv, tf), "sphere": sphere_obj(1)}.items():
         loaded = parse_mesh(data)
-        record, _, _ = storage.add_mesh(data, loaded.format, name=name, label=name,
-                                        topology=topology_dict(loaded.mesh))
+        record, _, _ = storage.add_mesh(
+            data, loaded.format, name=name, label=name, topology=topology_dict(loaded.mesh)
+        )
         ids[name] = record.id
     storage.close()
     assert run_worker(settings, once=True) == 2
@@ -203,9 +234,13 @@ def test_serve_starts_workers_and_shuts_down_cleanly(tmp_path, sig):
     server = Server(db, workers=2, log_path=tmp_path / "serve.log", env={})
     try:
         server.wait_ready()
-        workers = wait_for(lambda: _children(server.process.pid)
-                           if len(_children(server.process.pid)) >= 2 else None, 60,
-                           what="two worker processes")
+        workers = wait_for(
+            lambda: (
+                _children(server.process.pid) if len(_children(server.process.pid)) >= 2 else None
+            ),
+            60,
+            what="two worker processes",
+        )
         assert httpx.get(server.base_url + "/v1/meshes").json()["total"] == 0
     finally:
         status = server.stop(sig)
@@ -256,9 +291,13 @@ def test_worker_once_drains_the_queue(tmp_path: Path) -> None:
 
 def test_worker_pool_computes_until_sigterm(tmp_path: Path) -> None:
     db, ids = _queue_two(tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "worker", "--db", db,
-                             "--workers", "1"], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "worker", "--db", db, "--workers", "1"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_for(lambda: _statuses(db, ids) == ["done", "done"], 120, what="both jobs done")
     finally:

@@ -32,8 +32,14 @@ TORUS = shapes.torus(R=1.0, r=0.4, nu=16, nv=8)  # small: the CLI computes in-pr
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, **CHILD_ENV}
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=REPO, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=600,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +52,18 @@ def indexed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Pa
     (meshes / "torus.obj").write_bytes(obj_bytes(*TORUS))
     (meshes / "sphere.obj").write_bytes(sphere_obj(1))
     db = root / "index.db"
-    run = _cli("index", str(meshes), "--db", f"sqlite:///{db}", "--collection", LONGEST,
-               "--workers", "0", "--labels", "none")
+    run = _cli(
+        "index",
+        str(meshes),
+        "--db",
+        f"sqlite:///{db}",
+        "--collection",
+        LONGEST,
+        "--workers",
+        "0",
+        "--labels",
+        "none",
+    )
     assert run.returncode == 0, run.stderr
     yield db, meshes
 
@@ -75,21 +91,39 @@ def test_the_longest_collection_name_made_by_index_is_reachable_over_http(indexe
         # one character more is refused over HTTP, on reads and on uploads
         too_long = client.get("/v1/meshes", params={"collection": TOO_LONG})
         assert too_long.status_code == 422 and too_long.json()["code"] == "invalid_request"
-        upload = client.post("/v1/meshes", files={"file": ("t.obj", obj_bytes(*TORUS))},
-                             data={"collection": TOO_LONG})
+        upload = client.post(
+            "/v1/meshes",
+            files={"file": ("t.obj", obj_bytes(*TORUS))},
+            data={"collection": TOO_LONG},
+        )
         assert upload.status_code == 422 and upload.json()["code"] == "invalid_request"
 
 
 def test_one_character_more_is_refused_by_the_command_line(indexed, tmp_path, capsys):
     db = tmp_path / "refused.db"
-    assert main(["index", str(indexed[1]), "--db", f"sqlite:///{db}", "--collection", TOO_LONG,
-                 "--workers", "0"]) == 2
+    assert (
+        main(
+            [
+                "index",
+                str(indexed[1]),
+                "--db",
+                f"sqlite:///{db}",
+                "--collection",
+                TOO_LONG,
+                "--workers",
+                "0",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert f"1-{COLLECTION_MAX_LEN} letters" in err, err
     query = tmp_path / "q.obj"
     query.write_bytes(sphere_obj(1))
-    assert main(["query", str(query), "--db", f"sqlite:///{indexed[0]}",
-                 "--collection", TOO_LONG]) == 2
+    assert (
+        main(["query", str(query), "--db", f"sqlite:///{indexed[0]}", "--collection", TOO_LONG])
+        == 2
+    )
     assert f"1-{COLLECTION_MAX_LEN} letters" in capsys.readouterr().err
 
 

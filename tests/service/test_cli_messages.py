@@ -33,14 +33,24 @@ def database(tmp_path_factory) -> tuple[str, dict[str, str]]:
     with Storage(settings, migrate=True) as storage:
         for name, data in (("torus", TORUS), ("sphere", sphere_obj(1))):
             loaded = parse_mesh(data)
-            record, _, _ = storage.add_mesh(data, loaded.format, name=name, collection="shapes",
-                                            topology=topology_dict(loaded.mesh))
+            record, _, _ = storage.add_mesh(
+                data,
+                loaded.format,
+                name=name,
+                collection="shapes",
+                topology=topology_dict(loaded.mesh),
+            )
             ids[name] = record.id
     assert run_worker(settings, once=True) == 2
     with Storage(settings) as storage:
         data = sphere_obj(2)
-        storage.add_mesh(data, "obj", name="later", collection="pending",
-                         topology=topology_dict(parse_mesh(data).mesh))
+        storage.add_mesh(
+            data,
+            "obj",
+            name="later",
+            collection="pending",
+            topology=topology_dict(parse_mesh(data).mesh),
+        )
     return settings.database_url, ids
 
 
@@ -60,8 +70,9 @@ def _file(tmp_path: Path, name: str, data: bytes) -> str:
     return str(path)
 
 
-def test_a_missing_collection_lists_the_collections_and_exits_3(database, tmp_path, capsys,
-                                                                no_compute):
+def test_a_missing_collection_lists_the_collections_and_exits_3(
+    database, tmp_path, capsys, no_compute
+):
     db, _ = database
     query = _file(tmp_path, "q.obj", TORUS)
     status = main(["query", query, "--db", db])  # the collection 'default' does not exist
@@ -96,8 +107,7 @@ def test_an_empty_database_says_how_to_fill_it(tmp_path, capsys, no_compute):
 def test_a_query_that_finds_exits_0(database, tmp_path, capsys):
     db, ids = database
     query = _file(tmp_path, "q.obj", TORUS)
-    assert main(["query", query, "--db", db, "--collection", "shapes", "-k", "1",
-                 "--json"]) == 0
+    assert main(["query", query, "--db", db, "--collection", "shapes", "-k", "1", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["id"] for r in rows] == [ids["torus"]]
 
@@ -125,8 +135,10 @@ def test_describe_reads_a_solid(tmp_path, capsys):
     assert "genus 1" in out
 
 
-@pytest.mark.parametrize("data", [b"", b"\x89PNG\r\n\x1a\n" + b"\x00" * 64,
-                                  b"PK\x03\x04" + b"\x00" * 64, b"hello world\n"])
+@pytest.mark.parametrize(
+    "data",
+    [b"", b"\x89PNG\r\n\x1a\n" + b"\x00" * 64, b"PK\x03\x04" + b"\x00" * 64, b"hello world\n"],
+)
 def test_refusals_do_not_speak_of_uploads(tmp_path, capsys, data):
     path = _file(tmp_path, "bad.obj", data)
     assert main(["describe", path]) == 1

@@ -61,12 +61,14 @@ def test_zero_modes_are_one_per_component_with_a_trivial_bundle(client):
     cuts = _cuts(untwisted)
     assert [c["component"] for c in untwisted["cuts"]] == [0, 0]  # the torus comes first
     assert untwisted["n_components"] == 2 and untwisted["zero_modes"] == 2
-    twisted = client.get(f"/v1/meshes/{mesh_id}/eigenfunctions/2",
-                         params={"phases": [np.pi / 2]}).json()
+    twisted = client.get(
+        f"/v1/meshes/{mesh_id}/eigenfunctions/2", params={"phases": [np.pi / 2]}
+    ).json()
     assert twisted["zero_modes"] == 1  # the sphere's constant only
     # whole turns are trivial too
-    full = client.get(f"/v1/meshes/{mesh_id}/eigenfunctions/2",
-                      params={"phases": [2 * np.pi, 0.0]}).json()
+    full = client.get(
+        f"/v1/meshes/{mesh_id}/eigenfunctions/2", params={"phases": [2 * np.pi, 0.0]}
+    ).json()
     assert full["zero_modes"] == 2
     for phases, zero_modes in (([0.0, 0.0], 2), ([np.pi / 2, 0.0], 1), ([0.0, 1.0], 1)):
         lam = solve_spectrum(mesh, 4, cuts, phases).eigenvalues
@@ -149,8 +151,9 @@ def test_no_zeros_where_the_eigenfunction_vanishes(client):
     those where it lives are the solver's and sum to 0."""
     mesh = parse_mesh(TORUS_SPHERE).mesh
     phases = [np.pi / 2, 0.0]
-    body = client.get(f"/v1/meshes/{client.ids['torus_sphere']}/eigenfunctions/4",
-                      params={"phases": phases}).json()
+    body = client.get(
+        f"/v1/meshes/{client.ids['torus_sphere']}/eigenfunctions/4", params={"phases": phases}
+    ).json()
     cuts = _cuts(body)
     x = np.asarray(body["real"]) + 1j * np.asarray(body["imag"])
     on_sphere = mesh.vertex_component == 1
@@ -158,8 +161,9 @@ def test_no_zeros_where_the_eigenfunction_vanishes(client):
     rng = np.random.default_rng(5)
     # the sphere's mode, and solver noise on the torus (above the zeros' exact-zero tolerance,
     # below the pictures' OFF_MODULUS)
-    noisy = np.where(on_sphere, x, 2e-11 * (rng.standard_normal(x.size)
-                                            + 1j * rng.standard_normal(x.size)))
+    noisy = np.where(
+        on_sphere, x, 2e-11 * (rng.standard_normal(x.size) + 1j * rng.standard_normal(x.size))
+    )
     raw = isolated_zeros(mesh, noisy, cuts, phases)
     where = mesh.face_component[raw.faces]
     assert np.any(where == 0) and np.any(where == 1)  # noise zeros on the torus too
@@ -187,8 +191,7 @@ def test_zero_modes_of_a_solid_of_two_components(tmp_path):
     with TestClient(create_app(make_settings(tmp_path))) as c:
         mesh_id = upload(c, solid_bytes(vertices, tets, "medit"), "rings.mesh").json()["mesh"]["id"]
         for phases, want in (([], 2), ([np.pi / 2], 1), ([np.pi / 2, np.pi], 0)):
-            body = c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0",
-                         params={"phases": phases}).json()
+            body = c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0", params={"phases": phases}).json()
             assert (body["n_components"], body["zero_modes"]) == (2, want), (phases, body)
             full = np.concatenate([phases, np.zeros(2 - len(phases))])
             lam = solid_spectrum(mesh, 3, mesh.cocycles, full).eigenvalues

@@ -55,8 +55,11 @@ def _meshes() -> Iterator[tuple[str, np.ndarray, np.ndarray]]:
         r = 0.25 + 0.005 * i
         yield "torus", *shapes.torus(R=1.0, r=r, nu=10 + i % 5, nv=5 + i % 3)
     for i in range(65):
-        v, f = shapes.sphere(1, radius=0.5 + 0.02 * i) if i % 2 else shapes.uv_sphere(
-            5 + i % 4, 8 + i % 5, radius=0.5 + 0.02 * i)
+        v, f = (
+            shapes.sphere(1, radius=0.5 + 0.02 * i)
+            if i % 2
+            else shapes.uv_sphere(5 + i % 4, 8 + i % 5, radius=0.5 + 0.02 * i)
+        )
         yield "sphere", v, f
     for i in range(65):
         v, f = shapes.sphere(1) if i % 2 else shapes.uv_sphere(6, 10)
@@ -85,8 +88,9 @@ def batch(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, str
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[Any]:
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as c:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as c:
         yield c
 
 
@@ -109,8 +113,9 @@ def _check_indexed_once(db: Path, shas: dict[str, str]) -> None:
     assert set(per_sha.values()) == {1}, "a mesh was indexed twice"
     names = dict(_rows(db, "SELECT name, sha256 FROM meshes"))
     assert names == shas  # each name with its own bytes
-    per_mesh = _rows(db, "SELECT mesh_id, count(*), count(DISTINCT kind) FROM descriptors "
-                         "GROUP BY mesh_id")
+    per_mesh = _rows(
+        db, "SELECT mesh_id, count(*), count(DISTINCT kind) FROM descriptors GROUP BY mesh_id"
+    )
     assert len(per_mesh) == N_MESHES
     assert {(c, d) for _m, c, d in per_mesh} == {(len(KINDS), len(KINDS))}
     (spectra,) = _rows(db, "SELECT count(*), count(DISTINCT mesh_id) FROM spectra")
@@ -153,8 +158,9 @@ def _reset_started(client: Any) -> None:
 
 
 @pytest.mark.slow
-def test_a_killed_worker_loses_no_mesh_and_duplicates_none(batch, cluster, tmp_path,
-                                                           capsys, monkeypatch) -> None:
+def test_a_killed_worker_loses_no_mesh_and_duplicates_none(
+    batch, cluster, tmp_path, capsys, monkeypatch
+) -> None:
     folder, shas = batch
     db = tmp_path / "killed.db"
     killed: list[tuple[str, int, int]] = []  # (address, pid, tasks it was processing)
@@ -178,8 +184,18 @@ def test_a_killed_worker_loses_no_mesh_and_duplicates_none(batch, cluster, tmp_p
         killer.start()
         monkeypatch.setenv("PHASEDNA_DESCRIPTOR_CONFIG", CONFIG)
         try:
-            status = cli_main(["index", str(folder), "--db", f"sqlite:///{db}",
-                               "--collection", "dask", "--dask", cluster.scheduler_address])
+            status = cli_main(
+                [
+                    "index",
+                    str(folder),
+                    "--db",
+                    f"sqlite:///{db}",
+                    "--collection",
+                    "dask",
+                    "--dask",
+                    cluster.scheduler_address,
+                ]
+            )
         finally:
             killer.join()
         out = capsys.readouterr().out
@@ -195,9 +211,14 @@ def test_a_killed_worker_loses_no_mesh_and_duplicates_none(batch, cluster, tmp_p
     assert f"indexed {N_MESHES}, skipped 0 (already indexed), failed 0 of {N_MESHES} files" in out
     _check_indexed_once(db, shas)
     # whatever order the results came back in, each is stored with its own mesh's descriptor
-    by_sha = {sha: (kind, bytes(blob)) for sha, kind, blob in _rows(
-        db, "SELECT m.sha256, d.kind, d.vector FROM meshes m JOIN descriptors d "
-            "ON d.mesh_id = m.id WHERE d.kind = 'ext_shapedna'")}
+    by_sha = {
+        sha: (kind, bytes(blob))
+        for sha, kind, blob in _rows(
+            db,
+            "SELECT m.sha256, d.kind, d.vector FROM meshes m JOIN descriptors d "
+            "ON d.mesh_id = m.id WHERE d.kind = 'ext_shapedna'",
+        )
+    }
     for name in sorted(shas)[::40]:
         data = (folder / name).read_bytes()
         here = compute_task(ComputeTask(0, name, data, CONFIG, None, 10**6, 10**6))
@@ -209,16 +230,32 @@ def test_a_killed_worker_loses_no_mesh_and_duplicates_none(batch, cluster, tmp_p
 def _index_command(folder: Path, db: Path, address: str) -> subprocess.Popen[str]:
     env = dict(os.environ, PHASEDNA_DESCRIPTOR_CONFIG=CONFIG)
     return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "index", str(folder), "--db", f"sqlite:///{db}",
-         "--collection", "dask", "--dask", address],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "index",
+            str(folder),
+            "--db",
+            f"sqlite:///{db}",
+            "--collection",
+            "dask",
+            "--dask",
+            address,
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         preexec_fn=_interruptible,
     )
 
 
 @pytest.mark.slow
-def test_an_interrupted_dask_run_resumes_computing_only_the_missing_meshes(batch, cluster,
-                                                                           tmp_path) -> None:
+def test_an_interrupted_dask_run_resumes_computing_only_the_missing_meshes(
+    batch, cluster, tmp_path
+) -> None:
     folder, shas = batch
     db = tmp_path / "resumed.db"
     with distributed.Client(cluster) as client:
@@ -241,8 +278,10 @@ def test_an_interrupted_dask_run_resumes_computing_only_the_missing_meshes(batch
         again = _index_command(folder, db, cluster.scheduler_address)
         stdout, stderr = again.communicate(timeout=600)
         assert again.returncode == 0, stderr
-        assert (f"indexed {N_MESHES - first}, skipped {first} (already indexed), failed 0 of "
-                f"{N_MESHES} files") in stdout
+        assert (
+            f"indexed {N_MESHES - first}, skipped {first} (already indexed), failed 0 of "
+            f"{N_MESHES} files"
+        ) in stdout
         assert _started(client) == N_MESHES - first  # the cluster computed only the missing ones
     _check_indexed_once(db, shas)
     after = dict(_rows(db, "SELECT sha256, id FROM meshes"))
@@ -250,8 +289,9 @@ def test_an_interrupted_dask_run_resumes_computing_only_the_missing_meshes(batch
 
 
 @pytest.mark.slow
-def test_losing_every_worker_at_once_resubmits_the_lost_tasks(batch, cluster, tmp_path,
-                                                              capsys, monkeypatch) -> None:
+def test_losing_every_worker_at_once_resubmits_the_lost_tasks(
+    batch, cluster, tmp_path, capsys, monkeypatch
+) -> None:
     """A resumed run with decimation ships the indexed sha256 set to the workers; when every
     worker holding it dies, the scheduler cancels the tasks that need it: they are submitted
     again (with the set scattered again), and the batch still completes."""
@@ -263,8 +303,21 @@ def test_losing_every_worker_at_once_resubmits_the_lost_tasks(batch, cluster, tm
     head.write_text("".join(f"{folder / n},,{n}\n" for n in names[:20]))
     db = tmp_path / "every.db"
     monkeypatch.setenv("PHASEDNA_DESCRIPTOR_CONFIG", CONFIG)
-    assert cli_main(["index", str(head), "--db", f"sqlite:///{db}", "--collection", "dask",
-                     "--workers", "1"]) == 0
+    assert (
+        cli_main(
+            [
+                "index",
+                str(head),
+                "--db",
+                f"sqlite:///{db}",
+                "--collection",
+                "dask",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     killed: list[int] = []
     with distributed.Client(cluster) as client:
@@ -283,9 +336,20 @@ def test_losing_every_worker_at_once_resubmits_the_lost_tasks(batch, cluster, tm
         killer = threading.Thread(target=kill_every_worker)
         killer.start()
         try:
-            status = cli_main(["index", str(manifest), "--db", f"sqlite:///{db}",
-                               "--collection", "dask", "--max-faces", "100000",
-                               "--dask", cluster.scheduler_address])
+            status = cli_main(
+                [
+                    "index",
+                    str(manifest),
+                    "--db",
+                    f"sqlite:///{db}",
+                    "--collection",
+                    "dask",
+                    "--max-faces",
+                    "100000",
+                    "--dask",
+                    cluster.scheduler_address,
+                ]
+            )
         finally:
             killer.join()
         out = capsys.readouterr().out

@@ -61,12 +61,17 @@ def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path, db_url):
     jobs: list[str] = []
 
     # 1. accept uploads with no worker running: everything stays queued in the database
-    with running_server(db, tmp_path, workers=0, env=env, name="accept") as server, \
-            httpx.Client(base_url=server.base_url, timeout=60) as c:
+    with (
+        running_server(db, tmp_path, workers=0, env=env, name="accept") as server,
+        httpx.Client(base_url=server.base_url, timeout=60) as c,
+    ):
         for name, (base, variant) in pairs.items():
             for suffix, data in (("", base), ("_variant", variant)):
-                r = c.post("/v1/meshes", files={"file": (f"{name}{suffix}.obj", data)},
-                           data={"label": name})
+                r = c.post(
+                    "/v1/meshes",
+                    files={"file": (f"{name}{suffix}.obj", data)},
+                    data={"label": name},
+                )
                 assert r.status_code == 202, r.text
                 ids[name + suffix] = r.json()["mesh"]["id"]
                 jobs.append(r.json()["job_id"])
@@ -74,19 +79,24 @@ def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path, db_url):
 
         # the streaming size limit through a real server, chunked without Content-Length
         def chunks():
-            yield (b'--b\r\nContent-Disposition: form-data; name="file"; filename="x.obj"'
-                   b"\r\n\r\n")
+            yield (b'--b\r\nContent-Disposition: form-data; name="file"; filename="x.obj"\r\n\r\n')
             for _ in range(64):
                 yield b"v 0 0 0\n" * 8192
-        r = c.post("/v1/meshes", content=chunks(),
-                   headers={"content-type": "multipart/form-data; boundary=b"})
+
+        r = c.post(
+            "/v1/meshes",
+            content=chunks(),
+            headers={"content-type": "multipart/form-data; boundary=b"},
+        )
         assert r.status_code == 413 and r.json()["code"] == "too_large"
         assert r.request.headers.get("transfer-encoding") == "chunked"
         assert c.get("/healthz").status_code == 200
 
     # 2. restart with workers: the queued jobs are resumed and computed
-    with running_server(db, tmp_path, workers=2, env=env, name="compute") as server, \
-            httpx.Client(base_url=server.base_url, timeout=60) as c:
+    with (
+        running_server(db, tmp_path, workers=2, env=env, name="compute") as server,
+        httpx.Client(base_url=server.base_url, timeout=60) as c,
+    ):
         final = wait_jobs_done(c, jobs, JOB_TIMEOUT)
         failed = {j: b for j, b in final.items() if b["status"] != "done"}
         assert not failed, failed
@@ -101,20 +111,29 @@ def test_variants_are_nearest_neighbours_and_survive_restarts(tmp_path, db_url):
             assert distances == sorted(distances)
             partner = name[: -len("_variant")] if name.endswith("_variant") else name + "_variant"
             assert name_of[found[0]["id"]] == partner, (name, [name_of[i] for i in ranking[name]])
-        vectors = {n: c.get(f"/v1/meshes/{i}/descriptor", params={"kind": kind}).json()["vector"]
-                   for n, i in ids.items()}
+        vectors = {
+            n: c.get(f"/v1/meshes/{i}/descriptor", params={"kind": kind}).json()["vector"]
+            for n, i in ids.items()
+        }
         # search by upload: another variant of the fat torus finds the fat tori first
         fat = shapes.torus(R=1.0, r=0.6, nu=28, nv=14)
-        r = c.post("/v1/search", files={"file": ("q.obj", moved(*fat, seed=99, scale=0.7))},
-                   data={"kind": kind, "k": "2"})
+        r = c.post(
+            "/v1/search",
+            files={"file": ("q.obj", moved(*fat, seed=99, scale=0.7))},
+            data={"kind": kind, "k": "2"},
+        )
         assert r.status_code == 200, r.text
-        assert {name_of[n["id"]] for n in r.json()["neighbors"]} == {"fat_torus",
-                                                                     "fat_torus_variant"}
+        assert {name_of[n["id"]] for n in r.json()["neighbors"]} == {
+            "fat_torus",
+            "fat_torus_variant",
+        }
         assert c.get("/v1/meshes").json()["total"] == len(ids)  # the query was not stored
 
     # 3. restart again: everything is still there, answers unchanged
-    with running_server(db, tmp_path, workers=0, env=env, name="restart") as server, \
-            httpx.Client(base_url=server.base_url, timeout=60) as c:
+    with (
+        running_server(db, tmp_path, workers=0, env=env, name="restart") as server,
+        httpx.Client(base_url=server.base_url, timeout=60) as c,
+    ):
         listing = c.get("/v1/meshes", params={"limit": 100}).json()
         assert listing["total"] == len(ids)
         assert {m["id"]: m["status"] for m in listing["items"]} == {i: "done" for i in ids.values()}
@@ -131,14 +150,19 @@ def test_twenty_concurrent_uploads_are_all_accepted_and_computed(tmp_path, db_ur
     db = db_url
     meshes = [torus_obj(R=1.0, r=0.4, nu=12 + i, nv=8) for i in range(20)]
     barrier = threading.Barrier(20)
-    with running_server(db, tmp_path, workers=2, name="concurrent") as server, \
-            httpx.Client(base_url=server.base_url, timeout=120) as c:
+    with (
+        running_server(db, tmp_path, workers=2, name="concurrent") as server,
+        httpx.Client(base_url=server.base_url, timeout=120) as c,
+    ):
 
         def send(i: int) -> httpx.Response:
             with httpx.Client(base_url=server.base_url, timeout=120) as own:
                 barrier.wait()
-                return own.post("/v1/meshes", files={"file": (f"t{i}.obj", meshes[i])},
-                                data={"collection": "burst"})
+                return own.post(
+                    "/v1/meshes",
+                    files={"file": (f"t{i}.obj", meshes[i])},
+                    data={"collection": "burst"},
+                )
 
         with ThreadPoolExecutor(max_workers=20) as pool:
             responses = list(pool.map(send, range(20)))

@@ -50,8 +50,9 @@ BOUNDARY = "hostileboundary"
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    settings = make_settings(tmp_path_factory.mktemp("hostile"), max_upload_bytes=LIMIT,
-                             max_vertices=MAX_VERTICES)
+    settings = make_settings(
+        tmp_path_factory.mktemp("hostile"), max_upload_bytes=LIMIT, max_vertices=MAX_VERTICES
+    )
     return create_app(settings)
 
 
@@ -75,8 +76,9 @@ def problem(response, status: int, code: str) -> dict:
 
 
 def _search(client, data: bytes, filename: str = "mesh.obj", **form):
-    return client.post("/v1/search", files={"file": (filename, data)},
-                       data={"kind": "shapedna", **form})
+    return client.post(
+        "/v1/search", files={"file": (filename, data)}, data={"kind": "shapedna", **form}
+    )
 
 
 def _tetra(fmt: str, binary: bool = False) -> bytes:
@@ -121,8 +123,9 @@ BAD_FILES = [
 ]
 
 
-@pytest.mark.parametrize(("name", "data", "status", "code"), BAD_FILES,
-                         ids=[case[0] for case in BAD_FILES])
+@pytest.mark.parametrize(
+    ("name", "data", "status", "code"), BAD_FILES, ids=[case[0] for case in BAD_FILES]
+)
 def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, status, code):
     before = client.get("/v1/meshes").json()["total"]
     body = problem(upload(client, data, "mesh.obj"), status, code)
@@ -131,15 +134,15 @@ def test_bad_mesh_files_are_refused_on_upload_and_search(client, name, data, sta
     assert client.get("/v1/meshes").json()["total"] == before  # nothing stored
 
 
-def test_a_degenerate_face_with_one_sound_repair_is_repaired_or_refused_when_strict(client,
-                                                                                   tmp_path):
+def test_a_degenerate_face_with_one_sound_repair_is_repaired_or_refused_when_strict(
+    client, tmp_path
+):
     r = upload(client, OBJ_REPAIRABLE_DEGENERATE, "sliver.obj", collection="repairs")
     assert r.status_code == 202, r.text
     assert r.json()["mesh"]["repairs"]["zero_area_faces"] == 1
     strict = make_settings(tmp_path, repair="strict")
     with TestClient(create_app(strict), raise_server_exceptions=False) as c:
-        body = problem(upload(c, OBJ_REPAIRABLE_DEGENERATE, "sliver.obj"), 422,
-                       "degenerate_faces")
+        body = problem(upload(c, OBJ_REPAIRABLE_DEGENERATE, "sliver.obj"), 422, "degenerate_faces")
         assert "PHASEDNA_REPAIR=strict" in body["detail"]
 
 
@@ -155,10 +158,16 @@ def test_the_file_name_does_not_choose_the_format(client):
 @pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
 def test_wrong_content_types(client, route):
     obj = _tetra("obj")
-    problem(client.post(route, content=obj, headers={"content-type": "application/json"}),
-            415, "unsupported_media_type")
-    problem(client.post(route, content=obj, headers={"content-type": "text/plain"}),
-            415, "unsupported_media_type")
+    problem(
+        client.post(route, content=obj, headers={"content-type": "application/json"}),
+        415,
+        "unsupported_media_type",
+    )
+    problem(
+        client.post(route, content=obj, headers={"content-type": "text/plain"}),
+        415,
+        "unsupported_media_type",
+    )
     problem(client.post(route, data={"file": obj.decode()}), 415, "unsupported_media_type")
     problem(client.post(route), 415, "unsupported_media_type")
 
@@ -169,18 +178,24 @@ def test_malformed_multipart(client, route):
     multipart = {"content-type": f"multipart/form-data; boundary={BOUNDARY}"}
     body = problem(client.post(route, content=b"", headers=multipart), 422, "invalid_request")
     assert body["errors"][0]["loc"] == ["body", "file"]
-    problem(client.post(route, files={"other": ("a.obj", _tetra("obj"))}), 422,
-            "invalid_request")
-    problem(client.post(route, content=b"x", headers={"content-type": "multipart/form-data"}),
-            400, "bad_request")
+    problem(client.post(route, files={"other": ("a.obj", _tetra("obj"))}), 422, "invalid_request")
+    problem(
+        client.post(route, content=b"x", headers={"content-type": "multipart/form-data"}),
+        400,
+        "bad_request",
+    )
     problem(client.post(route, content=b"garbage", headers=multipart), 400, "bad_request")
 
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("collection", "has space"), ("collection", "../up"),
-     ("collection", "x" * (COLLECTION_MAX_LEN + 1)),
-     ("name", "n" * (NAME_MAX_LEN + 1)), ("label", "l" * (NAME_MAX_LEN + 1))],
+    [
+        ("collection", "has space"),
+        ("collection", "../up"),
+        ("collection", "x" * (COLLECTION_MAX_LEN + 1)),
+        ("name", "n" * (NAME_MAX_LEN + 1)),
+        ("label", "l" * (NAME_MAX_LEN + 1)),
+    ],
 )
 def test_invalid_form_fields(client, field, value):
     body = problem(upload(client, _tetra("obj"), **{field: value}), 422, "invalid_request")
@@ -196,8 +211,7 @@ def _oversized_obj() -> bytes:
 
 @pytest.mark.parametrize("route", ["/v1/meshes", "/v1/search"])
 def test_body_over_the_limit_with_content_length(client, route):
-    r = client.post(route, files={"file": ("big.obj", _oversized_obj())},
-                    data={"kind": "shapedna"})
+    r = client.post(route, files={"file": ("big.obj", _oversized_obj())}, data={"kind": "shapedna"})
     body = problem(r, 413, "too_large")
     assert str(LIMIT) in body["detail"]
 
@@ -210,8 +224,10 @@ def test_chunked_body_over_the_limit_is_cut_off_while_streaming(app, route):
 
     async def body():
         nonlocal sent
-        yield (f"--{BOUNDARY}\r\nContent-Disposition: form-data; name=\"file\"; "
-               f"filename=\"big.obj\"\r\n\r\n").encode()
+        yield (
+            f'--{BOUNDARY}\r\nContent-Disposition: form-data; name="file"; '
+            f'filename="big.obj"\r\n\r\n'
+        ).encode()
         for _ in range(10_000):  # 80 MiB if it were all read
             sent += len(chunk)
             yield chunk
@@ -219,8 +235,11 @@ def test_chunked_body_over_the_limit_is_cut_off_while_streaming(app, route):
     async def post() -> httpx.Response:
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
-            return await c.post(route, content=body(), headers={
-                "content-type": f"multipart/form-data; boundary={BOUNDARY}"})
+            return await c.post(
+                route,
+                content=body(),
+                headers={"content-type": f"multipart/form-data; boundary={BOUNDARY}"},
+            )
 
     r = asyncio.run(post())
     assert "content-length" not in r.request.headers
@@ -240,9 +259,14 @@ def test_content_length_over_the_limit_is_refused_before_reading(app):
     async def post() -> httpx.Response:
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
-            return await c.post("/v1/meshes", content=body(), headers={
-                "content-type": f"multipart/form-data; boundary={BOUNDARY}",
-                "content-length": str(10**12)})
+            return await c.post(
+                "/v1/meshes",
+                content=body(),
+                headers={
+                    "content-type": f"multipart/form-data; boundary={BOUNDARY}",
+                    "content-length": str(10**12),
+                },
+            )
 
     r = asyncio.run(post())
     body_json = problem(r, 413, "too_large")
@@ -252,8 +276,16 @@ def test_content_length_over_the_limit_is_refused_before_reading(app):
 
 # -- ids, parameters -----------------------------------------------------------------------------
 MESH_ROUTES = ["", "/descriptor", "/spectrum", "/spectrum.png", "/neighbors"]
-BAD_IDS = ["0123456789abcdef0123456789abcdef", "zzz", "1", "0123456789ABCDEF0123456789ABCDEF",
-           "..%2F..%2Fetc%2Fpasswd", "a" * 300, "%00", "' OR 1=1 --"]
+BAD_IDS = [
+    "0123456789abcdef0123456789abcdef",
+    "zzz",
+    "1",
+    "0123456789ABCDEF0123456789ABCDEF",
+    "..%2F..%2Fetc%2Fpasswd",
+    "a" * 300,
+    "%00",
+    "' OR 1=1 --",
+]
 
 
 @pytest.mark.parametrize("bad_id", BAD_IDS)
@@ -267,8 +299,11 @@ def test_unknown_and_malformed_ids_are_404(client, bad_id):
 # (an empty form field counts as absent, as HTML forms send them, so "" is only a query case)
 @pytest.mark.parametrize("k", ["0", "-1", "101", "1.5", "ten", ""])
 def test_bad_k(client, stored_id, k):
-    body = problem(client.get(f"/v1/meshes/{stored_id}/neighbors",
-                              params={"k": k, "kind": "shapedna"}), 422, "invalid_request")
+    body = problem(
+        client.get(f"/v1/meshes/{stored_id}/neighbors", params={"k": k, "kind": "shapedna"}),
+        422,
+        "invalid_request",
+    )
     assert body["errors"][0]["loc"] == ["query", "k"]
     if k:
         body = problem(_search(client, _tetra("obj"), k=k), 422, "invalid_request")
@@ -278,16 +313,26 @@ def test_bad_k(client, stored_id, k):
 @pytest.mark.parametrize("kind", ["nope", "SHAPEDNA", "", "ext_shapedna; DROP TABLE meshes"])
 def test_unknown_kind(client, stored_id, kind):
     for route in ("neighbors", "descriptor"):
-        body = problem(client.get(f"/v1/meshes/{stored_id}/{route}", params={"kind": kind}),
-                       422, "invalid_request")
+        body = problem(
+            client.get(f"/v1/meshes/{stored_id}/{route}", params={"kind": kind}),
+            422,
+            "invalid_request",
+        )
         assert body["errors"][0]["loc"] == ["query", "kind"]
     if kind:
         problem(_search(client, _tetra("obj"), kind=kind), 422, "invalid_request")
 
 
-@pytest.mark.parametrize("params", [{"limit": 0}, {"limit": API_MAX_PAGE + 1}, {"offset": -1},
-                                    {"collection": "bad name"},
-                                    {"label": "l" * (NAME_MAX_LEN + 1)}])
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"limit": 0},
+        {"limit": API_MAX_PAGE + 1},
+        {"offset": -1},
+        {"collection": "bad name"},
+        {"label": "l" * (NAME_MAX_LEN + 1)},
+    ],
+)
 def test_bad_list_parameters(client, params):
     problem(client.get("/v1/meshes", params=params), 422, "invalid_request")
 
@@ -308,14 +353,27 @@ def keyed_client(tmp_path_factory):
         yield c
 
 
-@pytest.mark.parametrize("authorization", [None, "Bearer wrong-key-0123456789", f"Basic {API_KEY}",
-                                           "Bearer", f"Bearer {API_KEY}x", f"bearer{API_KEY}"])
+@pytest.mark.parametrize(
+    "authorization",
+    [
+        None,
+        "Bearer wrong-key-0123456789",
+        f"Basic {API_KEY}",
+        "Bearer",
+        f"Bearer {API_KEY}x",
+        f"bearer{API_KEY}",
+    ],
+)
 def test_writes_need_the_api_key(keyed_client, authorization):
     headers = {} if authorization is None else {"Authorization": authorization}
     for response in (
         upload(keyed_client, _tetra("obj"), headers=headers),
-        keyed_client.post("/v1/search", files={"file": ("m.obj", _tetra("obj"))},
-                          data={"kind": "shapedna"}, headers=headers),
+        keyed_client.post(
+            "/v1/search",
+            files={"file": ("m.obj", _tetra("obj"))},
+            data={"kind": "shapedna"},
+            headers=headers,
+        ),
         keyed_client.delete("/v1/meshes/0123456789abcdef0123456789abcdef", headers=headers),
     ):
         problem(response, 401, "unauthorized")
@@ -331,11 +389,20 @@ def test_the_right_key_is_accepted_and_reads_need_none(keyed_client):
     assert keyed_client.get("/v1/meshes").status_code == 200
     assert keyed_client.get(f"/v1/jobs/{r.json()['job_id']}").status_code == 200
     # auth is checked before the body: a bad body with no key is 401, with the key 415
-    problem(keyed_client.post("/v1/meshes", content=b"{}",
-                              headers={"content-type": "application/json"}), 401, "unauthorized")
-    problem(keyed_client.post("/v1/meshes", content=b"{}",
-                              headers={"content-type": "application/json", **good}),
-            415, "unsupported_media_type")
+    problem(
+        keyed_client.post(
+            "/v1/meshes", content=b"{}", headers={"content-type": "application/json"}
+        ),
+        401,
+        "unauthorized",
+    )
+    problem(
+        keyed_client.post(
+            "/v1/meshes", content=b"{}", headers={"content-type": "application/json", **good}
+        ),
+        415,
+        "unsupported_media_type",
+    )
 
 
 # -- line structure: padding and overlong lines are refused before tokenizing -----------------
@@ -394,17 +461,32 @@ def test_padding_is_refused_in_bounded_time():
 SMALL = [
     ("a single triangle", TRIANGLE, "3 free nodes"),
     ("a tetrahedron", _tetra("obj"), "4 free nodes"),
-    ("two tetrahedra", mesh_to_bytes(
-        np.vstack([np.eye(3, k=0).tolist() + [[0, 0, 0]], np.eye(3).tolist() + [[0, 0, 0]]])
-        + np.repeat([[0, 0, 0], [5, 0, 0]], 4, axis=0),
-        [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3], [4, 6, 5], [4, 5, 7], [4, 7, 6], [5, 6, 7]],
-        "obj"), "2 components"),
+    (
+        "two tetrahedra",
+        mesh_to_bytes(
+            np.vstack([np.eye(3, k=0).tolist() + [[0, 0, 0]], np.eye(3).tolist() + [[0, 0, 0]]])
+            + np.repeat([[0, 0, 0], [5, 0, 0]], 4, axis=0),
+            [
+                [0, 2, 1],
+                [0, 1, 3],
+                [0, 3, 2],
+                [1, 2, 3],
+                [4, 6, 5],
+                [4, 5, 7],
+                [4, 7, 6],
+                [5, 6, 7],
+            ],
+            "obj",
+        ),
+        "2 components",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("name", "data", "says"), SMALL, ids=[case[0] for case in SMALL])
-def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(tmp_path, name, data,
-                                                                          says):
+def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(
+    tmp_path, name, data, says
+):
     """Under a config without refinement (as stored before it existed) a coarse mesh is
     refused before a job is queued; the default config refines it and accepts it."""
     from service.settings import load_config
@@ -416,8 +498,9 @@ def test_meshes_too_small_for_the_descriptor_config_are_refused_at_upload(tmp_pa
         assert says in body["detail"] and "k=20" in body["detail"]
         assert c.get("/v1/meshes").json()["total"] == 0  # no job queued to fail later
     (tmp_path / "default").mkdir()
-    with TestClient(create_app(make_settings(tmp_path / "default")),
-                    raise_server_exceptions=False) as c:
+    with TestClient(
+        create_app(make_settings(tmp_path / "default")), raise_server_exceptions=False
+    ) as c:
         assert upload(c, data).status_code == 202
 
 
@@ -439,8 +522,9 @@ def test_free_nodes_follow_the_element_order_and_the_boundary():
     disk = parse_mesh(mesh_to_bytes(*shapes.sphere(1), "obj")).mesh
     assert free_nodes(disk, 1, "neumann") == disk.n_vertices == 42
     assert free_nodes(disk, 2, "neumann") == 42 + disk.n_edges
-    quad = parse_mesh(b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv .5 .5 0\n"
-                      b"f 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n").mesh
+    quad = parse_mesh(
+        b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv .5 .5 0\nf 1 2 5\nf 2 3 5\nf 3 4 5\nf 4 1 5\n"
+    ).mesh
     assert free_nodes(quad, 1, "dirichlet") == 1  # only the centre is free
     assert free_nodes(quad, 2, "dirichlet") == 1 + 4  # and the four inner edges
 
@@ -449,23 +533,26 @@ def test_free_nodes_follow_the_element_order_and_the_boundary():
 def test_two_file_parts_are_refused(client):
     files = [("file", ("a.obj", sphere_obj(1))), ("file", ("b.obj", _sphere("obj")))]
     for route in ("/v1/meshes", "/v1/search"):
-        body = problem(client.post(route, files=files, data={"kind": "shapedna"}), 422,
-                       "invalid_request")
+        body = problem(
+            client.post(route, files=files, data={"kind": "shapedna"}), 422, "invalid_request"
+        )
         assert body["errors"][0]["loc"] == ["body", "file"]
 
 
 def test_an_empty_collection_is_refused_by_every_route(client):
     problem(client.get("/v1/meshes", params={"collection": ""}), 422, "invalid_request")
     for route in ("/v1/meshes", "/v1/search"):
-        r = client.post(route, files={"file": ("m.obj", sphere_obj(1))},
-                        data={"collection": "", "kind": "shapedna"})
+        r = client.post(
+            route,
+            files={"file": ("m.obj", sphere_obj(1))},
+            data={"collection": "", "kind": "shapedna"},
+        )
         body = problem(r, 422, "invalid_request")
         assert body["errors"][0]["loc"] == ["body", "collection"]
 
 
 def test_a_file_name_with_control_characters_is_refused_for_them(client):
-    body = problem(upload(client, sphere_obj(1), "bad\x1b[31mname.obj"), 422,
-                   "invalid_request")
+    body = problem(upload(client, sphere_obj(1), "bad\x1b[31mname.obj"), 422, "invalid_request")
     assert "U+001B at position 3" in body["detail"] and "control" in body["detail"]
     assert "at most" not in body["detail"]
 
@@ -509,9 +596,15 @@ def test_an_unauthenticated_upload_is_refused_before_its_body_is_read(tmp_path):
     async def post(headers: dict) -> httpx.Response:
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
-            return await c.post("/v1/meshes", content=body(), headers={
-                "content-type": f"multipart/form-data; boundary={BOUNDARY}",
-                "content-length": str(31 * 1024 * 1024), **headers})
+            return await c.post(
+                "/v1/meshes",
+                content=body(),
+                headers={
+                    "content-type": f"multipart/form-data; boundary={BOUNDARY}",
+                    "content-length": str(31 * 1024 * 1024),
+                    **headers,
+                },
+            )
 
     for headers in ({}, {"Authorization": "Bearer wrong-key-0123456789"}):
         read = 0
@@ -525,8 +618,9 @@ def test_an_unauthenticated_upload_is_refused_before_its_body_is_read(tmp_path):
             r = c.post(path, content=b"x" * 1024)
             problem(r, 401, "unauthorized")
             assert r.headers["connection"] == "close"
-        problem(c.post("/v2/meshes", headers={"Authorization": f"Bearer {API_KEY}"}), 404,
-                "not_found")
+        problem(
+            c.post("/v2/meshes", headers={"Authorization": f"Bearer {API_KEY}"}), 404, "not_found"
+        )
         problem(c.put("/v1/meshes"), 405, "method_not_allowed")
 
 
@@ -569,16 +663,21 @@ BODY_TIMEOUT = 8.0  # PHASEDNA_BODY_TIMEOUT_SECONDS of the live servers
 
 
 def _live_env(**extra: str) -> dict[str, str]:
-    return {"PHASEDNA_HEADER_TIMEOUT_SECONDS": str(HEAD_TIMEOUT),
-            "PHASEDNA_BODY_TIMEOUT_SECONDS": str(BODY_TIMEOUT),
-            "PHASEDNA_KEEP_ALIVE_SECONDS": "2", "OPENBLAS_NUM_THREADS": "1", **extra}
+    return {
+        "PHASEDNA_HEADER_TIMEOUT_SECONDS": str(HEAD_TIMEOUT),
+        "PHASEDNA_BODY_TIMEOUT_SECONDS": str(BODY_TIMEOUT),
+        "PHASEDNA_KEEP_ALIVE_SECONDS": "2",
+        "OPENBLAS_NUM_THREADS": "1",
+        **extra,
+    }
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live")
-    with running_server(f"sqlite:///{tmp / 'live.db'}", tmp, workers=0, env=_live_env(),
-                        name="live") as server:
+    with running_server(
+        f"sqlite:///{tmp / 'live.db'}", tmp, workers=0, env=_live_env(), name="live"
+    ) as server:
         server.db_path = tmp / "live.db"
         yield server
 
@@ -614,9 +713,13 @@ def _closed_by_server(sock: socket.socket, within: float) -> bool:
 
 
 def _head(method: str, path: str, length: int, **headers: str) -> bytes:
-    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1",
-             f"Content-Type: multipart/form-data; boundary={BOUNDARY}",
-             f"Content-Length: {length}", *(f"{k}: {v}" for k, v in headers.items())]
+    lines = [
+        f"{method} {path} HTTP/1.1",
+        "Host: 127.0.0.1",
+        f"Content-Type: multipart/form-data; boundary={BOUNDARY}",
+        f"Content-Length: {length}",
+        *(f"{k}: {v}" for k, v in headers.items()),
+    ]
     return ("\r\n".join(lines) + "\r\n\r\n").encode()
 
 
@@ -699,8 +802,9 @@ def test_a_413_by_content_length_closes_the_connection(live):
 @pytest.mark.slow
 def test_an_unauthenticated_upload_is_answered_401_from_the_head(tmp_path):
     db = f"sqlite:///{tmp_path / 'keyed.db'}"
-    with running_server(db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY),
-                        name="keyed") as server:
+    with running_server(
+        db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY), name="keyed"
+    ) as server:
         sock = _raw(server, _head("POST", "/v1/meshes", 31 * MIB))  # no body byte sent
         response = _read_response(sock)
         assert response.startswith(b"HTTP/1.1 401"), response
@@ -711,10 +815,12 @@ def test_an_unauthenticated_upload_is_answered_401_from_the_head(tmp_path):
 
 @pytest.mark.slow
 def test_four_concurrent_hostile_30_mib_uploads_stay_under_400_mb(live):
-    payloads = [TRIANGLE + b"\n" * (30 * MIB),
-                sphere_obj(1) + b"#\n" * (15 * MIB),
-                b"v " + b"0 " * (15 * MIB) + b"\n" + TRIANGLE,
-                b"\n" * (30 * MIB) + sphere_obj(1)]
+    payloads = [
+        TRIANGLE + b"\n" * (30 * MIB),
+        sphere_obj(1) + b"#\n" * (15 * MIB),
+        b"v " + b"0 " * (15 * MIB) + b"\n" + TRIANGLE,
+        b"\n" * (30 * MIB) + sphere_obj(1),
+    ]
     peak, done = _tree_rss(live.process.pid), threading.Event()
     baseline = peak
 
@@ -778,9 +884,24 @@ def test_an_unwritable_database_is_503_unavailable_and_health_tells(live):
 def test_a_database_that_cannot_be_opened_at_start_up_is_one_line(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
-    run = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--workers", "0",
-                          "--db", f"sqlite:///{blocker}/db.sqlite", "--port", "1"],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--workers",
+            "0",
+            "--db",
+            f"sqlite:///{blocker}/db.sqlite",
+            "--port",
+            "1",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode != 0
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in run.stderr, run.stderr
@@ -790,13 +911,27 @@ def test_a_database_that_cannot_be_opened_at_start_up_is_one_line(tmp_path):
 # -- solids held to the standard of surfaces (against the live server) ---------------------------
 VTK_HEAD = b"# vtk DataFile Version 3.0\nbomb\nASCII\n"
 GRID_BOMBS = [
-    ("STRUCTURED_POINTS", VTK_HEAD + b"DATASET STRUCTURED_POINTS\nDIMENSIONS 200 200 200\n"
-     b"ORIGIN 0 0 0\nSPACING 1 1 1\n"),
-    ("RECTILINEAR_GRID", VTK_HEAD + b"DATASET RECTILINEAR_GRID\nDIMENSIONS 200 200 200\n"
-     + b"".join(f"{axis}_COORDINATES 200 float\n".encode()
-                + b" ".join(str(i).encode() for i in range(200)) + b"\n" for axis in "XYZ")),
-    ("STRUCTURED_GRID", VTK_HEAD + b"DATASET STRUCTURED_GRID\nDIMENSIONS 200 200 200\n"
-     b"POINTS 8000000 float\n0 0 0\n"),
+    (
+        "STRUCTURED_POINTS",
+        VTK_HEAD + b"DATASET STRUCTURED_POINTS\nDIMENSIONS 200 200 200\n"
+        b"ORIGIN 0 0 0\nSPACING 1 1 1\n",
+    ),
+    (
+        "RECTILINEAR_GRID",
+        VTK_HEAD
+        + b"DATASET RECTILINEAR_GRID\nDIMENSIONS 200 200 200\n"
+        + b"".join(
+            f"{axis}_COORDINATES 200 float\n".encode()
+            + b" ".join(str(i).encode() for i in range(200))
+            + b"\n"
+            for axis in "XYZ"
+        ),
+    ),
+    (
+        "STRUCTURED_GRID",
+        VTK_HEAD + b"DATASET STRUCTURED_GRID\nDIMENSIONS 200 200 200\n"
+        b"POINTS 8000000 float\n0 0 0\n",
+    ),
 ]
 
 
@@ -806,8 +941,9 @@ def _solid(fmt: str) -> bytes:
     return solid_bytes(*TORUS, fmt)
 
 
-def _post_solid(base_url: str, data: bytes, name: str = "bomb.vtk",
-                route: str = "/v1/meshes", **form: str) -> httpx.Response:
+def _post_solid(
+    base_url: str, data: bytes, name: str = "bomb.vtk", route: str = "/v1/meshes", **form: str
+) -> httpx.Response:
     with httpx.Client(base_url=base_url, timeout=120) as c:
         return c.post(route, files={"file": (name, data)}, data=form)
 
@@ -839,8 +975,9 @@ def test_vtk_grid_bombs_are_refused_from_the_header_one_and_four_at_once(live):
     for dataset, data in GRID_BOMBS:
         assert len(data) < 4096
         start = time.monotonic()
-        baseline, peak, r = _peak_rss_while(live.process.pid,
-                                            lambda d=data: _post_solid(live.base_url, d))
+        baseline, peak, r = _peak_rss_while(
+            live.process.pid, lambda d=data: _post_solid(live.base_url, d)
+        )
         body = problem(r, 422, "invalid_mesh")
         assert f"DATASET {dataset}" in body["detail"] and "cannot hold tetrahedra" in body["detail"]
         assert time.monotonic() - start < 5
@@ -848,7 +985,8 @@ def test_vtk_grid_bombs_are_refused_from_the_header_one_and_four_at_once(live):
     four = [GRID_BOMBS[0][1], GRID_BOMBS[1][1], GRID_BOMBS[0][1], GRID_BOMBS[2][1]]
     with ThreadPoolExecutor(4) as pool:
         baseline, peak, responses = _peak_rss_while(
-            live.process.pid, lambda: list(pool.map(lambda d: _post_solid(live.base_url, d), four)))
+            live.process.pid, lambda: list(pool.map(lambda d: _post_solid(live.base_url, d), four))
+        )
     for r in responses:
         problem(r, 422, "invalid_mesh")
     print(f"four grid bombs: baseline {baseline / MIB:.0f} MiB, peak {peak / MIB:.0f} MiB")
@@ -856,9 +994,13 @@ def test_vtk_grid_bombs_are_refused_from_the_header_one_and_four_at_once(live):
 
 
 def _binary_vtk(points: int, cells: int) -> bytes:
-    return (b"# vtk DataFile Version 3.0\nx\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
-            + f"POINTS {points} float\n".encode() + b"\0" * 48
-            + f"\nCELLS {cells} {5 * cells}\n".encode() + b"\0" * 20)
+    return (
+        b"# vtk DataFile Version 3.0\nx\nBINARY\nDATASET UNSTRUCTURED_GRID\n"
+        + f"POINTS {points} float\n".encode()
+        + b"\0" * 48
+        + f"\nCELLS {cells} {5 * cells}\n".encode()
+        + b"\0" * 20
+    )
 
 
 def _medit(vertices: bytes, tets: bytes) -> bytes:
@@ -869,22 +1011,60 @@ TET_VERTICES = b"4\n0 0 0 0\n1 0 0 0\n0 1 0 0\n0 0 1 0\n"
 SOLID_CASES = [
     # (name, bytes, status, code, words in the detail)
     ("truncated VTK", lambda: _solid("vtk")[:-300], 422, "invalid_mesh", "could not be read"),
-    ("VTK POLYDATA", lambda: VTK_HEAD + b"DATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\n"
-     b"POLYGONS 1 4\n3 0 1 2\n", 422, "invalid_mesh", "DATASET POLYDATA"),
+    (
+        "VTK POLYDATA",
+        lambda: (
+            VTK_HEAD + b"DATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\n"
+            b"POLYGONS 1 4\n3 0 1 2\n"
+        ),
+        422,
+        "invalid_mesh",
+        "DATASET POLYDATA",
+    ),
     ("binary VTK, huge POINTS", lambda: _binary_vtk(10**9, 1), 413, "too_large", "points"),
-    ("binary VTK, POINTS beyond the bytes", lambda: _binary_vtk(20_000, 1), 422,
-     "invalid_mesh", "truncated"),
+    (
+        "binary VTK, POINTS beyond the bytes",
+        lambda: _binary_vtk(20_000, 1),
+        422,
+        "invalid_mesh",
+        "truncated",
+    ),
     ("binary VTK, huge CELLS", lambda: _binary_vtk(4, 10**9), 413, "too_large", "cells"),
-    ("Medit with one 30 MB line", lambda: _medit(b"4\n" + b"0 " * (15 * MIB) + b"\n", b""),
-     422, "bad_line_structure", "line of"),
-    ("Medit padded to 30 MiB", lambda: _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n")
-     + b"\n" * (30 * MIB), 422, "bad_line_structure", "blank"),
-    ("Medit with 0 tetrahedra", lambda: _medit(TET_VERTICES, b"Tetrahedra\n0\n"), 422,
-     "invalid_mesh", "no tetrahedra"),
-    ("Medit declaring 10^9 vertices", lambda: _medit(b"1000000000\n0 0 0 0\n", b""), 413,
-     "too_large", "vertices"),
-    ("Gmsh that is not one", lambda: b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\nmany\n",
-     422, "invalid_mesh", "could not be read"),
+    (
+        "Medit with one 30 MB line",
+        lambda: _medit(b"4\n" + b"0 " * (15 * MIB) + b"\n", b""),
+        422,
+        "bad_line_structure",
+        "line of",
+    ),
+    (
+        "Medit padded to 30 MiB",
+        lambda: _medit(TET_VERTICES, b"Tetrahedra\n1\n1 2 3 4 0\n") + b"\n" * (30 * MIB),
+        422,
+        "bad_line_structure",
+        "blank",
+    ),
+    (
+        "Medit with 0 tetrahedra",
+        lambda: _medit(TET_VERTICES, b"Tetrahedra\n0\n"),
+        422,
+        "invalid_mesh",
+        "no tetrahedra",
+    ),
+    (
+        "Medit declaring 10^9 vertices",
+        lambda: _medit(b"1000000000\n0 0 0 0\n", b""),
+        413,
+        "too_large",
+        "vertices",
+    ),
+    (
+        "Gmsh that is not one",
+        lambda: b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\nmany\n",
+        422,
+        "invalid_mesh",
+        "could not be read",
+    ),
 ]
 
 
@@ -918,8 +1098,9 @@ def test_a_single_tetrahedron_is_refined_by_default_and_too_small_without_refine
     (tmp_path / "unrefined").mkdir()
     settings = make_settings(tmp_path / "unrefined", descriptor_config=unrefined.to_json())
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
-        body = problem(c.post("/v1/meshes", files={"file": ("tet.mesh", tet)}), 422,
-                       "too_few_nodes")
+        body = problem(
+            c.post("/v1/meshes", files={"file": ("tet.mesh", tet)}), 422, "too_few_nodes"
+        )
         assert "solid has 4 free nodes" in body["detail"], body["detail"]
         assert c.get("/v1/meshes").json()["total"] == 0
 
@@ -930,8 +1111,7 @@ def test_a_solid_past_the_parsing_memory_is_413_not_the_servers_memory(live):
     mesh) meets the parsing child's address-space limit."""
     valid = _solid("vtk")
     bomb = valid + b"FIELD FieldData 1\nbig 1 200000000 double\n0\n"
-    baseline, peak, r = _peak_rss_while(live.process.pid,
-                                        lambda: _post_solid(live.base_url, bomb))
+    baseline, peak, r = _peak_rss_while(live.process.pid, lambda: _post_solid(live.base_url, bomb))
     body = problem(r, 413, "too_large")
     assert "solid" in body["detail"]
     assert peak - baseline < 400 * 1e6
@@ -941,8 +1121,14 @@ def test_a_solid_past_the_parsing_memory_is_413_not_the_servers_memory(live):
 
 @pytest.mark.slow
 def test_search_takes_solids_like_surfaces(live):
-    r = _post_solid(live.base_url, _solid("medit"), "torus.mesh", route="/v1/search",
-                    kind="shapedna", collection="nothing-here")
+    r = _post_solid(
+        live.base_url,
+        _solid("medit"),
+        "torus.mesh",
+        route="/v1/search",
+        kind="shapedna",
+        collection="nothing-here",
+    )
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["neighbors"] == [] and body["topology"]["genus"] == 1
@@ -981,8 +1167,9 @@ def test_describe_query_and_index_take_solids(tmp_path, capsys):
 # -- connections -----------------------------------------------------------------------------------
 def _client_from(address: str, base_url: str, timeout: float = 10) -> httpx.Client:
     """An HTTP client whose connections come from the loopback ``address`` (127.0.0.x)."""
-    return httpx.Client(base_url=base_url, timeout=timeout,
-                        transport=httpx.HTTPTransport(local_address=address))
+    return httpx.Client(
+        base_url=base_url, timeout=timeout, transport=httpx.HTTPTransport(local_address=address)
+    )
 
 
 @pytest.mark.slow
@@ -1064,7 +1251,7 @@ def test_a_100_kb_request_line_is_400_in_one_read_or_many(live):
         step = -(-len(line) // pieces)
         with contextlib.suppress(OSError):
             for i in range(0, len(line), step):
-                sock.sendall(line[i:i + step])
+                sock.sendall(line[i : i + step])
         response = b""
         with contextlib.suppress(OSError):
             while chunk := sock.recv(65536):
@@ -1079,8 +1266,9 @@ def test_a_100_kb_request_line_is_400_in_one_read_or_many(live):
 @pytest.mark.slow
 def test_unauthenticated_posts_to_unrouted_paths_are_401_from_the_head(tmp_path):
     db = f"sqlite:///{tmp_path / 'keyed.db'}"
-    with running_server(db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY),
-                        name="keyed") as server:
+    with running_server(
+        db, tmp_path, workers=0, env=_live_env(PHASEDNA_API_KEY=API_KEY), name="keyed"
+    ) as server:
         for path in ("/v1/meshes/", "/nonexistent"):
             sock = _raw(server, _head("POST", path, 1024 * MIB))  # 1 GiB declared, none sent
             response = _read_response(sock)
@@ -1095,8 +1283,9 @@ def test_unauthenticated_posts_to_unrouted_paths_are_401_from_the_head(tmp_path)
             assert sent < 256 * MIB, f"{path}: {sent / MIB:.0f} MiB taken in"
             sock.close()
         # a routed write with the key is not refused; an unrouted one with it is 404
-        with httpx.Client(base_url=server.base_url, timeout=30,
-                          headers={"Authorization": f"Bearer {API_KEY}"}) as c:
+        with httpx.Client(
+            base_url=server.base_url, timeout=30, headers={"Authorization": f"Bearer {API_KEY}"}
+        ) as c:
             r = c.post("/nonexistent", content=b"x" * 100_000)
             problem(r, 404, "not_found")
             assert r.headers["connection"] == "close"  # its body is not read
@@ -1167,8 +1356,11 @@ def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(t
     from tests.service.api_support import Server
 
     # 45 client threads on a loaded machine may take a while to send their heads
-    env = _live_env(PHASEDNA_RENDER_QUEUE="64", PHASEDNA_RENDER_CLIENT_SHARE="64",
-                    PHASEDNA_HEADER_TIMEOUT_SECONDS="30")
+    env = _live_env(
+        PHASEDNA_RENDER_QUEUE="64",
+        PHASEDNA_RENDER_CLIENT_SHARE="64",
+        PHASEDNA_HEADER_TIMEOUT_SECONDS="30",
+    )
     server = Server(f"sqlite:///{tmp_path / 'sweeps.db'}", 0, tmp_path / "sweeps.log", env)
     try:
         server.wait_ready()
@@ -1200,8 +1392,10 @@ def test_45_queued_sweeps_leave_the_server_responsive_and_sigterm_cancels_them(t
             r = _search(c, sphere_obj(1), collection="during")
             search_seconds = time.monotonic() - start
             assert r.status_code == 200, r.text
-        print(f"while 45 sweeps queued: /healthz at most {worst * 1000:.0f} ms, upload "
-              f"{upload_seconds:.2f} s, search {search_seconds:.2f} s")
+        print(
+            f"while 45 sweeps queued: /healthz at most {worst * 1000:.0f} ms, upload "
+            f"{upload_seconds:.2f} s, search {search_seconds:.2f} s"
+        )
         assert worst < 1.0, f"/healthz took {worst:.2f} s while the sweeps queued"
         assert upload_seconds < 5.0 and search_seconds < 30.0
         unanswered = 45 - len(results)
@@ -1234,14 +1428,20 @@ def test_expensive_renders_need_the_key_when_the_setting_asks(tmp_path):
     env = _live_env(PHASEDNA_API_KEY=API_KEY, PHASEDNA_RENDER_KEY_REQUIRED="true")
     with running_server(db, tmp_path, workers=0, env=env, name="render-key") as server:
         mesh_id = _stored_torus(server.base_url, "keyed", headers=key)
-        expensive = [_sweep_url(mesh_id, 5, 4), f"/v1/meshes/{mesh_id}/nodal",
-                     f"/v1/meshes/{mesh_id}/eigenfunctions/1.png?size=1600"]
+        expensive = [
+            _sweep_url(mesh_id, 5, 4),
+            f"/v1/meshes/{mesh_id}/nodal",
+            f"/v1/meshes/{mesh_id}/eigenfunctions/1.png?size=1600",
+        ]
         with httpx.Client(base_url=server.base_url, timeout=120) as c:
             for url in expensive:
                 body = problem(c.get(url), 401, "unauthorized")
                 assert "expensive renders" in body["detail"]
-                problem(c.get(url, headers={"Authorization": "Bearer wrong-key-0123456789"}),
-                        401, "unauthorized")
+                problem(
+                    c.get(url, headers={"Authorization": "Bearer wrong-key-0123456789"}),
+                    401,
+                    "unauthorized",
+                )
             for url in expensive:
                 assert c.get(url, headers=key).status_code == 200, url
             # the quick renders stay open to everyone
@@ -1286,9 +1486,19 @@ def test_render_clients_are_served_in_turn_and_shutdown_refuses_the_waiting():
     assert outcomes == ["RenderShutdown"] * 3
 
 
-@pytest.mark.parametrize(("writer", "binary"), [
-    ("vtk", True), ("vtk", False), ("vtk42", True), ("gmsh", True), ("gmsh", False),
-    ("gmsh22", True), ("gmsh22", False), ("medit", False)])
+@pytest.mark.parametrize(
+    ("writer", "binary"),
+    [
+        ("vtk", True),
+        ("vtk", False),
+        ("vtk42", True),
+        ("gmsh", True),
+        ("gmsh", False),
+        ("gmsh22", True),
+        ("gmsh22", False),
+        ("medit", False),
+    ],
+)
 def test_every_solid_writer_passes_the_header_checks_and_meets_the_caps(tmp_path, writer, binary):
     """The header checks refuse no valid file (binary or text, every version meshio writes),
     and the counts they read are the solid's: its own size passes the caps, one less does not."""

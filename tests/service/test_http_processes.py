@@ -49,11 +49,20 @@ def test_processes_share_the_port_and_a_killed_one_is_replaced(tmp_path: Path) -
             up = client.post("/v1/meshes", files={"file": ("t.obj", torus_obj())})
             assert up.status_code == 202, up.text
             mesh_id = up.json()["mesh"]["id"]
-        wait_for(lambda: httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}",
-                                   headers={"connection": "close"}).json()["status"] == "done",
-                 120, what="the mesh to be computed")
+        wait_for(
+            lambda: (
+                httpx.get(
+                    f"{server.base_url}/v1/meshes/{mesh_id}", headers={"connection": "close"}
+                ).json()["status"]
+                == "done"
+            ),
+            120,
+            what="the mesh to be computed",
+        )
         for _ in range(10):
-            got = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}", headers={"connection": "close"})
+            got = httpx.get(
+                f"{server.base_url}/v1/meshes/{mesh_id}", headers={"connection": "close"}
+            )
             assert got.status_code == 200 and got.json()["status"] == "done"
 
         victim, other = sorted(seen)
@@ -77,8 +86,9 @@ def test_processes_share_the_port_and_a_killed_one_is_replaced(tmp_path: Path) -
         assert wait_for(lambda p=pid: _gone(p), 10, what=f"process {pid} to stop")
 
 
-def test_a_process_count_out_of_range_is_refused(tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_process_count_out_of_range_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     start = time.monotonic()
     assert main(["serve", "--processes", "0", "--db", f"sqlite:///{tmp_path / 'x.db'}"]) == 2
     assert "PHASEDNA_HTTP_PROCESSES=0 is outside 1 .." in capsys.readouterr().err

@@ -49,18 +49,25 @@ BOUNDARIES = {"cylinder": 2}
 def _members() -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """Three meshes per class: different triangulations, rigid motions and scales."""
     g2 = shapes.genus_surface(2, resolution=3)
-    sub_v, sub_f = shapes.subdivide(*shapes.torus(R=1.0, r=0.3, nu=12, nv=5),
-                                    project=shapes.torus_projection(1.0, 0.3))
+    sub_v, sub_f = shapes.subdivide(
+        *shapes.torus(R=1.0, r=0.3, nu=12, nv=5), project=shapes.torus_projection(1.0, 0.3)
+    )
     return {
-        "torus_thin": [shapes.torus(R=1.0, r=0.3, nu=24, nv=8),
-                       shapes.torus(R=1.0, r=0.3, nu=28, nv=9, diagonal="alternate"),
-                       (sub_v, sub_f)],
-        "torus_fat": [shapes.torus(R=1.0, r=0.6, nu=20, nv=10),
-                      shapes.torus(R=1.0, r=0.6, nu=24, nv=12, diagonal="alternate"),
-                      shapes.torus(R=1.0, r=0.6, nu=18, nv=9)],
-        "cylinder": [shapes.cylinder(R=1.0, h=2.0, nu=12),
-                     shapes.cylinder(R=1.0, h=2.0, nu=16, diagonal="alternate"),
-                     shapes.cylinder(R=1.0, h=2.0, nu=14)],
+        "torus_thin": [
+            shapes.torus(R=1.0, r=0.3, nu=24, nv=8),
+            shapes.torus(R=1.0, r=0.3, nu=28, nv=9, diagonal="alternate"),
+            (sub_v, sub_f),
+        ],
+        "torus_fat": [
+            shapes.torus(R=1.0, r=0.6, nu=20, nv=10),
+            shapes.torus(R=1.0, r=0.6, nu=24, nv=12, diagonal="alternate"),
+            shapes.torus(R=1.0, r=0.6, nu=18, nv=9),
+        ],
+        "cylinder": [
+            shapes.cylinder(R=1.0, h=2.0, nu=12),
+            shapes.cylinder(R=1.0, h=2.0, nu=16, diagonal="alternate"),
+            shapes.cylinder(R=1.0, h=2.0, nu=14),
+        ],
         "sphere": [shapes.sphere(2), shapes.uv_sphere(10, 18), shapes.uv_sphere(12, 16)],
         "genus2": [g2, (shapes.deform(g2[0], amplitude=0.005, seed=3), g2[1]), g2],
     }
@@ -79,8 +86,9 @@ def write_collection(folder: Path) -> dict[str, str]:
             fmt, binary = FORMATS[n % len(FORMATS)]
             n += 1
             moved = shapes.rigid_motion(v, seed=10 * n + i, scale=(1.0, 2.5, 0.6)[i])
-            (folder / label / f"m{i}.{fmt}").write_bytes(mesh_to_bytes(moved, f, fmt,
-                                                                       binary=binary))
+            (folder / label / f"m{i}.{fmt}").write_bytes(
+                mesh_to_bytes(moved, f, fmt, binary=binary)
+            )
             names[f"{label}/m{i}.{fmt}"] = label
     return names
 
@@ -135,7 +143,10 @@ def test_discover_folder_labels_by_parent_folder(tmp_path: Path) -> None:
         (tmp_path / rel).write_bytes(b"x")
     items = discover(tmp_path)
     assert [(i.name, i.label) for i in items] == [
-        ("cat/a.OBJ", "cat"), ("cat/deep/b.ply", "deep"), ("top.off", None)]
+        ("cat/a.OBJ", "cat"),
+        ("cat/deep/b.ply", "deep"),
+        ("top.off", None),
+    ]
     assert [i.label for i in discover(tmp_path, "none")] == [None, None, None]
 
 
@@ -149,14 +160,18 @@ def test_discover_label_csv_and_manifest(tmp_path: Path) -> None:
     (tmp_path / "list.csv").write_text("path,label,name\nm/b.obj,table,my table\nm/a.obj,,\n")
     items = discover(tmp_path / "list.csv")
     assert [(i.path, i.name, i.label) for i in items] == [
-        (tmp_path / "m/b.obj", "my table", "table"), (tmp_path / "m/a.obj", "m/a.obj", None)]
+        (tmp_path / "m/b.obj", "my table", "table"),
+        (tmp_path / "m/a.obj", "m/a.obj", None),
+    ]
 
 
 def test_discover_errors_name_the_problem(tmp_path: Path) -> None:
     with pytest.raises(IndexingError, match="does not exist"):
         discover(tmp_path / "nope")
     (tmp_path / "bad.csv").write_text("path,label\nonly-a-path\n")
-    with pytest.raises(IndexingError, match=r"row 1 \['only-a-path'\] is not 'path,label\[,name\]'"):
+    with pytest.raises(
+        IndexingError, match=r"row 1 \['only-a-path'\] is not 'path,label\[,name\]'"
+    ):
         discover(tmp_path / "bad.csv")
     (tmp_path / "mesh.obj").write_bytes(b"x")
     with pytest.raises(IndexingError, match="not a .csv manifest"):
@@ -178,9 +193,11 @@ def test_progress_plain_lines_and_terminal_bar() -> None:
     p.update("c.obj", "failed: non_manifold")
     lines = out.getvalue().splitlines()
     # skipped files do not count in the rate: 1 computed in 8 s with 3 left, then 2 in 10 s
-    assert lines == ["[1/5  20%] skipped: a.obj",
-                     "[2/5  40%] ok (1.0s): b.obj (0.12 meshes/s, ETA 24s)",
-                     "[3/5  60%] failed: non_manifold: c.obj (0.20 meshes/s, ETA 10s)"]
+    assert lines == [
+        "[1/5  20%] skipped: a.obj",
+        "[2/5  40%] ok (1.0s): b.obj (0.12 meshes/s, ETA 24s)",
+        "[3/5  60%] failed: non_manifold: c.obj (0.20 meshes/s, ETA 10s)",
+    ]
     assert p.rate() == pytest.approx(0.2) and p.eta() == pytest.approx(10.0)
     # a terminal gets tqdm's bar, redrawn in place, with the same rate and ETA and the item
     tty = io.StringIO()
@@ -254,8 +271,9 @@ def test_bench_gives_perfect_nearest_neighbour_for_ext_shapedna(indexed, tmp_pat
     with pytest.MonkeyPatch.context() as mp:
         for k, v in env.items():
             mp.setenv(k, v)
-        status = cli_main(["bench", "--db", f"sqlite:///{db}", "--collection", "shapes",
-                           "--out", str(out)])
+        status = cli_main(
+            ["bench", "--db", f"sqlite:///{db}", "--collection", "shapes", "--out", str(out)]
+        )
     assert status == 0
     report = json.loads((out / "report.json").read_text())
     assert report["n_meshes"] == len(names) and report["n_classes"] == len(GENUS)
@@ -288,9 +306,24 @@ def _interruptible() -> None:
 def _start_index(folder: Path, db: Path) -> subprocess.Popen[str]:
     env = dict(os.environ, PHASEDNA_DESCRIPTOR_CONFIG=CONFIG)
     return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "index", str(folder), "--db", f"sqlite:///{db}",
-         "--collection", "shapes", "--workers", "1"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "index",
+            str(folder),
+            "--db",
+            f"sqlite:///{db}",
+            "--collection",
+            "shapes",
+            "--workers",
+            "1",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         preexec_fn=_interruptible,
     )
 
@@ -306,8 +339,9 @@ def _interrupt_after(proc: subprocess.Popen[str], db: Path, at_least: int, sig: 
     return proc.returncode
 
 
-def test_interrupted_runs_resume_without_loss_or_duplicates(collection_dir, indexed,
-                                                            tmp_path) -> None:
+def test_interrupted_runs_resume_without_loss_or_duplicates(
+    collection_dir, indexed, tmp_path
+) -> None:
     folder, names = collection_dir
     db = tmp_path / "interrupted.db"
     total = len(names)
@@ -328,8 +362,9 @@ def test_interrupted_runs_resume_without_loss_or_duplicates(collection_dir, inde
         assert _count(st, DescriptorRow) == total * len(KINDS)
         assert _count(st, SpectrumRow) == total
         with read_session(st.engine) as s:
-            per_mesh = s.execute(select(DescriptorRow.mesh_id, func.count())
-                                 .group_by(DescriptorRow.mesh_id)).all()
+            per_mesh = s.execute(
+                select(DescriptorRow.mesh_id, func.count()).group_by(DescriptorRow.mesh_id)
+            ).all()
         assert {c for _m, c in per_mesh} == {len(KINDS)}
     finally:
         st.close()
@@ -357,12 +392,23 @@ def test_broken_and_non_manifold_files_are_reported_and_the_rest_indexed(tmp_pat
     (folder / "bad" / "truncated.off").write_bytes(b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n")
     fin = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1.0]])
     (folder / "bad" / "fin.obj").write_bytes(
-        mesh_to_bytes(fin, [[0, 1, 2], [1, 0, 3], [0, 1, 4]], "obj"))
+        mesh_to_bytes(fin, [[0, 1, 2], [1, 0, 3], [0, 1, 4]], "obj")
+    )
     db = tmp_path / "mixed.db"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PHASEDNA_DESCRIPTOR_CONFIG", CONFIG)
-        status = cli_main(["index", str(folder), "--db", f"sqlite:///{db}", "--workers", "1",
-                           "--collection", "mixed"])
+        status = cli_main(
+            [
+                "index",
+                str(folder),
+                "--db",
+                f"sqlite:///{db}",
+                "--workers",
+                "1",
+                "--collection",
+                "mixed",
+            ]
+        )
     out = capsys.readouterr().out
     assert status == 1
     assert "indexed 2, skipped 0 (already indexed), failed 2 of 4 files" in out
@@ -401,10 +447,12 @@ def test_decimation_keeps_topology_or_is_refused(tmp_path) -> None:
         st.close()
     again = index_collection(folder, _settings(db), collection="big", workers=1, max_faces=400)
     assert again.indexed == [] and again.skipped == ["torus.ply"]
-    refused = index_collection(folder, _settings(tmp_path / "r.db"), collection="big",
-                               workers=1, max_faces=8)
+    refused = index_collection(
+        folder, _settings(tmp_path / "r.db"), collection="big", workers=1, max_faces=8
+    )
     assert [(x.name, x.code) for x in refused.failed] == [
-        ("torus.ply", "decimation_changes_topology")]
+        ("torus.ply", "decimation_changes_topology")
+    ]
 
 
 def _fault_tasks(fault: str) -> list[ComputeTask]:
@@ -413,10 +461,26 @@ def _fault_tasks(fault: str) -> list[ComputeTask]:
     slow_v, slow_f = shapes.genus_surface(2, resolution=6)
     fast_v, fast_f = shapes.cylinder(nu=10, h=1.0)
     return [
-        ComputeTask(0, faulty("slow.ply", fault), mesh_to_bytes(slow_v, slow_f, "ply", binary=True),
-                    CONFIG, None, 10**6, 10**6, compute_module="tests.service.faults"),
-        ComputeTask(1, "fast.obj", mesh_to_bytes(fast_v, fast_f, "obj"), CONFIG, None,
-                    10**6, 10**6, compute_module="tests.service.faults"),
+        ComputeTask(
+            0,
+            faulty("slow.ply", fault),
+            mesh_to_bytes(slow_v, slow_f, "ply", binary=True),
+            CONFIG,
+            None,
+            10**6,
+            10**6,
+            compute_module="tests.service.faults",
+        ),
+        ComputeTask(
+            1,
+            "fast.obj",
+            mesh_to_bytes(fast_v, fast_f, "obj"),
+            CONFIG,
+            None,
+            10**6,
+            10**6,
+            compute_module="tests.service.faults",
+        ),
     ]
 
 
@@ -445,15 +509,18 @@ def test_a_hanging_mesh_times_out_alone_and_the_batch_goes_on(tmp_path) -> None:
 
 
 # -- Dask ----------------------------------------------------------------------------------------
-def test_dask_cluster_gives_the_same_descriptors_as_the_local_pool(indexed, collection_dir,
-                                                                   tmp_path) -> None:
+def test_dask_cluster_gives_the_same_descriptors_as_the_local_pool(
+    indexed, collection_dir, tmp_path
+) -> None:
     distributed = pytest.importorskip("distributed")
     folder, names = collection_dir
     db = tmp_path / "dask.db"
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        summary = index_collection(folder, _settings(db), collection="shapes",
-                                   dask=cluster.scheduler_address)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        summary = index_collection(
+            folder, _settings(db), collection="shapes", dask=cluster.scheduler_address
+        )
     assert summary.ok and sorted(summary.indexed) == sorted(names)
     assert summary.backend.startswith("Dask cluster tcp://")
     local, remote = _vectors(indexed[0], "shapes"), _vectors(db, "shapes")
@@ -473,25 +540,41 @@ def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> N
         v, f = shapes.cylinder(nu=8, h=1.0)
         data = mesh_to_bytes(v, f, "obj")
         topo = parse_mesh(data).mesh.topology()
-        rec, job_id, created = st.add_mesh(data, "obj", name="up.obj", collection="c",
-                                           topology=topo)
+        rec, job_id, created = st.add_mesh(
+            data, "obj", name="up.obj", collection="c", topology=topo
+        )
         assert created and st.get_job(job_id).status == "queued"
         assert st.indexed_sha256s("c") == set()
         vectors = {k: np.full(n, 0.5) for k, n in st.config.lengths().items()}
         with pytest.raises(StorageError, match=r"vectors lack the kinds \['ext_hks'\]"):
-            st.store_computed(data, "obj", name="up.obj", collection="c", topology=topo,
-                              vectors={k: x for k, x in vectors.items() if k != "ext_hks"},
-                              spectrum={})
-        again, created = st.store_computed(data, "obj", name="other.obj", label="x",
-                                           collection="c", topology=topo, vectors=vectors,
-                                           spectrum={"eigenvalues": [[0.0]]})
+            st.store_computed(
+                data,
+                "obj",
+                name="up.obj",
+                collection="c",
+                topology=topo,
+                vectors={k: x for k, x in vectors.items() if k != "ext_hks"},
+                spectrum={},
+            )
+        again, created = st.store_computed(
+            data,
+            "obj",
+            name="other.obj",
+            label="x",
+            collection="c",
+            topology=topo,
+            vectors=vectors,
+            spectrum={"eigenvalues": [[0.0]]},
+        )
         assert not created and again.id == rec.id and again.name == "up.obj"
         assert again.status == "done" and again.job_id != job_id
         assert st.get_job(job_id).status == "done"  # a worker will not compute it again
         assert st.job_counts() == {"queued": 0, "running": 0, "done": 2, "failed": 0}
         assert st.indexed_sha256s("c") == {rec.sha256}
         assert st.indexed_sha256s("elsewhere") == set()
-        np.testing.assert_array_equal(st.get_descriptor(rec.id, "hks")[0],
-                                      np.full(st.config.lengths()["hks"], 0.5, np.float32))
+        np.testing.assert_array_equal(
+            st.get_descriptor(rec.id, "hks")[0],
+            np.full(st.config.lengths()["hks"], 0.5, np.float32),
+        )
     finally:
         st.close()

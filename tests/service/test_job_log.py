@@ -31,8 +31,10 @@ def test_job_end_lines_for_a_success_and_a_failure(tmp_path):
     doomed = "doomed[fault:raise=the solver gave up here].obj"
     env = {"PHASEDNA_COMPUTE_MODULE": "tests.service.faults", "PHASEDNA_MAX_ATTEMPTS": "3"}
     db = f"sqlite:///{tmp_path / 'log.db'}"
-    with running_server(db, tmp_path, workers=1, env=env, name="log") as server, \
-            httpx.Client(base_url=server.base_url, timeout=30) as client:
+    with (
+        running_server(db, tmp_path, workers=1, env=env, name="log") as server,
+        httpx.Client(base_url=server.base_url, timeout=30) as client,
+    ):
         jobs = {}
         for name, data in (("ball.obj", good), (doomed, bad)):
             r = client.post("/v1/meshes", files={"file": (name, data)})
@@ -41,12 +43,18 @@ def test_job_end_lines_for_a_success_and_a_failure(tmp_path):
         final = wait_jobs_done(client, [j for j, _ in jobs.values()], timeout=300)
         assert final[jobs["ball.obj"][0]]["status"] == "done"
         assert final[jobs[doomed][0]]["status"] == "failed"
-        lines = wait_for(lambda: (found := _end_lines(server.log())) and len(found) >= 2
-                         and found, 30, what="two job end lines in the log")
+        lines = wait_for(
+            lambda: (found := _end_lines(server.log())) and len(found) >= 2 and found,
+            30,
+            what="two job end lines in the log",
+        )
         log = server.log()
     done = lines[jobs["ball.obj"][0]]
-    assert (done["name"], done["mesh"], done["outcome"]) == ("ball.obj", jobs["ball.obj"][1],
-                                                             "done")
+    assert (done["name"], done["mesh"], done["outcome"]) == (
+        "ball.obj",
+        jobs["ball.obj"][1],
+        "done",
+    )
     assert (done["attempt"], done["of"]) == ("1", "3")
     failed = lines[jobs[doomed][0]]
     assert (failed["name"], failed["mesh"]) == (doomed, jobs[doomed][1])

@@ -245,8 +245,13 @@ def test_centred_bound_admits_few_candidates_under_a_large_offset(tmp_path: Path
     X = (offset + centres[np.arange(n) % 20] + rng.normal(size=(n, dim))).astype(np.float32)
     names = [f"m{i:04d}" for i in range(n)]
     with storage_with_index(_settings(tmp_path / "offset.db"), migrate=True) as s:
-        ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
-                       strict=True))
+        ids = dict(
+            zip(
+                names,
+                bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
+                strict=True,
+            )
+        )
         vectors = dict(zip(names, X, strict=True))
         name_of = {v: k for k, v in ids.items()}
         X64 = X.astype(np.float64)
@@ -255,8 +260,7 @@ def test_centred_bound_admits_few_candidates_under_a_large_offset(tmp_path: Path
             got = s.search(q, 10, "v", "c")
             want = brute_force(vectors, q, ids)[:10]
             assert [name_of[h.id] for h in got] == [w[0] for w in want]
-            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want],
-                                       rtol=1e-12)
+            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want], rtol=1e-12)
             assert 10 <= s.index.last_candidates <= 40 and not s.index.last_pruned
             # the uncentred bound (dim u |x| |q| per row) would have admitted everything
             norms = np.linalg.norm(X64, axis=1)
@@ -277,12 +281,17 @@ def test_pruned_exact_search_matches_brute_force_and_follows_writes(tmp_path: Pa
     assert n >= PRUNE_MIN_ROWS
     mix = rng.normal(size=(6, dim))
     scales = 0.8 ** np.arange(dim)
-    X = (50.0 + rng.normal(size=(n, 6)) @ mix + rng.normal(size=(n, dim)) * scales * 0.05)
+    X = 50.0 + rng.normal(size=(n, 6)) @ mix + rng.normal(size=(n, dim)) * scales * 0.05
     X = X.astype(np.float32)
     names = [f"m{i:04d}" for i in range(n)]
     with storage_with_index(_settings(tmp_path / "pruned.db"), migrate=True) as s:
-        ids = dict(zip(names, bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
-                       strict=True))
+        ids = dict(
+            zip(
+                names,
+                bulk_add_descriptors(s.engine, s.config_hash, "c", "v", X, names),
+                strict=True,
+            )
+        )
         vectors = dict(zip(names, X, strict=True))
         name_of = {v: k for k, v in ids.items()}
         for j in range(10):
@@ -290,14 +299,17 @@ def test_pruned_exact_search_matches_brute_force_and_follows_writes(tmp_path: Pa
             got = s.neighbors(ids[probe], 10, "v")
             want = brute_force(vectors, vectors[probe], ids, exclude=probe)[:10]
             assert [name_of[h.id] for h in got] == [w[0] for w in want]
-            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want],
-                                       rtol=1e-12)
+            np.testing.assert_allclose([h.distance for h in got], [w[1] for w in want], rtol=1e-12)
             assert s.index.last_pruned and s.index.last_candidates < n // 10
-        extra = (X[:50] + rng.normal(size=(50, dim)).astype(np.float32) * 1e-3)
+        extra = X[:50] + rng.normal(size=(50, dim)).astype(np.float32) * 1e-3
         extra_names = [f"x{i:02d}" for i in range(50)]
-        ids |= dict(zip(extra_names,
-                        bulk_add_descriptors(s.engine, s.config_hash, "c", "v", extra,
-                                             extra_names), strict=True))
+        ids |= dict(
+            zip(
+                extra_names,
+                bulk_add_descriptors(s.engine, s.config_hash, "c", "v", extra, extra_names),
+                strict=True,
+            )
+        )
         vectors |= dict(zip(extra_names, extra, strict=True))
         name_of = {v: k for k, v in ids.items()}
         rebuilds = s.index.rebuilds

@@ -36,13 +36,15 @@ def _operations(spec: dict):
 
 def test_committed_spec_equals_the_generated_one(committed):
     assert committed == build_spec(), (
-        "openapi.yaml is out of date: run `python -m service.openapi_export openapi.yaml`")
+        "openapi.yaml is out of date: run `python -m service.openapi_export openapi.yaml`"
+    )
     assert SPEC_PATH.read_text(encoding="utf-8") == spec_yaml()
 
 
 def test_spec_does_not_depend_on_settings(tmp_path):
-    app = create_app(make_settings(tmp_path, api_key=API_KEY, max_upload_bytes=1000,
-                                   max_vertices=10))
+    app = create_app(
+        make_settings(tmp_path, api_key=API_KEY, max_upload_bytes=1000, max_vertices=10)
+    )
     assert app.openapi() == build_spec()
 
 
@@ -104,16 +106,26 @@ _MESH_ROUTES_ACCEPT = ["2xx", "401", "404", "409", "413", "415", "422"]
 # Likewise the picture routes: how many phases a stored mesh takes (one per generator), and
 # whether it has isolated zeros or characteristic cycles at all (not for a solid), is a property
 # of the mesh that no schema can state, so a schema-valid request may be refused with 422 there.
-MESH_DEPENDENT_OPERATIONS = ("uploadMesh", "searchByMesh", "getEigenfunction",
-                             "getEigenfunctionPlot", "getZeros", "getNodal")
-_CONFIG = schemathesis.Config.from_dict({
-    "generation": {"max-examples": 15},
-    "operations": [
-        {"include-operation-id": op_id,
-         "checks": {"positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}}}
-        for op_id in MESH_DEPENDENT_OPERATIONS
-    ],
-})
+MESH_DEPENDENT_OPERATIONS = (
+    "uploadMesh",
+    "searchByMesh",
+    "getEigenfunction",
+    "getEigenfunctionPlot",
+    "getZeros",
+    "getNodal",
+)
+_CONFIG = schemathesis.Config.from_dict(
+    {
+        "generation": {"max-examples": 15},
+        "operations": [
+            {
+                "include-operation-id": op_id,
+                "checks": {"positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}},
+            }
+            for op_id in MESH_DEPENDENT_OPERATIONS
+        ],
+    }
+)
 schema = schemathesis.openapi.from_path(SPEC_PATH, config=_CONFIG)
 schema.app = _APP
 

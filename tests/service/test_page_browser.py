@@ -31,8 +31,9 @@ if not os.path.exists(CHROMIUM):
 sync_api = pytest.importorskip("playwright.sync_api")
 
 TIMEOUT_MS = 240_000
-DATA = Path(os.environ.get("PHASEDNA_DATA")
-            or Path(__file__).resolve().parents[3] / "shared" / "data")
+DATA = Path(
+    os.environ.get("PHASEDNA_DATA") or Path(__file__).resolve().parents[3] / "shared" / "data"
+)
 LAUNCH_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
@@ -61,8 +62,10 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
     files = _write_meshes(tmp_path)
     env = {"PHASEDNA_API_KEY": API_KEY}
     db = f"sqlite:///{tmp_path / 'page.db'}"
-    with running_server(db, tmp_path, workers=1, env=env, name="page") as server, \
-            sync_api.sync_playwright() as pw:
+    with (
+        running_server(db, tmp_path, workers=1, env=env, name="page") as server,
+        sync_api.sync_playwright() as pw,
+    ):
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=LAUNCH_ARGS)
         page = browser.new_page(viewport={"width": 1280, "height": 1000})
         outside: list[str] = []
@@ -102,15 +105,18 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
         assert "unsupported_format" in bad.inner_text() and "HTTP 415" in bad.inner_text()
         page.wait_for_function(
             "document.querySelectorAll('#upload-log li[data-status=\"done\"]').length === 3",
-            timeout=TIMEOUT_MS)
+            timeout=TIMEOUT_MS,
+        )
         done = page.inner_text("#upload-log li[data-file='sphere.obj'][data-status='done']")
         assert done.endswith("vertices · open"), done  # a separator before the link
 
         # the collection: three cards with thumbnails; the label filter keeps the sphere
         page.click("#refresh")
         page.wait_for_function("document.querySelectorAll('#mesh-grid .mesh-card').length === 3")
-        page.wait_for_function("[...document.querySelectorAll('#mesh-grid img')]"
-                               ".every(i => i.complete && i.naturalWidth === 160)")
+        page.wait_for_function(
+            "[...document.querySelectorAll('#mesh-grid img')]"
+            ".every(i => i.complete && i.naturalWidth === 160)"
+        )
         assert page.inner_text("#page-info") == "1–3 of 3"
         page.fill("#filter-label", "sphere")
         page.wait_for_function("document.querySelectorAll('#mesh-grid .mesh-card').length === 1")
@@ -120,8 +126,9 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
 
         # a torus's page: topology, neighbours of every kind, the eigenfunction at phase pi/2
         page.click("#mesh-grid .mesh-card:has-text('torus_a.obj')")
-        page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
-                               timeout=TIMEOUT_MS)
+        page.wait_for_selector(
+            "#eig-info[data-state='ready'][data-phases^='1.5708']", timeout=TIMEOUT_MS
+        )
         assert "genus" in page.inner_text("#mesh-topology")
         row = page.inner_text("#mesh-topology tr:has-text('repairs')")
         assert "none" in row  # used as stored
@@ -133,12 +140,15 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
 
         before = page.locator("#viewer canvas").screenshot()
         old_phases = page.get_attribute("#eig-info", "data-phases")
-        page.eval_on_selector(".phase-slider[data-generator='0']",
-                              "s => { s.value = '3.1416'; s.dispatchEvent(new Event('input')); }")
+        page.eval_on_selector(
+            ".phase-slider[data-generator='0']",
+            "s => { s.value = '3.1416'; s.dispatchEvent(new Event('input')); }",
+        )
         page.wait_for_function(
             f"(() => {{ const e = document.getElementById('eig-info'); return "
             f"e.dataset.state === 'ready' && e.dataset.phases !== '{old_phases}'; }})()",
-            timeout=TIMEOUT_MS)
+            timeout=TIMEOUT_MS,
+        )
         page.wait_for_timeout(300)
         after = page.locator("#viewer canvas").screenshot()
         a, b = _pixels(before), _pixels(after)
@@ -157,8 +167,9 @@ def test_upload_browse_compare_and_turn_the_phase(tmp_path):
         page.screenshot(path=str(tmp_path / "mesh-page.png"), full_page=True)
         browser.close()
     assert not outside, outside
-    assert seen and all(urlsplit(u).hostname == "127.0.0.1" for u in seen
-                        if not u.startswith(("data:", "blob:")))
+    assert seen and all(
+        urlsplit(u).hostname == "127.0.0.1" for u in seen if not u.startswith(("data:", "blob:"))
+    )
     assert not errors, errors
 
 
@@ -189,8 +200,10 @@ def _scroll_width(page) -> int:
 def test_collections_side_by_side(tmp_path):
     files = _write_meshes(tmp_path)
     db = f"sqlite:///{tmp_path / 'collections.db'}"
-    with running_server(db, tmp_path, workers=1, name="collections") as server, \
-            sync_api.sync_playwright() as pw:
+    with (
+        running_server(db, tmp_path, workers=1, name="collections") as server,
+        sync_api.sync_playwright() as pw,
+    ):
         import httpx
 
         default_kind = httpx.get(server.base_url + "/v1/config").json()["default_kind"]
@@ -204,34 +217,45 @@ def test_collections_side_by_side(tmp_path):
         page.set_input_files("#file-input", [str(files["torus_b.obj"]), str(files["sphere.obj"])])
         page.wait_for_function(
             "document.querySelectorAll('#upload-log li[data-status=\"done\"]').length === 3",
-            timeout=TIMEOUT_MS)
+            timeout=TIMEOUT_MS,
+        )
         page.click("#refresh")
-        page.wait_for_function("document.querySelectorAll('#filter-collection option')"
-                               ".length === 3")
-        options = page.eval_on_selector_all("#filter-collection option",
-                                            "os => os.map(o => [o.value, o.textContent])")
-        assert options == [["", "all collections (3)"], ["alpha", "alpha (1)"],
-                           ["beta", "beta (2)"]]
+        page.wait_for_function(
+            "document.querySelectorAll('#filter-collection option').length === 3"
+        )
+        options = page.eval_on_selector_all(
+            "#filter-collection option", "os => os.map(o => [o.value, o.textContent])"
+        )
+        assert options == [
+            ["", "all collections (3)"],
+            ["alpha", "alpha (1)"],
+            ["beta", "beta (2)"],
+        ]
         page.wait_for_function("document.querySelectorAll('#mesh-grid .mesh-card').length === 3")
-        cards = page.eval_on_selector_all("#mesh-grid .mesh-card",
-                                          "cs => cs.map(c => c.dataset.collection)")
+        cards = page.eval_on_selector_all(
+            "#mesh-grid .mesh-card", "cs => cs.map(c => c.dataset.collection)"
+        )
         assert sorted(cards) == ["alpha", "beta", "beta"]
         # each thumbnail has its "drawing…" note until the picture is there, then only that
-        page.wait_for_function("[...document.querySelectorAll('#mesh-grid .thumb')]"
-                               ".every(t => t.dataset.state === 'ready')", timeout=TIMEOUT_MS)
+        page.wait_for_function(
+            "[...document.querySelectorAll('#mesh-grid .thumb')]"
+            ".every(t => t.dataset.state === 'ready')",
+            timeout=TIMEOUT_MS,
+        )
         assert not page.locator("#mesh-grid .thumb-note").first.is_visible()
 
         page.select_option("#filter-collection", "beta")
-        page.wait_for_function("document.getElementById('mesh-grid').dataset.collection"
-                               " === 'beta'")
+        page.wait_for_function("document.getElementById('mesh-grid').dataset.collection === 'beta'")
         texts = page.eval_on_selector_all("#mesh-grid .mesh-card", "cs => cs.map(c => c.innerText)")
         assert len(texts) == 2 and all("collection: beta" in t for t in texts), texts
         assert not any("torus_a.obj" in t for t in texts)
         assert page.inner_text("#page-info") == "1–2 of 2"
         page.select_option("#filter-collection", "alpha")
-        page.wait_for_function("document.getElementById('mesh-grid').dataset.collection"
-                               " === 'alpha' && document.querySelectorAll('#mesh-grid "
-                               ".mesh-card').length === 1")
+        page.wait_for_function(
+            "document.getElementById('mesh-grid').dataset.collection"
+            " === 'alpha' && document.querySelectorAll('#mesh-grid "
+            ".mesh-card').length === 1"
+        )
         assert "torus_a.obj" in page.inner_text("#mesh-grid")
         # the upload field suggests the collections that exist
         names = page.eval_on_selector_all("#collection-names option", "os => os.map(o => o.value)")
@@ -239,8 +263,7 @@ def test_collections_side_by_side(tmp_path):
 
         # a mesh of beta: its neighbours are beta's, the default kind first and selected
         page.select_option("#filter-collection", "beta")
-        page.wait_for_function("document.getElementById('mesh-grid').dataset.collection"
-                               " === 'beta'")
+        page.wait_for_function("document.getElementById('mesh-grid').dataset.collection === 'beta'")
         page.click("#mesh-grid .mesh-card:has-text('torus_b.obj')")
         page.wait_for_selector(".kind-block .mesh-card", timeout=TIMEOUT_MS)
         kinds = page.eval_on_selector_all(".kind-block", "bs => bs.map(b => b.dataset.kind)")
@@ -254,12 +277,12 @@ def test_collections_side_by_side(tmp_path):
         # a search, then a failed one: the old results go
         page.set_input_files("#query-file", str(files["torus_a.obj"]))
         page.click("#query-button")
-        page.wait_for_selector("#query-results[data-state='done'] .mesh-card",
-                               timeout=TIMEOUT_MS)
+        page.wait_for_selector("#query-results[data-state='done'] .mesh-card", timeout=TIMEOUT_MS)
         page.set_input_files("#query-file", str(files["broken.obj"]))
         page.click("#query-button")
-        page.wait_for_selector("#query-results[data-state='error']", state="attached",
-                               timeout=TIMEOUT_MS)
+        page.wait_for_selector(
+            "#query-results[data-state='error']", state="attached", timeout=TIMEOUT_MS
+        )
         assert page.locator("#query-results .mesh-card").count() == 0
         assert "unsupported_format" in page.inner_text("#query-message")
 
@@ -268,9 +291,11 @@ def test_collections_side_by_side(tmp_path):
         page.wait_for_timeout(300)
         assert _scroll_width(page) <= 360
         boxes = page.eval_on_selector_all(
-            ".neighbor-list .mesh-card", "cs => cs.map(c => { const r = c.getBoundingClientRect();"
+            ".neighbor-list .mesh-card",
+            "cs => cs.map(c => { const r = c.getBoundingClientRect();"
             " const p = c.parentElement.getBoundingClientRect();"
-            " return [r.left - p.left, p.right - r.right]; })")
+            " return [r.left - p.left, p.right - r.right]; })",
+        )
         assert boxes and all(left >= -0.5 and right >= -0.5 for left, right in boxes), boxes
         page.goto(server.base_url + "/#/")
         page.wait_for_function("document.querySelectorAll('#mesh-grid .mesh-card').length > 0")
@@ -288,8 +313,9 @@ def _open_mesh(page, server, path) -> str:
     item = page.wait_for_selector("#upload-log li[data-mesh-id]", timeout=TIMEOUT_MS)
     mesh_id = item.get_attribute("data-mesh-id")
     page.goto(f"{server.base_url}/#/mesh/{mesh_id}")
-    page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='1.5708']",
-                           timeout=TIMEOUT_MS)
+    page.wait_for_selector(
+        "#eig-info[data-state='ready'][data-phases^='1.5708']", timeout=TIMEOUT_MS
+    )
     return mesh_id
 
 
@@ -302,11 +328,16 @@ def test_the_five_component_kitten(tmp_path):
     if not kitten.is_file():
         pytest.skip(f"shared data absent ({kitten})")
     pair = tmp_path / "torus_sphere.obj"
-    pair.write_bytes(obj_bytes(*shapes.two_components(
-        {"R": 1.0, "r": 0.4, "nu": 16, "nv": 8}, sphere_subdivisions=2)))
+    pair.write_bytes(
+        obj_bytes(
+            *shapes.two_components({"R": 1.0, "r": 0.4, "nu": 16, "nv": 8}, sphere_subdivisions=2)
+        )
+    )
     db = f"sqlite:///{tmp_path / 'kitten.db'}"
-    with running_server(db, tmp_path, workers=1, name="kitten") as server, \
-            sync_api.sync_playwright() as pw:
+    with (
+        running_server(db, tmp_path, workers=1, name="kitten") as server,
+        sync_api.sync_playwright() as pw,
+    ):
         import httpx
 
         browser, page = _guarded_page(pw)
@@ -321,19 +352,24 @@ def test_the_five_component_kitten(tmp_path):
         # a quarter turn on the kitten's shortest loop lifts its constant: no zero mode
         assert (info["index"], info["zeroModes"], info["zeroMode"]) == ("0", "0", "0"), info
         assert float(info["eigenvalue"]) > 0.1
-        body = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/0",
-                         params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
+        body = httpx.get(
+            f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/0",
+            params={"phases": ["1.5708", "0.0000"]},
+            timeout=300,
+        ).json()
         assert body["zero_modes"] == 0 and body["n_components"] == 1
         assert float(info["eigenvalue"]) == pytest.approx(body["eigenvalue"], rel=1e-6)
         assert info["zeros"] == str(body["zeros"]["n_zeros"])
         # a mode with isolated zeros: their count and the index sum 0 of a closed surface
         page.select_option("#eig-index", "6")
-        page.wait_for_selector("#eig-info[data-state='ready'][data-index='6']",
-                               timeout=TIMEOUT_MS)
+        page.wait_for_selector("#eig-info[data-state='ready'][data-index='6']", timeout=TIMEOUT_MS)
         zeros = int(page.get_attribute("#eig-info", "data-zeros"))
         assert zeros > 0 and "index sum 0" in page.inner_text("#eig-info")
-        six = httpx.get(f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/6",
-                        params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
+        six = httpx.get(
+            f"{server.base_url}/v1/meshes/{mesh_id}/eigenfunctions/6",
+            params={"phases": ["1.5708", "0.0000"]},
+            timeout=300,
+        ).json()
         assert six["zeros"]["n_zeros"] == zeros
         # characteristic cycles of the genus-1 kitten: two
         page.click("#nodal-button")
@@ -348,17 +384,24 @@ def test_the_five_component_kitten(tmp_path):
         assert "components\t2" in page.inner_text("#mesh-topology")
         info = page.eval_on_selector("#eig-info", "e => ({...e.dataset})")
         assert (info["index"], info["zeroModes"], info["zeroMode"]) == ("1", "1", "0"), info
-        marks = page.eval_on_selector_all("#eig-index option", "os => os.map(o => o.dataset."
-                                          "zeroMode)")
+        marks = page.eval_on_selector_all(
+            "#eig-index option", "os => os.map(o => o.dataset.zeroMode)"
+        )
         assert marks[:2] == ["1", "0"]
-        body = httpx.get(f"{server.base_url}/v1/meshes/{pair_id}/eigenfunctions/1",
-                         params={"phases": ["1.5708", "0.0000"]}, timeout=300).json()
+        body = httpx.get(
+            f"{server.base_url}/v1/meshes/{pair_id}/eigenfunctions/1",
+            params={"phases": ["1.5708", "0.0000"]},
+            timeout=300,
+        ).json()
         assert body["zero_modes"] == 1 and body["n_components"] == 2
         # the phase back to 0: the torus's constant vanishes too, the menu marks two
-        page.eval_on_selector(".phase-slider[data-generator='0']",
-                              "s => { s.value = '0'; s.dispatchEvent(new Event('input')); }")
-        page.wait_for_selector("#eig-info[data-state='ready'][data-phases^='0.0000']",
-                               timeout=TIMEOUT_MS)
+        page.eval_on_selector(
+            ".phase-slider[data-generator='0']",
+            "s => { s.value = '0'; s.dispatchEvent(new Event('input')); }",
+        )
+        page.wait_for_selector(
+            "#eig-info[data-state='ready'][data-phases^='0.0000']", timeout=TIMEOUT_MS
+        )
         assert page.get_attribute("#eig-info", "data-zero-modes") == "2"
         assert page.locator("#eig-index option[data-zero-mode='1']").count() == 2
         # cycles of the one component with generators, the other said to have none

@@ -30,11 +30,20 @@ def test_the_panel_shows_the_default_then_the_measured_calibration(tmp_path):
         rng = np.random.default_rng(0)
         for i in range(10):
             vectors = {k: rng.uniform(0.5, 1.5, size=d) for k, d in n.items()}
-            st.store_computed(f"mesh {i}".encode(), "obj", name=f"m{i}", label=None,
-                              collection="parts", topology=TOPO, vectors=vectors,
-                              spectrum={"eigenvalues": [[0.0]]})
-    with running_server(db, tmp_path, workers=0, name="calpage") as server, \
-            sync_api.sync_playwright() as pw:
+            st.store_computed(
+                f"mesh {i}".encode(),
+                "obj",
+                name=f"m{i}",
+                label=None,
+                collection="parts",
+                topology=TOPO,
+                vectors=vectors,
+                spectrum={"eigenvalues": [[0.0]]},
+            )
+    with (
+        running_server(db, tmp_path, workers=0, name="calpage") as server,
+        sync_api.sync_playwright() as pw,
+    ):
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         page = browser.new_page()
         errors: list[str] = []

@@ -45,7 +45,9 @@ def refusal(postgres) -> str | None:  # type: ignore[no-untyped-def]
 @pytest.fixture
 def pg_url(postgres, refusal: str | None) -> Iterator[str]:  # type: ignore[no-untyped-def]
     if refusal is not None:
-        pytest.skip(f"the server's pgvector cannot run here (the refusal test checks it): {refusal}")
+        pytest.skip(
+            f"the server's pgvector cannot run here (the refusal test checks it): {refusal}"
+        )
     url = postgres.create_database()
     try:
         yield url
@@ -59,14 +61,20 @@ def _storage(url: str) -> Storage:
 
 def _reader(url: str) -> Storage:
     """The read-only open of ``phasedna query``: every transaction READ ONLY."""
-    return storage_with_index(Settings(database_url=url, neighbor_backend="pgvector"), read_only=True)
+    return storage_with_index(
+        Settings(database_url=url, neighbor_backend="pgvector"), read_only=True
+    )
 
 
 def _hnsw_indexes(st: Storage) -> list[str]:
     with st.engine.connect() as conn:
-        return sorted(r[0] for r in conn.exec_driver_sql(
-            "SELECT indexname FROM pg_indexes WHERE schemaname = 'vectors' "
-            "AND indexname LIKE 'ix_embeddings_hnsw_%%'"))
+        return sorted(
+            r[0]
+            for r in conn.exec_driver_sql(
+                "SELECT indexname FROM pg_indexes WHERE schemaname = 'vectors' "
+                "AND indexname LIKE 'ix_embeddings_hnsw_%%'"
+            )
+        )
 
 
 def _count(st: Storage, sql: str) -> int:
@@ -76,8 +84,9 @@ def _count(st: Storage, sql: str) -> int:
 
 def _add(st: Storage, vectors: dict[str, np.ndarray]) -> dict[str, str]:
     names = list(vectors)
-    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "v",
-                               np.stack([vectors[n] for n in names]), names)
+    ids = bulk_add_descriptors(
+        st.engine, st.config_hash, "c", "v", np.stack([vectors[n] for n in names]), names
+    )
     return dict(zip(names, ids, strict=True))
 
 
@@ -100,22 +109,29 @@ def test_recall_and_exact_distances_against_brute_force(pg_url: str) -> None:
             assert len(got) == 10 and ids[probe] not in {n.id for n in got}
             hits += len({name_of[n.id] for n in got} & {w[0] for w in want[:10]})
             exact = dict(want)
-            np.testing.assert_allclose([n.distance for n in got],
-                                       [exact[name_of[n.id]] for n in got], rtol=1e-12)
+            np.testing.assert_allclose(
+                [n.distance for n in got], [exact[name_of[n.id]] for n in got], rtol=1e-12
+            )
             assert [n.distance for n in got] == sorted(n.distance for n in got)
         assert hits / (10 * len(probes)) >= 0.99
         with st.engine.connect() as conn:  # the query is answered by the space's HNSW index
             text = "[" + ",".join(map(repr, vectors["m0001"].astype(float).tolist())) + "]"
-            plan = "\n".join(r[0] for r in conn.exec_driver_sql(
-                "EXPLAIN SELECT descriptor_id, embedding::vector(24) <-> %s::vector(24) AS dist "
-                "FROM vectors.embeddings WHERE space_id = 1 ORDER BY dist LIMIT 27", (text,)))
+            plan = "\n".join(
+                r[0]
+                for r in conn.exec_driver_sql(
+                    "EXPLAIN SELECT descriptor_id, embedding::vector(24) <-> %s::vector(24) AS dist "
+                    "FROM vectors.embeddings WHERE space_id = 1 ORDER BY dist LIMIT 27",
+                    (text,),
+                )
+            )
         assert "ix_embeddings_hnsw_1" in plan
 
 
 def _other_process(url: str, vector: list[float], gone: str) -> None:
     with _storage(url) as other:  # another process of the deployment, same data
-        bulk_add_descriptors(other.engine, other.config_hash, "c", "v",
-                             np.asarray([vector], np.float32), ["late"])
+        bulk_add_descriptors(
+            other.engine, other.config_hash, "c", "v", np.asarray([vector], np.float32), ["late"]
+        )
         assert other.delete_mesh(gone)
 
 
@@ -128,8 +144,9 @@ def test_writes_of_another_process_are_seen_and_deletes_never_answered(pg_url: s
         first = st.search(q, 5, "v", "c")
         assert first[0].id == ids["m0004"]
         late = (q + 1e-3).astype(np.float32)
-        p = mp.get_context("spawn").Process(target=_other_process,
-                                            args=(pg_url, late.tolist(), ids["m0004"]))
+        p = mp.get_context("spawn").Process(
+            target=_other_process, args=(pg_url, late.tolist(), ids["m0004"])
+        )
         p.start()
         p.join(120)
         assert p.exitcode == 0
@@ -170,7 +187,9 @@ def test_recomputed_vector_answers_with_its_new_value(pg_url: str) -> None:
         with st.engine.connect() as conn:
             stored = conn.exec_driver_sql(
                 "SELECT e.embedding::text FROM vectors.embeddings e JOIN descriptors d "
-                "ON d.id = e.descriptor_id WHERE d.mesh_id = %s", (ids["m0007"],)).scalar_one()
+                "ON d.id = e.descriptor_id WHERE d.mesh_id = %s",
+                (ids["m0007"],),
+            ).scalar_one()
         assert np.array_equal(np.array(stored.strip("[]").split(","), np.float32), moved)
     with _reader(pg_url) as ro:
         hit = ro.search(moved, 1, "v", "c")[0]
@@ -192,8 +211,10 @@ def test_errors_and_the_sqlite_refusal(pg_url: str, tmp_path) -> None:  # type: 
 
 def _queue_meshes(st: Storage, collections: list[str]) -> list[str]:
     """One queued mesh per entry of ``collections`` (placeholder bytes); their ids."""
-    return [st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection=c,
-                        topology=TOPO)[0].id for i, c in enumerate(collections)]
+    return [
+        st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection=c, topology=TOPO)[0].id
+        for i, c in enumerate(collections)
+    ]
 
 
 def test_a_completed_job_is_answered_on_a_read_only_connection(pg_url: str) -> None:
@@ -228,8 +249,9 @@ def _complete_two(url: str, vectors: dict[str, list[float]], barrier: Any) -> No
     from service.jobs import queue as jobs
 
     with storage_with_index(Settings(database_url=url, neighbor_backend="pgvector")) as st:
-        claimed = [jobs.claim_next(st.engine, f"p{mp.current_process().pid}", 60.0, 3)
-                   for _ in range(2)]
+        claimed = [
+            jobs.claim_next(st.engine, f"p{mp.current_process().pid}", 60.0, 3) for _ in range(2)
+        ]
         barrier.wait(60)
         for job in claimed:
             assert job is not None
@@ -244,25 +266,38 @@ def test_two_processes_creating_the_first_spaces_at_once_both_succeed(pg_url: st
         vectors = {m: rng.standard_normal(5).astype(np.float32) for m in mesh_ids}
         ctx = mp.get_context("spawn")
         barrier = ctx.Barrier(2)
-        procs = [ctx.Process(target=_complete_two,
-                             args=(pg_url, {m: v.tolist() for m, v in vectors.items()}, barrier))
-                 for _ in range(2)]
+        procs = [
+            ctx.Process(
+                target=_complete_two,
+                args=(pg_url, {m: v.tolist() for m, v in vectors.items()}, barrier),
+            )
+            for _ in range(2)
+        ]
         for p in procs:
             p.start()
         for p in procs:
             p.join(120)
         assert [p.exitcode for p in procs] == [0, 0]
         # the space creators queued on the table lock instead of deadlocking and retrying
-        assert _count(st, "SELECT deadlocks FROM pg_stat_database "
-                          "WHERE datname = current_database()") == 0
+        assert (
+            _count(st, "SELECT deadlocks FROM pg_stat_database WHERE datname = current_database()")
+            == 0
+        )
         with st.engine.connect() as conn:
-            spaces = dict(conn.exec_driver_sql(
-                "SELECT collection, id FROM vectors.spaces WHERE kind = 'v'").all())
+            spaces = dict(
+                conn.exec_driver_sql(
+                    "SELECT collection, id FROM vectors.spaces WHERE kind = 'v'"
+                ).all()
+            )
         assert sorted(spaces) == ["c", "d"]  # one space each, one index each
         with st.engine.connect() as conn:  # 0005 dropped the sync counter of an earlier design
-            columns = {r[0] for r in conn.exec_driver_sql(
-                "SELECT column_name FROM information_schema.columns "
-                "WHERE table_schema = 'vectors' AND table_name = 'spaces'")}
+            columns = {
+                r[0]
+                for r in conn.exec_driver_sql(
+                    "SELECT column_name FROM information_schema.columns "
+                    "WHERE table_schema = 'vectors' AND table_name = 'spaces'"
+                )
+            }
         assert columns == {"id", "collection", "kind", "config_hash", "dim", "indexed"}
         assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}" for i in spaces.values())
         assert _count(st, "SELECT count(*) FROM vectors.embeddings") == 4
@@ -273,16 +308,26 @@ def test_two_processes_creating_the_first_spaces_at_once_both_succeed(pg_url: st
 
 
 def test_migrate_backfills_embeddings_written_before_and_queries_stay_read_only(
-        pg_url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    pg_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from service.cli import main
     from service.store.embeddings import backfill_embeddings
 
     rng = np.random.default_rng(17)
     data = {c: clustered(rng, 400, dim=12) for c in ("c", "d")}
     with _storage(pg_url) as st:
-        ids = {c: dict(zip(list(v), bulk_add_descriptors(
-            st.engine, st.config_hash, c, "v", np.stack(list(v.values())), list(v)),
-            strict=True)) for c, v in data.items()}
+        ids = {
+            c: dict(
+                zip(
+                    list(v),
+                    bulk_add_descriptors(
+                        st.engine, st.config_hash, c, "v", np.stack(list(v.values())), list(v)
+                    ),
+                    strict=True,
+                )
+            )
+            for c, v in data.items()
+        }
         old_d = _count(st, "SELECT id FROM vectors.spaces WHERE collection = 'd'")
         # as a database populated before the store wrote embeddings: none of them, c without
         # its space (and index), d with its space and index but no rows
@@ -312,15 +357,15 @@ def test_migrate_backfills_embeddings_written_before_and_queries_stay_read_only(
                 want = brute_force(vectors, vectors[probe], ids[c], exclude=probe)
                 hits += len({name_of[n.id] for n in got} & {w[0] for w in want[:10]})
                 exact = dict(want)
-                np.testing.assert_allclose([n.distance for n in got],
-                                           [exact[name_of[n.id]] for n in got], rtol=1e-12)
+                np.testing.assert_allclose(
+                    [n.distance for n in got], [exact[name_of[n.id]] for n in got], rtol=1e-12
+                )
             assert hits / (10 * len(probes)) >= 0.99
     with _storage(pg_url) as st:  # migrated again: nothing left to copy
         assert backfill_embeddings(st.engine) == 0
 
 
-def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(
-        pg_url: str) -> None:
+def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(pg_url: str) -> None:
     from service.jobs import queue as jobs
     from service.store.embeddings import backfill_embeddings
 
@@ -334,8 +379,10 @@ def test_without_the_vectors_schema_writes_and_migrate_leave_postgresql_alone(
         _add(st, {"a": np.zeros(3, np.float32)})
         assert [n.name for n in st.search(np.ones(3), 2, "v", "c")] == ["n0", "a"]
         assert backfill_embeddings(st.engine) == 0
-        with pytest.raises(PgvectorUnavailable, match="run `phasedna migrate` with "
-                           "PHASEDNA_NEIGHBOR_BACKEND=pgvector"):
+        with pytest.raises(
+            PgvectorUnavailable,
+            match="run `phasedna migrate` with PHASEDNA_NEIGHBOR_BACKEND=pgvector",
+        ):
             PgvectorIndex(st.engine, st.config_hash)
 
 
@@ -365,8 +412,8 @@ def test_space_creators_queue_and_share_one_space(pg_url: str) -> None:
             while waiting != "Lock" and time.monotonic() < deadline:
                 time.sleep(0.05)
                 waiting = watch.exec_driver_sql(
-                    "SELECT wait_event_type FROM pg_stat_activity WHERE pid = %s",
-                    (b_pid,)).scalar_one()
+                    "SELECT wait_event_type FROM pg_stat_activity WHERE pid = %s", (b_pid,)
+                ).scalar_one()
                 watch.rollback()
             # the second creator waits for the first's transaction before creating any space
             # (two index builds holding SHARE locks, then row writes, would deadlock)
@@ -379,8 +426,9 @@ def test_space_creators_queue_and_share_one_space(pg_url: str) -> None:
             for conn in (a, b, watch):
                 conn.close()
         assert _count(st, "SELECT count(*) FROM vectors.spaces") == 2
-        assert _hnsw_indexes(st) == sorted(f"ix_embeddings_hnsw_{i}"
-                                           for i in (space_c, got["d"][0]))
+        assert _hnsw_indexes(st) == sorted(
+            f"ix_embeddings_hnsw_{i}" for i in (space_c, got["d"][0])
+        )
 
 
 def test_the_search_beam_setting_reaches_the_session(pg_url: str) -> None:
@@ -409,15 +457,18 @@ def _vector_objects(url: str) -> tuple[int, Any]:
     try:
         with engine.connect() as conn:
             ext = conn.exec_driver_sql(
-                "SELECT count(*) FROM pg_extension WHERE extname = 'vector'").scalar_one()
+                "SELECT count(*) FROM pg_extension WHERE extname = 'vector'"
+            ).scalar_one()
             return int(ext), conn.exec_driver_sql(
-                "SELECT to_regclass('vectors.embeddings')").scalar()
+                "SELECT to_regclass('vectors.embeddings')"
+            ).scalar()
     finally:
         engine.dispose()
 
 
 def test_the_session_server_serves_pgvector_or_refuses_it_in_one_line(
-        postgres, refusal: str | None) -> None:  # type: ignore[no-untyped-def]
+    postgres, refusal: str | None
+) -> None:  # type: ignore[no-untyped-def]
     import os
     import subprocess
     import sys
@@ -426,8 +477,13 @@ def test_the_session_server_serves_pgvector_or_refuses_it_in_one_line(
     try:
         started = _server_started(url)
         env = dict(os.environ, PHASEDNA_NEIGHBOR_BACKEND="pgvector")
-        out = subprocess.run([sys.executable, "-m", "service.cli", "migrate", "--db", url],
-                             capture_output=True, text=True, env=env, timeout=300)
+        out = subprocess.run(
+            [sys.executable, "-m", "service.cli", "migrate", "--db", url],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
         if refusal is None:  # the portable build: the start-up creates the schema
             assert out.returncode == 0, out.stderr
             assert _vector_objects(url)[0] == 1 and _vector_objects(url)[1] is not None
@@ -455,8 +511,7 @@ def test_a_database_migrated_for_another_backend_gets_pgvector_later(pg_url: str
         assert [n.name for n in got][:3] == [w[0] for w in want[:3]]
 
 
-def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
-        pg_url: str) -> None:
+def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(pg_url: str) -> None:
     from service.jobs import queue as jobs
     from service.store.db import write_session
 
@@ -465,13 +520,16 @@ def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
         ids = _add(st, vectors)
     old = vectors["m0005"]
     moved = (old + 40.0).astype(np.float32)
-    with storage_with_index(Settings(database_url=pg_url), migrate=True) as ex:  # exact, same database
+    with storage_with_index(
+        Settings(database_url=pg_url), migrate=True
+    ) as ex:  # exact, same database
         with write_session(ex.engine) as s:
             jobs.enqueue(s, ids["m0005"], ex.config_hash)
         job = jobs.claim_next(ex.engine, "x", 60.0, 3)
         assert job is not None and jobs.complete_job(ex.engine, job, {"v": moved}, {})
-        late = bulk_add_descriptors(ex.engine, ex.config_hash, "c", "v",
-                                    (moved + 1e-3)[None, :], ["late"])
+        late = bulk_add_descriptors(
+            ex.engine, ex.config_hash, "c", "v", (moved + 1e-3)[None, :], ["late"]
+        )
         # the recomputed descriptor's embedding went with its old value; the new row has none
         assert _count(ex, "SELECT count(*) FROM vectors.embeddings") == 199
     with _reader(pg_url) as ro:  # until a pgvector start-up: never the stale value
@@ -482,12 +540,13 @@ def test_writes_of_another_backend_are_caught_up_by_the_next_pgvector_start(
         assert [(n.id, n.distance == 0.0) for n in got] == [(ids["m0005"], True), (late[0], False)]
 
 
-def test_a_running_process_of_another_backend_sees_a_schema_created_meanwhile(
-        pg_url: str) -> None:
+def test_a_running_process_of_another_backend_sees_a_schema_created_meanwhile(pg_url: str) -> None:
     from service.jobs import queue as jobs
     from service.store.db import write_session
 
-    with storage_with_index(Settings(database_url=pg_url), migrate=True) as ex:  # exact, keeps running
+    with storage_with_index(
+        Settings(database_url=pg_url), migrate=True
+    ) as ex:  # exact, keeps running
         (mesh_id,) = _queue_meshes(ex, ["c"])
         job = jobs.claim_next(ex.engine, "x", 60.0, 3)
         assert job is not None and jobs.complete_job(ex.engine, job, {"v": np.zeros(4)}, {})

@@ -73,8 +73,12 @@ def _exact_round_trip(url: str) -> None:
 
     rng = np.random.default_rng(1)
     with storage_with_index(Settings(database_url=url), migrate=True) as st:
-        ids = [st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection="c",
-                           topology=TOPO)[0].id for i in range(3)]
+        ids = [
+            st.add_mesh(f"mesh {i}".encode(), "obj", name=f"n{i}", collection="c", topology=TOPO)[
+                0
+            ].id
+            for i in range(3)
+        ]
         vecs: dict[str, np.ndarray] = {}
         for _ in ids:
             job = jobs.claim_next(st.engine, "w", 60.0, 3)
@@ -86,11 +90,18 @@ def _exact_round_trip(url: str) -> None:
         job = jobs.claim_next(st.engine, "w", 60.0, 3)
         vecs[ids[0]] = (vecs[ids[0]] + 5).astype(np.float32)
         assert job is not None and jobs.complete_job(st.engine, job, {"v": vecs[ids[0]]}, {})
-        st.store_computed(b"computed", "obj", name="b", collection="c", topology=TOPO,
-                          vectors={k: np.ones(6) for k in st.config.kinds},
-                          spectrum={"eigenvalues": []})
-        bulk_add_descriptors(st.engine, st.config_hash, "c", "v",
-                             rng.standard_normal((50, 6)).astype(np.float32))
+        st.store_computed(
+            b"computed",
+            "obj",
+            name="b",
+            collection="c",
+            topology=TOPO,
+            vectors={k: np.ones(6) for k in st.config.kinds},
+            spectrum={"eigenvalues": []},
+        )
+        bulk_add_descriptors(
+            st.engine, st.config_hash, "c", "v", rng.standard_normal((50, 6)).astype(np.float32)
+        )
         for mesh_id, v in vecs.items():
             hit = st.search(v, 1, "v", "c")[0]
             assert (hit.id, hit.distance) == (mesh_id, 0.0)
@@ -133,8 +144,14 @@ def test_an_existing_vectors_schema_is_left_alone_by_the_exact_backend(ud2) -> N
 
 def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PHASEDNA_NEIGHBOR_BACKEND="pgvector", PHASEDNA_WORKERS="0")
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=300, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        cwd=cwd,
+    )
 
 
 def test_every_entry_point_refuses_a_crashing_pgvector_in_one_line(ud2, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -156,9 +173,11 @@ def test_every_entry_point_refuses_a_crashing_pgvector_in_one_line(ud2, tmp_path
         lines = out.stderr.strip().splitlines()
         assert len(lines) == 1 and out.stdout == "", (name, out.stderr, out.stdout)
         line = lines[0]
-        assert line.startswith(f"phasedna {name}: error: neighbour backend 'pgvector' cannot "
-                               f"run: pgvector's library {server.library} stops with an "
-                               "illegal instruction on this CPU"), line
+        assert line.startswith(
+            f"phasedna {name}: error: neighbour backend 'pgvector' cannot "
+            f"run: pgvector's library {server.library} stops with an "
+            "illegal instruction on this CPU"
+        ), line
         assert f"({probe.cpu_summary()})" in line
         assert 'make OPTFLAGS=""' in line and line.endswith("PHASEDNA_NEIGHBOR_BACKEND=exact")
     # the probes ran beside the server: it never crashed, and nothing was created in it
@@ -188,8 +207,11 @@ def test_a_server_without_pgvector_serves_exact_and_refuses_pgvector(absent) -> 
     _exact_round_trip(url)
     engine = make_engine(url)
     try:
-        with pytest.raises(PgvectorUnavailable, match="needs the vector extension, which the "
-                           "PostgreSQL server does not have.*PHASEDNA_NEIGHBOR_BACKEND=exact"):
+        with pytest.raises(
+            PgvectorUnavailable,
+            match="needs the vector extension, which the "
+            "PostgreSQL server does not have.*PHASEDNA_NEIGHBOR_BACKEND=exact",
+        ):
             check_pgvector(engine)
     finally:
         engine.dispose()
@@ -219,19 +241,26 @@ def test_the_probe_finds_the_server_binaries_and_names_this_cpu(ud2) -> None:  #
 
         assert found.uid == pwd.getpwnam("pgserver").pw_uid
     failure = probe.probe(found)
-    assert failure is not None and "illegal instruction" in failure and probe.cpu_summary() in failure
+    assert (
+        failure is not None and "illegal instruction" in failure and probe.cpu_summary() in failure
+    )
 
 
-@pytest.mark.skipif(wheel_library() is None or cpu_has_avx512(),
-                    reason="needs the wheel's AVX-512 library and a CPU without AVX-512")
+@pytest.mark.skipif(
+    wheel_library() is None or cpu_has_avx512(),
+    reason="needs the wheel's AVX-512 library and a CPU without AVX-512",
+)
 def test_the_wheels_avx512_library_is_refused_on_this_cpu(tmp_path: Path) -> None:
     server = ScratchServer("wheel")
     try:
         url = PostgresAdmin(server.url(), server).create_database()
         engine = make_engine(url)
         try:
-            with pytest.raises(PgvectorUnavailable, match="illegal instruction on this CPU "
-                               r"\(.*AVX2, no AVX-512\)"):
+            with pytest.raises(
+                PgvectorUnavailable,
+                match="illegal instruction on this CPU "
+                r"\(.*AVX2, no AVX-512\)",
+            ):
                 check_pgvector(engine, use_cache=False)
         finally:
             engine.dispose()
@@ -241,8 +270,9 @@ def test_the_wheels_avx512_library_is_refused_on_this_cpu(tmp_path: Path) -> Non
         server.stop()
 
 
-def test_local_and_remote_servers(monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture,
-                                  postgres) -> None:  # type: ignore[no-untyped-def]
+def test_local_and_remote_servers(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, postgres
+) -> None:  # type: ignore[no-untyped-def]
     for host in ("/tmp/socket-dir", "localhost", "127.0.0.1", "::1", None):
         assert probe._is_local_host(host)
     for host in ("db.example.org", "192.0.2.10", "2001:db8::1"):
@@ -269,8 +299,9 @@ def test_local_and_remote_servers(monkeypatch: pytest.MonkeyPatch, caplog: pytes
         postgres.drop_database(url)
 
 
-def test_a_success_is_remembered_per_library_and_cpu(ud2, tmp_path: Path,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+def test_a_success_is_remembered_per_library_and_cpu(
+    ud2, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
     server, _ = ud2
     local = probe.LocalServer(server.root / "bin", server.library, 0, 0)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))

@@ -41,8 +41,10 @@ def png_size(data: bytes) -> tuple[int, int]:
 def client(tmp_path_factory):
     app = create_app(make_settings(tmp_path_factory.mktemp("pictures")))
     with TestClient(app) as c:
-        ids = {name: upload(c, data, f"{name}.obj").json()["mesh"]["id"]
-               for name, data in (("torus", TORUS), ("sphere", SPHERE), ("disk", DISK))}
+        ids = {
+            name: upload(c, data, f"{name}.obj").json()["mesh"]["id"]
+            for name, data in (("torus", TORUS), ("sphere", SPHERE), ("disk", DISK))
+        }
         c.ids = ids  # type: ignore[attr-defined]
         yield c
 
@@ -53,8 +55,7 @@ def _cuts(body: dict) -> list[Cut]:
 
 def test_eigenfunction_json_is_the_solvers_eigenpair_with_its_zeros(client):
     mesh = described(TORUS)
-    r = client.get(f"/v1/meshes/{client.ids['torus']}/eigenfunctions/3",
-                   params={"phases": [1.2]})
+    r = client.get(f"/v1/meshes/{client.ids['torus']}/eigenfunctions/3", params={"phases": [1.2]})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["phases"] == [1.2, 0.0]  # padded with 0 for the second generator
@@ -68,8 +69,9 @@ def test_eigenfunction_json_is_the_solvers_eigenpair_with_its_zeros(client):
     assert x.shape == (mesh.n_vertices,) == (body["n_vertices"],)
     np.testing.assert_allclose(np.abs(x), body["modulus"], atol=2e-6)
     # the same eigenvector up to a unit factor (both are B-normalised)
-    overlap = abs(np.vdot(ref.eigenvectors[:, 3], x)) / (np.linalg.norm(x)
-                                                        * np.linalg.norm(ref.eigenvectors[:, 3]))
+    overlap = abs(np.vdot(ref.eigenvectors[:, 3], x)) / (
+        np.linalg.norm(x) * np.linalg.norm(ref.eigenvectors[:, 3])
+    )
     assert overlap == pytest.approx(1.0, abs=1e-4)
     zeros = isolated_zeros(mesh, x, cuts, [1.2, 0.0])
     assert body["zeros"]["n_zeros"] == zeros.n_zeros
@@ -125,8 +127,11 @@ def test_nodal_gives_one_characteristic_cycle_per_generator(client):
 def test_geometry_and_thumbnail(client):
     mesh = described(TORUS)
     geo = client.get(f"/v1/meshes/{client.ids['torus']}/geometry").json()
-    assert (geo["kind"], geo["n_vertices"], geo["n_faces"]) == ("surface", mesh.n_vertices,
-                                                                 mesh.n_faces)
+    assert (geo["kind"], geo["n_vertices"], geo["n_faces"]) == (
+        "surface",
+        mesh.n_vertices,
+        mesh.n_faces,
+    )
     np.testing.assert_allclose(np.reshape(geo["vertices"], (-1, 3)), mesh.vertices, atol=1e-6)
     np.testing.assert_array_equal(np.reshape(geo["faces"], (-1, 3)), mesh.faces)
     r = client.get(f"/v1/meshes/{client.ids['torus']}/thumbnail.png", params={"size": 96})
@@ -145,32 +150,45 @@ def test_spectrum_png_fine_sweep_on_demand(client):
     assert_problem(client.get(f"/v1/meshes/{mesh_id}/spectrum.png"), 409, "not_ready")
 
 
-@pytest.mark.parametrize(("path", "params", "status", "code"), [
-    ("eigenfunctions/40", {}, 422, "invalid_request"),
-    ("eigenfunctions/-1", {}, 422, "invalid_request"),
-    ("eigenfunctions/x", {}, 422, "invalid_request"),
-    ("eigenfunctions/1", {"phases": ["7"]}, 422, "invalid_request"),
-    ("eigenfunctions/1", {"phases": ["nan"]}, 422, "invalid_request"),
-    ("eigenfunctions/1", {"phases": ["1", "1", "1"]}, 422, "invalid_request"),
-    ("eigenfunctions/1.png", {"size": 10}, 422, "invalid_request"),
-    ("eigenfunctions/1.png", {"size": 5000}, 422, "invalid_request"),
-    ("zeros", {"index": 99}, 422, "invalid_request"),
-    ("thumbnail.png", {"size": 9999}, 422, "invalid_request"),
-    ("spectrum.png", {"steps": 2}, 422, "invalid_request"),
-    ("spectrum.png", {"steps": 500}, 422, "invalid_request"),
-    ("spectrum.png", {"steps": 5, "k": 0}, 422, "invalid_request"),
-])
+@pytest.mark.parametrize(
+    ("path", "params", "status", "code"),
+    [
+        ("eigenfunctions/40", {}, 422, "invalid_request"),
+        ("eigenfunctions/-1", {}, 422, "invalid_request"),
+        ("eigenfunctions/x", {}, 422, "invalid_request"),
+        ("eigenfunctions/1", {"phases": ["7"]}, 422, "invalid_request"),
+        ("eigenfunctions/1", {"phases": ["nan"]}, 422, "invalid_request"),
+        ("eigenfunctions/1", {"phases": ["1", "1", "1"]}, 422, "invalid_request"),
+        ("eigenfunctions/1.png", {"size": 10}, 422, "invalid_request"),
+        ("eigenfunctions/1.png", {"size": 5000}, 422, "invalid_request"),
+        ("zeros", {"index": 99}, 422, "invalid_request"),
+        ("thumbnail.png", {"size": 9999}, 422, "invalid_request"),
+        ("spectrum.png", {"steps": 2}, 422, "invalid_request"),
+        ("spectrum.png", {"steps": 500}, 422, "invalid_request"),
+        ("spectrum.png", {"steps": 5, "k": 0}, 422, "invalid_request"),
+    ],
+)
 def test_bad_parameters_are_problem_json(client, path, params, status, code):
-    assert_problem(client.get(f"/v1/meshes/{client.ids['torus']}/{path}", params=params),
-                   status, code)
+    assert_problem(
+        client.get(f"/v1/meshes/{client.ids['torus']}/{path}", params=params), status, code
+    )
 
 
 def test_phases_on_a_sphere_and_unknown_meshes(client):
-    body = assert_problem(client.get(f"/v1/meshes/{client.ids['sphere']}/eigenfunctions/1",
-                                     params={"phases": [1.0]}), 422, "invalid_request")
+    body = assert_problem(
+        client.get(f"/v1/meshes/{client.ids['sphere']}/eigenfunctions/1", params={"phases": [1.0]}),
+        422,
+        "invalid_request",
+    )
     assert "0 homology generator" in body["detail"]
-    for path in ("eigenfunctions/0", "eigenfunctions/0.png", "zeros", "nodal", "geometry",
-                 "thumbnail.png"):
+    for path in (
+        "eigenfunctions/0",
+        "eigenfunctions/0.png",
+        "zeros",
+        "nodal",
+        "geometry",
+        "thumbnail.png",
+    ):
         assert_problem(client.get(f"/v1/meshes/{'0' * 32}/{path}"), 404, "not_found")
         assert_problem(client.get(f"/v1/meshes/not-an-id/{path}"), 404, "not_found")
 

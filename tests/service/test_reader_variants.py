@@ -32,8 +32,7 @@ def _trimesh(data: bytes, file_type: str) -> np.ndarray | None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            mesh = trimesh.load(io.BytesIO(data), file_type=file_type, process=False,
-                                force="mesh")
+            mesh = trimesh.load(io.BytesIO(data), file_type=file_type, process=False, force="mesh")
     except Exception:
         return None
     if len(mesh.faces) == 0:
@@ -77,9 +76,7 @@ def test_binary_ply_mixed_polygons_are_read_per_run_of_one_size():
     polys += [[q[0], q[2], q[3]] for i, q in enumerate(CUBE_QUADS.tolist()) if i % 2 == 0]
     for enc in ("binary_little_endian", "binary_big_endian"):
         data = _ply(enc, xyz, [("uchar", "int", "vertex_indices")], CUBE_V, polys)
-        np.testing.assert_allclose(
-            triangles(*_vf(parse_mesh(data))), CUBE, atol=1e-6
-        )
+        np.testing.assert_allclose(triangles(*_vf(parse_mesh(data))), CUBE, atol=1e-6)
         for cut in (len(data) - 3, len(data) - 20):
             with pytest.raises(MeshLoadError) as info:
                 parse_mesh(data[:cut])
@@ -97,9 +94,11 @@ def test_binary_ply_list_lengths_beyond_the_data_are_refused_at_once():
     import struct
     import time
 
-    head = (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
-            b"property float y\nproperty float z\nelement face 2\n"
-            b"property list uint int vertex_indices\nend_header\n")
+    head = (
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+        b"property float y\nproperty float z\nelement face 2\n"
+        b"property list uint int vertex_indices\nend_header\n"
+    )
     body = struct.pack("<9f", 0, 0, 0, 1, 0, 0, 0, 1, 0)
     body += struct.pack("<I3i", 3, 0, 1, 2) + struct.pack("<I", 4_000_000_000) + b"\x00" * 16
     start = time.process_time()
@@ -112,13 +111,18 @@ def test_binary_ply_list_lengths_beyond_the_data_are_refused_at_once():
 def test_binary_ply_vertices_with_a_list_property_of_varying_length():
     import struct
 
-    head = (b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty float x\n"
-            b"property list uchar int tags\nproperty float y\nproperty float z\n"
-            b"element face 4\nproperty list uchar int vertex_indices\nend_header\n")
+    head = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty float x\n"
+        b"property list uchar int tags\nproperty float y\nproperty float z\n"
+        b"element face 4\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     body = b"".join(
-        struct.pack(">f", x) + struct.pack(">B", i % 2) + struct.pack(">" + "i" * (i % 2),
-                                                                       *([7] * (i % 2)))
-        + struct.pack(">2f", y, z) for i, (x, y, z) in enumerate(TET.tolist()))
+        struct.pack(">f", x)
+        + struct.pack(">B", i % 2)
+        + struct.pack(">" + "i" * (i % 2), *([7] * (i % 2)))
+        + struct.pack(">2f", y, z)
+        for i, (x, y, z) in enumerate(TET.tolist())
+    )
     for f in TET_FACES:
         body += struct.pack(">B3i", 3, *f)
     mesh = parse_mesh(head + body).mesh

@@ -62,8 +62,11 @@ def capsule(n_lat: int = 8, n_lon: int = 16, height: float = 1.0) -> bytes:
             return bottom
         return (i - 1) * n_lon + j % n_lon
 
-    quads = [[at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)]
-             for i in range(n_lat) for j in range(n_lon)]
+    quads = [
+        [at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)]
+        for i in range(n_lat)
+        for j in range(n_lon)
+    ]
     return obj(v, quads)
 
 
@@ -76,7 +79,7 @@ def teapot_with_bow_tie() -> bytes:
     sv = sv + (bv[tip] - sv[base])  # the spout's vertex `base` lands on the body's tip
     index = np.arange(len(sv)) + len(bv)
     index[base] = tip
-    index[base + 1:] -= 1
+    index[base + 1 :] -= 1
     v = np.vstack([bv, np.delete(sv, base, axis=0)])
     return obj(v, np.vstack([bf, index[sf]]).tolist())
 
@@ -123,7 +126,9 @@ def test_the_loader_repairs_with_a_record_and_strict_refuses(name):
 def test_the_capsule_keeps_its_shape():
     mesh = parse_mesh(capsule()).mesh
     v = mesh.vertices
-    n = np.cross(v[mesh.faces[:, 1]] - v[mesh.faces[:, 0]], v[mesh.faces[:, 2]] - v[mesh.faces[:, 0]])
+    n = np.cross(
+        v[mesh.faces[:, 1]] - v[mesh.faces[:, 0]], v[mesh.faces[:, 2]] - v[mesh.faces[:, 0]]
+    )
     outward = np.einsum("ij,ij->i", n, v[mesh.faces].mean(axis=1))
     assert np.all(outward > 0)  # consistently outward, nothing flipped
 
@@ -252,7 +257,11 @@ def test_the_cases_through_the_cli(tmp_path):
         path.write_bytes(data)
         run = subprocess.run(
             [sys.executable, "-m", "service.cli", "describe", str(path), "--json"],
-            capture_output=True, text=True, env={**os.environ, **CHILD_ENV}, cwd=REPO, timeout=600,
+            capture_output=True,
+            text=True,
+            env={**os.environ, **CHILD_ENV},
+            cwd=REPO,
+            timeout=600,
         )
         assert run.returncode == 0, run.stderr
         out = json.loads(run.stdout)
@@ -260,12 +269,19 @@ def test_the_cases_through_the_cli(tmp_path):
         assert np.all(np.isfinite(out["descriptors"]["shapedna"]))
     text = subprocess.run(
         [sys.executable, "-m", "service.cli", "describe", str(tmp_path / "capsule.obj")],
-        capture_output=True, text=True, env={**os.environ, **CHILD_ENV}, cwd=REPO, timeout=600,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **CHILD_ENV},
+        cwd=REPO,
+        timeout=600,
     )
     assert "repairs: 32 faces using one vertex twice dropped" in text.stdout, text.stdout
     strict = subprocess.run(
         [sys.executable, "-m", "service.cli", "describe", str(tmp_path / "capsule.obj")],
-        capture_output=True, text=True, cwd=REPO, timeout=600,
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=600,
         env={**os.environ, **CHILD_ENV, "PHASEDNA_REPAIR": "strict"},
     )
     assert strict.returncode != 0 and "degenerate_faces" in strict.stderr + strict.stdout
@@ -282,7 +298,8 @@ def test_the_upload_gate_counts_the_nodes_of_the_refined_mesh(order, boundary):
     for levels in (1, 2):
         v, f = subdivide_triangles(v, f)
         assert free_nodes(disk, order, boundary, levels) == free_nodes(
-            SurfaceMesh(v, f), order, boundary)
+            SurfaceMesh(v, f), order, boundary
+        )
 
 
 def test_a_double_sided_sheet_keeps_one_side():

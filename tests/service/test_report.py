@@ -209,19 +209,20 @@ def test_only_a_strict_best_is_bold() -> None:
     """Two kinds with the same distances tie on every metric: nothing is bold; a third, worse
     kind does not make the tied pair bold either; a strictly better one is."""
     labels, results = collection()
-    tied = build_report("toy", labels, {"a": results["shapedna"], "b": results["shapedna"],
-                                        "c": results["hks"]})
+    tied = build_report(
+        "toy", labels, {"a": results["shapedna"], "b": results["shapedna"], "c": results["hks"]}
+    )
     lines = render_markdown(tied).splitlines()
     start = lines.index("## Overall (mean over queries)") + 4  # title, blank, header, rule
-    overall = lines[start:start + len(METRIC_NAMES)]
+    overall = lines[start : start + len(METRIC_NAMES)]
     start = lines.index("## Per class: mean average precision") + 4
-    per_class = lines[start:start + 3]
+    per_class = lines[start : start + 3]
     assert all(r.startswith("| ") for r in overall + per_class) and "| chair | 4 |" in per_class[0]
     assert not any("**" in row for row in overall + per_class), overall + per_class
     alone = build_report("toy", labels, {"a": results["shapedna"], "c": results["hks"]})
     lines = render_markdown(alone).splitlines()
     start = lines.index("## Overall (mean over queries)") + 4
-    overall = lines[start:start + len(METRIC_NAMES)]
+    overall = lines[start : start + len(METRIC_NAMES)]
     for name in METRIC_NAMES:
         row = next(line for line in overall if f"({name}) |" in line)
         a, c = (results[k].overall[name] for k in ("shapedna", "hks"))

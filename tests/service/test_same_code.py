@@ -98,9 +98,24 @@ def index_codes(tmp_path_factory) -> dict[str, str]:
     for filename, data, _ in BAD.values():
         (folder / filename).write_bytes(data)
     run = subprocess.run(
-        [sys.executable, "-m", "service.cli", "index", str(folder),
-         "--db", f"sqlite:///{base / 'index.db'}", "--collection", "bad", "--workers", "1"],
-        capture_output=True, text=True, env={**os.environ, **CHILD_ENV}, cwd=REPO, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "index",
+            str(folder),
+            "--db",
+            f"sqlite:///{base / 'index.db'}",
+            "--collection",
+            "bad",
+            "--workers",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **CHILD_ENV},
+        cwd=REPO,
+        timeout=600,
     )
     assert run.returncode != 0, run.stdout  # every file failed
     assert f"failed {len(BAD)} of {len(BAD)} files" in run.stdout, run.stdout + run.stderr
@@ -145,7 +160,10 @@ FAULTS = {
 FIN = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n"
 TET = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
 #: name -> (file name, bytes, code): meshes that fail for real (too_few_nodes under UNREFINED)
-REAL = {"bad_mesh": ("fin.obj", FIN, "non_manifold"), "too_few_nodes": ("tet.obj", TET, "too_few_nodes")}
+REAL = {
+    "bad_mesh": ("fin.obj", FIN, "non_manifold"),
+    "too_few_nodes": ("tet.obj", TET, "too_few_nodes"),
+}
 SIX = [*FAULTS, *REAL]
 TIMEOUT = 6.0
 
@@ -159,8 +177,10 @@ def _unrefined() -> str:
 def _six_files() -> dict[str, tuple[str, bytes]]:
     """case -> (file name, bytes): a distinct torus named with its fault, or the real mesh."""
     files = {
-        case: (faulty(f"{case}.obj", fault), mesh_to_bytes(*shapes.torus(
-            R=1.0 + 0.1 * i, r=0.4, nu=16, nv=8), "obj"))
+        case: (
+            faulty(f"{case}.obj", fault),
+            mesh_to_bytes(*shapes.torus(R=1.0 + 0.1 * i, r=0.4, nu=16, nv=8), "obj"),
+        )
         for i, (case, (fault, _)) in enumerate(FAULTS.items())
     }
     files.update({case: (filename, data) for case, (filename, data, _) in REAL.items()})
@@ -174,17 +194,25 @@ def _expected(case: str) -> str:
 def _environment(db: str | None = None) -> dict[str, str]:
     """The environment of the console commands: the failing doubles, the unrefined config,
     the short timeout."""
-    env = {**os.environ, **CHILD_ENV, "PHASEDNA_COMPUTE_MODULE": "tests.service.faults",
-           "PHASEDNA_DESCRIPTOR_CONFIG": _unrefined(),
-           "PHASEDNA_JOB_TIMEOUT_SECONDS": str(TIMEOUT)}
+    env = {
+        **os.environ,
+        **CHILD_ENV,
+        "PHASEDNA_COMPUTE_MODULE": "tests.service.faults",
+        "PHASEDNA_DESCRIPTOR_CONFIG": _unrefined(),
+        "PHASEDNA_JOB_TIMEOUT_SECONDS": str(TIMEOUT),
+    }
     return env
 
 
 @pytest.fixture(scope="module")
 def six_settings(tmp_path_factory):
-    return make_settings(tmp_path_factory.mktemp("six"), compute_module="tests.service.faults",
-                         descriptor_config=_unrefined(), job_timeout_seconds=TIMEOUT,
-                         max_attempts=1)
+    return make_settings(
+        tmp_path_factory.mktemp("six"),
+        compute_module="tests.service.faults",
+        descriptor_config=_unrefined(),
+        job_timeout_seconds=TIMEOUT,
+        max_attempts=1,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -223,8 +251,9 @@ def six_uploads(six_client, six_settings) -> dict[str, tuple[str, int, str | Non
 def six_searches(six_client) -> dict[str, tuple[str, int]]:
     """case -> (code, status) of ``POST /v1/search`` with the mesh as the query."""
     return {
-        case: _problem(six_client.post("/v1/search", files={"file": (filename, data)},
-                                       data={"k": "3"}))
+        case: _problem(
+            six_client.post("/v1/search", files={"file": (filename, data)}, data={"k": "3"})
+        )
         for case, (filename, data) in _six_files().items()
     }
 
@@ -237,22 +266,46 @@ def six_pictures(six_client, six_uploads) -> dict[str, tuple[str, int]]:
     tetrahedron is a picture: a picture needs only the eigenpairs it shows)."""
     storage = six_client.app.state.storage_provider.get()
     ids = {case: mesh_id for case, (_, _, mesh_id) in six_uploads.items() if mesh_id}
-    fin = {"n_vertices": 5, "n_faces": 3, "genus": 0, "n_boundaries": 1,
-           "n_components": 1, "euler_characteristic": 1, "area": 1.0}
+    fin = {
+        "n_vertices": 5,
+        "n_faces": 3,
+        "genus": 0,
+        "n_boundaries": 1,
+        "n_components": 1,
+        "euler_characteristic": 1,
+        "area": 1.0,
+    }
     tet = {**fin, "n_vertices": 4, "n_faces": 4, "n_boundaries": 0, "euler_characteristic": 2}
     ids["bad_mesh"] = storage.add_mesh(FIN, "obj", name="fin.obj", topology=fin)[0].id
     ids["too_few_nodes"] = storage.add_mesh(TET, "obj", name="tet.obj", topology=tet)[0].id
     mode = {"too_few_nodes": 4}
-    return {case: _problem(six_client.get(
-                f"/v1/meshes/{mesh_id}/eigenfunctions/{mode.get(case, 0)}.png"))
-            for case, mesh_id in ids.items()}
+    return {
+        case: _problem(
+            six_client.get(f"/v1/meshes/{mesh_id}/eigenfunctions/{mode.get(case, 0)}.png")
+        )
+        for case, mesh_id in ids.items()
+    }
 
 
 def _index_failures(folder, db, *extra: str) -> dict[str, str]:
     run = subprocess.run(
-        [sys.executable, "-m", "service.cli", "index", str(folder), "--db", f"sqlite:///{db}",
-         "--collection", "six", *extra],
-        capture_output=True, text=True, env=_environment(), cwd=REPO, timeout=900,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "index",
+            str(folder),
+            "--db",
+            f"sqlite:///{db}",
+            "--collection",
+            "six",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        env=_environment(),
+        cwd=REPO,
+        timeout=900,
     )
     assert f"failed {len(SIX)} of {len(SIX)} files" in run.stdout, run.stdout + run.stderr
     printed = dict(re.findall(r"^  (\S+): (\w+): ", run.stdout, flags=re.MULTILINE))
@@ -282,10 +335,15 @@ def six_index_dask(six_folder) -> dict[str, str]:
     distributed = pytest.importorskip("distributed")
     import dask
 
-    with dask.config.set({"distributed.worker.daemon": False}), distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
-        return _index_failures(six_folder, six_folder.parent / "dask.db",
-                               "--dask", c.scheduler_address)
+    with (
+        dask.config.set({"distributed.worker.daemon": False}),
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as c,
+    ):
+        return _index_failures(
+            six_folder, six_folder.parent / "dask.db", "--dask", c.scheduler_address
+        )
 
 
 @pytest.fixture(scope="module")
@@ -293,9 +351,14 @@ def six_describes(six_folder) -> dict[str, str]:
     """case -> the code ``phasedna describe`` reports for the file (exit status 1)."""
     codes = {}
     for case, (filename, _) in _six_files().items():
-        run = subprocess.run([sys.executable, "-m", "service.cli", "describe",
-                              str(six_folder / filename)], capture_output=True, text=True,
-                             env=_environment(), cwd=REPO, timeout=600)
+        run = subprocess.run(
+            [sys.executable, "-m", "service.cli", "describe", str(six_folder / filename)],
+            capture_output=True,
+            text=True,
+            env=_environment(),
+            cwd=REPO,
+            timeout=600,
+        )
         assert run.returncode == 1, run.stdout + run.stderr
         found = re.search(re.escape(filename) + r": (\w+): ", run.stderr)
         assert found, run.stderr

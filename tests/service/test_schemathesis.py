@@ -33,19 +33,31 @@ _MESH_ROUTES_ACCEPT = ["2xx", "401", "404", "409", "413", "415", "422"]
 # Likewise the picture routes: how many phases a stored mesh takes (one per generator), and
 # whether it has isolated zeros or characteristic cycles at all (not for a solid), is a property
 # of the mesh that no schema can state, so a schema-valid request may be refused with 422 there.
-MESH_DEPENDENT_OPERATIONS = ("uploadMesh", "searchByMesh", "getEigenfunction",
-                             "getEigenfunctionPlot", "getZeros", "getNodal")
+MESH_DEPENDENT_OPERATIONS = (
+    "uploadMesh",
+    "searchByMesh",
+    "getEigenfunction",
+    "getEigenfunctionPlot",
+    "getZeros",
+    "getNodal",
+)
 
 
 def _config(**generation: Any) -> Any:
-    return schemathesis.Config.from_dict({
-        "generation": {"max-examples": 10, **generation},
-        "operations": [
-            {"include-operation-id": op_id,
-             "checks": {"positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}}}
-            for op_id in MESH_DEPENDENT_OPERATIONS
-        ],
-    })
+    return schemathesis.Config.from_dict(
+        {
+            "generation": {"max-examples": 10, **generation},
+            "operations": [
+                {
+                    "include-operation-id": op_id,
+                    "checks": {
+                        "positive_data_acceptance": {"expected-statuses": _MESH_ROUTES_ACCEPT}
+                    },
+                }
+                for op_id in MESH_DEPENDENT_OPERATIONS
+            ],
+        }
+    )
 
 
 _DIRS = [tempfile.TemporaryDirectory(prefix="phasedna-contract-") for _ in range(3)]
@@ -108,7 +120,11 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
                 assert run_worker(app_settings, once=True) >= 1
             outputs = [self._follow(done, "GetNeighbors")]
             queued = self._seed_upload(_new_mesh(2 * Machine.scenarios), "seeded-queued")
-            outputs += [queued, self._follow(queued, "GetNeighbors"), self._follow(queued, "GetMesh")]
+            outputs += [
+                queued,
+                self._follow(queued, "GetNeighbors"),
+                self._follow(queued, "GetMesh"),
+            ]
             doomed = self._seed_upload(_new_mesh(2 * Machine.scenarios + 1), "seeded-deleted")
             outputs += [doomed, self._follow(doomed, "DeleteMesh"), self._follow(doomed, "GetMesh")]
             # the outputs whose status is the same in every scenario go to the bundles like any
@@ -121,10 +137,16 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
                 self.recorder.record_case(case=case)
                 applied: list[tuple[ParameterLocation, str | None]] = []
             else:
-                self.recorder.record_case(case=case, parent_id=transition.parent_id,
-                                          transition=transition, is_transition_applied=True)
-                applied = [(ParameterLocation.PATH, name)
-                           for name in transition.parameters.get("path_parameters", {})]
+                self.recorder.record_case(
+                    case=case,
+                    parent_id=transition.parent_id,
+                    transition=transition,
+                    is_transition_applied=True,
+                )
+                applied = [
+                    (ParameterLocation.PATH, name)
+                    for name in transition.parameters.get("path_parameters", {})
+                ]
             Machine.seeding = True
             try:
                 return self._step(StepInput(case, transition, applied))
@@ -133,19 +155,25 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
 
         def _seed_upload(self, data: bytes, name: str) -> StepOutput:
             operation = self.schema.find_operation_by_id("uploadMesh")
-            case = operation.Case(body={"file": data.decode(), "name": name},
-                                  media_type="multipart/form-data")
+            case = operation.Case(
+                body={"file": data.decode(), "name": name}, media_type="multipart/form-data"
+            )
             return self._seed_step(case)
 
         def _follow(self, output: StepOutput, link_name: str) -> StepOutput:
             """The step of the spec's link ``link_name`` from ``output``, with its extracted ids."""
             source = output.case.operation.label
             status = str(output.response.status_code)
-            [link] = [link for link in self._transitions.operations[source].outgoing
-                      if link.name == link_name and link.status_code == status]
+            [link] = [
+                link
+                for link in self._transitions.operations[source].outgoing
+                if link.name == link_name and link.status_code == status
+            ]
             transition = link.extract(output)
-            path = {name: extracted.value.ok()
-                    for name, extracted in transition.parameters["path_parameters"].items()}
+            path = {
+                name: extracted.value.ok()
+                for name, extracted in transition.parameters["path_parameters"].items()
+            }
             return self._seed_step(link.target.Case(path_parameters=path), transition)
 
         def after_call(self, response: Any, case: Any) -> None:
@@ -153,9 +181,13 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
             Machine.responses[(case.method.upper(), case.path, response.status_code)] += 1
 
         def before_call(self, case: Any) -> None:
-            if (not Machine.seeding and case.method.upper() == "POST"
-                    and case.path in ("/v1/meshes", "/v1/search")
-                    and isinstance(case.body, dict) and "file" in case.body):
+            if (
+                not Machine.seeding
+                and case.method.upper() == "POST"
+                and case.path in ("/v1/meshes", "/v1/search")
+                and isinstance(case.body, dict)
+                and "file" in case.body
+            ):
                 body = dict(case.body)
                 body["file"] = MESHES[Machine.uploads % len(MESHES)].decode()
                 body.pop("collection", None)  # one collection, so neighbours have company
@@ -171,15 +203,22 @@ def _state_machine(app: Any, app_settings: Settings, headers: dict[str, str]) ->
 @pytest.mark.parametrize("api_key", [None, API_KEY], ids=["no key", "with key"])
 def test_stateful_links_find_nothing(api_key):
     directory = _DIRS[1] if api_key is None else _DIRS[2]
-    app_settings = make_settings(Path(directory.name), api_key=api_key,
-                                 descriptor_config=_ALL_KINDS)
+    app_settings = make_settings(
+        Path(directory.name), api_key=api_key, descriptor_config=_ALL_KINDS
+    )
     app = create_app(app_settings)
     headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
     machine = _state_machine(app, app_settings, headers)
     try:
-        machine.run(settings=settings(max_examples=12, stateful_step_count=8, deadline=None,
-                                      derandomize=True,
-                                      suppress_health_check=list(HealthCheck)))
+        machine.run(
+            settings=settings(
+                max_examples=12,
+                stateful_step_count=8,
+                deadline=None,
+                derandomize=True,
+                suppress_health_check=list(HealthCheck),
+            )
+        )
     finally:
         app.state.storage_provider.close()
     assert machine.uploads > 0 and machine.scenarios > 0
@@ -187,6 +226,11 @@ def test_stateful_links_find_nothing(api_key):
     # every scenario followed the links with the ids of real meshes: the neighbours of a computed
     # mesh (200) and of a queued one (409), a read that found its mesh, a delete that removed it
     # and the read of the deleted id (404)
-    for method, path, status in [(*NEIGHBOURS, 200), (*NEIGHBOURS, 409), (*MESH, 200),
-                                 ("DELETE", MESH[1], 204), (*MESH, 404)]:
+    for method, path, status in [
+        (*NEIGHBOURS, 200),
+        (*NEIGHBOURS, 409),
+        (*MESH, 200),
+        ("DELETE", MESH[1], 204),
+        (*MESH, 404),
+    ]:
         assert seen[(method, path, status)] >= machine.scenarios, (method, path, status, seen)

@@ -140,7 +140,9 @@ def _tear_stamp(folder: Path) -> None:
 
 def _row_gone_behind_the_counters(db: Path) -> None:
     with _storage(db) as s, s.engine.begin() as c:
-        c.execute(text("DELETE FROM descriptors WHERE rowid = (SELECT MAX(rowid) FROM descriptors)"))
+        c.execute(
+            text("DELETE FROM descriptors WHERE rowid = (SELECT MAX(rowid) FROM descriptors)")
+        )
 
 
 @pytest.mark.parametrize(
@@ -182,8 +184,10 @@ def test_a_snapshot_of_other_data_with_the_same_counters_is_refused(
         shutil.copy(db, other)
         with _storage(other) as s, s.engine.begin() as c:
             rows = c.execute(text("SELECT id FROM descriptors ORDER BY seq, id")).all()
-            c.execute(text("UPDATE descriptors SET vector = :v WHERE id = :i"),
-                      [{"v": y[j].tobytes(), "i": r[0]} for j, r in enumerate(rows)])
+            c.execute(
+                text("UPDATE descriptors SET vector = :v WHERE id = :i"),
+                [{"v": y[j].tobytes(), "i": r[0]} for j, r in enumerate(rows)],
+            )
         reason = "differs"
     moved = tmp_path / "moved"
     shutil.copytree(folder, moved)

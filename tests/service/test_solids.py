@@ -21,8 +21,11 @@ from solver.solid import TetMesh, solid_spectrum, solid_torus
 from solver.solid_descriptors import describe_solid
 from tests.service.api_support import assert_problem, make_settings, upload
 
-WRITERS = {"medit": ("medit", ".mesh", {}), "gmsh": ("gmsh22", ".msh", {"binary": False}),
-           "vtk": ("vtk", ".vtk", {"binary": False})}
+WRITERS = {
+    "medit": ("medit", ".mesh", {}),
+    "gmsh": ("gmsh22", ".msh", {"binary": False}),
+    "vtk": ("vtk", ".vtk", {"binary": False}),
+}
 
 
 def solid_bytes(vertices: np.ndarray, tets: np.ndarray, fmt: str) -> bytes:
@@ -31,8 +34,7 @@ def solid_bytes(vertices: np.ndarray, tets: np.ndarray, fmt: str) -> bytes:
     fd, path = tempfile.mkstemp(suffix=suffix)
     os.close(fd)
     try:
-        meshio.write(path, meshio.Mesh(vertices, [("tetra", tets)]), file_format=writer,
-                     **options)
+        meshio.write(path, meshio.Mesh(vertices, [("tetra", tets)]), file_format=writer, **options)
         with open(path, "rb") as f:
             return f.read()
     finally:
@@ -78,7 +80,8 @@ def test_solid_descriptor_sweeps_the_cocycle_phase():
     cfg = DescriptorConfig(k=4, steps=3, ext_kinds=True, refine_min_vertices=0, refine_max_edge=0.0)
     d = describe_solid(mesh, cfg)
     assert {k: v.shape for k, v in d.vectors.items()} == {
-        k: (n,) for k, n in cfg.lengths().items() if k in d.vectors}
+        k: (n,) for k, n in cfg.lengths().items() if k in d.vectors
+    }
     assert [f["betas"] for f in d.families] == [[0.0, np.pi / 2, np.pi]]
     for row, phase in zip((0, 1, 2), (0.0, np.pi / 2, np.pi), strict=True):
         ref = solid_spectrum(mesh, 5, mesh.cocycles, [phase])
@@ -107,8 +110,9 @@ def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
         # the default config stores the phase-0 spectrum only (no per-generator grid)
         assert spectrum["families"] == [] and len(spectrum["eigenvalues"]) == 1
         ref0 = solid_spectrum(solid, 3, solid.cocycles, [0.0])
-        np.testing.assert_allclose(spectrum["eigenvalues"][0][:3], ref0.eigenvalues, rtol=1e-6,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            spectrum["eigenvalues"][0][:3], ref0.eigenvalues, rtol=1e-6, atol=1e-9
+        )
         ref = solid_spectrum(solid, 3, solid.cocycles, [np.pi])  # the pictures take any phase
         assert c.get(f"/v1/meshes/{mesh_id}/spectrum.png").status_code == 200
         sweep = c.get(f"/v1/meshes/{mesh_id}/spectrum.png", params={"steps": 5, "k": 4})
@@ -121,8 +125,11 @@ def test_solid_upload_is_described_by_the_worker_and_shown(tmp_path):
         assert c.get(f"/v1/meshes/{mesh_id}/thumbnail.png").status_code == 200
         assert c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0.png").status_code == 200
         assert_problem(c.get(f"/v1/meshes/{mesh_id}/zeros"), 422, "invalid_request")
-        assert_problem(c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0",
-                             params={"phases": [1, 1]}), 422, "invalid_request")
+        assert_problem(
+            c.get(f"/v1/meshes/{mesh_id}/eigenfunctions/0", params={"phases": [1, 1]}),
+            422,
+            "invalid_request",
+        )
         bad = upload(c, b"$MeshFormat\n2.2 0 8\n$EndMeshFormat\n", "x.msh")
         assert_problem(bad, 422, "invalid_mesh")
 

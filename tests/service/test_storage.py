@@ -192,14 +192,22 @@ def test_add_mesh_dedups_per_collection(st: Storage) -> None:
 def test_duplicate_uploads_racing_store_one_record_and_one_job(open_stores) -> None:
     # separate Storage objects (own engines and connections), as separate API processes have
     stores = open_stores(8)
-    same = race(lambda i: stores[i].add_mesh(b"v 1 2 3\n", "obj", name=f"n{i}",
-                                             collection="race", topology=TOPO), 8)
+    same = race(
+        lambda i: stores[i].add_mesh(
+            b"v 1 2 3\n", "obj", name=f"n{i}", collection="race", topology=TOPO
+        ),
+        8,
+    )
     assert not [r for r in same if isinstance(r, BaseException)], same
     assert sorted(r[2] for r in same) == [False] * 7 + [True]  # type: ignore[index]
     assert len({r[0].id for r in same}) == 1 and len({r[1] for r in same}) == 1  # type: ignore[index]
     # equal bytes into eight collections: eight records sharing one blob
-    spread = race(lambda i: stores[i].add_mesh(b"v 4 5 6\n", "obj", name="s",
-                                               collection=f"c{i}", topology=TOPO), 8)
+    spread = race(
+        lambda i: stores[i].add_mesh(
+            b"v 4 5 6\n", "obj", name="s", collection=f"c{i}", topology=TOPO
+        ),
+        8,
+    )
     assert not [r for r in spread if isinstance(r, BaseException)], spread
     assert all(r[2] for r in spread)  # type: ignore[index]
     st = stores[0]
@@ -417,13 +425,15 @@ def test_listing_pages_are_read_in_index_order(tmp_path: Path, collection: str |
         event.listen(st.engine, "before_cursor_execute", capture)
         st.list_meshes(collection=collection, limit=50)
         event.remove(st.engine, "before_cursor_execute", capture)
-        (statement, params), = seen
+        ((statement, params),) = seen
         with st.engine.connect() as conn:
-            rows = conn.exec_driver_sql("EXPLAIN QUERY PLAN " + statement,
-                                        params).all()  # type: ignore[arg-type]
+            rows = conn.exec_driver_sql("EXPLAIN QUERY PLAN " + statement, params).all()  # type: ignore[arg-type]
         # the steps of the outer query (parent 0); the latest-job subquery sorts its few jobs
         plan = " | ".join(str(r[-1]) for r in rows if r[1] == 0)
-        index = "ix_meshes_created_at_id" if collection is None else \
-            "ix_meshes_collection_created_at_id"
+        index = (
+            "ix_meshes_created_at_id"
+            if collection is None
+            else "ix_meshes_collection_created_at_id"
+        )
         assert index in plan, plan
         assert "TEMP B-TREE FOR ORDER BY" not in plan, plan

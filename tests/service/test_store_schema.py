@@ -77,8 +77,7 @@ def test_read_only_storage_reads_and_writes_nothing(db_url: str) -> None:
     settings = Settings(database_url=db_url, workers=0)
     with Storage(settings, migrate=True) as st:
         record, _, _ = st.add_mesh(b"v 1 2 3\n", "obj", name="m", topology=TOPO)
-    other_config = Settings(database_url=db_url, workers=0,
-                            descriptor_config='{"k": 12}')
+    other_config = Settings(database_url=db_url, workers=0, descriptor_config='{"k": 12}')
     with Storage(other_config, read_only=True) as ro:
         assert ro.read_only
         meshes, total = ro.list_meshes()
@@ -136,29 +135,48 @@ def _check_counters(st: Storage) -> None:
 def test_mesh_counter_equals_count_after_races_deletes_and_bulk_loads(open_stores) -> None:
     stores = open_stores(6)
     st = stores[0]
-    distinct = race(lambda i: [stores[i].add_mesh(f"v {i} {j} 0\n".encode(), "obj",
-                                                 name=f"m{i}.{j}", topology=TOPO,
-                                                 collection="ab"[j % 2])
-                               for j in range(4)], 6)
+    distinct = race(
+        lambda i: [
+            stores[i].add_mesh(
+                f"v {i} {j} 0\n".encode(),
+                "obj",
+                name=f"m{i}.{j}",
+                topology=TOPO,
+                collection="ab"[j % 2],
+            )
+            for j in range(4)
+        ],
+        6,
+    )
     assert not [r for r in distinct if isinstance(r, BaseException)], distinct
-    dupes = race(lambda i: stores[i].add_mesh(b"v 9 9 9\n", "obj", name=f"d{i}",
-                                              topology=TOPO, collection="a"), 6)
+    dupes = race(
+        lambda i: stores[i].add_mesh(
+            b"v 9 9 9\n", "obj", name=f"d{i}", topology=TOPO, collection="a"
+        ),
+        6,
+    )
     assert not [r for r in dupes if isinstance(r, BaseException)], dupes
     assert sum(bool(r[2]) for r in dupes) == 1  # type: ignore[index]
     _check_counters(st)
     assert _true_counts(st) == {"a": 13, "b": 12}
     # racing deletes, each mesh deleted by two stores at once
     victims = [r[0].id for row in distinct[:3] for r in row]  # type: ignore[union-attr]
-    gone = race(lambda i: [stores[i].delete_mesh(v) for v in victims[i % 3::3]], 6)
+    gone = race(lambda i: [stores[i].delete_mesh(v) for v in victims[i % 3 :: 3]], 6)
     assert not [r for r in gone if isinstance(r, BaseException)], gone
     assert sum(sum(r) for r in gone) == len(victims)  # type: ignore[arg-type]
     _check_counters(st)
     vectors = {kind: np.ones(4) for kind in st.config.kinds}
     for _ in range(2):  # the second call finds the row and does not count it again
-        st.store_computed(b"v 7 7 7\n", "obj", name="batch", collection="b",
-                          topology=TOPO, vectors=vectors, spectrum={"eigenvalues": []})
-    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "ext_shapedna",
-                               np.ones((7, 3)))
+        st.store_computed(
+            b"v 7 7 7\n",
+            "obj",
+            name="batch",
+            collection="b",
+            topology=TOPO,
+            vectors=vectors,
+            spectrum={"eigenvalues": []},
+        )
+    ids = bulk_add_descriptors(st.engine, st.config_hash, "c", "ext_shapedna", np.ones((7, 3)))
     bulk_add_descriptors(st.engine, st.config_hash, "a", "ext_shapedna", np.ones((2, 3)))
     _check_counters(st)
     assert _true_counts(st) == {"a": 9, "b": 7, "c": 7}
@@ -174,8 +192,9 @@ def test_mesh_counter_equals_count_after_races_deletes_and_bulk_loads(open_store
 def test_migration_0003_counts_the_existing_meshes(db_url: str) -> None:
     with Storage(Settings(database_url=db_url, workers=0), migrate=True) as st:
         for i in range(5):
-            st.add_mesh(f"v {i} 0 0\n".encode(), "obj", name=f"m{i}", topology=TOPO,
-                        collection="xy"[i % 2])
+            st.add_mesh(
+                f"v {i} 0 0\n".encode(), "obj", name=f"m{i}", topology=TOPO, collection="xy"[i % 2]
+            )
     engine = make_engine(db_url)
     try:
         from alembic import command

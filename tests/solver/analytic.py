@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def flat_torus(k: int, L1: float, L2: float, shift1: float = 0.0, shift2: float = 0.0) -> np.ndarray:
+def flat_torus(
+    k: int, L1: float, L2: float, shift1: float = 0.0, shift2: float = 0.0
+) -> np.ndarray:
     """Smallest k eigenvalues of the flat torus with periods L1 (u) and L2 (v).
 
     ``shift1`` / ``shift2`` are the holonomy fractions beta / 2 pi of the u- and v-momentum:

@@ -19,8 +19,9 @@ from solver.descriptors import DescriptorConfig
 CONFIGS = [
     DescriptorConfig(),
     DescriptorConfig(plan="lattice", roots=2),
-    DescriptorConfig(k=7, steps=4, generators=3, torus_points=4, si_hks=True, canon_twists=1,
-                     canon_bands=30),
+    DescriptorConfig(
+        k=7, steps=4, generators=3, torus_points=4, si_hks=True, canon_twists=1, canon_bands=30
+    ),
 ]
 
 
@@ -37,7 +38,12 @@ def test_the_blocks_of_every_kind_tile_its_vector(cfg: DescriptorConfig) -> None
     # one name, one quantity: the plain blocks sit at the head of the kinds built on them
     assert kind_blocks(cfg, "canon_shapedna")[0] == kind_blocks(cfg, "shapedna")[0]
     assert [b.name for b in kind_blocks(cfg, "blocks")] == [
-        "spectrum", "heat", "conductance", "twisted_spectra", "handles"]
+        "spectrum",
+        "heat",
+        "conductance",
+        "twisted_spectra",
+        "handles",
+    ]
     with pytest.raises(KeyError, match="not produced"):
         kind_blocks(DescriptorConfig(), "torus_shapedna")
 
@@ -70,8 +76,9 @@ def test_the_floors_are_the_blocks_of_one_substantial_handle() -> None:
 def test_a_thin_strap_moves_the_topology_blocks_by_a_fraction_of_one_handle() -> None:
     """An ellipsoid with a thin strap (conductance ~0.03) against the same ellipsoid: in the
     floor units (one substantial handle = 1) every topology block moves by less than a third."""
-    base = shapes.implicit_surface(lambda x, y, z: (x / 1.3) ** 2 + y**2 + (z / 0.8) ** 2 - 1,
-                                   [[-2, -2, -2], [2, 2, 2]], 28)
+    base = shapes.implicit_surface(
+        lambda x, y, z: (x / 1.3) ** 2 + y**2 + (z / 0.8) ** 2 - 1, [[-2, -2, -2], [2, 2, 2]], 28
+    )
     strapped = SurfaceMesh(*shapes.add_strap(*base, seed=1))
     assert strapped.genus == 1
     a, s = (describe(mesh) for mesh in (SurfaceMesh(*base), strapped))

@@ -51,9 +51,16 @@ FAST = DescriptorConfig(k=10, torus_points=8, torus_bands=6)
 
 def test_genus_zero_torus_kinds_add_nothing_to_the_plain_ones() -> None:
     a = describe(SurfaceMesh(*shapes.sphere(3)), FAST)
-    b = describe(SurfaceMesh(*shapes.implicit_surface(
-        lambda x, y, z: (x / 1.3) ** 2 + y**2 + (z / 0.8) ** 2 - 1, [[-2, -2, -2], [2, 2, 2]], 24)),
-        FAST)
+    b = describe(
+        SurfaceMesh(
+            *shapes.implicit_surface(
+                lambda x, y, z: (x / 1.3) ** 2 + y**2 + (z / 0.8) ** 2 - 1,
+                [[-2, -2, -2], [2, 2, 2]],
+                24,
+            )
+        ),
+        FAST,
+    )
     for d in (a, b):
         k, kh = FAST.lengths()["shapedna"], FAST.lengths()["hks"]
         np.testing.assert_array_equal(d.vector("torus_shapedna")[:k], d.vector("shapedna"))
@@ -141,8 +148,9 @@ def test_conductance_features_keep_the_largest_of_the_cheap_ones_first() -> None
     # a handle pinching off (conductance -> 0) tends to the vector of the shape without it
     pinched = np.array([1e-8, 0.25, 0.36, 1 / 0.36, 1 / 0.25, 1e8])
     genus2 = np.array([0.25, 0.36, 1 / 0.36, 1 / 0.25])
-    np.testing.assert_allclose(conductance_features(pinched, 4, 3),
-                               conductance_features(genus2, 4, 2), atol=1e-4)
+    np.testing.assert_allclose(
+        conductance_features(pinched, 4, 3), conductance_features(genus2, 4, 2), atol=1e-4
+    )
     M = np.eye(6, dtype=np.int64)
     np.testing.assert_array_equal(cheap_twists(norms, M, 2, 3), M[:, [1, 0]].T)
     assert cheap_twists(norms[:0], M[:0, :0], 2, 0).shape[0] == 0
@@ -159,8 +167,9 @@ def test_canon_kinds_of_genus_zero_add_nothing_to_the_plain_ones() -> None:
     for kind in ("canon_shapedna", "canon_hks", "blocks"):
         assert d.vector(kind).shape == (CANON.lengths()[kind],)
     kb = k + kh
-    np.testing.assert_array_equal(d.vector("blocks")[:kb],
-                                  np.concatenate([d.vector("shapedna"), d.vector("hks")]))
+    np.testing.assert_array_equal(
+        d.vector("blocks")[:kb], np.concatenate([d.vector("shapedna"), d.vector("hks")])
+    )
     assert not np.any(d.vector("blocks")[kb:])
 
 
@@ -178,8 +187,9 @@ def test_canon_kinds_do_not_depend_on_the_homology_basis() -> None:
 def test_canon_kinds_see_a_thinner_tube_more_than_plain_shapedna() -> None:
     """Tori r = 0.40 and 0.44 (R = 1): the conductance moves by 12 % (exactly as the conformal
     modulus), and the blocks added to plain Shape-DNA move more than the plain block does."""
-    a, b = (describe(SurfaceMesh(*shapes.torus(R=1.0, r=r, nu=48, nv=24)), CANON)
-            for r in (0.40, 0.44))
+    a, b = (
+        describe(SurfaceMesh(*shapes.torus(R=1.0, r=r, nu=48, nv=24)), CANON) for r in (0.40, 0.44)
+    )
     k = CANON.k
     plain = np.linalg.norm(a.vector("shapedna") - b.vector("shapedna"))
     canon = np.linalg.norm(a.vector("canon_shapedna") - b.vector("canon_shapedna"))
@@ -195,16 +205,20 @@ def test_a_thin_strap_keeps_the_canon_kinds_near_the_shape_without_it() -> None:
     """Continuity across a change of topology: an ellipsoid and the same ellipsoid with a thin
     strap glued on (genus 1, conductance ~0.03) stay closer in canon_shapedna than two
     ellipsoids of slightly different axes, while the families of ext_shapedna jump."""
+
     def ellipsoid(a: float, c: float):
-        return shapes.implicit_surface(lambda x, y, z: (x / a) ** 2 + y**2 + (z / c) ** 2 - 1,
-                                       [[-2, -2, -2], [2, 2, 2]], 28)
+        return shapes.implicit_surface(
+            lambda x, y, z: (x / a) ** 2 + y**2 + (z / c) ** 2 - 1, [[-2, -2, -2], [2, 2, 2]], 28
+        )
 
     base = ellipsoid(1.3, 0.8)
     strapped = SurfaceMesh(*shapes.add_strap(*base, seed=1))
     assert strapped.genus == 1
     cfg = replace(CANON, ext_kinds=True)
-    a, s, b = (describe(m, cfg) for m in (SurfaceMesh(*base), strapped,
-                                          SurfaceMesh(*ellipsoid(1.25, 0.85))))
+    a, s, b = (
+        describe(m, cfg)
+        for m in (SurfaceMesh(*base), strapped, SurfaceMesh(*ellipsoid(1.25, 0.85)))
+    )
     k = CANON.k
     assert 0 < s.vector("canon_shapedna")[k] < 0.05 * CANON.canon_lattice_weight
 

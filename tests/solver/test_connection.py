@@ -98,8 +98,11 @@ def holonomy(transport, loop: list[int]) -> complex:
 def torus_exact(e1: float, e2: float, beta_u_loop: float, beta_v_loop: float, k: int):
     """Flat torus with periods 2 pi e1 (u), 2 pi e2 (v): a phase across the u-loop shifts the
     v wave number and vice versa."""
-    ev = [((m + beta_v_loop / (2 * np.pi)) / e1) ** 2 + ((n + beta_u_loop / (2 * np.pi)) / e2) ** 2
-          for m in range(-6, 7) for n in range(-6, 7)]
+    ev = [
+        ((m + beta_v_loop / (2 * np.pi)) / e1) ** 2 + ((n + beta_u_loop / (2 * np.pi)) / e2) ** 2
+        for m in range(-6, 7)
+        for n in range(-6, 7)
+    ]
     return np.sort(ev)[:k]
 
 
@@ -249,12 +252,18 @@ def test_arc_running_along_the_boundary_is_equivalent(order: int) -> None:
     w = corner_windings(cut_sides(g.mesh, [along], order))
     bottom = np.flatnonzero(g.mesh.edge_faces[:, 1] < 0)
     if order == 2:  # an edge node on the boundary has one face: it carries no jump
-        on_boundary = np.isin(element_nodes(g.mesh.faces, g.mesh.face_edges, g.mesh.n_vertices,
-                                            2)[:, 3:] - g.mesh.n_vertices, bottom)
+        on_boundary = np.isin(
+            element_nodes(g.mesh.faces, g.mesh.face_edges, g.mesh.n_vertices, 2)[:, 3:]
+            - g.mesh.n_vertices,
+            bottom,
+        )
         assert np.all(w[:, 3:, 0][on_boundary] == 0)
     b = [1.3]
-    np.testing.assert_allclose(dense_spectrum(g.mesh, [along], b, order),
-                               dense_spectrum(g.mesh, [straight], b, order), rtol=1e-9)
+    np.testing.assert_allclose(
+        dense_spectrum(g.mesh, [along], b, order),
+        dense_spectrum(g.mesh, [straight], b, order),
+        rtol=1e-9,
+    )
 
 
 def test_retraced_spur_cancels() -> None:
@@ -270,8 +279,16 @@ def test_retraced_spur_cancels() -> None:
 def test_self_crossing_figure_eight_is_gauge_trivial() -> None:
     g = flat_grid(nu=8, nv=12)
     x = g.vid(3, 5)
-    eight = [x, g.vid(4, 5), g.vid(4, 4), g.vid(3, 4),  # clockwise lobe ...
-             x, g.vid(3, 6), g.vid(2, 6), g.vid(2, 5)]  # ... crossing at x, counter-clockwise
+    eight = [
+        x,
+        g.vid(4, 5),
+        g.vid(4, 4),
+        g.vid(3, 4),  # clockwise lobe ...
+        x,
+        g.vid(3, 6),
+        g.vid(2, 6),
+        g.vid(2, 5),
+    ]  # ... crossing at x, counter-clockwise
     cut = Cut(tuple(eight), closed=True)
     w = corner_windings(cut_sides(g.mesh, [cut]))[:, :, 0]
     # four sectors at the crossing: right of both passes (2), of one (1), of none (0)
@@ -363,7 +380,8 @@ def test_fourier_expansion_of_cut_sides_matches_direct_assembly() -> None:
     for order in (1, 2):
         sides = cut_sides(g.mesh, cuts, order)
         K, _ = (p1_element_matrices if order == 1 else p2_element_matrices)(
-            g.mesh.vertices, g.mesh.faces)
+            g.mesh.vertices, g.mesh.faces
+        )
         el = element_nodes(g.mesh.faces, g.mesh.face_edges, g.mesh.n_vertices, order)
         asm = Assembler(el, int(el.max()) + 1)
         touched = cut_faces(sides)
@@ -421,8 +439,13 @@ def test_cylinder_spectrum_with_phase_across_the_arc() -> None:
     A, B = bundle(g.mesh, [g.v_arc(0)], [beta], order=2)
     lam = _smallest(A, B, 6)
     Re = chord_radius(R, nu)
-    ex = np.sort([((m + beta / (2 * np.pi)) / Re) ** 2 + (np.pi * n / h) ** 2
-                  for m in range(-5, 6) for n in range(6)])[:6]
+    ex = np.sort(
+        [
+            ((m + beta / (2 * np.pi)) / Re) ** 2 + (np.pi * n / h) ** 2
+            for m in range(-5, 6)
+            for n in range(6)
+        ]
+    )[:6]
     np.testing.assert_allclose(lam, ex, rtol=2e-3)
 
 

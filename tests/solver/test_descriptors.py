@@ -181,7 +181,13 @@ def test_default_kinds_need_no_grid_and_match_the_grid_path():
     ext = DescriptorConfig(k=12, ext_kinds=True)
     assert plain.kinds == ("shapedna", "hks", "canon_shapedna", "canon_hks", "blocks")
     assert ext.kinds == (
-        "shapedna", "ext_shapedna", "hks", "ext_hks", "canon_shapedna", "canon_hks", "blocks"
+        "shapedna",
+        "ext_shapedna",
+        "hks",
+        "ext_hks",
+        "canon_shapedna",
+        "canon_hks",
+        "blocks",
     )
     assert set(plain.lengths()) == set(plain.kinds) and set(ext.lengths()) == set(ext.kinds)
     a, b = solver.describe(mesh, plain), solver.describe(mesh, ext)

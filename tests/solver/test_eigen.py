@@ -201,8 +201,7 @@ def test_reported_residuals_are_the_true_ones(pencils):
     def dense_residuals(lam, X):
         AX, BX = Ad @ X, Bd @ X
         return np.linalg.norm(AX - BX * lam, axis=0) / (
-            np.linalg.norm(AX, axis=0)
-            + np.maximum(np.abs(lam), scale) * np.linalg.norm(BX, axis=0)
+            np.linalg.norm(AX, axis=0) + np.maximum(np.abs(lam), scale) * np.linalg.norm(BX, axis=0)
         )
 
     # converged pairs sit at the rounding floor, where only the order of magnitude is defined
@@ -296,8 +295,13 @@ def test_unreachable_tolerance_reports_the_floor(pencils):
 
 @pytest.mark.parametrize(
     "k, message",
-    [(0, "at least 1"), (-3, "at least 1"), (2.5, "positive integer"), (True, "positive integer"),
-     (10_000, "only n=")],
+    [
+        (0, "at least 1"),
+        (-3, "at least 1"),
+        (2.5, "positive integer"),
+        (True, "positive integer"),
+        (10_000, "only n="),
+    ],
 )
 def test_k_validation(pencils, k, message):
     A, B = pencils["real"]
@@ -394,8 +398,11 @@ def test_factorize_solves_exactly(pencils, kind, backend):
     F = factorize(M, backend=backend)
     rng = np.random.default_rng(0)
     n = M.shape[0]
-    for b in (rng.standard_normal(n), rng.standard_normal((n, 3)),
-              rng.standard_normal((n, 2)) + 1j * rng.standard_normal((n, 2))):
+    for b in (
+        rng.standard_normal(n),
+        rng.standard_normal((n, 3)),
+        rng.standard_normal((n, 2)) + 1j * rng.standard_normal((n, 2)),
+    ):
         x = F.solve(b)
         assert x.shape == b.shape
         assert np.linalg.norm(M @ x - b) <= 1e-10 * np.linalg.norm(b) * 1e3

@@ -128,8 +128,14 @@ P2_MASS_180 = np.array(
 _A1, _B1, _W1 = 0.445948490915965, 0.108103018168070, 0.223381589678011
 _A2, _B2, _W2 = 0.091576213509771, 0.816847572980459, 0.109951743655322
 QUAD_L = np.array(
-    [[_A1, _A1, _B1], [_A1, _B1, _A1], [_B1, _A1, _A1], [_A2, _A2, _B2], [_A2, _B2, _A2],
-     [_B2, _A2, _A2]]
+    [
+        [_A1, _A1, _B1],
+        [_A1, _B1, _A1],
+        [_B1, _A1, _A1],
+        [_A2, _A2, _B2],
+        [_A2, _B2, _A2],
+        [_B2, _A2, _A2],
+    ]
 )
 QUAD_W = np.array([_W1] * 3 + [_W2] * 3)
 
@@ -146,8 +152,9 @@ def _p2_by_quadrature(x: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndar
     M = np.zeros((m, 6, 6))
     pairs = [(0, 1), (1, 2), (2, 0)]
     for lam, w in zip(QUAD_L, QUAD_W, strict=True):
-        phi = np.array([lam[i] * (2 * lam[i] - 1) for i in range(3)]
-                       + [4 * lam[a] * lam[b] for a, b in pairs])
+        phi = np.array(
+            [lam[i] * (2 * lam[i] - 1) for i in range(3)] + [4 * lam[a] * lam[b] for a, b in pairs]
+        )
         grad = np.stack(
             [(4 * lam[i] - 1) * gl[:, i] for i in range(3)]
             + [4 * (lam[b] * gl[:, a] + lam[a] * gl[:, b]) for a, b in pairs],
@@ -166,8 +173,7 @@ def test_p2_matrices_match_quadrature_and_textbook_mass(d: int) -> None:
     np.testing.assert_allclose(K, Kq, rtol=1e-9, atol=1e-9 * np.abs(Kq).max())
     np.testing.assert_allclose(M, Mq, rtol=1e-9, atol=1e-12)
     area = _areas(x, f)
-    np.testing.assert_allclose(M, area[:, None, None] * P2_MASS_180 / 180.0, rtol=1e-12,
-                               atol=1e-15)
+    np.testing.assert_allclose(M, area[:, None, None] * P2_MASS_180 / 180.0, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(K.sum(axis=2), 0.0, atol=1e-11 * np.abs(K).max())
     assert np.array_equal(K, K.transpose(0, 2, 1))
 
@@ -249,7 +255,7 @@ def test_boundary_nodes_of_a_cylinder() -> None:
     np.testing.assert_array_equal(b1, np.flatnonzero((z < 1e-12) | (z > 3.0 - 1e-12)))
     b2 = boundary_nodes(mesh, 2)
     assert b2.size == 4 * nu
-    e = mesh.edges[b2[2 * nu:] - mesh.n_vertices]
+    e = mesh.edges[b2[2 * nu :] - mesh.n_vertices]
     assert np.all(np.abs(z[e[:, 0]] - z[e[:, 1]]) < 1e-12)  # boundary edges are horizontal
     assert boundary_nodes(_mesh("sphere"), 2).size == 0
     keep = dirichlet_keep(mesh.n_vertices, b1)

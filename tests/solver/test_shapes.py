@@ -127,8 +127,14 @@ CASES = {
     "disk": (lambda: shapes.disk(), False, 1, 1, 1, 0),
     "disk_with_holes": (lambda: shapes.disk_with_holes(3), False, -2, 4, 1, 0),
     "disk_with_one_hole": (lambda: shapes.disk_with_holes(1, hole_radius=0.4), False, 0, 2, 1, 0),
-    "disk_with_five_holes": (lambda: shapes.disk_with_holes(5, hole_radius=0.12, n=30),
-                             False, -4, 6, 1, 0),
+    "disk_with_five_holes": (
+        lambda: shapes.disk_with_holes(5, hole_radius=0.12, n=30),
+        False,
+        -4,
+        6,
+        1,
+        0,
+    ),
     "pair_of_pants": (lambda: shapes.pair_of_pants(), False, -1, 3, 1, 0),
     "two_components": (lambda: shapes.two_components(), True, 2, 0, 2, 1),
 }
@@ -222,8 +228,9 @@ def test_hole_layout_errors_name_the_limit() -> None:
 def test_torus_area_converges_at_second_order() -> None:
     R, r = 1.0, 0.4
     ns = np.array([16, 32, 64])
-    err = np.array([4 * np.pi**2 * R * r - face_areas(*shapes.torus(R, r, 2 * n, n)).sum()
-                    for n in ns])
+    err = np.array(
+        [4 * np.pi**2 * R * r - face_areas(*shapes.torus(R, r, 2 * n, n)).sum() for n in ns]
+    )
     assert np.all(err > 0)
     assert slope(1.0 / ns, err) == pytest.approx(2.0, abs=0.1)
     assert err[-1] / (4 * np.pi**2 * R * r) < 2e-3
@@ -233,7 +240,7 @@ def test_sphere_area_converges_at_second_order() -> None:
     s = np.arange(1, 5)
     err = np.array([4 * np.pi - face_areas(*shapes.sphere(int(k))).sum() for k in s])
     assert np.all(err > 0)
-    assert slope(0.5 ** s, err) == pytest.approx(2.0, abs=0.1)
+    assert slope(0.5**s, err) == pytest.approx(2.0, abs=0.1)
     v, _ = shapes.sphere(4, radius=3.0)
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 3.0, rtol=1e-14)
     err_uv = [4 * np.pi - face_areas(*shapes.uv_sphere(n, 2 * n)).sum() for n in (16, 32, 64)]
@@ -244,11 +251,13 @@ def test_cylinder_area_is_polygon_prism_and_converges() -> None:
     R, h = 1.5, 2.0
     for nu in (8, 32):
         v, f = shapes.cylinder(R, h, nu=nu, nv=3)
-        assert face_areas(v, f).sum() == pytest.approx(nu * 2 * R * np.sin(np.pi / nu) * h,
-                                                       rel=1e-12)
+        assert face_areas(v, f).sum() == pytest.approx(
+            nu * 2 * R * np.sin(np.pi / nu) * h, rel=1e-12
+        )
     ns = np.array([16, 32, 64])
-    err = np.array([2 * np.pi * R * h - face_areas(*shapes.cylinder(R, h, nu=int(n))).sum()
-                    for n in ns])
+    err = np.array(
+        [2 * np.pi * R * h - face_areas(*shapes.cylinder(R, h, nu=int(n))).sum() for n in ns]
+    )
     assert slope(1.0 / ns, err) == pytest.approx(2.0, abs=0.05)
 
 
@@ -268,8 +277,10 @@ def test_flat_torus_r4_is_on_both_circles_with_analytic_area(diagonal: str) -> N
     err = []
     ns = np.array([8, 16, 32])
     for n in ns:
-        err.append(4 * np.pi**2 * r1 * r2 - face_areas(*shapes.flat_torus_r4(r1, r2, nu=int(n),
-                                                                              diagonal=diagonal)).sum())
+        err.append(
+            4 * np.pi**2 * r1 * r2
+            - face_areas(*shapes.flat_torus_r4(r1, r2, nu=int(n), diagonal=diagonal)).sum()
+        )
     assert slope(1.0 / ns, np.array(err)) == pytest.approx(2.0, abs=0.05)
     assert err[-1] / (4 * np.pi**2 * r1 * r2) < 5e-3
 
@@ -300,7 +311,7 @@ def test_two_components_are_disjoint() -> None:
     vt, ft = shapes.torus()
     n = len(vt)
     np.testing.assert_array_equal(v[:n], vt)
-    assert f[: len(ft)].max() < n and f[len(ft):].min() >= n
+    assert f[: len(ft)].max() < n and f[len(ft) :].min() >= n
     assert v[n:, 0].min() > v[:n, 0].max() + 0.5
 
 
@@ -459,8 +470,9 @@ def test_marching_tetrahedra_is_a_closed_oriented_manifold_on_random_grids(seed:
     offset = frac > 1e-9
     assert np.all(offset.any(axis=1))
     tt = frac.max(axis=1)
-    np.testing.assert_allclose(np.where(offset, frac, tt[:, None]), tt[:, None].repeat(3, 1),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.where(offset, frac, tt[:, None]), tt[:, None].repeat(3, 1), atol=1e-9
+    )
     fa = values[tuple(node.T)]
     fb = values[tuple((node + offset).T)]
     assert np.all((fa < 0) != (fb < 0))
@@ -549,8 +561,9 @@ def test_implicit_torus_topology_and_area_convergence() -> None:
 
 
 def test_implicit_surface_raw_output_is_marching_tetrahedra() -> None:
-    v, f = shapes.implicit_surface(unit_sphere_field, [[-1.2] * 3, [1.2] * 3], 10,
-                                   smoothing_steps=0)
+    v, f = shapes.implicit_surface(
+        unit_sphere_field, [[-1.2] * 3, [1.2] * 3], 10, smoothing_steps=0
+    )
     assert_valid_surface(v, f, closed=True)
     r = np.linalg.norm(v, axis=1)
     h = 0.24
@@ -579,13 +592,19 @@ def test_implicit_surface_errors() -> None:
         shapes.implicit_surface(unit_sphere_field, [[-0.9] * 3, [0.9] * 3], 8)
     with pytest.raises(ValueError, match=r"no sign change on the grid"):
         shapes.implicit_surface(lambda x, y, z: x * x + y * y + z * z + 1.0, box, 8)
-    with pytest.raises(ValueError, match=r"one value per point: called with \d+ points, "
-                                         r"returned shape \(\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"one value per point: called with \d+ points, "
+        r"returned shape \(\)",
+    ):
         shapes.implicit_surface(lambda x, y, z: 1.0, box, 8)
     with pytest.raises(ValueError, match=r"not finite at grid point"):
         shapes.implicit_surface(lambda x, y, z: np.where(x > 0.5, np.nan, 1.0), box, 8)
-    with pytest.raises(ValueError, match=r"bounds must be \[\[xmin, ymin, zmin\], \[xmax, ymax, "
-                                         r"zmax\]\] with max > min"):
+    with pytest.raises(
+        ValueError,
+        match=r"bounds must be \[\[xmin, ymin, zmin\], \[xmax, ymax, "
+        r"zmax\]\] with max > min",
+    ):
         shapes.implicit_surface(unit_sphere_field, [[1.0] * 3, [-1.0] * 3], 8)
     with pytest.raises(ValueError, match=r"resolution must be an integer >= 2, got 1"):
         shapes.implicit_surface(unit_sphere_field, box, 1)
@@ -595,13 +614,18 @@ def test_implicit_surface_refuses_a_fold_from_an_unresolved_gap() -> None:
     # two unit spheres 0.05 apart, sampled with a grid step of 0.12: marching tetrahedra joins
     # them through the gap and projecting onto the two spheres folds faces there
     def field(x, y, z):
-        return np.minimum(np.sqrt((x - 1.025) ** 2 + y * y + z * z) - 1,
-                          np.sqrt((x + 1.025) ** 2 + y * y + z * z) - 1)
+        return np.minimum(
+            np.sqrt((x - 1.025) ** 2 + y * y + z * z) - 1,
+            np.sqrt((x + 1.025) ** 2 + y * y + z * z) - 1,
+        )
 
     box = [[-2.5, -1.2, -1.2], [2.5, 1.2, 1.2]]
-    with pytest.raises(RuntimeError, match=r"faces of the smoothed surface point against the "
-                                           r"gradient of f \(first near \[.*\]\): the grid "
-                                           r"step 0\.122 does not resolve f"):
+    with pytest.raises(
+        RuntimeError,
+        match=r"faces of the smoothed surface point against the "
+        r"gradient of f \(first near \[.*\]\): the grid "
+        r"step 0\.122 does not resolve f",
+    ):
         shapes.implicit_surface(field, box, 41)
     v, f = shapes.implicit_surface(field, box, 40)  # this grid keeps the spheres apart
     t = assert_valid_surface(v, f, closed=True)
@@ -621,8 +645,12 @@ def test_genus_surface_topology_quality_and_orientation(g: int) -> None:
     if g >= 1:
         # vertices lie on the smooth union of the tori, rebuilt here independently
         centers = (np.arange(g) - (g - 1) / 2) * 2.5
-        d = np.array([np.sqrt((np.hypot(v[:, 0] - c, v[:, 1]) - 1.0) ** 2 + v[:, 2] ** 2) - 0.5
-                      for c in centers])
+        d = np.array(
+            [
+                np.sqrt((np.hypot(v[:, 0] - c, v[:, 1]) - 1.0) ** 2 + v[:, 2] ** 2) - 0.5
+                for c in centers
+            ]
+        )
         b = 0.1
         field = -b * np.log(np.exp(-d / b).sum(axis=0))
         assert np.abs(field).max() < 1e-10

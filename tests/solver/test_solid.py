@@ -40,27 +40,37 @@ from solver.tolerances import tol
 def box_eigenvalues(k: int, a: float, b: float, c: float, dirichlet: bool = False) -> np.ndarray:
     """(pi l / a)^2 + (pi m / b)^2 + (pi n / c)^2, l, m, n >= 0 (>= 1 for Dirichlet)."""
     r = np.arange(1 if dirichlet else 0, 15)
-    v = ((np.pi * r / a)[:, None, None] ** 2 + (np.pi * r / b)[None, :, None] ** 2
-         + (np.pi * r / c)[None, None, :] ** 2)
+    v = (
+        (np.pi * r / a)[:, None, None] ** 2
+        + (np.pi * r / b)[None, :, None] ** 2
+        + (np.pi * r / c)[None, None, :] ** 2
+    )
     return np.sort(v.ravel())[:k]
 
 
-def slab_eigenvalues(k: int, L: float, a: float, b: float, shift: float,
-                     dirichlet: bool = False) -> np.ndarray:
+def slab_eigenvalues(
+    k: int, L: float, a: float, b: float, shift: float, dirichlet: bool = False
+) -> np.ndarray:
     """(2 pi (m + shift) / L)^2 + (pi j / a)^2 + (pi l / b)^2, m in Z, j, l >= 0 (>= 1)."""
     m = np.arange(-30, 31)
     r = np.arange(1 if dirichlet else 0, 30)
-    v = ((2 * np.pi * (m + shift) / L)[:, None, None] ** 2 + (np.pi * r / a)[None, :, None] ** 2
-         + (np.pi * r / b)[None, None, :] ** 2)
+    v = (
+        (2 * np.pi * (m + shift) / L)[:, None, None] ** 2
+        + (np.pi * r / a)[None, :, None] ** 2
+        + (np.pi * r / b)[None, None, :] ** 2
+    )
     return np.sort(v.ravel())[:k]
 
 
 def annulus_lowest(nu: float, inner: float, outer: float) -> float:
     """Lowest Neumann eigenvalue k^2 > 0 of e^{i nu theta} R(rho) on the annulus:
     J'_nu(k a) Y'_nu(k b) - J'_nu(k b) Y'_nu(k a) = 0."""
+
     def f(k: float) -> float:
-        return (special.jvp(nu, k * inner) * special.yvp(nu, k * outer)
-                - special.jvp(nu, k * outer) * special.yvp(nu, k * inner))
+        return special.jvp(nu, k * inner) * special.yvp(nu, k * outer) - special.jvp(
+            nu, k * outer
+        ) * special.yvp(nu, k * inner)
+
     ks = np.linspace(1e-3, 10.0, 5000)
     v = np.array([f(k) for k in ks])
     i = int(np.flatnonzero(np.sign(v[:-1]) != np.sign(v[1:]))[0])
@@ -95,18 +105,25 @@ def thickened(faces: np.ndarray, coords: np.ndarray) -> tuple[np.ndarray, np.nda
     n = coords.shape[0]
     f = np.sort(faces, axis=1)
     a, b, c = f[:, 0], f[:, 1], f[:, 2]
-    tets = np.concatenate([np.column_stack([a, b, c, a + n]),
-                           np.column_stack([b, c, a + n, b + n]),
-                           np.column_stack([c, a + n, b + n, c + n])])
-    x = np.concatenate([np.column_stack([coords, np.zeros(n)]),
-                        np.column_stack([coords, np.full(n, 0.3)])])
+    tets = np.concatenate(
+        [
+            np.column_stack([a, b, c, a + n]),
+            np.column_stack([b, c, a + n, b + n]),
+            np.column_stack([c, a + n, b + n, c + n]),
+        ]
+    )
+    x = np.concatenate(
+        [np.column_stack([coords, np.zeros(n)]), np.column_stack([coords, np.full(n, 0.3)])]
+    )
     return x, tets
 
 
 def moebius_band(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Triangulated Moebius band (3 vertices across, n columns) embedded in R^3."""
+
     def vid(i: int, s: int) -> int:
         return (i % n) * 3 + (s if i < n else 2 - s)
+
     faces = []
     for i in range(n):
         for s in range(2):
@@ -114,8 +131,13 @@ def moebius_band(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
             faces.append([vid(i, s), vid(i + 1, s + 1), vid(i, s + 1)])
     th = 2 * np.pi * np.repeat(np.arange(n), 3) / n
     t = np.tile([-0.3, 0.0, 0.3], n)
-    x = np.column_stack([(1 + t * np.cos(th / 2)) * np.cos(th),
-                         (1 + t * np.cos(th / 2)) * np.sin(th), t * np.sin(th / 2)])
+    x = np.column_stack(
+        [
+            (1 + t * np.cos(th / 2)) * np.cos(th),
+            (1 + t * np.cos(th / 2)) * np.sin(th),
+            t * np.sin(th / 2),
+        ]
+    )
     return np.array(faces), x
 
 
@@ -125,8 +147,12 @@ def flat_torus_grid(n1: int, n2: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.meshgrid(np.arange(n1), np.arange(n2), indexing="ij")
     a, b = ids[i, j], ids[(i + 1) % n1, j]
     c, d = ids[(i + 1) % n1, (j + 1) % n2], ids[i, (j + 1) % n2]
-    faces = np.concatenate([np.column_stack([a.ravel(), b.ravel(), c.ravel()]),
-                            np.column_stack([a.ravel(), c.ravel(), d.ravel()])])
+    faces = np.concatenate(
+        [
+            np.column_stack([a.ravel(), b.ravel(), c.ravel()]),
+            np.column_stack([a.ravel(), c.ravel(), d.ravel()]),
+        ]
+    )
     u, w = 2 * np.pi * i.ravel() / n1, 2 * np.pi * j.ravel() / n2
     return faces, np.column_stack([np.cos(u), np.sin(u), np.cos(w), np.sin(w)])
 
@@ -175,12 +201,18 @@ def test_rejects_empty_and_malformed_input():
 
 
 def test_rejects_bad_indices_and_unreferenced_vertices():
-    _raises("invalid_mesh", "tet 0 references vertex 7, but the solid has 4 vertices",
-            REF_TET, [[0, 1, 2, 7]])
-    _raises("invalid_mesh", "tet 0 references vertex -1, but a negative index",
-            REF_TET, [[0, 1, -1, 3]])
-    _raises("degenerate_faces", r"tet 0 repeats a vertex \(\[0, 1, 1, 3\]\)",
-            REF_TET, [[0, 1, 1, 3]])
+    _raises(
+        "invalid_mesh",
+        "tet 0 references vertex 7, but the solid has 4 vertices",
+        REF_TET,
+        [[0, 1, 2, 7]],
+    )
+    _raises(
+        "invalid_mesh", "tet 0 references vertex -1, but a negative index", REF_TET, [[0, 1, -1, 3]]
+    )
+    _raises(
+        "degenerate_faces", r"tet 0 repeats a vertex \(\[0, 1, 1, 3\]\)", REF_TET, [[0, 1, 1, 3]]
+    )
     v = np.vstack([REF_TET, [[5.0, 5.0, 5.0]]])
     _raises("invalid_mesh", "vertex 4 is not referenced", v, [[0, 1, 2, 3]])
 
@@ -195,14 +227,25 @@ def test_rejects_zero_volume_and_duplicates():
 def test_rejects_non_manifold_solids():
     # three tetrahedra on one triangle
     v = np.vstack([REF_TET[:3], [[0.2, 0.2, 1.0], [0.2, 0.2, -1.0], [1.0, 1.0, 0.5]]])
-    _raises("non_manifold", r"triangle \[0, 1, 2\] is shared by 3 tetrahedra",
-            v, [[0, 1, 2, 3], [0, 1, 2, 4], [0, 1, 2, 5]])
+    _raises(
+        "non_manifold",
+        r"triangle \[0, 1, 2\] is shared by 3 tetrahedra",
+        v,
+        [[0, 1, 2, 3], [0, 1, 2, 4], [0, 1, 2, 5]],
+    )
     # two tetrahedra touching at a vertex, and along an edge
-    _raises("non_manifold", "vertex 0 is non-manifold: its tetrahedra form 2 groups",
-            np.vstack([REF_TET, -REF_TET[1:]]), [[0, 1, 2, 3], [0, 4, 5, 6]])
-    _raises("non_manifold", "is non-manifold: its tetrahedra form 2 groups",
-            np.vstack([REF_TET, [[0.0, -1.0, 0.2], [0.0, -0.5, -1.0]]]),
-            [[0, 1, 2, 3], [0, 1, 4, 5]])
+    _raises(
+        "non_manifold",
+        "vertex 0 is non-manifold: its tetrahedra form 2 groups",
+        np.vstack([REF_TET, -REF_TET[1:]]),
+        [[0, 1, 2, 3], [0, 4, 5, 6]],
+    )
+    _raises(
+        "non_manifold",
+        "is non-manifold: its tetrahedra form 2 groups",
+        np.vstack([REF_TET, [[0.0, -1.0, 0.2], [0.0, -0.5, -1.0]]]),
+        [[0, 1, 2, 3], [0, 1, 4, 5]],
+    )
 
 
 def test_rejects_a_vertex_whose_link_is_not_a_sphere():
@@ -210,8 +253,13 @@ def test_rejects_a_vertex_whose_link_is_not_a_sphere():
     faces, x = flat_torus_grid(6, 5)
     v = np.vstack([x, np.zeros((1, 4))])
     t = np.column_stack([np.full(len(faces), len(x)), faces])
-    _raises("non_manifold", f"vertex {len(x)} is non-manifold: its link has Euler characteristic "
-            "0, expected 2 for an interior vertex", v, t)
+    _raises(
+        "non_manifold",
+        f"vertex {len(x)} is non-manifold: its link has Euler characteristic "
+        "0, expected 2 for an interior vertex",
+        v,
+        t,
+    )
 
 
 def test_rejects_non_orientable_solid():
@@ -284,8 +332,9 @@ def test_either_orientation_gives_the_same_solid():
         flux = np.einsum("fk,fk->f", p[:, 0], np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
         assert flux.sum() / 6.0 == pytest.approx(1.0 * 1.3 * 0.8, rel=1e-12)
         assert m.volume == pytest.approx(1.04, rel=1e-13)
-    np.testing.assert_allclose(solid_spectrum(m1, 5).eigenvalues,
-                               solid_spectrum(m2, 5).eigenvalues, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        solid_spectrum(m1, 5).eigenvalues, solid_spectrum(m2, 5).eigenvalues, rtol=1e-10, atol=1e-12
+    )
 
 
 def test_flat_slab_in_r4_has_exact_volume_and_torus_boundary():
@@ -362,8 +411,9 @@ def test_integer_kernel_is_a_lattice_basis():
         # saturated lattice: the q x q minors of K have gcd 1
         q = K.shape[1]
         if q:
-            minors = [round(np.linalg.det(K[list(r)].astype(float)))
-                      for r in combinations(range(5), q)]
+            minors = [
+                round(np.linalg.det(K[list(r)].astype(float))) for r in combinations(range(5), q)
+            ]
             assert np.gcd.reduce(np.abs(minors)) == 1
 
 
@@ -375,8 +425,9 @@ def test_cocycles_are_closed_and_pair_unimodularly_with_loops():
     assert w.dtype == np.int8 and w.shape == (3, m.n_edges)
     check_cocycles(m, w)
     ids = grid_ids(cells, per)
-    loops = [[ids[tuple(i if a == ax else 0 for a in range(3))] for i in range(4)]
-             for ax in range(3)]
+    loops = [
+        [ids[tuple(i if a == ax else 0 for a in range(3))] for i in range(4)] for ax in range(3)
+    ]
     P = np.column_stack([pairing(m, w, lp) for lp in loops])
     assert abs(round(np.linalg.det(P))) == 1  # an integer basis of H^1(T^3; Z) = Z^3
 
@@ -385,8 +436,9 @@ def test_handlebody_and_ring_complement_generators():
     mask = two_holes()
     m = TetMesh(*voxel_solid(mask))
     ids = grid_ids(mask.shape, mask=mask)
-    around = [[ids[(x, 1, 0)], ids[(x + 1, 1, 0)], ids[(x + 1, 2, 0)], ids[(x, 2, 0)]]
-              for x in (1, 3)]
+    around = [
+        [ids[(x, 1, 0)], ids[(x + 1, 1, 0)], ids[(x + 1, 2, 0)], ids[(x, 2, 0)]] for x in (1, 3)
+    ]
     P = np.column_stack([pairing(m, m.cocycles, lp) for lp in around])
     assert abs(round(np.linalg.det(P))) == 1
     mask = ring_complement()
@@ -419,8 +471,9 @@ def test_generator_surface_is_a_membrane_on_the_boundary():
     assert s.n_components == 1 and s.n_boundaries >= 1
     # its boundary lies on dM: boundary-edge midpoints and boundary-face centroids
     bf = m.faces[m.boundary_faces]
-    bedges = np.unique(np.sort(np.concatenate([bf[:, [0, 1]], bf[:, [1, 2]], bf[:, [0, 2]]]),
-                               axis=1), axis=0)
+    bedges = np.unique(
+        np.sort(np.concatenate([bf[:, [0, 1]], bf[:, [1, 2]], bf[:, [0, 2]]]), axis=1), axis=0
+    )
     on_dm = np.vstack([m.vertices[bedges].mean(axis=1), m.vertices[bf].mean(axis=1)])
     bv = np.unique(np.concatenate(s.boundary_loops))
     dist, _ = cKDTree(on_dm).query(v[bv])
@@ -559,22 +612,29 @@ def test_gauge_and_linearity_invariance():
     np.testing.assert_allclose(gauged.eigenvalues, base.eigenvalues, rtol=tol.eig_same)
     # the modulus of a simple eigenvector does not depend on the gauge
     assert base.eigenvalues[1] - base.eigenvalues[0] > 1e-3
-    np.testing.assert_allclose(np.abs(gauged.eigenvectors[:, 0]),
-                               np.abs(base.eigenvectors[:, 0]), atol=1e-7)
+    np.testing.assert_allclose(
+        np.abs(gauged.eigenvectors[:, 0]), np.abs(base.eigenvectors[:, 0]), atol=1e-7
+    )
     # twice the cocycle at half the phase is the same bundle
-    np.testing.assert_allclose(solid_spectrum(m, 6, 2 * w, [0.45]).eigenvalues,
-                               base.eigenvalues, rtol=tol.eig_same)
+    np.testing.assert_allclose(
+        solid_spectrum(m, 6, 2 * w, [0.45]).eigenvalues, base.eigenvalues, rtol=tol.eig_same
+    )
     # phase 2 pi is the trivial bundle
-    np.testing.assert_allclose(solid_spectrum(m, 6, w, [2 * np.pi]).eigenvalues,
-                               solid_spectrum(m, 6).eigenvalues, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(
+        solid_spectrum(m, 6, w, [2 * np.pi]).eigenvalues,
+        solid_spectrum(m, 6).eigenvalues,
+        rtol=1e-8,
+        atol=1e-10,
+    )
 
 
 def test_three_torus_holonomies_through_the_integer_basis():
     cells = (10, 10, 10)
     m = TetMesh(*flat_torus3_r6(cells=cells))
     ids = grid_ids(cells, (True, True, True))
-    loops = [[ids[tuple(i if a == ax else 0 for a in range(3))] for i in range(10)]
-             for ax in range(3)]
+    loops = [
+        [ids[tuple(i if a == ax else 0 for a in range(3))] for i in range(10)] for ax in range(3)
+    ]
     P = np.column_stack([pairing(m, m.cocycles, lp) for lp in loops])  # (b1, 3)
     hol = np.array([np.pi / 2, np.pi, 0.0])  # wanted holonomies around the three circles
     beta = np.linalg.solve(P.T.astype(float), hol)
@@ -624,8 +684,9 @@ def test_zero_surface_of_the_twisted_first_mode_is_a_meridian():
     assert z.area == pytest.approx((outer - inner) * height, rel=0.01)
     # its boundary lies on boundary edges of the solid
     bf = m.faces[m.boundary_faces]
-    be = np.unique(np.sort(np.concatenate([bf[:, [0, 1]], bf[:, [1, 2]], bf[:, [0, 2]]]),
-                           axis=1), axis=0)
+    be = np.unique(
+        np.sort(np.concatenate([bf[:, [0, 1]], bf[:, [1, 2]], bf[:, [0, 2]]]), axis=1), axis=0
+    )
     pa, pb = m.vertices[be[:, 0]], m.vertices[be[:, 1]]
     q = v[np.unique(np.concatenate(z.boundary_loops))]
     d = pb - pa

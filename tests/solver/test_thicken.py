@@ -109,8 +109,11 @@ def test_band_around_the_shortest_loop(torus, amount: float) -> None:
 def test_thickening_into_the_hole_of_a_fat_torus_is_refused() -> None:
     # R - r = 0.1: moving the inner equator 0.45 towards the axis turns the faces there over
     v, f = shapes.torus(1.0, 0.9, NU, NV)
-    with pytest.raises(ValueError, match=r"amount=0.5 \(tube radius 0.89\d*\) turns \d+ faces "
-                                         r"over .*reduce \|amount\| or widen falloff"):
+    with pytest.raises(
+        ValueError,
+        match=r"amount=0.5 \(tube radius 0.89\d*\) turns \d+ faces "
+        r"over .*reduce \|amount\| or widen falloff",
+    ):
         shapes.thicken_loop(v, f, np.arange(NV), 0.5, plateau=100.0)
     w = shapes.thicken_loop(v, f, np.arange(NV), 0.05, plateau=100.0)  # 0.045 < 0.1: fine
     assert SurfaceMesh(w, f).genus == 1
