@@ -20,7 +20,14 @@ CONFIGS = [
     DescriptorConfig(),
     DescriptorConfig(plan="lattice", roots=2),
     DescriptorConfig(
-        k=7, steps=4, generators=3, torus_points=4, si_hks=True, canon_twists=1, canon_bands=30
+        k=7,
+        steps=4,
+        generators=3,
+        torus_points=4,
+        torus_bands=6,
+        si_hks=True,
+        canon_twists=1,
+        canon_bands=30,
     ),
 ]
 
