@@ -37,8 +37,10 @@ from __future__ import annotations
 
 import hashlib
 import os
+import signal
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -164,6 +166,22 @@ def _checked_workers(collection: str, workers: int | None, max_faces: int | None
     return workers
 
 
+#: The signals that interrupt a run (Ctrl-C; SIGTERM is turned into the same by the command).
+INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold Ctrl-C / SIGTERM until the block ends, so that a mesh committed to the store is also
+    counted in the summary (an interrupt between the two would report one mesh fewer than
+    were kept); a signal that arrives meanwhile interrupts right after."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 @dataclass
 class _Batch:
     """One run of :func:`index_collection`: its files, summary, progress and the store it
@@ -247,21 +265,22 @@ class _Batch:
         if result.status == "skipped":
             self.skip(result.index, "skipped (decimated mesh already indexed)")
             return
-        try:
-            self.storage.store_computed(
-                result.data if result.data is not None else original,
-                result.format or "",
-                name=item.name,
-                label=item.label,
-                collection=self.collection,
-                topology=result.topology or {},
-                vectors=result.vectors or {},
-                spectrum=result.spectrum or {},
-            )
-        except StorageError as exc:
-            self.fail(result.index, "store_failed", exc.message)
-            return
-        self.summary.indexed.append(item.name)
+        with signals_deferred():
+            try:
+                self.storage.store_computed(
+                    result.data if result.data is not None else original,
+                    result.format or "",
+                    name=item.name,
+                    label=item.label,
+                    collection=self.collection,
+                    topology=result.topology or {},
+                    vectors=result.vectors or {},
+                    spectrum=result.spectrum or {},
+                )
+            except StorageError as exc:
+                self.fail(result.index, "store_failed", exc.message)
+                return
+            self.summary.indexed.append(item.name)
         if result.decimated_from is not None and result.topology:
             faces = int(result.topology["n_faces"])
             self.summary.decimated[item.name] = (result.decimated_from, faces)

@@ -578,3 +578,19 @@ def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> N
         )
     finally:
         st.close()
+
+
+def test_an_interrupt_waits_until_a_stored_mesh_is_counted() -> None:
+    """Ctrl-C while a result is stored and counted takes effect right after, not between the
+    store's commit and the count (the summary would report one mesh fewer than were kept)."""
+    import signal
+
+    from service.batch.indexing import signals_deferred
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # a delivered signal would have interrupted by now
+            done.append("stored and counted")
+    assert done == ["stored and counted"]
