@@ -109,3 +109,18 @@ BASIS_DROP_RTOL = 1e-12
 #: Reduced basis: after the second orthogonalisation pass, directions of an orthonormalised block
 #: with a singular value below this are dropped (they were rounding left-overs).
 BASIS_SECOND_PASS_FLOOR = 0.5
+
+# --------------------------------------------------------------------------------------------
+# service/ (scores, search bounds, file sniffing)
+
+#: A cross-validated score beats the best so far only by more than this (ties keep the first,
+#: simplest weights; mAP is exact to rounding at this level).
+SCORE_TIE = 1e-12
+#: Floor added to a float32 distance error bound so that an exact-zero bound still admits the
+#: rows that equal the query.
+DISTANCE_BOUND_FLOOR = 1e-300
+#: Floor of the orthonormality defect of a pruning basis (an exactly orthonormal basis still
+#: widens the pruning bound by rounding).
+BASIS_DEFECT_FLOOR = 1e-12
+#: A binary STL's first facet normal counts as unit (or zero) within this absolute error.
+STL_UNIT_NORMAL = 1e-3

@@ -9,6 +9,7 @@ import struct
 import numpy as np
 
 from service.ingest.errors import MeshLoadError
+from solver.tolerances import STL_UNIT_NORMAL
 
 __all__ = [
     "FORMATS",
@@ -80,7 +81,7 @@ def damaged_binary_stl(data: bytes) -> str | None:
     normal = np.linalg.norm(first[:3])
     p = first[3:].reshape(3, 3)
     area = np.linalg.norm(np.cross(p[1] - p[0], p[2] - p[0]))
-    if not ((normal == 0 or abs(normal - 1) < 1e-3) and area > 0):
+    if not ((normal == 0 or abs(normal - 1) < STL_UNIT_NORMAL) and area > 0):
         return None
     return (
         f"the file looks like a binary STL whose header declares {n} facets "

@@ -22,6 +22,7 @@ import numpy as np
 from service.retrieval.benchmark import pairwise_distances
 from service.retrieval.metrics import retrieval_metrics
 from solver.blocks import Block
+from solver.tolerances import SCORE_TIE
 
 #: Weights tried per block by :func:`fit_weights` (0 drops the block).
 WEIGHT_GRID = (0.0, 0.5, 1.0, 2.0)
@@ -113,7 +114,7 @@ def fit_weights(
         for w in combos:  # loops over the small weight grid
             d2 = sum(wi * wi * p[tr] for wi, p in zip(w, parts, strict=True))
             score = _map(d2, lab[train].tolist())  # type: ignore[arg-type]
-            if score > best + 1e-12:
+            if score > best + SCORE_TIE:
                 best, best_w = score, w
         te = np.ix_(test, test)
         if max(sizes[c] for c in test_classes) < 2:

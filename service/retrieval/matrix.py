@@ -10,6 +10,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from solver.tolerances import BASIS_DEFECT_FLOOR
+
 #: Unit roundoff of float32 and of float64 (half the machine epsilon): the rounding bounds of
 #: the exact search's candidate tests are multiples of these.
 U32 = float(np.finfo(np.float32).eps) / 2
@@ -91,7 +93,7 @@ def _principal_axes(data: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, f
         cov += block.T @ block
     _, vecs = np.linalg.eigh(cov)
     basis = np.ascontiguousarray(vecs[:, ::-1][:, :r])
-    defect = float(np.linalg.norm(basis.T @ basis - np.eye(r))) + 1e-12
+    defect = float(np.linalg.norm(basis.T @ basis - np.eye(r))) + BASIS_DEFECT_FLOOR
     return basis, float(np.sqrt(1.0 + defect))
 
 

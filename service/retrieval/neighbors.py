@@ -61,6 +61,7 @@ from service.retrieval.snapshot import (
     save_matrix,
 )
 from service.store.records import Neighbor
+from solver.tolerances import DISTANCE_BOUND_FLOOR
 
 __all__ = ["Neighbor", "NeighborIndex", "check_length", "nearest"]
 
@@ -451,7 +452,7 @@ def nearest(
             + 16.0 * dim * U64 * big
         )
         + 16.0 * dim * U64 * (m.sq_norms + qq)
-        + 1e-300
+        + DISTANCE_BOUND_FLOOR
     )
     if k < n:
         first = np.argpartition(approx, k - 1)[:k]
