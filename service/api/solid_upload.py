@@ -10,7 +10,7 @@ are parsed in the API process as before (their parsers are bounded up front).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 from service.api.errors import ApiError
 from service.error_codes import MESH_CODES
@@ -21,6 +21,13 @@ from service.ingest.solid_header import check_solid_header
 from service.jobs.child import ChildPool, RunnerBusy
 from service.jobs.outcome import CHILD_FAILURES, ComputeError, classify
 
+if TYPE_CHECKING:
+    from fastapi import UploadFile
+
+    from service.api.upload_slots import UploadSlots
+    from service.settings import Settings
+    from solver import DescriptorConfig
+
 __all__ = ["PARSE_TIMEOUT_SECONDS", "parse_upload_bounded", "receive_mesh", "solid_runner"]
 
 #: Wall-clock limit of reading one solid in the child, seconds.
@@ -30,7 +37,7 @@ PARSE_TIMEOUT_SECONDS = 120.0
 _TOO_LARGE = frozenset({"worker_crashed", "compute_timeout", "out_of_memory"})
 
 
-def solid_runner(settings: Any) -> ChildPool:
+def solid_runner(settings: Settings) -> ChildPool:
     """The pool of memory-limited children that read solid uploads (one per upload slot)."""
     return ChildPool(
         timeout_seconds=PARSE_TIMEOUT_SECONDS,
@@ -41,11 +48,11 @@ def solid_runner(settings: Any) -> ChildPool:
 
 
 def receive_mesh(
-    file: Any,
-    settings: Any,
-    slots: Any,
+    file: UploadFile,
+    settings: Settings,
+    slots: UploadSlots,
     solids: ChildPool,
-    config: Any,
+    config: DescriptorConfig,
     *,
     max_bytes: int,
     max_vertices: int,
