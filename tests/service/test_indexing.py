@@ -582,15 +582,23 @@ def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> N
 
 def test_an_interrupt_waits_until_a_stored_mesh_is_counted() -> None:
     """Ctrl-C while a result is stored and counted takes effect right after, not between the
-    store's commit and the count (the summary would report one mesh fewer than were kept)."""
-    import signal
-
-    from service.batch.indexing import signals_deferred
-
-    done = []
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # a delivered signal would have interrupted by now
-            done.append("stored and counted")
-    assert done == ["stored and counted"]
+    store's commit and the count (the summary would report one mesh fewer than were kept). In
+    a fresh interpreter: the run's main thread, as under ``phasedna index``."""
+    code = (
+        "import os, signal, time\n"
+        "from service.batch.indexing import signals_deferred\n"
+        "try:\n"
+        "    with signals_deferred():\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "        time.sleep(0.2)  # a delivered signal would have interrupted by now\n"
+        "        print('stored and counted', flush=True)\n"
+        "    print('not interrupted', flush=True)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted after the block', flush=True)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert run.stdout.split("\n")[:2] == ["stored and counted", "interrupted after the block"], (
+        run.stdout + run.stderr
+    )
