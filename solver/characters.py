@@ -26,10 +26,15 @@ Conventions for the vectors (:func:`band_features`, :func:`heat_features`):
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .profiling import stage
 from .tolerances import tol
+
+if TYPE_CHECKING:
+    from .phase_grid import ShiftedFactor
 
 #: Quantile levels of each band over the characters.
 BAND_QUANTILES = (0.1, 0.5, 0.9)
@@ -109,34 +114,106 @@ def heat_features(lam: np.ndarray, times: Sequence[float]) -> np.ndarray:
 # canonical torus coordinates: the lattice of harmonic 1-forms
 
 
-def harmonic_gram(op) -> np.ndarray:
+#: Relative residual ``||A_0 u + r|| / ||r||`` to which the harmonic potentials are iterated with
+#: the shifted phase-0 factorisation. Q is the minimum of an energy over u, so its error is of the
+#: order of the residual squared: far below rounding.
+GRAM_CG_RESIDUAL = 1e-10
+#: Preconditioned CG steps before the potentials are solved exactly with a pinned factorisation
+#: instead (measured: 3-4 steps on fertility, kitten, 3holes and 9handles, where the shift lies
+#: far below the low spectrum; a sliver element can put it above, and CG then needs many more).
+GRAM_CG_MAX_STEPS = 30
+
+
+def harmonic_gram(op, shifted: ShiftedFactor | None = None) -> np.ndarray:
     """Gram matrix Q (n_cuts, n_cuts) of the harmonic 1-forms dual to the generators.
 
     The energy of the section ``exp(i theta . u)`` of the bundle theta, minimised over the
     potentials u, is ``theta^T Q theta + O(|theta|^4)``: the lowest band near the trivial
     character is ``lambda_0(theta) ~ theta^T Q theta / area``. With the Fourier split
     A(beta) = A_0 + sum_t e^{i beta . d_t} A_t, entry (a, b) of term t carries the phase
-    difference g = d_t + u_b - u_a and Q = -1/2 sum A_ab g g^T; u_c solves A u_c = -r_c with
-    r_c = sum_t d_tc A_t 1, exactly: one node of every component A leaves singular (no Dirichlet
-    node) is pinned to 0 (constants are irrelevant), so no shift enters -- a shift sized from
-    the pencil's trace is far above the low spectrum on a mesh with a sliver element and would
-    leave u near 0 and Q inflated.
+    difference g = d_t + u_b - u_a and Q = -1/2 sum A_ab g g^T; u_c solves A_0 u_c = -r_c with
+    r_c = sum_t d_tc A_t 1 (consistent: r_c sums to zero on every component).
+
+    ``shifted``: the factorisation of ``A_0 - sigma B_0`` of the phase-0 spectrum
+    (:func:`solver.phase_grid.phase_zero`) of the same operator. The potentials are then
+    iterated by conjugate gradients preconditioned with it (all generators at once, a few
+    multi-right-hand-side solves, no new factorisation) to :data:`GRAM_CG_RESIDUAL`. Without it,
+    or should CG not get there in :data:`GRAM_CG_MAX_STEPS` steps, they are solved exactly: one
+    node of every component A_0 leaves singular (no Dirichlet node) is pinned to 0 (constants
+    are irrelevant), so no shift enters -- the shift sized from the pencil's trace is far above
+    the low spectrum on a mesh with a sliver element, so a single shifted solve would leave u
+    near 0 and Q inflated.
     """
     import scipy.sparse as sp
+
+    R = cut_loads(op)
+    A0, _B0 = op.matrices(np.zeros(op.n_cuts))
+    A0 = sp.csr_matrix(A0.real) if np.iscomplexobj(A0.data) else sp.csr_matrix(A0)
+    rhs = -R[op.free]
+    sol = None
+    if shifted is not None and shifted.factor.n == op.n_free and not shifted.factor.is_complex:
+        with stage("shifted cg"):
+            sol = shifted_cg(A0, rhs, shifted.factor)
+    if sol is None:
+        sol = pinned_solve(A0, rhs)
+    U = np.zeros((op.n_nodes, op.n_cuts))
+    U[op.free] = sol
+    return gram_of_potentials(op, U)
+
+
+def cut_loads(op) -> np.ndarray:
+    """(n_nodes, n_cuts) float64: column c is ``r_c = sum_t d_tc A_t 1``, what the jump of the
+    generator-c phase across the cuts puts on each node (the right-hand side of the harmonic
+    potentials, :func:`harmonic_gram`)."""
+    exp = op.stiffness
+    rows = exp.pattern.rows
+    R = np.zeros((op.n_nodes, op.n_cuts))
+    for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
+        at1 = np.bincount(rows[pos], weights=vals, minlength=op.n_nodes)
+        R += at1[:, None] * d[None, :]
+    return R
+
+
+def shifted_cg(A0, rhs: np.ndarray, factor) -> np.ndarray | None:
+    """Solve ``A0 X = rhs`` (A0 (n, n) real symmetric positive semi-definite, ``rhs`` (n, c)
+    consistent: orthogonal to the kernel of A0) by conjugate gradients preconditioned with
+    ``factor`` (a real factorisation of ``A0 - sigma B0``, sigma < 0), every column at once;
+    None when some column misses :data:`GRAM_CG_RESIDUAL` after :data:`GRAM_CG_MAX_STEPS`
+    steps. The kernel part of the solution is left at about zero (it does not enter Q)."""
+    X = np.zeros_like(rhs)
+    r = rhs.copy()
+    target = GRAM_CG_RESIDUAL * np.linalg.norm(rhs, axis=0)
+    active = np.linalg.norm(r, axis=0) > target
+    z = factor.solve(r)
+    p = z.copy()
+    rz = np.einsum("ij,ij->j", r, z)
+    for _ in range(GRAM_CG_MAX_STEPS):  # a few preconditioned steps
+        if not active.any():
+            break
+        q = A0 @ p
+        pq = np.einsum("ij,ij->j", p, q)
+        alpha = np.where(active & (pq > 0), rz / np.where(pq > 0, pq, 1.0), 0.0)
+        X += alpha[None, :] * p
+        r -= alpha[None, :] * q
+        active &= np.linalg.norm(r, axis=0) > target
+        z = factor.solve(r)
+        rz_new = np.einsum("ij,ij->j", r, z)
+        beta = np.where(active & (rz > 0), rz_new / np.where(rz > 0, rz, 1.0), 0.0)
+        p = z + beta[None, :] * p
+        rz = rz_new
+    # the recurrence's residual drifts from the true one: judge by the true residual
+    true = np.linalg.norm(rhs - A0 @ X, axis=0)
+    return X if np.all(true <= 2.0 * target) else None
+
+
+def pinned_solve(A0, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``A0 X = rhs`` exactly (A0 (n, n) real symmetric positive semi-definite, ``rhs``
+    (n, c) consistent) by one sparse Cholesky factorisation with one node of every singular
+    component (no row touching a removed Dirichlet node) pinned to 0."""
     from scipy.sparse.csgraph import connected_components
 
     from . import eigen
 
-    exp = op.stiffness
-    pat = exp.pattern
-    n_nodes, n_cuts = op.n_nodes, op.n_cuts
-    rows, cols = pat.rows, pat.indices.astype(np.int64)
-    R = np.zeros((n_nodes, n_cuts))
-    for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
-        at1 = np.bincount(rows[pos], weights=vals, minlength=n_nodes)
-        R += at1[:, None] * d[None, :]
-    A0, _B0 = op.matrices(np.zeros(n_cuts))
-    A0 = sp.csr_matrix(A0.real) if np.iscomplexobj(A0.data) else sp.csr_matrix(A0)
     n_comp, comp = connected_components(A0, directed=False)
     # a component is singular (constants in its kernel) when no row of it touches a removed node
     row_sums = np.abs(np.asarray(A0.sum(axis=1)).ravel())
@@ -149,10 +226,19 @@ def harmonic_gram(op) -> np.ndarray:
     keep = np.ones(comp.size, dtype=bool)
     keep[first[touches == 0]] = False
     factor = eigen.factorize(A0[keep][:, keep].tocsr())
-    U = np.zeros((n_nodes, n_cuts))
-    sol = np.zeros((op.free.size, n_cuts))
-    sol[keep] = np.asarray(factor.solve(-R[op.free][keep])).reshape(int(keep.sum()), n_cuts)
-    U[op.free] = sol
+    sol = np.zeros(rhs.shape)
+    sol[keep] = np.asarray(factor.solve(rhs[keep])).reshape(int(keep.sum()), rhs.shape[1])
+    return sol
+
+
+def gram_of_potentials(op, U: np.ndarray) -> np.ndarray:
+    """Q (n_cuts, n_cuts) from the harmonic potentials U (n_nodes, n_cuts): minus half the
+    stiffness-weighted sum of g g^T over the entries, g = d_t + u_b - u_a (:func:`harmonic_gram`),
+    symmetrised."""
+    exp = op.stiffness
+    pat = exp.pattern
+    n_cuts = op.n_cuts
+    rows, cols = pat.rows, pat.indices.astype(np.int64)
     Q = np.zeros((n_cuts, n_cuts))
     parts = [(np.zeros(n_cuts, dtype=np.int64), np.arange(pat.nnz), exp.constant_data)]
     parts += list(zip(exp.exponents, exp.term_positions, exp.term_data, strict=True))
