@@ -166,12 +166,25 @@ def cut_loads(op) -> np.ndarray:
     generator-c phase across the cuts puts on each node (the right-hand side of the harmonic
     potentials, :func:`harmonic_gram`)."""
     exp = op.stiffness
-    rows = exp.pattern.rows
-    R = np.zeros((op.n_nodes, op.n_cuts))
-    for d, pos, vals in zip(exp.exponents, exp.term_positions, exp.term_data, strict=True):
-        at1 = np.bincount(rows[pos], weights=vals, minlength=op.n_nodes)
-        R += at1[:, None] * d[None, :]
-    return R
+    n_terms = len(exp.exponents)
+    if n_terms == 0:
+        return np.zeros((op.n_nodes, op.n_cuts))
+    pos, term, vals = cut_entries(exp)
+    # row sums of every term at once: S[a, t] = (A_t 1)_a
+    S = np.bincount(
+        exp.pattern.rows[pos] * n_terms + term, weights=vals, minlength=op.n_nodes * n_terms
+    ).reshape(op.n_nodes, n_terms)
+    return S @ np.asarray(exp.exponents, dtype=np.float64).reshape(n_terms, op.n_cuts)
+
+
+def cut_entries(exp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The entries of the cut terms of a Fourier expansion, all terms at once: positions in
+    its pattern, the term index of each entry and the values, each (nnz_cut,)."""
+    lengths = [len(p) for p in exp.term_positions]
+    pos = np.concatenate([np.asarray(p, dtype=np.int64) for p in exp.term_positions])
+    term = np.repeat(np.arange(len(lengths)), lengths)
+    vals = np.concatenate([np.asarray(v) for v in exp.term_data])
+    return pos, term, vals
 
 
 def shifted_cg(A0, rhs: np.ndarray, factor) -> np.ndarray | None:
@@ -237,15 +250,36 @@ def gram_of_potentials(op, U: np.ndarray) -> np.ndarray:
     symmetrised."""
     exp = op.stiffness
     pat = exp.pattern
-    n_cuts = op.n_cuts
-    rows, cols = pat.rows, pat.indices.astype(np.int64)
-    Q = np.zeros((n_cuts, n_cuts))
-    parts = [(np.zeros(n_cuts, dtype=np.int64), np.arange(pat.nnz), exp.constant_data)]
-    parts += list(zip(exp.exponents, exp.term_positions, exp.term_data, strict=True))
-    for d, pos, vals in parts:
-        g = d[None, :] + U[cols[pos]] - U[rows[pos]]
+    rows, cols = pat.rows, pat.indices
+    # the constant part (d = 0); np.take gathers rows several times faster than indexing
+    g = np.take(U, cols, axis=0) - np.take(U, rows, axis=0)
+    Q = -0.5 * (g * exp.constant_data[:, None]).T @ g
+    if len(exp.exponents):
+        pos, term, vals = cut_entries(exp)
+        d = np.asarray(exp.exponents, dtype=np.float64).reshape(-1, op.n_cuts)
+        g = d[term] + np.take(U, cols[pos], axis=0) - np.take(U, rows[pos], axis=0)
         Q -= 0.5 * (g * vals[:, None]).T @ g
     return 0.5 * (Q + Q.T)
+
+
+def gram_schmidt_coefficients(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Gram-Schmidt coefficients of a basis from its Gram matrix G (n, n): ``mu`` (n, n),
+    ``mu[i, j] = <b_i, b*_j> / <b*_j, b*_j>`` below the diagonal, and ``bstar`` (n,), the squared
+    norms of the orthogonalised b*_j. From the Cholesky factor G = C C^T (mu = C / diag(C),
+    bstar = diag(C)^2); by the recurrence when G is not numerically positive definite."""
+    n = G.shape[0]
+    try:
+        C = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        mu = np.zeros((n, n))
+        bstar = np.zeros(n)
+        for i in range(n):  # loops over the n basis vectors (n = 2g + arcs, small)
+            for j in range(i):
+                mu[i, j] = (G[i, j] - mu[j, :j] @ (mu[i, :j] * bstar[:j])) / bstar[j]
+            bstar[i] = G[i, i] - np.sum(mu[i, :i] ** 2 * bstar[:i])
+        return mu, bstar
+    d = np.diag(C)
+    return np.tril(C / d[None, :], -1), d * d
 
 
 def lll_reduce(Q: np.ndarray, delta: float = 0.99) -> np.ndarray:
@@ -261,15 +295,7 @@ def lll_reduce(Q: np.ndarray, delta: float = 0.99) -> np.ndarray:
         return M
 
     def gso(M):
-        G = M.T @ Q @ M
-        mu = np.zeros((n, n))
-        bstar = np.zeros(n)
-        for i in range(n):  # loops over the n basis vectors (n = 2g + arcs, small)
-            mu[i, :i] = 0.0
-            for j in range(i):
-                mu[i, j] = (G[i, j] - mu[j, :j] @ (mu[i, :j] * bstar[:j])) / bstar[j]
-            bstar[i] = G[i, i] - np.sum(mu[i, :i] ** 2 * bstar[:i])
-        return mu, bstar
+        return gram_schmidt_coefficients(M.T @ Q @ M)
 
     k = 1
     mu, bstar = gso(M)

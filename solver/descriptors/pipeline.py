@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import eigen
 from ..blocks import handle_feature
 from ..characters import (
     band_features,
@@ -22,14 +21,11 @@ from ..characters import (
 )
 from ..cuts import Cut
 from ..discretize import BundleOperator
-from ..eigen import Factor
 from ..homology import homology_basis
 from ..mesh import SurfaceMesh
-from ..phase_grid import GRID_TOL, PhaseGrid, PhasePlan, ShiftedFactor, phase_grid, phase_zero
-from ..phase_grid.sweep import certified_solve
+from ..phase_grid import PhaseGrid, PhasePlan, ShiftedFactor, phase_grid, phase_zero
 from ..profiling import stage
 from ..refine import refine_mesh
-from ..spectrum import check_k
 from .archive import Descriptor, packed_descriptor
 from .config import DescriptorConfig
 from .features import (
@@ -39,6 +35,7 @@ from .features import (
     grid_point_features,
     si_hks_features,
 )
+from .twists import twisted_eigenvalues
 
 #: Cuts whose length is within this fraction of the G-th shortest one are swept too.
 TIE_MARGIN = 0.1
@@ -47,11 +44,6 @@ MAX_TIED_EXTRA = 2
 #: Extra phase-0 eigenpairs solved for when no grid is computed: the (k+1)-th Ritz value is the
 #: neighbour that the certified error bound of the k-th eigenvalue needs.
 PHASE_ZERO_BUFFER = 1
-#: A twisted bundle's matrix is factored as a low-rank update of the phase-0 factorisation when
-#: its sign flips touch at most this fraction of the free nodes (:func:`twist_factor`). Measured
-#: at 4.5k nodes: the update of 32 rows costs 5 ms against 20 ms for a new factorisation, and
-#: doubles the 0.3 ms of each solve with a block of 4; the break-even is near 150 rows.
-TWIST_LOWRANK_MAX_FRACTION = 0.03
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,75 +135,6 @@ def _torus_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
     }
 
 
-def twist_factor(op: BundleOperator, phases: np.ndarray, shifted: ShiftedFactor) -> Factor | None:
-    """A factorisation of ``A(phases) - sigma B(phases)`` for a real twisted bundle (phases 0 or
-    pi), as a low-rank (Woodbury) update of the phase-0 one ``shifted`` (same shift): the sign
-    flips only touch the rows next to the twisted cuts. None when they touch more than
-    :data:`TWIST_LOWRANK_MAX_FRACTION` of the free nodes (a new factorisation is then cheaper
-    than the update's extra work per solve) or the base is not real."""
-    if shifted.factor.is_complex or shifted.factor.n != op.n_free:
-        return None
-    A, B = op.matrices(phases)
-    M = (A - shifted.sigma * B).tocsr()
-    D = (M - shifted.factor.matrix).tocoo()
-    D.eliminate_zeros()
-    touched = np.unique(np.concatenate([D.row, D.col])).size
-    if touched > TWIST_LOWRANK_MAX_FRACTION * op.n_free:
-        return None
-    return eigen.factorize(M, base=shifted.factor)
-
-
-def twisted_eigenvalues(
-    base: PhaseZero, phases: np.ndarray, k: int, start: np.ndarray | None
-) -> np.ndarray:
-    """(t, k) float64: the k lowest eigenvalues of the real bundles twisted by ``phases`` (t,
-    n_cuts) (0 or pi per cut) over ``base.operator``, each a certified full solve to
-    :data:`solver.phase_grid.GRID_TOL`, the first started from ``start`` (n_free, j) and each
-    later one from the previous one's lowest eigenvector (the ``"full"`` method of
-    :func:`solver.phase_grid.phase_grid`).
-
-    With the phase-0 factorisation (``base.factor``) each twisted matrix is factored as a
-    low-rank update of it (:func:`twist_factor`) instead of from scratch; without it, or where
-    the update does not pay, each solve factors its own matrix."""
-    op, cfg = base.operator, base.cfg
-    if base.factor is None:
-        grid = phase_grid(
-            base.mesh,
-            k,
-            base.cuts,
-            PhasePlan("explicit", phases=tuple(map(tuple, phases))),
-            order=cfg.order,
-            boundary=cfg.boundary,
-            seed=cfg.seed,
-            operator=op,
-            method="full",
-            start=start,
-        )
-        return grid.eigenvalues[:, :k]
-    k = check_k(k, op.n_free)
-    abs_a0 = abs(op.matrices(np.zeros(op.n_cuts))[0]).tocsr()
-    out = np.zeros((phases.shape[0], k))
-    v0 = start
-    with eigen.one_blas_thread():
-        for row, ph in enumerate(phases):  # loops over the few twists
-            factor = twist_factor(op, ph, base.factor)
-            res, _rel, _bnd = certified_solve(
-                op,
-                ph,
-                k,
-                k,
-                tol=GRID_TOL,
-                seed=cfg.seed,
-                abs_a0=abs_a0,
-                v0=v0,
-                factor=factor,
-                sigma=None if factor is None else base.factor.sigma,
-            )
-            out[row] = res.values[:k]
-            v0 = res.vectors[:, 0]
-    return out
-
-
 def _canon_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
     """canon_shapedna, canon_hks and blocks (see the module docs) from the lattice of harmonic
     1-forms over every generator; the phase-0 eigenvectors are the start block of the twisted
@@ -236,7 +159,9 @@ def _canon_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
             vecs0 = base.eigenvectors
             start = None if vecs0 is None else vecs0[op.free, :kb].real
             with stage("twists"):
-                lam_t = twisted_eigenvalues(base, pts, kb, start)
+                lam_t = twisted_eigenvalues(
+                    mesh, cuts, op, pts, kb, start=start, shifted=base.factor, seed=cfg.seed
+                )
             lam = np.vstack([lam, lam_t * scale])
     return canon_vectors(cfg, base.shapedna, base.hks, slots, lam, handles)
 

@@ -14,13 +14,18 @@ from solver.characters import (
     cheap_count,
     cheap_twists,
     conductance_features,
+    cut_loads,
+    gram_schmidt_coefficients,
     harmonic_gram,
     heat_features,
     lattice_minima,
     lll_reduce,
+    pinned_solve,
+    shifted_cg,
 )
 from solver.descriptors import DescriptorConfig
 from solver.discretize import BundleOperator
+from solver.phase_grid import phase_zero
 
 
 @pytest.mark.parametrize("n", [1, 2, 10, 40])
@@ -101,6 +106,77 @@ def test_harmonic_gram_of_a_flat_torus() -> None:
     ratio = cuts[0].length(mesh) / cuts[1].length(mesh)
     np.testing.assert_allclose(np.diag(Q), [ratio, 1 / ratio], rtol=0.01)
     assert abs(Q[0, 1]) < 0.01 and abs(np.linalg.det(Q) - 1) < 0.01
+
+
+@pytest.mark.parametrize(
+    "surface, boundary",
+    [
+        ("genus2", "neumann"),
+        ("two components", "neumann"),
+        ("cylinder", "dirichlet"),
+    ],
+)
+def test_harmonic_gram_by_cg_with_the_phase_zero_factor_is_the_pinned_solve(
+    surface: str, boundary: str
+) -> None:
+    """With the shifted phase-0 factorisation the potentials are iterated by preconditioned CG,
+    not solved with a new pinned factorisation: Q is the same to rounding (singular A_0 on every
+    Neumann component, or regular under Dirichlet conditions), in a few steps."""
+    mesh = {
+        "genus2": lambda: SurfaceMesh(*shapes.genus_surface(2, resolution=10)),
+        "two components": lambda: SurfaceMesh(*shapes.two_components({"nu": 40, "nv": 20})),
+        "cylinder": lambda: SurfaceMesh(*shapes.cylinder(nu=40, nv=30)),
+    }[surface]()
+    op = BundleOperator(mesh, homology_basis(mesh), boundary=boundary)
+    assert op.n_cuts >= 1
+    _grid, shifted = phase_zero(op, 8, buffer=1)
+    A0 = op.matrices(np.zeros(op.n_cuts))[0]
+    A0 = A0.real.tocsr() if np.iscomplexobj(A0.data) else A0.tocsr()
+    rhs = -cut_loads(op)[op.free]
+    X = shifted_cg(A0, rhs, shifted.factor)
+    assert X is not None  # converged: no pinned factorisation needed
+    np.testing.assert_allclose(A0 @ X, rhs, atol=1e-9 * np.abs(rhs).max())
+    exact = pinned_solve(A0, rhs)
+    # the solutions differ by a constant per component (the kernel), which Q does not see
+    Q_cg, Q_pinned = harmonic_gram(op, shifted), harmonic_gram(op)
+    np.testing.assert_allclose(Q_cg, Q_pinned, rtol=1e-10, atol=1e-12 * np.abs(Q_pinned).max())
+    assert np.linalg.norm(A0 @ exact - rhs) <= 1e-9 * np.linalg.norm(rhs)
+
+
+def test_shifted_cg_gives_up_where_the_shift_is_far_above_the_spectrum() -> None:
+    """A factorisation of A_0 + s I with s far above the low spectrum preconditions badly: CG
+    says so (None) within its step limit instead of returning unconverged potentials."""
+    import scipy.sparse as sp
+
+    from solver import eigen
+
+    n = 400
+    A0 = sp.diags([-np.ones(n - 1), 2 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1]).tocsr()
+    A0 = A0 - sp.diags(np.asarray(A0.sum(axis=1)).ravel())  # a path graph Laplacian
+    rhs = np.zeros((n, 1))
+    rhs[0, 0], rhs[-1, 0] = 1.0, -1.0
+    far = eigen.factorize((A0 + 10.0 * sp.identity(n)).tocsr())
+    assert shifted_cg(A0.tocsr(), rhs, far) is None
+    near = eigen.factorize((A0 + 1e-9 * sp.identity(n)).tocsr())
+    X = shifted_cg(A0.tocsr(), rhs, near)
+    assert X is not None and np.linalg.norm(A0 @ X - rhs) < 1e-9
+
+
+def test_gram_schmidt_coefficients_from_cholesky_are_the_recurrence() -> None:
+    rng = np.random.default_rng(3)
+    for n in (2, 6, 18):
+        X = rng.standard_normal((n, n))
+        G = X @ X.T
+        mu, bstar = gram_schmidt_coefficients(G)
+        # b*_j = b_j - sum_{i<j} mu[j, i] b*_i: rebuild the basis from orthogonal rows
+        L = mu + np.eye(n)
+        np.testing.assert_allclose(L @ np.diag(bstar) @ L.T, G, rtol=1e-10, atol=1e-10)
+        assert np.all(np.triu(mu) == 0)
+    # not positive definite (a repeated vector): the recurrence, no exception
+    G = np.ones((3, 3)) + np.diag([1.0, 0.0, 0.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mu, bstar = gram_schmidt_coefficients(G)
+    assert bstar.shape == (3,) and mu.shape == (3, 3)
 
 
 def test_lll_undoes_a_unimodular_change_of_basis() -> None:

@@ -215,3 +215,56 @@ def test_the_descriptors_package_keeps_every_public_name_of_the_old_module() -> 
     assert set(names) <= set(d.__all__)
     assert d.describe is solver.describe and d.DescriptorConfig is solver.DescriptorConfig
     assert d.TIE_MARGIN == 0.1 and d.DESCRIPTOR_VERSION == "2"
+
+
+def test_twisted_spectra_from_an_update_of_the_phase_zero_factor_match_new_factorisations():
+    """The bundles twisted by pi across one generator: their matrices factored as updates of the
+    phase-0 factorisation (the sign flips touch only the rows next to the cut) solve like new
+    factorisations, and give the same certified eigenvalues."""
+    from solver import eigen
+    from solver.characters import cheap_count, cheap_twists, harmonic_gram, lattice_minima
+    from solver.descriptors.twists import SignFlipFactor, twist_factor, twisted_eigenvalues
+    from solver.discretize import BundleOperator
+    from solver.phase_grid import phase_zero
+
+    mesh = SurfaceMesh(*shapes.genus_surface(2, resolution=8))
+    cuts = solver.homology_basis(mesh)
+    op = BundleOperator(mesh, cuts)
+    grid, shifted = phase_zero(op, 12, vectors=True, buffer=1)
+    norms, M = lattice_minima(harmonic_gram(op, shifted))
+    twists = cheap_twists(norms, M, 2, cheap_count(len(cuts), mesh.genus))
+    assert twists.shape == (2, len(cuts))
+    phases = np.mod(np.pi * twists, 2 * np.pi)
+    rng = np.random.default_rng(0)
+    for ph in phases:
+        factor = twist_factor(op, ph, shifted)
+        assert isinstance(factor, SignFlipFactor)
+        A, B = op.matrices(ph)
+        fresh = eigen.factorize((A - shifted.sigma * B).tocsr())
+        b = rng.standard_normal((op.n_free, 3))
+        np.testing.assert_allclose(
+            factor.solve(b), fresh.solve(b), rtol=0, atol=1e-9 * np.abs(fresh.solve(b)).max()
+        )
+    start = grid.eigenvectors[0][op.free, :8].real
+    kw = {"start": start, "seed": 0}
+    updated = twisted_eigenvalues(mesh, cuts, op, phases, 8, shifted=shifted, **kw)
+    direct = twisted_eigenvalues(mesh, cuts, op, phases, 8, shifted=None, **kw)
+    np.testing.assert_allclose(updated, direct, rtol=1e-9)
+    assert np.all(updated[:, 0] > 1e-3 * updated[:, 1])  # twisted: no zero mode
+
+
+def test_a_twist_across_many_rows_is_factored_anew(monkeypatch):
+    """Where the sign flips touch more than the update's share of the nodes, a new
+    factorisation is cheaper: twist_factor declines (None)."""
+    from solver.descriptors import twists as tw
+    from solver.discretize import BundleOperator
+    from solver.phase_grid import phase_zero
+
+    mesh = SurfaceMesh(*shapes.genus_surface(2, resolution=8))
+    op = BundleOperator(mesh, solver.homology_basis(mesh))
+    _grid, shifted = phase_zero(op, 8, buffer=1)
+    ph = np.zeros(op.n_cuts)
+    ph[0] = np.pi
+    assert tw.twist_factor(op, ph, shifted) is not None
+    monkeypatch.setattr(tw, "TWIST_LOWRANK_MAX_FRACTION", 1.0 / op.n_free)
+    assert tw.twist_factor(op, ph, shifted) is None
