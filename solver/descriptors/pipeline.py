@@ -285,8 +285,9 @@ def describe(
     -----
     Only what the configured kinds need is computed: without ``ext_kinds`` no phase grid, only
     the phase-0 spectrum (:func:`solver.phase_grid.phase_zero`), whose factorisation of
-    ``A_0 - sigma B_0`` the torus grid reuses (the harmonic Gram solves the unshifted, pinned
-    ``A_0`` exactly). The stages are timed under
+    ``A_0 - sigma B_0`` is reused by the harmonic Gram (the preconditioner of its potentials,
+    :func:`solver.characters.harmonic_gram`), the twisted bundles (each factored as an update
+    of it, :mod:`solver.descriptors.twists`) and the torus grid. The stages are timed under
     :func:`solver.profiling.profiling`.
     """
     cfg = config or DescriptorConfig()

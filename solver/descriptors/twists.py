@@ -37,8 +37,6 @@ TWIST_LOWRANK_MAX_FRACTION = 0.01
 #: keeps only the s x s block and pays a second base solve per solve
 #: (:func:`solver.eigen.factorize` with ``base=``).
 TWIST_UPDATE_MAX_ENTRIES = 2**22
-
-
 #: Largest relative residual ``||M x - b|| / ||b||`` of a probe solve with an updated
 #: factorisation (a new one reaches about 1e-13, an update about 1e-12: the near-null constants
 #: of M_0 at a small shift cost digits); above it the twisted matrix is factored anew, so that
