@@ -22,7 +22,7 @@ from ..discretize import BundleOperator
 from ..eigen.pencil import real_if_possible
 from ..mesh import SurfaceMesh
 from ..phase_grid import GRID_TOL, PhasePlan, ShiftedFactor, phase_grid
-from ..phase_grid.sweep import certified_solve
+from ..phase_grid.sweep import anchor_size, certified_solve
 from ..profiling import stage
 from ..spectrum import check_k
 
@@ -42,6 +42,11 @@ TWIST_UPDATE_MAX_ENTRIES = 2**22
 #: of M_0 at a small shift cost digits); above it the twisted matrix is factored anew, so that
 #: the eigensolver's residual tolerance (1e-8) stays far above the floor.
 TWIST_UPDATE_MAX_RESIDUAL = 1e-10
+#: Pairs solved beyond the k wanted ones: the (k+1)-th Ritz value is the neighbour the certified
+#: bound of the k-th needs, and the longer Lanczos basis that comes with it converged in fewer
+#: solves on every mesh measured (80 against 88-92 at 4.5k nodes, 100 against 116 at 3.6k;
+#: 2-9 % less time on fertility, 3holes, kitten, 9handles and a torus of revolution).
+TWIST_BUFFER = 1
 
 
 class SignFlipFactor(eigen.Factor):
@@ -128,7 +133,8 @@ def twisted_eigenvalues(
 ) -> np.ndarray:
     """(t, k) float64: the k lowest eigenvalues of the real bundles twisted by ``phases`` (t,
     n_cuts) (0 or pi per cut) over ``op`` (the operator of ``mesh`` and ``cuts``), each a
-    certified full solve to :data:`solver.phase_grid.GRID_TOL`, the first started from
+    certified full solve to :data:`solver.phase_grid.GRID_TOL` (of :data:`TWIST_BUFFER` pairs
+    more when ``shifted`` is given), the first started from
     ``start`` (n_free, j) and each later one from the previous one's lowest eigenvector (the
     ``"full"`` method of :func:`solver.phase_grid.phase_grid`).
 
@@ -150,6 +156,7 @@ def twisted_eigenvalues(
         )
         return grid.eigenvalues[:, :k]
     k = check_k(k, op.n_free)
+    kk = anchor_size(k, op.n_free, TWIST_BUFFER)
     abs_a0 = abs(op.matrices(np.zeros(op.n_cuts))[0]).tocsr()
     out = np.zeros((phases.shape[0], k))
     v0 = start
@@ -160,7 +167,7 @@ def twisted_eigenvalues(
                 op,
                 ph,
                 k,
-                k,
+                kk,
                 tol=GRID_TOL,
                 seed=seed,
                 abs_a0=abs_a0,
