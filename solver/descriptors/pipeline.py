@@ -35,6 +35,7 @@ from .features import (
     grid_point_features,
     si_hks_features,
 )
+from .twists import twisted_eigenvalues
 
 #: Cuts whose length is within this fraction of the G-th shortest one are swept too.
 TIE_MARGIN = 0.1
@@ -106,7 +107,7 @@ def _torus_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
         pts = np.vstack(
             [
                 np.zeros(len(cuts)),
-                canonical_points(harmonic_gram(base.operator), cfg.torus_points),
+                canonical_points(harmonic_gram(base.operator, base.factor), cfg.torus_points),
             ]
         )
         plan = PhasePlan("explicit", phases=tuple(map(tuple, pts)))
@@ -148,7 +149,7 @@ def _canon_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
     lam = np.asarray(base.eigenvalues, dtype=np.float64)[None, :kb] * scale
     if cuts:
         with stage("harmonic gram"):
-            norms, M = lattice_minima(harmonic_gram(op))
+            norms, M = lattice_minima(harmonic_gram(op, base.factor))
         keep = cheap_count(len(cuts), mesh.genus)
         slots = conductance_features(norms, cfg.canon_slots, keep)
         handles = handle_feature(norms, keep)
@@ -156,20 +157,12 @@ def _canon_kinds(base: PhaseZero) -> dict[str, np.ndarray]:
         if twists.size:
             pts = np.mod(np.pi * twists, 2.0 * np.pi)
             vecs0 = base.eigenvectors
+            start = None if vecs0 is None else vecs0[op.free, :kb].real
             with stage("twists"):
-                grid = phase_grid(
-                    mesh,
-                    kb,
-                    cuts,
-                    PhasePlan("explicit", phases=tuple(map(tuple, pts))),
-                    order=cfg.order,
-                    boundary=cfg.boundary,
-                    seed=cfg.seed,
-                    operator=op,
-                    method="full",
-                    start=None if vecs0 is None else vecs0[op.free, :kb].real,
+                lam_t = twisted_eigenvalues(
+                    mesh, cuts, op, pts, kb, start=start, shifted=base.factor, seed=cfg.seed
                 )
-            lam = np.vstack([lam, grid.eigenvalues[:, :kb] * scale])
+            lam = np.vstack([lam, lam_t * scale])
     return canon_vectors(cfg, base.shapedna, base.hks, slots, lam, handles)
 
 
@@ -292,8 +285,9 @@ def describe(
     -----
     Only what the configured kinds need is computed: without ``ext_kinds`` no phase grid, only
     the phase-0 spectrum (:func:`solver.phase_grid.phase_zero`), whose factorisation of
-    ``A_0 - sigma B_0`` the torus grid reuses (the harmonic Gram solves the unshifted, pinned
-    ``A_0`` exactly). The stages are timed under
+    ``A_0 - sigma B_0`` is reused by the harmonic Gram (the preconditioner of its potentials,
+    :func:`solver.characters.harmonic_gram`), the twisted bundles (each factored as an update
+    of it, :mod:`solver.descriptors.twists`) and the torus grid. The stages are timed under
     :func:`solver.profiling.profiling`.
     """
     cfg = config or DescriptorConfig()
