@@ -336,8 +336,10 @@ def test_bundle_matrices_hermitian_positive_and_trivial_at_phase_zero(case, orde
     assert A0.dtype == np.float64
     assert np.abs(A0 @ one).max() < 1e-11 * abs(A0).max()
     assert one @ (B0 @ one) == pytest.approx(mesh.area, rel=1e-12)
+    rng = np.random.default_rng(11)  # per test: the draws do not depend on the test order
     for _ in range(2):
-        b = RNG.uniform(-np.pi, np.pi, size=len(cuts))
+        # a holonomy away from the trivial one (|b| >= 0.5 on every cut), with random signs
+        b = rng.uniform(0.5, np.pi, size=len(cuts)) * rng.choice([-1.0, 1.0], size=len(cuts))
         A, B = bundle(mesh, cuts, b, order)
         assert A.dtype == np.complex128
         for X in (A, B):
