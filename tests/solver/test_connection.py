@@ -20,9 +20,6 @@ from solver.mesh import SurfaceMesh
 from solver.shapes import cylinder, flat_torus_r4, sphere, torus
 from solver.tolerances import tol
 
-RNG = np.random.default_rng(11)
-
-
 # ------------------------------------------------------------------------------------ helpers
 
 
