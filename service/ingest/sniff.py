@@ -9,7 +9,6 @@ import struct
 import numpy as np
 
 from service.ingest.errors import MeshLoadError
-from solver.tolerances import STL_UNIT_NORMAL
 
 __all__ = [
     "FORMATS",
@@ -71,6 +70,8 @@ def is_binary_stl(data: bytes) -> bool:
 
 def damaged_binary_stl(data: bytes) -> str | None:
     """A message if ``data`` is a binary STL whose length does not match its facet count."""
+    from solver.tolerances import STL_UNIT_NORMAL  # here: the CLI's parser imports this module
+
     if len(data) < 134 or is_binary_stl(data) or archive_kind(data) is not None:
         return None
     (n,) = struct.unpack_from("<I", data, 80)
