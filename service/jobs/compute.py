@@ -19,11 +19,9 @@ by :func:`service.settings.load_config`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Any
 
 from service.ingest import Mesh, ParsedMesh, check_computable, mesh_kind, upload_topology
-from service.jobs.outcome import ComputeError, classify
+from service.jobs.outcome import Computed, ComputeError, classify
 from service.settings import load_config
 from solver import Descriptor, DescriptorConfig, describe
 from solver.mesh import SurfaceMesh
@@ -64,33 +62,6 @@ def describe_mesh(mesh: Mesh, config: DescriptorConfig) -> Descriptor:
 
         return describe_solid(mesh, config)
     return describe(mesh, config)
-
-
-@dataclass(frozen=True)
-class Computed:
-    """A described mesh: its ``descriptor``, the stored ``topology``, and what the
-    :class:`~service.ingest.ParsedMesh` says about the bytes (``format``, ``data``,
-    ``decimated_from``); ``seconds`` of wall-clock time."""
-
-    descriptor: Descriptor
-    topology: dict[str, Any]
-    format: str | None = None
-    data: bytes | None = None
-    decimated_from: int | None = None
-    seconds: float = 0.0
-
-    @property
-    def vectors(self) -> dict[str, Any]:
-        """Kind -> float32 vector (fixed length per config and kind)."""
-        import numpy as np
-
-        d = self.descriptor
-        return {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
-
-    @property
-    def spectrum(self) -> dict[str, Any]:
-        """The grid spectra as stored (``Descriptor.spectrum_json()``)."""
-        return dict(self.descriptor.spectrum_json())
 
 
 def prepare(

@@ -1,5 +1,6 @@
-"""One failure, one code: the outcome of a computation, the one exception -> code mapping, the
-one timeout policy and the one seam that selects the computing functions.
+"""One failure, one code: the outcome of a computation (:class:`Computed` or
+:class:`ComputeError`), the one exception -> code mapping, the one timeout policy and the one
+seam that selects the computing functions.
 
 Every path that computes (the job workers, batch indexing on a local pool or a Dask cluster,
 ``POST /v1/search``, the pictures, ``phasedna describe``) turns what went wrong into a
@@ -36,7 +37,7 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 from types import ModuleType
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from service.error_codes import ERRORS
 from service.jobs.child import (
@@ -47,11 +48,16 @@ from service.jobs.child import (
     describe_exit,
 )
 
+if TYPE_CHECKING:
+    from service.ingest import Mesh, ParsedMesh
+    from solver import Descriptor, DescriptorConfig
+
 __all__ = [
     "CHILD_FAILURES",
     "COMPUTE_MODULE",
     "SYNCHRONOUS_TIMEOUT_SECONDS",
     "ComputeError",
+    "Computed",
     "TimeoutSettings",
     "classify",
     "compute_timeout",
@@ -82,6 +88,33 @@ class ComputeError:
     def status(self) -> int:
         """The HTTP status of :attr:`code` (the same on every path)."""
         return ERRORS[self.code].status
+
+
+@dataclass(frozen=True)
+class Computed:
+    """A described mesh: its ``descriptor``, the stored ``topology``, and what the
+    :class:`~service.ingest.ParsedMesh` says about the bytes (``format``, ``data``,
+    ``decimated_from``); ``seconds`` of wall-clock time."""
+
+    descriptor: Descriptor
+    topology: dict[str, Any]
+    format: str | None = None
+    data: bytes | None = None
+    decimated_from: int | None = None
+    seconds: float = 0.0
+
+    @property
+    def vectors(self) -> dict[str, Any]:
+        """Kind -> float32 vector (fixed length per config and kind)."""
+        import numpy as np
+
+        d = self.descriptor
+        return {str(k): np.asarray(d.vector(k), dtype=np.float32) for k in d.kinds}
+
+    @property
+    def spectrum(self) -> dict[str, Any]:
+        """The grid spectra as stored (``Descriptor.spectrum_json()``)."""
+        return dict(self.descriptor.spectrum_json())
 
 
 def classify(exc: BaseException) -> ComputeError:
@@ -145,20 +178,23 @@ def computing_module(name: str | None) -> ModuleType:
 
 def compute_with(
     module: str | None,
-    mesh: Any,
-    config: Any,
+    mesh: bytes | ParsedMesh[Mesh] | Mesh,
+    config: DescriptorConfig | str | None,
     name: str | None = None,
     max_vertices: int | None = None,
     max_faces: int | None = None,
-) -> Any:
+) -> Computed | ComputeError:
     """What a computing process runs: ``compute`` of :func:`computing_module` ``(module)`` on
     ``mesh`` (bytes or a parsed mesh) under ``config``; a ``Computed``, or a
     :class:`ComputeError` (an exception it raised, classified); never raises."""
     compute = computing_module(module).compute
     try:
-        return compute(mesh, config, name=name, max_vertices=max_vertices, max_faces=max_faces)
+        out: Computed | ComputeError = compute(
+            mesh, config, name=name, max_vertices=max_vertices, max_faces=max_faces
+        )
     except Exception as exc:  # noqa: BLE001 - every failure is a coded answer
         return classify(exc)
+    return out
 
 
 def render_with(module: str | None, *args: Any) -> bytes:
