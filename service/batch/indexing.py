@@ -38,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -173,13 +174,27 @@ INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
 @contextmanager
 def signals_deferred() -> Iterator[None]:
     """Hold Ctrl-C / SIGTERM until the block ends, so that a mesh committed to the store is also
-    counted in the summary (an interrupt between the two would report one mesh fewer than
-    were kept); a signal that arrives meanwhile interrupts right after."""
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
+    counted in the summary (an interrupt between the two would report one mesh fewer than were
+    kept); a signal that arrives meanwhile is raised again right after. The Python handlers are
+    swapped, not the thread's signal mask: another thread of the process (a Dask client's) may
+    receive the signal, but its handler always runs in the main thread. Outside the main thread
+    (where handlers cannot be set) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+
+    def hold(signum: int, frame: object) -> None:
+        held.append(signum)
+
+    previous = {s: signal.signal(s, hold) for s in INTERRUPTS}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if held:
+            signal.raise_signal(held[0])
 
 
 @dataclass

@@ -583,10 +583,12 @@ def test_store_computed_closes_the_queued_job_of_an_uploaded_mesh(tmp_path) -> N
 def test_an_interrupt_waits_until_a_stored_mesh_is_counted() -> None:
     """Ctrl-C while a result is stored and counted takes effect right after, not between the
     store's commit and the count (the summary would report one mesh fewer than were kept). In
-    a fresh interpreter: the run's main thread, as under ``phasedna index``."""
+    a fresh interpreter: the run's main thread, as under ``phasedna index``, beside a second
+    thread that the process-directed signal may be delivered to (as a Dask client's)."""
     code = (
-        "import os, signal, time\n"
+        "import os, signal, threading, time\n"
         "from service.batch.indexing import signals_deferred\n"
+        "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()  # may take it\n"
         "try:\n"
         "    with signals_deferred():\n"
         "        os.kill(os.getpid(), signal.SIGINT)\n"
